@@ -1,0 +1,48 @@
+"""cosim — flight-dynamics co-simulation for redundant inertial-aided GBAS.
+
+Reproduces and extends Grosch, Belabbas & Meurer, "Redundant inertial-aided GBAS for civil
+aviation" (NAVITEC 2010): JSBSim flies an approach to EDVE runway 26, K virtual MEMS IMUs corrupt
+its specific force and angular rate, a GBAS emulator gives 2 Hz fixes with protection levels, and
+the onboard navigator (strapdown + error-state EKF + VPL monitor) coasts through GPS outages.
+
+Conventions (every module obeys these)
+--------------------------------------
+Frames
+    ``i`` inertial, ``e`` ECEF (WGS-84), ``n`` local NED at the vehicle, ``b`` body (x forward,
+    y right, z down), ``s1 … sK`` IMU sensor frames, ``a`` the approach frame of the FAS
+    (x along track forward, y cross track *left*, z up; DO-253 / Annex 10 App. B 3.6.5.5.1).
+DCMs and quaternions
+    ``C_ab`` maps a vector from frame b to frame a (``C_nb``: body -> NED, ``v_n = C_nb @ v_b``).
+    Quaternions are Hamilton, scalar first ``[w, x, y, z]``; ``q_nb`` is the rotation of ``C_nb``.
+Units
+    SI inside the code, angles in radians. A quantity's name ends in its unit (``h_m``,
+    ``w_ib_b_radps``, ``f_b_mps2``, ``lat_rad``); degrees, knots, feet and mg appear only at the
+    edges (scenario files, tables, telemetry) and are then named so (``lat_deg``, ``sigma_mg``).
+    JSBSim's imperial properties are converted in ``cosim.flight`` and nowhere else.
+Heights
+    ``h_m`` is WGS-84 ellipsoidal height. MSL heights (telemetry) use the scenario's constant geoid
+    undulation.
+Time
+    ``t_s``: simulated seconds since scenario start, the one clock. UTC, UNIX and GPS time are
+    derived from the scenario's ``epoch_utc`` in ``cosim.timebase`` only.
+Array axes
+    Leading axes are the batch: runs ``R``, then IMUs ``K`` where present, then time ``T`` in
+    stored series or blocks; the last axis holds vector or matrix components: ``(R, 3)``,
+    ``(R, K, T, 3)``, ``(R, 15, 15)``. A single run is ``R = 1``.
+Inertial increments
+    Over the IMU interval ``[t_k, t_k+1]`` an IMU outputs ``dtheta = ∫ w_ib dt`` (rad) and
+    ``dv = ∫ f dt`` (m/s), integrated in its own (rotating) sensor frame, as real IMUs do; the
+    strapdown applies coning and sculling corrections.
+Error state of the navigator (15 states, this order)
+    ``[δp_n (N, E, D m), δv_n (m/s), ψ (attitude error, rad), δb_a (m/s²), δb_g (rad/s)]``,
+    errors defined as estimate − truth.
+Randomness
+    ``cosim.rng.generator(seed, run, source, index)``: one stream per source instance and run.
+Errors
+    ``cosim.errors.InputError`` (exit status 2) for bad input, ``CosimError`` (exit 1) otherwise.
+
+References: Groves, *Principles of GNSS, Inertial and Multisensor Integrated Navigation Systems*,
+2nd ed. (2013); RTCA DO-253 / ICAO Annex 10 Vol. I App. B; the paper above.
+"""
+
+__version__ = "0.1.0"

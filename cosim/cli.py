@@ -1,0 +1,332 @@
+"""The ``cosim`` command line: argument parsing only; the work is done by the layers below.
+
+Exit status: 0 success, 1 a run that could not finish (or a failed verdict where a command says
+so), 2 bad input (scenario, file, option) with one clear message and never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from cosim import __version__
+from cosim.errors import CosimError, InputError
+
+
+def _call(module: str, name: str) -> Callable[..., Any]:
+    """The function ``module.name``, or a clear 'not built yet' error."""
+    try:
+        return getattr(importlib.import_module(module), name)  # type: ignore[no-any-return]
+    except (ModuleNotFoundError, AttributeError) as exc:
+        if isinstance(exc, ModuleNotFoundError) and not (exc.name or "").startswith("cosim"):
+            raise
+        raise CosimError(f"{module}.{name} is not built yet") from None
+
+
+def _emit(summary: dict[str, Any], text: str, as_json: bool) -> None:
+    from cosim.io import to_json_text
+
+    print(to_json_text(summary) if as_json else text)
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be ≥ 1")
+    return v
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be ≥ 0")
+    return v
+
+
+# --- commands ---------------------------------------------------------------------------------
+
+
+def _cmd_run(a: argparse.Namespace) -> int:
+    run_command = _call("cosim.sim", "run_command")
+    summary, text, ok = run_command(
+        a.scenario,
+        out_dir=a.out,
+        runs=a.runs,
+        seed=a.seed,
+        mavlink=a.mavlink,
+        speed=1.0 if a.realtime else a.speed,
+        telemetry_run=a.telemetry_run,
+        progress=not (a.json or a.no_progress),
+    )
+    _emit(summary, text, a.json)
+    return 0 if ok or not a.strict else 1
+
+
+def _cmd_campaign(a: argparse.Namespace) -> int:
+    run_campaign = _call("cosim.study.campaign", "campaign_command")
+    summary, text = run_campaign(
+        a.scenario,
+        out_dir=a.out,
+        runs=a.runs,
+        executor=a.executor,
+        scheduler=a.scheduler,
+        resume=a.resume,
+        force=a.force,
+        chunk_runs=a.chunk_runs,
+        workers=a.workers,
+        progress=not (a.json or a.no_progress),
+    )
+    _emit(summary, text, a.json)
+    return 0
+
+
+def _cmd_replay(a: argparse.Namespace) -> int:
+    replay_log = _call("cosim.telemetry.replay", "replay_log")
+    stats = replay_log(
+        Path(a.tlog),
+        a.to,
+        speed=a.speed,
+        from_s=a.from_s,
+        to_s=a.to_s,
+        progress=not (a.json or a.no_progress),
+    )
+    summary = stats.as_dict() if hasattr(stats, "as_dict") else dict(vars(stats))
+    text = (
+        f"replayed {summary.get('packets', 0)} packets to {a.to} "
+        f"({summary.get('bad_packets', 0)} bad packets skipped)"
+    )
+    _emit(summary, text, a.json)
+    return 0
+
+
+def _cmd_report(a: argparse.Namespace) -> int:
+    build_report = _call("cosim.study.report", "report_command")
+    summary, text = build_report(Path(a.dir))
+    _emit(summary, text, a.json)
+    return 0
+
+
+def _cmd_density(a: argparse.Namespace) -> int:
+    run_density_study = _call("cosim.study.density", "run_density_study")
+    fmt = _call("cosim.study.density", "format_density_summary")
+    result = run_density_study(
+        T_s=a.T_s,
+        imu_counts=a.imu_counts,
+        convention=a.convention,
+        out_dir=Path(a.out) if a.out else None,
+    )
+    _emit(result, fmt(result), a.json)
+    return 0
+
+
+def _cmd_scenarios(a: argparse.Namespace) -> int:
+    from cosim.scenario import load_scenario, shipped_scenarios
+
+    rows = []
+    for path in shipped_scenarios():
+        sc = load_scenario(path)
+        rows.append({"name": path.stem, "path": str(path), "description": sc.scenario.description})
+    width = max((len(r["name"]) for r in rows), default=0)
+    text = "\n".join(f"{r['name']:<{width}}  {r['description']}" for r in rows)
+    _emit({"scenarios": rows}, text or "no shipped scenarios found", a.json)
+    return 0
+
+
+def _cmd_bench(a: argparse.Namespace) -> int:
+    run_bench = _call("cosim.bench", "run_bench")
+    summary, text = run_bench(runs=a.runs, duration_s=a.duration_s)
+    _emit(summary, text, a.json)
+    return 0
+
+
+# --- parser -----------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every ``cosim`` command (DESIGN.md, command line)."""
+    p = argparse.ArgumentParser(
+        prog="cosim",
+        description="Flight-dynamics co-simulation for redundant inertial-aided GBAS approaches.",
+    )
+    p.add_argument("--version", action="version", version=f"cosim {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    def add(
+        name: str, func: Callable[[argparse.Namespace], int], help_: str
+    ) -> argparse.ArgumentParser:
+        sp = sub.add_parser(name, help=help_, description=help_)
+        sp.set_defaults(func=func)
+        sp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+        return sp
+
+    r = add("run", _cmd_run, "fly one scenario end to end and write its run directory")
+    r.add_argument(
+        "scenario",
+        nargs="?",
+        default=None,
+        help="scenario file or shipped name (default: the EDVE RWY 26 approach)",
+    )
+    r.add_argument("--out", metavar="DIR", help="run directory (default runs/<scenario>-<time>)")
+    r.add_argument(
+        "--runs",
+        type=_positive_int,
+        default=1,
+        metavar="N",
+        help="Monte-Carlo runs sharing the flight (default 1)",
+    )
+    r.add_argument(
+        "--seed",
+        type=_non_negative_int,
+        default=None,
+        metavar="S",
+        help="override the scenario seed",
+    )
+    r.add_argument(
+        "--mavlink", metavar="URL", help="also stream MAVLink live, e.g. udpout:127.0.0.1:14550"
+    )
+    r.add_argument("--realtime", action="store_true", help="pace the live stream in real time")
+    r.add_argument(
+        "--speed",
+        type=_positive_float,
+        default=None,
+        metavar="X",
+        help="pace the live stream at X times real time",
+    )
+    r.add_argument(
+        "--telemetry-run",
+        type=_non_negative_int,
+        default=None,
+        metavar="N",
+        help="which run to stream and log (default: the scenario's, run 0)",
+    )
+    r.add_argument(
+        "--strict", action="store_true", help="exit 1 when integrity is not kept (for scripts)"
+    )
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    c = add("campaign", _cmd_campaign, "Monte-Carlo sweep declared in the scenario's [campaign]")
+    c.add_argument("scenario", help="scenario file or shipped name")
+    c.add_argument("--out", metavar="DIR", help="campaign directory")
+    c.add_argument("--runs", type=_positive_int, default=None, metavar="N", help="runs per cell")
+    c.add_argument("--executor", choices=["local", "dask"], default="local")
+    c.add_argument("--scheduler", metavar="ADDR", help="dask scheduler, e.g. tcp://host:8786")
+    c.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="local processes (default: all cores)",
+    )
+    c.add_argument(
+        "--chunk-runs",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="runs per chunk (default from the scenario)",
+    )
+    c.add_argument("--resume", action="store_true", help="skip chunks already finished")
+    c.add_argument("--force", action="store_true", help="overwrite another campaign's directory")
+    c.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    rp = add("replay", _cmd_replay, "pace a telemetry log out to ground tools")
+    rp.add_argument("tlog", help="a .tlog file")
+    rp.add_argument(
+        "--to",
+        default="udpout:127.0.0.1:14550",
+        metavar="URL",
+        help="pymavlink URL (default udpout:127.0.0.1:14550)",
+    )
+    rp.add_argument(
+        "--speed",
+        type=_positive_float,
+        default=1.0,
+        metavar="X",
+        help="replay speed factor (default 1.0)",
+    )
+    rp.add_argument("--from-s", type=float, default=None, help="start of the window [s of log]")
+    rp.add_argument("--to-s", type=float, default=None, help="end of the window [s of log]")
+    rp.add_argument("--no-progress", action="store_true", help="no progress output")
+
+    rep = add("report", _cmd_report, "figures and claims table from a run or campaign directory")
+    rep.add_argument("dir", help="run or campaign directory")
+
+    d = add("density", _cmd_density, "Kolmogorov forward equation study (paper Fig. 1-2)")
+    d.add_argument(
+        "--T-s",
+        dest="T_s",
+        type=_positive_float,
+        nargs="+",
+        default=[1.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0],
+        metavar="T",
+        help="coast durations [s] for VPL_INS(T)",
+    )
+    d.add_argument(
+        "--imu-counts",
+        type=_positive_int,
+        nargs="+",
+        default=[1, 3],
+        metavar="K",
+        help="numbers of averaged accelerometers",
+    )
+    d.add_argument(
+        "--convention",
+        choices=["stationary", "diffusion"],
+        default="stationary",
+        help="read sigma_b1 as the stationary std (default) or eq. (7)'s diffusion coefficient",
+    )
+    d.add_argument("--out", metavar="DIR", help="write figures and JSON here")
+
+    add("scenarios", _cmd_scenarios, "list the shipped scenarios")
+
+    b = add("bench", _cmd_bench, "the performance benchmark")
+    b.add_argument(
+        "--runs",
+        type=_positive_int,
+        default=1000,
+        metavar="N",
+        help="Monte-Carlo runs for the throughput figure (default 1000)",
+    )
+    b.add_argument(
+        "--duration-s",
+        type=_positive_float,
+        default=None,
+        help="simulated seconds (default: the default scenario's)",
+    )
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``cosim`` console script; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except InputError as exc:
+        print(f"cosim {args.command}: error: {exc}", file=sys.stderr)
+        return InputError.exit_status
+    except CosimError as exc:
+        print(f"cosim {args.command}: error: {exc}", file=sys.stderr)
+        return CosimError.exit_status
+    except KeyboardInterrupt:
+        print(f"cosim {args.command}: interrupted", file=sys.stderr)
+        return 130

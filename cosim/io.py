@@ -1,0 +1,74 @@
+"""The run directory: reading and writing its Parquet, JSON and text files — the ground floor.
+
+Every file is written to a temporary name beside its target and renamed into place, so a run
+killed half-way never leaves a file that looks complete (DESIGN.md principle 6).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+
+def _tmp(path: Path) -> Path:
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
+
+
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (temporary file + rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp(path)
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write UTF-8 text atomically."""
+    write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def write_json_atomic(path: Path, obj: Any) -> None:
+    """Write an object as indented JSON atomically (NaN written as null)."""
+    write_text_atomic(path, json.dumps(_jsonable(obj), indent=2, allow_nan=False) + "\n")
+
+
+def write_parquet_atomic(path: Path, df: pd.DataFrame) -> None:
+    """Write a table as Parquet atomically."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp(path)
+    df.to_parquet(tmp, index=False)
+    os.replace(tmp, path)
+
+
+def read_table(path: Path) -> pd.DataFrame:
+    """Read a Parquet table of a run or campaign directory."""
+    return pd.read_parquet(path)
+
+
+def default_run_dir(scenario_name: str, root: Path = Path("runs")) -> Path:
+    """``runs/<scenario>-<UTC timestamp>`` (DESIGN.md, run directory)."""
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    return root / f"{scenario_name}-{stamp}"
+
+
+def _jsonable(obj: Any) -> Any:
+    """Plain JSON types: numpy scalars to Python, NaN/inf to None, keys to strings."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if hasattr(obj, "item") and callable(obj.item):  # numpy scalar
+        obj = obj.item()
+    if isinstance(obj, float) and (obj != obj or obj in (float("inf"), float("-inf"))):
+        return None
+    return obj
+
+
+def to_json_text(obj: Any) -> str:
+    """One-line JSON of a summary object (for ``--json`` on stdout)."""
+    return json.dumps(_jsonable(obj), allow_nan=False)

@@ -1,0 +1,477 @@
+"""Scenario files: the TOML schema, its validation and its defaults — the ground floor.
+
+A scenario is one TOML file under ``scenarios/``; every physical key carries its unit in its name
+(``duration_s``, ``gm_sigma_mg``). The defaults *are* the default scenario (EDVE runway 26, three
+aligned MEMS IMUs with the paper's Table I errors in corrected units, GBAS GAD B / AAD B with three
+reference receivers), so a section or key left out takes the paper's or the standard's value.
+
+Bad input raises :class:`cosim.errors.InputError` with one line naming the file, the field path,
+the value and what is allowed (the command line exits with status 2).
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from cosim.errors import InputError
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+DEFAULT_SCENARIO = "edve-rwy26"
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ScenarioMeta(_Section):
+    """``[scenario]``: identity, clock and seed."""
+
+    name: str = DEFAULT_SCENARIO
+    description: str = "EDVE (Braunschweig-Wolfsburg) GLS approach runway 26, three MEMS IMUs"
+    epoch_utc: datetime = datetime(2009, 11, 27, 10, 0, 0, tzinfo=UTC)  # the DLR flight trial day
+    seed: int = Field(2010, ge=0)
+    duration_s: float = Field(300.0, gt=0.0, le=7200.0)
+
+    @field_validator("epoch_utc")
+    @classmethod
+    def _aware_utc(cls, v: datetime) -> datetime:
+        if v.tzinfo is None:
+            raise ValueError("must carry a timezone, e.g. 2009-11-27T10:00:00Z")
+        return v.astimezone(UTC)
+
+
+class ApproachConfig(_Section):
+    """``[approach]``: the FAS data block (Annex 10 Att. D Table D-1) of the approach flown.
+
+    Defaults: EDVE runway 26 threshold (OurAirports, DOMAIN.md 3) as LTP, the runway 08 end as FPAP;
+    heights ellipsoidal = MSL elevation 87.8 m + geoid undulation ≈ 40 m (EGM96, approximate [U]).
+    """
+
+    airport: str = "EDVE"
+    runway: str = "26"
+    ltp_lat_deg: float = Field(52.320297, ge=-90.0, le=90.0)
+    ltp_lon_deg: float = Field(10.575681, ge=-180.0, le=180.0)
+    ltp_h_m: float = Field(127.8, ge=-512.0, le=6041.5)
+    fpap_lat_deg: float = Field(52.318401, ge=-90.0, le=90.0)
+    fpap_lon_deg: float = Field(10.542100, ge=-180.0, le=180.0)
+    glide_path_angle_deg: float = Field(3.0, gt=0.0, le=7.0)
+    tch_m: float = Field(15.0, ge=0.0, le=1638.35)
+    course_width_m: float = Field(105.0, ge=80.0, le=143.75)
+    fasval_m: float = Field(10.0, gt=0.0, le=25.4)
+    faslal_m: float = Field(40.0, gt=0.0, le=50.8)
+    geoid_undulation_m: float = Field(40.0, ge=-120.0, le=120.0)
+
+
+class AircraftConfig(_Section):
+    """``[aircraft]``: the JSBSim model, where the approach starts and how it is flown."""
+
+    model: str = "737"
+    start_distance_m: float = Field(22000.0, gt=0.0, le=60000.0)
+    start_height_offset_m: float = Field(0.0, ge=-300.0, le=300.0)
+    approach_speed_kcas: float = Field(140.0, gt=40.0, le=250.0)
+    flaps_norm: float = Field(1.0, ge=0.0, le=1.0)
+    gear_down: bool = True
+    guidance: Literal["truth", "navigator"] = "truth"
+    gnss_antenna_b_m: tuple[float, float, float] = (5.0, 0.0, -2.5)
+
+
+class EnvironmentConfig(_Section):
+    """``[environment]``: steady wind, turbulence and a discrete gust."""
+
+    wind_from_deg: float = Field(0.0, ge=0.0, lt=360.0)
+    wind_speed_kt: float = Field(0.0, ge=0.0, le=60.0)
+    turbulence: Literal["none", "light", "moderate", "severe"] = "none"
+    turbulence_model: Literal["milspec", "tustin"] = "milspec"
+    gust_speed_kt: float = Field(0.0, ge=0.0, le=40.0)
+    gust_start_s: float = Field(0.0, ge=0.0)
+    gust_duration_s: float = Field(0.0, ge=0.0)
+
+
+class GyroErrors(_Section):
+    """``[imu.gyro]``: eq. (1)–(2) per axis. The GM sigma is the stationary std (DOMAIN.md)."""
+
+    noise_density_dps_rthz: float = Field(0.05, ge=0.0)
+    gm_sigma_dph: float = Field(360.0, ge=0.0)
+    gm_tau_s: float = Field(300.0, gt=0.0)
+    bias_sigma_dph: float = Field(0.0, ge=0.0)
+    scale_factor_sigma_ppm: float = Field(0.0, ge=0.0)
+    misalignment_sigma_mrad: float = Field(0.0, ge=0.0)
+    quantum_rad: float = Field(0.0, ge=0.0)
+    saturation_dps: float | None = Field(None, gt=0.0)
+
+
+class AccelErrors(_Section):
+    """``[imu.accel]``: eq. (1)–(2) per axis. GM sigma 1.2 mg (paper text; 2.4 mg in its table)."""
+
+    noise_density_mg_rthz: float = Field(1.0, ge=0.0)
+    gm_sigma_mg: float = Field(1.2, ge=0.0)
+    gm_tau_s: float = Field(100.0, gt=0.0)
+    bias_sigma_mg: float = Field(0.0, ge=0.0)
+    scale_factor_sigma_ppm: float = Field(0.0, ge=0.0)
+    misalignment_sigma_mrad: float = Field(0.0, ge=0.0)
+    quantum_mps: float = Field(0.0, ge=0.0)
+    saturation_g: float | None = Field(None, gt=0.0)
+
+
+class ImuFault(_Section):
+    """``[[imu.faults]]``: a fault injected on one axis of one sensor of one IMU.
+
+    ``step``: constant offset ``magnitude``; ``ramp``: grows by ``magnitude`` per second;
+    ``noise``: extra white noise of std ``magnitude`` per sample; ``stuck``: output frozen.
+    The magnitude is ``magnitude_dph`` for a gyro, ``magnitude_mg`` for an accelerometer.
+    """
+
+    imu: int = Field(ge=0)
+    sensor: Literal["gyro", "accel"]
+    axis: Literal["x", "y", "z"]
+    kind: Literal["step", "ramp", "stuck", "noise"]
+    start_s: float = Field(ge=0.0)
+    duration_s: float | None = Field(None, gt=0.0)
+    magnitude_dph: float | None = None
+    magnitude_mg: float | None = None
+
+    @model_validator(mode="after")
+    def _magnitude_matches_sensor(self) -> ImuFault:
+        want = "magnitude_dph" if self.sensor == "gyro" else "magnitude_mg"
+        other = "magnitude_mg" if self.sensor == "gyro" else "magnitude_dph"
+        if getattr(self, other) is not None:
+            raise ValueError(f"a {self.sensor} fault takes {want}, not {other}")
+        if self.kind != "stuck" and getattr(self, want) is None:
+            raise ValueError(f"a {self.kind} fault on a {self.sensor} needs {want}")
+        return self
+
+
+class ImuConfig(_Section):
+    """``[imu]``: the IMU array — how many, how mounted, how fast, how bad."""
+
+    count: int = Field(3, ge=1, le=12)
+    mounting: str = "aligned"
+    mounting_euler_deg: list[tuple[float, float, float]] | None = None
+    lever_arm_b_m: list[tuple[float, float, float]] | None = None
+    rate_hz: float = Field(100.0, ge=10.0, le=2000.0)
+    gyro: GyroErrors = GyroErrors()
+    accel: AccelErrors = AccelErrors()
+    faults: list[ImuFault] = []
+
+    @field_validator("mounting")
+    @classmethod
+    def _known_mounting(cls, v: str) -> str:
+        allowed = ("aligned", "tetrahedral", "custom")
+        if v not in allowed:
+            raise ValueError(f"must be one of {', '.join(allowed)}")
+        return v
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ImuConfig:
+        for name in ("mounting_euler_deg", "lever_arm_b_m"):
+            rows = getattr(self, name)
+            if rows is not None and len(rows) != self.count:
+                raise ValueError(f"{name} has {len(rows)} rows for count = {self.count} IMUs")
+        if self.mounting == "custom" and self.mounting_euler_deg is None:
+            raise ValueError("mounting = 'custom' needs mounting_euler_deg (one row per IMU)")
+        for i, f in enumerate(self.faults):
+            if f.imu >= self.count:
+                raise ValueError(
+                    f"faults[{i}].imu = {f.imu} does not exist: IMUs are 0..{self.count - 1}"
+                )
+        return self
+
+
+class FusionConfig(_Section):
+    """``[fusion]``: how the K IMUs are combined, and redundancy-based fault detection."""
+
+    method: Literal["auto", "average", "least_squares"] = "auto"
+    fdi: bool = True
+    fdi_p_false_alarm: float = Field(1e-6, gt=0.0, lt=0.5)
+    fdi_window_s: float = Field(0.5, gt=0.0, le=10.0)
+
+
+class Outage(_Section):
+    """``[[gbas.outages]]``: no GBAS fix for ``duration_s`` from a time, a height or a distance."""
+
+    start_s: float | None = Field(None, ge=0.0)
+    at_height_m: float | None = Field(None, ge=0.0)
+    at_distance_m: float | None = Field(None, ge=0.0)
+    duration_s: float = Field(gt=0.0)
+
+    @model_validator(mode="after")
+    def _one_start(self) -> Outage:
+        given = [
+            k for k in ("start_s", "at_height_m", "at_distance_m") if getattr(self, k) is not None
+        ]
+        if len(given) != 1:
+            raise ValueError("give exactly one of start_s, at_height_m, at_distance_m")
+        return self
+
+
+class GbasConfig(_Section):
+    """``[gbas]``: ground station, airborne equipment and error model (DOMAIN.md 1)."""
+
+    gad: Literal["A", "B", "C"] = "B"
+    aad: Literal["A", "B"] = "B"
+    reference_receivers: int = Field(3, ge=2, le=4)
+    k_ffmd: float | None = Field(None, gt=0.0)
+    k_md: float | None = Field(None, gt=0.0)
+    mask_deg: float = Field(5.0, ge=0.0, le=30.0)
+    update_rate_hz: float = Field(2.0, gt=0.0, le=10.0)
+    sigma_vig_mm_per_km: float = Field(4.0, ge=0.0, le=25.5)
+    smoothing_time_s: float = Field(100.0, gt=0.0)
+    tropo_refractivity: float = Field(379.0, ge=16.0, le=781.0)
+    tropo_scale_height_m: float = Field(8300.0, ge=0.0, le=25500.0)
+    tropo_sigma_refractivity: float = Field(10.0, ge=0.0, le=255.0)
+    constellation: str = "mops-24"
+    error_fraction: float = Field(0.7, gt=0.0, le=1.0)
+    reference_lat_deg: float = Field(52.319167, ge=-90.0, le=90.0)
+    reference_lon_deg: float = Field(10.558889, ge=-180.0, le=180.0)
+    reference_h_m: float = Field(132.0, ge=-512.0, le=6041.5)
+    outages: list[Outage] = []
+
+
+class NavigatorConfig(_Section):
+    """``[navigator]``: the loosely coupled error-state EKF and its initialisation."""
+
+    covariance_rate_hz: float = Field(10.0, gt=0.0, le=1000.0)
+    output_rate_hz: float = Field(10.0, gt=0.0, le=100.0)
+    gate_probability: float = Field(0.9999, gt=0.5, lt=1.0)
+    init_pos_sigma_m: float = Field(1.0, ge=0.0)
+    init_vel_sigma_mps: float = Field(0.1, ge=0.0)
+    init_att_sigma_deg: tuple[float, float, float] = (0.05, 0.05, 0.2)
+
+
+class IntegrityConfig(_Section):
+    """``[integrity]``: protection-level method while coasting and the alert limits."""
+
+    method: Literal["ekf", "analytic"] = "ekf"
+    alert_limits: Literal["cat1", "fixed"] = "cat1"
+    val_m: float = Field(10.0, gt=0.0)
+    lal_m: float = Field(40.0, gt=0.0)
+
+
+class CampaignConfiguration(_Section):
+    """One IMU configuration of a campaign."""
+
+    name: str
+    imu_count: int = Field(ge=1, le=12)
+    mounting: str = "aligned"
+
+
+class CampaignConfig(_Section):
+    """``[campaign]``: the Monte-Carlo sweep (paper section IV)."""
+
+    configurations: list[CampaignConfiguration] = [
+        CampaignConfiguration(name="single", imu_count=1),
+        CampaignConfiguration(name="orthogonal-3", imu_count=3),
+    ]
+    outage_durations_s: list[float] = [1.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]
+    outage_start_s: float | None = Field(None, ge=0.0)
+    outage_at_height_m: float | None = Field(None, ge=0.0)
+    runs: int = Field(100, ge=1)
+    chunk_runs: int = Field(50, ge=1)
+
+    @field_validator("outage_durations_s")
+    @classmethod
+    def _positive(cls, v: list[float]) -> list[float]:
+        if not v or min(v) <= 0:
+            raise ValueError("must be a non-empty list of positive durations")
+        return v
+
+
+class TelemetryConfig(_Section):
+    """``[telemetry]``: MAVLink identity, message rates [Hz] and signing."""
+
+    system_id: int = Field(1, ge=1, le=255)
+    component_id: int = Field(1, ge=1, le=255)
+    heartbeat_hz: float = Field(1.0, ge=0.0)
+    system_time_hz: float = Field(1.0, ge=0.0)
+    global_position_hz: float = Field(10.0, ge=0.0)
+    attitude_hz: float = Field(10.0, ge=0.0)
+    attitude_quaternion_hz: float = Field(10.0, ge=0.0)
+    gps_raw_hz: float = Field(2.0, ge=0.0)
+    highres_imu_hz: float = Field(10.0, ge=0.0)
+    estimator_status_hz: float = Field(2.0, ge=0.0)
+    integrity_hz: float = Field(2.0, ge=0.0)
+    signing_key_file: str | None = None
+    run: int = Field(0, ge=0)
+
+    @field_validator("*")
+    @classmethod
+    def _finite_rate(cls, v: Any, info: Any) -> Any:
+        if info.field_name.endswith("_hz") and not (math.isfinite(v) and v <= 1000.0):
+            raise ValueError("must be a rate in Hz from 0 (off) to 1000")
+        return v
+
+
+class Scenario(_Section):
+    """A whole scenario; every section defaults to the default EDVE runway 26 scenario."""
+
+    scenario: ScenarioMeta = ScenarioMeta()
+    approach: ApproachConfig = ApproachConfig()
+    aircraft: AircraftConfig = AircraftConfig()
+    environment: EnvironmentConfig = EnvironmentConfig()
+    imu: ImuConfig = ImuConfig()
+    fusion: FusionConfig = FusionConfig()
+    gbas: GbasConfig = GbasConfig()
+    navigator: NavigatorConfig = NavigatorConfig()
+    integrity: IntegrityConfig = IntegrityConfig()
+    campaign: CampaignConfig = CampaignConfig()
+    telemetry: TelemetryConfig = TelemetryConfig()
+
+    @model_validator(mode="after")
+    def _outages_fit(self) -> Scenario:
+        timed = sorted(
+            (o.start_s, o.start_s + o.duration_s)
+            for o in self.gbas.outages
+            if o.start_s is not None
+        )
+        for start, end in timed:
+            if end > self.scenario.duration_s:
+                raise ValueError(
+                    f"gbas.outages: outage {start:g}–{end:g} s ends after scenario.duration_s = "
+                    f"{self.scenario.duration_s:g} s"
+                )
+        for (s0, e0), (s1, _) in zip(timed, timed[1:], strict=False):
+            if s1 < e0:
+                raise ValueError(f"gbas.outages: outages starting at {s0:g} s and {s1:g} s overlap")
+        return self
+
+    def with_updates(self, updates: dict[str, Any]) -> Scenario:
+        """A copy with ``{"section": {"key": value}}`` merged in and validated again."""
+        data = self.model_dump()
+        for section, values in updates.items():
+            data[section] = {**data[section], **values}
+        return Scenario.model_validate(data)
+
+
+# --- loading and reporting errors ---------------------------------------------------------------
+
+
+def _model_at(loc: tuple[Any, ...]) -> type[BaseModel] | None:
+    """The pydantic model class that holds the field at ``loc`` (for key suggestions)."""
+    model: Any = Scenario
+    for part in loc[:-1]:
+        if isinstance(part, int):
+            continue
+        field = model.model_fields.get(part)
+        if field is None:
+            return None
+        ann = field.annotation
+        while get_origin(ann) is not None:  # list[X], X | None, ...
+            args = [a for a in get_args(ann) if isinstance(a, type) and issubclass(a, BaseModel)]
+            if not args:
+                return None
+            ann = args[0]
+        if not (isinstance(ann, type) and issubclass(ann, BaseModel)):
+            return None
+        model = ann
+    return model
+
+
+def _format_error(source: str, err: dict[str, Any]) -> str:
+    loc = tuple(err["loc"])
+    path = ".".join(f"[{p}]" if isinstance(p, int) else str(p) for p in loc).replace(".[", "[")
+    msg = err["msg"].removeprefix("Value error, ")
+    if err["type"] == "extra_forbidden":
+        model = _model_at(loc)
+        valid = sorted(model.model_fields) if model is not None else []
+        near = difflib.get_close_matches(str(loc[-1]), valid, n=1)
+        hint = f"; did you mean '{near[0]}'?" if near else ""
+        return f"{source}: unknown key '{path}'{hint} Valid keys here: {', '.join(valid)}"
+    value = err.get("input")
+    shown = "" if isinstance(value, dict) else f" = {value!r}"
+    return f"{source}: {path}{shown}: {msg}" if path else f"{source}: {msg}"
+
+
+def validate_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
+    """Validate a parsed scenario; raise :class:`InputError` naming each bad field."""
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        lines = [_format_error(source, e) for e in exc.errors()]
+        raise InputError("\n".join(lines)) from None
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Load and validate a scenario file, or a shipped scenario by name (``edve-rwy26``)."""
+    p = Path(path)
+    if not p.exists() and not p.suffix and (SCENARIO_DIR / f"{p}.toml").exists():
+        p = SCENARIO_DIR / f"{p}.toml"
+    if not p.is_file():
+        raise InputError(f"{path}: no such scenario file (shipped: {', '.join(shipped_names())})")
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{p}: TOML syntax error: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{p}: not a UTF-8 text file ({exc.reason})") from None
+    return validate_scenario(data, str(p))
+
+
+def default_scenario() -> Scenario:
+    """The default EDVE runway 26 scenario (the shipped file, or the built-in defaults)."""
+    path = SCENARIO_DIR / f"{DEFAULT_SCENARIO}.toml"
+    return load_scenario(path) if path.is_file() else Scenario()
+
+
+def shipped_scenarios() -> list[Path]:
+    """The shipped scenario files, sorted by name."""
+    return sorted(SCENARIO_DIR.glob("*.toml")) if SCENARIO_DIR.is_dir() else []
+
+
+def shipped_names() -> list[str]:
+    """The names of the shipped scenarios (file stems)."""
+    return [p.stem for p in shipped_scenarios()]
+
+
+# --- writing the resolved scenario ---------------------------------------------------------------
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, datetime):
+        return v.strftime("%Y-%m-%dT%H:%M:%SZ")
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _toml_table(prefix: str, table: dict[str, Any], out: list[str]) -> None:
+    scalars = {k: v for k, v in table.items() if not isinstance(v, dict) and not _is_tables(v)}
+    out.append(f"[{prefix}]")
+    out.extend(f"{k} = {_toml_value(v)}" for k, v in scalars.items() if v is not None)
+    out.append("")
+    for k, v in table.items():
+        if isinstance(v, dict):
+            _toml_table(f"{prefix}.{k}", v, out)
+        elif _is_tables(v):
+            for item in v:
+                out.append(f"[[{prefix}.{k}]]")
+                out.extend(f"{ik} = {_toml_value(iv)}" for ik, iv in item.items() if iv is not None)
+                out.append("")
+
+
+def _is_tables(v: Any) -> bool:
+    return isinstance(v, list) and len(v) > 0 and all(isinstance(x, dict) for x in v)
+
+
+def scenario_to_toml(sc: Scenario) -> str:
+    """The fully resolved scenario as TOML text (defaults filled in; loads back equal)."""
+    out = ["# cosim scenario, fully resolved (every default filled in)", ""]
+    for section, table in sc.model_dump().items():
+        _toml_table(section, table, out)
+    return "\n".join(out)
