@@ -1,0 +1,102 @@
+"""Scenario validation: every shipped file loads; every bad input gets one clear message."""
+
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from cosim.errors import InputError
+from cosim.scenario import (
+    Scenario,
+    default_scenario,
+    load_scenario,
+    scenario_to_toml,
+    shipped_scenarios,
+    validate_scenario,
+)
+
+
+def test_every_shipped_scenario_loads_and_round_trips():
+    paths = shipped_scenarios()
+    assert any(p.stem == "edve-rwy26" for p in paths)
+    for p in paths:
+        sc = load_scenario(p)
+        assert validate_scenario(tomllib.loads(scenario_to_toml(sc))) == sc
+
+
+def test_default_scenario_is_the_paper_setup():
+    sc = default_scenario()
+    assert sc.imu.count == 3 and sc.imu.mounting == "aligned"
+    assert sc.imu.accel.gm_sigma_mg == 1.2 and sc.imu.accel.gm_tau_s == 100.0
+    assert sc.imu.gyro.gm_sigma_dph == 360.0 and sc.imu.gyro.gm_tau_s == 300.0
+    assert sc.gbas.reference_receivers == 3 and sc.gbas.gad == "B" and sc.gbas.mask_deg == 5.0
+    assert [o.duration_s for o in sc.gbas.outages] == [10.0]
+    assert sc.approach.ltp_lat_deg == 52.320297 and sc.approach.fasval_m == 10.0
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize(
+    "text, expected",
+    [
+        ("[scenario]\nduration_s = 300\nseed = \n", ["bad.toml", "TOML syntax error", "line 3"]),
+        ("[scenario]\nduraton_s = 30\n", ["scenario.duraton_s", "did you mean 'duration_s'"]),
+        ("[gbas]\nmask_dg = 5\n", ["gbas.mask_dg", "did you mean 'mask_deg'"]),
+        ("[scenario]\nduration_s = 'long'\n", ["scenario.duration_s", "'long'", "valid number"]),
+        ("[scenario]\nduration_s = -5\n", ["scenario.duration_s = -5", "greater than 0"]),
+        ("[gbas]\nmask_deg = 45\n", ["gbas.mask_deg = 45", "less than or equal to 30"]),
+        ("[gbas]\nmask_deg = -1\n", ["gbas.mask_deg = -1", "greater than or equal to 0"]),
+        ("[gbas]\ngad = 'D'\n", ["gbas.gad = 'D'", "'A', 'B' or 'C'"]),
+        ("[gbas]\naad = 'C'\n", ["gbas.aad = 'C'", "'A' or 'B'"]),
+        (
+            "[gbas]\nreference_receivers = 5\n",
+            ["gbas.reference_receivers = 5", "less than or equal to 4"],
+        ),
+        (
+            "[gbas]\nreference_receivers = 1\n",
+            ["gbas.reference_receivers = 1", "greater than or equal to 2"],
+        ),
+        (
+            "[[gbas.outages]]\nstart_s = 10\nduration_s = 10\n[[gbas.outages]]\nstart_s = 15\nduration_s = 5\n",
+            ["gbas.outages", "overlap"],
+        ),
+        (
+            "[[gbas.outages]]\nstart_s = 295\nduration_s = 10\n",
+            ["gbas.outages", "ends after scenario.duration_s"],
+        ),
+        ("[[gbas.outages]]\nduration_s = 10\n", ["exactly one of start_s"]),
+        ("[imu]\ncount = 0\n", ["imu.count = 0", "greater than or equal to 1"]),
+        ("[imu.gyro]\ngm_tau_s = -3\n", ["imu.gyro.gm_tau_s = -3", "greater than 0"]),
+        ("[imu.accel]\ngm_sigma_mg = -1\n", ["imu.accel.gm_sigma_mg = -1"]),
+        (
+            "[[imu.faults]]\nimu = 5\nsensor = 'accel'\naxis = 'z'\nkind = 'step'\nstart_s = 3\nmagnitude_mg = 12\n",
+            ["faults[0].imu = 5 does not exist", "0..2"],
+        ),
+    ],
+)
+def test_bad_input_names_file_field_and_allowed(tmp_path, text, expected):
+    with pytest.raises(InputError) as exc:
+        load_scenario(_write(tmp_path, text))
+    msg = str(exc.value)
+    for part in expected:
+        assert part in msg, msg
+
+
+def test_missing_file_lists_shipped(tmp_path):
+    with pytest.raises(InputError, match="no such scenario file.*edve-rwy26"):
+        load_scenario(tmp_path / "nope.toml")
+
+
+def test_shipped_name_resolves():
+    assert load_scenario("edve-rwy26") == default_scenario()
+
+
+def test_with_updates_validates():
+    sc = Scenario().with_updates({"imu": {"count": 1}})
+    assert sc.imu.count == 1
+    with pytest.raises(Exception):
+        Scenario().with_updates({"gbas": {"mask_deg": 99}})
