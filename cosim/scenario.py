@@ -346,7 +346,7 @@ class Scenario(_Section):
         data = self.model_dump()
         for section, values in updates.items():
             data[section] = {**data[section], **values}
-        return Scenario.model_validate(data)
+        return validate_scenario(data, f"{self.scenario.name} (updated)")
 
 
 # --- loading and reporting errors ---------------------------------------------------------------

@@ -98,5 +98,5 @@ def test_shipped_name_resolves():
 def test_with_updates_validates():
     sc = Scenario().with_updates({"imu": {"count": 1}})
     assert sc.imu.count == 1
-    with pytest.raises(Exception):
+    with pytest.raises(InputError, match="gbas.mask_deg = 99"):
         Scenario().with_updates({"gbas": {"mask_deg": 99}})
