@@ -1,0 +1,205 @@
+"""Reading ``.tlog`` files and pacing them out to ground tools (``cosim replay``).
+
+A ``.tlog`` is a sequence of records: an 8-byte big-endian UNIX µs timestamp, then one raw MAVLink
+packet (DOMAIN.md 7). The reader validates every packet: its length from the header, its
+CRC-16/MCRF4XX with the message's CRC_EXTRA, its incompatibility flags. Packets are decoded with
+pymavlink's ``ardupilotmega`` dialect (a superset of ``common``); a packet of a message outside
+that dialect cannot be CRC-checked and counts as bad. After a bad byte span the reader resyncs
+at the next offset where a whole valid record starts; each skipped span counts one bad packet.
+Reading is linear in the file size, so no input makes it hang.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from pymavlink.dialects.v20 import ardupilotmega as dialect
+from tqdm import tqdm
+
+from cosim.errors import InputError
+from cosim.telemetry.sinks import Pacer, check_speed, open_link
+
+TIMESTAMP_LEN = 8
+MARKER_V1, MARKER_V2 = 0xFE, 0xFD
+SIGNATURE_LEN = 13
+MAX_WAIT_GAP_S = 10.0  # longer gaps (or steps back) in log time are not waited for
+
+
+@dataclass(frozen=True, slots=True)
+class TlogRecord:
+    """One valid record: ``t_usec`` (UNIX µs), the raw ``packet`` bytes and its decoded ``msg``."""
+
+    t_usec: int
+    packet: bytes
+    msg: dialect.MAVLink_message
+
+
+@dataclass(frozen=True, slots=True)
+class ReplayStats:
+    """What a replay did: ``packets`` sent, ``bad_packets`` skipped (bad byte spans in the
+    whole file), ``duration_s`` of log time replayed, ``wall_s`` taken, ``time_jumps`` (steps
+    back or gaps over `MAX_WAIT_GAP_S` in the log time, sent without waiting)."""
+
+    packets: int
+    bad_packets: int
+    duration_s: float
+    wall_s: float
+    time_jumps: int = 0
+
+
+def _packet_length(data: bytes, start: int) -> int | None:
+    """Length of the MAVLink packet whose marker is at ``data[start]``, or None if not one."""
+    if start + 3 > len(data):
+        return None
+    marker, payload_len, incompat = data[start], data[start + 1], data[start + 2]
+    if marker == MARKER_V2:
+        return 12 + payload_len + (SIGNATURE_LEN if incompat & dialect.MAVLINK_IFLAG_SIGNED else 0)
+    if marker == MARKER_V1:
+        return 8 + payload_len
+    return None
+
+
+def _record_at(mav: dialect.MAVLink, data: bytes, pos: int) -> TlogRecord | None:
+    """The valid record starting at byte ``pos``, or None."""
+    start = pos + TIMESTAMP_LEN
+    n = _packet_length(data, start)
+    if n is None or start + n > len(data):
+        return None
+    packet = data[start:start + n]
+    if packet[0] == MARKER_V2 and packet[2] & ~dialect.MAVLINK_IFLAG_SIGNED:
+        return None  # unknown incompatibility flag: the receiver must drop it
+    try:
+        msg = mav.decode(bytearray(packet))
+    except Exception:  # any failure to decode foreign bytes is "bad data"
+        return None
+    if isinstance(msg, dialect.MAVLink_unknown | dialect.MAVLink_bad_data):
+        return None
+    return TlogRecord(int.from_bytes(data[pos:start], "big"), packet, msg)
+
+
+def _next_candidate(data: bytes, pos: int) -> int:
+    """The smallest record offset > ``pos`` whose packet byte is a MAVLink marker (or EOF)."""
+    hits = [i for i in (data.find(bytes([m]), pos + 1 + TIMESTAMP_LEN)
+                        for m in (MARKER_V1, MARKER_V2)) if i >= 0]
+    return min(hits) - TIMESTAMP_LEN if hits else len(data)
+
+
+def scan_tlog(data: bytes) -> Iterator[TlogRecord | int]:
+    """The records of a tlog image, in order; an ``int`` (its byte count) for each bad span."""
+    mav = dialect.MAVLink(None)
+    pos, bad_from = 0, None
+    while pos + TIMESTAMP_LEN < len(data):
+        rec = _record_at(mav, data, pos)
+        if rec is None:
+            bad_from = pos if bad_from is None else bad_from
+            pos = _next_candidate(data, pos)
+            continue
+        if bad_from is not None:
+            yield pos - bad_from
+            bad_from = None
+        yield rec
+        pos += TIMESTAMP_LEN + len(rec.packet)
+    if bad_from is not None or pos < len(data):
+        yield len(data) - (pos if bad_from is None else bad_from)
+
+
+def _read_bytes(path: Path) -> bytes:
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the telemetry log ({exc.strerror})") from None
+    if not data:
+        raise InputError(f"{path}: the telemetry log is empty")
+    return data
+
+
+def load_tlog(path: Path) -> tuple[list[TlogRecord], int]:
+    """All valid records of a ``.tlog`` and the number of bad spans skipped.
+
+    Raises `InputError` if the file cannot be read, is empty or holds no valid MAVLink packet.
+    """
+    data = _read_bytes(path)
+    records: list[TlogRecord] = []
+    bad = 0
+    for item in scan_tlog(data):
+        if isinstance(item, int):
+            bad += 1
+        else:
+            records.append(item)
+    if not records:
+        raise InputError(f"{path}: no valid MAVLink packet in {len(data)} bytes "
+                         f"(not a telemetry log, or corrupt throughout)")
+    return records, bad
+
+
+def read_tlog(path: Path) -> list[tuple[int, dialect.MAVLink_message]]:
+    """``(t_usec, message)`` of every valid packet of a ``.tlog``, in file order."""
+    records, _ = load_tlog(path)
+    return [(r.t_usec, r.msg) for r in records]
+
+
+def _window(records: list[TlogRecord], from_s: float | None,
+            to_s: float | None) -> list[TlogRecord]:
+    """The records whose time since the first record lies in ``[from_s, to_s]``."""
+    t0 = records[0].t_usec
+    lo = -math.inf if from_s is None else from_s
+    hi = math.inf if to_s is None else to_s
+    return [r for r in records if lo <= (r.t_usec - t0) * 1e-6 <= hi]
+
+
+def _check_window(from_s: float | None, to_s: float | None) -> None:
+    for name, v in (("from_s", from_s), ("to_s", to_s)):
+        if v is not None and not (math.isfinite(v) and v >= 0.0):
+            raise InputError(f"{name} = {v!r}: must be a time in s since the log start, >= 0")
+    if from_s is not None and to_s is not None and to_s < from_s:
+        raise InputError(f"to_s = {to_s:g} s is before from_s = {from_s:g} s")
+
+
+def replay_log(tlog: Path, to_url: str, speed: float = 1.0, from_s: float | None = None,
+               to_s: float | None = None, progress: bool = True) -> ReplayStats:
+    """Pace a ``.tlog`` out to a MAVLink URL by its own timestamps (``cosim replay``).
+
+    Parameters
+    ----------
+    tlog : the telemetry log (``telemetry.tlog`` of a run, or any MAVLink ``.tlog``).
+    to_url : pymavlink URL to send to, e.g. ``udpout:127.0.0.1:14550`` (QGroundControl and
+        MAVProxy listen there by default).
+    speed : log seconds per wall second (1.0 = as recorded, ``math.inf`` = no pacing).
+    from_s, to_s : replay only the window of these times (s since the first packet).
+    progress : show a progress bar on stderr.
+
+    Returns
+    -------
+    ReplayStats : packets sent, bad packets skipped, log and wall duration, time jumps.
+
+    Raises
+    ------
+    InputError : unreadable, empty or packet-free log, bad speed/window or URL (exit 2).
+        A log with some bad packets is replayed; the bad ones are skipped and counted.
+    """
+    check_speed(speed)
+    _check_window(from_s, to_s)
+    records, bad = load_tlog(tlog)
+    chosen = _window(records, from_s, to_s)
+    link = open_link(to_url)
+    pacer, jumps, wall0 = Pacer(speed), 0, time.monotonic()
+    try:
+        prev = None
+        for rec in tqdm(chosen, desc=f"replay {Path(tlog).name}", unit="pkt", file=sys.stderr,
+                        disable=not progress, mininterval=0.5):
+            t_s = rec.t_usec * 1e-6
+            if prev is not None and not 0.0 <= t_s - prev <= MAX_WAIT_GAP_S:
+                pacer.reanchor(t_s)
+                jumps += 1
+            pacer.wait(t_s)
+            link.write(rec.packet)
+            prev = t_s
+    finally:
+        link.close()
+    span = (chosen[-1].t_usec - chosen[0].t_usec) * 1e-6 if chosen else 0.0
+    return ReplayStats(len(chosen), bad, span, time.monotonic() - wall0, jumps)
