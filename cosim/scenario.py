@@ -228,6 +228,9 @@ class GbasConfig(_Section):
     tropo_sigma_refractivity: float = Field(10.0, ge=0.0, le=255.0)
     constellation: str = "mops-24"
     error_fraction: float = Field(0.7, gt=0.0, le=1.0)
+    # correlation time of the true smoothed pseudorange errors (first-order Gauss-Markov); the
+    # default is the 100 s carrier-smoothing constant that makes them correlated (App. B 3.6.5.1)
+    error_tau_s: float = Field(100.0, gt=0.0, le=3600.0)
     reference_lat_deg: float = Field(52.319167, ge=-90.0, le=90.0)
     reference_lon_deg: float = Field(10.558889, ge=-180.0, le=180.0)
     reference_h_m: float = Field(132.0, ge=-512.0, le=6041.5)

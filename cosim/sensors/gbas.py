@@ -1,0 +1,648 @@
+"""GBAS emulator: DO-253 error model, protection levels, time-correlated fixes and outages.
+
+What an aircraft's GBAS receiver (GAST C) outputs along the flown approach at 2 Hz: a
+differentially corrected position fix, the overbounding sigmas σ_vert / σ_lat and the protection
+levels VPL / LPL (H0 and H1), and no fix during scheduled outages, with fewer than 4 satellites
+(5 while the H1 level is formed), or when VPL > VAL or LPL > LAL.
+
+- Geometry (same for every run, computed once per epoch set): satellites from the almanac,
+  σ_i² = σ²_pr_gnd + σ²_tropo + σ²_pr_air + σ²_iono per satellite, the weighted least-squares
+  projection S in the approach frame, and the H0 / H1 protection levels. The H1 B-values come from
+  simulated reference-receiver errors (one ground-station realisation, shared by all runs, stream
+  ``generator(seed, 0, Source.GBAS, 1)``).
+- Fix errors (per run, stream ``generator(seed, run, Source.GBAS, 0)``): per satellite a
+  first-order Gauss–Markov pseudorange error with correlation time ``error_tau_s`` (the 100 s
+  carrier smoothing makes successive fixes correlated, so white noise per fix would be wrong) and
+  a true standard deviation ``error_fraction × σ_i``, so the broadcast σ_i overbounds it. A rising
+  satellite starts from a fresh stationary draw; a setting one drops out of S. The errors are
+  projected through S into the approach frame and rotated to NED.
+
+References: ICAO Annex 10 Vol. I App. B 3.6.5 (smoothing, tropo, error budget, protection
+levels), 3.6.7.1.1.1 Table B-74 (GAD); Att. D 7.5 / RTCA DO-253 (AAD); DOMAIN.md 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike, NDArray
+
+from cosim import geo, timebase
+from cosim.approach import Fas, approach_to_ned_matrix, cat1_alert_limits, deviations
+from cosim.errors import InputError
+from cosim.rng import Source, generator
+from cosim.sensors.constellation import (
+    Almanac,
+    constellation,
+    elevation_azimuth,
+    satellite_positions_ecef,
+    visible,
+)
+
+Array = NDArray[np.float64]
+
+# K multipliers for CAT I by number of reference receivers M (Annex 10 / DO-253, DOMAIN.md 1.3)
+K_FFMD = {1: 6.86, 2: 5.762, 3: 5.81, 4: 5.847}
+K_MD = {2: 2.935, 3: 2.898, 4: 2.878}
+# GAD (a0 m, a1 m, θ0 deg, a2 m), Annex 10 App. B Table B-74; GAD C has two elevation ranges
+_GAD = {"A": (0.50, 1.65, 14.3, 0.08), "B": (0.16, 1.07, 15.5, 0.08), "C": (0.15, 0.84, 15.5, 0.04)}
+_GAD_C_LOW = (0.24, 0.0, 15.5, 0.04)  # 5° ≤ θ ≤ 35°
+_GAD_C_SPLIT_RAD = np.deg2rad(35.0)
+# AAD receiver noise (a0 m, a1 m, θ0 deg), Att. D 7.5 / DO-253; airframe multipath (DO-229 curve)
+_AAD = {"A": (0.15, 0.43, 6.9), "B": (0.11, 0.13, 4.0)}
+_MULTIPATH = (0.13, 0.53, 10.0)
+# Ionosphere thin-shell model (App. B 3.6.5.5.1.1)
+IONO_EARTH_RADIUS_M = 6378.1363e3
+IONO_SHELL_HEIGHT_M = 350e3
+MIN_SATS_H0 = 4  # a position solution
+MIN_SATS_H1 = 5  # H1 level formed only with a redundant satellite (issue 5 acceptance rule)
+
+
+def _check_choice(name: str, value: Any, allowed: Any) -> None:
+    if value not in allowed:
+        raise InputError(f"gbas.{name} = {value!r}: allowed {', '.join(map(str, allowed))}")
+
+
+# --- error model (σ per satellite) -----------------------------------------------------------
+
+
+def _ramp(el_rad: Array, a0: float, a1: float, theta0_deg: float) -> Array:
+    return a0 + a1 * np.exp(-np.rad2deg(el_rad) / theta0_deg)
+
+
+def sigma_pr_gnd_rx_m(el_rad: ArrayLike, gad: str) -> tuple[Array, Array]:
+    """The two terms of the GAD curve: per-receiver ``a0 + a1·e^(−θ/θ0)`` and common ``a2``, m."""
+    _check_choice("gad", gad, _GAD)
+    el = np.asarray(el_rad, dtype=np.float64)
+    rx, a2 = _ramp(el, *_GAD[gad][:3]), np.full_like(el, _GAD[gad][3])
+    if gad == "C":
+        low = el <= _GAD_C_SPLIT_RAD
+        rx = np.where(low, _ramp(el, *_GAD_C_LOW[:3]), rx)
+        a2 = np.where(low, _GAD_C_LOW[3], a2)
+    return rx, a2
+
+
+def sigma_pr_gnd_m(el_rad: ArrayLike, gad: str, m_receivers: int) -> Array:
+    """Ground accuracy ``σ_pr_gnd = sqrt((a0 + a1·e^(−θ/θ0))²/M + a2²)``, m (Table B-74).
+
+    Parameters
+    ----------
+    el_rad : elevation, rad, any shape.
+    gad : ground accuracy designator "A", "B" or "C".
+    m_receivers : number of reference receivers M (1–4).
+    """
+    _check_choice("reference_receivers", m_receivers, K_FFMD)
+    rx, a2 = sigma_pr_gnd_rx_m(el_rad, gad)
+    return np.sqrt(rx**2 / m_receivers + a2**2)
+
+
+def sigma_pr_air_m(el_rad: ArrayLike, aad: str) -> Array:
+    """Airborne accuracy ``σ_pr_air = sqrt(σ_noise² + σ_multipath²)``, m (Att. D 7.5, DO-253).
+
+    ``σ_noise = a0 + a1·e^(−θ/θ0)`` by AAD "A" or "B"; ``σ_multipath = 0.13 + 0.53·e^(−θ/10°)``.
+    """
+    _check_choice("aad", aad, _AAD)
+    el = np.asarray(el_rad, dtype=np.float64)
+    return np.hypot(_ramp(el, *_AAD[aad]), _ramp(el, *_MULTIPATH))
+
+
+def sigma_tropo_m(
+    el_rad: ArrayLike, dh_m: ArrayLike, sigma_n: float, scale_height_m: float
+) -> Array:
+    """Residual troposphere ``σ_N·h0·1e-6/sqrt(0.002 + sin²θ)·(1 − e^(−Δh/h0))``, m.
+
+    App. B 3.6.5.3. ``dh_m``: aircraft height above the GBAS reference point (the magnitude is
+    used, so a wheel-height below the reference point gives a small positive σ).
+    """
+    el = np.asarray(el_rad, dtype=np.float64)
+    dh = np.abs(np.asarray(dh_m, dtype=np.float64))
+    return (
+        sigma_n
+        * scale_height_m
+        * 1e-6
+        / np.sqrt(0.002 + np.sin(el) ** 2)
+        * (1.0 - np.exp(-dh / scale_height_m))
+    )
+
+
+def iono_obliquity(el_rad: ArrayLike) -> Array:
+    """Thin-shell obliquity ``F_pp = [1 − (R_e·cosθ/(R_e + h_I))²]^(−1/2)`` (3.6.5.5.1.1)."""
+    c = IONO_EARTH_RADIUS_M * np.cos(np.asarray(el_rad, dtype=np.float64))
+    return 1.0 / np.sqrt(1.0 - (c / (IONO_EARTH_RADIUS_M + IONO_SHELL_HEIGHT_M)) ** 2)
+
+
+def sigma_iono_m(
+    el_rad: ArrayLike,
+    x_air_m: ArrayLike,
+    v_air_mps: ArrayLike,
+    sigma_vig_mpm: float,
+    tau_s: float,
+) -> Array:
+    """Residual ionosphere ``F_pp·σ_vig·(x_air + 2·τ·v_air)``, m (3.6.5.5.1.1).
+
+    Parameters
+    ----------
+    el_rad : elevation, rad.
+    x_air_m : slant range aircraft – GBAS reference point, m (broadcasts against ``el_rad``).
+    v_air_mps : horizontal approach speed, m/s.
+    sigma_vig_mpm : vertical ionospheric gradient σ, m/m (4 mm/km = 4e-6).
+    tau_s : carrier smoothing time constant, s (100).
+    """
+    dist = np.asarray(x_air_m) + 2.0 * tau_s * np.asarray(v_air_mps)
+    return iono_obliquity(el_rad) * sigma_vig_mpm * dist
+
+
+# --- weighted least squares in the approach frame ----------------------------------------------
+
+
+def approach_design_matrix(el_rad: ArrayLike, az_rad: ArrayLike, course_rad: float) -> Array:
+    """Rows ``G_i = [−cosθ·cosAz, −cosθ·sinAz, −sinθ, 1]`` in the approach frame, ``(..., N, 4)``.
+
+    ``az_rad`` is clockwise from north; the approach azimuth, counter-clockwise from the course
+    (x forward, y left), is ``course − az`` (App. B 3.6.5.5.1.1).
+    """
+    el = np.asarray(el_rad, dtype=np.float64)
+    az_a = course_rad - np.asarray(az_rad, dtype=np.float64)
+    ce = np.cos(el)
+    return np.stack([-ce * np.cos(az_a), -ce * np.sin(az_a), -np.sin(el), np.ones_like(el)], -1)
+
+
+def weighted_projection(
+    G: ArrayLike, sigma_m: ArrayLike, used: ArrayLike
+) -> tuple[Array, Array, NDArray[np.bool_]]:
+    """Weighted least-squares ``S = (GᵀWG)⁻¹GᵀW`` with ``W⁻¹ = diag(σ_i²)`` over used satellites.
+
+    Parameters
+    ----------
+    G : ``(T, N, 4)`` design matrix rows (x, y, up, clock).
+    sigma_m : ``(T, N)`` σ_i, m (finite where used).
+    used : ``(T, N)`` bool, the satellites in the solution (others get zero weight).
+
+    Returns
+    -------
+    S : ``(T, 4, N)``, m of position (x, y, up) and clock per m of pseudorange; zero columns for
+        unused satellites and all zero where the solution does not exist.
+    P : ``(T, 4, 4)`` ``(GᵀWG)⁻¹``, m²; NaN where the solution does not exist.
+    solvable : ``(T,)`` at least 4 used satellites and a regular ``GᵀWG``.
+    """
+    G = np.asarray(G, dtype=np.float64)
+    used = np.asarray(used, dtype=bool)
+    w = np.where(used, 1.0 / np.where(used, np.asarray(sigma_m), 1.0) ** 2, 0.0)
+    GtW = np.swapaxes(G, -1, -2) * w[..., None, :]  # (T, 4, N)
+    A = GtW @ G  # GᵀWG
+    solvable = (used.sum(axis=-1) >= MIN_SATS_H0) & (np.linalg.cond(A) < 1e12)
+    A = np.where(solvable[:, None, None], A, np.eye(4))
+    P = np.linalg.inv(A)
+    S = np.where(solvable[:, None, None], P @ GtW, 0.0)
+    return S, np.where(solvable[:, None, None], P, np.nan), solvable
+
+
+def vertical_lateral_rows(S: ArrayLike, gpa_rad: float) -> tuple[Array, Array]:
+    """``s_vert,i = s_v,i + s_x,i·tan(GPA)`` and ``s_lat,i = s_y,i`` (3.6.5.5.1.1), ``(T, N)``."""
+    S = np.asarray(S, dtype=np.float64)
+    return S[..., 2, :] + S[..., 0, :] * np.tan(gpa_rad), S[..., 1, :]
+
+
+def projected_sigma_m(s_row: ArrayLike, sigma_m: ArrayLike) -> Array:
+    """``sqrt(Σ_i s_i²·σ_i²)`` over the satellite axis (σ_vert, σ_lat), m, ``(T,)``."""
+    s = np.asarray(s_row, dtype=np.float64)
+    return np.sqrt(np.sum(s**2 * np.nan_to_num(np.asarray(sigma_m)) ** 2, axis=-1))
+
+
+def protection_levels_h0(
+    sigma_vert_m: ArrayLike, sigma_lat_m: ArrayLike, k_ffmd: float
+) -> tuple[Array, Array]:
+    """Fault-free ``VPL_H0 = K_ffmd·σ_vert``, ``LPL_H0 = K_ffmd·σ_lat``, m (3.6.5.5.1.1)."""
+    return k_ffmd * np.asarray(sigma_vert_m), k_ffmd * np.asarray(sigma_lat_m)
+
+
+def b_values_m(prc_rx_m: ArrayLike) -> Array:
+    """``B_i,j = PRC_i − (1/U_i)·Σ_{k≠j} PRC_i,k`` with ``U_i = M − 1`` (3.6.5.5.1.2).
+
+    ``prc_rx_m``: ``(..., N, M)`` correction of each satellite by each reference receiver, m;
+    ``PRC_i`` is the mean over the M receivers. Returns B of the same shape, m.
+    """
+    prc = np.asarray(prc_rx_m, dtype=np.float64)
+    m = prc.shape[-1]
+    total = prc.sum(axis=-1, keepdims=True)
+    return total / m - (total - prc) / (m - 1)
+
+
+def sigma2_h1_m2(sigma_gnd_m: ArrayLike, sigma_other2_m2: ArrayLike, m_receivers: int) -> Array:
+    """``σ²_i,H1 = (M/U)·σ²_pr_gnd + σ²_tropo + σ²_pr_air + σ²_iono`` with ``U = M − 1``, m²."""
+    g = np.asarray(sigma_gnd_m, dtype=np.float64)
+    return m_receivers / (m_receivers - 1) * g**2 + np.asarray(sigma_other2_m2)
+
+
+def protection_levels_h1(
+    s_vert: ArrayLike, s_lat: ArrayLike, b_m: ArrayLike, sigma2_h1: ArrayLike, k_md: float
+) -> tuple[Array, Array]:
+    """``VPL_H1 = max_j(|B_j,vert| + K_md·sqrt(Σ s_vert,i²·σ²_i,H1))``, LPL_H1 with s_lat, m.
+
+    Parameters
+    ----------
+    s_vert, s_lat : ``(T, N)`` projection rows.
+    b_m : ``(T, N, M)`` B-values of each satellite for each reference receiver j, m.
+    sigma2_h1 : ``(T, N)`` σ²_i,H1, m² (any value where the s rows are zero).
+    k_md : missed-detection multiplier for M receivers.
+    """
+    sv, sl = np.asarray(s_vert), np.asarray(s_lat)
+    b = np.asarray(b_m, dtype=np.float64)
+    s2 = np.nan_to_num(np.asarray(sigma2_h1))
+    b_vert = np.abs(np.einsum("tn,tnj->tj", sv, b)).max(axis=-1)  # max_j |Σ_i s_vert,i B_i,j|
+    b_lat = np.abs(np.einsum("tn,tnj->tj", sl, b)).max(axis=-1)
+    return (
+        b_vert + k_md * np.sqrt(np.sum(sv**2 * s2, axis=-1)),
+        b_lat + k_md * np.sqrt(np.sum(sl**2 * s2, axis=-1)),
+    )
+
+
+# --- time-correlated errors, outages, alert limits --------------------------------------------
+
+
+def unit_gauss_markov(w: ArrayLike, phi: ArrayLike, restart: ArrayLike) -> Array:
+    """Unit-variance first-order Gauss–Markov sequences from white draws.
+
+    ``z_0 = w_0``; ``z_k = φ_k·z_{k−1} + sqrt(1 − φ_k²)·w_k``, restarted at ``z_k = w_k`` where
+    ``restart[k]`` (a satellite rising). Stationary N(0, 1) at every step.
+
+    Parameters
+    ----------
+    w : ``(R, T, N)`` standard normal draws.
+    phi : ``(T − 1,)`` ``e^(−Δt_k/τ)`` between epochs k−1 and k.
+    restart : ``(T, N)`` bool.
+    """
+    w = np.asarray(w, dtype=np.float64)
+    z = np.empty_like(w)
+    z[:, 0] = w[:, 0]
+    q = np.sqrt(1.0 - np.asarray(phi) ** 2)
+    for k in range(1, w.shape[1]):
+        z[:, k] = np.where(restart[k], w[:, k], phi[k - 1] * z[:, k - 1] + q[k - 1] * w[:, k])
+    return z
+
+
+def outage_mask(
+    t_s: ArrayLike, outages: Any, dist_to_ltp_m: ArrayLike, h_above_ltp_m: ArrayLike
+) -> NDArray[np.bool_]:
+    """Epochs inside a scheduled outage, ``start ≤ t < start + duration``, ``(T,)`` bool.
+
+    Each outage has ``duration_s`` and one of ``start_s``, ``at_height_m`` (start at the first
+    epoch at or below that height above the LTP) or ``at_distance_m`` (first epoch at or within
+    that distance to go to the LTP).
+
+    Raises
+    ------
+    InputError
+        A height or distance the flight never reaches.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    out = np.zeros(t.shape, dtype=bool)
+    for i, o in enumerate(outages):
+        if o.start_s is not None:
+            start = float(o.start_s)
+        else:
+            key, value, series = (
+                ("at_height_m", o.at_height_m, np.asarray(h_above_ltp_m))
+                if o.at_height_m is not None
+                else ("at_distance_m", o.at_distance_m, np.asarray(dist_to_ltp_m))
+            )
+            hit = np.flatnonzero(series <= value)
+            if hit.size == 0:
+                raise InputError(
+                    f"gbas.outages[{i}].{key} = {value:g}: never reached; the flight spans "
+                    f"{series.min():.1f}–{series.max():.1f} m"
+                )
+            start = float(t[hit[0]])
+        out |= (t >= start) & (t < start + o.duration_s)
+    return out
+
+
+def alert_limits(
+    fas: Fas, lat_rad: ArrayLike, lon_rad: ArrayLike, h_m: ArrayLike
+) -> tuple[Array, Array]:
+    """CAT I ``(val_m, lal_m)`` at the given positions (DOMAIN.md 1.4, ``cat1_alert_limits``)."""
+    dev = deviations(fas, lat_rad, lon_rad, h_m)
+    return cat1_alert_limits(fas, dev.dist_to_ltp_m, dev.h_above_ltp_m)
+
+
+# --- the emulator ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class GbasGeometry:
+    """The GBAS solution geometry at T epochs over the N satellites ever visible in them.
+
+    Per epoch ``(T,)``: ``t_s``; ``n_sats`` satellites used (0 in an outage); ``available`` (no
+    outage, enough
+    satellites, VPL ≤ VAL and LPL ≤ LAL); ``in_outage``; ``sigma_vert_m``, ``sigma_lat_m``; the
+    protection levels ``vpl_h0_m … lpl_m``; ``val_m``, ``lal_m``; the truth antenna position
+    ``lat_rad, lon_rad, h_m``. ``cov_ned_m2 (T, 3, 3)`` is the broadcast position error
+    covariance ``(GᵀWG)⁻¹`` in NED. σ's, PLs and the covariance are NaN in outages and where no
+    solution exists. Per satellite: ``prn (N,)``; ``visible``, ``el_rad``, ``az_rad``,
+    ``sigma_pr_m`` (broadcast σ_i, NaN when not visible), ``s_vert``, ``s_lat`` ``(T, N)``;
+    ``s_a (T, 3, N)`` the S rows x, y, up; ``C_na (3, 3)`` approach → NED; ``gpa_rad`` the
+    glide path angle of the FAS.
+    """
+
+    t_s: Array
+    n_sats: NDArray[np.int64]
+    available: NDArray[np.bool_]
+    in_outage: NDArray[np.bool_]
+    sigma_vert_m: Array
+    sigma_lat_m: Array
+    vpl_h0_m: Array
+    vpl_h1_m: Array
+    lpl_h0_m: Array
+    lpl_h1_m: Array
+    vpl_m: Array
+    lpl_m: Array
+    val_m: Array
+    lal_m: Array
+    cov_ned_m2: Array
+    lat_rad: Array
+    lon_rad: Array
+    h_m: Array
+    prn: NDArray[np.int64]
+    visible: NDArray[np.bool_]
+    el_rad: Array
+    az_rad: Array
+    sigma_pr_m: Array
+    s_a: Array
+    s_vert: Array
+    s_lat: Array
+    C_na: Array
+    gpa_rad: float
+
+
+@dataclass(frozen=True)
+class GbasEmulator:
+    """A GBAS ground station + airborne receiver for one approach (``[gbas]`` of the scenario).
+
+    Attributes are SI: ``mask_rad``, ``sigma_vig_mpm`` (m/m), ``smoothing_tau_s``, tropo
+    ``sigma_n`` and ``scale_height_m``, GBAS reference point ``ref_lat_rad, ref_lon_rad,
+    ref_h_m``, the true-error model ``error_fraction`` and ``error_tau_s``.
+    """
+
+    almanac: Almanac
+    fas: Fas
+    epoch_utc: datetime
+    seed: int
+    gad: str = "B"
+    aad: str = "B"
+    m_receivers: int = 3
+    k_ffmd: float = K_FFMD[3]
+    k_md: float = K_MD[3]
+    mask_rad: float = np.deg2rad(5.0)
+    rate_hz: float = 2.0
+    sigma_vig_mpm: float = 4e-6
+    smoothing_tau_s: float = 100.0
+    sigma_n: float = 10.0
+    scale_height_m: float = 8300.0
+    ref_lat_rad: float = 0.0
+    ref_lon_rad: float = 0.0
+    ref_h_m: float = 0.0
+    error_fraction: float = 0.7
+    error_tau_s: float = 100.0
+    outages: tuple = ()
+
+    def __post_init__(self) -> None:
+        _check_choice("gad", self.gad, _GAD)
+        _check_choice("aad", self.aad, _AAD)
+        _check_choice("reference_receivers", self.m_receivers, K_FFMD)
+        visible(np.zeros(1), self.mask_rad)  # raises InputError outside 0–30°
+
+    @classmethod
+    def from_scenario(cls, scenario: Any, base_dir: Path | None = None) -> GbasEmulator:
+        """From a validated scenario; a relative YUMA path is taken from ``base_dir``."""
+        g = scenario.gbas
+        m = g.reference_receivers
+        return cls(
+            almanac=constellation(g.constellation, base_dir),
+            fas=Fas.from_config(scenario.approach),
+            epoch_utc=scenario.scenario.epoch_utc,
+            seed=scenario.scenario.seed,
+            gad=g.gad,
+            aad=g.aad,
+            m_receivers=m,
+            k_ffmd=g.k_ffmd if g.k_ffmd is not None else K_FFMD[m],
+            k_md=g.k_md if g.k_md is not None else K_MD.get(m, np.nan),
+            mask_rad=float(np.deg2rad(g.mask_deg)),
+            rate_hz=g.update_rate_hz,
+            sigma_vig_mpm=g.sigma_vig_mm_per_km * 1e-6,
+            smoothing_tau_s=g.smoothing_time_s,
+            sigma_n=g.tropo_sigma_refractivity,
+            scale_height_m=g.tropo_scale_height_m,
+            ref_lat_rad=float(np.deg2rad(g.reference_lat_deg)),
+            ref_lon_rad=float(np.deg2rad(g.reference_lon_deg)),
+            ref_h_m=g.reference_h_m,
+            error_fraction=g.error_fraction,
+            error_tau_s=g.error_tau_s,
+            outages=tuple(g.outages),
+        )
+
+    @property
+    def h1_active(self) -> bool:
+        """The H1 (one faulty reference receiver) level exists only with M ≥ 2."""
+        return self.m_receivers >= 2
+
+    def epoch_times(self, duration_s: float) -> Array:
+        """GBAS epochs ``k / rate`` from 0 to ``duration_s`` inclusive, s."""
+        return np.arange(int(np.floor(duration_s * self.rate_hz + 1e-9)) + 1) / self.rate_hz
+
+    def _sigmas(self, el, lat, lon, h, v_n) -> tuple[Array, Array, Array]:
+        """(σ_pr_gnd, σ_tropo² + σ_air² + σ_iono², per-receiver GAD term), all ``(T, N)``."""
+        r_ref = geo.lla_to_ecef(self.ref_lat_rad, self.ref_lon_rad, self.ref_h_m)
+        x_air = np.linalg.norm(geo.lla_to_ecef(lat, lon, h) - r_ref, axis=-1)[:, None]
+        v_air = np.hypot(v_n[:, 0], v_n[:, 1])[:, None]
+        gnd = sigma_pr_gnd_m(el, self.gad, self.m_receivers)
+        other2 = (
+            sigma_tropo_m(el, (h - self.ref_h_m)[:, None], self.sigma_n, self.scale_height_m) ** 2
+            + sigma_pr_air_m(el, self.aad) ** 2
+            + sigma_iono_m(el, x_air, v_air, self.sigma_vig_mpm, self.smoothing_tau_s) ** 2
+        )
+        return gnd, other2, sigma_pr_gnd_rx_m(el, self.gad)[0]
+
+    def _phi(self, t_s: Array) -> Array:
+        return np.exp(-np.diff(t_s) / self.error_tau_s)
+
+    def _b_values(self, t_s: Array, vis: NDArray[np.bool_], rx_sigma_m: Array) -> Array:
+        """Simulated B-values ``(T, N, M)`` from time-correlated reference-receiver errors."""
+        T, N = vis.shape
+        w = generator(self.seed, 0, Source.GBAS, 1).standard_normal((1, T, N * self.m_receivers))
+        rise = np.repeat(_rising(vis), self.m_receivers, axis=1)
+        z = unit_gauss_markov(w, self._phi(t_s), rise)[0].reshape(T, N, self.m_receivers)
+        return b_values_m(self.error_fraction * rx_sigma_m[..., None] * z)
+
+    def _satellites(self, t, lat, lon, h) -> tuple[Array, Array, NDArray[np.bool_], NDArray]:
+        """``(el, az, visible)`` ``(T, N)`` and PRNs ``(N,)`` of the satellites ever visible."""
+        r_sat = satellite_positions_ecef(self.almanac, timebase.gps_seconds(self.epoch_utc, t))
+        el, az = elevation_azimuth(r_sat, lat, lon, h)
+        vis = visible(el, self.mask_rad) & (self.almanac.health == 0)
+        keep = vis.any(axis=0)
+        return el[:, keep], az[:, keep], vis[:, keep], self.almanac.prn[keep]
+
+    def _levels(self, t, vis, s_vert, s_lat, sigmas) -> dict[str, Array]:
+        """σ_vert, σ_lat and the H0 / H1 protection levels ``(T,)`` (3.6.5.5.1)."""
+        gnd, other2, rx = sigmas
+        sigma = np.sqrt(gnd**2 + other2)
+        lv = {
+            "sigma_vert_m": projected_sigma_m(s_vert, sigma),
+            "sigma_lat_m": projected_sigma_m(s_lat, sigma),
+        }
+        lv["vpl_h0_m"], lv["lpl_h0_m"] = protection_levels_h0(
+            lv["sigma_vert_m"], lv["sigma_lat_m"], self.k_ffmd
+        )
+        if self.h1_active:
+            s2_h1 = sigma2_h1_m2(gnd, other2, self.m_receivers)
+            vpl1, lpl1 = protection_levels_h1(
+                s_vert, s_lat, self._b_values(t, vis, rx), s2_h1, self.k_md
+            )
+            few = vis.sum(axis=1) < MIN_SATS_H1
+            lv["vpl_h1_m"], lv["lpl_h1_m"] = (
+                np.where(few, np.nan, vpl1),
+                np.where(few, np.nan, lpl1),
+            )
+        else:
+            lv["vpl_h1_m"], lv["lpl_h1_m"] = np.zeros_like(t), np.zeros_like(t)
+        lv["vpl_m"] = np.fmax(lv["vpl_h0_m"], lv["vpl_h1_m"])  # VPL = max(VPL_H0, VPL_H1)
+        lv["lpl_m"] = np.fmax(lv["lpl_h0_m"], lv["lpl_h1_m"])
+        return lv
+
+    def geometry(
+        self,
+        t_s: ArrayLike,
+        lat_rad: ArrayLike,
+        lon_rad: ArrayLike,
+        h_m: ArrayLike,
+        v_n_mps: ArrayLike,
+    ) -> GbasGeometry:
+        """Solution geometry, σ's, protection levels and availability at the GBAS epochs.
+
+        Parameters
+        ----------
+        t_s : ``(T,)`` epochs, s of simulated time.
+        lat_rad, lon_rad, h_m : ``(T,)`` truth GNSS antenna position (rad, rad, ellipsoidal m).
+        v_n_mps : ``(T, 3)`` truth NED velocity, m/s (its horizontal speed enters σ_iono).
+        """
+        t, lat, lon, h = (
+            np.atleast_1d(np.asarray(x, np.float64)) for x in (t_s, lat_rad, lon_rad, h_m)
+        )
+        el, az, vis, prn = self._satellites(t, lat, lon, h)
+        el_used = np.where(vis, el, np.pi / 2)  # finite σ everywhere; weights zero when unused
+        sigmas = self._sigmas(el_used, lat, lon, h, np.atleast_2d(np.asarray(v_n_mps, np.float64)))
+        sigma = np.sqrt(sigmas[0] ** 2 + sigmas[1])  # σ_i² = σ²_gnd + σ²_tropo + σ²_air + σ²_iono
+        G = approach_design_matrix(el, az, self.fas.course_rad)
+        S, P, solvable = weighted_projection(G, sigma, vis)
+        s_vert, s_lat = vertical_lateral_rows(S, self.fas.gpa_rad)
+        lv = self._levels(t, vis, s_vert, s_lat, sigmas)
+        dev = deviations(self.fas, lat, lon, h)
+        out = outage_mask(t, self.outages, dev.dist_to_ltp_m, dev.h_above_ltp_m)
+        val, lal = cat1_alert_limits(self.fas, dev.dist_to_ltp_m, dev.h_above_ltp_m)
+        n = vis.sum(axis=1)
+        enough = n >= (MIN_SATS_H1 if self.h1_active else MIN_SATS_H0)
+        shown = ~out & solvable
+        with np.errstate(invalid="ignore"):  # NaN levels compare False: not available
+            available = shown & enough & (lv["vpl_m"] <= val) & (lv["lpl_m"] <= lal)
+        C_na = approach_to_ned_matrix(self.fas)
+        cov = np.where(shown[:, None, None], C_na @ P[:, :3, :3] @ C_na.T, np.nan)
+        return GbasGeometry(
+            t_s=t,
+            n_sats=np.where(out, 0, n),
+            available=available,
+            in_outage=out,
+            **{k: np.where(shown, v, np.nan) for k, v in lv.items()},
+            val_m=val,
+            lal_m=lal,
+            cov_ned_m2=cov,
+            lat_rad=lat,
+            lon_rad=lon,
+            h_m=h,
+            prn=prn,
+            visible=vis,
+            el_rad=el,
+            az_rad=az,
+            sigma_pr_m=np.where(vis, sigma, np.nan),
+            s_a=S[:, :3, :],
+            s_vert=s_vert,
+            s_lat=s_lat,
+            C_na=C_na,
+            gpa_rad=self.fas.gpa_rad,
+        )
+
+    def fix_errors(self, geometry: GbasGeometry, runs: ArrayLike, chunk: int = 128) -> Array:
+        """Fix errors ``err_ned_m (R, T, 3)`` (fix − truth antenna, m); NaN where unavailable.
+
+        Per run and satellite a unit Gauss–Markov sequence (τ = ``error_tau_s``), scaled to the
+        true σ = ``error_fraction × σ_i`` and projected through S. Run r draws ``(T, N)`` normals
+        from its own stream, so it is bit-identical whatever the batch; ``chunk`` bounds memory.
+        """
+        g = geometry
+        runs = np.atleast_1d(np.asarray(runs, dtype=np.int64))
+        T, N = g.visible.shape
+        amp = g.s_a * np.where(g.visible, self.error_fraction * g.sigma_pr_m, 0.0)[:, None, :]
+        phi, rise = self._phi(g.t_s), _rising(g.visible)
+        err_a = np.empty((runs.size, T, 3))
+        for c in range(0, runs.size, chunk):
+            w = np.stack(
+                [
+                    generator(self.seed, int(r), Source.GBAS, 0).standard_normal((T, N))
+                    for r in runs[c : c + chunk]
+                ]
+            )
+            err_a[c : c + chunk] = np.einsum("rtn,tin->rti", unit_gauss_markov(w, phi, rise), amp)
+        err_n = err_a @ g.C_na.T  # r_n = C_na r_a
+        err_n[:, ~g.available] = np.nan
+        return err_n
+
+
+def _rising(vis: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Epochs at which a satellite enters the solution (visible now, not at the epoch before)."""
+    before = np.vstack([np.zeros((1, vis.shape[1]), dtype=bool), vis[:-1]])
+    return vis & ~before
+
+
+def approach_errors(geometry: GbasGeometry, err_ned_m: ArrayLike) -> tuple[Array, Array]:
+    """Fix errors in the DO-253 sense: ``(err_vert_m, err_lat_m)``, each ``(R, T)``.
+
+    ``err_vert = e_up + e_x·tan(GPA)`` (the direction s_vert projects on; σ_vert is its σ) and
+    ``err_lat = e_y`` (left of course), from the approach-frame error ``e_a = C_naᵀ e_n``.
+    """
+    e_a = np.asarray(err_ned_m, dtype=np.float64) @ geometry.C_na  # C_an = C_naᵀ on the last axis
+    return e_a[..., 2] + e_a[..., 0] * np.tan(geometry.gpa_rad), e_a[..., 1]
+
+
+_TABLE_EPOCH_COLUMNS = (
+    "available n_sats sigma_vert_m sigma_lat_m vpl_h0_m vpl_h1_m lpl_h0_m lpl_h1_m vpl_m lpl_m "
+    "val_m lal_m"
+).split()
+
+
+def gbas_to_table(geometry: GbasGeometry, err_ned_m: ArrayLike, runs: ArrayLike) -> pd.DataFrame:
+    """The ``gbas.parquet`` rows (DESIGN.md) of the given runs, run-major.
+
+    Parameters
+    ----------
+    geometry : the epochs' geometry.
+    err_ned_m : ``(R, T, 3)`` fix errors from :meth:`GbasEmulator.fix_errors`.
+    runs : ``(R,)`` run indices.
+
+    The fix is truth antenna + error (NaN while unavailable); ``val_m`` and ``lal_m`` are added.
+    """
+    g = geometry
+    runs = np.atleast_1d(np.asarray(runs, dtype=np.int64))
+    lat, lon, h = geo.ned_to_lla(np.asarray(err_ned_m), g.lat_rad, g.lon_rad, g.h_m)
+    R, T = lat.shape
+    per_epoch = {name: np.tile(getattr(g, name), R) for name in _TABLE_EPOCH_COLUMNS}
+    columns = {"run": np.repeat(runs, T), "t_s": np.tile(g.t_s, R)}
+    columns |= {"available": per_epoch.pop("available"), "n_sats": per_epoch.pop("n_sats")}
+    columns |= {
+        "lat_deg": np.rad2deg(lat).ravel(),
+        "lon_deg": np.rad2deg(lon).ravel(),
+        "h_m": h.ravel(),
+    }
+    return pd.DataFrame(columns | per_epoch)
