@@ -1,0 +1,576 @@
+"""Integrity monitor: VPL/LPL with GBAS and while coasting (paper section III), and scoring.
+
+With a GBAS fix the protection level is GBAS's, ``VPL = max(VPL_H0, VPL_H1)`` (DO-253, DOMAIN.md
+1.3); the monitor also bounds the *filtered* solution it scores, ``VPL >= K_ffmd·sqrt(P_DD)``, so a
+filter whose own covariance exceeds the fix's never goes unprotected. Without a fix the INS coasts
+and eq. (5) applies, seeded with the GBAS error density at the last fix (section III.B)::
+
+    VPL_INS(t) = max|b_V| + max( K_ffmd·max σ_V ,  VPL_fix + K_md·(max σ_V − σ_V,fix) )   (eq. 5)
+
+with the maxima over the coast so far, hence monotone non-decreasing through an outage. The
+second branch carries the H1 (faulty reference receiver) bound of the last fix through the coast:
+its bias stays, its σ_H1 ≥ σ_V,fix grows by at most σ_V − σ_V,fix. σ_V combines the GBAS σ_vert of
+the last fix with the inertial growth, by one of two methods:
+
+``ekf``
+    ``σ_V²(t) = P_DD(t) + max(0, σ_vert,fix² − P_DD(t_fix))``: the navigator's covariance with
+    the position variance at the fix inflated to the GBAS overbound (an additive, uncorrelated
+    inflation of δp, which the coast carries unchanged). Bias term (the "unobservable part of the
+    bias states"): ``b_V(t) = ½ Δt² · ρ · sqrt(λ_max(P_ba))`` with ``ρ = min(1, λ_max(P_ba) /
+    σ_ba,prior²)`` at the fix, Δt the coast time. λ_max bounds the accelerometer-bias variance in
+    any direction (so no attitude is needed); ρ is the fraction of the prior bias variance the
+    updates have not removed (1 = unobserved). That unobserved part is carried, at one σ and with
+    no Gauss–Markov decay, as a deterministic offset on top of its Gaussian share in P: the EKF
+    takes the time-correlated (100 s smoothed) GBAS errors as white and cannot tell a slow fix
+    error from a bias on short windows, so its Gaussian alone is not trusted for that part.
+``analytic``
+    The paper's diffusion model (eq. 7–10, 12–15): the fused accelerometer bias of K averaged
+    IMUs is a Gauss–Markov process with driving PSD ``2σ²/(τK)`` (σ the stationary std, the
+    scenario's convention) plus white noise ``N²/K``, integrated twice; the altitude variance
+    from the exact Gaussian moments (matrix exponential, Van Loan), convolved with the GBAS
+    density: ``σ_V² = σ_vert,fix² + σ_h²(Δt)``; bias ``|E h(Δt)|`` from a non-centred initial b1.
+    Lateral: the same model for the horizontal accelerometer (no tilt coupling, as the paper).
+
+LPL is the same with the lateral direction (right of the FAS course) and σ_lat.
+
+References: Grosch, Belabbas & Meurer (NAVITEC 2010) eq. (4)–(15); RTCA DO-253 / Annex 10
+App. B 3.6.5.5 (protection levels); Walter & Enge et al. (2000) for the Stanford diagram.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum, StrEnum
+from pathlib import Path
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import ArrayLike, NDArray
+
+from cosim.errors import InputError
+
+Array = NDArray[np.float64]
+
+G0_MPS2 = 9.80665
+# K multipliers for CAT I by the number of reference receivers M (DOMAIN.md 1.3, [R]).
+K_MULTIPLIERS = {2: (5.762, 2.935), 3: (5.81, 2.898), 4: (5.847, 2.878)}
+ANALYTIC_TABLE_DT_S = 0.05  # σ_h² tabulated every 50 ms; linear in σ² over-bounds (σ² is convex)
+ANALYTIC_TABLE_MAX_S = 900.0  # beyond it the analytic PL is +inf (alert)
+
+
+class Method(StrEnum):
+    """How σ_V of a coast is found."""
+
+    EKF = "ekf"
+    ANALYTIC = "analytic"
+
+
+def k_multipliers(
+    reference_receivers: int, k_ffmd: float | None = None, k_md: float | None = None
+) -> tuple[float, float]:
+    """``(K_ffmd, K_md)``: the given values, else the CAT I table for M receivers (DOMAIN.md 1.3)."""
+    if reference_receivers not in K_MULTIPLIERS:
+        raise InputError(f"gbas.reference_receivers = {reference_receivers}: allowed 2, 3 or 4")
+    ffmd, md = K_MULTIPLIERS[reference_receivers]
+    return (ffmd if k_ffmd is None else float(k_ffmd)), (md if k_md is None else float(k_md))
+
+
+# --- the analytic diffusion model (eq. 7–15) ---------------------------------------------------
+
+
+@dataclass(frozen=True)
+class AccelDiffusion:
+    """The fused accelerometer error of ``count`` averaged IMUs, one axis (eq. 12–15).
+
+    ``gm_sigma_mps2`` is the stationary std of one IMU's Gauss–Markov bias (driving PSD
+    ``2σ²/τ``); ``noise_density_mps2_rthz`` its white noise; ``b0_sigma_mps2`` / ``b0_mean_mps2``
+    the initial b1 of one accelerometer at the start of the coast (paper Fig. 1: N(0, 1e-3²));
+    ``v0_sigma_mps`` the velocity error at the start (the paper assumes 0).
+    """
+
+    gm_sigma_mps2: float
+    gm_tau_s: float
+    count: int = 1
+    noise_density_mps2_rthz: float = 0.0
+    b0_sigma_mps2: float = 1e-3
+    b0_mean_mps2: float = 0.0
+    v0_sigma_mps: float = 0.0
+
+    @property
+    def q_b_m2ps5(self) -> float:
+        """Driving PSD of the *averaged* bias: ``2σ²/(τK)`` (eq. 15: diffusion ÷ K)."""
+        return 2.0 * self.gm_sigma_mps2**2 / (self.gm_tau_s * self.count)
+
+    @property
+    def q_v_m2ps3(self) -> float:
+        """PSD of the averaged white noise, a velocity random walk: ``N²/K``."""
+        return self.noise_density_mps2_rthz**2 / self.count
+
+
+def gm_chain_moments(
+    t_s: ArrayLike, tau_s: float, q_b: float, q_v: float, mean0: ArrayLike, cov0: ArrayLike
+) -> tuple[Array, Array]:
+    """Exact mean and covariance of ``x = [b, v, h]``: ``db = −b/τ dt + √q_b dB``, ``dv = b dt +
+    √q_v dW``, ``dh = v dt`` (eq. 7, integrated twice).
+
+    Parameters
+    ----------
+    t_s : (N,) times since the start [s].
+    tau_s : correlation time τ [s]; q_b : bias driving PSD [m²/s⁵]; q_v : velocity white-noise PSD
+        [m²/s³].
+    mean0 : (3,) initial mean [m/s², m/s, m]; cov0 : (3, 3) initial covariance.
+
+    Returns
+    -------
+    mean (N, 3), cov (N, 3, 3): ``m = Φ m0``, ``P = Φ P0 Φᵀ + ∫Φ Q Φᵀ`` (Lyapunov), by Van Loan.
+    """
+    t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+    a = np.array([[-1.0 / tau_s, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    q = np.diag([q_b, q_v, 0.0])
+    m = np.zeros((t.size, 6, 6))
+    m[:, :3, :3] = -a * t[:, None, None]  # Van Loan (1978): expm([[−A, Q], [0, Aᵀ]] t)
+    m[:, :3, 3:] = q * t[:, None, None]
+    m[:, 3:, 3:] = a.T * t[:, None, None]
+    e = scipy.linalg.expm(m)
+    phi = np.swapaxes(e[:, 3:, 3:], -1, -2)  # Φ = (e22)ᵀ
+    qd = phi @ e[:, :3, 3:]  # ∫ Φ Q Φᵀ = Φ · e12
+    qd = 0.5 * (qd + np.swapaxes(qd, -1, -2))
+    mean = phi @ np.asarray(mean0, dtype=np.float64)
+    cov = phi @ np.asarray(cov0, dtype=np.float64) @ np.swapaxes(phi, -1, -2) + qd
+    return mean, cov
+
+
+def coast_error_table(model: AccelDiffusion, t_s: ArrayLike) -> tuple[Array, Array]:
+    """``(|E h|, Var h)`` of one axis at coast times ``t_s (N,)``, for the averaged model.
+
+    The K accelerometers start independent: the mean of their initial b1 is ``b0_mean``, its
+    variance ``b0_sigma²/K``; the velocity error starts at ``N(0, v0_sigma²)``.
+    """
+    cov0 = np.diag([model.b0_sigma_mps2**2 / model.count, model.v0_sigma_mps**2, 0.0])
+    mean, cov = gm_chain_moments(
+        t_s, model.gm_tau_s, model.q_b_m2ps5, model.q_v_m2ps3, [model.b0_mean_mps2, 0.0, 0.0], cov0
+    )
+    return np.abs(mean[:, 2]), cov[:, 2, 2]
+
+
+# --- the monitor -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class IntegrityEpoch:
+    """The monitor's output at one epoch, per run (all shape (R,)).
+
+    ``vpl_m``/``lpl_m`` protection levels [m] (+inf before the first fix); ``vpl_alert`` /
+    ``lpl_alert`` PL > AL; ``coasting`` no GBAS fix this epoch; ``coast_s`` time since the last
+    fix [s] (0 with a fix, +inf before the first).
+    """
+
+    vpl_m: Array
+    lpl_m: Array
+    vpl_alert: NDArray[np.bool_]
+    lpl_alert: NDArray[np.bool_]
+    coasting: NDArray[np.bool_]
+    coast_s: Array
+
+
+def _sym_max_eig(p: Array) -> Array:
+    """Largest eigenvalue of symmetric ``p (R, 3, 3)``."""
+    return np.linalg.eigvalsh(0.5 * (p + np.swapaxes(p, -1, -2)))[..., -1]
+
+
+class IntegrityMonitor:
+    """VPL/LPL of R runs, epoch by epoch (eq. 4–5); holds the last fix and the coast maxima.
+
+    Parameters
+    ----------
+    method : "ekf" or "analytic" (module docstring).
+    k_ffmd, k_md : GBAS fault-free and H1 multipliers (:func:`k_multipliers`).
+    course_rad : true course of the FAS [rad]; the lateral direction is its right normal in NED.
+    accel : the fused accelerometer model; required for "analytic" (vertical and lateral axes).
+    ba_prior_sigma_mps2 : prior std of the navigator's fused accelerometer-bias states [m/s²] for
+        the ekf bias term's ρ; None takes ρ = 1 (no credit for observed bias).
+    """
+
+    def __init__(
+        self,
+        method: str,
+        k_ffmd: float,
+        k_md: float,
+        course_rad: float,
+        accel: AccelDiffusion | None = None,
+        ba_prior_sigma_mps2: float | None = None,
+    ) -> None:
+        if method not in tuple(Method):
+            raise InputError(f"integrity.method = {method!r}: allowed 'ekf' or 'analytic'")
+        self.method = Method(method)
+        if self.method is Method.ANALYTIC and accel is None:
+            raise InputError("integrity.method = 'analytic' needs the accelerometer model")
+        self.k_ffmd, self.k_md = float(k_ffmd), float(k_md)
+        self.u_lat_n = np.array([-np.sin(course_rad), np.cos(course_rad), 0.0])  # right of course
+        self.ba_prior_var = None if ba_prior_sigma_mps2 is None else ba_prior_sigma_mps2**2
+        if accel is not None:
+            self._table_t_s = np.arange(0.0, ANALYTIC_TABLE_MAX_S + 1e-9, ANALYTIC_TABLE_DT_S)
+            self._table_bias_m, self._table_var_m2 = coast_error_table(accel, self._table_t_s)
+        self._state: dict[str, Array] | None = None
+
+    def _reset(self, r: int) -> dict[str, Array]:
+        names = ("sv", "sl", "vpl", "lpl", "pvv", "pll", "bu", "msv", "msl", "mbv", "mbl")
+        s = {n: np.zeros(r) for n in names}
+        s["t_fix"] = np.full(r, -np.inf)
+        return s
+
+    def _analytic(self, dt: Array) -> tuple[Array, Array]:
+        """Tabulated ``(bias, variance)`` at coast times ``dt``; +inf past the table."""
+        bias = np.interp(dt, self._table_t_s, self._table_bias_m, right=np.inf)
+        var = np.interp(dt, self._table_t_s, self._table_var_m2, right=np.inf)
+        return bias, var
+
+    def step(
+        self,
+        t_s: float,
+        gbas_available: ArrayLike,
+        gbas_vpl_m: ArrayLike,
+        gbas_lpl_m: ArrayLike,
+        gbas_sigma_vert_m: ArrayLike,
+        gbas_sigma_lat_m: ArrayLike,
+        P: ArrayLike,
+        val_m: ArrayLike,
+        lal_m: ArrayLike,
+    ) -> IntegrityEpoch:
+        """One epoch.
+
+        Parameters
+        ----------
+        t_s : simulation time [s].
+        gbas_available : bool, scalar or (R,): a GBAS fix at this epoch.
+        gbas_vpl_m, gbas_lpl_m : (R,) max(H0, H1) protection levels of the fix [m] (ignored
+            without a fix; NaN allowed there).
+        gbas_sigma_vert_m, gbas_sigma_lat_m : (R,) overbounding σ of the fix [m].
+        P : (R, 15, 15) navigator covariance after this epoch's update (15-state order).
+        val_m, lal_m : scalar or (R,) alert limits [m].
+        """
+        P = np.asarray(P, dtype=np.float64)
+        r = P.shape[0]
+        if self._state is None or self._state["t_fix"].shape[0] != r:
+            self._state = self._reset(r)
+        s = self._state
+        fix = np.broadcast_to(np.asarray(gbas_available, dtype=bool), (r,))
+        p_vv = P[:, 2, 2]  # δp_D variance
+        p_ll = np.einsum("i,rij,j->r", self.u_lat_n, P[:, :3, :3], self.u_lat_n)
+        gv, gl, sv, sl = (
+            np.where(fix, np.broadcast_to(np.asarray(x, dtype=np.float64), (r,)), 0.0)
+            for x in (gbas_vpl_m, gbas_lpl_m, gbas_sigma_vert_m, gbas_sigma_lat_m)
+        )  # a no-fix epoch's GBAS values (NaN) are never used
+        self._store_fix(fix, t_s, gv, gl, sv, sl, p_vv, p_ll, P[:, 9:12, 9:12])
+        dt = np.where(fix, 0.0, t_s - s["t_fix"])
+        sig_v, sig_l, b_v, b_l = self._coast_sigma_bias(
+            np.where(np.isfinite(dt), dt, 0.0), p_vv, p_ll
+        )
+        coast = ~fix & np.isfinite(dt)
+        s["msv"] = np.where(coast, np.maximum(s["msv"], sig_v), s["msv"])  # eq. (5): max over coast
+        s["msl"] = np.where(coast, np.maximum(s["msl"], sig_l), s["msl"])
+        s["mbv"] = np.where(coast, np.maximum(s["mbv"], b_v), s["mbv"])
+        s["mbl"] = np.where(coast, np.maximum(s["mbl"], b_l), s["mbl"])
+        vpl_c = s["mbv"] + np.maximum(
+            self.k_ffmd * s["msv"], s["vpl"] + self.k_md * (s["msv"] - s["sv"])
+        )
+        lpl_c = s["mbl"] + np.maximum(
+            self.k_ffmd * s["msl"], s["lpl"] + self.k_md * (s["msl"] - s["sl"])
+        )
+        vpl = np.where(fix, np.maximum(gv, self.k_ffmd * np.sqrt(p_vv)), vpl_c)
+        lpl = np.where(fix, np.maximum(gl, self.k_ffmd * np.sqrt(p_ll)), lpl_c)
+        vpl = np.where(np.isfinite(dt), vpl, np.inf)
+        lpl = np.where(np.isfinite(dt), lpl, np.inf)
+        return IntegrityEpoch(
+            vpl_m=vpl,
+            lpl_m=lpl,
+            vpl_alert=~(vpl <= np.asarray(val_m)),
+            lpl_alert=~(lpl <= np.asarray(lal_m)),
+            coasting=~fix,
+            coast_s=dt,
+        )
+
+    def _store_fix(
+        self,
+        fix: NDArray[np.bool_],
+        t_s: float,
+        gv: Array,
+        gl: Array,
+        sv: Array,
+        sl: Array,
+        p_vv: Array,
+        p_ll: Array,
+        p_ba: Array,
+    ) -> None:
+        """Remember the fix of the runs that have one and restart their coast maxima."""
+        s = self._state
+        assert s is not None
+        lam = _sym_max_eig(p_ba)
+        rho = (
+            np.ones_like(lam)
+            if self.ba_prior_var is None
+            else np.minimum(1.0, lam / self.ba_prior_var)
+        )
+        for name, value in (
+            ("t_fix", t_s),
+            ("vpl", np.maximum(gv, self.k_ffmd * np.sqrt(p_vv))),
+            ("lpl", np.maximum(gl, self.k_ffmd * np.sqrt(p_ll))),
+            ("sv", np.maximum(sv, np.sqrt(p_vv))),
+            ("sl", np.maximum(sl, np.sqrt(p_ll))),
+            ("pvv", p_vv),
+            ("pll", p_ll),
+            ("bu", rho * np.sqrt(np.maximum(lam, 0.0))),
+            ("msv", 0.0),
+            ("msl", 0.0),
+            ("mbv", 0.0),
+            ("mbl", 0.0),
+        ):
+            s[name] = np.where(fix, value, s[name])
+
+    def _coast_sigma_bias(
+        self, dt: Array, p_vv: Array, p_ll: Array
+    ) -> tuple[Array, Array, Array, Array]:
+        """σ_V, σ_L [m] and bias b_V, b_L [m] after ``dt`` of coast (module docstring)."""
+        s = self._state
+        assert s is not None
+        if self.method is Method.EKF:
+            sig_v = np.sqrt(p_vv + np.maximum(0.0, s["sv"] ** 2 - s["pvv"]))
+            sig_l = np.sqrt(p_ll + np.maximum(0.0, s["sl"] ** 2 - s["pll"]))
+            b = 0.5 * dt**2 * s["bu"]
+            return sig_v, sig_l, b, b
+        bias, var = self._analytic(dt)
+        return np.sqrt(s["sv"] ** 2 + var), np.sqrt(s["sl"] ** 2 + var), bias, bias
+
+
+# --- scoring against the truth (pure functions) -------------------------------------------------
+
+
+class IntegrityClass(IntEnum):
+    """Stanford-diagram class of an epoch (exclusive; worst first: UNAVAILABLE, HAZARDOUS, ...)."""
+
+    NOMINAL = 0  # PL ≤ AL and |err| ≤ PL
+    MISLEADING = 1  # PL ≤ AL and PL < |err| ≤ AL  (misleading information, MI)
+    HAZARDOUS = 2  # PL ≤ AL and |err| > AL        (hazardously misleading information, HMI)
+    UNAVAILABLE = 3  # PL > AL (or PL not finite): the operation is not permitted
+
+
+@dataclass(frozen=True)
+class ScoreCounts:
+    """Epoch counts of each class; ``mi_epochs`` counts all misleading epochs (MI + HMI)."""
+
+    epochs: int
+    nominal: int
+    misleading: int
+    hazardous: int
+    unavailable: int
+
+    @property
+    def mi_epochs(self) -> int:
+        """Epochs with |err| > PL ≤ AL (misleading, hazardous or not)."""
+        return self.misleading + self.hazardous
+
+    @property
+    def availability(self) -> float:
+        """Fraction of epochs with PL ≤ AL."""
+        return 1.0 - self.unavailable / self.epochs if self.epochs else float("nan")
+
+
+@dataclass(frozen=True)
+class IntegrityScores:
+    """Per-epoch codes (int8 :class:`IntegrityClass`, input shape) and their counts."""
+
+    code: NDArray[np.int8]
+    vert_code: NDArray[np.int8]
+    lat_code: NDArray[np.int8]
+    counts: ScoreCounts
+
+
+def classify_epochs(err_m: ArrayLike, pl_m: ArrayLike, al_m: ArrayLike) -> NDArray[np.int8]:
+    """One axis: :class:`IntegrityClass` codes of ``|err|`` against PL and AL (broadcast)."""
+    e = np.abs(np.asarray(err_m, dtype=np.float64))
+    pl = np.asarray(pl_m, dtype=np.float64)
+    al = np.asarray(al_m, dtype=np.float64)
+    avail = pl <= al  # NaN / inf PL: unavailable
+    code = np.where(
+        e > al, IntegrityClass.HAZARDOUS, np.where(e > pl, IntegrityClass.MISLEADING, 0)
+    )
+    return np.where(avail, code, IntegrityClass.UNAVAILABLE).astype(np.int8)
+
+
+def count_scores(code: ArrayLike) -> ScoreCounts:
+    """Counts of each :class:`IntegrityClass` in ``code``."""
+    c = np.bincount(np.asarray(code, dtype=np.int64).ravel(), minlength=len(IntegrityClass))
+    return ScoreCounts(int(c.sum()), *(int(x) for x in c[: len(IntegrityClass)]))
+
+
+def score_epochs(
+    err_vert_m: ArrayLike,
+    err_lat_m: ArrayLike,
+    vpl_m: ArrayLike,
+    lpl_m: ArrayLike,
+    val_m: ArrayLike,
+    lal_m: ArrayLike,
+) -> IntegrityScores:
+    """Score epochs against the truth, vertical and lateral together (arrays broadcast).
+
+    An epoch is UNAVAILABLE when either PL exceeds its AL; otherwise it takes the worse of the
+    two axes' classes. Errors are estimate − truth [m] (vertical: down or up, the sign is unused).
+    """
+    v = classify_epochs(err_vert_m, vpl_m, val_m)
+    lat = classify_epochs(err_lat_m, lpl_m, lal_m)
+    unavailable = (v == IntegrityClass.UNAVAILABLE) | (lat == IntegrityClass.UNAVAILABLE)
+    code = np.where(unavailable, IntegrityClass.UNAVAILABLE, np.maximum(v, lat)).astype(np.int8)
+    return IntegrityScores(code=code, vert_code=v, lat_code=lat, counts=count_scores(code))
+
+
+@dataclass(frozen=True)
+class OutageReport:
+    """One GBAS outage of one run: start [s], duration [s] (to the next fix), whether PL ≤ AL
+    held throughout (bridged), and the time from its start to the first alert [s] (NaN if none)."""
+
+    run: int
+    start_s: float
+    duration_s: float
+    bridged: bool
+    time_to_alert_s: float
+
+
+def outage_reports(
+    t_s: ArrayLike,
+    gbas_available: ArrayLike,
+    vpl_m: ArrayLike,
+    val_m: ArrayLike,
+    lpl_m: ArrayLike | None = None,
+    lal_m: ArrayLike | None = None,
+    min_duration_s: float = 0.0,
+) -> list[OutageReport]:
+    """Every maximal run of no-fix epochs, per run.
+
+    Parameters
+    ----------
+    t_s : (T,) epoch times [s]. gbas_available : (R, T) or (T,) bool.
+    vpl_m, val_m (and optionally lpl_m, lal_m) : broadcastable to (R, T) [m].
+    min_duration_s : outages shorter than this (e.g. the gap between 2 Hz fixes) are skipped.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    avail = np.atleast_2d(np.asarray(gbas_available, dtype=bool))
+    alert = ~(np.broadcast_to(vpl_m, avail.shape) <= np.broadcast_to(val_m, avail.shape))
+    if lpl_m is not None and lal_m is not None:
+        alert |= ~(np.broadcast_to(lpl_m, avail.shape) <= np.broadcast_to(lal_m, avail.shape))
+    dt_end = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    out = []
+    for run in range(avail.shape[0]):
+        edges = np.diff(np.concatenate(([0], (~avail[run]).astype(np.int8), [0])))
+        for i0, i1 in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True):
+            end_s = t[i1] if i1 < t.size else t[-1] + dt_end
+            dur = float(end_s - t[i0])
+            if dur < min_duration_s:
+                continue
+            hits = np.flatnonzero(alert[run, i0:i1])
+            tta = float(t[i0 + hits[0]] - t[i0]) if hits.size else float("nan")
+            out.append(OutageReport(run, float(t[i0]), dur, not hits.size, tta))
+    return out
+
+
+def longest_bridged_outage_s(
+    t_s: ArrayLike,
+    gbas_available: ArrayLike,
+    vpl_m: ArrayLike,
+    val_m: ArrayLike,
+    lpl_m: ArrayLike | None = None,
+    lal_m: ArrayLike | None = None,
+) -> Array:
+    """(R,) the longest outage of each run with PL ≤ AL throughout [s] (0 if none)."""
+    avail = np.atleast_2d(np.asarray(gbas_available, dtype=bool))
+    best = np.zeros(avail.shape[0])
+    for rep in outage_reports(t_s, avail, vpl_m, val_m, lpl_m, lal_m):
+        if rep.bridged:
+            best[rep.run] = max(best[rep.run], rep.duration_s)
+    return best
+
+
+# --- Stanford diagram ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StanfordHistogram:
+    """2-D histogram ``counts (n_pl, n_err)`` of epochs over PL (x) and |error| (y).
+
+    With ``normalised`` both axes are divided by the epoch's AL (the AL lines are then at 1).
+    Values beyond the last edge are counted in the last bin, so ``counts.sum()`` is the epochs.
+    """
+
+    counts: NDArray[np.int64]
+    pl_edges: Array
+    err_edges: Array
+    normalised: bool
+
+
+def stanford_histogram(
+    err_m: ArrayLike,
+    pl_m: ArrayLike,
+    al_m: ArrayLike | None = None,
+    bins: int = 100,
+    max_value: float | None = None,
+) -> StanfordHistogram:
+    """Stanford-diagram data of one axis (arrays broadcast; NaN epochs dropped).
+
+    ``max_value`` is the upper edge of both axes (default 2 normalised, else 2·max AL or the
+    data's 99.9th percentile).
+    """
+    e = np.abs(np.asarray(err_m, dtype=np.float64))
+    pl = np.asarray(pl_m, dtype=np.float64)
+    if al_m is not None:
+        al = np.asarray(al_m, dtype=np.float64)
+        e, pl = e / al, pl / al
+    e, pl = np.broadcast_arrays(e, pl)
+    ok = ~np.isnan(e) & ~np.isnan(pl)
+    e, pl = e[ok], pl[ok]
+    if max_value is None:
+        finite = np.concatenate((e, pl[np.isfinite(pl)]))
+        data_top = float(np.percentile(finite, 99.9)) * 1.05 if finite.size else 0.0
+        max_value = 2.0 if al_m is not None else (data_top or 1.0)
+    edges = np.linspace(0.0, max_value, bins + 1)
+    top = np.nextafter(max_value, 0.0)
+    counts, _, _ = np.histogram2d(np.minimum(pl, top), np.minimum(e, top), bins=[edges, edges])
+    return StanfordHistogram(counts.astype(np.int64), edges, edges.copy(), al_m is not None)
+
+
+def plot_stanford(hist: StanfordHistogram, path: str | Path, title: str = "") -> Path:
+    """Draw the Stanford diagram (log colour of epoch counts, the PL = |err| diagonal and the AL
+    lines when normalised) to a PNG at ``path``; returns the path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    fig, ax = plt.subplots(figsize=(6.0, 5.0))
+    masked = np.ma.masked_equal(hist.counts.T, 0)
+    if masked.count():
+        mesh = ax.pcolormesh(hist.pl_edges, hist.err_edges, masked, norm=LogNorm(), cmap="viridis")
+        fig.colorbar(mesh, ax=ax, label="epochs")
+    top = hist.pl_edges[-1]
+    ax.plot([0, top], [0, top], "k-", lw=1)
+    unit = " / AL" if hist.normalised else " [m]"
+    if hist.normalised:
+        ax.axvline(1.0, color="r", lw=1)
+        ax.axhline(1.0, color="r", lw=1)
+        for x, y, text in (
+            (0.5, 0.1, "nominal"),
+            (0.3, 0.65, "MI"),
+            (0.5, 1.5, "HMI"),
+            (1.5, 0.5, "unavailable"),
+        ):
+            ax.text(x, y, text, ha="center")
+    ax.set(
+        xlabel="protection level" + unit,
+        ylabel="|error|" + unit,
+        title=title,
+        xlim=(0, top),
+        ylim=(0, hist.err_edges[-1]),
+    )
+    out = Path(path)
+    fig.savefig(out, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return out
