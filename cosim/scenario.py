@@ -255,6 +255,10 @@ class IntegrityConfig(_Section):
     alert_limits: Literal["cat1", "fixed"] = "cat1"
     val_m: float = Field(10.0, gt=0.0)
     lal_m: float = Field(40.0, gt=0.0)
+    # analytic method: one accelerometer's b1 at the start of a coast, N(0, σ²) (paper Fig. 1),
+    # and the velocity error then (the paper assumes 0)
+    analytic_b1_0_sigma_mps2: float = Field(1e-3, ge=0.0, le=1.0)
+    analytic_v0_sigma_mps: float = Field(0.0, ge=0.0, le=10.0)
 
 
 class CampaignConfiguration(_Section):
