@@ -51,6 +51,10 @@ class ReplayStats:
     wall_s: float
     time_jumps: int = 0
 
+    def as_dict(self) -> dict[str, int | float]:
+        """The statistics as a JSON-ready dict (``cosim replay --json``)."""
+        return {name: getattr(self, name) for name in self.__dataclass_fields__}
+
 
 def _packet_length(data: bytes, start: int) -> int | None:
     """Length of the MAVLink packet whose marker is at ``data[start]``, or None if not one."""
