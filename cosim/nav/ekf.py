@@ -1,0 +1,375 @@
+"""The 15-state error-state Kalman filter of the loosely coupled INS/GBAS navigator, batched.
+
+Plain functions over ``R`` runs that read like the equations: the error dynamics ``F, G`` of the
+NED strapdown (DOMAIN.md 5, Gebre-Egziabher's ``gnss_ins`` formulation), their second-order
+discretization, the covariance prediction, the Joseph-form correction with the normalized
+innovation squared, the χ² gate and the divergence guard.
+
+Error state (``cosim`` convention, estimate − truth), 15 states in this order::
+
+    δp_n (N, E, D; m) | δv_n (m/s) | ψ (rad) | δb_a (body, m/s²) | δb_g (body, rad/s)
+
+The attitude error ψ is defined by ``Ĉ_nb = (I + [ψ×]) C_nb``; ``δb = b̂ − b`` is the error of
+the bias estimate the navigator subtracts from the raw increments, so the corrected specific force
+and rate carry ``−δb_a`` and ``−δb_g``. The biases are first-order Gauss–Markov processes with the
+IMU's correlation times τ (paper eq. (2)).
+
+References: Groves 2nd ed. (2013) ch. 3 (Kalman filter, Joseph form eq. 3.58), ch. 14.2 (INS
+error model); D. Gebre-Egziabher, ``gnss_ins`` toolbox (``gnss_ins_EKF_loose_integration.m``);
+Y. Bar-Shalom et al., *Estimation with Applications to Tracking and Navigation* (2001) 5.4 (NIS).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.stats import chi2
+
+from cosim import geo
+from cosim.errors import CosimError
+from cosim.nav.strapdown import M_GRAVITY, SOMIGLIANA_K
+
+Array = NDArray[np.float64]
+
+_A, _E2, _F, _WIE, _GE = geo.A_M, geo.E2, geo.F, geo.OMEGA_IE_RADPS, geo.GAMMA_EQUATOR_MPS2
+
+N_STATES = 15
+POS, VEL, ATT, BA, BG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
+STATE_NAMES = (
+    "dp_N_m", "dp_E_m", "dp_D_m",
+    "dv_N_mps", "dv_E_mps", "dv_D_mps",
+    "psi_N_rad", "psi_E_rad", "psi_D_rad",
+    "dba_x_mps2", "dba_y_mps2", "dba_z_mps2",
+    "dbg_x_radps", "dbg_y_radps", "dbg_z_radps",
+)  # fmt: skip
+
+
+def _diag3(d: Array) -> Array:
+    """``(..., 3) -> (..., 3, 3)`` diagonal matrices."""
+    return d[..., :, None] * np.eye(3)
+
+
+def error_dynamics(
+    lat_rad: ArrayLike,
+    h_m: ArrayLike,
+    v_n_mps: ArrayLike,
+    C_nb: ArrayLike,
+    f_n_mps2: ArrayLike,
+    accel_gm_tau_s: ArrayLike,
+    gyro_gm_tau_s: ArrayLike,
+) -> tuple[Array, Array]:
+    """Continuous error dynamics ``δẋ = F δx + G w`` of the NED strapdown (DOMAIN.md 5).
+
+    Parameters
+    ----------
+    lat_rad, h_m : (R,) geodetic latitude (rad) and ellipsoidal height (m) of the estimate.
+    v_n_mps : (R, 3) estimated NED velocity, m/s.
+    C_nb : (R, 3, 3) estimated body -> NED DCM.
+    f_n_mps2 : (R, 3) specific force in NED (mean over the interval), m/s².
+    accel_gm_tau_s, gyro_gm_tau_s : (3,) Gauss–Markov correlation times per body axis, s.
+
+    Returns
+    -------
+    F : (R, 15, 15) system matrix, 1/s.
+    G : (R, 15, 12) noise mapping of ``w = [w_a (m/s²), w_g (rad/s), η_a, η_g]`` (white noise of
+        accelerometer and gyro, driving noise of the two Gauss–Markov biases), body axes.
+    """
+    lat, h = np.asarray(lat_rad, dtype=np.float64), np.asarray(h_m, dtype=np.float64)
+    C = np.asarray(C_nb, dtype=np.float64)
+    R = lat.shape[0]
+    w_ie = geo.earth_rate_n(lat)
+    w_en = geo.transport_rate_n(lat, h, v_n_mps)
+    R_N, R_E = geo.radii_of_curvature(lat)
+    g_over_r = geo.normal_gravity(lat, h) / (np.sqrt(R_N * R_E) + h)
+    I3 = np.eye(3)
+    F = np.zeros((R, N_STATES, N_STATES))
+    F[:, POS, POS] = -geo.skew(w_en)  # F_pp = −[ω_en×]
+    F[:, POS, VEL] = I3  # F_pv = I
+    F[:, VEL, POS] = _diag3(g_over_r[:, None] * np.array([-1.0, -1.0, 2.0]))  # F_vp (gravity)
+    F[:, VEL, VEL] = -geo.skew(2.0 * w_ie + w_en)  # F_vv = −[(2ω_ie + ω_en)×]
+    F[:, VEL, ATT] = -geo.skew(f_n_mps2)  # F_vψ = −[(C_nb f_b)×], from Ĉ = (I + [ψ×]) C
+    F[:, VEL, BA] = -C  # F_va = −C_nb  (δb = b̂ − b)
+    F[:, ATT, ATT] = -geo.skew(w_ie + w_en)  # F_ψψ = −[ω_in×]
+    F[:, ATT, BG] = -C  # F_ψg = −C_nb
+    F[:, BA, BA] = -I3 / np.asarray(accel_gm_tau_s, dtype=np.float64)[:, None]  # eq. (2)
+    F[:, BG, BG] = -I3 / np.asarray(gyro_gm_tau_s, dtype=np.float64)[:, None]  # eq. (2)
+    G = np.zeros((R, N_STATES, 12))
+    G[:, VEL, 0:3] = C
+    G[:, ATT, 3:6] = C
+    G[:, BA, 6:9] = I3
+    G[:, BG, 9:12] = I3
+    return F, G
+
+
+def process_noise_psd(
+    accel_noise_density_mps2_rthz: ArrayLike,
+    gyro_noise_density_radps_rthz: ArrayLike,
+    accel_gm_sigma_mps2: ArrayLike,
+    accel_gm_tau_s: ArrayLike,
+    gyro_gm_sigma_radps: ArrayLike,
+    gyro_gm_tau_s: ArrayLike,
+) -> Array:
+    """Power spectral density ``Qc (12, 12)`` of ``w`` (DOMAIN.md 4–5).
+
+    ``diag(N_a², N_g², 2σ_a²/τ_a, 2σ_g²/τ_g)``: white-noise densities squared, and the driving
+    noise of a Gauss–Markov bias whose *stationary* standard deviation is σ. All arguments (3,).
+    """
+    na, ng = np.asarray(accel_noise_density_mps2_rthz), np.asarray(gyro_noise_density_radps_rthz)
+    sa, ta = np.asarray(accel_gm_sigma_mps2), np.asarray(accel_gm_tau_s)
+    sg, tg = np.asarray(gyro_gm_sigma_radps), np.asarray(gyro_gm_tau_s)
+    return np.diag(np.concatenate([na**2, ng**2, 2.0 * sa**2 / ta, 2.0 * sg**2 / tg]))
+
+
+def discretize(F: ArrayLike, G: ArrayLike, Qc: ArrayLike, dt_s: float) -> tuple[Array, Array]:
+    """Second-order discretization of ``(F, G, Qc)`` over ``dt_s``.
+
+    ``Φ = I + F Δt + (F Δt)² / 2`` and ``Q = Qg Δt + (F Qg + Qg Fᵀ) Δt² / 2`` with
+    ``Qg = G Qc Gᵀ``: the Taylor series of ``expm(F Δt)`` and of Van Loan's integral
+    ``∫ Φ(s) Qg Φ(s)ᵀ ds`` to second order (Groves eq. 3.33, 3.45; Van Loan 1978).
+
+    Parameters
+    ----------
+    F : (R, 15, 15) system matrix, 1/s.   G : (R, 15, 12) noise mapping.
+    Qc : (12, 12) noise PSD.               dt_s : interval, s.
+
+    Returns
+    -------
+    Phi : (R, 15, 15) transition matrix.   Q : (R, 15, 15) process noise covariance.
+    """
+    F = np.asarray(F, dtype=np.float64)
+    G = np.asarray(G, dtype=np.float64)
+    Fdt = F * dt_s
+    Phi = np.eye(F.shape[-1]) + Fdt + 0.5 * (Fdt @ Fdt)
+    Qg = G @ np.asarray(Qc, dtype=np.float64) @ np.swapaxes(G, -1, -2)
+    FQ = Fdt @ Qg
+    Q = Qg * dt_s + 0.5 * dt_s * (FQ + np.swapaxes(FQ, -1, -2))
+    return Phi, Q
+
+
+def predict(P: ArrayLike, Phi: ArrayLike, Q: ArrayLike) -> Array:
+    """Covariance prediction ``P = Φ P Φᵀ + Q`` (Groves eq. 3.46), symmetrized.
+
+    ``P, Phi, Q`` : (R, n, n) (``Q`` may also be (n, n)). Returns the new (R, n, n).
+    """
+    P = np.asarray(P, dtype=np.float64)
+    Phi = np.asarray(Phi, dtype=np.float64)
+    P = Phi @ P @ np.swapaxes(Phi, -1, -2) + Q
+    return 0.5 * (P + np.swapaxes(P, -1, -2))
+
+
+def predict_state(x: ArrayLike, Phi: ArrayLike) -> Array:
+    """State prediction ``x = Φ x``; ``x (R, n)``, ``Phi (R, n, n)``."""
+    return np.einsum("rij,rj->ri", Phi, x)
+
+
+def correct(
+    x: ArrayLike, P: ArrayLike, z: ArrayLike, H: ArrayLike, R: ArrayLike
+) -> tuple[Array, Array, Array]:
+    """Kalman measurement update in Joseph form, batched (Groves eq. 3.58).
+
+    Parameters
+    ----------
+    x : (R, n) state.          P : (R, n, n) covariance.
+    z : (R, m) measurement.    H : (m, n) or (R, m, n) measurement matrix.
+    R : (m, m) or (R, m, m) measurement noise covariance.
+
+    Returns
+    -------
+    x : (R, n) ``x + K (z − H x)``.
+    P : (R, n, n) ``(I − K H) P (I − K H)ᵀ + K R Kᵀ``.
+    nis : (R,) normalized innovation squared ``yᵀ S⁻¹ y``, χ²(m) under the filter's model.
+    """
+    x, P = np.asarray(x, dtype=np.float64), np.asarray(P, dtype=np.float64)
+    H = np.broadcast_to(np.asarray(H, dtype=np.float64), (P.shape[0], *np.shape(H)[-2:]))
+    Rm = np.asarray(R, dtype=np.float64)
+    y = np.asarray(z, dtype=np.float64) - np.einsum("rmn,rn->rm", H, x)  # innovation
+    PHt = P @ np.swapaxes(H, -1, -2)
+    S = H @ PHt + Rm  # S = H P Hᵀ + R
+    K = np.swapaxes(np.linalg.solve(S, np.swapaxes(PHt, -1, -2)), -1, -2)  # K = P Hᵀ S⁻¹
+    x = x + np.einsum("rnm,rm->rn", K, y)
+    I_KH = np.eye(P.shape[-1]) - K @ H
+    P = I_KH @ P @ np.swapaxes(I_KH, -1, -2) + K @ Rm @ np.swapaxes(K, -1, -2)
+    nis = np.einsum("rm,rm->r", y, np.linalg.solve(S, y[..., None])[..., 0])
+    return x, P, nis
+
+
+@numba.njit(cache=True)
+def propagate_covariance_kernel(P, lat, lon, h, v, q, f_n_sum, dt, tau_a, tau_g, qc):  # type: ignore[no-untyped-def]  # noqa: E501
+    """``error_dynamics`` + ``discretize`` + ``predict`` fused, in place, for ``R`` runs.
+
+    The same equations as the three numpy functions (the tests check that they agree), written
+    as sparse scalar loops because 15×15 products dominate the campaign cost. ``P (R, 15, 15)``
+    is overwritten; ``f_n_sum (R, 3)`` is ``∫ f_n dt`` over ``dt``; ``qc (12,)`` the diagonal of
+    ``Qc``. Each run is computed alone and in the same order whatever ``R`` (batch invariance).
+    Returns ``(run, state)`` of the first non-finite navigation state (state −1) or covariance
+    with a non-finite or non-positive variance, else ``(−1, −1)``.
+    """
+    n = 15
+    F = np.zeros((n, n))
+    Phi = np.zeros((n, n))
+    Qg = np.zeros((n, n))
+    FQ = np.zeros((n, n))
+    PhiP = np.zeros((n, n))
+    bad_run, bad_state = -1, -1
+    for r in range(P.shape[0]):
+        sL, cL = np.sin(lat[r]), np.cos(lat[r])
+        d = 1.0 - _E2 * sL * sL
+        RN, RE = _A * (1.0 - _E2) / (d * np.sqrt(d)), _A / np.sqrt(d)
+        hh, vN, vE = h[r], v[r, 0], v[r, 1]
+        wie = (_WIE * cL, 0.0, -_WIE * sL)
+        wen = (vE / (RE + hh), -vN / (RN + hh), -vE * sL / cL / (RE + hh))
+        s2 = sL * sL
+        g = _GE * (1.0 + SOMIGLIANA_K * s2) / np.sqrt(d) * (
+            1.0 - 2.0 / _A * (1.0 + _F * (1.0 - 2.0 * s2) + M_GRAVITY) * hh + 3.0 * hh * hh / _A**2
+        )
+        g_r = g / (np.sqrt(RN * RE) + hh)
+        q0, q1, q2, q3 = q[r, 0], q[r, 1], q[r, 2], q[r, 3]
+        C = np.array([
+            [q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3, 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2)],
+            [2 * (q1 * q2 + q0 * q3), q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3, 2 * (q2 * q3 - q0 * q1)],
+            [2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3],
+        ])  # fmt: skip
+        F[:] = 0.0
+        _put_neg_skew(F, 0, 0, wen[0], wen[1], wen[2])  # F_pp = −[ω_en×]
+        _put_neg_skew(F, 3, 3, 2 * wie[0] + wen[0], wen[1], 2 * wie[2] + wen[2])  # F_vv
+        _put_neg_skew(F, 3, 6, f_n_sum[r, 0] / dt, f_n_sum[r, 1] / dt, f_n_sum[r, 2] / dt)  # F_vψ
+        _put_neg_skew(F, 6, 6, wie[0] + wen[0], wen[1], wie[2] + wen[2])  # F_ψψ
+        F[3, 0], F[4, 1], F[5, 2] = -g_r, -g_r, 2.0 * g_r  # F_vp
+        for i in range(3):
+            F[i, 3 + i] = 1.0  # F_pv
+            F[9 + i, 9 + i] = -1.0 / tau_a[i]  # F_aa
+            F[12 + i, 12 + i] = -1.0 / tau_g[i]  # F_gg
+            for j in range(3):
+                F[3 + i, 9 + j] = -C[i, j]  # F_va
+                F[6 + i, 12 + j] = -C[i, j]  # F_ψg
+        # Φ = I + F Δt + (F Δt)² / 2
+        Phi[:] = 0.0
+        for i in range(n):
+            Phi[i, i] = 1.0
+            for j in range(n):
+                fij = F[i, j] * dt
+                if fij != 0.0:
+                    Phi[i, j] += fij
+                    for k in range(n):
+                        Phi[i, k] += 0.5 * fij * F[j, k] * dt
+        # Qg = G Qc Gᵀ: C diag(q_a) Cᵀ, C diag(q_g) Cᵀ, diag(q_ba), diag(q_bg)
+        Qg[:] = 0.0
+        for i in range(3):
+            Qg[9 + i, 9 + i] = qc[6 + i]
+            Qg[12 + i, 12 + i] = qc[9 + i]
+            for j in range(3):
+                sa, sg = 0.0, 0.0
+                for k in range(3):
+                    sa += C[i, k] * qc[k] * C[j, k]
+                    sg += C[i, k] * qc[3 + k] * C[j, k]
+                Qg[3 + i, 3 + j], Qg[6 + i, 6 + j] = sa, sg
+        # Q = Qg Δt + (F Qg + Qg Fᵀ) Δt² / 2 ; FQ = F Δt Qg (Qg is 3×3 block diagonal)
+        FQ[:] = 0.0
+        for i in range(n):
+            for j in range(3, n):
+                fij = F[i, j] * dt
+                if fij != 0.0:
+                    b = j - j % 3
+                    for k in range(b, b + 3):
+                        FQ[i, k] += fij * Qg[j, k]
+        # P = Φ P Φᵀ + Q
+        PhiP[:] = 0.0
+        for i in range(n):
+            for j in range(n):
+                pij = Phi[i, j]
+                if pij != 0.0:
+                    for k in range(n):
+                        PhiP[i, k] += pij * P[r, j, k]
+        for i in range(n):
+            for k in range(i, n):
+                s = Qg[i, k] * dt + 0.5 * dt * (FQ[i, k] + FQ[k, i])
+                for j in range(n):
+                    pkj = Phi[k, j]
+                    if pkj != 0.0:
+                        s += PhiP[i, j] * pkj
+                P[r, i, k] = s
+                P[r, k, i] = s
+        if bad_run < 0:
+            nav_ok = math.isfinite(lat[r]) and math.isfinite(lon[r]) and math.isfinite(h[r])
+            for i in range(3):
+                nav_ok = nav_ok and math.isfinite(v[r, i])
+            for i in range(4):
+                nav_ok = nav_ok and math.isfinite(q[r, i])
+            if not nav_ok:
+                bad_run, bad_state = r, -1
+            for i in range(n):
+                if bad_run < 0 and not (P[r, i, i] > 0.0 and math.isfinite(P[r, i, i])):
+                    bad_run, bad_state = r, i
+    return bad_run, bad_state
+
+
+@numba.njit(cache=True, inline="always")
+def _put_neg_skew(M, i, j, x, y, z):  # type: ignore[no-untyped-def]
+    """``M[i:i+3, j:j+3] = −[(x, y, z)×]``."""
+    M[i, j + 1], M[i, j + 2] = z, -y
+    M[i + 1, j], M[i + 1, j + 2] = -z, x
+    M[i + 2, j], M[i + 2, j + 1] = y, -x
+
+
+def chi2_gate(probability: float, dof: int) -> float:
+    """Innovation gate: the ``probability`` quantile of χ²(dof); reject when ``nis`` exceeds it."""
+    return float(chi2.ppf(probability, dof))
+
+
+# --- divergence guard ------------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def _first_not_positive_definite(P):  # type: ignore[no-untyped-def]
+    """``(run, pivot)`` of the first covariance whose Cholesky factorization fails, else (−1, −1)."""
+    R, n = P.shape[0], P.shape[1]
+    L = np.zeros((n, n))
+    for r in range(R):
+        for j in range(n):
+            s = P[r, j, j]
+            for k in range(j):
+                s -= L[j, k] * L[j, k]
+            if not s > 0.0:  # also catches NaN
+                return r, j
+            L[j, j] = np.sqrt(s)
+            for i in range(j + 1, n):
+                t = P[r, i, j]
+                for k in range(j):
+                    t -= L[i, k] * L[j, k]
+                L[i, j] = t / L[j, j]
+    return -1, -1
+
+
+def divergence_error(runs: ArrayLike, r: int, t_s: float, state: int, P: Array) -> CosimError:
+    """The error that stops a diverged run: which run, when, which state (−1: navigation state)."""
+    what = (
+        "the navigation state (position, velocity or attitude) is not finite"
+        if state < 0
+        else f"covariance is not positive definite at state {STATE_NAMES[state]} "
+        f"(variance {P[r, state, state]:.3g})"
+    )
+    return CosimError(f"navigator diverged: run {np.asarray(runs)[r]} at t = {t_s:.3f} s: {what}")
+
+
+def check_divergence(
+    P: Array, t_s: float, runs: ArrayLike, states: dict[str, Array] | None = None
+) -> None:
+    """Raise :class:`CosimError` if a state is NaN/Inf or a covariance is not positive definite.
+
+    Parameters
+    ----------
+    P : (R, 15, 15) covariance (Cholesky-tested run by run).
+    t_s : simulation time, s.
+    runs : (R,) global run indices (for the message).
+    states : navigation arrays ``name -> (R, ...)`` checked for NaN/Inf.
+    """
+    for a in (states or {}).values():
+        bad = ~np.isfinite(a.reshape(a.shape[0], -1)).all(axis=1)
+        if bad.any():
+            raise divergence_error(runs, int(np.argmax(bad)), t_s, -1, P)
+    r, i = _first_not_positive_definite(P)
+    if r >= 0:
+        raise divergence_error(runs, r, t_s, i, P)

@@ -1,0 +1,430 @@
+"""The onboard navigator: strapdown + loosely coupled error-state EKF, one stage, batched over runs.
+
+``Navigator.propagate`` integrates the fused IMU increments (bias estimates removed) with the
+strapdown of eq. (3) and propagates the 15-state covariance at ``covariance_rate_hz``, whatever
+the block length the loop hands over. ``Navigator.update`` takes the GBAS position fix of each
+run (with its broadcast covariance mapped to NED), corrects for the GNSS antenna lever arm,
+gates the innovation with a χ² test, applies the Joseph-form correction and feeds the error
+estimate back into the strapdown and the bias estimates (closed loop), resetting the error state.
+Without fixes the navigator coasts on the INS.
+
+Initialisation (documented alignment): the approach starts with an aligned, GBAS-initialised
+navigator; ``initial_state_from_truth`` takes the truth at ``t0`` and adds seeded Gaussian
+position, velocity and attitude errors with the configured sigmas (``[navigator] init_*``), and
+the bias estimates start at zero with the IMU's stationary Gauss–Markov sigma as uncertainty.
+
+References: Groves 2nd ed. (2013) ch. 14.1–14.2 (loosely coupled INS/GNSS, closed-loop
+correction), eq. 14.? lever arm; the paper, section II.C.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from cosim import geo
+from cosim.nav import ekf
+from cosim.nav.strapdown import NavState, mechanize_in_place
+from cosim.rng import Source, generator
+
+Array = NDArray[np.float64]
+
+G0_MPS2 = 9.80665  # standard gravity, for mg
+
+
+@dataclass(frozen=True)
+class ImuErrorModel:
+    """Per-axis IMU error model the filter assumes (the fused model of ``cosim.nav.fusion``).
+
+    Attributes (all (3,), body axes)
+    ----------
+    accel_noise_density_mps2_rthz, gyro_noise_density_radps_rthz : white-noise densities.
+    accel_gm_sigma_mps2, gyro_gm_sigma_radps : stationary Gauss–Markov sigmas.
+    accel_gm_tau_s, gyro_gm_tau_s : Gauss–Markov correlation times, s.
+    """
+
+    accel_noise_density_mps2_rthz: Array
+    accel_gm_sigma_mps2: Array
+    accel_gm_tau_s: Array
+    gyro_noise_density_radps_rthz: Array
+    gyro_gm_sigma_radps: Array
+    gyro_gm_tau_s: Array
+
+    @classmethod
+    def averaged(cls, imu_cfg: Any, imu_count: int) -> ImuErrorModel:
+        """The model of ``imu_count`` aligned, independent IMUs of ``[imu]`` averaged per axis.
+
+        Averaging K independent sensors divides white-noise densities and Gauss–Markov sigmas by
+        √K and keeps τ (paper section II.B; DOMAIN.md 6). ``cosim.nav.fusion`` supersedes this.
+        """
+        k = 1.0 / np.sqrt(imu_count)
+        one = np.ones(3)
+        return cls(
+            accel_noise_density_mps2_rthz=one * imu_cfg.accel.noise_density_mg_rthz * 1e-3 * G0_MPS2 * k,
+            accel_gm_sigma_mps2=one * imu_cfg.accel.gm_sigma_mg * 1e-3 * G0_MPS2 * k,
+            accel_gm_tau_s=one * imu_cfg.accel.gm_tau_s,
+            gyro_noise_density_radps_rthz=one * np.radians(imu_cfg.gyro.noise_density_dps_rthz) * k,
+            gyro_gm_sigma_radps=one * np.radians(imu_cfg.gyro.gm_sigma_dph / 3600.0) * k,
+            gyro_gm_tau_s=one * imu_cfg.gyro.gm_tau_s,
+        )
+
+
+@dataclass(frozen=True)
+class InitialSigmas:
+    """One-sigma initial errors of the navigator (all (3,)).
+
+    ``pos_ned_m`` (m), ``vel_ned_mps`` (m/s), ``att_rad`` (ψ about N, E, D), ``accel_bias_mps2``
+    and ``gyro_bias_radps`` (body axes; the bias estimates start at zero).
+    """
+
+    pos_ned_m: Array
+    vel_ned_mps: Array
+    att_rad: Array
+    accel_bias_mps2: Array
+    gyro_bias_radps: Array
+
+    def covariance(self) -> Array:
+        """The diagonal initial covariance ``P0 (15, 15)``."""
+        d = np.concatenate(
+            [self.pos_ned_m, self.vel_ned_mps, self.att_rad, self.accel_bias_mps2,
+             self.gyro_bias_radps]
+        )  # fmt: skip
+        return np.diag(np.asarray(d, dtype=np.float64) ** 2)
+
+
+@dataclass(frozen=True)
+class NavigatorParams:
+    """Everything the navigator needs besides its initial state.
+
+    Attributes
+    ----------
+    imu : the (fused) IMU error model the filter assumes.
+    covariance_rate_hz : covariance propagation rate, Hz.
+    gate_probability : χ² gate probability of the 3-D position innovation.
+    lever_arm_b_m : (3,) GNSS antenna position from the IMU, body axes, m.
+    initial : initial one-sigma errors.
+    """
+
+    imu: Any
+    covariance_rate_hz: float
+    gate_probability: float
+    lever_arm_b_m: Array
+    initial: InitialSigmas
+
+    @classmethod
+    def from_scenario(cls, scenario: Any, fused_model: Any) -> NavigatorParams:
+        """From the scenario's ``[navigator]`` and ``[aircraft]`` sections and the fused IMU model.
+
+        ``fused_model`` has the six per-axis fields of :class:`ImuErrorModel` (duck typed, so the
+        fusion stage's own model class fits).
+        """
+        nav = scenario.navigator
+        return cls(
+            imu=fused_model,
+            covariance_rate_hz=float(nav.covariance_rate_hz),
+            gate_probability=float(nav.gate_probability),
+            lever_arm_b_m=np.asarray(scenario.aircraft.gnss_antenna_b_m, dtype=np.float64),
+            initial=InitialSigmas(
+                pos_ned_m=np.full(3, nav.init_pos_sigma_m),
+                vel_ned_mps=np.full(3, nav.init_vel_sigma_mps),
+                att_rad=np.radians(np.asarray(nav.init_att_sigma_deg, dtype=np.float64)),
+                accel_bias_mps2=np.asarray(fused_model.accel_gm_sigma_mps2, dtype=np.float64),
+                gyro_bias_radps=np.asarray(fused_model.gyro_gm_sigma_radps, dtype=np.float64),
+            ),
+        )
+
+
+@dataclass(frozen=True)
+class UpdateResult:
+    """Outcome of one GBAS update for ``R`` runs.
+
+    ``innovation_ned_m (R, 3)``: fix − predicted antenna position, NED, m (NaN where no fix);
+    ``nis (R,)``: normalized innovation squared (NaN where no fix); ``accepted (R,)``: the fix
+    was valid and passed the χ² gate, and was applied.
+    """
+
+    innovation_ned_m: Array
+    nis: Array
+    accepted: NDArray[np.bool_]
+
+
+def _ned_offset(lat: Array, lon: Array, h: Array, lat0: Array, lon0: Array, h0: Array) -> Array:
+    """Small NED offset (m) of (lat, lon, h) from (lat0, lon0, h0), curvilinear (Groves eq. 2.119)."""
+    R_N, R_E = geo.radii_of_curvature(lat0)
+    return np.stack(
+        [(lat - lat0) * (R_N + h0), (lon - lon0) * (R_E + h0) * np.cos(lat0), -(h - h0)], axis=-1
+    )
+
+
+class Navigator:
+    """Strapdown + 15-state EKF for ``R`` runs (closed loop, GBAS position aiding).
+
+    Parameters
+    ----------
+    params : the navigator's parameters.
+    initial : initial navigation state, ``R`` runs.
+    P0 : (R, 15, 15) or (15, 15) initial error covariance.
+    t0_s : simulation time of ``initial``, s.
+    runs : (R,) global run indices, used in error messages (default ``0 … R−1``).
+    """
+
+    def __init__(
+        self,
+        params: NavigatorParams,
+        initial: NavState,
+        P0: ArrayLike,
+        t0_s: float,
+        runs: ArrayLike | None = None,
+    ) -> None:
+        R = initial.runs
+        self._params = params
+        m = params.imu
+        self._tau_a = np.asarray(m.accel_gm_tau_s, dtype=np.float64)
+        self._tau_g = np.asarray(m.gyro_gm_tau_s, dtype=np.float64)
+        self._qc = np.ascontiguousarray(np.diagonal(ekf.process_noise_psd(
+            m.accel_noise_density_mps2_rthz, m.gyro_noise_density_radps_rthz,
+            m.accel_gm_sigma_mps2, self._tau_a, m.gyro_gm_sigma_radps, self._tau_g,
+        )))  # fmt: skip
+        self._gate = ekf.chi2_gate(params.gate_probability, 3)
+        self._lat, self._lon = initial.lat_rad.copy(), initial.lon_rad.copy()
+        self._h, self._v, self._q = initial.h_m.copy(), initial.v_n_mps.copy(), initial.q_nb.copy()
+        self._b_a, self._b_g = np.zeros((R, 3)), np.zeros((R, 3))
+        self._P = np.array(np.broadcast_to(P0, (R, ekf.N_STATES, ekf.N_STATES)), dtype=np.float64)
+        self._runs = np.arange(R) if runs is None else np.asarray(runs)
+        self._t_s = float(t0_s)
+        self._dth_prev, self._dv_prev = np.zeros((R, 3)), np.zeros((R, 3))
+        self._f_n_sum = np.zeros((R, 3))  # ∫ f_n dt since the last covariance epoch
+        self._steps = 0  # IMU steps since the last covariance epoch
+        self._elapsed_s = 0.0  # their duration
+        ekf.check_divergence(self._P, self._t_s, self._runs, self._nav_arrays())
+
+    # --- read-only views ----------------------------------------------------------------------
+
+    @property
+    def state(self) -> NavState:
+        """The current navigation estimate (a copy)."""
+        return NavState(self._lat.copy(), self._lon.copy(), self._h.copy(), self._v.copy(),
+                        self._q.copy())  # fmt: skip
+
+    @property
+    def P(self) -> Array:
+        """(R, 15, 15) error covariance as of the last covariance epoch or update (a copy)."""
+        return self._P.copy()
+
+    @property
+    def sigma_ned_m(self) -> Array:
+        """(R, 3) one-sigma position uncertainty N, E, D, m."""
+        return np.sqrt(np.diagonal(self._P, axis1=1, axis2=2)[:, ekf.POS])
+
+    @property
+    def bias_accel_mps2(self) -> Array:
+        """(R, 3) accelerometer bias estimate, body axes, m/s²."""
+        return self._b_a.copy()
+
+    @property
+    def bias_gyro_radps(self) -> Array:
+        """(R, 3) gyro bias estimate, body axes, rad/s."""
+        return self._b_g.copy()
+
+    @property
+    def t_s(self) -> float:
+        """Simulation time of the estimate, s."""
+        return self._t_s
+
+    def _nav_arrays(self) -> dict[str, Array]:
+        return {"lat_rad": self._lat, "lon_rad": self._lon, "h_m": self._h, "v_n_mps": self._v,
+                "q_nb": self._q}  # fmt: skip
+
+    # --- time update --------------------------------------------------------------------------
+
+    def propagate(self, dtheta_b_rad: ArrayLike, dv_b_mps: ArrayLike, dt_s: float) -> None:
+        """Integrate ``T`` fused IMU intervals and propagate the covariance at its own rate.
+
+        Parameters
+        ----------
+        dtheta_b_rad : (R, T, 3) attitude increments, body axes, rad.
+        dv_b_mps : (R, T, 3) velocity increments, body axes, m/s.
+        dt_s : IMU interval, s.
+        """
+        dth = np.asarray(dtheta_b_rad, dtype=np.float64)
+        dv = np.asarray(dv_b_mps, dtype=np.float64)
+        R = self._lat.shape[0]
+        if dth.shape != dv.shape or dth.ndim != 3 or dth.shape[0] != R or dth.shape[2] != 3:
+            raise ValueError(f"increments must both be (R={R}, T, 3): {dth.shape}, {dv.shape}")
+        per_epoch = max(1, round(1.0 / (self._params.covariance_rate_hz * dt_s)))
+        k, T = 0, dth.shape[1]
+        while k < T:
+            n = min(T - k, per_epoch - self._steps)
+            # the bias estimates, held over the segment, are removed from the raw increments
+            th = np.ascontiguousarray(dth[:, k : k + n] - self._b_g[:, None, :] * dt_s)
+            u = np.ascontiguousarray(dv[:, k : k + n] - self._b_a[:, None, :] * dt_s)
+            mechanize_in_place(self._lat, self._lon, self._h, self._v, self._q, th, u,
+                              self._dth_prev, self._dv_prev, float(dt_s), self._f_n_sum)  # fmt: skip
+            self._steps += n
+            self._elapsed_s += n * dt_s
+            self._t_s += n * dt_s
+            k += n
+            if self._steps >= per_epoch:
+                self._propagate_covariance()
+
+    def _propagate_covariance(self) -> None:
+        """``P = Φ P Φᵀ + Q`` over the steps since the last epoch; decay the bias estimates."""
+        dt = self._elapsed_s
+        if self._steps == 0:
+            return
+        # F at the current estimate with the mean specific force of the interval (numba kernel of
+        # ekf.error_dynamics + ekf.discretize + ekf.predict)
+        r, i = ekf.propagate_covariance_kernel(
+            self._P, self._lat, self._lon, self._h, self._v, self._q, self._f_n_sum, dt,
+            self._tau_a, self._tau_g, self._qc,
+        )  # fmt: skip
+        if r >= 0:
+            raise ekf.divergence_error(self._runs, r, self._t_s, i, self._P)
+        # the estimates follow the Gauss–Markov mean, b̂' = exp(−Δt/τ) b̂ (eq. (2), F_aa, F_gg)
+        self._b_a *= np.exp(-dt / self._tau_a)
+        self._b_g *= np.exp(-dt / self._tau_g)
+        self._f_n_sum[:] = 0.0
+        self._steps, self._elapsed_s = 0, 0.0
+
+    # --- measurement update -------------------------------------------------------------------
+
+    def update(
+        self,
+        fix_lat_rad: ArrayLike,
+        fix_lon_rad: ArrayLike,
+        fix_h_m: ArrayLike,
+        cov_ned_m2: ArrayLike,
+        valid: ArrayLike,
+    ) -> UpdateResult:
+        """GBAS position update of the antenna, χ²-gated, closed loop.
+
+        Parameters
+        ----------
+        fix_lat_rad, fix_lon_rad, fix_h_m : (R,) the GBAS fix of the antenna (rad, rad, m
+            ellipsoidal); ignored where ``valid`` is False (may be NaN there).
+        cov_ned_m2 : (3, 3) or (R, 3, 3) fix error covariance in NED, m².
+        valid : (R,) a fix is available.
+
+        Returns
+        -------
+        UpdateResult
+        """
+        self._propagate_covariance()  # bring P to the fix time
+        R = self._lat.shape[0]
+        valid = np.broadcast_to(np.asarray(valid, dtype=bool), (R,))
+        fix = [np.where(valid, np.asarray(a, dtype=np.float64), b)
+               for a, b in ((fix_lat_rad, self._lat), (fix_lon_rad, self._lon), (fix_h_m, self._h))]  # fmt: skip  # noqa: E501
+        C_nb = geo.quat_to_dcm(self._q)
+        l_n = np.einsum("rij,j->ri", C_nb, self._params.lever_arm_b_m)  # lever arm, NED
+        nu = _ned_offset(*fix, self._lat, self._lon, self._h) - l_n  # fix − predicted antenna
+        nu[~valid] = 0.0
+        H = np.zeros((R, 3, ekf.N_STATES))
+        H[:, :, ekf.POS] = np.eye(3)
+        H[:, :, ekf.ATT] = -geo.skew(l_n)  # Ĉ l − C l = [ψ×] l_n = −[l_n×] ψ
+        Rm = np.broadcast_to(np.asarray(cov_ned_m2, dtype=np.float64), (R, 3, 3))
+        x, P, nis = ekf.correct(np.zeros((R, ekf.N_STATES)), self._P, -nu, H, Rm)  # z = est − fix
+        accepted = valid & (nis <= self._gate)
+        self._P = np.where(accepted[:, None, None], 0.5 * (P + np.swapaxes(P, 1, 2)), self._P)
+        self._feed_back(np.where(accepted[:, None], x, 0.0))
+        ekf.check_divergence(self._P, self._t_s, self._runs, self._nav_arrays())
+        nan = np.where(valid, 0.0, np.nan)
+        return UpdateResult(innovation_ned_m=nu + nan[:, None], nis=nis + nan, accepted=accepted)
+
+    def _feed_back(self, x: Array) -> None:
+        """Closed-loop correction of the strapdown and bias estimates, then δx = 0 (Groves 14.1.1)."""
+        R_N, R_E = geo.radii_of_curvature(self._lat)
+        dp, dv, psi = x[:, ekf.POS], x[:, ekf.VEL], x[:, ekf.ATT]
+        self._lat -= dp[:, 0] / (R_N + self._h)
+        self._lon -= dp[:, 1] / ((R_E + self._h) * np.cos(self._lat))
+        self._h += dp[:, 2]
+        self._v -= dv
+        self._q = geo.quat_normalize(geo.quat_multiply(geo.rotvec_to_quat(-psi), self._q))
+        self._b_a -= x[:, ekf.BA]
+        self._b_g -= x[:, ekf.BG]
+
+
+def initial_state_from_truth(
+    lat_rad: float,
+    lon_rad: float,
+    h_m: float,
+    v_n_mps: ArrayLike,
+    q_nb: ArrayLike,
+    runs: int | ArrayLike,
+    seed: int,
+    sigmas: InitialSigmas,
+) -> tuple[NavState, Array]:
+    """Initial estimate = truth + seeded Gaussian errors, and its covariance.
+
+    Each run draws ``[δp_n, δv_n, ψ]`` (9 standard normals scaled by ``sigmas``) from its own
+    stream ``cosim.rng.generator(seed, run, Source.NAV_INIT)``, so run i is the same whatever
+    the batch. The attitude error is applied as ``Ĉ_nb = exp([ψ×]) C_nb``.
+
+    Parameters
+    ----------
+    lat_rad, lon_rad, h_m : true position at t0 (rad, rad, m ellipsoidal).
+    v_n_mps : (3,) true NED velocity, m/s.     q_nb : (4,) true attitude.
+    runs : number of runs R (runs 0 … R−1) or (R,) global run indices.
+    seed : scenario seed.                       sigmas : the one-sigma initial errors.
+
+    Returns
+    -------
+    state : NavState of the R runs.             P0 : (15, 15) initial covariance.
+    """
+    idx = np.arange(runs) if np.ndim(runs) == 0 else np.asarray(runs)
+    scale = np.concatenate([sigmas.pos_ned_m, sigmas.vel_ned_mps, sigmas.att_rad])
+    e = np.stack([generator(seed, int(i), Source.NAV_INIT).standard_normal(9) for i in idx])
+    e = e * scale
+    R = idx.shape[0]
+    R_N, R_E = geo.radii_of_curvature(lat_rad)
+    lat = np.full(R, lat_rad) + e[:, 0] / (R_N + h_m)
+    lon = np.full(R, lon_rad) + e[:, 1] / ((R_E + h_m) * np.cos(lat_rad))
+    h = np.full(R, h_m) - e[:, 2]
+    v = np.asarray(v_n_mps, dtype=np.float64) + e[:, 3:6]
+    q = geo.quat_normalize(geo.quat_multiply(geo.rotvec_to_quat(e[:, 6:9]), np.asarray(q_nb)))
+    return NavState.from_arrays(lat, lon, h, v, q), sigmas.covariance()
+
+
+def bench_navigator(seconds_r1: float = 20.0, seconds_r1000: float = 2.0) -> dict[str, float]:
+    """Cost of the navigator per IMU step at R = 1 and R = 1000, and the single-run real-time factor.
+
+    A level 70 m/s flight at 100 Hz with 3-IMU fused errors, 10 Hz covariance, 2 Hz fixes, in
+    blocks of one fix interval (the loop's calling pattern). Returns
+    ``{"step_us_r1", "run_step_us_r1000", "rtf_r1", "run_sim_s_per_s_r1000"}``.
+    """
+    out: dict[str, float] = {}
+    for R, seconds in ((1, seconds_r1), (1000, seconds_r1000)):
+        wall, steps = _bench_once(R, seconds)
+        if R == 1:
+            out["step_us_r1"] = wall / steps * 1e6
+            out["rtf_r1"] = seconds / wall
+        else:
+            out["run_step_us_r1000"] = wall / (steps * R) * 1e6
+            out["run_sim_s_per_s_r1000"] = R * seconds / wall
+    return out
+
+
+def _bench_once(R: int, seconds: float) -> tuple[float, int]:
+    dt, block = 0.01, 50
+    lat, lon, h = np.radians(52.3), np.radians(10.6), 500.0
+    imu = ImuErrorModel(*(np.full(3, x) for x in (5.7e-3, 6.8e-3, 100.0, 5.0e-4, 1.0e-3, 300.0)))
+    sig = InitialSigmas(np.ones(3), np.full(3, 0.1), np.full(3, 1e-3), np.full(3, 6.8e-3),
+                        np.full(3, 1e-3))  # fmt: skip
+    params = NavigatorParams(imu, 10.0, 0.9999, np.array([5.0, 0.0, -2.5]), sig)
+    state, P0 = initial_state_from_truth(lat, lon, h, [70.0, 0.0, 0.0], [1, 0, 0, 0], R, 1, sig)
+    nav = Navigator(params, state, P0, 0.0)
+    w_ie_b = geo.earth_rate_n(lat)  # level, north-bound: body = NED
+    dth = np.broadcast_to(w_ie_b * dt, (R, block, 3)).copy()
+    dv = np.broadcast_to([0.0, 0.0, -geo.normal_gravity(lat, h) * dt], (R, block, 3)).copy()
+    cov = np.diag([0.5, 0.5, 1.0]) ** 2
+    valid = np.ones(R, dtype=bool)
+    n_blocks = int(round(seconds / (block * dt)))
+    t = time.perf_counter()
+    for _ in range(n_blocks):
+        nav.propagate(dth, dv, dt)
+        s = nav.state
+        nav.update(s.lat_rad, s.lon_rad, s.h_m, cov, valid)
+    return time.perf_counter() - t, n_blocks * block

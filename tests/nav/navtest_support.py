@@ -1,0 +1,182 @@
+"""Test support for the navigator: an exact synthetic flight, IMU errors and GBAS-like fixes.
+
+The synthetic flight is a decelerating descent with S-turns (banked up to ~20°) and a varying flight
+path angle. Velocity and Euler angles are analytic functions of time; position is integrated
+from them to 1e-13 relative, and the specific force and inertial rate follow from the NED
+navigation equations (DOMAIN.md 5), so the IMU increments ``∫ w_ib^b dt`` and ``∫ f^b dt`` are
+computed by 5-point Gauss–Legendre quadrature of smooth functions: exact to ~1e-15. This is an
+independent truth for the mechanization (it shares only the earth model of ``cosim.geo``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from cosim import geo
+from cosim.rng import Source, generator
+
+LAT0, LON0, H0 = np.radians(52.25), np.radians(10.40), 600.0
+
+
+@dataclass(frozen=True)
+class SyntheticTruth:
+    """Same fields as ``cosim.flight``'s Truth: samples at ``t_s (T,)``, increments row k over
+    ``(t_{k-1}, t_k]`` (row 0 zero)."""
+
+    t_s: np.ndarray
+    lat_rad: np.ndarray
+    lon_rad: np.ndarray
+    h_m: np.ndarray
+    v_n_mps: np.ndarray
+    q_nb: np.ndarray
+    dtheta_b_rad: np.ndarray
+    dv_b_mps: np.ndarray
+
+
+def _speed(t):
+    return 75.0 - 0.05 * t
+
+
+def _chi(t):  # track angle
+    return np.radians(250.0) + 0.5 * np.sin(2 * np.pi * t / 60.0)
+
+
+def _gamma(t):  # flight path angle
+    return np.radians(-3.0) + np.radians(1.0) * np.sin(2 * np.pi * t / 40.0)
+
+
+def _velocity(t):
+    V, c, g = _speed(t), _chi(t), _gamma(t)
+    return np.stack([V * np.cos(g) * np.cos(c), V * np.cos(g) * np.sin(c), -V * np.sin(g)], -1)
+
+
+def _euler(t):
+    chi_dot = 0.5 * 2 * np.pi / 60.0 * np.cos(2 * np.pi * t / 60.0)  # d(_chi)/dt
+    roll = np.arctan(_speed(t) * chi_dot / 9.81)
+    pitch = _gamma(t) + np.radians(3.0)
+    return np.stack([roll, pitch, _chi(t)], -1)
+
+
+def _d(fun, t, h=1e-3):
+    """Five-point central derivative of an analytic function (error ~h⁴ f⁽⁵⁾ ≈ 1e-13)."""
+    return (fun(t - 2 * h) - 8 * fun(t - h) + 8 * fun(t + h) - fun(t + 2 * h)) / (12 * h)
+
+
+def _position_solution(duration_s):
+    def rhs(t, y):
+        v = _velocity(np.array(t))
+        R_N, R_E = geo.radii_of_curvature(y[0])
+        return [v[0] / (R_N + y[2]), v[1] / ((R_E + y[2]) * np.cos(y[0])), -v[2]]
+
+    return solve_ivp(rhs, (0.0, duration_s + 1.0), [LAT0, LON0, H0], method="DOP853",
+                     rtol=1e-13, atol=[1e-15, 1e-15, 1e-9], dense_output=True).sol  # fmt: skip
+
+
+def _kinematics(sol, t):
+    """Specific force f_b and inertial rate w_ib_b at times t (any shape), from the truth."""
+    lat, _, h = sol(t.ravel())
+    v = _velocity(t.ravel())
+    e = _euler(t.ravel())
+    e_dot = _d(_euler, t.ravel())
+    C_nb = geo.euler_to_dcm(e[:, 0], e[:, 1], e[:, 2])
+    w_ie, w_en = geo.earth_rate_n(lat), geo.transport_rate_n(lat, h, v)
+    a_n = _d(_velocity, t.ravel())
+    f_n = a_n - geo.gravity_n(lat, h) + np.cross(2 * w_ie + w_en, v)  # Groves eq. 5.54
+    r, p = e[:, 0], e[:, 1]
+    rd, pd, yd = e_dot[:, 0], e_dot[:, 1], e_dot[:, 2]
+    w_nb_b = np.stack([rd - yd * np.sin(p), pd * np.cos(r) + yd * np.sin(r) * np.cos(p),
+                       -pd * np.sin(r) + yd * np.cos(r) * np.cos(p)], -1)  # fmt: skip
+    C_bn = np.swapaxes(C_nb, -1, -2)
+    f_b = np.einsum("tij,tj->ti", C_bn, f_n)
+    w_ib_b = w_nb_b + np.einsum("tij,tj->ti", C_bn, w_ie + w_en)
+    return f_b.reshape(*t.shape, 3), w_ib_b.reshape(*t.shape, 3)
+
+
+def synthetic_truth(duration_s: float = 120.0, rate_hz: float = 100.0) -> SyntheticTruth:
+    """The synthetic flight sampled at ``rate_hz`` with exact increments."""
+    n = int(round(duration_s * rate_hz))
+    t = np.arange(n + 1) / rate_hz
+    sol = _position_solution(duration_s)
+    x, w = np.polynomial.legendre.leggauss(5)
+    dt = 1.0 / rate_hz
+    nodes = t[:-1, None] + 0.5 * dt * (x + 1.0)  # (n, 5)
+    f_b, w_ib = _kinematics(sol, nodes)
+    dv = 0.5 * dt * np.einsum("q,tqi->ti", w, f_b)
+    dth = 0.5 * dt * np.einsum("q,tqi->ti", w, w_ib)
+    zero = np.zeros((1, 3))
+    lat, lon, h = sol(t)
+    e = _euler(t)
+    return SyntheticTruth(t, lat, lon, h, _velocity(t), geo.euler_to_quat(e[:, 0], e[:, 1], e[:, 2]),
+                          np.vstack([zero, dth]), np.vstack([zero, dv]))  # fmt: skip
+
+
+def ned_error(lat, lon, h, lat_t, lon_t, h_t):
+    """Estimate − truth in NED metres (curvilinear, exact to ~1e-9 m for metre errors)."""
+    R_N, R_E = geo.radii_of_curvature(lat_t)
+    return np.stack([(lat - lat_t) * (R_N + h_t), (lon - lon_t) * (R_E + h_t) * np.cos(lat_t),
+                     -(h - h_t)], -1)  # fmt: skip
+
+
+def attitude_error(q_est, q_true):
+    """ψ with ``Ĉ = (I + [ψ×]) C``: the rotation vector of ``Ĉ Cᵀ`` (small angles)."""
+    D = geo.quat_to_dcm(q_est) @ np.swapaxes(geo.quat_to_dcm(q_true), -1, -2)
+    return 0.5 * np.stack([D[..., 2, 1] - D[..., 1, 2], D[..., 0, 2] - D[..., 2, 0],
+                           D[..., 1, 0] - D[..., 0, 1]], -1)  # fmt: skip
+
+
+class ImuErrors:
+    """Seeded errors of K aligned IMUs per run (paper eq. (1)–(2), no scale factor / offset).
+
+    Per IMU and axis: a first-order Gauss–Markov bias started from its stationary law, and white
+    noise of density N, as increments ``b dt + N √dt n`` (DOMAIN.md 4). Run r, IMU k draws from
+    ``generator(seed, r, Source.IMU, k)``; ``block`` returns the K-average (sensor-level fusion).
+    """
+
+    def __init__(self, model, runs, seed, imu_count, dt_s):
+        self.m, self.dt, self.K = model, dt_s, imu_count
+        self.gens = [[generator(seed, int(r), Source.IMU, k) for k in range(imu_count)] for r in runs]
+        self.phi_a = np.exp(-dt_s / model.accel_gm_tau_s)
+        self.phi_g = np.exp(-dt_s / model.gyro_gm_tau_s)
+        b = np.array([[g.standard_normal(6) for g in gs] for gs in self.gens])  # (R, K, 6)
+        self.b_a = b[..., :3] * model.accel_gm_sigma_mps2
+        self.b_g = b[..., 3:] * model.gyro_gm_sigma_radps
+
+    def block(self, T):
+        """(dtheta_err (R, T, 3), dv_err (R, T, 3)) fused over the K IMUs, and advance."""
+        m, dt = self.m, self.dt
+        z = np.array([[g.standard_normal((T, 12)) for g in gs] for gs in self.gens])  # (R,K,T,12)
+        da, zi_a = self._gm(z[..., 6:9], self.b_a, self.phi_a, m.accel_gm_sigma_mps2)
+        dg, zi_g = self._gm(z[..., 9:12], self.b_g, self.phi_g, m.gyro_gm_sigma_radps)
+        self.b_a, self.b_g = zi_a, zi_g
+        dv = da * dt + z[..., 0:3] * m.accel_noise_density_mps2_rthz * np.sqrt(dt)
+        dth = dg * dt + z[..., 3:6] * m.gyro_noise_density_radps_rthz * np.sqrt(dt)
+        return dth.mean(axis=1), dv.mean(axis=1)
+
+    @staticmethod
+    def _gm(z, b0, phi, sigma):
+        """Bias at the start of each step, b_{k+1} = φ b_k + σ √(1 − φ²) n_k (DOMAIN.md 4)."""
+        out = np.empty_like(z)
+        b = b0.copy()
+        drive = z * sigma * np.sqrt(1.0 - phi**2)
+        for k in range(z.shape[-2]):
+            out[..., k, :] = b
+            b = phi * b + drive[..., k, :]
+        return out, b
+
+
+def antenna_fix(truth_lat, truth_lon, truth_h, q_nb, lever_b_m, cov_ned_m2, rng_normals):
+    """GBAS-like fix of the antenna: truth + C_nb l + Gaussian error with ``cov_ned_m2``.
+
+    ``rng_normals (R, 3)`` standard normals; returns (lat, lon, h) of shape (R,).
+    """
+    l_n = np.einsum("...ij,j->...i", geo.quat_to_dcm(q_nb), lever_b_m)
+    e = rng_normals @ np.linalg.cholesky(cov_ned_m2).T
+    d = l_n + e
+    R_N, R_E = geo.radii_of_curvature(truth_lat)
+    return (truth_lat + d[..., 0] / (R_N + truth_h),
+            truth_lon + d[..., 1] / ((R_E + truth_h) * np.cos(truth_lat)),
+            truth_h - d[..., 2])  # fmt: skip
+
