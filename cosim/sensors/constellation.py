@@ -317,7 +317,7 @@ def elevation_azimuth(
     rng_m = np.linalg.norm(los_n, axis=-1)
     el = np.arcsin(np.clip(-los_n[..., 2] / rng_m, -1.0, 1.0))
     az = np.mod(np.arctan2(los_n[..., 1], los_n[..., 0]), 2.0 * np.pi)
-    return el, az
+    return el, np.where(az >= 2.0 * np.pi, 0.0, az)  # mod of −1e-17 rounds to 2π
 
 
 def visible(el_rad: ArrayLike, mask_rad: float) -> NDArray[np.bool_]:
