@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -159,8 +160,10 @@ def load_yuma(path: str | Path) -> Almanac:
     p = Path(path)
     try:
         lines = p.read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
+    except OSError as exc:
         raise InputError(f"{p}: cannot read almanac file ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{p}: not a text almanac file ({exc.reason})") from None
     blocks: list[dict[str, float]] = []
     block: dict[str, float] | None = None
     start = 0
@@ -187,8 +190,8 @@ def load_yuma(path: str | Path) -> Almanac:
     )
 
 
-def _almanac_from_columns(cols: dict[str, list[float]], source: str) -> Almanac:
-    arrays = {
+def _almanac_from_columns(cols: dict[str, Any], source: str) -> Almanac:
+    arrays: dict[str, Any] = {
         attr: np.asarray(v, dtype=np.int64 if attr in _INT_FIELDS else np.float64)
         for attr, v in cols.items()
     }
@@ -218,7 +221,7 @@ def sps_nominal_24() -> Almanac:
     n = len(u0)
     toa_s = float(toa)
     omega0 = np.deg2rad(np.asarray(raan) - _SPS_GHA_DEG) + OMEGA_E_GPS_RADPS * toa_s
-    cols = {
+    cols: dict[str, Any] = {
         "prn": list(range(1, n + 1)),
         "health": [0] * n,
         "week": [int(week)] * n,

@@ -277,10 +277,10 @@ def unit_gauss_markov(w: ArrayLike, phi: ArrayLike, restart: ArrayLike) -> Array
     phi : ``(T − 1,)`` ``e^(−Δt_k/τ)`` between epochs k−1 and k.
     restart : ``(T, N)`` bool.
     """
-    w = np.asarray(w, dtype=np.float64)
+    w, phi, restart = np.asarray(w, np.float64), np.asarray(phi, np.float64), np.asarray(restart)
     z = np.empty_like(w)
     z[:, 0] = w[:, 0]
-    q = np.sqrt(1.0 - np.asarray(phi) ** 2)
+    q = np.sqrt(1.0 - phi**2)
     for k in range(1, w.shape[1]):
         z[:, k] = np.where(restart[k], w[:, k], phi[k - 1] * z[:, k - 1] + q[k - 1] * w[:, k])
     return z
