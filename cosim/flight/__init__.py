@@ -1,1 +1,31 @@
-"""cosim.flight."""
+"""cosim.flight — JSBSim flies the scenario's approach and records the truth (issue 3).
+
+Public API (the sim loop and the command line call these):
+
+- :class:`Flight` ``(scenario, position_source=None)``: ``advance(n_samples) -> TruthBlock``,
+  ``done``; :data:`PositionSource` ``(t_s, lat_rad, lon_rad, h_m) -> (lat_rad, lon_rad, h_m)``;
+- :func:`fly` ``(scenario, progress=False) -> Truth``: the whole approach;
+- :func:`cached_truth` ``(scenario, cache_dir) -> Truth``: flown once per flight-relevant fields;
+- :class:`Truth`, :class:`TruthBlock`, :func:`truth_to_table`, :func:`truth_from_table`;
+- :func:`plot_profile` ``(truth, fas, path)``: vertical profile and ground track against the FAS;
+- :class:`FlightEnvelopeError` (an :class:`~cosim.errors.InputError`, exit status 2).
+"""
+
+from cosim.flight.cache import cached_truth, flight_key
+from cosim.flight.fdm import shipped_models
+from cosim.flight.flight import Flight, FlightEnvelopeError, PositionSource, fly
+from cosim.flight.plot import plot_profile
+from cosim.flight.truth import (
+    TRUTH_COLUMNS,
+    Truth,
+    TruthBlock,
+    concat_blocks,
+    truth_from_table,
+    truth_to_table,
+)
+
+__all__ = [
+    "TRUTH_COLUMNS", "Flight", "FlightEnvelopeError", "PositionSource", "Truth", "TruthBlock",
+    "cached_truth", "concat_blocks", "flight_key", "fly", "plot_profile", "shipped_models",
+    "truth_from_table", "truth_to_table",
+]  # fmt: skip

@@ -1,0 +1,138 @@
+"""The approach autopilot: GLS guidance on the FAS deviations, attitude loops and autothrottle.
+
+Two rates. The guidance (``guide``) runs at ``guidance_rate_hz`` on the deviations computed from
+the position the :class:`~cosim.flight.flight.PositionSource` gives (truth, or the navigator's
+estimate in closed loop) and on the aircraft's own velocity: it turns the vertical deviation into
+a flight-path-angle command and the lateral deviation into a track command. The inner loops
+(``control``) run at the IMU rate, a sub-multiple of JSBSim's rate: pitch attitude and roll
+attitude with rate damping to the elevator and ailerons, calibrated airspeed to the throttle.
+
+Loop structure (first-order outer loops, each about twice as slow as the loop inside it):
+
+- vertical: ``γ_c = −GPA − K_h·d_v / V_g`` (eq. F1), so the deviation decays as
+  ``ḋ_v ≈ V_g (γ − γ_path) = −K_h d_v`` with time constant 1/K_h; K_h grows as 1/distance inside
+  ``k_h_near_m`` (to ``k_h_scale_max`` times), as the gain of an angular deviation does;
+  ``θ_c = θ_trim + K_γ(γ_c − γ) +
+  K_γi ∫(γ_c − γ)`` (eq. F2);
+- lateral: ``χ_c = course − K_y·d_y / V_g`` (eq. F3) and the bank command ``φ_c = K_χ (χ_c − χ)``
+  (eq. F4) with ``χ̇ = g tan φ / V_g``: the track loop tracks the course through a crosswind;
+- autothrottle: ``δ_T = δ_trim + K_V ΔV + K_Vi ∫ΔV + K_Tγ (γ_c − γ)`` (eq. F6): the flight-path
+  error feeds the thrust too (total-energy control), so a downdraft does not bleed the speed;
+- flare below ``flare_height_m`` above the LTP: the sink rate follows ``ḣ = −h_td'/τ_flare``
+  (eq. F5) with ``h_td'`` the height above the touchdown height of the CG, throttle to idle.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+G0_MPS2 = 9.80665
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Autopilot gains and limits (tuned on the JSBSim 737 and c310, flaps full, 3° path)."""
+
+    k_h_ps: float = 0.15  # eq. F1: vertical deviation -> flight path [1/s], far out
+    k_h_near_m: float = 3000.0  # ... scaled by near / distance to the GPIP inside this
+    k_h_scale_max: float = 3.0  # ... up to this factor (an angular-deviation autopilot's gain)
+    gamma_corr_max_rad: float = 0.05  # ±2.9° about the path
+    k_gamma: float = 2.0  # eq. F2 [rad pitch / rad flight path]
+    k_gamma_i_ps: float = 0.5
+    pitch_corr_max_rad: float = math.radians(6.0)  # pitch command about the trim
+    k_y_ps: float = 0.15  # eq. F3: lateral deviation -> track [1/s]
+    track_corr_max_rad: float = 0.5
+    k_track: float = 2.5  # eq. F4 [rad bank / rad track]
+    bank_max_rad: float = math.radians(10.0)
+    k_theta: float = 5.0  # pitch attitude -> elevator [1/rad]
+    k_theta_i_ps: float = 1.0
+    k_q_s: float = 1.5  # pitch rate damping [s]
+    k_phi: float = 2.0  # roll attitude -> aileron [1/rad]
+    k_p_s: float = 0.5  # roll rate damping [s]
+    k_v_pkt: float = 0.05  # airspeed -> throttle [1/kt]
+    k_v_i_pkts: float = 0.01
+    k_thr_gamma: float = 3.0  # eq. F6: flight-path error -> throttle (total energy) [1/rad]
+    flare_tau_s: float = 2.5  # eq. F5
+
+
+@dataclass(frozen=True)
+class Airframe:
+    """What the autopilot knows of its aircraft: the trim and its sign conventions.
+
+    ``elevator_sign``: +1 if a positive ``fcs/elevator-cmd-norm`` pitches the nose down (JSBSim's
+    usual convention); ``td_height_m``: CG height above the ground on the wheels.
+    """
+
+    theta_trim_rad: float
+    throttle_trim: float
+    target_kcas: float
+    td_height_m: float
+    elevator_sign: float = 1.0
+
+
+class Autopilot:
+    """Guidance and control state (integrators, commands) of one flight."""
+
+    def __init__(
+        self, airframe: Airframe, course_rad: float, gpa_rad: float, guidance_dt_s: float,
+        control_dt_s: float, flare_height_m: float, gains: Gains | None = None,
+    ) -> None:  # fmt: skip
+        self.af, self.g = airframe, gains or Gains()
+        self.course_rad, self.gpa_rad = course_rad, gpa_rad
+        self.dt_g, self.dt_c = guidance_dt_s, control_dt_s
+        self.flare_height_m = flare_height_m
+        self.theta_cmd_rad, self.phi_cmd_rad = airframe.theta_trim_rad, 0.0
+        self.flaring = False
+        self._i_gamma = self._i_theta = self._i_v = self.gamma_err_rad = 0.0
+
+    def guide(
+        self, vert_dev_m: float, lat_dev_m: float, h_above_ltp_m: float,
+        dist_to_ltp_m: float, vn_mps: float, ve_mps: float, vd_mps: float,
+    ) -> None:  # fmt: skip
+        """One guidance step: deviations (from the position source) -> attitude commands."""
+        g = self.g
+        vg = max(math.hypot(vn_mps, ve_mps), 1.0)
+        gamma = math.atan2(-vd_mps, vg)
+        h_flare = h_above_ltp_m - self.af.td_height_m
+        self.flaring = self.flaring or (dist_to_ltp_m < 1000.0 and h_flare < self.flare_height_m)
+        if self.flaring:
+            gamma_c = -math.atan2(max(h_flare, 0.0) / g.flare_tau_s + 0.3, vg)  # eq. F5
+        else:
+            scale = min(max(g.k_h_near_m / max(dist_to_ltp_m, 1.0), 1.0), g.k_h_scale_max)
+            corr = _clip(scale * g.k_h_ps * vert_dev_m / vg, g.gamma_corr_max_rad)
+            gamma_c = -self.gpa_rad - corr  # eq. F1
+        self.gamma_err_rad = gamma_c - gamma
+        corr = g.k_gamma * self.gamma_err_rad + g.k_gamma_i_ps * self._i_gamma  # eq. F2
+        if abs(corr) < g.pitch_corr_max_rad:  # anti-windup: integrate only when not limited
+            self._i_gamma += self.gamma_err_rad * self.dt_g
+        self.theta_cmd_rad = self.af.theta_trim_rad + _clip(corr, g.pitch_corr_max_rad)
+        track = math.atan2(ve_mps, vn_mps)
+        track_c = self.course_rad - _clip(g.k_y_ps * lat_dev_m / vg, g.track_corr_max_rad)  # F3
+        err = (track_c - track + math.pi) % (2.0 * math.pi) - math.pi
+        self.phi_cmd_rad = _clip(g.k_track * err, g.bank_max_rad)  # eq. F4
+
+    def control(
+        self, theta_rad: float, q_radps: float, phi_rad: float, p_radps: float, kcas: float
+    ) -> tuple[float, float, float]:
+        """One inner-loop step -> ``(elevator, aileron, throttle)`` commands (normalised)."""
+        g = self.g
+        e_theta = self.theta_cmd_rad - theta_rad
+        self._i_theta += e_theta * self.dt_c
+        pitch_up = g.k_theta * e_theta + g.k_theta_i_ps * self._i_theta - g.k_q_s * q_radps
+        elevator = _clip(-self.af.elevator_sign * pitch_up, 1.0)
+        aileron = _clip(g.k_phi * (self.phi_cmd_rad - phi_rad) - g.k_p_s * p_radps, 1.0)
+        if self.flaring:
+            return elevator, aileron, 0.0
+        e_v = self.af.target_kcas - kcas
+        throttle = (
+            self.af.throttle_trim + g.k_v_pkt * e_v + g.k_v_i_pkts * self._i_v
+            + g.k_thr_gamma * self.gamma_err_rad
+        )  # eq. F6  # fmt: skip
+        if 0.0 < throttle < 1.0:  # anti-windup
+            self._i_v += e_v * self.dt_c
+        return elevator, aileron, min(max(throttle, 0.0), 1.0)
+
+
+def _clip(x: float, limit: float) -> float:
+    return min(max(x, -limit), limit)

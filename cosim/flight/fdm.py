@@ -1,0 +1,167 @@
+"""The JSBSim adapter: model loading, initial conditions, trim, environment and state reading.
+
+This is the one place where JSBSim's imperial properties become SI (``cosim`` conventions).
+What JSBSim gives and what cosim takes from it (DOMAIN.md 8, checked on the 1.3.3 wheel):
+
+- specific force at the CG: ``forces/fb{x,y,z}-total-lbs / inertia/mass-slugs`` (ft/s², body
+  axes; aerodynamic + propulsive + gear forces, no gravity). ``accelerations/a-pilot-*`` is at the
+  pilot's eye point, not the CG, and is not used;
+- inertial body rate ω_ib^b: ``velocities/{p,q,r}i-rad_sec`` (``{p,q,r}-rad_sec`` are relative to
+  the earth);
+- position ``position/lat-geod-rad``, ``position/long-gc-rad``, ``position/geod-alt-ft``
+  (above the WGS-84 ellipsoid), NED velocity ``velocities/v-{north,east,down}-fps``, attitude
+  ``attitude/{phi,theta,psi}-rad`` (psi: true heading).
+
+JSBSim's propagation runs first in each frame, then the forces are computed at the new state, so
+the forces read after ``run()`` belong to the state read with them and drive the next step.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import jsbsim
+
+from cosim.errors import InputError
+
+FT_M = 0.3048
+KT_MPS = 1852.0 / 3600.0
+G0_MPS2 = 9.80665
+
+# MIL-F-8785C turbulence (JSBSim "milspec"/"tustin"): wind at 20 ft [kt] and the probability-of-
+# exceedance index of JSBSim's table (3: 1e-2 light, 4: 1e-3 moderate, 6: 1e-5 severe).
+TURBULENCE_LEVELS = {"light": (15.0, 3), "moderate": (30.0, 4), "severe": (45.0, 6)}
+TURBULENCE_TYPES = {"milspec": 3, "tustin": 4}  # atmosphere/turb-type
+
+STATE_PROPERTIES = (
+    "position/lat-geod-rad", "position/long-gc-rad", "position/geod-alt-ft",
+    "velocities/v-north-fps", "velocities/v-east-fps", "velocities/v-down-fps",
+    "attitude/phi-rad", "attitude/theta-rad", "attitude/psi-rad",
+    "velocities/vc-kts", "aero/alpha-rad", "fcs/throttle-cmd-norm[0]", "gear/wow",
+)  # fmt: skip
+_IMU_PROPERTIES = (
+    "forces/fbx-total-lbs", "forces/fby-total-lbs", "forces/fbz-total-lbs", "inertia/mass-slugs",
+    "velocities/pi-rad_sec", "velocities/qi-rad_sec", "velocities/ri-rad_sec",
+)  # fmt: skip
+
+
+def jsbsim_root() -> Path:
+    """The data directory of the installed jsbsim wheel (aircraft, engines, systems)."""
+    return Path(jsbsim.get_default_root_dir())
+
+
+def shipped_models() -> list[str]:
+    """Aircraft models shipped in the jsbsim wheel (``aircraft/<name>/<name>.xml``)."""
+    root = jsbsim_root() / "aircraft"
+    return sorted(d.name for d in root.iterdir() if (d / f"{d.name}.xml").is_file())
+
+
+def open_fdm(model: str, dt_s: float) -> Any:
+    """A quiet JSBSim instance with ``model`` loaded, integrating at ``dt_s`` [s].
+
+    Raises
+    ------
+    InputError
+        ``model`` is not shipped in the wheel (the message lists the shipped ones).
+    """
+    if model not in shipped_models():
+        raise InputError(
+            f"aircraft.model = {model!r}: not a JSBSim model of the installed wheel; shipped: "
+            f"{', '.join(shipped_models())}"
+        )
+    jsbsim.FGJSBBase().debug_lvl = 0  # no start-up banner on stdout
+    fdm = jsbsim.FGFDMExec(str(jsbsim_root()), None)
+    fdm.set_debug_level(0)
+    if not fdm.load_model(model):
+        raise InputError(f"aircraft.model = {model!r}: JSBSim could not load it")
+    fdm.set_dt(dt_s)
+    return fdm
+
+
+def set_initial_conditions(
+    fdm: Any, lat_rad: float, lon_rad: float, h_m: float, course_rad: float,
+    kcas: float, gamma_rad: float, terrain_h_m: float,
+) -> None:  # fmt: skip
+    """Set JSBSim's ``ic/`` properties (heights ellipsoidal [m], speed CAS [kt])."""
+    fdm["ic/lat-geod-rad"] = lat_rad
+    fdm["ic/long-gc-rad"] = lon_rad
+    fdm["ic/terrain-elevation-ft"] = terrain_h_m / FT_M
+    fdm["ic/h-sl-ft"] = h_m / FT_M  # JSBSim's sea level is the WGS-84 ellipsoid here
+    fdm["ic/psi-true-rad"] = course_rad
+    fdm["ic/vc-kts"] = kcas
+    fdm["ic/gamma-rad"] = gamma_rad
+
+
+def configure(fdm: Any, flaps_norm: float, gear_down: bool) -> None:
+    """Engines running, flaps and gear commanded (before ``run_ic``, DOMAIN.md 8)."""
+    for i in range(fdm.get_propulsion().get_num_engines()):
+        fdm[f"propulsion/engine[{i}]/set-running"] = 1
+    fdm["fcs/flap-cmd-norm"] = flaps_norm
+    fdm["gear/gear-cmd-norm"] = 1.0 if gear_down else 0.0
+
+
+def trim(fdm: Any, what: str) -> None:
+    """Full JSBSim trim; a failure is bad input naming ``what`` (the initial conditions)."""
+    try:
+        fdm.do_trim(1)
+    except (jsbsim.TrimFailureError, RuntimeError) as exc:
+        raise InputError(
+            f"JSBSim trim failed ({exc}) for {what}; change aircraft.approach_speed_kcas, "
+            "aircraft.flaps_norm or aircraft.start_distance_m / start_height_offset_m"
+        ) from None
+
+
+def set_environment(fdm: Any, env: Any, seed: int) -> None:
+    """Steady wind, turbulence (MIL-F-8785C Dryden "milspec" or "tustin") and its seed."""
+    speed_fps = env.wind_speed_kt * KT_MPS / FT_M
+    frm = math.radians(env.wind_from_deg)
+    fdm["atmosphere/wind-north-fps"] = -speed_fps * math.cos(frm)  # blows *from* wind_from_deg
+    fdm["atmosphere/wind-east-fps"] = -speed_fps * math.sin(frm)
+    fdm["atmosphere/randomseed"] = seed + 1  # JSBSim treats seeds 0 and 1 alike
+    if env.turbulence == "none":
+        fdm["atmosphere/turb-type"] = 0
+        return
+    w20_kt, severity = TURBULENCE_LEVELS[env.turbulence]
+    fdm["atmosphere/turb-type"] = TURBULENCE_TYPES[env.turbulence_model]
+    fdm["atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps"] = w20_kt * KT_MPS / FT_M
+    fdm["atmosphere/turbulence/milspec/severity"] = severity
+
+
+def start_gust(fdm: Any, env: Any) -> None:
+    """A 1−cos gust from ``wind_from_deg`` (JSBSim cosine gust in the local NED frame)."""
+    half = env.gust_duration_s / 2.0
+    frm = math.radians(env.wind_from_deg)
+    fdm["atmosphere/cosine-gust/startup-duration-sec"] = half
+    fdm["atmosphere/cosine-gust/steady-duration-sec"] = 0.0
+    fdm["atmosphere/cosine-gust/end-duration-sec"] = half
+    fdm["atmosphere/cosine-gust/magnitude-ft_sec"] = env.gust_speed_kt * KT_MPS / FT_M
+    fdm["atmosphere/cosine-gust/frame"] = 3  # local NED
+    fdm["atmosphere/cosine-gust/X-velocity-ft_sec"] = -math.cos(frm)
+    fdm["atmosphere/cosine-gust/Y-velocity-ft_sec"] = -math.sin(frm)
+    fdm["atmosphere/cosine-gust/Z-velocity-ft_sec"] = 0.0
+    fdm["atmosphere/cosine-gust/start"] = 1
+
+
+class Probe:
+    """Fast readers of JSBSim properties (property nodes), converted to SI."""
+
+    def __init__(self, fdm: Any) -> None:
+        pm = fdm.get_property_manager()
+        self._imu = [pm.get_node(p).get_double_value for p in _IMU_PROPERTIES]
+        self._state = [pm.get_node(p).get_double_value for p in STATE_PROPERTIES]
+
+    def imu(self) -> tuple[float, float, float, float, float, float]:
+        """``(fx, fy, fz, p, q, r)``: specific force at the CG [m/s²] and ω_ib^b [rad/s]."""
+        fx, fy, fz, m, p, q, r = (g() for g in self._imu)
+        k = FT_M / m  # lbf / slug = ft/s²
+        return fx * k, fy * k, fz * k, p, q, r
+
+    def state(self) -> tuple[float, ...]:
+        """``(lat, lon, h, vn, ve, vd, roll, pitch, yaw, kcas, alpha, throttle, wow)`` in SI
+        (radians, metres, m/s; CAS in kt; wow 0/1)."""
+        lat, lon, h, vn, ve, vd, phi, th, psi, kcas, alpha, thr, wow = (g() for g in self._state)
+        return (
+            lat, lon, h * FT_M, vn * FT_M, ve * FT_M, vd * FT_M, phi, th, psi, kcas, alpha, thr, wow
+        )  # fmt: skip

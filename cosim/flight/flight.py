@@ -1,0 +1,268 @@
+"""The flight stage: JSBSim flies the scenario's final approach segment and records the truth.
+
+:class:`Flight` sets JSBSim up on the extended centreline of the FAS (``start_distance_m`` before
+the LTP, on the glide path raised by ``start_height_offset_m``), in landing configuration,
+trimmed at the approach speed, and then flies block by block (``advance``). JSBSim integrates at
+``jsbsim_steps_per_sample`` times the IMU rate; between two IMU samples the increments are
+integrated from JSBSim's own sub-steps in the body frame, consistently with JSBSim's propagation
+(DOMAIN.md 8): its attitude step uses the rate at the start of the step, so
+``Δθ_k = Σ_j ω_ib^b(t_j) δt`` over the sub-steps ``t_j`` of ``[t_{k-1}, t_k)`` (eq. T1); its
+velocity step is second order, so ``Δv_k = Σ_j ½ (f^b(t_j) + f^b(t_j + δt)) δt`` (eq. T2).
+
+The guidance takes its position from a pluggable :data:`PositionSource` (truth by default; the
+navigator's estimate in closed loop) and its velocity from the aircraft's own air data/inertial
+reference (the truth). Leaving the flight envelope (stall, ground contact before the threshold,
+loss of control, non-finite states) raises :class:`FlightEnvelopeError` naming time and state.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from cosim import approach, geo
+from cosim.errors import InputError
+from cosim.flight import fdm as jsb
+from cosim.flight.autopilot import Airframe, Autopilot
+from cosim.flight.truth import Truth, TruthBlock, concat_blocks
+
+PositionSource = Callable[[float, float, float, float], tuple[float, float, float]]
+"""``(t_s, lat_rad, lon_rad, h_m) -> (lat_rad, lon_rad, h_m)``: the position the guidance uses."""
+
+MAX_BANK_RAD = math.radians(60.0)  # beyond: loss of control (airliner normal limit 67°)
+MAX_PITCH_RAD = math.radians(30.0)
+SETTLE_S = 10.0  # flaps and gear run to their commanded positions before the trim
+
+
+class FlightEnvelopeError(InputError):
+    """The aircraft left the flight envelope; the message names the time and the state."""
+
+
+class _PathGeometry:
+    """``cosim.approach.deviations`` for one position in plain floats (the guidance hot path).
+
+    The approach frame is linear in ECEF: ``r_a = C_ae (r_e − r_e,LTP)`` with ``C_ae = C_an C_ne``.
+    """
+
+    def __init__(self, fas: approach.Fas) -> None:
+        r0 = geo.lla_to_ecef(fas.ltp_lat_rad, fas.ltp_lon_rad, fas.ltp_h_m)
+        C_ae = approach.approach_to_ned_matrix(fas).T @ geo.ecef_to_ned_matrix(
+            fas.ltp_lat_rad, fas.ltp_lon_rad
+        )
+        self._r0 = [float(x) for x in r0]
+        self._C = [[float(x) for x in row] for row in C_ae]
+        self._to_gpip_m = fas.gpip_beyond_ltp_m
+        self._tan_gpa = math.tan(fas.gpa_rad)
+
+    def deviations(self, lat: float, lon: float, h: float) -> tuple[float, float, float, float]:
+        """``(vert_dev_m, lat_dev_m, h_above_ltp_m, dist_to_ltp_m)`` of a geodetic position."""
+        sl, cl = math.sin(lat), math.cos(lat)
+        rn = geo.A_M / math.sqrt(1.0 - geo.E2 * sl * sl)
+        d = (
+            (rn + h) * cl * math.cos(lon) - self._r0[0],
+            (rn + h) * cl * math.sin(lon) - self._r0[1],
+            (rn * (1.0 - geo.E2) + h) * sl - self._r0[2],
+        )
+        x, y, z = (sum(c * di for c, di in zip(row, d, strict=True)) for row in self._C)
+        return z - (-x + self._to_gpip_m) * self._tan_gpa, -y, z, -x
+
+
+def _truth_source(t_s: float, lat_rad: float, lon_rad: float, h_m: float) -> tuple[float, ...]:
+    return lat_rad, lon_rad, h_m
+
+
+class Flight:
+    """One JSBSim approach, flown block by block at the IMU rate.
+
+    Parameters
+    ----------
+    scenario : a :class:`cosim.scenario.Scenario` (sections aircraft, environment, approach,
+        imu.rate_hz, scenario.duration_s).
+    position_source : the position the guidance flies on (default: the truth).
+    """
+
+    def __init__(self, scenario: Any, position_source: PositionSource | None = None) -> None:
+        ac, env = scenario.aircraft, scenario.environment
+        self.fas = approach.Fas.from_config(scenario.approach)
+        self.dt_s = 1.0 / scenario.imu.rate_hz
+        self.n_sub = ac.jsbsim_steps_per_sample
+        self.n_total = int(round(scenario.scenario.duration_s * scenario.imu.rate_hz)) + 1
+        self._source = position_source or _truth_source
+        self._path = _PathGeometry(self.fas)
+        self._env = env
+        self._stall_alpha_rad = math.radians(ac.stall_alpha_deg)
+        self._fdm = jsb.open_fdm(ac.model, self.dt_s / self.n_sub)
+        airframe = self._start(ac, env)
+        self._probe = jsb.Probe(self._fdm)
+        self._guide_every = max(1, int(round(scenario.imu.rate_hz / ac.guidance_rate_hz)))
+        self._ap = Autopilot(
+            airframe, self.fas.course_rad, self.fas.gpa_rad, self._guide_every * self.dt_s,
+            self.dt_s, ac.flare_height_m,
+        )  # fmt: skip
+        jsb.set_environment(self._fdm, env, env.turbulence_seed)
+        self._imu_prev = self._probe.imu()
+        self._k = 0
+
+    # --- set-up ------------------------------------------------------------------------------
+
+    def _start(self, ac: Any, env: Any) -> Airframe:
+        """Initial conditions on the extended centreline, configured and trimmed."""
+        lat, lon, h = approach.path_point(self.fas, ac.start_distance_m, ac.start_height_offset_m)
+        ic = (
+            float(lat), float(lon), float(h), self.fas.course_rad, ac.approach_speed_kcas,
+            -self.fas.gpa_rad, self.fas.ltp_h_m,
+        )  # fmt: skip
+        fdm = self._fdm
+        jsb.set_environment(fdm, env.model_copy(update={"turbulence": "none"}), 0)
+        jsb.set_initial_conditions(fdm, *ic)
+        jsb.configure(fdm, ac.flaps_norm, ac.gear_down)
+        fdm.run_ic()
+        for _ in range(int(SETTLE_S / fdm.get_delta_t())):
+            fdm.run()
+        jsb.set_initial_conditions(fdm, *ic)  # back to the start, flaps and gear now in place
+        fdm.run_ic()
+        jsb.trim(
+            fdm, f"{ac.model} at {ac.approach_speed_kcas:g} KCAS, flaps {ac.flaps_norm:g}, "
+            f"gear {'down' if ac.gear_down else 'up'}, on a {math.degrees(self.fas.gpa_rad):g}° "
+            f"path {ac.start_distance_m:g} m before the threshold",
+        )  # fmt: skip
+        n_gear = fdm.get_ground_reactions().get_num_gear_units()
+        cg_z_in = fdm["inertia/cg-z-in"]
+        td_m = max(cg_z_in - fdm[f"gear/unit[{i}]/z-position"] for i in range(n_gear)) * 0.0254
+        return Airframe(
+            theta_trim_rad=fdm["attitude/theta-rad"],
+            throttle_trim=fdm["fcs/throttle-cmd-norm[0]"],
+            target_kcas=ac.approach_speed_kcas,
+            td_height_m=td_m,
+        )
+
+    # --- flying ------------------------------------------------------------------------------
+
+    @property
+    def done(self) -> bool:
+        """True once all ``duration_s · rate_hz + 1`` samples have been returned."""
+        return self._k >= self.n_total
+
+    @property
+    def t_s(self) -> float:
+        """Time of the next sample to be returned [s]."""
+        return self._k * self.dt_s
+
+    def advance(self, n_samples: int) -> TruthBlock:
+        """Fly the next ``n_samples`` IMU intervals (fewer at the end) and return their samples.
+
+        Raises
+        ------
+        FlightEnvelopeError
+            The aircraft stalled, touched the ground before the threshold, lost control or its
+            state became non-finite.
+        """
+        n = min(int(n_samples), self.n_total - self._k)
+        rows = [self._step() for _ in range(n)]
+        return _block(rows, self.fas)
+
+    def _step(self) -> tuple[float, ...]:
+        """One IMU interval ``(t_{k-1}, t_k]`` (none for k = 0): state at t_k, increments."""
+        k, fdm, probe = self._k, self._fdm, self._probe
+        s = probe.state()
+        dth = [0.0, 0.0, 0.0]
+        dv = [0.0, 0.0, 0.0]
+        if k > 0:
+            if (k - 1) % self._guide_every == 0:
+                self._guide((k - 1) * self.dt_s, s)
+            self._control(s)
+            h = self.dt_s / self.n_sub
+            f0 = self._imu_prev
+            for _ in range(self.n_sub):
+                fdm.run()
+                f1 = probe.imu()
+                for i in range(3):
+                    dv[i] += 0.5 * h * (f0[i] + f1[i])  # eq. T2
+                    dth[i] += h * f0[3 + i]  # eq. T1
+                f0 = f1
+            self._imu_prev = f0
+            s = probe.state()
+            if k * self.dt_s >= self._env.gust_start_s > (k - 1) * self.dt_s and (
+                self._env.gust_speed_kt > 0.0
+            ):
+                jsb.start_gust(fdm, self._env)
+        self._k += 1
+        self._check(k * self.dt_s, s)
+        return (k * self.dt_s, *s, *self._imu_prev, *dth, *dv)
+
+    def _guide(self, t_s: float, s: tuple[float, ...]) -> None:
+        lat, lon, h = self._source(t_s, s[0], s[1], s[2])
+        self._ap.guide(*self._path.deviations(lat, lon, h), s[3], s[4], s[5])
+
+    def _control(self, s: tuple[float, ...]) -> None:
+        fdm, w = self._fdm, self._imu_prev
+        elevator, aileron, throttle = self._ap.control(s[7], w[4], s[6], w[3], s[9])
+        fdm["fcs/elevator-cmd-norm"] = elevator
+        fdm["fcs/aileron-cmd-norm"] = aileron
+        for i in range(fdm.get_propulsion().get_num_engines()):
+            fdm[f"fcs/throttle-cmd-norm[{i}]"] = throttle
+
+    def _check(self, t_s: float, s: tuple[float, ...]) -> None:
+        """Raise :class:`FlightEnvelopeError` if the state at ``t_s`` left the envelope."""
+        lat, lon, h, vn, ve, vd, roll, pitch, yaw, kcas, alpha, thr, wow = s
+        where = (
+            f"at t = {t_s:.2f} s (lat {math.degrees(lat):.6f}°, lon {math.degrees(lon):.6f}°, "
+            f"h {h:.1f} m, {kcas:.1f} KCAS, alpha {math.degrees(alpha):.1f}°, roll "
+            f"{math.degrees(roll):.1f}°, pitch {math.degrees(pitch):.1f}°, sink {vd:.1f} m/s)"
+        )
+        check_envelope(s, self._stall_alpha_rad, where)
+        if wow:
+            dist = self._path.deviations(lat, lon, h)[3]
+            if dist > 0.0:
+                raise FlightEnvelopeError(
+                    f"flight: ground contact {dist:.0f} m before the threshold {where}"
+                )
+
+
+def check_envelope(s: tuple[float, ...], stall_alpha_rad: float, where: str) -> None:
+    """Raise :class:`FlightEnvelopeError` for a non-finite state, a stall or loss of control.
+
+    ``s`` is :meth:`cosim.flight.fdm.Probe.state`; ``where`` names the time and state.
+    """
+    if not all(math.isfinite(x) for x in s):
+        raise FlightEnvelopeError(f"flight: non-finite JSBSim state {where}")
+    alpha, wow = s[10], s[12]
+    if alpha > stall_alpha_rad and not wow:
+        raise FlightEnvelopeError(
+            f"flight: stall, alpha above aircraft.stall_alpha_deg = "
+            f"{math.degrees(stall_alpha_rad):g}° {where}"
+        )
+    if abs(s[6]) > MAX_BANK_RAD or abs(s[7]) > MAX_PITCH_RAD:
+        raise FlightEnvelopeError(f"flight: loss of control {where}")
+
+
+def _block(rows: list[tuple[float, ...]], fas: approach.Fas) -> TruthBlock:
+    """Rows of ``Flight._step`` -> a :class:`TruthBlock` (quaternion and deviations vectorised)."""
+    a = np.array(rows, dtype=np.float64).reshape(len(rows), 26)
+    euler = a[:, 7:10]
+    dev = approach.deviations(fas, a[:, 1], a[:, 2], a[:, 3])
+    return TruthBlock(
+        t_s=a[:, 0], lat_rad=a[:, 1], lon_rad=a[:, 2], h_m=a[:, 3], v_n_mps=a[:, 4:7],
+        euler_rad=euler, q_nb=geo.euler_to_quat(euler[:, 0], euler[:, 1], euler[:, 2]),
+        f_b_mps2=a[:, 14:17], w_ib_b_radps=a[:, 17:20], dtheta_b_rad=a[:, 20:23],
+        dv_b_mps=a[:, 23:26], airspeed_kcas=a[:, 10], gs_mps=np.hypot(a[:, 4], a[:, 5]),
+        alpha_rad=a[:, 11], throttle=a[:, 12], dist_to_ltp_m=dev.dist_to_ltp_m,
+        h_above_ltp_m=dev.h_above_ltp_m, vert_dev_m=dev.vert_dev_m, lat_dev_m=dev.lat_dev_m,
+        on_ground=a[:, 13] > 0.5,
+    )  # fmt: skip
+
+
+def fly(scenario: Any, progress: bool = False) -> Truth:
+    """Fly the whole approach (``[scenario] duration_s``) on the truth and return its record."""
+    flight = Flight(scenario)
+    block = max(1, int(round(scenario.imu.rate_hz)))  # one simulated second per block
+    blocks = []
+    with tqdm(total=flight.n_total, disable=not progress, unit="sample", desc="flight") as bar:
+        while not flight.done:
+            blocks.append(flight.advance(block))
+            bar.update(len(blocks[-1]))
+    return concat_blocks(blocks)
