@@ -80,6 +80,11 @@ class AircraftConfig(_Section):
     gear_down: bool = True
     guidance: Literal["truth", "navigator"] = "truth"
     gnss_antenna_b_m: tuple[float, float, float] = (5.0, 0.0, -2.5)
+    # JSBSim integrates at this multiple of [imu] rate_hz (400 Hz at the default 100 Hz)
+    jsbsim_steps_per_sample: int = Field(4, ge=1, le=20)
+    guidance_rate_hz: float = Field(20.0, gt=0.0, le=100.0)  # GLS guidance (deviations) rate
+    stall_alpha_deg: float = Field(15.0, gt=5.0, le=30.0)  # flight envelope: above it a stall
+    flare_height_m: float = Field(9.0, ge=0.0, le=30.0)  # flare: CG height above touchdown
 
 
 class EnvironmentConfig(_Section):
@@ -92,6 +97,7 @@ class EnvironmentConfig(_Section):
     gust_speed_kt: float = Field(0.0, ge=0.0, le=40.0)
     gust_start_s: float = Field(0.0, ge=0.0)
     gust_duration_s: float = Field(0.0, ge=0.0)
+    turbulence_seed: int = Field(0, ge=0, le=2**31 - 1)  # JSBSim's turbulence random stream
 
 
 class GyroErrors(_Section):
