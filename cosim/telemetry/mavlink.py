@@ -21,7 +21,8 @@ ATTITUDE (30), ATTITUDE_QUATERNION (31)
     navigator Euler angles (rad) / ``q_nb`` (q1 = w) and body rates (rad/s).
 GPS_RAW_INT (24)
     the latest GBAS fix: fix_type 4 (DGPS) while GBAS is available, 1 (NO_FIX, zero position
-    and accuracy) during an outage; ``time_usec`` is the time of that fix; alt MSL and
+    and accuracy) during an outage; ``time_usec`` is the time of that fix (of the message
+    during an outage); alt MSL and
     alt_ellipsoid (mm); **h_acc = σ_lat, v_acc = σ_vert, both 1-σ** of the broadcast GBAS error
     model (mm); eph/epv/vel/cog unknown (UINT16_MAX); satellites_visible = satellites used.
 HIGHRES_IMU (105)
@@ -349,8 +350,10 @@ class MavlinkEncoder:
 
     def messages(self, ep: TelemetryEpoch) -> list[mavlink2.MAVLink_message]:
         """The messages of one epoch, in send order (events first, then periodic ones)."""
+        now_usec = unix_usec(self.epoch_utc, ep.t_s)
         if ep.gbas_fresh or self._fix_usec is None:
-            self._fix_usec = unix_usec(self.epoch_utc, ep.t_s)
+            self._fix_usec = now_usec
+        fix_usec = self._fix_usec if ep.gbas_available else now_usec
         msgs = [statustext(sev, text) for sev, text in events(self._prev, ep)]
         self._prev = ep
         due = self.scheduler.due(ep.t_s)
@@ -360,7 +363,7 @@ class MavlinkEncoder:
             "GLOBAL_POSITION_INT": lambda: [global_position_int(ep)],
             "ATTITUDE": lambda: [attitude(ep)],
             "ATTITUDE_QUATERNION": lambda: [attitude_quaternion(ep)],
-            "GPS_RAW_INT": lambda: [gps_raw_int(ep, self._fix_usec or 0)],
+            "GPS_RAW_INT": lambda: [gps_raw_int(ep, fix_usec)],
             "HIGHRES_IMU": lambda: highres_imu(ep, self.epoch_utc),
             "ESTIMATOR_STATUS": lambda: [estimator_status(ep, self.epoch_utc)],
             "NAMED_VALUE_FLOAT": lambda: named_values(ep),

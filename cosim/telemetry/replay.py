@@ -18,6 +18,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import pandas as pd
 from pymavlink.dialects.v20 import ardupilotmega as dialect
 from tqdm import tqdm
 
@@ -145,6 +146,21 @@ def read_tlog(path: Path) -> list[tuple[int, dialect.MAVLink_message]]:
     """``(t_usec, message)`` of every valid packet of a ``.tlog``, in file order."""
     records, _ = load_tlog(path)
     return [(r.t_usec, r.msg) for r in records]
+
+
+def tlog_to_frames(path: Path) -> dict[str, pd.DataFrame]:
+    """One table per message type of a ``.tlog``, rows in file order.
+
+    Columns: ``t_usec`` (record time, UNIX µs), ``src_system``, ``src_component``, ``seq``,
+    then the message's fields in MAVLink units (``lat`` in degE7, ``alt`` in mm, ...).
+    """
+    rows: dict[str, list[dict[str, object]]] = {}
+    for t_usec, msg in read_tlog(path):
+        row: dict[str, object] = {"t_usec": t_usec, "src_system": msg.get_srcSystem(),
+                                  "src_component": msg.get_srcComponent(), "seq": msg.get_seq()}
+        row.update((name, getattr(msg, name)) for name in msg.get_fieldnames())
+        rows.setdefault(msg.get_type(), []).append(row)
+    return {kind: pd.DataFrame(r) for kind, r in rows.items()}
 
 
 def _window(records: list[TlogRecord], from_s: float | None,

@@ -118,6 +118,7 @@ def test_gps_raw_int_carries_the_gbas_fix(epochs) -> None:
     for m, ep in fixes:
         if not ep.gbas_available:
             assert (m.fix_type, m.lat, m.lon, m.h_acc, m.v_acc) == (1, 0, 0, 0, 0)
+            assert m.time_usec == unix_usec(EPOCH_UTC, ep.t_s)  # no fix: the report's time
             continue
         assert m.fix_type == mavlink2.GPS_FIX_TYPE_DGPS
         assert m.time_usec == unix_usec(EPOCH_UTC, ep.t_s)  # fixes at 2 Hz: fresh at these
@@ -127,6 +128,16 @@ def test_gps_raw_int_carries_the_gbas_fix(epochs) -> None:
         assert _half_lsb(ep.gbas_h_m, m.alt_ellipsoid, 1e-3)
         assert (m.h_acc, m.v_acc, m.satellites_visible) == (650, 1300, 9)  # 1-σ in mm
     assert [m.fix_type for m, _ in fixes].count(1) == 6  # 3.0, 3.5, ... 5.5 s
+
+
+def test_gps_raw_int_faster_than_the_fixes_repeats_the_fix_time(epochs) -> None:
+    enc = MavlinkEncoder(message_rates(TelemetryConfig(gps_raw_hz=10.0)), EPOCH_UTC)
+    fix_t = []
+    for ep in epochs[:10]:
+        msgs = _decode_all(enc.encode(ep))
+        fix_t += [m.time_usec for m in msgs if m.get_type() == "GPS_RAW_INT"]
+    t0 = unix_usec(EPOCH_UTC, 0.0)
+    assert [t - t0 for t in fix_t] == [0] * 5 + [500_000] * 5  # 2 Hz fixes at 0.0 and 0.5 s
 
 
 def test_highres_imu_one_per_imu_with_its_id(epochs) -> None:

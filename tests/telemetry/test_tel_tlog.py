@@ -16,7 +16,7 @@ import pytest
 from cosim.errors import InputError
 from cosim.scenario import TelemetryConfig
 from cosim.telemetry.mavlink import unix_usec
-from cosim.telemetry.replay import read_tlog
+from cosim.telemetry.replay import read_tlog, tlog_to_frames
 from cosim.telemetry.sinks import TelemetryStream, load_signing_key
 
 MAVLOGDUMP = shutil.which("mavlogdump.py")
@@ -94,6 +94,20 @@ def test_tlog_records_carry_the_simulated_unix_time(tmp_path, epochs, epoch_utc)
     want = {unix_usec(epoch_utc, ep.t_s) & ~3 for ep in epochs[:20]}
     assert set(t_us) == want
     assert np.all(np.diff(t_us) >= 0) and np.all(t_us % 4 == 0)  # link id 0 for pymavlink
+
+
+def test_tlog_tables_per_message_type(tmp_path, epochs, epoch_utc) -> None:
+    tlog = tmp_path / "telemetry.tlog"
+    _write(tlog, epochs, epoch_utc)
+    frames = tlog_to_frames(tlog)
+    gps = frames["GPS_RAW_INT"]
+    assert len(gps) == 25 and set(gps["src_system"]) == {1}
+    assert list(gps["fix_type"]).count(1) == 6  # NO_FIX at 3.0, 3.5, ... 5.5 s
+    imu = frames["HIGHRES_IMU"]
+    assert list(imu["id"][:6]) == [0, 1, 2, 0, 1, 2]
+    nav = frames["GLOBAL_POSITION_INT"]
+    assert (nav["t_usec"] - nav["t_usec"].iloc[0]).iloc[-1] == 12_000_000
+    assert (nav["time_boot_ms"] == np.arange(121) * 100).all()
 
 
 def test_unsigned_tlog_is_reproducible(tmp_path, epochs, epoch_utc) -> None:
