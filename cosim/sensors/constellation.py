@@ -323,16 +323,21 @@ def elevation_azimuth(
     return el, np.where(az >= 2.0 * np.pi, 0.0, az)  # mod of −1e-17 rounds to 2π
 
 
+def check_mask(mask_rad: float) -> None:
+    """Raise :class:`InputError` for an elevation mask outside 0–30° (GAD curves start at 5°)."""
+    if not 0.0 <= mask_rad <= ELEVATION_MASK_MAX_RAD:
+        raise InputError(
+            f"elevation mask {np.rad2deg(mask_rad):.3f} deg is outside the allowed 0-30 deg"
+        )
+
+
 def visible(el_rad: ArrayLike, mask_rad: float) -> NDArray[np.bool_]:
     """Satellites at or above the elevation mask (same shape as ``el_rad``).
 
     Raises
     ------
     InputError
-        A mask outside 0–30° (GAD curves are defined from 5°; DOMAIN.md 2).
+        A mask outside 0–30° (:func:`check_mask`).
     """
-    if not 0.0 <= mask_rad <= ELEVATION_MASK_MAX_RAD:
-        raise InputError(
-            f"elevation mask {np.rad2deg(mask_rad):.3f} deg is outside the allowed 0-30 deg"
-        )
+    check_mask(mask_rad)
     return np.asarray(el_rad) >= mask_rad

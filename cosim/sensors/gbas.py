@@ -38,6 +38,7 @@ from cosim.errors import InputError
 from cosim.rng import Source, generator
 from cosim.sensors.constellation import (
     Almanac,
+    check_mask,
     constellation,
     elevation_azimuth,
     satellite_positions_ecef,
@@ -408,13 +409,13 @@ class GbasEmulator:
     ref_h_m: float = 0.0
     error_fraction: float = 0.7
     error_tau_s: float = 100.0
-    outages: tuple = ()
+    outages: tuple[Any, ...] = ()
 
     def __post_init__(self) -> None:
         _check_choice("gad", self.gad, _GAD)
         _check_choice("aad", self.aad, _AAD)
         _check_choice("reference_receivers", self.m_receivers, K_FFMD)
-        visible(np.zeros(1), self.mask_rad)  # raises InputError outside 0–30°
+        check_mask(self.mask_rad)
 
     @classmethod
     def from_scenario(cls, scenario: Any, base_dir: Path | None = None) -> GbasEmulator:

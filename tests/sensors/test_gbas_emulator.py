@@ -87,8 +87,9 @@ def test_sigmas_are_the_sum_of_the_budget_terms():
 def thousand_runs():
     em = _emulator(outages=())
     t, lat, lon, h, v_n = _approach(em)
-    g = em.geometry(t, lat, lon, h, v_n)
-    return em, g, em.fix_errors(g, np.arange(1000))
+    with np.errstate(all="raise"):
+        g = em.geometry(t, lat, lon, h, v_n)
+        return em, g, em.fix_errors(g, np.arange(1000))
 
 
 def test_fix_error_spread_is_the_configured_fraction_of_sigma(thousand_runs):
@@ -135,7 +136,8 @@ def test_rising_satellite_enters_with_a_fresh_error():
     err = em.fix_errors(g, np.arange(400))
     e_vert, _ = gbas.approach_errors(g, err)
     ratio = np.sqrt(np.nanmean((e_vert / g.sigma_vert_m) ** 2, axis=0))
-    # the spread stays at the fraction through every rise and set: 400 runs, ±10 % per epoch
+    # the spread stays at the fraction through every rise and set: 400 runs give ±3.5 % (1σ) on
+    # one epoch's RMS, so 20 % bounds the worst of 720 epochs and 5 % their mean
     assert np.all(np.abs(ratio / em.error_fraction - 1.0) < 0.2)
     assert abs(ratio.mean() / em.error_fraction - 1.0) < 0.05
 
@@ -146,14 +148,15 @@ def test_rising_satellite_enters_with_a_fresh_error():
 def test_scheduled_outage_is_honoured_to_the_epoch():
     em = _emulator(outages=(Outage(start_s=200.0, duration_s=10.0),))
     t, lat, lon, h, v_n = _approach(em)
-    g = em.geometry(t, lat, lon, h, v_n)
+    with np.errstate(all="raise"):
+        g = em.geometry(t, lat, lon, h, v_n)
+        err = em.fix_errors(g, np.arange(3))
+        df = gbas.gbas_to_table(g, err, np.arange(3))
     out = np.flatnonzero(~g.available)
     np.testing.assert_array_equal(t[out], np.arange(200.0, 210.0, 0.5))  # 200.0 … 209.5
     assert g.in_outage[out].all() and np.all(g.n_sats[out] == 0)
     assert np.isnan(g.vpl_m[out]).all() and np.isnan(g.cov_ned_m2[out]).all()
     assert np.all(g.n_sats[~g.in_outage] >= 5)
-    err = em.fix_errors(g, np.arange(3))
-    df = gbas.gbas_to_table(g, err, np.arange(3))
     assert df[df.available].lat_deg.notna().all()
     assert df[~df.available].lat_deg.isna().all() and (~df.available).sum() == 3 * 20
 
@@ -252,3 +255,15 @@ def test_k_multipliers_follow_the_receiver_count():
     sc = default_scenario().with_updates({"gbas": {"k_ffmd": 6.0, "k_md": 3.0}})
     assert (gbas.GbasEmulator.from_scenario(sc).k_ffmd, gbas.GbasEmulator.from_scenario(sc).k_md) \
         == (6.0, 3.0)
+
+
+def test_unhealthy_satellite_is_never_used():
+    em = _emulator(outages=())
+    t, lat, lon, h, v_n = _approach(em, 20.0)
+    g = em.geometry(t, lat, lon, h, v_n)
+    health = em.almanac.health.copy()
+    health[em.almanac.prn == g.prn[0]] = 63  # YUMA health word: all signals bad
+    sick = dataclasses.replace(em, almanac=dataclasses.replace(em.almanac, health=health))
+    g2 = sick.geometry(t, lat, lon, h, v_n)
+    assert g.prn[0] not in g2.prn and np.all(g2.n_sats == g.n_sats - 1)
+    assert np.all(g2.sigma_vert_m > g.sigma_vert_m)  # fewer satellites, a weaker solution
