@@ -267,3 +267,20 @@ def test_unhealthy_satellite_is_never_used():
     g2 = sick.geometry(t, lat, lon, h, v_n)
     assert g.prn[0] not in g2.prn and np.all(g2.n_sats == g.n_sats - 1)
     assert np.all(g2.sigma_vert_m > g.sigma_vert_m)  # fewer satellites, a weaker solution
+
+
+def test_alert_limits_at_each_epoch_are_cat1():
+    em = _emulator(outages=())
+    d = np.array([20000.0, 5000.0, 600.0])  # far (> 1340 ft, > 7500 m), mid, near the threshold
+    lat, lon, h = path_point(em.fas, d)
+    val, lal = gbas.alert_limits(em.fas, lat, lon, h)
+    h_ft = ((d + em.fas.gpip_beyond_ltp_m) * math.tan(em.fas.gpa_rad)) / 0.3048
+    # Annex 10 Tables B-68/B-69 with FASVAL 10 m, FASLAL 40 m (DOMAIN.md 1.4); the path point's
+    # height is above the tangent plane, so the mid value is recomputed from the deviations
+    dev = deviations(em.fas, lat, lon, h)
+    assert h_ft[0] > 1340 and 200 < h_ft[1] < 1340 and h_ft[2] < 200
+    np.testing.assert_allclose(val, [43.35, 0.02925 * dev.h_above_ltp_m[1] / 0.3048 + 4.15, 10.0])
+    np.testing.assert_allclose(lal, [69.15, 0.0044 * dev.dist_to_ltp_m[1] + 36.15, 40.0])
+    g = em.geometry(np.arange(3) * 0.5, lat, lon, h, np.zeros((3, 3)))
+    np.testing.assert_array_equal(g.val_m, val)
+    np.testing.assert_array_equal(g.lal_m, lal)
