@@ -201,9 +201,13 @@ def heartbeat(ep: TelemetryEpoch) -> mavlink2.MAVLink_message:
     """HEARTBEAT of a fixed-wing aircraft flying an automatic approach."""
     critical = ep.vpl_alert or ep.lpl_alert
     return mavlink2.MAVLink_heartbeat_message(
-        mavlink2.MAV_TYPE_FIXED_WING, mavlink2.MAV_AUTOPILOT_GENERIC,
-        mavlink2.MAV_MODE_FLAG_SAFETY_ARMED | mavlink2.MAV_MODE_FLAG_AUTO_ENABLED, 0,
-        mavlink2.MAV_STATE_CRITICAL if critical else mavlink2.MAV_STATE_ACTIVE, 3)
+        mavlink2.MAV_TYPE_FIXED_WING,
+        mavlink2.MAV_AUTOPILOT_GENERIC,
+        mavlink2.MAV_MODE_FLAG_SAFETY_ARMED | mavlink2.MAV_MODE_FLAG_AUTO_ENABLED,
+        0,
+        mavlink2.MAV_STATE_CRITICAL if critical else mavlink2.MAV_STATE_ACTIVE,
+        3,
+    )
 
 
 def system_time(ep: TelemetryEpoch, epoch_utc: datetime) -> mavlink2.MAVLink_message:
@@ -216,15 +220,24 @@ def global_position_int(ep: TelemetryEpoch) -> mavlink2.MAVLink_message:
     vn, ve, vd = (float(v) for v in ep.v_n_mps)
     hdg_cdeg = _int(math.degrees(ep.yaw_rad) % 360.0, 1e2, 0, 36000, UINT16_UNKNOWN) % 36000
     return mavlink2.MAVLink_global_position_int_message(
-        _boot_ms(ep.t_s), _deg_e7(ep.lat_rad), _deg_e7(ep.lon_rad), _mm(ep.alt_msl_m),
-        _mm(ep.h_above_ltp_m), _cm_s(vn), _cm_s(ve), _cm_s(vd), hdg_cdeg)
+        _boot_ms(ep.t_s),
+        _deg_e7(ep.lat_rad),
+        _deg_e7(ep.lon_rad),
+        _mm(ep.alt_msl_m),
+        _mm(ep.h_above_ltp_m),
+        _cm_s(vn),
+        _cm_s(ve),
+        _cm_s(vd),
+        hdg_cdeg,
+    )
 
 
 def attitude(ep: TelemetryEpoch) -> mavlink2.MAVLink_message:
     """ATTITUDE: Euler angles (rad) and body rates (rad/s)."""
     p, q, r = (float(w) for w in ep.w_b_radps)
     return mavlink2.MAVLink_attitude_message(
-        _boot_ms(ep.t_s), ep.roll_rad, ep.pitch_rad, ep.yaw_rad, p, q, r)
+        _boot_ms(ep.t_s), ep.roll_rad, ep.pitch_rad, ep.yaw_rad, p, q, r
+    )
 
 
 def attitude_quaternion(ep: TelemetryEpoch) -> mavlink2.MAVLink_message:
@@ -232,7 +245,8 @@ def attitude_quaternion(ep: TelemetryEpoch) -> mavlink2.MAVLink_message:
     w, x, y, z = (float(c) for c in ep.q_nb)
     p, q, r = (float(c) for c in ep.w_b_radps)
     return mavlink2.MAVLink_attitude_quaternion_message(
-        _boot_ms(ep.t_s), w, x, y, z, p, q, r, [0.0, 0.0, 0.0, 0.0])
+        _boot_ms(ep.t_s), w, x, y, z, p, q, r, [0.0, 0.0, 0.0, 0.0]
+    )
 
 
 def gps_raw_int(ep: TelemetryEpoch, fix_unix_usec: int) -> mavlink2.MAVLink_message:
@@ -240,15 +254,33 @@ def gps_raw_int(ep: TelemetryEpoch, fix_unix_usec: int) -> mavlink2.MAVLink_mess
     sats = min(max(int(ep.n_sats), 0), SAT_UNKNOWN)
     if not ep.gbas_available:
         return mavlink2.MAVLink_gps_raw_int_message(
-            fix_unix_usec, mavlink2.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, UINT16_UNKNOWN,
-            UINT16_UNKNOWN, UINT16_UNKNOWN, UINT16_UNKNOWN, sats)
+            fix_unix_usec,
+            mavlink2.GPS_FIX_TYPE_NO_FIX,
+            0,
+            0,
+            0,
+            UINT16_UNKNOWN,
+            UINT16_UNKNOWN,
+            UINT16_UNKNOWN,
+            UINT16_UNKNOWN,
+            sats,
+        )
     acc_max = 2**32 - 1
     return mavlink2.MAVLink_gps_raw_int_message(
-        fix_unix_usec, mavlink2.GPS_FIX_TYPE_DGPS, _deg_e7(ep.gbas_lat_rad),
-        _deg_e7(ep.gbas_lon_rad), _mm(ep.gbas_alt_msl_m), UINT16_UNKNOWN, UINT16_UNKNOWN,
-        UINT16_UNKNOWN, UINT16_UNKNOWN, sats, alt_ellipsoid=_mm(ep.gbas_h_m),
+        fix_unix_usec,
+        mavlink2.GPS_FIX_TYPE_DGPS,
+        _deg_e7(ep.gbas_lat_rad),
+        _deg_e7(ep.gbas_lon_rad),
+        _mm(ep.gbas_alt_msl_m),
+        UINT16_UNKNOWN,
+        UINT16_UNKNOWN,
+        UINT16_UNKNOWN,
+        UINT16_UNKNOWN,
+        sats,
+        alt_ellipsoid=_mm(ep.gbas_h_m),
         h_acc=_int(ep.gbas_sigma_lat_m, 1e3, 0, acc_max),
-        v_acc=_int(ep.gbas_sigma_vert_m, 1e3, 0, acc_max))
+        v_acc=_int(ep.gbas_sigma_vert_m, 1e3, 0, acc_max),
+    )
 
 
 def highres_imu(ep: TelemetryEpoch, epoch_utc: datetime) -> list[mavlink2.MAVLink_message]:
@@ -256,15 +288,33 @@ def highres_imu(ep: TelemetryEpoch, epoch_utc: datetime) -> list[mavlink2.MAVLin
     usec = unix_usec(epoch_utc, ep.t_s)
     acc = np.asarray(ep.imu_accel_mps2, dtype=np.float64).reshape(-1, 3)
     gyro = np.asarray(ep.imu_gyro_radps, dtype=np.float64).reshape(-1, 3)
-    return [mavlink2.MAVLink_highres_imu_message(
-        usec, *(float(a) for a in acc[k]), *(float(g) for g in gyro[k]), 0.0, 0.0, 0.0, 0.0,
-        0.0, 0.0, 0.0, HIGHRES_ACC_GYRO_FIELDS, id=k) for k in range(acc.shape[0])]
+    return [
+        mavlink2.MAVLink_highres_imu_message(
+            usec,
+            *(float(a) for a in acc[k]),
+            *(float(g) for g in gyro[k]),
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            HIGHRES_ACC_GYRO_FIELDS,
+            id=k,
+        )
+        for k in range(acc.shape[0])
+    ]
 
 
 def estimator_status(ep: TelemetryEpoch, epoch_utc: datetime) -> mavlink2.MAVLink_message:
     """ESTIMATOR_STATUS: solution flags, innovation test ratio, 1-σ accuracies (m)."""
-    flags = (mavlink2.ESTIMATOR_ATTITUDE | mavlink2.ESTIMATOR_VELOCITY_HORIZ
-             | mavlink2.ESTIMATOR_VELOCITY_VERT | mavlink2.ESTIMATOR_POS_HORIZ_REL)
+    flags = (
+        mavlink2.ESTIMATOR_ATTITUDE
+        | mavlink2.ESTIMATOR_VELOCITY_HORIZ
+        | mavlink2.ESTIMATOR_VELOCITY_VERT
+        | mavlink2.ESTIMATOR_POS_HORIZ_REL
+    )
     if not ep.lpl_alert:
         flags |= mavlink2.ESTIMATOR_POS_HORIZ_ABS
     if not ep.vpl_alert:
@@ -274,15 +324,26 @@ def estimator_status(ep: TelemetryEpoch, epoch_utc: datetime) -> mavlink2.MAVLin
     s_n, s_e, s_d = (float(s) for s in ep.sigma_ned_m)
     ratio = float(ep.innovation_ratio)
     return mavlink2.MAVLink_estimator_status_message(
-        unix_usec(epoch_utc, ep.t_s), flags, 0.0, ratio, ratio, 0.0, 0.0, 0.0,
-        math.hypot(s_n, s_e), s_d)
+        unix_usec(epoch_utc, ep.t_s),
+        flags,
+        0.0,
+        ratio,
+        ratio,
+        0.0,
+        0.0,
+        0.0,
+        math.hypot(s_n, s_e),
+        s_d,
+    )
 
 
 def named_values(ep: TelemetryEpoch) -> list[mavlink2.MAVLink_message]:
     """NAMED_VALUE_FLOAT "VPL", "LPL", "VAL", "LAL" (m): protection and alert limits."""
     values = (ep.vpl_m, ep.lpl_m, ep.val_m, ep.lal_m)
-    return [mavlink2.MAVLink_named_value_float_message(_boot_ms(ep.t_s), name.encode(), float(v))
-            for name, v in zip(PL_NAMES, values, strict=True)]
+    return [
+        mavlink2.MAVLink_named_value_float_message(_boot_ms(ep.t_s), name.encode(), float(v))
+        for name, v in zip(PL_NAMES, values, strict=True)
+    ]
 
 
 def events(prev: TelemetryEpoch | None, ep: TelemetryEpoch) -> list[tuple[Severity, str]]:
@@ -299,8 +360,9 @@ def events(prev: TelemetryEpoch | None, ep: TelemetryEpoch) -> list[tuple[Severi
     elif prev is not None and not was_available and ep.gbas_available:
         out.append((Severity.INFO, f"GBAS fix restored t={ep.t_s:.1f}s"))
     for pl, al, name, now, before in (
-            (ep.vpl_m, ep.val_m, "VPL", ep.vpl_alert, prev is not None and prev.vpl_alert),
-            (ep.lpl_m, ep.lal_m, "LPL", ep.lpl_alert, prev is not None and prev.lpl_alert)):
+        (ep.vpl_m, ep.val_m, "VPL", ep.vpl_alert, prev is not None and prev.vpl_alert),
+        (ep.lpl_m, ep.lal_m, "LPL", ep.lpl_alert, prev is not None and prev.lpl_alert),
+    ):
         limit = "VAL" if name == "VPL" else "LAL"
         if now and not before:
             out.append((Severity.CRITICAL, f"{name} alert {pl:.1f}m > {limit} {al:.1f}m"))
@@ -332,9 +394,16 @@ class MavlinkEncoder:
     link_id : signing link id.
     """
 
-    def __init__(self, rates_hz: dict[str, float], epoch_utc: datetime, system_id: int = 1,
-                 component_id: int = 1, signing_key: bytes | None = None,
-                 signing_timestamp: int = 0, link_id: int = 0) -> None:
+    def __init__(
+        self,
+        rates_hz: dict[str, float],
+        epoch_utc: datetime,
+        system_id: int = 1,
+        component_id: int = 1,
+        signing_key: bytes | None = None,
+        signing_timestamp: int = 0,
+        link_id: int = 0,
+    ) -> None:
         self.epoch_utc = epoch_utc
         self.scheduler = RateScheduler(dict(rates_hz))
         self.mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)

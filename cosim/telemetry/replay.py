@@ -75,7 +75,7 @@ def _record_at(mav: dialect.MAVLink, data: bytes, pos: int) -> TlogRecord | None
     n = _packet_length(data, start)
     if n is None or start + n > len(data):
         return None
-    packet = data[start:start + n]
+    packet = data[start : start + n]
     if packet[0] == MARKER_V2 and packet[2] & ~dialect.MAVLINK_IFLAG_SIGNED:
         return None  # unknown incompatibility flag: the receiver must drop it
     try:
@@ -89,8 +89,11 @@ def _record_at(mav: dialect.MAVLink, data: bytes, pos: int) -> TlogRecord | None
 
 def _next_candidate(data: bytes, pos: int) -> int:
     """The smallest record offset > ``pos`` whose packet byte is a MAVLink marker (or EOF)."""
-    hits = [i for i in (data.find(bytes([m]), pos + 1 + TIMESTAMP_LEN)
-                        for m in (MARKER_V1, MARKER_V2)) if i >= 0]
+    hits = [
+        i
+        for i in (data.find(bytes([m]), pos + 1 + TIMESTAMP_LEN) for m in (MARKER_V1, MARKER_V2))
+        if i >= 0
+    ]
     return min(hits) - TIMESTAMP_LEN if hits else len(data)
 
 
@@ -137,8 +140,10 @@ def load_tlog(path: Path) -> tuple[list[TlogRecord], int]:
         else:
             records.append(item)
     if not records:
-        raise InputError(f"{path}: no valid MAVLink packet in {len(data)} bytes "
-                         f"(not a telemetry log, or corrupt throughout)")
+        raise InputError(
+            f"{path}: no valid MAVLink packet in {len(data)} bytes "
+            f"(not a telemetry log, or corrupt throughout)"
+        )
     return records, bad
 
 
@@ -156,15 +161,20 @@ def tlog_to_frames(path: Path) -> dict[str, pd.DataFrame]:
     """
     rows: dict[str, list[dict[str, object]]] = {}
     for t_usec, msg in read_tlog(path):
-        row: dict[str, object] = {"t_usec": t_usec, "src_system": msg.get_srcSystem(),
-                                  "src_component": msg.get_srcComponent(), "seq": msg.get_seq()}
+        row: dict[str, object] = {
+            "t_usec": t_usec,
+            "src_system": msg.get_srcSystem(),
+            "src_component": msg.get_srcComponent(),
+            "seq": msg.get_seq(),
+        }
         row.update((name, getattr(msg, name)) for name in msg.get_fieldnames())
         rows.setdefault(msg.get_type(), []).append(row)
     return {kind: pd.DataFrame(r) for kind, r in rows.items()}
 
 
-def _window(records: list[TlogRecord], from_s: float | None,
-            to_s: float | None) -> list[TlogRecord]:
+def _window(
+    records: list[TlogRecord], from_s: float | None, to_s: float | None
+) -> list[TlogRecord]:
     """The records whose time since the first record lies in ``[from_s, to_s]``."""
     t0 = records[0].t_usec
     lo = -math.inf if from_s is None else from_s
@@ -180,8 +190,14 @@ def _check_window(from_s: float | None, to_s: float | None) -> None:
         raise InputError(f"to_s = {to_s:g} s is before from_s = {from_s:g} s")
 
 
-def replay_log(tlog: Path, to_url: str, speed: float = 1.0, from_s: float | None = None,
-               to_s: float | None = None, progress: bool = True) -> ReplayStats:
+def replay_log(
+    tlog: Path,
+    to_url: str,
+    speed: float = 1.0,
+    from_s: float | None = None,
+    to_s: float | None = None,
+    progress: bool = True,
+) -> ReplayStats:
     """Pace a ``.tlog`` out to a MAVLink URL by its own timestamps (``cosim replay``).
 
     Parameters
@@ -210,8 +226,14 @@ def replay_log(tlog: Path, to_url: str, speed: float = 1.0, from_s: float | None
     pacer, jumps, wall0 = Pacer(speed), 0, time.monotonic()
     try:
         prev = None
-        for rec in tqdm(chosen, desc=f"replay {Path(tlog).name}", unit="pkt", file=sys.stderr,
-                        disable=not progress, mininterval=0.5):
+        for rec in tqdm(
+            chosen,
+            desc=f"replay {Path(tlog).name}",
+            unit="pkt",
+            file=sys.stderr,
+            disable=not progress,
+            mininterval=0.5,
+        ):
             t_s = rec.t_usec * 1e-6
             if prev is not None and not 0.0 <= t_s - prev <= MAX_WAIT_GAP_S:
                 pacer.reanchor(t_s)

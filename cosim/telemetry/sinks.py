@@ -51,8 +51,10 @@ def load_signing_key(path: str | Path) -> bytes:
     try:
         text = raw.decode("utf-8").strip()
     except UnicodeDecodeError:
-        raise InputError(f"{p}: a signing key file holds 32 raw bytes, 64 hex digits or a "
-                         f"text passphrase; got {len(raw)} bytes of binary data") from None
+        raise InputError(
+            f"{p}: a signing key file holds 32 raw bytes, 64 hex digits or a "
+            f"text passphrase; got {len(raw)} bytes of binary data"
+        ) from None
     if not text:
         raise InputError(f"{p}: the signing key file is empty")
     if len(text) == 64 and all(c in string.hexdigits for c in text):
@@ -75,11 +77,14 @@ def open_link(url: str, system_id: int = 255, component_id: int = 0) -> Any:
     from pymavlink import mavutil  # imported on use: mavutil loads a dialect when imported
 
     if ":" not in url:
-        raise InputError(f"MAVLink URL {url!r}: expected a pymavlink URL such as "
-                         f"udpout:127.0.0.1:14550 or tcp:127.0.0.1:5760")
+        raise InputError(
+            f"MAVLink URL {url!r}: expected a pymavlink URL such as "
+            f"udpout:127.0.0.1:14550 or tcp:127.0.0.1:5760"
+        )
     try:
-        return mavutil.mavlink_connection(url, source_system=system_id,
-                                          source_component=component_id)
+        return mavutil.mavlink_connection(
+            url, source_system=system_id, source_component=component_id
+        )
     except Exception as exc:  # pymavlink raises assorted OSError/ValueError/serial errors
         raise InputError(f"MAVLink URL {url!r}: cannot open ({exc})") from None
 
@@ -130,20 +135,32 @@ class TelemetryStream:
     Use as a context manager, or call `close`. `InputError` for a bad URL, speed or key.
     """
 
-    def __init__(self, config: TelemetryConfig, epoch_utc: datetime, tlog_path: Path,
-                 live_url: str | None = None, speed: float | None = None,
-                 signing_key: bytes | None = None) -> None:
+    def __init__(
+        self,
+        config: TelemetryConfig,
+        epoch_utc: datetime,
+        tlog_path: Path,
+        live_url: str | None = None,
+        speed: float | None = None,
+        signing_key: bytes | None = None,
+    ) -> None:
         check_speed(speed)
         if signing_key is not None and len(signing_key) != 32:
             raise InputError(f"signing key: must be 32 bytes, got {len(signing_key)}")
         self.epoch_utc = epoch_utc
         self.encoder = MavlinkEncoder(
-            message_rates(config), epoch_utc, config.system_id, config.component_id,
-            signing_key=signing_key, signing_timestamp=wall_signing_timestamp())
+            message_rates(config),
+            epoch_utc,
+            config.system_id,
+            config.component_id,
+            signing_key=signing_key,
+            signing_timestamp=wall_signing_timestamp(),
+        )
         self.packets = 0
         self._pacer = Pacer(speed)
-        self._link = None if live_url is None else open_link(
-            live_url, config.system_id, config.component_id)
+        self._link = (
+            None if live_url is None else open_link(live_url, config.system_id, config.component_id)
+        )
         tlog_path = Path(tlog_path)
         tlog_path.parent.mkdir(parents=True, exist_ok=True)
         self._tlog = tlog_path.open("wb")
@@ -170,6 +187,10 @@ class TelemetryStream:
     def __enter__(self) -> TelemetryStream:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         self.close()

@@ -46,9 +46,17 @@ def _epoch(t_s: float, rng: np.random.Generator) -> TelemetryEpoch:
     k = np.arange(K_IMU)[:, None]
     nan = float("nan")
     return TelemetryEpoch(
-        t_s=t_s, lat_rad=lat, lon_rad=lon, h_m=h, alt_msl_m=h - GEOID_M,
-        h_above_ltp_m=h - LTP_H_M, v_n_mps=v_n, q_nb=np.asarray(geo.euler_to_quat(roll, pitch, yaw)),
-        roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
+        t_s=t_s,
+        lat_rad=lat,
+        lon_rad=lon,
+        h_m=h,
+        alt_msl_m=h - GEOID_M,
+        h_above_ltp_m=h - LTP_H_M,
+        v_n_mps=v_n,
+        q_nb=np.asarray(geo.euler_to_quat(roll, pitch, yaw)),
+        roll_rad=roll,
+        pitch_rad=pitch,
+        yaw_rad=yaw,
         w_b_radps=np.array([0.025 * math.cos(0.5 * t_s), 0.0, 0.01 * math.cos(t_s)]),
         sigma_ned_m=np.array([0.6, 0.7, 1.1]) + 0.3 * coast_s,
         gbas_available=available,
@@ -56,15 +64,24 @@ def _epoch(t_s: float, rng: np.random.Generator) -> TelemetryEpoch:
         gbas_lon_rad=lon + noise[1] / (r_e * math.cos(lat0)) if available else nan,
         gbas_h_m=h + noise[2] if available else nan,
         gbas_alt_msl_m=h + noise[2] - GEOID_M if available else nan,
-        gbas_sigma_vert_m=1.3 if available else nan, gbas_sigma_lat_m=0.65 if available else nan,
-        n_sats=9 if available else 0, gbas_fresh=fresh,
-        vpl_m=vpl, lpl_m=12.0 + coast_s, val_m=10.0, lal_m=40.0,
-        vpl_alert=vpl > 10.0, lpl_alert=False,
+        gbas_sigma_vert_m=1.3 if available else nan,
+        gbas_sigma_lat_m=0.65 if available else nan,
+        n_sats=9 if available else 0,
+        gbas_fresh=fresh,
+        vpl_m=vpl,
+        lpl_m=12.0 + coast_s,
+        val_m=10.0,
+        lal_m=40.0,
+        vpl_alert=vpl > 10.0,
+        lpl_alert=False,
         imu_accel_mps2=np.array([0.3, 0.1, -9.81]) + 0.01 * k + rng.normal(0.0, 0.01, (K_IMU, 3)),
-        imu_gyro_radps=np.array([0.02, -0.001, 0.01]) + 1e-4 * k
+        imu_gyro_radps=np.array([0.02, -0.001, 0.01])
+        + 1e-4 * k
         + rng.normal(0.0, 1e-3, (K_IMU, 3)),
         innovation_ratio=float(abs(noise[0])) if fresh else 0.0,
-        fdi_alarm=t_s >= 8.0 - 1e-9, excluded_imu=2 if t_s >= 8.5 - 1e-9 else -1)
+        fdi_alarm=t_s >= 8.0 - 1e-9,
+        excluded_imu=2 if t_s >= 8.5 - 1e-9 else -1,
+    )
 
 
 @pytest.fixture(scope="session")

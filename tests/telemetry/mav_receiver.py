@@ -46,11 +46,24 @@ def main() -> None:
             continue
         d = m.to_dict()
         d = {k: (v.decode(errors="replace") if isinstance(v, bytes) else v) for k, v in d.items()}
-        msgs.append({"type": m.get_type(), "seq": m.get_seq(), "sys": m.get_srcSystem(),
-                     "comp": m.get_srcComponent(), "signed": bool(m._signed), "fields": d})
+        msgs.append(
+            {
+                "type": m.get_type(),
+                "seq": m.get_seq(),
+                "sys": m.get_srcSystem(),
+                "comp": m.get_srcComponent(),
+                "signed": bool(m._signed),
+                "fields": d,
+            }
+        )
     s = conn.mav.signing
-    out = {"msgs": msgs, "bad": bad, "goodsig": s.goodsig_count, "badsig": s.badsig_count,
-           "reject": s.reject_count}
+    out = {
+        "msgs": msgs,
+        "bad": bad,
+        "goodsig": s.goodsig_count,
+        "badsig": s.badsig_count,
+        "reject": s.reject_count,
+    }
     with open(args.out, "w", encoding="utf-8") as f:
         json.dump(out, f)
     conn.close()

@@ -18,8 +18,9 @@ KEY = bytes.fromhex("6b" * 16 + "3a" * 16)
 SPEED = 30.0  # 12 s of flight in 0.4 s: paced, so the loopback socket never overflows
 
 
-def start_receiver(cmd: list[str], port: int, out: Path, key: bytes | None = None,
-                   idle_s: float = 1.5) -> subprocess.Popen:
+def start_receiver(
+    cmd: list[str], port: int, out: Path, key: bytes | None = None, idle_s: float = 1.5
+) -> subprocess.Popen:
     """Start the receiver process and wait (bounded) until it listens."""
     args = [*cmd, f"udpin:127.0.0.1:{port}", str(out), "--idle-s", str(idle_s), "--max-s", "40"]
     if key is not None:
@@ -45,15 +46,22 @@ def finish_receiver(proc: subprocess.Popen, out: Path) -> dict:
 
 def stream_live(tmp_path: Path, epochs, epoch_utc, port: int, key: bytes | None) -> Path:
     tlog = tmp_path / "telemetry.tlog"
-    with TelemetryStream(TelemetryConfig(), epoch_utc, tlog, live_url=f"udpout:127.0.0.1:{port}",
-                         speed=SPEED, signing_key=key) as stream:
+    with TelemetryStream(
+        TelemetryConfig(),
+        epoch_utc,
+        tlog,
+        live_url=f"udpout:127.0.0.1:{port}",
+        speed=SPEED,
+        signing_key=key,
+    ) as stream:
         for ep in epochs:
             stream.emit(ep)
     return tlog
 
 
-def test_live_udp_stream_is_received_complete(tmp_path, epochs, epoch_utc, free_udp_port,
-                                              receiver_cmd) -> None:
+def test_live_udp_stream_is_received_complete(
+    tmp_path, epochs, epoch_utc, free_udp_port, receiver_cmd
+) -> None:
     out = tmp_path / "rx.json"
     proc = start_receiver(receiver_cmd, free_udp_port, out)
     tlog = stream_live(tmp_path, epochs, epoch_utc, free_udp_port, key=None)
@@ -66,18 +74,21 @@ def test_live_udp_stream_is_received_complete(tmp_path, epochs, epoch_utc, free_
     logged = read_tlog(tlog)
     assert len(msgs) == len(logged)
     for m, (_, ref) in zip(msgs, logged, strict=True):  # the live link carries the tlog's bytes
-        assert (m["type"], m["seq"], m["sys"], m["comp"]) == (
-            ref.get_type(), ref.get_seq(), 1, 1)
+        assert (m["type"], m["seq"], m["sys"], m["comp"]) == (ref.get_type(), ref.get_seq(), 1, 1)
 
 
-@pytest.mark.parametrize(("tx_key", "rx_key", "accepted"), [
-    (KEY, KEY, True),  # the receiver with the key accepts the signed stream
-    (KEY, bytes(32), False),  # one without it (another key) rejects every packet
-    (None, KEY, False),  # a receiver that requires signing rejects an unsigned stream
-], ids=["with-key-accepts", "other-key-rejects", "unsigned-rejected"])
+@pytest.mark.parametrize(
+    ("tx_key", "rx_key", "accepted"),
+    [
+        (KEY, KEY, True),  # the receiver with the key accepts the signed stream
+        (KEY, bytes(32), False),  # one without it (another key) rejects every packet
+        (None, KEY, False),  # a receiver that requires signing rejects an unsigned stream
+    ],
+    ids=["with-key-accepts", "other-key-rejects", "unsigned-rejected"],
+)
 def test_signing_accepted_with_the_key_rejected_without(
-        tmp_path, epochs, epoch_utc, free_udp_port, receiver_cmd, tx_key, rx_key,
-        accepted) -> None:
+    tmp_path, epochs, epoch_utc, free_udp_port, receiver_cmd, tx_key, rx_key, accepted
+) -> None:
     out = tmp_path / "rx.json"
     proc = start_receiver(receiver_cmd, free_udp_port, out, key=rx_key, idle_s=1.0)
     tlog = stream_live(tmp_path, epochs[:30], epoch_utc, free_udp_port, key=tx_key)

@@ -61,12 +61,17 @@ def test_default_stream_has_every_message_at_its_rate(epochs) -> None:
     cfg = TelemetryConfig()
     n = lambda f: math.floor(T_END_S * f + 1e-9) + 1  # noqa: E731
     assert counts == {
-        "HEARTBEAT": n(cfg.heartbeat_hz), "SYSTEM_TIME": n(cfg.system_time_hz),
-        "GLOBAL_POSITION_INT": n(cfg.global_position_hz), "ATTITUDE": n(cfg.attitude_hz),
-        "ATTITUDE_QUATERNION": n(cfg.attitude_quaternion_hz), "GPS_RAW_INT": n(cfg.gps_raw_hz),
+        "HEARTBEAT": n(cfg.heartbeat_hz),
+        "SYSTEM_TIME": n(cfg.system_time_hz),
+        "GLOBAL_POSITION_INT": n(cfg.global_position_hz),
+        "ATTITUDE": n(cfg.attitude_hz),
+        "ATTITUDE_QUATERNION": n(cfg.attitude_quaternion_hz),
+        "GPS_RAW_INT": n(cfg.gps_raw_hz),
         "HIGHRES_IMU": K_IMU * n(cfg.highres_imu_hz),
         "ESTIMATOR_STATUS": n(cfg.estimator_status_hz),
-        "NAMED_VALUE_FLOAT": 4 * n(cfg.integrity_hz), "STATUSTEXT": 7}
+        "NAMED_VALUE_FLOAT": 4 * n(cfg.integrity_hz),
+        "STATUSTEXT": 7,
+    }
 
 
 def _half_lsb(value: float, encoded: int, lsb: float) -> bool:
@@ -112,8 +117,11 @@ def test_navigator_values_within_encoding_resolution(epochs) -> None:
 
 def test_gps_raw_int_carries_the_gbas_fix(epochs) -> None:
     packets, epoch_of = _encode(epochs)
-    fixes = [(m, ep) for m, ep in zip(_decode_all(packets), epoch_of, strict=True)
-             if m.get_type() == "GPS_RAW_INT"]
+    fixes = [
+        (m, ep)
+        for m, ep in zip(_decode_all(packets), epoch_of, strict=True)
+        if m.get_type() == "GPS_RAW_INT"
+    ]
     assert len(fixes) == 25
     for m, ep in fixes:
         if not ep.gbas_available:
@@ -142,25 +150,34 @@ def test_gps_raw_int_faster_than_the_fixes_repeats_the_fix_time(epochs) -> None:
 
 def test_highres_imu_one_per_imu_with_its_id(epochs) -> None:
     packets, epoch_of = _encode(epochs[:5])
-    imus = [(m, ep) for m, ep in zip(_decode_all(packets), epoch_of, strict=True)
-            if m.get_type() == "HIGHRES_IMU"]
+    imus = [
+        (m, ep)
+        for m, ep in zip(_decode_all(packets), epoch_of, strict=True)
+        if m.get_type() == "HIGHRES_IMU"
+    ]
     assert [m.id for m, _ in imus] == [0, 1, 2] * 5
     for m, ep in imus:
         np.testing.assert_allclose([m.xacc, m.yacc, m.zacc], ep.imu_accel_mps2[m.id], rtol=6e-8)
-        np.testing.assert_allclose([m.xgyro, m.ygyro, m.zgyro], ep.imu_gyro_radps[m.id],
-                                   rtol=6e-8)
+        np.testing.assert_allclose([m.xgyro, m.ygyro, m.zgyro], ep.imu_gyro_radps[m.id], rtol=6e-8)
         assert m.fields_updated == 0x3F
 
 
 def test_statustext_events_and_severities(epochs) -> None:
     packets, epoch_of = _encode(epochs)
-    texts = [(Severity(m.severity), m.text, round(ep.t_s, 1))
-             for m, ep in zip(_decode_all(packets), epoch_of, strict=True)
-             if m.get_type() == "STATUSTEXT"]
+    texts = [
+        (Severity(m.severity), m.text, round(ep.t_s, 1))
+        for m, ep in zip(_decode_all(packets), epoch_of, strict=True)
+        if m.get_type() == "STATUSTEXT"
+    ]
     assert [(s, t) for s, _, t in texts] == [
-        (Severity.INFO, 0.0), (Severity.WARNING, 3.0), (Severity.CRITICAL, 4.6),
-        (Severity.INFO, 6.0), (Severity.NOTICE, 6.0), (Severity.ERROR, 8.0),
-        (Severity.ERROR, 8.5)]
+        (Severity.INFO, 0.0),
+        (Severity.WARNING, 3.0),
+        (Severity.CRITICAL, 4.6),
+        (Severity.INFO, 6.0),
+        (Severity.NOTICE, 6.0),
+        (Severity.ERROR, 8.0),
+        (Severity.ERROR, 8.5),
+    ]
     assert texts[1][1].startswith("GBAS outage start")
     assert texts[2][1] == "VPL alert 10.1m > VAL 10.0m"  # 5 + 2·1.6² m
     assert texts[3][1].startswith("GBAS fix restored")

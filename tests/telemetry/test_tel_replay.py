@@ -44,21 +44,23 @@ def tlog(tmp_path, tlog_bytes) -> Path:
 
 
 def _receiver(cmd: list[str], port: int, out: Path) -> subprocess.Popen:
-    proc = subprocess.Popen([*cmd, f"udpin:127.0.0.1:{port}", str(out), "--idle-s", "1.5"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [*cmd, f"udpin:127.0.0.1:{port}", str(out), "--idle-s", "1.5"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     assert proc.stdout is not None and proc.stdout.readline().strip() == "READY"
     return proc
 
 
-def test_replay_sends_the_log_packets_in_order(tmp_path, tlog, free_udp_port,
-                                               receiver_cmd) -> None:
+def test_replay_sends_the_log_packets_in_order(tmp_path, tlog, free_udp_port, receiver_cmd) -> None:
     import json
 
     out = tmp_path / "rx.json"
     proc = _receiver(receiver_cmd, free_udp_port, out)
     try:
-        stats = replay_log(tlog, f"udpout:127.0.0.1:{free_udp_port}", speed=30.0,
-                           progress=False)
+        stats = replay_log(tlog, f"udpout:127.0.0.1:{free_udp_port}", speed=30.0, progress=False)
         proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
@@ -68,7 +70,8 @@ def test_replay_sends_the_log_packets_in_order(tmp_path, tlog, free_udp_port,
     logged = read_tlog(tlog)
     assert stats == ReplayStats(len(logged), 0, 12.0, stats.wall_s, 0)
     assert [(m["type"], m["seq"]) for m in rx["msgs"]] == [
-        (msg.get_type(), msg.get_seq()) for _, msg in logged]
+        (msg.get_type(), msg.get_seq()) for _, msg in logged
+    ]
 
 
 def test_replay_window(tlog) -> None:
@@ -113,7 +116,7 @@ def test_replay_does_not_wait_over_time_jumps(tmp_path, tlog_bytes, monkeypatch)
     # one record stamped an hour later, the next back in time: neither may stall the replay
     jumped = bytearray(tlog_bytes)
     offset = sum(8 + len(r.packet) for r in records[:500])
-    jumped[offset:offset + 8] = (records[500].t_usec + 3_600_000_000).to_bytes(8, "big")
+    jumped[offset : offset + 8] = (records[500].t_usec + 3_600_000_000).to_bytes(8, "big")
     path = tmp_path / "jump.tlog"
     path.write_bytes(bytes(jumped))
     stats = replay_log(path, DEAD_URL, speed=1.0, progress=False)
@@ -127,9 +130,15 @@ def load_tlog_bytes(tmp_path: Path, data: bytes):
     return load_tlog(path)
 
 
-@pytest.mark.parametrize(("content", "match"), [
-    (None, "cannot read"), (b"", "empty"), (b"hello, not a tlog\n" * 40, "no valid MAVLink"),
-    (bytes(64), "no valid MAVLink")])
+@pytest.mark.parametrize(
+    ("content", "match"),
+    [
+        (None, "cannot read"),
+        (b"", "empty"),
+        (b"hello, not a tlog\n" * 40, "no valid MAVLink"),
+        (bytes(64), "no valid MAVLink"),
+    ],
+)
 def test_unreadable_or_empty_logs_are_input_errors(tmp_path, content, match) -> None:
     path = tmp_path / "bad.tlog"
     if content is not None:
@@ -138,10 +147,15 @@ def test_unreadable_or_empty_logs_are_input_errors(tmp_path, content, match) -> 
         replay_log(path, DEAD_URL, speed=math.inf, progress=False)
 
 
-@pytest.mark.parametrize(("kw", "match"), [
-    ({"speed": 0.0}, "speed"), ({"from_s": -1.0}, "from_s"), ({"from_s": 5.0, "to_s": 1.0},
-                                                             "before"),
-    ({"to_s": math.nan}, "to_s")])
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"speed": 0.0}, "speed"),
+        ({"from_s": -1.0}, "from_s"),
+        ({"from_s": 5.0, "to_s": 1.0}, "before"),
+        ({"to_s": math.nan}, "to_s"),
+    ],
+)
 def test_bad_replay_options_are_input_errors(tlog, kw, match) -> None:
     with pytest.raises(InputError, match=match):
         replay_log(tlog, DEAD_URL, progress=False, **{"speed": math.inf, **kw})
@@ -160,14 +174,18 @@ def _record_ends(data: bytes) -> list[int]:
     return ends
 
 
-BOUNDED = settings(max_examples=40, deadline=None, derandomize=True,
-                   suppress_health_check=[HealthCheck.function_scoped_fixture])
+BOUNDED = settings(
+    max_examples=40,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 
 
 @BOUNDED
 @given(cut=st.integers(min_value=0, max_value=46_000))
 def test_truncated_logs_replay_what_is_whole(tmp_path, tlog_bytes, cut) -> None:
-    data = tlog_bytes[:min(cut, len(tlog_bytes))]
+    data = tlog_bytes[: min(cut, len(tlog_bytes))]
     path = tmp_path / "cut.tlog"
     path.write_bytes(data)
     whole = sum(1 for e in _record_ends(tlog_bytes) if e <= len(data))
@@ -194,9 +212,10 @@ def test_random_bytes_are_an_input_error_or_skipped(tmp_path, data) -> None:
 
 
 @BOUNDED
-@given(flips=st.lists(st.tuples(st.integers(0, 10**9), st.integers(1, 255)), min_size=1,
-                      max_size=20),
-       junk=st.binary(min_size=1, max_size=300))
+@given(
+    flips=st.lists(st.tuples(st.integers(0, 10**9), st.integers(1, 255)), min_size=1, max_size=20),
+    junk=st.binary(min_size=1, max_size=300),
+)
 def test_corrupted_logs_skip_and_count_bad_packets(tmp_path, tlog_bytes, flips, junk) -> None:
     data = bytearray(tlog_bytes)
     for pos, x in flips:
@@ -213,8 +232,12 @@ def test_corrupted_logs_skip_and_count_bad_packets(tmp_path, tlog_bytes, flips, 
 def test_cli_replay_of_a_corrupt_log_exits_2_with_one_line(tmp_path) -> None:
     path = tmp_path / "garbage.tlog"
     path.write_bytes(os.urandom(2000))
-    out = subprocess.run([sys.executable, "-m", "cosim", "replay", str(path), "--to", DEAD_URL,
-                          "--no-progress"], capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-m", "cosim", "replay", str(path), "--to", DEAD_URL, "--no-progress"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 2
     assert "Traceback" not in out.stderr and "no valid MAVLink packet" in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
@@ -241,15 +264,25 @@ def _wait_for_line(proc: subprocess.Popen, needle: str, timeout_s: float) -> str
 def test_mavproxy_logs_what_replay_sent(tmp_path, tlog, free_udp_port) -> None:
     mp_log = tmp_path / "mavproxy.tlog"
     proc = subprocess.Popen(
-        [str(MAVPROXY), f"--master=udpin:127.0.0.1:{free_udp_port}", f"--logfile={mp_log}",
-         "--non-interactive", "--default-modules=", "--mav20", "--streamrate=-1",
-         f"--state-basedir={tmp_path}"],
-        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        bufsize=1)
+        [
+            str(MAVPROXY),
+            f"--master=udpin:127.0.0.1:{free_udp_port}",
+            f"--logfile={mp_log}",
+            "--non-interactive",
+            "--default-modules=",
+            "--mav20",
+            "--streamrate=-1",
+            f"--state-basedir={tmp_path}",
+        ],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        bufsize=1,
+    )
     try:
         _wait_for_line(proc, "Waiting for heartbeat", 60.0)
-        stats = replay_log(tlog, f"udpout:127.0.0.1:{free_udp_port}", speed=30.0,
-                           progress=False)
+        stats = replay_log(tlog, f"udpout:127.0.0.1:{free_udp_port}", speed=30.0, progress=False)
         _wait_for_line(proc, "GBAS fix restored", 30.0)  # MAVProxy shows our STATUSTEXT
         time.sleep(1.0)  # let its logging thread write the last packets
     finally:

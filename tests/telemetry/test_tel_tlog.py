@@ -31,8 +31,13 @@ def _write(path: Path, epochs, epoch_utc, **kw) -> TelemetryStream:
 
 def _mavlogdump(tlog: Path) -> list[dict]:
     assert MAVLOGDUMP is not None, "pymavlink's mavlogdump.py is not on PATH"
-    out = subprocess.run([MAVLOGDUMP, "--format", "json", str(tlog)], capture_output=True,
-                         text=True, timeout=60, check=True)
+    out = subprocess.run(
+        [MAVLOGDUMP, "--format", "json", str(tlog)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
     assert out.stderr == ""
     return [json.loads(line) for line in out.stdout.splitlines() if line.strip()]
 
@@ -45,10 +50,18 @@ def test_mavlogdump_reads_every_packet_with_no_bad_data(tmp_path, epochs, epoch_
     assert "BAD_DATA" not in counts
     assert sum(counts.values()) == stream.packets
     # 0 ... 12 s at 10 Hz epochs: floor(12 f) + 1 messages of rate f; 3 HIGHRES_IMU, 4 named
-    assert counts == {"HEARTBEAT": 13, "SYSTEM_TIME": 13, "GLOBAL_POSITION_INT": 121,
-                      "ATTITUDE": 121, "ATTITUDE_QUATERNION": 121, "GPS_RAW_INT": 25,
-                      "HIGHRES_IMU": 363, "ESTIMATOR_STATUS": 61, "NAMED_VALUE_FLOAT": 52,
-                      "STATUSTEXT": 7}
+    assert counts == {
+        "HEARTBEAT": 13,
+        "SYSTEM_TIME": 13,
+        "GLOBAL_POSITION_INT": 121,
+        "ATTITUDE": 121,
+        "ATTITUDE_QUATERNION": 121,
+        "GPS_RAW_INT": 25,
+        "HIGHRES_IMU": 363,
+        "ESTIMATOR_STATUS": 61,
+        "NAMED_VALUE_FLOAT": 52,
+        "STATUSTEXT": 7,
+    }
 
 
 def test_mavlogdump_values_equal_the_inputs(tmp_path, epochs, epoch_utc) -> None:
@@ -82,8 +95,12 @@ def test_mavlogdump_values_equal_the_inputs(tmp_path, epochs, epoch_utc) -> None
         else:
             continue
         checked[kind] += 1
-    assert checked == {"GLOBAL_POSITION_INT": 121, "GPS_RAW_INT": 19, "NAMED_VALUE_FLOAT": 25,
-                       "ESTIMATOR_STATUS": 25}
+    assert checked == {
+        "GLOBAL_POSITION_INT": 121,
+        "GPS_RAW_INT": 19,
+        "NAMED_VALUE_FLOAT": 25,
+        "ESTIMATOR_STATUS": 25,
+    }
 
 
 def test_tlog_records_carry_the_simulated_unix_time(tmp_path, epochs, epoch_utc) -> None:
@@ -125,12 +142,16 @@ def test_signing_key_file_forms(tmp_path) -> None:
     assert load_signing_key(tmp_path / "raw.key") == key
     assert load_signing_key(tmp_path / "hex.key") == key
     # MAVProxy's "signing setup PASSPHRASE": SHA-256 of the passphrase
-    assert load_signing_key(tmp_path / "pass.key") == hashlib.sha256(
-        b"correct horse battery staple").digest()
+    assert (
+        load_signing_key(tmp_path / "pass.key")
+        == hashlib.sha256(b"correct horse battery staple").digest()
+    )
 
 
-@pytest.mark.parametrize(("content", "match"), [
-    (None, "cannot read"), (b"", "empty"), (b"   \n", "empty"), (b"\xff\xfe\x00" * 5, "binary")])
+@pytest.mark.parametrize(
+    ("content", "match"),
+    [(None, "cannot read"), (b"", "empty"), (b"   \n", "empty"), (b"\xff\xfe\x00" * 5, "binary")],
+)
 def test_bad_signing_key_files_are_input_errors(tmp_path, content, match) -> None:
     path = tmp_path / "k.key"
     if content is not None:
@@ -139,9 +160,15 @@ def test_bad_signing_key_files_are_input_errors(tmp_path, content, match) -> Non
         load_signing_key(path)
 
 
-@pytest.mark.parametrize(("kw", "match"), [
-    ({"live_url": "nonsense"}, "MAVLink URL"), ({"speed": 0.0}, "speed"),
-    ({"speed": -2.0}, "speed"), ({"signing_key": b"x" * 5}, "32 bytes")])
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"live_url": "nonsense"}, "MAVLink URL"),
+        ({"speed": 0.0}, "speed"),
+        ({"speed": -2.0}, "speed"),
+        ({"signing_key": b"x" * 5}, "32 bytes"),
+    ],
+)
 def test_bad_stream_arguments_are_input_errors(tmp_path, epoch_utc, kw, match) -> None:
     with pytest.raises(InputError, match=match):
         TelemetryStream(TelemetryConfig(), epoch_utc, tmp_path / "t.tlog", **kw)
