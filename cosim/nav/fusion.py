@@ -1,0 +1,447 @@
+"""Sensor-level fusion of K IMUs, the fused error model, and parity-space FDI (DOMAIN.md 6).
+
+Measurement model of one sensor type (gyro or accel) at one instant, stacking the K triads::
+
+    m = H x + ε,   H = [C_s1b; …; C_sKb]  (3K × 3),   x the body-frame rate or specific force
+
+Fusion (the paper's section II, beyond it for skewed sets) is weighted least squares::
+
+    x̂ = (Hᵀ W H)⁻¹ Hᵀ W m                                                  # WLS, W = diag(w)
+
+For triads (every C_skb orthonormal) with equal weights this *is* the average of the rotated
+measurements, and for aligned IMUs the paper's plain average; white noise and independent GM
+biases then fall by √K (the paper: √3).
+
+FDI (Daly, Gai & Harrison 1979, GLT): the parity matrix V ((3K-3) × 3K, V H = 0, V Vᵀ = I)
+removes x; ``D = pᵀ (V Σ Vᵀ)⁻¹ p ~ χ²(3K - 3)`` with p = V m under no fault, and
+``j* = argmax_j (v_jᵀ S⁻¹ p)² / (v_jᵀ S⁻¹ v_j)`` isolates the faulty measurement. The code uses
+the equivalent projector form ``Vᵀ (V Σ Vᵀ)⁻¹ V = Q = W - W H (Hᵀ W H)⁻¹ Hᵀ W`` with W = Σ⁻¹ (zero
+for excluded IMUs), which handles any exclusion pattern per run without a new V.
+
+Lever arms: the fusion removes the centripetal term ω × (ω × r_k) of each IMU with the fused
+rate before combining. The tangential term ω̇ × r_k is not compensated (differencing noisy gyro
+rates would amplify their noise); co-located IMUs (the default, the paper) need neither.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import chi2
+
+from cosim.errors import CosimError, InputError
+
+if TYPE_CHECKING:
+    from cosim.scenario import Scenario
+    from cosim.sensors.imu import ImuErrorModel, ImuSamples, SensorErrorModel
+
+Array = NDArray[np.float64]
+Method = Literal["auto", "average", "least_squares"]
+
+
+# --- fusion ------------------------------------------------------------------------------------
+
+
+def _include(include: NDArray[np.bool_] | None, R: int, K: int) -> NDArray[np.bool_]:
+    inc = np.ones((R, K), dtype=bool) if include is None else np.asarray(include, dtype=bool)
+    if inc.shape != (R, K):
+        raise InputError(f"fusion: include has shape {inc.shape}; need (R, K) = ({R}, {K})")
+    return inc
+
+
+def fusion_gains(C_sb: Array, include: NDArray[np.bool_], weights: Array | None = None) -> Array:
+    """WLS gains ``G (..., K, 3, 3)`` with ``x̂_b = Σ_k G_k m_k``.
+
+    Parameters
+    ----------
+    C_sb : (K, 3, 3) mounting DCMs, body -> sensor k.
+    include : (..., K) bool, IMUs used.
+    weights : (K, 3) inverse variances of each sensor axis (equal if None).
+    """
+    K = C_sb.shape[0]
+    w = np.ones((K, 3)) if weights is None else np.asarray(weights, dtype=float)
+    if w.shape != (K, 3) or not (w > 0).all():
+        raise InputError(f"fusion: weights need shape ({K}, 3) and be > 0, got {w.shape}")
+    W = include[..., None] * w  # (..., K, 3)
+    if (include.sum(axis=-1) == 0).any():
+        raise CosimError("fusion: a run has every IMU excluded; nothing left to fuse")
+    HtW = np.swapaxes(C_sb, -1, -2) * W[..., None, :]  # (..., K, 3, 3): C_kᵀ diag(W_k)
+    A = np.einsum("...kij,kjl->...il", HtW, C_sb)  # Hᵀ W H
+    return np.linalg.solve(A[..., None, :, :], HtW)  # (Hᵀ W H)⁻¹ Hᵀ W, per IMU block
+
+
+def fuse(dtheta_s_rad: Array, dv_s_mps: Array, C_sb: Array, include: NDArray[np.bool_] | None = None,
+         weights: tuple[Array, Array] | None = None, lever_arm_b_m: Array | None = None,
+         dt_s: float | None = None, method: Method = "auto") -> tuple[Array, Array]:
+    """Fuse K IMUs into one body-frame measurement per run.
+
+    Parameters
+    ----------
+    dtheta_s_rad, dv_s_mps : (R, K, T, 3) increments in each sensor frame [rad, m/s].
+    C_sb : (K, 3, 3) mounting DCMs, body -> sensor k.
+    include : (R, K) bool, IMUs used per run (all if None).
+    weights : (gyro (K, 3), accel (K, 3)) inverse variances per sensor axis; None: equal.
+    lever_arm_b_m : (K, 3) IMU positions from the reference point, body [m]; needs ``dt_s``.
+    dt_s : IMU interval [s] (for the lever-arm correction).
+    method : ``average`` (equal weights), ``least_squares`` (WLS with ``weights``) or
+        ``auto`` (average unless weights are given). Both agree for equal weights.
+
+    Returns
+    -------
+    dtheta_b_rad, dv_b_mps : (R, T, 3) fused increments in the body frame.
+    """
+    R, K = dtheta_s_rad.shape[:2]
+    C = np.asarray(C_sb, dtype=float)
+    inc = _include(include, R, K)
+    if method == "auto":
+        method = "average" if weights is None else "least_squares"
+    if method == "average":
+        n = inc.sum(axis=1)
+        if (n == 0).any():
+            raise CosimError("fusion: a run has every IMU excluded; nothing left to fuse")
+        Cbs = np.swapaxes(C, 1, 2)
+
+        def combine(m: Array, _s: int) -> Array:
+            return np.einsum("rk,kij,rktj->rti", inc, Cbs, m) / n[:, None, None]  # mean of C_bs m
+    elif method == "least_squares":
+        gains = [fusion_gains(C, inc, None if weights is None else weights[s]) for s in (0, 1)]
+
+        def combine(m: Array, s: int) -> Array:
+            return np.einsum("rkij,rktj->rti", gains[s], m)  # WLS
+    else:
+        raise InputError(f"fusion.method = {method!r}: allowed auto, average, least_squares")
+    dtheta_b = combine(dtheta_s_rad, 0)
+    if lever_arm_b_m is not None and np.any(lever_arm_b_m):
+        if dt_s is None:
+            raise InputError("fusion: the lever-arm correction needs dt_s")
+        dv_s_mps = dv_s_mps - centripetal_s(dtheta_b, C, np.asarray(lever_arm_b_m, float), dt_s)
+    return dtheta_b, combine(dv_s_mps, 1)
+
+
+def centripetal_s(dtheta_b_rad: Array, C_sb: Array, lever_arm_b_m: Array, dt_s: float) -> Array:
+    """(R, K, T, 3) centripetal increment ω × (ω × r_k) dt of each IMU, in its sensor frame."""
+    w = dtheta_b_rad / dt_s  # (R, T, 3)
+    r = lever_arm_b_m[None, :, None, :]  # (1, K, 1, 3)
+    wk = w[:, None]
+    a_b = np.cross(wk, np.cross(wk, r))  # (R, K, T, 3), Groves eq. (2.174)
+    return np.einsum("kij,rktj->rkti", C_sb, a_b) * dt_s
+
+
+# --- the fused error model (the navigator's process noise) ---------------------------------------
+
+
+@dataclass(frozen=True)
+class FusedSensorModel:
+    """Per body axis errors of a fused triad, ``(..., 3)`` (u = rad/s gyro, m/s² accel)."""
+
+    white_density_u_rthz: Array
+    gm_sigma_u: Array  # stationary std
+    gm_tau_s: Array
+    bias_sigma_u: Array
+    scale_factor_sigma: Array
+    misalignment_sigma_rad: Array
+
+
+@dataclass(frozen=True)
+class FusedErrorModel:
+    """The errors of the fused IMU, for the navigator's process noise and initial covariance."""
+
+    gyro: FusedSensorModel
+    accel: FusedSensorModel
+
+
+def fused_error_model(model: ImuErrorModel, C_sb: Array, include: NDArray[np.bool_] | None = None,
+                      weights: tuple[Array, Array] | None = None) -> FusedErrorModel:
+    """Per-axis error parameters after fusing identical, independent IMUs.
+
+    The fused covariance of a per-axis quantity with variance σ² in every sensor axis is
+    ``P = Σ_k G_k σ² G_kᵀ`` (= σ² (HᵀH)⁻¹ = σ²/K · I for equal weights), so every std scales by
+    ``sqrt(diag Σ_k G_k G_kᵀ)`` (÷√K for K aligned IMUs); GM correlation times are unchanged.
+
+    Parameters
+    ----------
+    model : the error model of each IMU.
+    C_sb : (K, 3, 3) mounting DCMs.
+    include : (..., K) bool (all if None: results ``(3,)``, else ``(..., 3)``).
+    weights : as for :func:`fuse`.
+    """
+    C = np.asarray(C_sb, dtype=float)
+    inc = np.ones(C.shape[0], dtype=bool) if include is None else np.asarray(include, bool)
+
+    def one(sm: SensorErrorModel, w: Array | None) -> FusedSensorModel:
+        G = fusion_gains(C, inc, w)
+        f = np.sqrt(np.einsum("...kij,...kij->...i", G, G))  # sqrt(diag Σ_k G_k G_kᵀ)
+        return FusedSensorModel(sm.white_density_u_rthz * f, sm.gm_sigma_u * f,
+                                np.full(f.shape, sm.gm_tau_s), sm.bias_sigma_u * f,
+                                sm.scale_factor_sigma * f, sm.misalignment_sigma_rad * f)
+
+    return FusedErrorModel(one(model.gyro, None if weights is None else weights[0]),
+                           one(model.accel, None if weights is None else weights[1]))
+
+
+# --- parity space ----------------------------------------------------------------------------------
+
+
+def parity_matrix(H: Array) -> Array:
+    """Parity matrix ``V ((n-3) × n)`` of a measurement matrix ``H (n × 3)``: V H = 0, V Vᵀ = I.
+
+    Its rows are the left singular vectors of H beyond its rank (DOMAIN.md 6).
+    """
+    U, s, _ = np.linalg.svd(np.asarray(H, dtype=float), full_matrices=True)
+    if s.size < 3 or s[-1] < 1e-9 * s[0]:
+        raise InputError("parity: H must have rank 3 (the sensor axes must span 3-D)")
+    return U[:, 3:].T
+
+
+def parity_projector(H: Array, W: Array) -> Array:
+    """``Q = W - W H (HᵀWH)⁻¹ HᵀW = Vᵀ(VΣVᵀ)⁻¹V`` for ``W = diag(w) (..., n)`` (0 = excluded)."""
+    WH = W[..., :, None] * H  # (..., n, 3)
+    A = np.einsum("ni,...nj->...ij", H, WH)
+    Q = -WH @ np.linalg.solve(A, np.swapaxes(WH, -1, -2))
+    idx = np.arange(H.shape[0])
+    Q[..., idx, idx] += W
+    return Q
+
+
+def gm_window_variance(phi: float, n_short: int, n_base: int) -> float:
+    """Var(mean of the next ``n_short`` samples - mean of the ``n_base`` before) / σ² for an
+    AR(1) of coefficient φ and unit stationary variance (exact, discrete)."""
+
+    def v(n: int) -> float:  # Σ_ij φ^|i-j| / n²
+        m = np.arange(1, n)
+        return float(n + 2.0 * np.sum((n - m) * phi**m)) / n**2
+
+    s_short = float(np.sum(phi ** np.arange(n_short)))  # Σ_{i=0}^{n_s-1} φ^i
+    s_base = float(np.sum(phi ** np.arange(1, n_base + 1)))  # Σ_{j=1}^{n_b} φ^j
+    return v(n_short) + v(n_base) - 2.0 * s_short * s_base / (n_short * n_base)
+
+
+def fdi_thresholds(p_false_alarm: float, K: int) -> Array:
+    """χ² thresholds ``T[n]`` for n included IMUs (dof 3n - 3) of each of the two tests (gyro,
+    accel), each at ``1 - sqrt(1 - P_FA)`` so that either alarming has probability P_FA."""
+    p_each = -math.expm1(0.5 * math.log1p(-p_false_alarm))
+    T = np.full(K + 1, np.inf)
+    for n in range(2, K + 1):
+        T[n] = chi2.isf(p_each, 3 * n - 3)
+    return T
+
+
+# --- fault detection and isolation ---------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FdiState:
+    """FDI result after one block.
+
+    Attributes
+    ----------
+    alarm : (R,) a test of this block exceeded its threshold.
+    isolated_imu : (R,) the last IMU isolated and excluded (-1: none).
+    include : (R, K) IMUs still trusted (use for :func:`fuse`).
+    statistic : (R,) the largest test ratio D / T_D of this block (> 1 alarms; NaN: no test).
+    detect_time_s : (R,) time of the first alarm [s] (NaN: none yet).
+    """
+
+    alarm: NDArray[np.bool_]
+    isolated_imu: NDArray[np.int64]
+    include: NDArray[np.bool_]
+    statistic: Array
+    detect_time_s: Array
+
+
+class ParityFdi:
+    """Parity-space fault detection, isolation and exclusion over K IMUs, batched over R runs.
+
+    Every ``test_interval_s`` it tests ``d = mean(m over the last window_s) - mean(m over the
+    baseline_s before it)`` per sensor type. The difference removes the turn-on biases and most
+    of the slowly varying GM bias differences that the parity vector would otherwise carry; its
+    exact covariance (white noise, discrete GM, quantisation, scale factor and misalignment on
+    the signal change) is Σ, so ``D = dᵀ Q d ~ χ²(3n - 3)`` fault-free with n trusted IMUs.
+    A fault is isolated by GLT and the IMU excluded when its parity column is distinguishable
+    from every other IMU's (|correlation| < 1; for aligned IMUs n >= 3).
+
+    Parameters
+    ----------
+    model : error model of each IMU.
+    C_sb : (K, 3, 3) mounting DCMs.
+    runs : R.
+    rate_hz : IMU rate [Hz].
+    p_false_alarm : probability that a fault-free test alarms (gyro or accel).
+    window_s, test_interval_s, baseline_s : test window, test period, baseline length [s]
+        (whole multiples of the test interval and of the IMU interval).
+    lever_arm_b_m : (K, 3) lever arms [m] (centripetal term removed before the test).
+    exclude : isolate and exclude (True) or only detect (False).
+    """
+
+    def __init__(self, model: ImuErrorModel, C_sb: Array, runs: int, rate_hz: float,
+                 p_false_alarm: float = 1e-6, window_s: float = 0.5, test_interval_s: float = 0.1,
+                 baseline_s: float = 10.0, lever_arm_b_m: Array | None = None,
+                 exclude: bool = True) -> None:
+        self.H = np.asarray(C_sb, dtype=float).reshape(-1, 3)  # (3K, 3) stacked sensor axes
+        self.C_sb, self.K, self.R = np.asarray(C_sb, float), C_sb.shape[0], int(runs)
+        if not 0.0 < p_false_alarm < 0.5:
+            raise InputError(f"fusion.fdi_p_false_alarm = {p_false_alarm!r}: must be in (0, 0.5)")
+        self.dt_s = 1.0 / rate_hz
+        self.n_c = self._whole(test_interval_s, self.dt_s, "fdi_test_interval_s")
+        self.n_short = self._whole(window_s, test_interval_s, "fdi_window_s")
+        self.n_base = self._whole(baseline_s, test_interval_s, "fdi_baseline_s")
+        self.thresholds = fdi_thresholds(p_false_alarm, self.K)
+        self.model, self.lever_arm_b_m, self.exclude = model, lever_arm_b_m, exclude
+        R, n = self.R, 3 * self.K
+        self._part, self._n_part = np.zeros((R, 2, n)), 0
+        self._ring = np.zeros((self.n_short + self.n_base, R, 2, n))
+        self._short, self._base = np.zeros((R, 2, n)), np.zeros((R, 2, n))
+        self._chunks, self._nb = 0, 0
+        self._var_cache: dict[int, Array] = {}
+        self.include = np.ones((R, self.K), dtype=bool)
+        self.isolated_imu = np.full(R, -1, dtype=np.int64)
+        self.detect_time_s = np.full(R, np.nan)
+
+    @staticmethod
+    def _whole(a: float, b: float, name: str) -> int:
+        n = a / b
+        if round(n) < 1 or abs(n - round(n)) > 1e-6:
+            raise InputError(f"fusion.{name} = {a!r}: must be a whole multiple of {b!r} s")
+        return int(round(n))
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario, runs: int, exclude: bool = True) -> ParityFdi:
+        """The FDI of ``scenario.fusion`` for the scenario's IMU array and R runs."""
+        from cosim.sensors.imu import ImuErrorModel, mounting_dcms
+
+        imu, fu = scenario.imu, scenario.fusion
+        return cls(ImuErrorModel.from_config(imu),
+                   mounting_dcms(imu.mounting, imu.count, imu.mounting_euler_deg), runs,
+                   imu.rate_hz, fu.fdi_p_false_alarm, fu.fdi_window_s, fu.fdi_test_interval_s,
+                   fu.fdi_baseline_s, None if imu.lever_arm_b_m is None else
+                   np.asarray(imu.lever_arm_b_m, float), exclude)
+
+    def _variance(self, n_base_chunks: int) -> Array:
+        """(6,) fault-free variance of d per channel (gyro xyz, accel xyz), signal terms aside."""
+        if n_base_chunks not in self._var_cache:
+            dt, ns, nb = self.dt_s, self.n_short * self.n_c, n_base_chunks * self.n_c
+            var = []
+            for sm in (self.model.gyro, self.model.accel):
+                white = sm.white_density_u_rthz**2 / dt * (1.0 / ns + 1.0 / nb)
+                gm = sm.gm_sigma_u**2 * gm_window_variance(math.exp(-dt / sm.gm_tau_s), ns, nb)
+                q = sm.quantum_u_s**2 / 12.0 / dt**2  # carried remainders at the window edges
+                quant = q * (1.0 / ns**2 + (1.0 / ns + 1.0 / nb) ** 2 + 1.0 / nb**2)
+                var.append(white + gm + quant)
+            self._var_cache[n_base_chunks] = np.repeat(var, 3)
+        return self._var_cache[n_base_chunks]
+
+    def _push(self, chunk: Array) -> None:
+        """Add one chunk sum (R, 2, 3K) to the short window / baseline running sums."""
+        n_ring, j = self._ring.shape[0], self._chunks
+        if j >= self.n_short:
+            moving = self._ring[(j - self.n_short) % n_ring]
+            self._short -= moving
+            self._base += moving
+            self._nb += 1
+        if j >= n_ring:
+            self._base -= self._ring[j % n_ring]
+            self._nb -= 1
+        self._ring[j % n_ring] = chunk
+        self._short += chunk
+        self._chunks += 1
+
+    def _chunks_of(self, m: Array) -> list[Array]:
+        """Split (R, T, 2, 3K) samples into completed chunk sums; keep the partial chunk."""
+        done, t = [], 0
+        T = m.shape[1]
+        while t < T:
+            take = min(self.n_c - self._n_part, T - t)
+            self._part += m[:, t:t + take].sum(axis=1)
+            self._n_part += take
+            t += take
+            if self._n_part == self.n_c:
+                done.append((self._part, t - 1))
+                self._part, self._n_part = np.zeros_like(self._part), 0
+        return done
+
+    def _signal_variance(self, d_rate: Array) -> Array:
+        """(R, 2, 3K) variance of d from scale factor and misalignment on the signal change.
+
+        The signal change is the fused (trusted-IMU average) d rotated into each sensor frame.
+        """
+        sig = []
+        for s, sm in enumerate((self.model.gyro, self.model.accel)):
+            if sm.scale_factor_sigma == 0.0 and sm.misalignment_sigma_rad == 0.0:
+                sig.append(np.zeros((self.R, 3 * self.K)))
+                continue
+            ds_s = d_rate[:, s].reshape(self.R, self.K, 3)
+            ds_b = np.einsum("rk,kji,rkj->ri", self.include, self.C_sb, ds_s)
+            ds_b /= self.include.sum(axis=1)[:, None]
+            ds = np.einsum("kij,rj->rki", self.C_sb, ds_b)  # (R, K, 3)
+            total = np.sum(ds**2, axis=-1, keepdims=True)
+            v = sm.scale_factor_sigma**2 * ds**2 + sm.misalignment_sigma_rad**2 * (total - ds**2)
+            sig.append(v.reshape(self.R, -1))
+        return np.stack(sig, axis=1)
+
+    def _test(self, t_s: float) -> Array:
+        """Test the current window; isolate and exclude. Returns the test ratio (R,)."""
+        dur = self.n_c * self.dt_s
+        d = self._short / (self.n_short * dur) - self._base / (self._nb * dur)  # mean rates
+        var = np.tile(self._variance(self._nb).reshape(2, 1, 3), (1, self.K, 1)).reshape(2, -1)
+        var = var + self._signal_variance(d)  # (R, 2, 3K): Σ, diagonal
+        inc3 = np.repeat(self.include, 3, axis=1)[:, None, :]  # (R, 1, 3K)
+        W = inc3 / var  # Σ⁻¹, 0 for excluded IMUs
+        Q = parity_projector(self.H, W)  # (R, 2, 3K, 3K)
+        y = np.einsum("rcij,rcj->rci", Q, d)
+        D = np.einsum("rci,rci->rc", d, y)  # eq. GLT detection: pᵀ(VΣVᵀ)⁻¹p
+        n_inc = self.include.sum(axis=1)
+        ratio = D / self.thresholds[n_inc][:, None]  # (R, 2)
+        alarm = (ratio > 1.0).any(axis=1)
+        self.detect_time_s[alarm & np.isnan(self.detect_time_s)] = t_s
+        if self.exclude:
+            for r in np.flatnonzero(alarm & (n_inc >= 2)):
+                self._isolate(r, Q[r], y[r], ratio[r])
+        return ratio.max(axis=1)
+
+    def _isolate(self, r: int, Q: Array, y: Array, ratio: Array) -> None:
+        """GLT isolation in run r: exclude the IMU of the most likely faulty axis if distinct."""
+        c = int(np.argmax(ratio))
+        q = np.diag(Q[c]).copy()
+        ok = q > 0.0
+        stat = np.where(ok, y[c] ** 2 / np.where(ok, q, 1.0), -np.inf)  # (v_jᵀS⁻¹p)²/(v_jᵀS⁻¹v_j)
+        j = int(np.argmax(stat))
+        k = j // 3
+        others = ok & (np.arange(q.size) // 3 != k)
+        corr = np.abs(Q[c, j, others]) / np.sqrt(q[j] * q[others])
+        if others.any() and corr.max() < 1.0 - 1e-6:
+            self.include[r, k] = False
+            self.isolated_imu[r] = k
+
+    def step(self, samples: ImuSamples, t_s: Array | None = None) -> FdiState:
+        """Run the tests that complete within this block of samples.
+
+        Parameters
+        ----------
+        samples : the block's IMU output, ``(R, K, T, 3)`` increments.
+        t_s : (T,) sample times [s] (default ``samples.t_s``).
+        """
+        t = samples.t_s if t_s is None else np.asarray(t_s, float)
+        dth, dv = samples.dtheta_s_rad, samples.dv_s_mps
+        if dth.shape[:2] != (self.R, self.K) or abs(samples.dt_s - self.dt_s) > 1e-12:
+            raise InputError(f"FDI: samples {dth.shape} at dt {samples.dt_s} s; built for R = "
+                             f"{self.R}, K = {self.K}, dt = {self.dt_s} s")
+        if self.lever_arm_b_m is not None and np.any(self.lever_arm_b_m):
+            dth_b, _ = fuse(dth, dv, self.C_sb, self.include)
+            dv = dv - centripetal_s(dth_b, self.C_sb, self.lever_arm_b_m, self.dt_s)
+        m = np.concatenate([dth, dv], axis=-1)  # (R, K, T, 6)
+        m = np.moveaxis(m.reshape(self.R, self.K, -1, 2, 3), 1, 3).reshape(self.R, -1, 2,
+                                                                              3 * self.K)
+        alarm = np.zeros(self.R, dtype=bool)
+        stat = np.full(self.R, np.nan)
+        for chunk, i in self._chunks_of(m):
+            self._push(chunk)
+            if self._chunks >= self.n_short and self._nb >= self.n_short:
+                ratio = self._test(float(t[i]))
+                alarm |= ratio > 1.0
+                stat = np.fmax(stat, ratio)
+        return FdiState(alarm, self.isolated_imu.copy(), self.include.copy(), stat,
+                        self.detect_time_s.copy())

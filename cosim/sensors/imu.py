@@ -1,0 +1,729 @@
+"""The MEMS IMU error model and the redundant IMU array (paper eq. (1)–(2)).
+
+Each sensor axis outputs, as a rate (DOMAIN.md 4)::
+
+    ŝ = (I + M) (1 + s_f) s + b0 + b1(t) + w                                  # eq. (1)
+    db1/dt = -b1/τ + n_b1,   E[b1²] = σ_b1² (stationary),  PSD(n_b1) = 2 σ_b1²/τ   # eq. (2)
+
+with ``s_f`` the scale-factor error, ``M`` the misalignment / non-orthogonality (zero diagonal),
+``b0`` the turn-on bias, ``b1`` the first-order Gauss–Markov (GM) bias whose sigma is the
+**stationary** standard deviation, and ``w`` white noise of density ``N`` [u/√Hz]. The IMU outputs
+increments over each interval ``dt``: ``Δ = (I + M)(1 + s_f) Δ_true + (b0 + b1_k) dt + N √dt ξ``
+(``b1_k`` the GM value at the start of the interval), then saturation and quantisation with the
+remainder carried, as real IMUs quantise their integrated output.
+
+The GM bias is discretised exactly for any step (DOMAIN.md 4)::
+
+    b1_{k+1} = φ b1_k + σ_b1 √(1 - φ²) η_k,   φ = exp(-dt/τ)
+
+Random streams (STYLE.md rule 9): IMU ``k`` of run ``r`` draws from
+``cosim.rng.generator(seed, r, Source.IMU, k)`` — 30 turn-on normals (b1(0), b0, s_f, M), then 12
+normals per sample (white gyro xyz, white accel xyz, GM drive gyro xyz, GM drive accel xyz). The
+numba kernel reproduces that PCG64 stream and numpy's ziggurat bit for bit (the tests check it),
+so run ``r`` is identical for any batch size and any block split. Noise-burst faults draw from
+the separate stream ``index = FAULT_STREAM_BASE + fault index``.
+
+Units: ``u`` is rad/s for a gyro and m/s² for an accelerometer; increments are rad and m/s.
+Reference: Groves, 2nd ed. (2013), ch. 4.4; Grosch, Belabbas & Meurer (2010) eq. (1)–(2).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import Enum
+from typing import TYPE_CHECKING
+
+import numba
+import numpy as np
+from numba.np.random._constants import (
+    fi_double,
+    ki_double,
+    wi_double,
+    ziggurat_nor_inv_r,
+    ziggurat_nor_r,
+)
+from numpy.typing import NDArray
+
+from cosim.errors import InputError
+from cosim.geo import euler_to_dcm
+from cosim.rng import Source, generator
+
+if TYPE_CHECKING:
+    from cosim.scenario import AccelErrors, GyroErrors, ImuConfig, Scenario
+
+Array = NDArray[np.float64]
+
+G0_MPS2 = 9.80665  # standard gravity: mg and g in scenario files
+DEG = math.pi / 180.0
+FAULT_STREAM_BASE = 1000  # rng index of noise-burst fault i: FAULT_STREAM_BASE + i
+TURN_ON_NORMALS = 30  # b1(0) 6, b0 6, s_f 6, M 12
+NORMALS_PER_SAMPLE = 12
+TETRAHEDRON_AXES = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]]) / math.sqrt(3.0)
+
+
+class Sensor(Enum):
+    """The two sensor triads of an IMU."""
+
+    GYRO = "gyro"
+    ACCEL = "accel"
+
+
+class FaultKind(Enum):
+    """Scenario-declared sensor faults (``[[imu.faults]]``)."""
+
+    STEP = "step"  # constant offset [u]
+    RAMP = "ramp"  # offset growing at magnitude [u/s]
+    STUCK = "stuck"  # output frozen at its last value
+    NOISE = "noise"  # extra white noise, std magnitude [u] per sample
+
+
+@dataclass(frozen=True)
+class SensorErrorModel:
+    """Per-axis error parameters of one sensor triad, SI (u = rad/s gyro, m/s² accel).
+
+    Attributes
+    ----------
+    sensor : which triad.
+    white_density_u_rthz : white-noise density N [u/√Hz]; per sample std N/√dt.
+    gm_sigma_u : GM bias **stationary** std σ_b1 [u] (driving PSD 2σ²/τ).
+    gm_tau_s : GM correlation time τ [s].
+    bias_sigma_u : turn-on (constant) bias std [u].
+    scale_factor_sigma : scale-factor error std [-].
+    misalignment_sigma_rad : std of each off-diagonal of M [rad].
+    quantum_u_s : increment quantum (LSB) [u·s = rad or m/s]; 0 = none.
+    saturation_u : output range ±saturation [u]; inf = none.
+    """
+
+    sensor: Sensor
+    white_density_u_rthz: float
+    gm_sigma_u: float
+    gm_tau_s: float
+    bias_sigma_u: float = 0.0
+    scale_factor_sigma: float = 0.0
+    misalignment_sigma_rad: float = 0.0
+    quantum_u_s: float = 0.0
+    saturation_u: float = math.inf
+
+    def __post_init__(self) -> None:
+        for name in (
+            "white_density_u_rthz",
+            "gm_sigma_u",
+            "bias_sigma_u",
+            "scale_factor_sigma",
+            "misalignment_sigma_rad",
+            "quantum_u_s",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise InputError(
+                    f"{self.sensor.value} error model: {name} = {value!r}: must be ≥ 0"
+                )
+        if not (math.isfinite(self.gm_tau_s) and self.gm_tau_s > 0.0):
+            raise InputError(
+                f"{self.sensor.value} error model: gm_tau_s = {self.gm_tau_s!r}: "
+                "must be a finite time > 0 s"
+            )
+        if not self.saturation_u > 0.0:
+            raise InputError(
+                f"{self.sensor.value} error model: saturation_u = "
+                f"{self.saturation_u!r}: must be > 0 (inf for none)"
+            )
+
+    @classmethod
+    def from_gyro_config(cls, cfg: GyroErrors) -> SensorErrorModel:
+        """From ``[imu.gyro]`` (deg/s/√Hz, deg/h, ppm, mrad, rad, deg/s)."""
+        sat = cfg.saturation_dps
+        return cls(
+            Sensor.GYRO,
+            cfg.noise_density_dps_rthz * DEG,
+            cfg.gm_sigma_dph * DEG / 3600.0,
+            cfg.gm_tau_s,
+            cfg.bias_sigma_dph * DEG / 3600.0,
+            cfg.scale_factor_sigma_ppm * 1e-6,
+            cfg.misalignment_sigma_mrad * 1e-3,
+            cfg.quantum_rad,
+            math.inf if sat is None else sat * DEG,
+        )
+
+    @classmethod
+    def from_accel_config(cls, cfg: AccelErrors) -> SensorErrorModel:
+        """From ``[imu.accel]`` (mg/√Hz, mg, ppm, mrad, m/s, g)."""
+        mg = 1e-3 * G0_MPS2
+        sat = cfg.saturation_g
+        return cls(
+            Sensor.ACCEL,
+            cfg.noise_density_mg_rthz * mg,
+            cfg.gm_sigma_mg * mg,
+            cfg.gm_tau_s,
+            cfg.bias_sigma_mg * mg,
+            cfg.scale_factor_sigma_ppm * 1e-6,
+            cfg.misalignment_sigma_mrad * 1e-3,
+            cfg.quantum_mps,
+            math.inf if sat is None else sat * G0_MPS2,
+        )
+
+
+@dataclass(frozen=True)
+class ImuErrorModel:
+    """The error models of one IMU (all K IMUs of an array are identical)."""
+
+    gyro: SensorErrorModel
+    accel: SensorErrorModel
+
+    @classmethod
+    def from_config(cls, imu: ImuConfig) -> ImuErrorModel:
+        return cls(
+            SensorErrorModel.from_gyro_config(imu.gyro),
+            SensorErrorModel.from_accel_config(imu.accel),
+        )
+
+    def channel(self, name: str) -> Array:
+        """A parameter over the 6 channels (gyro xyz, accel xyz), shape ``(6,)``."""
+        return np.repeat([getattr(self.gyro, name), getattr(self.accel, name)], 3).astype(float)
+
+
+@dataclass(frozen=True)
+class ImuFault:
+    """One injected fault, SI: on axis ``axis`` (0..2) of ``sensor`` of IMU ``imu``.
+
+    Active for ``start_s <= t_s < end_s``. ``magnitude_u`` is [u] (step), [u/s] (ramp), the
+    std per sample [u] (noise), unused (stuck).
+    """
+
+    imu: int
+    sensor: Sensor
+    axis: int
+    kind: FaultKind
+    start_s: float
+    end_s: float = math.inf
+    magnitude_u: float = 0.0
+
+    @classmethod
+    def from_config(cls, f: object) -> ImuFault:
+        """From one ``[[imu.faults]]`` entry (magnitude in deg/h or mg)."""
+        sensor = Sensor(f.sensor)  # type: ignore[attr-defined]
+        if sensor is Sensor.GYRO:
+            mag = (f.magnitude_dph or 0.0) * DEG / 3600.0  # type: ignore[attr-defined]
+        else:
+            mag = (f.magnitude_mg or 0.0) * 1e-3 * G0_MPS2  # type: ignore[attr-defined]
+        dur = f.duration_s  # type: ignore[attr-defined]
+        start = f.start_s  # type: ignore[attr-defined]
+        return cls(
+            f.imu,
+            sensor,
+            "xyz".index(f.axis),
+            FaultKind(f.kind),
+            start,  # type: ignore[attr-defined]
+            math.inf if dur is None else start + dur,
+            mag,
+        )
+
+    @property
+    def channel(self) -> int:
+        """Channel 0..5 (gyro xyz, accel xyz)."""
+        return self.axis + (0 if self.sensor is Sensor.GYRO else 3)
+
+
+@dataclass(frozen=True)
+class ImuSamples:
+    """One block of IMU output.
+
+    Attributes
+    ----------
+    t_s : (T,) time of each sample, the end of its interval [s].
+    dt_s : the IMU interval [s].
+    dtheta_s_rad : (R, K, T, 3) angle increments in each sensor frame s_k [rad].
+    dv_s_mps : (R, K, T, 3) velocity increments in each sensor frame s_k [m/s].
+    """
+
+    t_s: Array
+    dt_s: float
+    dtheta_s_rad: Array
+    dv_s_mps: Array
+
+    @property
+    def w_s_radps(self) -> Array:
+        """(R, K, T, 3) mean angular rate over each interval [rad/s]."""
+        return self.dtheta_s_rad / self.dt_s
+
+    @property
+    def f_s_mps2(self) -> Array:
+        """(R, K, T, 3) mean specific force over each interval [m/s²]."""
+        return self.dv_s_mps / self.dt_s
+
+
+# --- mounting ---------------------------------------------------------------------------------
+
+
+def check_mounting(C_sb: Array, tol: float = 1e-9) -> Array:
+    """Validate mounting DCMs ``(K, 3, 3)`` (body -> sensor k): proper rotations, K >= 1."""
+    C = np.asarray(C_sb, dtype=float)
+    if C.ndim != 3 or C.shape[1:] != (3, 3) or C.shape[0] < 1:
+        raise InputError(f"IMU mounting: C_sb has shape {C.shape}; need (K, 3, 3) with K >= 1")
+    err = np.abs(C @ np.swapaxes(C, 1, 2) - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(C)
+    bad = np.flatnonzero((err > tol) | (np.abs(det - 1.0) > tol) | ~np.isfinite(det))
+    if bad.size:
+        k = int(bad[0])
+        raise InputError(
+            f"IMU mounting: C_sb[{k}] is not a rotation (|C Cᵀ - I| = {err[k]:.3g}, "
+            f"det = {det[k]:.6g}); need an orthonormal matrix with det +1"
+        )
+    return C
+
+
+def _axis_frame(x_b: Array) -> Array:
+    """C_sb whose sensor x axis is ``x_b`` (unit, body) and z axis leans to body down."""
+    z = np.array([0.0, 0.0, 1.0]) - x_b[2] * x_b
+    z /= np.linalg.norm(z)
+    return np.stack([x_b, np.cross(z, x_b), z])  # rows: sensor axes in body
+
+
+def mounting_dcms(
+    preset: str, count: int, euler_deg: Sequence[Sequence[float]] | None = None
+) -> Array:
+    """Mounting DCMs ``C_sb (K, 3, 3)`` of a preset.
+
+    Parameters
+    ----------
+    preset : ``single`` (K = 1), ``aligned`` (K identical triads), ``orthogonal-3`` (the paper:
+        3 aligned triads), ``tetrahedral`` (K <= 4 triads whose x axes point along the faces of
+        a tetrahedron, pairwise cos -1/3, DOMAIN.md 6) or ``custom``.
+    count : K.
+    euler_deg : (K, 3) roll, pitch, yaw [deg] of sensor frame k relative to the body
+        (``C_bs = euler_to_dcm(...)``, ``C_sb = C_bsᵀ``), for ``custom``.
+    """
+    if count < 1:
+        raise InputError(f"imu.count = {count}: need at least one IMU")
+    want = {"single": 1, "orthogonal-3": 3}
+    if preset in want and count != want[preset]:
+        raise InputError(
+            f"imu.mounting = '{preset}' has {want[preset]} IMU(s), imu.count = {count}"
+        )
+    if preset in ("single", "aligned", "orthogonal-3"):
+        return np.repeat(np.eye(3)[None], count, axis=0)
+    if preset == "tetrahedral":
+        if count > 4:
+            raise InputError(
+                f"imu.mounting = 'tetrahedral' has at most 4 IMUs, imu.count = {count}"
+            )
+        return np.stack([_axis_frame(a) for a in TETRAHEDRON_AXES[:count]])
+    if preset == "custom":
+        e = np.asarray(euler_deg, dtype=float) * DEG
+        if euler_deg is None or e.shape != (count, 3):
+            raise InputError(f"imu.mounting_euler_deg: need {count} rows of 3 angles [deg]")
+        return check_mounting(np.swapaxes(euler_to_dcm(e[:, 0], e[:, 1], e[:, 2]), 1, 2))
+    raise InputError(
+        f"imu.mounting = '{preset}': allowed single, aligned, orthogonal-3, tetrahedral, custom"
+    )
+
+
+# --- the random stream: PCG64 + numpy's ziggurat, in numba -------------------------------------
+
+_M32 = np.uint64(0xFFFFFFFF)
+_S32 = np.uint64(32)
+_MUL_HI = np.uint64(2549297995355413924)  # PCG_DEFAULT_MULTIPLIER_128 (numpy pcg64.h)
+_MUL_LO = np.uint64(4865540595714422341)
+_ONE = np.uint64(1)
+_ZERO = np.uint64(0)
+
+
+@numba.njit(cache=True, inline="always")
+def _mulhi(a: np.uint64, b: np.uint64) -> np.uint64:
+    a_lo, a_hi, b_lo, b_hi = a & _M32, a >> _S32, b & _M32, b >> _S32
+    p0, p1, p2 = a_lo * b_lo, a_lo * b_hi, a_hi * b_lo
+    mid = (p0 >> _S32) + (p1 & _M32) + (p2 & _M32)
+    return a_hi * b_hi + (p1 >> _S32) + (p2 >> _S32) + (mid >> _S32)
+
+
+@numba.njit(cache=True, inline="always")
+def _next_uint64(
+    hi: np.uint64, lo: np.uint64, inc_hi: np.uint64, inc_lo: np.uint64
+) -> tuple[np.uint64, np.uint64, np.uint64]:
+    """PCG64 (XSL-RR 128/64): state = state·mult + inc; the output comes from the new state.
+
+    Returns (output, new state hi, new state lo). The state lives in locals so that LLVM keeps
+    it in registers.
+    """
+    new_lo = lo * _MUL_LO
+    new_hi = _mulhi(lo, _MUL_LO) + lo * _MUL_HI + hi * _MUL_LO
+    lo2 = new_lo + inc_lo
+    hi2 = new_hi + inc_hi + (_ONE if lo2 < new_lo else _ZERO)
+    x = hi2 ^ lo2
+    rot = hi2 >> np.uint64(58)
+    return (x >> rot) | (x << ((np.uint64(64) - rot) & np.uint64(63))), hi2, lo2
+
+
+@numba.njit(cache=True, inline="always")
+def _to_double(r: np.uint64) -> float:
+    return float(np.int64(r >> np.uint64(11))) * (1.0 / 9007199254740992.0)
+
+
+@numba.njit(cache=True, inline="always")
+def _normal(
+    hi: np.uint64, lo: np.uint64, inc_hi: np.uint64, inc_lo: np.uint64
+) -> tuple[float, np.uint64, np.uint64]:
+    """numpy's ``random_standard_normal`` (256-layer ziggurat) on a PCG64 state.
+
+    Returns (normal, new state hi, new state lo).
+    """
+    while True:
+        r, hi, lo = _next_uint64(hi, lo, inc_hi, inc_lo)
+        idx = r & np.uint64(0xFF)
+        r >>= np.uint64(8)
+        rabs = (r >> _ONE) & np.uint64(0x000FFFFFFFFFFFFF)
+        x = float(np.int64(rabs)) * wi_double[idx]  # rabs < 2^52: exact
+        if r & _ONE:
+            x = -x
+        if rabs < ki_double[idx]:
+            return x, hi, lo
+        if idx == 0:
+            while True:
+                u1, hi, lo = _next_uint64(hi, lo, inc_hi, inc_lo)
+                u2, hi, lo = _next_uint64(hi, lo, inc_hi, inc_lo)
+                xx = -ziggurat_nor_inv_r * np.log1p(-_to_double(u1))
+                yy = -np.log1p(-_to_double(u2))
+                if yy + yy > xx * xx:
+                    xx = ziggurat_nor_r + xx
+                    return (-xx if (rabs >> np.uint64(8)) & _ONE else xx), hi, lo
+        else:
+            u, hi, lo = _next_uint64(hi, lo, inc_hi, inc_lo)
+            if (fi_double[idx - 1] - fi_double[idx]) * _to_double(u) + fi_double[idx] < np.exp(
+                -0.5 * x * x
+            ):
+                return x, hi, lo
+
+
+@numba.njit(cache=True)
+def _normals(st: NDArray[np.uint64], n: int) -> Array:
+    """``n`` standard normals from the PCG64 state ``st`` (advanced in place)."""
+    out = np.empty(n)
+    hi, lo, inc_hi, inc_lo = st[0], st[1], st[2], st[3]
+    for i in range(n):
+        out[i], hi, lo = _normal(hi, lo, inc_hi, inc_lo)
+    st[0], st[1] = hi, lo
+    return out
+
+
+def pcg64_state(gen: np.random.Generator) -> NDArray[np.uint64]:
+    """The 128-bit state and increment of a PCG64 generator as ``[s_hi, s_lo, inc_hi, inc_lo]``."""
+    s = gen.bit_generator.state
+    if s["bit_generator"] != "PCG64":
+        raise TypeError(f"need a PCG64 generator, got {s['bit_generator']}")
+    m = (1 << 64) - 1
+    st, inc = s["state"]["state"], s["state"]["inc"]
+    return np.array([st >> 64, st & m, inc >> 64, inc & m], dtype=np.uint64)
+
+
+# --- the error kernel --------------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def _error_kernel(pcg, gm, A, b0, phi, gm_drive, white_sd, true_s, dt, out_g, out_a):  # noqa: ANN001
+    """eq. (1)–(2) on one block: every run r, IMU k, sample t, channel c (gyro xyz, accel xyz).
+
+    pcg (R,K,4) uint64, gm (R,K,6) GM state [u] (updated), A (R,K,2,3,3) (I+M)(1+s_f),
+    b0 (R,K,6) [u], phi/gm_drive/white_sd (6,), true_s (K,T,6) true increments in sensor frames,
+    out_g/out_a (R,K,T,3) increments.
+    """
+    R, K, T = pcg.shape[0], pcg.shape[1], true_s.shape[1]
+    z = np.empty(12)
+    for r in range(R):
+        for k in range(K):
+            hi, lo, inc_hi, inc_lo = pcg[r, k, 0], pcg[r, k, 1], pcg[r, k, 2], pcg[r, k, 3]
+            for t in range(T):
+                for c in range(12):
+                    z[c], hi, lo = _normal(hi, lo, inc_hi, inc_lo)
+                for s in range(2):
+                    for i in range(3):
+                        c = 3 * s + i
+                        y = (
+                            A[r, k, s, i, 0] * true_s[k, t, 3 * s]
+                            + A[r, k, s, i, 1] * true_s[k, t, 3 * s + 1]
+                            + A[r, k, s, i, 2] * true_s[k, t, 3 * s + 2]
+                            + (b0[r, k, c] + gm[r, k, c]) * dt
+                            + white_sd[c] * z[c]
+                        )  # eq. (1)
+                        gm[r, k, c] = phi[c] * gm[r, k, c] + gm_drive[c] * z[6 + c]  # eq. (2)
+                        if s == 0:
+                            out_g[r, k, t, i] = y
+                        else:
+                            out_a[r, k, t, i] = y
+            pcg[r, k, 0], pcg[r, k, 1] = hi, lo
+
+
+@numba.njit(cache=True)
+def _output_kernel(out, sat_u_s, quantum, rem, stuck, last):  # noqa: ANN001
+    """Saturation, quantisation with carried remainder, stuck outputs (in place).
+
+    out (R,K,T,3), sat_u_s/quantum (3,), rem/last (R,K,3) state, stuck (K,T,3) bool.
+    """
+    R, K, T = out.shape[0], out.shape[1], out.shape[2]
+    for r in range(R):
+        for k in range(K):
+            for t in range(T):
+                for i in range(3):
+                    if stuck[k, t, i]:
+                        out[r, k, t, i] = last[r, k, i]
+                        continue
+                    y = min(max(out[r, k, t, i], -sat_u_s[i]), sat_u_s[i])
+                    if quantum[i] > 0.0:
+                        acc = y + rem[r, k, i]
+                        y = quantum[i] * np.floor(acc / quantum[i] + 0.5)
+                        rem[r, k, i] = acc - y
+                    out[r, k, t, i] = y
+                    last[r, k, i] = y
+
+
+# --- the array ---------------------------------------------------------------------------------
+
+
+def _misalignment(z: Array) -> Array:
+    """(…, 3, 3) zero-diagonal matrices from (…, 6) off-diagonal values."""
+    m = np.zeros(z.shape[:-1] + (3, 3))
+    rows, cols = np.array([0, 0, 1, 1, 2, 2]), np.array([1, 2, 0, 2, 0, 1])
+    m[..., rows, cols] = z
+    return m
+
+
+class ImuArray:
+    """K IMUs on one airframe, batched over R Monte-Carlo runs; holds each IMU's error state.
+
+    Parameters
+    ----------
+    model : the error model of every IMU (identical IMUs).
+    C_sb : (K, 3, 3) mounting DCMs, body -> sensor frame k.
+    lever_arm_b_m : (K, 3) IMU positions relative to the truth reference point (the CG), body
+        axes [m]; each IMU senses ``f + ω̇ × r + ω × (ω × r)`` (Groves eq. 2.174).
+    rate_hz : IMU sample rate [Hz].
+    seed : scenario seed.
+    runs : (R,) run indices (each run and IMU its own stream).
+    faults : injected faults.
+    """
+
+    def __init__(
+        self,
+        model: ImuErrorModel,
+        C_sb: Array,
+        lever_arm_b_m: Array | None,
+        rate_hz: float,
+        seed: int,
+        runs: Sequence[int] | Array,
+        faults: Sequence[ImuFault] = (),
+    ) -> None:
+        self.model = model
+        self.C_sb = check_mounting(C_sb)
+        K = self.C_sb.shape[0]
+        arm = np.zeros((K, 3)) if lever_arm_b_m is None else np.asarray(lever_arm_b_m, float)
+        if arm.shape != (K, 3) or not np.isfinite(arm).all():
+            raise InputError(f"imu.lever_arm_b_m: need {K} finite rows of 3 [m], got {arm.shape}")
+        if not (math.isfinite(rate_hz) and rate_hz > 0.0):
+            raise InputError(f"imu.rate_hz = {rate_hz!r}: must be > 0")
+        self.runs = np.atleast_1d(np.asarray(runs, dtype=np.int64))
+        if self.runs.ndim != 1 or self.runs.size < 1 or (self.runs < 0).any():
+            raise InputError(
+                f"IMU runs: need a non-empty 1-D array of run indices >= 0, got {self.runs!r}"
+            )
+        for i, f in enumerate(faults):
+            if not 0 <= f.imu < K:
+                raise InputError(
+                    f"imu.faults[{i}].imu = {f.imu} does not exist: IMUs are 0..{K - 1}"
+                )
+            if f.axis not in (0, 1, 2):
+                raise InputError(f"imu.faults[{i}].axis = {f.axis}: must be 0, 1 or 2 (x, y, z)")
+        self.lever_arm_b_m = arm
+        self.dt_s = 1.0 / rate_hz
+        self.seed = int(seed)
+        self.faults = tuple(faults)
+        self._turn_on()
+        R = self.runs.size
+        self._rem = np.zeros((2, R, K, 3))
+        self._last = np.zeros((2, R, K, 3))
+        self._w_prev: Array | None = None
+        self._fault_gens = {
+            i: [generator(self.seed, int(r), Source.IMU, FAULT_STREAM_BASE + i) for r in self.runs]
+            for i, f in enumerate(self.faults)
+            if f.kind is FaultKind.NOISE
+        }
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario, runs: Sequence[int] | Array) -> ImuArray:
+        """The array of ``scenario.imu`` for the given run indices."""
+        imu = scenario.imu
+        C_sb = mounting_dcms(imu.mounting, imu.count, imu.mounting_euler_deg)
+        return cls(
+            ImuErrorModel.from_config(imu),
+            C_sb,
+            imu.lever_arm_b_m,
+            imu.rate_hz,
+            scenario.scenario.seed,
+            runs,
+            [ImuFault.from_config(f) for f in imu.faults],
+        )
+
+    @property
+    def count(self) -> int:
+        """K."""
+        return int(self.C_sb.shape[0])
+
+    def _turn_on(self) -> None:
+        """Draw b1(0) (stationary), b0, s_f, M for every run and IMU; keep the streams."""
+        R, K, m = self.runs.size, self.count, self.model
+        z = np.empty((R, K, TURN_ON_NORMALS))
+        self._pcg = np.empty((R, K, 4), dtype=np.uint64)
+        for i, r in enumerate(self.runs):
+            for k in range(K):
+                g = generator(self.seed, int(r), Source.IMU, k)
+                z[i, k] = g.standard_normal(TURN_ON_NORMALS)
+                self._pcg[i, k] = pcg64_state(g)
+        self._gm = m.channel("gm_sigma_u") * z[..., 0:6]
+        self._b0 = m.channel("bias_sigma_u") * z[..., 6:12]
+        sf = m.channel("scale_factor_sigma") * z[..., 12:18]
+        mis = np.stack(
+            [
+                m.gyro.misalignment_sigma_rad * z[..., 18:24],
+                m.accel.misalignment_sigma_rad * z[..., 24:30],
+            ],
+            axis=2,
+        )
+        scale = (1.0 + sf).reshape(R, K, 2, 1, 3)  # (1 + s_f) on the columns
+        self._A = np.ascontiguousarray((np.eye(3) + _misalignment(mis)) * scale)
+
+    def _true_sensor(self, dtheta_b: Array, dv_b: Array) -> Array:
+        """(K, T, 6) true increments at each IMU in its sensor frame."""
+        dt = self.dt_s
+        w = dtheta_b / dt
+        w_prev = w[:1] if self._w_prev is None else self._w_prev[None]
+        w_dot = np.diff(np.concatenate([w_prev, w]), axis=0) / dt  # backward difference
+        self._w_prev = w[-1].copy()
+        r = self.lever_arm_b_m[:, None, :]  # (K, 1, 3)
+        lever = np.cross(w_dot, r) + np.cross(w, np.cross(w, r))  # Groves eq. (2.174)
+        dv_k = dv_b[None] + lever * dt  # (K, T, 3)
+        true_s = np.empty((self.count, dtheta_b.shape[0], 6))
+        true_s[..., :3] = np.einsum("kij,tj->kti", self.C_sb, dtheta_b)
+        true_s[..., 3:] = np.einsum("kij,ktj->kti", self.C_sb, dv_k)
+        return true_s
+
+    def _apply_faults(self, out: tuple[Array, Array], t_s: Array) -> Array:
+        """Add step/ramp/noise faults in place; return the stuck masks (2, K, T, 3)."""
+        stuck = np.zeros((2, self.count, t_s.size, 3), dtype=np.bool_)
+        dt = self.dt_s
+        for i, f in enumerate(self.faults):
+            idx = np.flatnonzero((t_s >= f.start_s) & (t_s < f.end_s))
+            if idx.size == 0:
+                continue
+            s = 0 if f.sensor is Sensor.GYRO else 1
+            target = out[s]
+            if f.kind is FaultKind.STEP:
+                target[:, f.imu, idx, f.axis] += f.magnitude_u * dt
+            elif f.kind is FaultKind.RAMP:
+                target[:, f.imu, idx, f.axis] += f.magnitude_u * (t_s[idx] - f.start_s) * dt
+            elif f.kind is FaultKind.NOISE:
+                for j, g in enumerate(self._fault_gens[i]):
+                    target[j, f.imu, idx, f.axis] += (
+                        f.magnitude_u * dt * g.standard_normal(idx.size)
+                    )
+            else:
+                stuck[s, f.imu, idx, f.axis] = True
+        return stuck
+
+    def sample(self, dtheta_b_rad: Array, dv_b_mps: Array, t_s: Array) -> ImuSamples:
+        """The next block of IMU output for T truth increments shared by all runs.
+
+        Parameters
+        ----------
+        dtheta_b_rad : (T, 3) true angle increments ∫ω_ib dt over each IMU interval, body [rad].
+        dv_b_mps : (T, 3) true specific-force increments ∫f dt at the reference point, body [m/s].
+        t_s : (T,) time of each sample (end of its interval) [s], for the faults.
+
+        Returns
+        -------
+        ImuSamples with ``(R, K, T, 3)`` increments in each sensor frame. Consecutive calls
+        continue every random and error state, so any block split gives the same series.
+        """
+        dth, dv = np.asarray(dtheta_b_rad, float), np.asarray(dv_b_mps, float)
+        t = np.atleast_1d(np.asarray(t_s, float))
+        T = t.size
+        if dth.shape != (T, 3) or dv.shape != (T, 3):
+            raise InputError(
+                f"IMU truth: dtheta {dth.shape}, dv {dv.shape} for {T} times; need (T, 3) each"
+            )
+        R, K, dt, m = self.runs.size, self.count, self.dt_s, self.model
+        true_s = self._true_sensor(dth, dv)
+        tau = m.channel("gm_tau_s")
+        phi = np.exp(-dt / tau)
+        gm_drive = m.channel("gm_sigma_u") * np.sqrt(-np.expm1(-2.0 * dt / tau))  # exact eq. (2)
+        white_sd = m.channel("white_density_u_rthz") * math.sqrt(dt)  # ∫w dt ~ N(0, N² dt)
+        out = (np.empty((R, K, T, 3)), np.empty((R, K, T, 3)))
+        _error_kernel(
+            self._pcg,
+            self._gm,
+            self._A,
+            self._b0,
+            phi,
+            gm_drive,
+            white_sd,
+            true_s,
+            dt,
+            out[0],
+            out[1],
+        )
+        stuck = self._apply_faults(out, t)
+        for s, sm in enumerate((m.gyro, m.accel)):
+            if sm.quantum_u_s > 0.0 or math.isfinite(sm.saturation_u) or stuck[s].any():
+                _output_kernel(
+                    out[s],
+                    np.full(3, sm.saturation_u * dt),
+                    np.full(3, sm.quantum_u_s),
+                    self._rem[s],
+                    stuck[s],
+                    self._last[s],
+                )
+            else:
+                self._last[s] = out[s][:, :, -1]
+        return ImuSamples(t, dt, out[0], out[1])
+
+
+# --- benchmark ---------------------------------------------------------------------------------
+
+
+def bench_imu(
+    runs: int = 1000,
+    imu_count: int = 3,
+    duration_s: float = 300.0,
+    rate_hz: float = 100.0,
+    block_s: float = 1.0,
+) -> dict[str, float]:
+    """IMU generation throughput for R runs of K IMUs (default model, a gently turning truth).
+
+    Returns
+    -------
+    dict with ``imu_runs, imu_count, imu_steps, imu_wall_s, imu_ns_per_run_step`` (wall time per
+    run per IMU sample for all K IMUs) and ``imu_run_sim_s_per_s``.
+    """
+    from cosim.scenario import ImuConfig
+
+    model = ImuErrorModel.from_config(ImuConfig())
+    array = ImuArray(model, mounting_dcms("aligned", imu_count), None, rate_hz, 0, np.arange(runs))
+    T = max(1, round(block_s * rate_hz))
+    dt = 1.0 / rate_hz
+    dth = np.tile([0.01 * dt, -0.02 * dt, 0.03 * dt], (T, 1))
+    dv = np.tile([0.5 * dt, 0.0, -G0_MPS2 * dt], (T, 1))
+    array.sample(dth, dv, dt * np.arange(1, T + 1))  # compile / warm
+    blocks = max(1, round(duration_s * rate_hz / T))
+    t0 = time.perf_counter()
+    for b in range(blocks):
+        array.sample(dth, dv, dt * np.arange(b * T + 1, (b + 1) * T + 1))
+    wall = time.perf_counter() - t0
+    steps = blocks * T
+    return {
+        "imu_runs": runs,
+        "imu_count": imu_count,
+        "imu_steps": steps,
+        "imu_wall_s": wall,
+        "imu_ns_per_run_step": wall / (runs * steps) * 1e9,
+        "imu_run_sim_s_per_s": runs * steps * dt / wall,
+    }
