@@ -339,10 +339,9 @@ class GbasGeometry:
     """The GBAS solution geometry at T epochs over the N satellites ever visible in them.
 
     Per epoch ``(T,)``: ``t_s``; ``n_sats`` satellites used (0 in an outage); ``available`` (no
-    outage, enough
-    satellites, VPL ≤ VAL and LPL ≤ LAL); ``in_outage``; ``sigma_vert_m``, ``sigma_lat_m``; the
-    protection levels ``vpl_h0_m … lpl_m``; ``val_m``, ``lal_m``; the truth antenna position
-    ``lat_rad, lon_rad, h_m``. ``cov_ned_m2 (T, 3, 3)`` is the broadcast position error
+    outage, enough satellites, VPL ≤ VAL and LPL ≤ LAL); ``in_outage``; ``sigma_vert_m``,
+    ``sigma_lat_m``; the protection levels ``vpl_h0_m … lpl_m``; ``val_m``, ``lal_m``; the truth
+    antenna position ``lat_rad, lon_rad, h_m``. ``cov_ned_m2 (T, 3, 3)`` is the broadcast position error
     covariance ``(GᵀWG)⁻¹`` in NED. σ's, PLs and the covariance are NaN in outages and where no
     solution exists. Per satellite: ``prn (N,)``; ``visible``, ``el_rad``, ``az_rad``,
     ``sigma_pr_m`` (broadcast σ_i, NaN when not visible), ``s_vert``, ``s_lat`` ``(T, N)``;
@@ -393,6 +392,9 @@ class GbasEmulator:
     fas: Fas
     epoch_utc: datetime
     seed: int
+    ref_lat_rad: float
+    ref_lon_rad: float
+    ref_h_m: float
     gad: str = "B"
     aad: str = "B"
     m_receivers: int = 3
@@ -404,9 +406,6 @@ class GbasEmulator:
     smoothing_tau_s: float = 100.0
     sigma_n: float = 10.0
     scale_height_m: float = 8300.0
-    ref_lat_rad: float = 0.0
-    ref_lon_rad: float = 0.0
-    ref_h_m: float = 0.0
     error_fraction: float = 0.7
     error_tau_s: float = 100.0
     outages: tuple[Any, ...] = ()
