@@ -42,11 +42,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import IntEnum, StrEnum
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
+from cosim.approach import Fas
 from cosim.errors import InputError
 
 Array = NDArray[np.float64]
@@ -213,6 +215,30 @@ class IntegrityMonitor:
             self._table_bias_m, self._table_var_m2 = coast_error_table(accel, self._table_t_s)
         self._state: dict[str, Array] | None = None
 
+    @classmethod
+    def from_scenario(cls, scenario: Any, fused_model: Any) -> IntegrityMonitor:
+        """From the scenario (``[integrity]``, ``[gbas]``, ``[approach]``, ``[imu] count``) and
+        the fused IMU model the navigator assumes (per-axis ``accel_gm_sigma_mps2``,
+        ``accel_gm_tau_s``, ``accel_noise_density_mps2_rthz``, already of the K-IMU average).
+
+        The analytic model takes the worst axis of the fused model (largest σ and noise, shortest
+        τ) for both directions, with count 1 (the fused σ is already ÷√K) and the initial b1
+        σ ``integrity.analytic_b1_0_sigma_mps2`` of one accelerometer ÷ √K.
+        """
+        k_ffmd, k_md = k_multipliers(
+            scenario.gbas.reference_receivers, scenario.gbas.k_ffmd, scenario.gbas.k_md
+        )
+        sigma = float(np.max(fused_model.accel_gm_sigma_mps2))
+        accel = AccelDiffusion(
+            gm_sigma_mps2=sigma,
+            gm_tau_s=float(np.min(fused_model.accel_gm_tau_s)),
+            noise_density_mps2_rthz=float(np.max(fused_model.accel_noise_density_mps2_rthz)),
+            b0_sigma_mps2=scenario.integrity.analytic_b1_0_sigma_mps2 / np.sqrt(scenario.imu.count),
+            v0_sigma_mps=scenario.integrity.analytic_v0_sigma_mps,
+        )
+        course = Fas.from_config(scenario.approach).course_rad
+        return cls(scenario.integrity.method, k_ffmd, k_md, course, accel, sigma)
+
     def _reset(self, r: int) -> dict[str, Array]:
         names = ("sv", "sl", "vpl", "lpl", "pvv", "pll", "bu", "msv", "msl", "mbv", "mbl")
         s = {n: np.zeros(r) for n in names}
@@ -311,17 +337,18 @@ class IntegrityMonitor:
             if self.ba_prior_var is None
             else np.minimum(1.0, lam / self.ba_prior_var)
         )
+        sv, sl = np.maximum(sv, np.sqrt(p_vv)), np.maximum(sl, np.sqrt(p_ll))
         for name, value in (
             ("t_fix", t_s),
             ("vpl", np.maximum(gv, self.k_ffmd * np.sqrt(p_vv))),
             ("lpl", np.maximum(gl, self.k_ffmd * np.sqrt(p_ll))),
-            ("sv", np.maximum(sv, np.sqrt(p_vv))),
-            ("sl", np.maximum(sl, np.sqrt(p_ll))),
+            ("sv", sv),
+            ("sl", sl),
             ("pvv", p_vv),
             ("pll", p_ll),
             ("bu", rho * np.sqrt(np.maximum(lam, 0.0))),
-            ("msv", 0.0),
-            ("msl", 0.0),
+            ("msv", sv),  # eq. (5)'s max over [0, T] includes the fix (t = 0)
+            ("msl", sl),
             ("mbv", 0.0),
             ("mbl", 0.0),
         ):

@@ -22,7 +22,7 @@ K averaged accelerometers (eq. 12–15): the averaged bias is again eq. (7) with
 coefficient divided by K and the initial density the law of the mean of K initial biases.
 
 Two readings of σ_b1 (DOMAIN.md decision), the ``convention`` flag:
-``"literal"`` — eq. (7) as printed: σ_b1 multiplies dB (driving PSD σ²; stationary std σ·√(τ/2));
+``"diffusion"`` — eq. (7) as printed (DOMAIN.md's choice for Fig. 1–2): σ_b1 multiplies dB (driving PSD σ²; stationary std σ·√(τ/2));
 ``"stationary"`` — σ_b1 is the stationary std (driving PSD 2σ²/τ, as the IMU model and the
 scenario use it). The diffusion amplitude of the second is that of the first times √(2/τ).
 
@@ -48,7 +48,7 @@ from cosim.nav.integrity import G0_MPS2, gm_chain_moments
 
 Array = NDArray[np.float64]
 
-CONVENTIONS = ("literal", "stationary")
+CONVENTIONS = ("diffusion", "stationary")
 PAPER_SIGMA_B1_MPS2 = 1.2e-3 * G0_MPS2  # 1.2 mg (paper Fig. 1-2)
 PAPER_TAU_S = 100.0
 PAPER_B1_0_SIGMA_MPS2 = 1e-3  # initial b1 ~ N(0, (1e-3 m/s²)²) (paper Fig. 1)
@@ -57,6 +57,8 @@ K_FFMD_M3 = 5.81  # CAT I, M = 3 reference receivers (DOMAIN.md 1.3)
 # σ_vert of a typical GAD-B / AAD-B, M = 3 fix with the 24-satellite geometry (VPL_H0 ≈ 3.5 m) [U]
 GBAS_SIGMA_VERT_M = 0.6
 OVERBOUND_P_MIN = 1e-7  # tails below this are not used to fit the overbound
+# ... nor above this: near the median the ratio below is 0/0 and rounding decides it
+OVERBOUND_P_MAX = 0.4
 OVERBOUND_GRID_X = 2001  # points of the altitude grid over ±(|bias| + 10 σ)
 OVERBOUND_GRID_MARGIN = 1.0 + 1e-4  # σ between grid points differs by O(Δx²) ≈ 1e-5 relative
 
@@ -65,7 +67,7 @@ def diffusion_sigma(sigma_b1_mps2: float, tau_s: float, convention: str) -> floa
     """The amplitude σ_d [m/s²/√s] that multiplies dB in eq. (7) under ``convention``."""
     if convention not in CONVENTIONS:
         raise InputError(f"density convention = {convention!r}: allowed {', '.join(CONVENTIONS)}")
-    return sigma_b1_mps2 if convention == "literal" else sigma_b1_mps2 * np.sqrt(2.0 / tau_s)
+    return sigma_b1_mps2 if convention == "diffusion" else sigma_b1_mps2 * np.sqrt(2.0 / tau_s)
 
 
 # --- the Kolmogorov forward equation of b1 (eq. 9–10) -------------------------------------------
@@ -194,13 +196,14 @@ def gaussian_overbound(
     """Smallest σ with both tails of a density under those of N(±|bias|, σ²) (CDF overbound).
 
     Left: F(x) ≤ Φ((x + |b|)/σ) for x < −|b|; right: 1 − F(x) ≤ Φ((|b| − x)/σ) for x > |b|; on
-    the points ``x_m`` whose tail mass is in [p_min, ½]. Each gives σ ≥ (|x| − |b|)/(−Φ⁻¹(tail)).
+    the points ``x_m`` whose tail mass is in [p_min, OVERBOUND_P_MAX]. Each gives
+    σ ≥ (|x| − |b|)/(−Φ⁻¹(tail)).
     The grid maximum is raised by ``OVERBOUND_GRID_MARGIN`` to cover the points in between.
     """
     b = abs(bias_m)
     sig = 0.0
     for tail, dist in ((left_tail, -x_m - b), (right_tail, x_m - b)):
-        use = (tail >= p_min) & (tail <= 0.5) & (dist > 0)
+        use = (tail >= p_min) & (tail <= OVERBOUND_P_MAX) & (dist > 0)
         if use.any():
             sig = max(sig, float(np.max(dist[use] / -ndtri(tail[use]))))
     return sig * OVERBOUND_GRID_MARGIN
@@ -305,7 +308,7 @@ def altitude_overbound(
 def run_density_study(
     T_s: Sequence[float] = (1, 5, 10, 15, 20, 25, 30),
     imu_counts: Sequence[int] = (1, 3),
-    convention: str = "literal",
+    convention: str = "diffusion",
     out_dir: Path | None = None,
     *,
     sigma_b1_mps2: float = PAPER_SIGMA_B1_MPS2,
@@ -352,7 +355,7 @@ def run_density_study(
         "tau_s": tau_s,
         "b1_0_sigma_mps2": b1_0_sigma_mps2,
         "diffusion_sigma_mps2_rts": sigma_d,
-        "stationary_over_literal": float(np.sqrt(2.0 / tau_s)),
+        "stationary_over_diffusion": float(np.sqrt(2.0 / tau_s)),
     }
     if out_dir is not None:
         _write_outputs(Path(out_dir), result)
@@ -370,11 +373,14 @@ def format_density_summary(result: dict[str, Any]) -> str:
         )
         for i, t in enumerate(result["T_s"])
     ]
-    conv = result["convention"]
+    ratio = result["stationary_over_diffusion"]
+    if result["convention"] == "diffusion":
+        reading = f"the diffusion amplitude of eq. (7) as printed (stationary std ×{1 / ratio:.2f})"
+    else:
+        reading = f"the stationary std (eq. (7) amplitude ×√(2/τ) = ×{ratio:.4f})"
     note = (
-        f"σ_b1 = {result['sigma_b1_mg']:.2f} mg read as {conv!r} (eq. 7 {'as printed' if conv == 'literal' else 'as stationary std'}; "
-        f"the other reading scales the diffusion by {result['stationary_over_literal']:.4f}^±1); "
-        f"τ = {result['tau_s']:g} s, K_ffmd = {result['k_ffmd']}, σ_vert GBAS = {result['sigma_gbas_vert_m']} m"
+        f"σ_b1 = {result['sigma_b1_mg']:.2f} mg read as {reading}; τ = {result['tau_s']:g} s, "
+        f"K_ffmd = {result['k_ffmd']}, GBAS σ_vert = {result['sigma_gbas_vert_m']} m"
     )
     return "\n".join(["Kolmogorov forward equation study — VPL_INS(T), eq. (5)", head, *rows, note])
 

@@ -1,0 +1,210 @@
+"""The integrity monitor (eq. 4–5), its analytic model (eq. 7–15) and the scoring."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from cosim.errors import InputError
+from cosim.nav import integrity as ig
+from cosim.scenario import default_scenario
+
+K_FFMD, K_MD = ig.K_MULTIPLIERS[3]
+COURSE = np.radians(264.7)  # EDVE runway 26
+G = ig.G0_MPS2
+ACCEL = ig.AccelDiffusion(1.2e-3 * G, 100.0, 3, 1e-3 * G, b0_sigma_mps2=1e-3, v0_sigma_mps=0.05)
+
+
+def _P(r: int, pos_var: float = 0.25, ba_var: float = 1e-6, growth: float = 0.0) -> np.ndarray:
+    """A (r, 15, 15) covariance: position variance + growth, accel-bias variance."""
+    d = np.array([pos_var, pos_var, pos_var + growth, *[1e-3] * 3, *[1e-6] * 3, *[ba_var] * 3,
+                  *[1e-9] * 3])  # fmt: skip
+    return np.tile(np.diag(d), (r, 1, 1))
+
+
+def _monitor(method: str = "ekf", prior: float | None = None) -> ig.IntegrityMonitor:
+    return ig.IntegrityMonitor(method, K_FFMD, K_MD, COURSE, ACCEL, prior)
+
+
+# --- protection levels -------------------------------------------------------------------------
+
+
+def test_with_a_fix_the_pl_is_the_gbas_pl_or_the_filtered_bound() -> None:
+    m = _monitor()
+    P = _P(2)
+    P[1, 2, 2] = 1.0  # run 1: the filter's own σ_D = 1 m exceeds the fix's VPL / K_ffmd
+    e = m.step(0.0, True, [4.0, 4.0], [6.0, 6.0], [0.6, 0.6], [0.9, 0.9], P, 10.0, 40.0)
+    np.testing.assert_allclose(e.vpl_m, [4.0, K_FFMD * 1.0])
+    np.testing.assert_allclose(e.lpl_m, [6.0, 6.0])
+    assert not e.coasting.any() and np.all(e.coast_s == 0.0)
+    assert not (e.vpl_alert.any() or e.lpl_alert.any())
+
+
+def test_before_any_fix_the_pl_is_infinite_and_alerts() -> None:
+    e = _monitor().step(0.0, False, np.nan, np.nan, np.nan, np.nan, _P(1), 10.0, 40.0)
+    assert np.isinf(e.vpl_m).all() and np.isinf(e.coast_s).all() and e.vpl_alert.all()
+
+
+def test_ekf_coast_follows_eq5_with_the_gbas_seed() -> None:
+    """σ_V² = P_DD(t) + σ_vert,fix² − P_DD(fix); bias ½Δt²·ρ·√λmax(P_ba); eq. (5) H0/H1 max."""
+    prior = 2e-3
+    m = _monitor("ekf", prior)
+    ba_var = 1e-6  # ρ = 1e-6 / 4e-6 = 0.25
+    m.step(10.0, True, 5.0, 8.0, 0.6, 1.0, _P(1, 0.25, ba_var), 10.0, 40.0)
+    e = m.step(14.0, False, np.nan, np.nan, np.nan, np.nan, _P(1, 0.25, ba_var, 0.75), 10.0, 40.0)
+    sigma = np.sqrt(0.25 + 0.75 + 0.6**2 - 0.25)
+    bias = 0.5 * 4.0**2 * 0.25 * 1e-3
+    expect = bias + max(K_FFMD * sigma, 5.0 + K_MD * (sigma - 0.6))
+    assert e.vpl_m[0] == pytest.approx(expect, rel=1e-12)
+    sig_l = np.sqrt(0.25 + 1.0**2 - 0.25)  # the lateral variance did not grow
+    assert e.lpl_m[0] == pytest.approx(bias + max(K_FFMD * sig_l, 8.0 + K_MD * (sig_l - 1.0)))
+    assert e.coasting[0] and e.coast_s[0] == 4.0
+
+
+def test_ekf_bias_term_vanishes_when_the_bias_is_observed() -> None:
+    m = _monitor("ekf", 2e-3)
+    m.step(0.0, True, 3.0, 5.0, 0.5, 0.8, _P(1, ba_var=0.0), 10.0, 40.0)
+    e = m.step(5.0, False, np.nan, np.nan, np.nan, np.nan, _P(1, ba_var=0.0), 10.0, 40.0)
+    assert e.vpl_m[0] == pytest.approx(max(K_FFMD * 0.5, 3.0), rel=1e-12)
+
+
+def test_analytic_coast_is_the_gbas_density_convolved_with_the_diffusion() -> None:
+    """σ_V² = σ_vert² + Var h(Δt), Var h from the averaged model, checked in closed form."""
+    m = _monitor("analytic")
+    m.step(0.0, True, 3.0, 5.0, 0.5, 0.8, _P(1), 10.0, 40.0)
+    dt = 12.0
+    e = m.step(dt, False, np.nan, np.nan, np.nan, np.nan, _P(1), 10.0, 40.0)
+    a, k = 1.0 / ACCEL.gm_tau_s, ACCEL.count
+    q_b = 2 * ACCEL.gm_sigma_mps2**2 * a / k  # eq. (15): ÷ K
+    g = dt / a - (1 - np.exp(-a * dt)) / a**2  # h response to a unit b1(0)
+    int_g2 = (dt**3 / (3 * a**2) + dt / a**4 + (1 - np.exp(-2 * a * dt)) / (2 * a**5) - dt**2 / a**3
+              + 2 * (1 - np.exp(-a * dt) * (1 + a * dt)) / a**5 - 2 * (1 - np.exp(-a * dt)) / a**5)  # fmt: skip
+    var_h = (ACCEL.b0_sigma_mps2**2 / k * g**2 + ACCEL.v0_sigma_mps**2 * dt**2 + q_b * int_g2
+             + ACCEL.noise_density_mps2_rthz**2 / k * dt**3 / 3)  # fmt: skip
+    sigma = np.sqrt(0.5**2 + var_h)
+    # tabulated every 50 ms and interpolated linearly in σ²: exact at a table point
+    assert e.vpl_m[0] == pytest.approx(max(K_FFMD * sigma, 3.0 + K_MD * (sigma - 0.5)), rel=1e-9)
+
+
+def test_gm_chain_moments_small_time_limits() -> None:
+    """t ≪ τ: Var h → q_b t⁵/20 (bias diffusion), q_v t³/3 (white noise), σ0² t⁴/4 (initial b1)."""
+    t = np.array([0.5])
+    _, c = ig.gm_chain_moments(t, 1e9, 1.0, 0.0, [0, 0, 0], np.zeros((3, 3)))
+    assert c[0, 2, 2] == pytest.approx(t[0] ** 5 / 20, rel=1e-6)
+    _, c = ig.gm_chain_moments(t, 1e9, 0.0, 1.0, [0, 0, 0], np.zeros((3, 3)))
+    assert c[0, 2, 2] == pytest.approx(t[0] ** 3 / 3, rel=1e-6)
+    m, c = ig.gm_chain_moments(t, 1e9, 0.0, 0.0, [2.0, 0, 0], np.diag([1.0, 0, 0]))
+    assert c[0, 2, 2] == pytest.approx(t[0] ** 4 / 4, rel=1e-6)
+    assert m[0, 2] == pytest.approx(2.0 * t[0] ** 2 / 2, rel=1e-6)
+
+
+@pytest.mark.parametrize("method", ["ekf", "analytic"])
+def test_coasting_pl_never_decreases_through_an_outage(method: str) -> None:
+    """Even when the navigator's covariance shrinks mid-coast (eq. 5 takes the max)."""
+    m = _monitor(method, 2e-3)
+    rng = np.random.default_rng(3)
+    vpl, lpl = [], []
+    with np.errstate(all="raise"):
+        for i in range(200):
+            t = 0.1 * i
+            fix = t < 2.0 or t >= 17.0
+            growth = abs(np.sin(t)) * 3.0  # up and down
+            P = _P(4, 0.2 + 0.05 * rng.random(), 1e-6, growth)
+            e = m.step(t, fix, 4.0, 7.0, 0.6, 0.9, P, 10.0, 40.0)
+            if 2.0 <= t < 17.0:
+                vpl.append(e.vpl_m)
+                lpl.append(e.lpl_m)
+            elif t < 2.0:
+                last_fix_vpl = e.vpl_m
+    vpl, lpl = np.array(vpl), np.array(lpl)
+    assert np.all(np.diff(vpl, axis=0) >= 0) and np.all(np.diff(lpl, axis=0) >= 0)
+    assert np.all(vpl[0] >= last_fix_vpl)  # no drop at the transition
+    assert np.all(vpl[-1] > vpl[0])
+
+
+def test_runs_are_independent_and_scalar_inputs_broadcast() -> None:
+    m = _monitor("ekf", 2e-3)
+    m.step(0.0, [True, True], 4.0, 6.0, 0.6, 0.9, _P(2), 10.0, 40.0)
+    e = m.step(1.0, [False, True], [np.nan, 3.0], [np.nan, 5.0], [np.nan, 0.5], [np.nan, 0.8],
+               _P(2, growth=1.0), np.array([10.0, 10.0]), 40.0)  # fmt: skip
+    assert e.coasting.tolist() == [True, False] and e.coast_s.tolist() == [1.0, 0.0]
+    assert e.vpl_m[1] == pytest.approx(max(3.0, K_FFMD * np.sqrt(1.25)))
+    assert e.vpl_m[0] > 4.0
+
+
+def test_constructor_and_scenario() -> None:
+    with pytest.raises(InputError, match="method"):
+        ig.IntegrityMonitor("kalman", K_FFMD, K_MD, COURSE)
+    with pytest.raises(InputError, match="analytic"):
+        ig.IntegrityMonitor("analytic", K_FFMD, K_MD, COURSE)
+    with pytest.raises(InputError, match="reference_receivers"):
+        ig.k_multipliers(5)
+    assert ig.k_multipliers(3) == (5.81, 2.898) and ig.k_multipliers(2, 6.0)[0] == 6.0
+    sc = default_scenario()
+    fused = SimpleNamespace(accel_gm_sigma_mps2=np.full(3, 1.2e-3 * G / np.sqrt(3)),
+                            accel_gm_tau_s=np.full(3, 100.0),
+                            accel_noise_density_mps2_rthz=np.full(3, 1e-3 * G / np.sqrt(3)))  # fmt: skip
+    m = ig.IntegrityMonitor.from_scenario(sc, fused)
+    assert m.method is ig.Method(sc.integrity.method) and m.k_ffmd == K_FFMD
+    np.testing.assert_allclose(m.u_lat_n, [-np.sin(COURSE), np.cos(COURSE), 0.0], atol=1e-3)
+
+
+# --- scoring -----------------------------------------------------------------------------------
+
+
+def test_scoring_counts_constructed_cases_exactly() -> None:
+    C = ig.IntegrityClass
+    #            nominal  MI    HMI   unavail  unavail(NaN)  lat-MI  lat-unavail+vert-HMI
+    err_v = np.array([1.0, 6.0, 12.0, 3.0, 0.0, 1.0, 30.0])
+    vpl = np.array([5.0, 5.0, 5.0, 11.0, np.nan, 5.0, 5.0])
+    err_l = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 20.0, 1.0])
+    lpl = np.array([15.0, 15.0, 15.0, 15.0, 15.0, 15.0, 45.0])
+    s = ig.score_epochs(err_v, err_l, vpl, lpl, 10.0, 40.0)
+    expect = [C.NOMINAL, C.MISLEADING, C.HAZARDOUS, C.UNAVAILABLE, C.UNAVAILABLE, C.MISLEADING,
+              C.UNAVAILABLE]  # fmt: skip
+    assert s.code.tolist() == [int(c) for c in expect]
+    assert s.counts == ig.ScoreCounts(epochs=7, nominal=1, misleading=2, hazardous=1, unavailable=3)
+    assert s.counts.mi_epochs == 3 and s.counts.availability == pytest.approx(4 / 7)
+    assert s.vert_code[6] == C.HAZARDOUS and s.lat_code[6] == C.UNAVAILABLE
+    # the sign of the error does not matter; |err| = PL is not misleading
+    assert ig.classify_epochs([-6.0, 5.0], 5.0, 10.0).tolist() == [C.MISLEADING, C.NOMINAL]
+
+
+def test_outages_bridged_and_time_to_alert() -> None:
+    t = np.arange(0.0, 60.0, 0.5)
+    avail = np.ones((3, t.size), bool)
+    avail[:, (t >= 10) & (t < 20)] = False  # a 10 s outage in every run
+    avail[:, (t >= 40) & (t < 45)] = False  # a 5 s outage
+    vpl = np.full((3, t.size), 4.0)
+    vpl[1, (t >= 13) & (t < 20)] = 12.0  # run 1 alerts 3 s into the first outage
+    vpl[2, (t >= 44) & (t < 45)] = 12.0  # run 2 alerts 4 s into the second
+    reps = ig.outage_reports(t, avail, vpl, 10.0)
+    assert [(r.run, r.start_s, r.duration_s, r.bridged) for r in reps] == [
+        (0, 10.0, 10.0, True), (0, 40.0, 5.0, True), (1, 10.0, 10.0, False), (1, 40.0, 5.0, True),
+        (2, 10.0, 10.0, True), (2, 40.0, 5.0, False),
+    ]  # fmt: skip
+    assert reps[2].time_to_alert_s == 3.0 and reps[5].time_to_alert_s == 4.0
+    assert np.isnan(reps[0].time_to_alert_s)
+    np.testing.assert_array_equal(
+        ig.longest_bridged_outage_s(t, avail, vpl, 10.0), [10.0, 5.0, 10.0]
+    )
+    lpl = np.full((3, t.size), 50.0)  # the lateral limit breaks every outage
+    np.testing.assert_array_equal(ig.longest_bridged_outage_s(t, avail, vpl, 10.0, lpl, 40.0), 0.0)
+    assert len(ig.outage_reports(t, avail, vpl, 10.0, min_duration_s=6.0)) == 3
+
+
+def test_stanford_histogram_and_plot(tmp_path) -> None:
+    err = np.array([0.1, 0.5, 1.5, 0.2, 5.0, np.nan])
+    pl = np.array([0.5, 0.2, 0.5, 1.5, 9.0, 0.3])
+    h = ig.stanford_histogram(err * 10.0, pl * 10.0, 10.0, bins=20)  # normalised by AL = 10 m
+    assert h.counts.sum() == 5 and h.normalised  # NaN dropped, beyond 2 AL clipped into the edge
+    i = np.searchsorted(h.pl_edges, 0.2, side="right") - 1
+    j = np.searchsorted(h.err_edges, 0.5, side="right") - 1
+    assert h.counts[i, j] == 1  # the MI epoch
+    assert h.counts[-1, -1] == 1
+    raw = ig.stanford_histogram(err, pl, bins=10)
+    assert raw.counts.sum() == 5 and not raw.normalised
+    out = ig.plot_stanford(h, tmp_path / "stanford.png", "test")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
