@@ -165,7 +165,9 @@ def approach_design_matrix(el_rad: ArrayLike, az_rad: ArrayLike, course_rad: flo
     """Rows ``G_i = [−cosθ·cosAz, −cosθ·sinAz, −sinθ, 1]`` in the approach frame, ``(..., N, 4)``.
 
     ``az_rad`` is clockwise from north; the approach azimuth, counter-clockwise from the course
-    (x forward, y left), is ``course − az`` (App. B 3.6.5.5.1.1).
+    (x forward, y left), is ``course − az`` (App. B 3.6.5.5.1.1). Elevation and azimuth are taken
+    in the aircraft's local level; the meridian convergence to the LTP's (0.26° at 22 km out)
+    rotates the error by < 0.5 % and is neglected.
     """
     el = np.asarray(el_rad, dtype=np.float64)
     az_a = course_rad - np.asarray(az_rad, dtype=np.float64)
