@@ -14,6 +14,14 @@ What JSBSim gives and what cosim takes from it (DOMAIN.md 8, checked on the 1.3.
 
 JSBSim's propagation runs first in each frame, then the forces are computed at the new state, so
 the forces read after ``run()`` belong to the state read with them and drive the next step.
+
+Gravity: JSBSim moves the aircraft in a J2 gravity field, cosim's navigation equation (eq. 3)
+uses WGS-84 normal gravity (``cosim.geo.gravity_n``); near EDVE they differ by ≈ 5e-5 m/s²
+(mostly north), enough to drift a strapdown by metres in 300 s. cosim's world has normal
+gravity: the recorded specific force is JSBSim's kinematic acceleration minus normal gravity,
+``f^b = F^b/m + C_bn (g_J2^n − γ^n)`` (eq. T3, :func:`gravity_difference_n`), so that the
+navigation equation holds exactly along JSBSim's trajectory. The dynamics JSBSim computed are
+unaffected (the difference is 5e-6 g).
 """
 
 from __future__ import annotations
@@ -23,12 +31,20 @@ from pathlib import Path
 from typing import Any
 
 import jsbsim
+import numpy as np
+from numpy.typing import NDArray
 
+from cosim import geo
 from cosim.errors import InputError
 
 FT_M = 0.3048
 KT_MPS = 1852.0 / 3600.0
 G0_MPS2 = 9.80665
+
+# JSBSim's gravity (FGInertial, WGS-84 + J2; imperial in its source, SI here)
+JSBSIM_GM_M3PS2 = 14.0764417572e15 * FT_M**3
+JSBSIM_J2 = 1.08262982e-3
+JSBSIM_A_M = 20925646.32546 * FT_M
 
 # MIL-F-8785C turbulence (JSBSim "milspec"/"tustin"): wind at 20 ft [kt] and the probability-of-
 # exceedance index of JSBSim's table (3: 1e-2 light, 4: 1e-3 moderate, 6: 1e-5 severe).
@@ -165,3 +181,25 @@ class Probe:
         return (
             lat, lon, h * FT_M, vn * FT_M, ve * FT_M, vd * FT_M, phi, th, psi, kcas, alpha, thr, wow
         )  # fmt: skip
+
+
+def gravity_difference_n(lat_rad: NDArray, lon_rad: NDArray, h_m: NDArray) -> NDArray:
+    """``g_J2^n − γ^n (..., 3)`` [m/s²]: JSBSim's gravity minus WGS-84 normal gravity, NED.
+
+    JSBSim's gravity is the J2 gravitation (``FGInertial::GetGravityJ2``, Stevens & Lewis
+    eq. 1.4-16) minus the centrifugal acceleration ``ω_ie × (ω_ie × r)`` at the position.
+    """
+    r = geo.lla_to_ecef(lat_rad, lon_rad, h_m)
+    rr = np.linalg.norm(r, axis=-1)
+    s2 = (r[..., 2] / rr) ** 2  # sin² of the geocentric latitude
+    pre = 1.5 * JSBSIM_J2 * (JSBSIM_A_M / rr) ** 2
+    gm = JSBSIM_GM_M3PS2 / rr**3
+    g_e = -gm[..., None] * r * np.stack(
+        [1.0 + pre * (1.0 - 5.0 * s2), 1.0 + pre * (1.0 - 5.0 * s2), 1.0 + pre * (3.0 - 5.0 * s2)],
+        axis=-1,
+    )
+    w2 = geo.OMEGA_IE_RADPS**2
+    g_e[..., 0] += w2 * r[..., 0]  # − ω × (ω × r) for ω along z
+    g_e[..., 1] += w2 * r[..., 1]
+    g_n = np.einsum("...ij,...j->...i", geo.ecef_to_ned_matrix(lat_rad, lon_rad), g_e)
+    return g_n - geo.gravity_n(lat_rad, h_m)

@@ -8,6 +8,7 @@ integrated from JSBSim's own sub-steps in the body frame, consistently with JSBS
 (DOMAIN.md 8): its attitude step uses the rate at the start of the step, so
 ``Δθ_k = Σ_j ω_ib^b(t_j) δt`` over the sub-steps ``t_j`` of ``[t_{k-1}, t_k)`` (eq. T1); its
 velocity step is second order, so ``Δv_k = Σ_j ½ (f^b(t_j) + f^b(t_j + δt)) δt`` (eq. T2).
+The specific force is referred to WGS-84 normal gravity (eq. T3, :mod:`cosim.flight.fdm`).
 
 The guidance takes its position from a pluggable :data:`PositionSource` (truth by default; the
 navigator's estimate in closed loop) and its velocity from the aircraft's own air data/inertial
@@ -106,6 +107,7 @@ class Flight:
         jsb.set_environment(self._fdm, env, env.turbulence_seed)
         self._imu_prev = self._probe.imu()
         self._k = 0
+        self._dg_b_prev = np.zeros(3)  # eq. T3 term of the last sample returned
 
     # --- set-up ------------------------------------------------------------------------------
 
@@ -162,8 +164,10 @@ class Flight:
             state became non-finite.
         """
         n = min(int(n_samples), self.n_total - self._k)
+        first = self._k == 0
         rows = [self._step() for _ in range(n)]
-        return _block(rows, self.fas)
+        block, self._dg_b_prev = _block(rows, self.fas, self._dg_b_prev, self.dt_s, first)
+        return block
 
     def _step(self) -> tuple[float, ...]:
         """One IMU interval ``(t_{k-1}, t_k]`` (none for k = 0): state at t_k, increments."""
@@ -240,20 +244,37 @@ def check_envelope(s: tuple[float, ...], stall_alpha_rad: float, where: str) -> 
         raise FlightEnvelopeError(f"flight: loss of control {where}")
 
 
-def _block(rows: list[tuple[float, ...]], fas: approach.Fas) -> TruthBlock:
-    """Rows of ``Flight._step`` -> a :class:`TruthBlock` (quaternion and deviations vectorised)."""
+def _block(
+    rows: list[tuple[float, ...]], fas: approach.Fas, dg_b_prev: np.ndarray, dt_s: float,
+    first: bool,
+) -> tuple[TruthBlock, np.ndarray]:  # fmt: skip
+    """Rows of ``Flight._step`` -> a :class:`TruthBlock`, and the last row's eq. T3 term.
+
+    Vectorised here: the quaternion, the deviations and the normal-gravity reference of the
+    specific force (eq. T3), whose increment is integrated by the trapezoid rule from the
+    previous sample (``dg_b_prev``; nothing before the first sample of a flight).
+    """
     a = np.array(rows, dtype=np.float64).reshape(len(rows), 26)
     euler = a[:, 7:10]
+    q_nb = geo.euler_to_quat(euler[:, 0], euler[:, 1], euler[:, 2])
+    dg_n = jsb.gravity_difference_n(a[:, 1], a[:, 2], a[:, 3])
+    dg_b = np.einsum("tji,tj->ti", geo.quat_to_dcm(q_nb), dg_n)  # C_bn (g_J2 − γ), eq. T3
+    a[:, 14:17] += dg_b
+    prev = np.concatenate([dg_b_prev[None], dg_b[:-1]])
+    a[:, 23:26] += 0.5 * dt_s * (prev + dg_b)
+    if first:
+        a[0, 23:26] = 0.0
     dev = approach.deviations(fas, a[:, 1], a[:, 2], a[:, 3])
-    return TruthBlock(
+    block = TruthBlock(
         t_s=a[:, 0], lat_rad=a[:, 1], lon_rad=a[:, 2], h_m=a[:, 3], v_n_mps=a[:, 4:7],
-        euler_rad=euler, q_nb=geo.euler_to_quat(euler[:, 0], euler[:, 1], euler[:, 2]),
+        euler_rad=euler, q_nb=q_nb,
         f_b_mps2=a[:, 14:17], w_ib_b_radps=a[:, 17:20], dtheta_b_rad=a[:, 20:23],
         dv_b_mps=a[:, 23:26], airspeed_kcas=a[:, 10], gs_mps=np.hypot(a[:, 4], a[:, 5]),
         alpha_rad=a[:, 11], throttle=a[:, 12], dist_to_ltp_m=dev.dist_to_ltp_m,
         h_above_ltp_m=dev.h_above_ltp_m, vert_dev_m=dev.vert_dev_m, lat_dev_m=dev.lat_dev_m,
         on_ground=a[:, 13] > 0.5,
     )  # fmt: skip
+    return block, dg_b[-1]
 
 
 def fly(scenario: Any, progress: bool = False) -> Truth:
