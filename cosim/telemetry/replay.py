@@ -17,6 +17,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 from pymavlink.dialects.v20 import ardupilotmega as dialect
@@ -126,6 +127,13 @@ def _read_bytes(path: Path) -> bytes:
     return data
 
 
+def _no_packets(path: Path, size: int) -> InputError:
+    return InputError(
+        f"{path}: no valid MAVLink packet in {size} bytes (not a telemetry log, or corrupt "
+        f"throughout)"
+    )
+
+
 def load_tlog(path: Path) -> tuple[list[TlogRecord], int]:
     """All valid records of a ``.tlog`` and the number of bad spans skipped.
 
@@ -140,10 +148,7 @@ def load_tlog(path: Path) -> tuple[list[TlogRecord], int]:
         else:
             records.append(item)
     if not records:
-        raise InputError(
-            f"{path}: no valid MAVLink packet in {len(data)} bytes "
-            f"(not a telemetry log, or corrupt throughout)"
-        )
+        raise _no_packets(path, len(data))
     return records, bad
 
 
@@ -172,22 +177,41 @@ def tlog_to_frames(path: Path) -> dict[str, pd.DataFrame]:
     return {kind: pd.DataFrame(r) for kind, r in rows.items()}
 
 
-def _window(
-    records: list[TlogRecord], from_s: float | None, to_s: float | None
-) -> list[TlogRecord]:
-    """The records whose time since the first record lies in ``[from_s, to_s]``."""
-    t0 = records[0].t_usec
-    lo = -math.inf if from_s is None else from_s
-    hi = math.inf if to_s is None else to_s
-    return [r for r in records if lo <= (r.t_usec - t0) * 1e-6 <= hi]
-
-
 def _check_window(from_s: float | None, to_s: float | None) -> None:
     for name, v in (("from_s", from_s), ("to_s", to_s)):
         if v is not None and not (math.isfinite(v) and v >= 0.0):
             raise InputError(f"{name} = {v!r}: must be a time in s since the log start, >= 0")
     if from_s is not None and to_s is not None and to_s < from_s:
         raise InputError(f"to_s = {to_s:g} s is before from_s = {from_s:g} s")
+
+
+class _Sender:
+    """Paces records out to a link by their timestamps and keeps the replay statistics."""
+
+    def __init__(self, link: Any, speed: float) -> None:
+        self.link, self.pacer = link, Pacer(speed)
+        self.packets, self.jumps, self.wall0 = 0, 0, time.monotonic()
+        self.first_usec: int | None = None
+        self.prev_usec: int | None = None
+
+    def send(self, rec: TlogRecord) -> None:
+        t_s = rec.t_usec * 1e-6
+        if self.prev_usec is not None and not 0.0 <= t_s - self.prev_usec * 1e-6 <= MAX_WAIT_GAP_S:
+            self.pacer.reanchor(t_s)  # a step back or a long gap: go on without waiting
+            self.jumps += 1
+        self.pacer.wait(t_s)
+        self.link.write(rec.packet)
+        self.first_usec = rec.t_usec if self.first_usec is None else self.first_usec
+        self.prev_usec = rec.t_usec
+        self.packets += 1
+
+    def stats(self, bad_packets: int) -> ReplayStats:
+        span_s = 0.0
+        if self.first_usec is not None and self.prev_usec is not None:
+            span_s = (self.prev_usec - self.first_usec) * 1e-6
+        return ReplayStats(
+            self.packets, bad_packets, span_s, time.monotonic() - self.wall0, self.jumps
+        )
 
 
 def replay_log(
@@ -220,28 +244,33 @@ def replay_log(
     """
     check_speed(speed)
     _check_window(from_s, to_s)
-    records, bad = load_tlog(tlog)
-    chosen = _window(records, from_s, to_s)
-    link = open_link(to_url)
-    pacer, jumps, wall0 = Pacer(speed), 0, time.monotonic()
+    data = _read_bytes(tlog)
+    lo = -math.inf if from_s is None else from_s
+    hi = math.inf if to_s is None else to_s
+    sender = _Sender(open_link(to_url), speed)
+    bar = tqdm(
+        total=len(data),
+        desc=f"replay {Path(tlog).name}",
+        unit="B",
+        unit_scale=True,
+        file=sys.stderr,
+        disable=not progress,
+        mininterval=0.5,
+    )
+    t_first, bad = None, 0
     try:
-        prev = None
-        for rec in tqdm(
-            chosen,
-            desc=f"replay {Path(tlog).name}",
-            unit="pkt",
-            file=sys.stderr,
-            disable=not progress,
-            mininterval=0.5,
-        ):
-            t_s = rec.t_usec * 1e-6
-            if prev is not None and not 0.0 <= t_s - prev <= MAX_WAIT_GAP_S:
-                pacer.reanchor(t_s)
-                jumps += 1
-            pacer.wait(t_s)
-            link.write(rec.packet)
-            prev = t_s
+        for item in scan_tlog(data):  # streamed: memory does not grow with the log
+            if isinstance(item, int):
+                bad += 1
+                bar.update(item)
+                continue
+            bar.update(TIMESTAMP_LEN + len(item.packet))
+            t_first = item.t_usec if t_first is None else t_first
+            if lo <= (item.t_usec - t_first) * 1e-6 <= hi:
+                sender.send(item)
     finally:
-        link.close()
-    span = (chosen[-1].t_usec - chosen[0].t_usec) * 1e-6 if chosen else 0.0
-    return ReplayStats(len(chosen), bad, span, time.monotonic() - wall0, jumps)
+        bar.close()
+        sender.link.close()
+    if t_first is None:
+        raise _no_packets(tlog, len(data))
+    return sender.stats(bad)

@@ -259,6 +259,21 @@ def _wait_for_line(proc: subprocess.Popen, needle: str, timeout_s: float) -> str
     raise AssertionError(f"no {needle!r} from MAVProxy in {timeout_s} s: {''.join(seen)}")
 
 
+def _ours_in(log: Path) -> list[bytes]:
+    """The packets of our aircraft (system 1) in a tlog, raw bytes (none if not readable yet)."""
+    try:
+        return [bytes(m.get_msgbuf()) for _, m in read_tlog(log) if m.get_srcSystem() == 1]
+    except InputError:
+        return []
+
+
+def _wait_for_log(log: Path, n: int, timeout_s: float) -> None:
+    """Poll (bounded) until MAVProxy's log holds ``n`` of our packets; its writer is a thread."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and len(_ours_in(log)) < n:
+        time.sleep(0.25)
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy (test extra) not installed")
 def test_mavproxy_logs_what_replay_sent(tmp_path, tlog, free_udp_port) -> None:
@@ -272,6 +287,7 @@ def test_mavproxy_logs_what_replay_sent(tmp_path, tlog, free_udp_port) -> None:
             "--default-modules=",
             "--mav20",
             "--streamrate=-1",
+            "--cmd=set flushlogs 1",  # write each packet through, so the log can be polled
             f"--state-basedir={tmp_path}",
         ],
         stdin=subprocess.DEVNULL,
@@ -284,7 +300,7 @@ def test_mavproxy_logs_what_replay_sent(tmp_path, tlog, free_udp_port) -> None:
         _wait_for_line(proc, "Waiting for heartbeat", 60.0)
         stats = replay_log(tlog, f"udpout:127.0.0.1:{free_udp_port}", speed=30.0, progress=False)
         _wait_for_line(proc, "GBAS fix restored", 30.0)  # MAVProxy shows our STATUSTEXT
-        time.sleep(1.0)  # let its logging thread write the last packets
+        _wait_for_log(mp_log, stats.packets, 30.0)
     finally:
         proc.send_signal(signal.SIGINT)
         try:
@@ -293,6 +309,6 @@ def test_mavproxy_logs_what_replay_sent(tmp_path, tlog, free_udp_port) -> None:
             proc.kill()
             proc.communicate(timeout=10)
     ours = [bytes(m.get_msgbuf()) for _, m in read_tlog(tlog)]
-    theirs = [bytes(m.get_msgbuf()) for _, m in read_tlog(mp_log) if m.get_srcSystem() == 1]
+    theirs = _ours_in(mp_log)
     assert stats.packets == len(ours)
     assert theirs == ours  # every packet, byte for byte, in order
