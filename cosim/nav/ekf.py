@@ -47,11 +47,6 @@ STATE_NAMES = (
 )  # fmt: skip
 
 
-def _diag3(d: Array) -> Array:
-    """``(..., 3) -> (..., 3, 3)`` diagonal matrices."""
-    return d[..., :, None] * np.eye(3)
-
-
 def error_dynamics(
     lat_rad: ArrayLike,
     h_m: ArrayLike,
@@ -61,7 +56,13 @@ def error_dynamics(
     accel_gm_tau_s: ArrayLike,
     gyro_gm_tau_s: ArrayLike,
 ) -> tuple[Array, Array]:
-    """Continuous error dynamics ``δẋ = F δx + G w`` of the NED strapdown (DOMAIN.md 5).
+    """Continuous error dynamics ``δẋ = F δx + G w`` of the NED strapdown.
+
+    The blocks of DOMAIN.md 5 in the true-frame ("φ") form of Groves eq. 14.63–14.66, which
+    matches this navigator's attitude error (each attitude relative to its own local NED frame)
+    and its closed-loop correction: the horizontal ``−g/R`` position terms of the ψ-angle form
+    are replaced by ``F_ψv = −∂ω_en/∂v``, which gives the same Schuler dynamics. Terms of order
+    ``v/R`` and ``Ω sin L δL`` on the position errors (< 2e-5 /s) are neglected.
 
     Parameters
     ----------
@@ -88,11 +89,14 @@ def error_dynamics(
     F = np.zeros((R, N_STATES, N_STATES))
     F[:, POS, POS] = -geo.skew(w_en)  # F_pp = −[ω_en×]
     F[:, POS, VEL] = I3  # F_pv = I
-    F[:, VEL, POS] = _diag3(g_over_r[:, None] * np.array([-1.0, -1.0, 2.0]))  # F_vp (gravity)
+    F[:, 5, 2] = 2.0 * g_over_r  # F_vp: vertical gravity gradient, δg_D = 2γ/r δp_D
     F[:, VEL, VEL] = -geo.skew(2.0 * w_ie + w_en)  # F_vv = −[(2ω_ie + ω_en)×]
     F[:, VEL, ATT] = -geo.skew(f_n_mps2)  # F_vψ = −[(C_nb f_b)×], from Ĉ = (I + [ψ×]) C
     F[:, VEL, BA] = -C  # F_va = −C_nb  (δb = b̂ − b)
     F[:, ATT, ATT] = -geo.skew(w_ie + w_en)  # F_ψψ = −[ω_in×]
+    F[:, 6, 4] = -1.0 / (R_E + h)  # F_ψv = −∂ω_en/∂v (Groves eq. 14.64, F12)
+    F[:, 7, 3] = 1.0 / (R_N + h)
+    F[:, 8, 4] = np.tan(lat) / (R_E + h)
     F[:, ATT, BG] = -C  # F_ψg = −C_nb
     F[:, BA, BA] = -I3 / np.asarray(accel_gm_tau_s, dtype=np.float64)[:, None]  # eq. (2)
     F[:, BG, BG] = -I3 / np.asarray(gyro_gm_tau_s, dtype=np.float64)[:, None]  # eq. (2)
@@ -202,8 +206,10 @@ def propagate_covariance_kernel(P, lat, lon, h, v, q, f_n_sum, dt, tau_a, tau_g,
 
     The same equations as the three numpy functions (the tests check that they agree), written
     as sparse scalar loops because 15×15 products dominate the campaign cost. ``P (R, 15, 15)``
-    is overwritten; ``f_n_sum (R, 3)`` is ``∫ f_n dt`` over ``dt``; ``qc (12,)`` the diagonal of
-    ``Qc``. Each run is computed alone and in the same order whatever ``R`` (batch invariance).
+    is overwritten; ``lat, h (R,)``, ``v (R, 3)``, ``q (R, 4)`` are the state at which ``F`` is
+    evaluated (the navigator passes the mid-interval state, which makes the time-varying ``F``
+    second-order accurate too); ``lon`` is only checked; ``f_n_sum (R, 3)`` is ``∫ f_n dt`` over
+    ``dt``; ``qc (12,)`` the diagonal of ``Qc``. Each run is computed alone and in the same order whatever ``R`` (batch invariance).
     Returns ``(run, state)`` of the first non-finite navigation state (state −1) or covariance
     with a non-finite or non-positive variance, else ``(−1, −1)``.
     """
@@ -237,7 +243,8 @@ def propagate_covariance_kernel(P, lat, lon, h, v, q, f_n_sum, dt, tau_a, tau_g,
         _put_neg_skew(F, 3, 3, 2 * wie[0] + wen[0], wen[1], 2 * wie[2] + wen[2])  # F_vv
         _put_neg_skew(F, 3, 6, f_n_sum[r, 0] / dt, f_n_sum[r, 1] / dt, f_n_sum[r, 2] / dt)  # F_vψ
         _put_neg_skew(F, 6, 6, wie[0] + wen[0], wen[1], wie[2] + wen[2])  # F_ψψ
-        F[3, 0], F[4, 1], F[5, 2] = -g_r, -g_r, 2.0 * g_r  # F_vp
+        F[5, 2] = 2.0 * g_r  # F_vp
+        F[6, 4], F[7, 3], F[8, 4] = -1.0 / (RE + hh), 1.0 / (RN + hh), sL / cL / (RE + hh)  # F_ψv
         for i in range(3):
             F[i, 3 + i] = 1.0  # F_pv
             F[9 + i, 9 + i] = -1.0 / tau_a[i]  # F_aa

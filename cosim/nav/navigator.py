@@ -37,10 +37,10 @@ G0_MPS2 = 9.80665  # standard gravity, for mg
 
 
 @dataclass(frozen=True)
-class ImuErrorModel:
-    """Per-axis IMU error model the filter assumes (the fused model of ``cosim.nav.fusion``).
+class FilterImuModel:
+    """The per-axis IMU error model the filter assumes (all (3,), body axes).
 
-    Attributes (all (3,), body axes)
+    Attributes
     ----------
     accel_noise_density_mps2_rthz, gyro_noise_density_radps_rthz : white-noise densities.
     accel_gm_sigma_mps2, gyro_gm_sigma_radps : stationary Gauss–Markov sigmas.
@@ -55,22 +55,11 @@ class ImuErrorModel:
     gyro_gm_tau_s: Array
 
     @classmethod
-    def averaged(cls, imu_cfg: Any, imu_count: int) -> ImuErrorModel:
-        """The model of ``imu_count`` aligned, independent IMUs of ``[imu]`` averaged per axis.
-
-        Averaging K independent sensors divides white-noise densities and Gauss–Markov sigmas by
-        √K and keeps τ (paper section II.B; DOMAIN.md 6). ``cosim.nav.fusion`` supersedes this.
-        """
-        k = 1.0 / np.sqrt(imu_count)
-        one = np.ones(3)
-        return cls(
-            accel_noise_density_mps2_rthz=one * imu_cfg.accel.noise_density_mg_rthz * 1e-3 * G0_MPS2 * k,
-            accel_gm_sigma_mps2=one * imu_cfg.accel.gm_sigma_mg * 1e-3 * G0_MPS2 * k,
-            accel_gm_tau_s=one * imu_cfg.accel.gm_tau_s,
-            gyro_noise_density_radps_rthz=one * np.radians(imu_cfg.gyro.noise_density_dps_rthz) * k,
-            gyro_gm_sigma_radps=one * np.radians(imu_cfg.gyro.gm_sigma_dph / 3600.0) * k,
-            gyro_gm_tau_s=one * imu_cfg.gyro.gm_tau_s,
-        )
+    def from_fused(cls, fused_model: Any) -> FilterImuModel:
+        """From the fused model of ``cosim.nav.fusion`` (any object with these six fields)."""
+        names = cls.__dataclass_fields__
+        return cls(**{n: np.broadcast_to(np.asarray(getattr(fused_model, n), float), (3,)).copy()
+                      for n in names})  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -109,7 +98,7 @@ class NavigatorParams:
     initial : initial one-sigma errors.
     """
 
-    imu: Any
+    imu: FilterImuModel
     covariance_rate_hz: float
     gate_probability: float
     lever_arm_b_m: Array
@@ -119,12 +108,17 @@ class NavigatorParams:
     def from_scenario(cls, scenario: Any, fused_model: Any) -> NavigatorParams:
         """From the scenario's ``[navigator]`` and ``[aircraft]`` sections and the fused IMU model.
 
-        ``fused_model`` has the six per-axis fields of :class:`ImuErrorModel` (duck typed, so the
-        fusion stage's own model class fits).
+        ``fused_model`` is ``cosim.nav.fusion.fused_error_model(...)`` (duck typed: the six fields
+        of :class:`FilterImuModel`, and optionally the turn-on bias sigmas
+        ``accel_bias_sigma_mps2`` / ``gyro_bias_sigma_radps``, added in quadrature to the initial
+        bias uncertainty).
         """
         nav = scenario.navigator
+        imu = FilterImuModel.from_fused(fused_model)
+        b0_a = np.asarray(getattr(fused_model, "accel_bias_sigma_mps2", 0.0), dtype=np.float64)
+        b0_g = np.asarray(getattr(fused_model, "gyro_bias_sigma_radps", 0.0), dtype=np.float64)
         return cls(
-            imu=fused_model,
+            imu=imu,
             covariance_rate_hz=float(nav.covariance_rate_hz),
             gate_probability=float(nav.gate_probability),
             lever_arm_b_m=np.asarray(scenario.aircraft.gnss_antenna_b_m, dtype=np.float64),
@@ -132,8 +126,8 @@ class NavigatorParams:
                 pos_ned_m=np.full(3, nav.init_pos_sigma_m),
                 vel_ned_mps=np.full(3, nav.init_vel_sigma_mps),
                 att_rad=np.radians(np.asarray(nav.init_att_sigma_deg, dtype=np.float64)),
-                accel_bias_mps2=np.asarray(fused_model.accel_gm_sigma_mps2, dtype=np.float64),
-                gyro_bias_radps=np.asarray(fused_model.gyro_gm_sigma_radps, dtype=np.float64),
+                accel_bias_mps2=np.hypot(imu.accel_gm_sigma_mps2, b0_a),
+                gyro_bias_radps=np.hypot(imu.gyro_gm_sigma_radps, b0_g),
             ),
         )
 
@@ -200,6 +194,8 @@ class Navigator:
         self._f_n_sum = np.zeros((R, 3))  # ∫ f_n dt since the last covariance epoch
         self._steps = 0  # IMU steps since the last covariance epoch
         self._elapsed_s = 0.0  # their duration
+        self._nis_ratio = np.full(R, np.nan)
+        self._mark_start()
         ekf.check_divergence(self._P, self._t_s, self._runs, self._nav_arrays())
 
     # --- read-only views ----------------------------------------------------------------------
@@ -229,6 +225,11 @@ class Navigator:
     def bias_gyro_radps(self) -> Array:
         """(R, 3) gyro bias estimate, body axes, rad/s."""
         return self._b_g.copy()
+
+    @property
+    def last_innovation_ratio(self) -> Array:
+        """(R,) NIS of the last fix over the χ² gate (≤ 1 passed; NaN before a fix or without one)."""
+        return self._nis_ratio.copy()
 
     @property
     def t_s(self) -> float:
@@ -276,11 +277,14 @@ class Navigator:
         dt = self._elapsed_s
         if self._steps == 0:
             return
-        # F at the current estimate with the mean specific force of the interval (numba kernel of
-        # ekf.error_dynamics + ekf.discretize + ekf.predict)
+        # F at the mid-interval estimate with the mean specific force of the interval (numba
+        # kernel of ekf.error_dynamics + ekf.discretize + ekf.predict)
+        lat0, h0, v0, q0 = self._start
+        q_mid = self._q + q0
+        q_mid /= np.linalg.norm(q_mid, axis=1, keepdims=True)
         r, i = ekf.propagate_covariance_kernel(
-            self._P, self._lat, self._lon, self._h, self._v, self._q, self._f_n_sum, dt,
-            self._tau_a, self._tau_g, self._qc,
+            self._P, 0.5 * (lat0 + self._lat), self._lon, 0.5 * (h0 + self._h),
+            0.5 * (v0 + self._v), q_mid, self._f_n_sum, dt, self._tau_a, self._tau_g, self._qc,
         )  # fmt: skip
         if r >= 0:
             raise ekf.divergence_error(self._runs, r, self._t_s, i, self._P)
@@ -289,6 +293,11 @@ class Navigator:
         self._b_g *= np.exp(-dt / self._tau_g)
         self._f_n_sum[:] = 0.0
         self._steps, self._elapsed_s = 0, 0.0
+        self._mark_start()
+
+    def _mark_start(self) -> None:
+        """Remember the state at the start of a covariance interval (for the mid-interval F)."""
+        self._start = (self._lat.copy(), self._h.copy(), self._v.copy(), self._q.copy())
 
     # --- measurement update -------------------------------------------------------------------
 
@@ -330,8 +339,10 @@ class Navigator:
         accepted = valid & (nis <= self._gate)
         self._P = np.where(accepted[:, None, None], 0.5 * (P + np.swapaxes(P, 1, 2)), self._P)
         self._feed_back(np.where(accepted[:, None], x, 0.0))
+        self._mark_start()
         ekf.check_divergence(self._P, self._t_s, self._runs, self._nav_arrays())
         nan = np.where(valid, 0.0, np.nan)
+        self._nis_ratio = (nis + nan) / self._gate
         return UpdateResult(innovation_ned_m=nu + nan[:, None], nis=nis + nan, accepted=accepted)
 
     def _feed_back(self, x: Array) -> None:
@@ -396,6 +407,7 @@ def bench_navigator(seconds_r1: float = 20.0, seconds_r1000: float = 2.0) -> dic
     ``{"step_us_r1", "run_step_us_r1000", "rtf_r1", "run_sim_s_per_s_r1000"}``.
     """
     out: dict[str, float] = {}
+    _bench_once(1, 1.0)  # compile (or load) the numba kernels first
     for R, seconds in ((1, seconds_r1), (1000, seconds_r1000)):
         wall, steps = _bench_once(R, seconds)
         if R == 1:
@@ -410,7 +422,10 @@ def bench_navigator(seconds_r1: float = 20.0, seconds_r1000: float = 2.0) -> dic
 def _bench_once(R: int, seconds: float) -> tuple[float, int]:
     dt, block = 0.01, 50
     lat, lon, h = np.radians(52.3), np.radians(10.6), 500.0
-    imu = ImuErrorModel(*(np.full(3, x) for x in (5.7e-3, 6.8e-3, 100.0, 5.0e-4, 1.0e-3, 300.0)))
+    # the paper's Table I (corrected units, DOMAIN.md 4) fused over 3 aligned IMUs: ÷√3
+    paper = (1e-3 * G0_MPS2, 1.2e-3 * G0_MPS2, 100.0, np.radians(0.05), np.radians(0.1), 300.0)
+    k = np.array([1, 1, np.sqrt(3), 1, 1, np.sqrt(3)]) / np.sqrt(3)  # τ is not divided
+    imu = FilterImuModel(*(np.full(3, x * f) for x, f in zip(paper, k, strict=True)))
     sig = InitialSigmas(np.ones(3), np.full(3, 0.1), np.full(3, 1e-3), np.full(3, 6.8e-3),
                         np.full(3, 1e-3))  # fmt: skip
     params = NavigatorParams(imu, 10.0, 0.9999, np.array([5.0, 0.0, -2.5]), sig)
@@ -423,8 +438,11 @@ def _bench_once(R: int, seconds: float) -> tuple[float, int]:
     valid = np.ones(R, dtype=bool)
     n_blocks = int(round(seconds / (block * dt)))
     t = time.perf_counter()
+    R_N, R_E = geo.radii_of_curvature(lat)
     for _ in range(n_blocks):
         nav.propagate(dth, dv, dt)
-        s = nav.state
-        nav.update(s.lat_rad, s.lon_rad, s.h_m, cov, valid)
+        s = nav.state  # fix = the estimated antenna position (an accepted update, closed loop)
+        l_n = np.einsum("rij,j->ri", geo.quat_to_dcm(s.q_nb), params.lever_arm_b_m)
+        nav.update(s.lat_rad + l_n[:, 0] / (R_N + h), s.lon_rad + l_n[:, 1] / ((R_E + h) * np.cos(lat)),
+                   s.h_m - l_n[:, 2], cov, valid)  # fmt: skip
     return time.perf_counter() - t, n_blocks * block

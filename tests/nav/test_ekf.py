@@ -1,0 +1,213 @@
+"""EKF functions: filterpy oracle, error model against the strapdown, discretization, guard."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from filterpy.kalman import KalmanFilter
+from scipy.linalg import expm
+
+from cosim import geo
+from cosim.errors import CosimError
+from cosim.nav import ekf
+from cosim.nav.strapdown import mechanize_in_place
+
+sys.path.insert(0, str(Path(__file__).parent))
+import navtest_support as sup  # noqa: E402
+
+TAU_A, TAU_G = np.full(3, 100.0), np.full(3, 300.0)
+QC = ekf.process_noise_psd(np.full(3, 9.8e-3), np.full(3, 8.7e-4), np.full(3, 1.2e-2), TAU_A,
+                           np.full(3, 1.7e-3), TAU_G)  # fmt: skip
+
+
+def _random_spd(rng, R, n):
+    A = rng.normal(size=(R, n, n))
+    return A @ np.swapaxes(A, 1, 2) + n * np.eye(n)
+
+
+def test_batched_predict_and_correct_equal_filterpy():
+    # a 2-D constant-velocity target with a position sensor, 4 runs with their own data
+    rng = np.random.default_rng(1)
+    dt, R, steps = 0.5, 4, 40
+    Phi = np.eye(4)
+    Phi[0, 2] = Phi[1, 3] = dt
+    Q = 0.01 * np.array([[dt**3 / 3, 0, dt**2 / 2, 0], [0, dt**3 / 3, 0, dt**2 / 2],
+                         [dt**2 / 2, 0, dt, 0], [0, dt**2 / 2, 0, dt]])  # fmt: skip
+    H = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
+    Rm = np.array([[4.0, 0.5], [0.5, 2.0]])
+    x, P = rng.normal(size=(R, 4)), _random_spd(rng, R, 4)
+    oracle = []
+    for r in range(R):
+        kf = KalmanFilter(dim_x=4, dim_z=2)
+        kf.x, kf.P, kf.F, kf.Q, kf.H, kf.R = x[r].copy(), P[r].copy(), Phi, Q, H, Rm
+        oracle.append(kf)
+    for _ in range(steps):
+        z = rng.normal(size=(R, 2)) * 3
+        x = ekf.predict_state(x, np.broadcast_to(Phi, (R, 4, 4)))
+        P = ekf.predict(P, np.broadcast_to(Phi, (R, 4, 4)), Q)
+        x, P, nis = ekf.correct(x, P, z, H, Rm)
+        for r, kf in enumerate(oracle):
+            kf.predict()
+            kf.update(z[r])
+            np.testing.assert_allclose(x[r], kf.x, rtol=0, atol=1e-10)
+            np.testing.assert_allclose(P[r], kf.P, rtol=0, atol=1e-10)
+            np.testing.assert_allclose(nis[r], kf.y @ kf.SI @ kf.y, rtol=1e-10)
+
+
+def test_nis_is_chi2_on_a_consistent_linear_filter():
+    # 2000 runs of a random-walk position filter on data from its own model: the mean NIS
+    # must be 2 (m = 2) within the 99.9 % band of χ²(2·2000)/2000, i.e. ±0.15.
+    rng = np.random.default_rng(2)
+    R, dt = 2000, 1.0
+    Phi = np.broadcast_to(np.eye(2), (R, 2, 2))
+    Q, Rm = 0.3 * np.eye(2), np.diag([1.0, 2.0])
+    x_true = rng.normal(size=(R, 2))
+    x, P = np.zeros((R, 2)), np.broadcast_to(np.eye(2), (R, 2, 2))
+    nis_all = []
+    for _ in range(20):
+        x_true = x_true + rng.normal(size=(R, 2)) * np.sqrt(0.3 * dt)
+        z = x_true + rng.normal(size=(R, 2)) * np.sqrt([1.0, 2.0])
+        P = ekf.predict(P, Phi, Q)
+        x, P, nis = ekf.correct(x, P, z, np.eye(2), Rm)
+        nis_all.append(nis)
+    assert abs(np.mean(nis_all[-1]) - 2.0) < 0.15
+    assert abs(np.mean(nis_all) - 2.0) < 0.15
+    assert np.allclose(P, np.swapaxes(P, 1, 2), atol=0)
+
+
+def _random_nav(rng, R):
+    lat = np.radians(rng.uniform(-70, 70, R))
+    h = rng.uniform(0, 3000, R)
+    v = rng.normal(0, 60, (R, 3))
+    q = geo.quat_normalize(rng.normal(size=(R, 4)))
+    f_n = rng.normal(0, 3, (R, 3)) + [0, 0, -9.8]
+    return lat, h, v, q, f_n
+
+
+def test_fused_kernel_equals_the_numpy_equations():
+    rng = np.random.default_rng(3)
+    R, dt = 50, 0.1
+    lat, h, v, q, f_n = _random_nav(rng, R)
+    P = _random_spd(rng, R, 15) * 1e-3
+    F, G = ekf.error_dynamics(lat, h, v, geo.quat_to_dcm(q), f_n, TAU_A, TAU_G)
+    expected = ekf.predict(P, *ekf.discretize(F, G, QC, dt))
+    got = P.copy()
+    bad = ekf.propagate_covariance_kernel(got, lat, np.zeros(R), h, v, q, f_n * dt, dt,
+                                          TAU_A, TAU_G, np.ascontiguousarray(np.diagonal(QC)))  # fmt: skip
+    assert bad == (-1, -1)
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-15)
+
+
+def _van_loan(F, G, Qc, dt):
+    """Exact Φ and Q from expm([[−F, Qg], [0, Fᵀ]] Δt) (Van Loan 1978)."""
+    Qg = G @ Qc @ G.T
+    M = expm(np.block([[-F, Qg], [np.zeros_like(F), F.T]]) * dt)
+    Phi = M[15:, 15:].T
+    return Phi, Phi @ M[:15, 15:]
+
+
+def test_second_order_discretization_converges_to_van_loan_at_third_order():
+    # The second-order series of Φ and Q has a local error O(Δt³): halving Δt divides the error
+    # by 8 (7 … 9 allows for the next-order term). At the default 0.1 s the largest Q error is the
+    # missing q Δt³/3 white-noise position term (1e-7 m², nothing beside GBAS's ~1 m²); the largest Φ error is
+    # the third-order gyro-bias -> attitude -> velocity -> position chain (|f| Δt³ / 6 ≈ 2e-3 m
+    # per rad/s of bias here, i.e. micrometres for the paper's gyro bias).
+    rng = np.random.default_rng(4)
+    lat, h, v, q, f_n = _random_nav(rng, 3)
+    F, G = ekf.error_dynamics(lat, h, v, geo.quat_to_dcm(q), f_n, TAU_A, TAU_G)
+    for r in range(3):
+        err = []
+        for dt in (0.1, 0.05):
+            Phi, Q = ekf.discretize(F[r : r + 1], G[r : r + 1], QC, dt)
+            Phi_x, Q_x = _van_loan(F[r], G[r], QC, dt)
+            err.append((np.abs(Phi[0] - Phi_x).max(), np.abs(Q[0] - Q_x).max()))
+        for coarse, fine in zip(err[0], err[1], strict=True):
+            assert 7.0 < coarse / fine < 9.0
+        assert err[0][0] < 5e-3 and err[0][1] < 1e-6
+
+
+@pytest.fixture(scope="module")
+def flight():
+    return sup.synthetic_truth(duration_s=40.0)
+
+
+def test_error_model_predicts_how_the_strapdown_propagates_errors(flight):
+    # Perturb the start of the exact synthetic flight (S-turn, 20° bank) one error state at a
+    # time, fly the strapdown for 3 s on exact increments (bias errors as wrongly removed
+    # biases, held constant here, so τ = ∞ in F), and compare the resulting error with Φ δx0
+    # from error_dynamics along the truth.
+    # Any sign or frame error in F moves a column by 100 %; the neglected O(v/R) and second-order
+    # terms are < 1e-3 of each response with these sizes.
+    k0, segments, per, dt = 1000, 30, 10, 0.01
+    CONST = np.full(3, np.inf)
+    eps = np.array([5, 5, 5, 0.2, 0.2, 0.2, 2e-3, 2e-3, 2e-3, 0.02, 0.02, 0.02, 1e-4, 1e-4, 1e-4])
+    R = 16  # run 0: truth; run 1 + i: state i perturbed
+    lat = np.full(R, flight.lat_rad[k0])
+    lon, h = np.full(R, flight.lon_rad[k0]), np.full(R, flight.h_m[k0])
+    v, q = np.tile(flight.v_n_mps[k0], (R, 1)), np.tile(flight.q_nb[k0], (R, 1))
+    x0 = np.zeros((R, 15))
+    x0[1:] = np.diag(eps)
+    R_N, R_E = geo.radii_of_curvature(lat[0])
+    lat += x0[:, 0] / (R_N + h)
+    lon += x0[:, 1] / ((R_E + h) * np.cos(lat[0]))
+    h -= x0[:, 2]
+    v += x0[:, 3:6]
+    q = geo.quat_multiply(geo.rotvec_to_quat(x0[:, 6:9]), q)
+    n = segments * per
+    dth = flight.dtheta_b_rad[k0 + 1 : k0 + 1 + n] - x0[:, None, 12:15] * dt
+    dv = flight.dv_b_mps[k0 + 1 : k0 + 1 + n] - x0[:, None, 9:12] * dt
+    prev_th, prev_v = np.zeros((R, 3)), np.zeros((R, 3))
+    Phi_total = np.eye(15)
+    for s in range(segments):
+        f = np.zeros((R, 3))
+        sl = slice(s * per, (s + 1) * per)
+        mechanize_in_place(lat, lon, h, v, q, np.ascontiguousarray(dth[:, sl]),
+                           np.ascontiguousarray(dv[:, sl]), prev_th, prev_v, dt, f)  # fmt: skip
+        m = k0 + s * per + per // 2  # F along the truth (run 0), mid-segment
+        C = geo.quat_to_dcm(flight.q_nb[m : m + 1])
+        F, G = ekf.error_dynamics(flight.lat_rad[m : m + 1], flight.h_m[m : m + 1],
+                                  flight.v_n_mps[m : m + 1], C, f[:1] / (per * dt), CONST, CONST)  # fmt: skip
+        Phi, _ = ekf.discretize(F, G, QC, per * dt)
+        Phi_total = Phi[0] @ Phi_total
+    dp = sup.ned_error(lat, lon, h, lat[0], lon[0], h[0])
+    measured = np.concatenate([dp, v - v[0], sup.attitude_error(q, q[:1])], axis=1)[1:]
+    predicted = (Phi_total @ x0[1:].T).T[:, :9]
+    for i in range(15):
+        scale = np.abs(predicted[i]).max()
+        assert np.max(np.abs(measured[i] - predicted[i])) < 2e-3 * scale, (
+            ekf.STATE_NAMES[i], measured[i], predicted[i])  # fmt: skip
+    assert np.all(measured[0, 0] > 4.99)  # sanity: the perturbation is there
+
+
+def test_chi2_gate_is_the_published_quantile():
+    # χ²(3) upper 1e-4 quantile 21.108 (tables, e.g. NIST/SEMATECH handbook 1.3.6.7.4)
+    assert ekf.chi2_gate(0.9999, 3) == pytest.approx(21.108, abs=1e-3)
+
+
+def test_divergence_guard_names_run_time_and_state():
+    P = np.broadcast_to(np.eye(15), (4, 15, 15)).copy()
+    runs = np.array([10, 11, 12, 13])
+    ekf.check_divergence(P, 1.0, runs)  # fine
+    P[2, 7, 7] = np.nan
+    with pytest.raises(CosimError, match=r"run 12 at t = 12\.500 s.*psi_E_rad"):
+        ekf.check_divergence(P, 12.5, runs)
+    P[2, 7, 7] = 1.0
+    P[3, 9, 10] = P[3, 10, 9] = 2.0  # diagonal positive, but not positive definite
+    with pytest.raises(CosimError, match=r"run 13 at t = 3\.000 s.*not positive definite.*dba_y"):
+        ekf.check_divergence(P, 3.0, runs)
+    with pytest.raises(CosimError, match=r"run 11 .*navigation state"):
+        ekf.check_divergence(np.broadcast_to(np.eye(15), (4, 15, 15)), 0.0, runs,
+                             {"h_m": np.array([0.0, np.inf, 0.0, 0.0])})  # fmt: skip
+
+
+def test_kernel_flags_a_non_finite_state():
+    rng = np.random.default_rng(5)
+    lat, h, v, q, f_n = _random_nav(rng, 3)
+    v[1, 0] = np.nan
+    P = _random_spd(rng, 3, 15)
+    bad = ekf.propagate_covariance_kernel(P, lat, np.zeros(3), h, v, q, f_n * 0.1, 0.1,
+                                          TAU_A, TAU_G, np.ascontiguousarray(np.diagonal(QC)))  # fmt: skip
+    assert bad[0] == 1
