@@ -104,3 +104,26 @@ def test_input_state_is_not_changed_and_shapes_are_checked(truth):
     assert np.array_equal(s0.lat_rad, lat0)
     with pytest.raises(ValueError, match="shape"):
         mechanize(s0, truth.dtheta_b_rad[1:11], truth.dv_b_mps[1:11], 0.01)
+
+
+@pytest.mark.slow
+def test_jsbsim_truth_increments_through_the_strapdown_alone_stay_on_the_truth():
+    # Issue 6 "truth consistency": the default 300 s approach flown by JSBSim (cosim.flight),
+    # its error-free increments through mechanize alone, no aiding, must stay within 1 m
+    # horizontally and 0.5 m vertically. Measured at 300 s: 0.5 mm horizontal, 3.0 mm vertical
+    # (velocity 3e-6 m/s, attitude 6e-9 rad): the flight adapter and the mechanization agree on
+    # frames, gravity, earth rate and the increment convention.
+    from cosim.flight import fly
+    from cosim.scenario import default_scenario
+
+    tr = fly(default_scenario())
+    dt = float(tr.t_s[1] - tr.t_s[0])
+    assert tr.t_s[-1] >= 300.0 - 1e-9
+    s0 = NavState.from_arrays(tr.lat_rad[0], tr.lon_rad[0], tr.h_m[0], tr.v_n_mps[0], tr.q_nb[0])
+    with np.errstate(all="raise"):
+        end = mechanize(s0, tr.dtheta_b_rad[None, 1:], tr.dv_b_mps[None, 1:], dt)
+    dp, dv, psi = _errors(end, tr, -1)
+    horizontal, vertical = float(np.hypot(dp[0, 0], dp[0, 1])), float(abs(dp[0, 2]))
+    assert horizontal < 1.0 and vertical < 0.5, (horizontal, vertical)
+    # far tighter in fact; a regression in either adapter or mechanization shows here first
+    assert horizontal < 0.01 and vertical < 0.05, (horizontal, vertical)
