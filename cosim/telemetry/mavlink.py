@@ -377,7 +377,9 @@ def events(prev: TelemetryEpoch | None, ep: TelemetryEpoch) -> list[tuple[Severi
 
 def statustext(severity: Severity, text: str) -> mavlink2.MAVLink_message:
     """STATUSTEXT of one event (text cut to the 50-character field)."""
-    return mavlink2.MAVLink_statustext_message(int(severity), text.encode("ascii")[:50])
+    return mavlink2.MAVLink_statustext_message(
+        int(severity), text.encode("ascii", errors="replace")[:50]
+    )
 
 
 class MavlinkEncoder:

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from cosim.scenario import TelemetryConfig
+from cosim.errors import InputError
+from cosim.scenario import TelemetryConfig, validate_scenario
 from cosim.telemetry.mavlink import (
     MavlinkEncoder,
     RateScheduler,
@@ -220,3 +221,9 @@ def test_signed_packets_verify_with_the_key_only(epochs) -> None:
 def test_bad_signing_key_length_is_refused() -> None:
     with pytest.raises(ValueError, match="32 bytes"):
         MavlinkEncoder(message_rates(TelemetryConfig()), EPOCH_UTC, signing_key=b"short")
+
+
+@pytest.mark.parametrize("rate", [math.inf, 1001.0, -1.0])
+def test_bad_rates_in_the_scenario_name_the_field(rate) -> None:
+    with pytest.raises(InputError, match=r"telemetry\.gps_raw_hz"):
+        validate_scenario({"telemetry": {"gps_raw_hz": rate}})
