@@ -37,10 +37,11 @@ from cosim.errors import CosimError, InputError
 
 if TYPE_CHECKING:
     from cosim.scenario import Scenario
-    from cosim.sensors.imu import ImuErrorModel, ImuSamples, SensorErrorModel
+    from cosim.sensors.imu import ImuArray, ImuErrorModel, ImuSamples
 
 Array = NDArray[np.float64]
 Method = Literal["auto", "average", "least_squares"]
+ISOLATION_MARGIN = 1.5  # GLT: best statistic / best of any other IMU before excluding (aligned: 4)
 
 
 # --- fusion ------------------------------------------------------------------------------------
@@ -135,23 +136,26 @@ def centripetal_s(dtheta_b_rad: Array, C_sb: Array, lever_arm_b_m: Array, dt_s: 
 
 
 @dataclass(frozen=True)
-class FusedSensorModel:
-    """Per body axis errors of a fused triad, ``(..., 3)`` (u = rad/s gyro, m/s² accel)."""
-
-    white_density_u_rthz: Array
-    gm_sigma_u: Array  # stationary std
-    gm_tau_s: Array
-    bias_sigma_u: Array
-    scale_factor_sigma: Array
-    misalignment_sigma_rad: Array
-
-
-@dataclass(frozen=True)
 class FusedErrorModel:
-    """The errors of the fused IMU, for the navigator's process noise and initial covariance."""
+    """Per body axis errors of the fused IMU, each ``(..., 3)``: the navigator's process noise
+    and initial bias covariance (field names as ``cosim.nav.navigator.ImuErrorModel``).
 
-    gyro: FusedSensorModel
-    accel: FusedSensorModel
+    Noise densities [unit/√Hz], GM sigmas are stationary stds, τ [s], turn-on bias stds,
+    scale-factor stds [-], misalignment stds [rad].
+    """
+
+    accel_noise_density_mps2_rthz: Array
+    accel_gm_sigma_mps2: Array
+    accel_gm_tau_s: Array
+    accel_bias_sigma_mps2: Array
+    accel_scale_factor_sigma: Array
+    accel_misalignment_sigma_rad: Array
+    gyro_noise_density_radps_rthz: Array
+    gyro_gm_sigma_radps: Array
+    gyro_gm_tau_s: Array
+    gyro_bias_sigma_radps: Array
+    gyro_scale_factor_sigma: Array
+    gyro_misalignment_sigma_rad: Array
 
 
 def fused_error_model(model: ImuErrorModel, C_sb: Array, include: NDArray[np.bool_] | None = None,
@@ -164,23 +168,25 @@ def fused_error_model(model: ImuErrorModel, C_sb: Array, include: NDArray[np.boo
 
     Parameters
     ----------
-    model : the error model of each IMU.
+    model : the error model of each IMU (``ImuArray.models``).
     C_sb : (K, 3, 3) mounting DCMs.
     include : (..., K) bool (all if None: results ``(3,)``, else ``(..., 3)``).
     weights : as for :func:`fuse`.
     """
     C = np.asarray(C_sb, dtype=float)
     inc = np.ones(C.shape[0], dtype=bool) if include is None else np.asarray(include, bool)
-
-    def one(sm: SensorErrorModel, w: Array | None) -> FusedSensorModel:
-        G = fusion_gains(C, inc, w)
+    out = {}
+    for s, (name, sm, unit) in enumerate((("accel", model.accel, "mps2"),
+                                          ("gyro", model.gyro, "radps"))):
+        G = fusion_gains(C, inc, None if weights is None else weights[1 - s])
         f = np.sqrt(np.einsum("...kij,...kij->...i", G, G))  # sqrt(diag Σ_k G_k G_kᵀ)
-        return FusedSensorModel(sm.white_density_u_rthz * f, sm.gm_sigma_u * f,
-                                np.full(f.shape, sm.gm_tau_s), sm.bias_sigma_u * f,
-                                sm.scale_factor_sigma * f, sm.misalignment_sigma_rad * f)
-
-    return FusedErrorModel(one(model.gyro, None if weights is None else weights[0]),
-                           one(model.accel, None if weights is None else weights[1]))
+        out[f"{name}_noise_density_{unit}_rthz"] = sm.white_density_u_rthz * f
+        out[f"{name}_gm_sigma_{unit}"] = sm.gm_sigma_u * f
+        out[f"{name}_gm_tau_s"] = np.full(f.shape, sm.gm_tau_s)
+        out[f"{name}_bias_sigma_{unit}"] = sm.bias_sigma_u * f
+        out[f"{name}_scale_factor_sigma"] = sm.scale_factor_sigma * f
+        out[f"{name}_misalignment_sigma_rad"] = sm.misalignment_sigma_rad * f
+    return FusedErrorModel(**out)
 
 
 # --- parity space ----------------------------------------------------------------------------------
@@ -278,7 +284,7 @@ class ParityFdi:
     """
 
     def __init__(self, model: ImuErrorModel, C_sb: Array, runs: int, rate_hz: float,
-                 p_false_alarm: float = 1e-6, window_s: float = 0.5, test_interval_s: float = 0.1,
+                 p_false_alarm: float = 1e-6, window_s: float = 1.0, test_interval_s: float = 0.1,
                  baseline_s: float = 10.0, lever_arm_b_m: Array | None = None,
                  exclude: bool = True) -> None:
         self.H = np.asarray(C_sb, dtype=float).reshape(-1, 3)  # (3K, 3) stacked sensor axes
@@ -309,16 +315,13 @@ class ParityFdi:
         return int(round(n))
 
     @classmethod
-    def from_scenario(cls, scenario: Scenario, runs: int, exclude: bool = True) -> ParityFdi:
-        """The FDI of ``scenario.fusion`` for the scenario's IMU array and R runs."""
-        from cosim.sensors.imu import ImuErrorModel, mounting_dcms
-
-        imu, fu = scenario.imu, scenario.fusion
-        return cls(ImuErrorModel.from_config(imu),
-                   mounting_dcms(imu.mounting, imu.count, imu.mounting_euler_deg), runs,
-                   imu.rate_hz, fu.fdi_p_false_alarm, fu.fdi_window_s, fu.fdi_test_interval_s,
-                   fu.fdi_baseline_s, None if imu.lever_arm_b_m is None else
-                   np.asarray(imu.lever_arm_b_m, float), exclude)
+    def from_scenario(cls, scenario: Scenario, imu: ImuArray, runs: int,
+                      exclude: bool = True) -> ParityFdi:
+        """The FDI of ``scenario.fusion`` over the IMU array ``imu`` and R runs."""
+        fu = scenario.fusion
+        return cls(imu.models, imu.C_sb, runs, 1.0 / imu.dt_s, fu.fdi_p_false_alarm,
+                   fu.fdi_window_s, fu.fdi_test_interval_s, fu.fdi_baseline_s, imu.lever_arm_b_m,
+                   exclude)
 
     def _variance(self, n_base_chunks: int) -> Array:
         """(6,) fault-free variance of d per channel (gyro xyz, accel xyz), signal terms aside."""
@@ -403,7 +406,8 @@ class ParityFdi:
         return ratio.max(axis=1)
 
     def _isolate(self, r: int, Q: Array, y: Array, ratio: Array) -> None:
-        """GLT isolation in run r: exclude the IMU of the most likely faulty axis if distinct."""
+        """GLT isolation in run r: exclude the IMU of the most likely faulty axis once its
+        statistic stands out from every other IMU's by ``ISOLATION_MARGIN`` (else wait)."""
         c = int(np.argmax(ratio))
         q = np.diag(Q[c]).copy()
         ok = q > 0.0
@@ -411,8 +415,14 @@ class ParityFdi:
         j = int(np.argmax(stat))
         k = j // 3
         others = ok & (np.arange(q.size) // 3 != k)
-        corr = np.abs(Q[c, j, others]) / np.sqrt(q[j] * q[others])
-        if others.any() and corr.max() < 1.0 - 1e-6:
+        if not others.any():
+            return
+        corr = float(np.max(np.abs(Q[c, j, others]) / np.sqrt(q[j] * q[others])))
+        if corr > 1.0 - 1e-6:
+            return  # indistinguishable from another IMU's axis (e.g. two aligned IMUs)
+        # a fault on j alone gives the others at most corr² of its statistic
+        margin = min(ISOLATION_MARGIN, 0.5 * (1.0 + 1.0 / corr**2))
+        if stat[j] >= margin * np.max(stat[others]):
             self.include[r, k] = False
             self.isolated_imu[r] = k
 

@@ -565,6 +565,11 @@ class ImuArray:
         )
 
     @property
+    def models(self) -> ImuErrorModel:
+        """The error model of every IMU (for ``cosim.nav.fusion``)."""
+        return self.model
+
+    @property
     def count(self) -> int:
         """K."""
         return int(self.C_sb.shape[0])

@@ -1,0 +1,280 @@
+"""Sensor-level fusion, the fused error model, the parity space and FDI (issue 4)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from cosim.errors import CosimError, InputError
+from cosim.nav.fusion import (
+    ParityFdi,
+    fdi_thresholds,
+    fuse,
+    fused_error_model,
+    gm_window_variance,
+    parity_matrix,
+    parity_projector,
+)
+from cosim.scenario import ImuConfig, default_scenario
+from cosim.sensors.imu import (
+    FaultKind,
+    ImuArray,
+    ImuErrorModel,
+    ImuFault,
+    Sensor,
+    SensorErrorModel,
+    mounting_dcms,
+)
+
+G = 9.80665
+MODEL = ImuErrorModel.from_config(ImuConfig())
+DT = 0.01
+
+
+def static_truth(T: int, t0: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return np.zeros((T, 3)), np.tile([0.0, 0.0, -G * DT], (T, 1)), DT * np.arange(t0 + 1, t0 + T + 1)
+
+
+def only(gyro: dict | None = None, accel: dict | None = None) -> ImuErrorModel:
+    zero = dict(white_density_u_rthz=0.0, gm_sigma_u=0.0, gm_tau_s=1.0)
+    return ImuErrorModel(SensorErrorModel(Sensor.GYRO, **{**zero, **(gyro or {})}),
+                         SensorErrorModel(Sensor.ACCEL, **{**zero, **(accel or {})}))
+
+
+# --- fusion -----------------------------------------------------------------------------------
+
+
+def test_wls_equals_average_for_aligned_and_equal_weights() -> None:
+    rng = np.random.default_rng(1)
+    dth, dv = rng.normal(size=(2, 4, 3, 7, 3))
+    inc = rng.random((4, 3)) > 0.3
+    inc[:, 0] = True
+    for C in (mounting_dcms("aligned", 3), mounting_dcms("tetrahedral", 3)):
+        avg = fuse(dth, dv, C, inc, method="average")
+        wls = fuse(dth, dv, C, inc, method="least_squares")
+        for a, b in zip(avg, wls, strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
+    a_th, a_v = fuse(dth, dv, mounting_dcms("aligned", 3), inc)  # the paper: a plain mean
+    want = (dth * inc[:, :, None, None]).sum(axis=1) / inc.sum(axis=1)[:, None, None]
+    np.testing.assert_allclose(a_th, want, rtol=1e-13)
+
+
+def test_fusion_recovers_the_body_truth_for_any_geometry() -> None:
+    rng = np.random.default_rng(2)
+    truth_th, truth_v = rng.normal(size=(2, 5, 3))
+    for C in (mounting_dcms("tetrahedral", 4), mounting_dcms("custom", 2, [(10, 20, 30), (0, 90, 0)])):
+        m_th = np.einsum("kij,tj->kti", C, truth_th)[None]
+        m_v = np.einsum("kij,tj->kti", C, truth_v)[None]
+        w = (np.array([[1.0, 2, 3]] * C.shape[0]), np.array([[3.0, 1, 1]] * C.shape[0]))
+        for weights in (None, w):
+            th, v = fuse(m_th, m_v, C, None, weights)
+            np.testing.assert_allclose(th[0], truth_th, atol=1e-14)
+            np.testing.assert_allclose(v[0], truth_v, atol=1e-14)
+
+
+def test_fusion_removes_the_centripetal_lever_arm_term() -> None:
+    arm = np.array([[2.0, 0.0, 0.0], [-1.0, 0.5, 0.0], [0.0, -3.0, 1.0]])
+    w = np.array([0.05, -0.1, 0.3])  # steady rate: ω̇ = 0, only ω × (ω × r)
+    perfect = only()
+    arr = ImuArray(perfect, mounting_dcms("tetrahedral", 3), arm, 1 / DT, 0, [0])
+    dv_b = np.tile([1.0 * DT, 0.2 * DT, -G * DT], (20, 1))
+    s = arr.sample(np.tile(w * DT, (20, 1)), dv_b, DT * np.arange(1, 21))
+    _, dv_plain = fuse(s.dtheta_s_rad, s.dv_s_mps, arr.C_sb)
+    _, dv = fuse(s.dtheta_s_rad, s.dv_s_mps, arr.C_sb, lever_arm_b_m=arm, dt_s=DT)
+    assert np.abs(dv_plain[0] - dv_b).max() > 1e-4  # the lever arms matter uncompensated
+    np.testing.assert_allclose(dv[0], dv_b, atol=1e-15)
+
+
+@pytest.mark.slow
+def test_averaging_three_imus_reduces_white_and_gm_by_sqrt3() -> None:
+    # 1000 seeded runs; K = 1 is IMU 0 of the same runs (same streams). Errors: fused output
+    # minus truth. Std estimates pool 3 axes × 1000 runs (GM, one instant) — relative std
+    # 1/sqrt(2·3000) = 1.3 %, so 5 % is a ~4-σ bound — or 3 axes × 1000 runs × 100 samples (white).
+    runs = np.arange(1000)
+    for kind, model in (("white", only({"white_density_u_rthz": 8.7e-4},
+                                       {"white_density_u_rthz": 9.8e-3})),
+                        ("gm", only({"gm_sigma_u": 1.745e-3, "gm_tau_s": 300.0},
+                                    {"gm_sigma_u": 1.18e-2, "gm_tau_s": 100.0}))):
+        out = {}
+        for k in (1, 3):
+            arr = ImuArray(model, mounting_dcms("aligned", k), None, 1 / DT, 2010, runs)
+            dth, dv, t = static_truth(100)
+            s = arr.sample(dth, dv, t)
+            fth, fv = fuse(s.dtheta_s_rad, s.dv_s_mps, arr.C_sb)
+            errs = [fth / DT, (fv - dv) / DT]
+            out[k] = [np.std(e if kind == "white" else e[:, 50]) for e in errs]
+        for s1, s3 in zip(out[1], out[3], strict=True):
+            assert s1 / s3 == pytest.approx(math.sqrt(3.0), rel=0.05), kind
+        fm = fused_error_model(model, mounting_dcms("aligned", 3))
+        want = (fm.gyro_noise_density_radps_rthz / math.sqrt(DT), fm.accel_noise_density_mps2_rthz
+                / math.sqrt(DT)) if kind == "white" else (fm.gyro_gm_sigma_radps,
+                                                          fm.accel_gm_sigma_mps2)
+        for s3, w in zip(out[3], want, strict=True):
+            assert s3 == pytest.approx(w[0], rel=0.05), kind
+
+
+def test_fused_error_model() -> None:
+    g, a = MODEL.gyro, MODEL.accel
+    fm = fused_error_model(MODEL, mounting_dcms("orthogonal-3", 3))
+    np.testing.assert_allclose(fm.gyro_noise_density_radps_rthz, g.white_density_u_rthz / math.sqrt(3))
+    np.testing.assert_allclose(fm.accel_gm_sigma_mps2, a.gm_sigma_u / math.sqrt(3))
+    np.testing.assert_allclose(fm.accel_gm_tau_s, [a.gm_tau_s] * 3)
+    tet = fused_error_model(MODEL, mounting_dcms("tetrahedral", 4))  # (HᵀH)⁻¹ = I/4
+    np.testing.assert_allclose(tet.gyro_gm_sigma_radps, g.gm_sigma_u / 2)
+    per_run = fused_error_model(MODEL, mounting_dcms("aligned", 3),
+                                np.array([[True, True, True], [True, False, True]]))
+    assert per_run.accel_noise_density_mps2_rthz.shape == (2, 3)
+    np.testing.assert_allclose(per_run.accel_noise_density_mps2_rthz[1],
+                               a.white_density_u_rthz / math.sqrt(2))
+    single = fused_error_model(MODEL, mounting_dcms("single", 1))
+    np.testing.assert_allclose(single.gyro_gm_sigma_radps, g.gm_sigma_u)
+
+
+def test_fusion_bad_input() -> None:
+    x = np.zeros((2, 3, 4, 3))
+    C = mounting_dcms("aligned", 3)
+    with pytest.raises(CosimError):
+        fuse(x, x, C, np.zeros((2, 3), bool))
+    with pytest.raises(InputError):
+        fuse(x, x, C, np.ones((3, 2), bool))
+    with pytest.raises(InputError):
+        fuse(x, x, C, None, (np.ones((3, 2)), np.ones((3, 3))))
+    with pytest.raises(InputError):
+        fuse(x, x, C, method="median")  # type: ignore[arg-type]
+
+
+# --- parity space -----------------------------------------------------------------------------
+
+
+def test_parity_matrix_and_projector_form_agree() -> None:
+    rng = np.random.default_rng(3)
+    for C in (mounting_dcms("aligned", 3), mounting_dcms("tetrahedral", 4)):
+        H = C.reshape(-1, 3)
+        V = parity_matrix(H)
+        np.testing.assert_allclose(V @ H, 0.0, atol=1e-13)
+        np.testing.assert_allclose(V @ V.T, np.eye(H.shape[0] - 3), atol=1e-13)
+        np.testing.assert_allclose(V.T @ V, np.eye(H.shape[0]) - H @ np.linalg.pinv(H), atol=1e-13)
+        var = rng.uniform(0.5, 2.0, H.shape[0])
+        m = rng.normal(size=H.shape[0])
+        p = V @ m
+        S = V @ np.diag(var) @ V.T
+        Q = parity_projector(H, 1.0 / var)
+        assert m @ Q @ m == pytest.approx(p @ np.linalg.solve(S, p), rel=1e-10)  # D
+        j = 4
+        glt_v = (V[:, j] @ np.linalg.solve(S, p)) ** 2 / (V[:, j] @ np.linalg.solve(S, V[:, j]))
+        assert (Q[j] @ m) ** 2 / Q[j, j] == pytest.approx(glt_v, rel=1e-10)  # GLT isolation
+        # excluding IMU 0 (zero weight) is the parity test of the others
+        w = 1.0 / var
+        w[:3] = 0.0
+        Vr = parity_matrix(H[3:])
+        pr = Vr @ m[3:]
+        Sr = Vr @ np.diag(var[3:]) @ Vr.T
+        assert m @ parity_projector(H, w) @ m == pytest.approx(pr @ np.linalg.solve(Sr, pr), rel=1e-10)
+
+
+def test_gm_window_variance_against_brute_force() -> None:
+    phi, ns, nb = 0.97, 7, 12
+    n = ns + nb
+    cov = phi ** np.abs(np.subtract.outer(np.arange(n), np.arange(n)))
+    a = np.r_[-np.ones(nb) / nb, np.ones(ns) / ns]  # mean(next ns) - mean(nb before)
+    assert gm_window_variance(phi, ns, nb) == pytest.approx(a @ cov @ a, rel=1e-12)
+
+
+# --- FDI ---------------------------------------------------------------------------------------
+
+
+def run_fdi(model: ImuErrorModel, C: np.ndarray, runs: np.ndarray, faults: list[ImuFault],
+            duration_s: float, block: int = 50, **kw: object) -> tuple[ParityFdi, list]:
+    arr = ImuArray(model, C, None, 1 / DT, 7, runs, faults)
+    fdi = ParityFdi(model, C, runs.size, 1 / DT, **kw)  # type: ignore[arg-type]
+    states = []
+    for b in range(round(duration_s / DT / block)):
+        states.append(fdi.step(arr.sample(*static_truth(block, b * block))))
+    return fdi, states
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sensor", [Sensor.GYRO, Sensor.ACCEL])
+def test_fdi_step_fault_of_10_sigma_detected_within_1s_and_isolated(sensor: Sensor) -> None:
+    # 1008 seeded trials: 56 runs for each IMU × axis × sign; the step is 10 × the GM σ of the
+    # faulty sensor, at a time not aligned with the 0.1 s tests; default FDI settings of the
+    # scenario (P_FA 1e-6 per test, window 1 s, baseline 10 s).
+    fu = default_scenario().fusion
+    sm = MODEL.gyro if sensor is Sensor.GYRO else MODEL.accel
+    C = mounting_dcms("orthogonal-3", 3)
+    t0 = 10.005
+    ok, n, early = 0, 0, 0
+    for case, (k, axis, sign) in enumerate([(k, a, s) for k in range(3) for a in range(3)
+                                            for s in (1, -1)]):
+        fault = ImuFault(k, sensor, axis, FaultKind.STEP, t0, math.inf, sign * 10 * sm.gm_sigma_u)
+        _, states = run_fdi(MODEL, C, np.arange(56) + 100 * case, [fault], 11.5,
+                            p_false_alarm=fu.fdi_p_false_alarm, window_s=fu.fdi_window_s,
+                            test_interval_s=fu.fdi_test_interval_s, baseline_s=fu.fdi_baseline_s)
+        delay = states[-1].detect_time_s - t0
+        early += int(np.sum(delay < 0))
+        ok += int(np.sum((delay >= 0) & (delay <= 1.0) & (states[-1].isolated_imu == k)))
+        n += delay.size
+        assert not np.any(states[-1].isolated_imu[states[-1].isolated_imu >= 0] != k)
+    assert n == 1008
+    assert ok / n >= 0.99
+    assert early <= 2  # false alarms before the fault: 1008 runs × 90 tests × 1e-6 ≈ 0.1
+
+
+@pytest.mark.slow
+def test_fdi_false_alarm_rate_matches_the_chosen_probability() -> None:
+    # fault-free, 2000 runs, P_FA = 0.01 per test, detection only. One test per 0.1 s block, so
+    # `statistic` is max(D_gyro/T, D_accel/T) of that test: its law is chi2.cdf(x T; 6)².
+    p, R = 0.01, 2000
+    fdi, states = run_fdi(MODEL, mounting_dcms("aligned", 3), np.arange(R), [], 6.0, block=10,
+                          p_false_alarm=p, exclude=False)
+    T = fdi_thresholds(p, 3)[3]
+    tested = [s for s in states if np.isfinite(s.statistic).all()]
+    assert len(tested) == 60 - 19  # the first test needs a window and an equal baseline (2 s)
+    rates = np.array([s.alarm.mean() for s in tested])
+    band = 3 * math.sqrt(p * (1 - p) / R)  # binomial band of one epoch (epochs are correlated)
+    assert abs(rates[0] - p) < band and abs(rates.mean() - p) < band
+    for s in (tested[0], tested[-1]):  # the whole distribution, early and with a full baseline
+        ks = stats.kstest(s.statistic, lambda x: stats.chi2.cdf(x * T, 6) ** 2)
+        assert ks.pvalue > 1e-3
+
+
+def test_fdi_two_aligned_imus_detect_but_cannot_isolate() -> None:
+    fault = ImuFault(1, Sensor.GYRO, 2, FaultKind.STEP, 2.5, math.inf, 20 * MODEL.gyro.gm_sigma_u)
+    fdi, states = run_fdi(MODEL, mounting_dcms("aligned", 2), np.arange(20), [fault], 4.0,
+                          baseline_s=2.0)
+    last = states[-1]
+    assert np.all(last.detect_time_s > 2.5) and np.all(last.detect_time_s < 3.5)
+    assert np.all(last.isolated_imu == -1) and last.include.all()
+
+
+def test_fdi_isolates_on_a_skewed_set_and_is_batch_invariant() -> None:
+    C = mounting_dcms("tetrahedral", 4)
+    fault = ImuFault(2, Sensor.ACCEL, 0, FaultKind.STEP, 2.55, math.inf, 20 * MODEL.accel.gm_sigma_u)
+    kw = dict(baseline_s=2.0)
+    _, states = run_fdi(MODEL, C, np.arange(30), [fault], 4.0, **kw)
+    last = states[-1]
+    assert np.all(last.isolated_imu == 2)
+    assert np.array_equal(last.include, np.tile([True, True, False, True], (30, 1)))
+    _, alone = run_fdi(MODEL, C, np.array([17]), [fault], 4.0, **kw)
+    for name in ("include", "isolated_imu", "detect_time_s", "statistic"):
+        assert np.array_equal(getattr(alone[-1], name)[0], getattr(last, name)[17])
+
+
+def test_fdi_from_scenario_and_bad_settings() -> None:
+    sc = default_scenario()
+    arr = ImuArray.from_scenario(sc, [0, 1])
+    fdi = ParityFdi.from_scenario(sc, arr, 2)
+    assert (fdi.n_c, fdi.n_short, fdi.n_base) == (10, 10, 100)
+    with pytest.raises(InputError):
+        ParityFdi(MODEL, arr.C_sb, 2, 100.0, p_false_alarm=0.0)
+    with pytest.raises(InputError):
+        ParityFdi(MODEL, arr.C_sb, 2, 100.0, test_interval_s=0.015)
+    with pytest.raises(InputError):
+        ParityFdi(MODEL, arr.C_sb, 2, 100.0, window_s=0.25)
+    with pytest.raises(InputError):
+        fdi.step(ImuArray.from_scenario(sc, [0, 1, 2]).sample(*static_truth(10)))
+    with pytest.raises(InputError, match="fdi_window_s"):
+        sc.with_updates({"fusion": {"fdi_window_s": 0.55}})
