@@ -169,7 +169,7 @@ class ImuConfig(_Section):
     @field_validator("mounting")
     @classmethod
     def _known_mounting(cls, v: str) -> str:
-        allowed = ("aligned", "tetrahedral", "custom")
+        allowed = ("single", "aligned", "orthogonal-3", "tetrahedral", "custom")
         if v not in allowed:
             raise ValueError(f"must be one of {', '.join(allowed)}")
         return v
@@ -182,6 +182,13 @@ class ImuConfig(_Section):
                 raise ValueError(f"{name} has {len(rows)} rows for count = {self.count} IMUs")
         if self.mounting == "custom" and self.mounting_euler_deg is None:
             raise ValueError("mounting = 'custom' needs mounting_euler_deg (one row per IMU)")
+        preset_count = {"single": 1, "orthogonal-3": 3}.get(self.mounting)
+        if preset_count is not None and self.count != preset_count:
+            raise ValueError(
+                f"mounting = '{self.mounting}' has {preset_count} IMU(s), count = {self.count}"
+            )
+        if self.mounting == "tetrahedral" and self.count > 4:
+            raise ValueError(f"mounting = 'tetrahedral' has at most 4 IMUs, count = {self.count}")
         for i, f in enumerate(self.faults):
             if f.imu >= self.count:
                 raise ValueError(
@@ -196,7 +203,20 @@ class FusionConfig(_Section):
     method: Literal["auto", "average", "least_squares"] = "auto"
     fdi: bool = True
     fdi_p_false_alarm: float = Field(1e-6, gt=0.0, lt=0.5)
-    fdi_window_s: float = Field(0.5, gt=0.0, le=10.0)
+    # 1 s: a 10 sigma_GM accelerometer step is caught within 1 s in >= 99 % (tests/nav)
+    fdi_window_s: float = Field(1.0, gt=0.0, le=10.0)
+    # parity test every interval on the window mean minus the mean of the baseline before it
+    fdi_test_interval_s: float = Field(0.1, gt=0.0, le=10.0)
+    fdi_baseline_s: float = Field(10.0, gt=0.0, le=600.0)
+
+    @model_validator(mode="after")
+    def _fdi_windows(self) -> FusionConfig:
+        for name in ("fdi_window_s", "fdi_baseline_s"):
+            n = getattr(self, name) / self.fdi_test_interval_s
+            if abs(n - round(n)) > 1e-6 or round(n) < 1:
+                raise ValueError(f"{name} = {getattr(self, name)!r} must be a whole multiple of "
+                                 f"fdi_test_interval_s = {self.fdi_test_interval_s!r}")
+        return self
 
 
 class Outage(_Section):
