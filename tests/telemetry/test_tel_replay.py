@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import select
@@ -55,8 +56,6 @@ def _receiver(cmd: list[str], port: int, out: Path) -> subprocess.Popen:
 
 
 def test_replay_sends_the_log_packets_in_order(tmp_path, tlog, free_udp_port, receiver_cmd) -> None:
-    import json
-
     out = tmp_path / "rx.json"
     proc = _receiver(receiver_cmd, free_udp_port, out)
     try:
@@ -241,6 +240,18 @@ def test_cli_replay_of_a_corrupt_log_exits_2_with_one_line(tmp_path) -> None:
     assert out.returncode == 2
     assert "Traceback" not in out.stderr and "no valid MAVLink packet" in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
+
+
+def test_cli_replay_of_a_truncated_log_exits_0_and_counts(tmp_path, tlog_bytes) -> None:
+    path = tmp_path / "cut.tlog"
+    path.write_bytes(tlog_bytes[: len(tlog_bytes) // 2])
+    out = subprocess.run(
+        [sys.executable, "-m", "cosim", "replay", str(path), "--to", DEAD_URL, "--speed", "1e6",
+         "--json"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["bad_packets"] == 1 and "Traceback" not in out.stderr
 
 
 def _wait_for_line(proc: subprocess.Popen, needle: str, timeout_s: float) -> str:

@@ -64,6 +64,16 @@ def test_mavlogdump_reads_every_packet_with_no_bad_data(tmp_path, epochs, epoch_
     }
 
 
+def test_signed_tlog_reads_with_no_bad_data(tmp_path, epochs, epoch_utc) -> None:
+    tlog = tmp_path / "telemetry.tlog"
+    with TelemetryStream(TelemetryConfig(), epoch_utc, tlog, signing_key=bytes(32)) as stream:
+        for ep in epochs[:30]:
+            stream.emit(ep)
+    dump = _mavlogdump(tlog)
+    assert len(dump) == stream.packets and "BAD_DATA" not in {d["meta"]["type"] for d in dump}
+    assert all(m._header.incompat_flags & 1 for _, m in read_tlog(tlog))  # every one signed
+
+
 def test_mavlogdump_values_equal_the_inputs(tmp_path, epochs, epoch_utc) -> None:
     tlog = tmp_path / "telemetry.tlog"
     _write(tlog, epochs, epoch_utc)
