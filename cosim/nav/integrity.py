@@ -142,17 +142,24 @@ def gm_chain_moments(
     return mean, cov
 
 
-def coast_error_table(model: AccelDiffusion, t_s: ArrayLike) -> tuple[Array, Array]:
-    """``(|E h|, Var h)`` of one axis at coast times ``t_s (N,)``, for the averaged model.
+def coast_error_table(model: AccelDiffusion, dt_s: float, n: int) -> tuple[Array, Array]:
+    """``(|E h|, Var h)`` of one axis at coast times ``k·dt_s``, k = 0 … n−1, averaged model.
 
     The K accelerometers start independent: the mean of their initial b1 is ``b0_mean``, its
-    variance ``b0_sigma²/K``; the velocity error starts at ``N(0, v0_sigma²)``.
+    variance ``b0_sigma²/K``; the velocity error starts at ``N(0, v0_sigma²)``. Exact
+    recursion ``m ← Φ m``, ``P ← Φ P Φᵀ + Q_d`` with the one-step Φ, Q_d of
+    :func:`gm_chain_moments` (one matrix exponential instead of n).
     """
-    cov0 = np.diag([model.b0_sigma_mps2**2 / model.count, model.v0_sigma_mps**2, 0.0])
-    mean, cov = gm_chain_moments(
-        t_s, model.gm_tau_s, model.q_b_m2ps5, model.q_v_m2ps3, [model.b0_mean_mps2, 0.0, 0.0], cov0
-    )
-    return np.abs(mean[:, 2]), cov[:, 2, 2]
+    cov = np.diag([model.b0_sigma_mps2**2 / model.count, model.v0_sigma_mps**2, 0.0])
+    mean = np.array([model.b0_mean_mps2, 0.0, 0.0])
+    phi_m, qd = gm_chain_moments([dt_s], model.gm_tau_s, model.q_b_m2ps5, model.q_v_m2ps3,
+                                 np.eye(3), np.zeros((3, 3)))  # fmt: skip
+    phi, qd = phi_m[0], qd[0]  # mean0 = I gives Φ itself
+    bias, var = np.empty(n), np.empty(n)
+    for k in range(n):
+        bias[k], var[k] = abs(mean[2]), cov[2, 2]
+        mean, cov = phi @ mean, phi @ cov @ phi.T + qd
+    return bias, var
 
 
 # --- the monitor -------------------------------------------------------------------------------
@@ -178,6 +185,23 @@ class IntegrityEpoch:
 def _sym_max_eig(p: Array) -> Array:
     """Largest eigenvalue of symmetric ``p (R, 3, 3)``."""
     return np.linalg.eigvalsh(0.5 * (p + np.swapaxes(p, -1, -2)))[..., -1]
+
+
+def coast_protection_level(
+    max_bias_m: Array,
+    max_sigma_m: Array,
+    pl_fix_m: Array,
+    sigma_fix_m: Array,
+    k_ffmd: float,
+    k_md: float,
+) -> Array:
+    """eq. (5) with the last fix's H1 bound carried through the coast (module docstring).
+
+    All arrays broadcast: the maxima of |b| and σ over the coast so far [m], the PL and σ of the
+    last fix [m].
+    """
+    h1 = pl_fix_m + k_md * (max_sigma_m - sigma_fix_m)
+    return max_bias_m + np.maximum(k_ffmd * max_sigma_m, h1)  # eq. (5)
 
 
 class IntegrityMonitor:
@@ -211,9 +235,12 @@ class IntegrityMonitor:
         self.u_lat_n = np.array([-np.sin(course_rad), np.cos(course_rad), 0.0])  # right of course
         self.ba_prior_var = None if ba_prior_sigma_mps2 is None else ba_prior_sigma_mps2**2
         if accel is not None:
-            self._table_t_s = np.arange(0.0, ANALYTIC_TABLE_MAX_S + 1e-9, ANALYTIC_TABLE_DT_S)
-            self._table_bias_m, self._table_var_m2 = coast_error_table(accel, self._table_t_s)
-        self._state: dict[str, Array] | None = None
+            n = int(round(ANALYTIC_TABLE_MAX_S / ANALYTIC_TABLE_DT_S)) + 1
+            self._table_t_s = np.arange(n) * ANALYTIC_TABLE_DT_S
+            self._table_bias_m, self._table_var_m2 = coast_error_table(
+                accel, ANALYTIC_TABLE_DT_S, n
+            )
+        self._mem: dict[str, Array] = {}
 
     @classmethod
     def from_scenario(cls, scenario: Any, fused_model: Any) -> IntegrityMonitor:
@@ -239,18 +266,6 @@ class IntegrityMonitor:
         course = Fas.from_config(scenario.approach).course_rad
         return cls(scenario.integrity.method, k_ffmd, k_md, course, accel, sigma)
 
-    def _reset(self, r: int) -> dict[str, Array]:
-        names = ("sv", "sl", "vpl", "lpl", "pvv", "pll", "bu", "msv", "msl", "mbv", "mbl")
-        s = {n: np.zeros(r) for n in names}
-        s["t_fix"] = np.full(r, -np.inf)
-        return s
-
-    def _analytic(self, dt: Array) -> tuple[Array, Array]:
-        """Tabulated ``(bias, variance)`` at coast times ``dt``; +inf past the table."""
-        bias = np.interp(dt, self._table_t_s, self._table_bias_m, right=np.inf)
-        var = np.interp(dt, self._table_t_s, self._table_var_m2, right=np.inf)
-        return bias, var
-
     def step(
         self,
         t_s: float,
@@ -274,99 +289,71 @@ class IntegrityMonitor:
         gbas_sigma_vert_m, gbas_sigma_lat_m : (R,) overbounding σ of the fix [m].
         P : (R, 15, 15) navigator covariance after this epoch's update (15-state order).
         val_m, lal_m : scalar or (R,) alert limits [m].
+
+        Internally the two axes (vertical, lateral) are the last axis of (R, 2) arrays.
         """
         P = np.asarray(P, dtype=np.float64)
         r = P.shape[0]
-        if self._state is None or self._state["t_fix"].shape[0] != r:
-            self._state = self._reset(r)
-        s = self._state
         fix = np.broadcast_to(np.asarray(gbas_available, dtype=bool), (r,))
-        p_vv = P[:, 2, 2]  # δp_D variance
-        p_ll = np.einsum("i,rij,j->r", self.u_lat_n, P[:, :3, :3], self.u_lat_n)
-        gv, gl, sv, sl = (
-            np.where(fix, np.broadcast_to(np.asarray(x, dtype=np.float64), (r,)), 0.0)
-            for x in (gbas_vpl_m, gbas_lpl_m, gbas_sigma_vert_m, gbas_sigma_lat_m)
-        )  # a no-fix epoch's GBAS values (NaN) are never used
-        self._store_fix(fix, t_s, gv, gl, sv, sl, p_vv, p_ll, P[:, 9:12, 9:12])
-        dt = np.where(fix, 0.0, t_s - s["t_fix"])
-        sig_v, sig_l, b_v, b_l = self._coast_sigma_bias(
-            np.where(np.isfinite(dt), dt, 0.0), p_vv, p_ll
+        p_lat = np.einsum("i,rij,j->r", self.u_lat_n, P[:, :3, :3], self.u_lat_n)
+        p = np.stack([P[:, 2, 2], p_lat], axis=-1)  # δp_D and lateral variances (R, 2)
+        gbas = [np.broadcast_to(np.asarray(x, dtype=np.float64), (r,)) for x in
+                (gbas_vpl_m, gbas_lpl_m, gbas_sigma_vert_m, gbas_sigma_lat_m)]  # fmt: skip
+        with np.errstate(invalid="ignore"):  # a no-fix epoch's GBAS values (NaN) are not used
+            pl_fix = np.maximum(np.stack(gbas[:2], -1), self.k_ffmd * np.sqrt(p))
+            sigma_fix = np.maximum(np.stack(gbas[2:], -1), np.sqrt(p))
+        self._remember(fix, t_s, pl_fix, sigma_fix, p, P[:, 9:12, 9:12])
+        m = self._mem
+        dt = np.where(fix, 0.0, t_s - m["t_fix"])
+        seeded = np.isfinite(dt)[:, None]
+        sigma, bias = self._coast_sigma_bias(np.where(np.isfinite(dt), dt, 0.0), p)
+        coast = (~fix)[:, None] & seeded
+        m["max_sigma"] = np.where(coast, np.maximum(m["max_sigma"], sigma), m["max_sigma"])
+        m["max_bias"] = np.where(coast, np.maximum(m["max_bias"], bias), m["max_bias"])
+        pl_coast = coast_protection_level(
+            m["max_bias"], m["max_sigma"], m["pl"], m["sigma"], self.k_ffmd, self.k_md
         )
-        coast = ~fix & np.isfinite(dt)
-        s["msv"] = np.where(coast, np.maximum(s["msv"], sig_v), s["msv"])  # eq. (5): max over coast
-        s["msl"] = np.where(coast, np.maximum(s["msl"], sig_l), s["msl"])
-        s["mbv"] = np.where(coast, np.maximum(s["mbv"], b_v), s["mbv"])
-        s["mbl"] = np.where(coast, np.maximum(s["mbl"], b_l), s["mbl"])
-        vpl_c = s["mbv"] + np.maximum(
-            self.k_ffmd * s["msv"], s["vpl"] + self.k_md * (s["msv"] - s["sv"])
+        pl = np.where(seeded, np.where(fix[:, None], pl_fix, pl_coast), np.inf)
+        al = np.stack(
+            [np.broadcast_to(np.asarray(x, dtype=np.float64), (r,)) for x in (val_m, lal_m)], -1
         )
-        lpl_c = s["mbl"] + np.maximum(
-            self.k_ffmd * s["msl"], s["lpl"] + self.k_md * (s["msl"] - s["sl"])
-        )
-        vpl = np.where(fix, np.maximum(gv, self.k_ffmd * np.sqrt(p_vv)), vpl_c)
-        lpl = np.where(fix, np.maximum(gl, self.k_ffmd * np.sqrt(p_ll)), lpl_c)
-        vpl = np.where(np.isfinite(dt), vpl, np.inf)
-        lpl = np.where(np.isfinite(dt), lpl, np.inf)
-        return IntegrityEpoch(
-            vpl_m=vpl,
-            lpl_m=lpl,
-            vpl_alert=~(vpl <= np.asarray(val_m)),
-            lpl_alert=~(lpl <= np.asarray(lal_m)),
-            coasting=~fix,
-            coast_s=dt,
-        )
+        alert = ~(pl <= al)
+        return IntegrityEpoch(pl[:, 0], pl[:, 1], alert[:, 0], alert[:, 1], ~fix, dt)
 
-    def _store_fix(
+    def _remember(
         self,
         fix: NDArray[np.bool_],
         t_s: float,
-        gv: Array,
-        gl: Array,
-        sv: Array,
-        sl: Array,
-        p_vv: Array,
-        p_ll: Array,
+        pl_fix: Array,
+        sigma_fix: Array,
+        p: Array,
         p_ba: Array,
     ) -> None:
-        """Remember the fix of the runs that have one and restart their coast maxima."""
-        s = self._state
-        assert s is not None
-        lam = _sym_max_eig(p_ba)
-        rho = (
-            np.ones_like(lam)
-            if self.ba_prior_var is None
-            else np.minimum(1.0, lam / self.ba_prior_var)
-        )
-        sv, sl = np.maximum(sv, np.sqrt(p_vv)), np.maximum(sl, np.sqrt(p_ll))
-        for name, value in (
-            ("t_fix", t_s),
-            ("vpl", np.maximum(gv, self.k_ffmd * np.sqrt(p_vv))),
-            ("lpl", np.maximum(gl, self.k_ffmd * np.sqrt(p_ll))),
-            ("sv", sv),
-            ("sl", sl),
-            ("pvv", p_vv),
-            ("pll", p_ll),
-            ("bu", rho * np.sqrt(np.maximum(lam, 0.0))),
-            ("msv", sv),  # eq. (5)'s max over [0, T] includes the fix (t = 0)
-            ("msl", sl),
-            ("mbv", 0.0),
-            ("mbl", 0.0),
-        ):
-            s[name] = np.where(fix, value, s[name])
+        """Store the fix of the runs that have one and restart their coast maxima (eq. 5's max
+        over [0, T] includes the fix, t = 0). ``bu``: the ekf bias rate ρ·√λmax(P_ba)."""
+        r = fix.shape[0]
+        if self._mem.get("t_fix", np.empty(0)).shape != (r,):
+            self._mem = {"t_fix": np.full(r, -np.inf), "bu": np.zeros(r)}
+            self._mem.update(
+                {k: np.zeros((r, 2)) for k in ("pl", "sigma", "p", "max_sigma", "max_bias")}
+            )
+        lam = np.maximum(_sym_max_eig(p_ba), 0.0)
+        rho = 1.0 if self.ba_prior_var is None else np.minimum(1.0, lam / self.ba_prior_var)
+        new = {"t_fix": np.full(r, t_s), "bu": rho * np.sqrt(lam), "pl": pl_fix,
+               "sigma": sigma_fix, "p": p, "max_sigma": sigma_fix, "max_bias": np.zeros((r, 2))}  # fmt: skip
+        for name, value in new.items():
+            where = fix if self._mem[name].ndim == 1 else fix[:, None]
+            self._mem[name] = np.where(where, value, self._mem[name])
 
-    def _coast_sigma_bias(
-        self, dt: Array, p_vv: Array, p_ll: Array
-    ) -> tuple[Array, Array, Array, Array]:
-        """σ_V, σ_L [m] and bias b_V, b_L [m] after ``dt`` of coast (module docstring)."""
-        s = self._state
-        assert s is not None
+    def _coast_sigma_bias(self, dt: Array, p: Array) -> tuple[Array, Array]:
+        """σ and |b| [m] (R, 2) after ``dt (R,)`` of coast, by the method (module docstring)."""
+        m = self._mem
         if self.method is Method.EKF:
-            sig_v = np.sqrt(p_vv + np.maximum(0.0, s["sv"] ** 2 - s["pvv"]))
-            sig_l = np.sqrt(p_ll + np.maximum(0.0, s["sl"] ** 2 - s["pll"]))
-            b = 0.5 * dt**2 * s["bu"]
-            return sig_v, sig_l, b, b
-        bias, var = self._analytic(dt)
-        return np.sqrt(s["sv"] ** 2 + var), np.sqrt(s["sl"] ** 2 + var), bias, bias
+            sigma = np.sqrt(p + np.maximum(0.0, m["sigma"] ** 2 - m["p"]))
+            return sigma, np.repeat((0.5 * dt**2 * m["bu"])[:, None], 2, axis=1)
+        bias = np.interp(dt, self._table_t_s, self._table_bias_m, right=np.inf)
+        var = np.interp(dt, self._table_t_s, self._table_var_m2, right=np.inf)
+        return np.sqrt(m["sigma"] ** 2 + var[:, None]), np.repeat(bias[:, None], 2, axis=1)
 
 
 # --- scoring against the truth (pure functions) -------------------------------------------------

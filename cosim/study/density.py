@@ -54,8 +54,8 @@ PAPER_TAU_S = 100.0
 PAPER_B1_0_SIGMA_MPS2 = 1e-3  # initial b1 ~ N(0, (1e-3 m/s²)²) (paper Fig. 1)
 PAPER_KFE_T_S = 5.0  # Fig. 1 integration time
 K_FFMD_M3 = 5.81  # CAT I, M = 3 reference receivers (DOMAIN.md 1.3)
-# σ_vert of a typical GAD-B / AAD-B, M = 3 fix with the 24-satellite geometry (VPL_H0 ≈ 3.5 m) [U]
-GBAS_SIGMA_VERT_M = 0.6
+# median σ_vert of the default scenario's GBAS fixes (GAD B, AAD B, M = 3, MOPS 24 sats, EDVE)
+GBAS_SIGMA_VERT_M = 0.52
 OVERBOUND_P_MIN = 1e-7  # tails below this are not used to fit the overbound
 # ... nor above this: near the median the ratio below is 0/0 and rounding decides it
 OVERBOUND_P_MAX = 0.4

@@ -88,6 +88,18 @@ def test_analytic_coast_is_the_gbas_density_convolved_with_the_diffusion() -> No
     assert e.vpl_m[0] == pytest.approx(max(K_FFMD * sigma, 3.0 + K_MD * (sigma - 0.5)), rel=1e-9)
 
 
+def test_coast_table_recursion_equals_the_direct_matrix_exponential() -> None:
+    model = ig.AccelDiffusion(
+        1.2e-3 * G, 100.0, 3, 1e-3 * G, 1e-3, b0_mean_mps2=1e-3, v0_sigma_mps=0.1
+    )
+    bias, var = ig.coast_error_table(model, 0.05, 6001)
+    cov0 = np.diag([1e-6 / 3, 0.01, 0.0])
+    m, c = ig.gm_chain_moments([10.0, 300.0], 100.0, model.q_b_m2ps5, model.q_v_m2ps3,
+                               [1e-3, 0, 0], cov0)  # fmt: skip
+    np.testing.assert_allclose(bias[[200, 6000]], np.abs(m[:, 2]), rtol=1e-10)
+    np.testing.assert_allclose(var[[200, 6000]], c[:, 2, 2], rtol=1e-10)
+
+
 def test_gm_chain_moments_small_time_limits() -> None:
     """t ≪ τ: Var h → q_b t⁵/20 (bias diffusion), q_v t³/3 (white noise), σ0² t⁴/4 (initial b1)."""
     t = np.array([0.5])
