@@ -182,11 +182,6 @@ class IntegrityEpoch:
     coast_s: Array
 
 
-def _sym_max_eig(p: Array) -> Array:
-    """Largest eigenvalue of symmetric ``p (R, 3, 3)``."""
-    return np.linalg.eigvalsh(0.5 * (p + np.swapaxes(p, -1, -2)))[..., -1]
-
-
 def coast_protection_level(
     max_bias_m: Array,
     max_sigma_m: Array,
@@ -337,7 +332,8 @@ class IntegrityMonitor:
             self._mem.update(
                 {k: np.zeros((r, 2)) for k in ("pl", "sigma", "p", "max_sigma", "max_bias")}
             )
-        lam = np.maximum(_sym_max_eig(p_ba), 0.0)
+        sym = 0.5 * (p_ba + np.swapaxes(p_ba, -1, -2))
+        lam = np.maximum(np.linalg.eigvalsh(sym)[..., -1], 0.0)  # λmax: any direction
         rho = 1.0 if self.ba_prior_var is None else np.minimum(1.0, lam / self.ba_prior_var)
         new = {"t_fix": np.full(r, t_s), "bu": rho * np.sqrt(lam), "pl": pl_fix,
                "sigma": sigma_fix, "p": p, "max_sigma": sigma_fix, "max_bias": np.zeros((r, 2))}  # fmt: skip

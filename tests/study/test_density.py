@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -146,3 +148,17 @@ def test_density_study_rejects_bad_input() -> None:
         d.run_density_study([0.0, 5.0])
     with pytest.raises(InputError, match="imu_counts"):
         d.run_density_study([5.0], [0])
+
+
+def test_cosim_density_json_prints_the_vpl_table() -> None:
+    """The command line (`cosim density --json`) end to end, in a fresh interpreter."""
+    out = subprocess.run(
+        [sys.executable, "-m", "cosim", "density", "--json", "--convention", "diffusion"],
+        capture_output=True, text=True, check=True, timeout=120,
+    )  # fmt: skip
+    res = json.loads(out.stdout)
+    assert res["T_s"] == [1.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]
+    assert set(res["vpl_ins_m"]) == {"1", "3"} and all(
+        len(v) == 7 for v in res["vpl_ins_m"].values()
+    )
+    assert res["convention"] == "diffusion"
