@@ -1,0 +1,85 @@
+"""`cosim run` on the default scenario, end to end, as a new user runs it (DESIGN.md contracts)."""
+
+import json
+import subprocess
+import sys
+
+import pandas as pd
+import pytest
+from pymavlink import mavutil
+
+TRUTH_COLUMNS = (
+    "t_s lat_deg lon_deg h_m vn_mps ve_mps vd_mps roll_deg pitch_deg yaw_deg "
+    "fx_mps2 fy_mps2 fz_mps2 wx_radps wy_radps wz_radps"
+).split()
+GBAS_COLUMNS = (
+    "run t_s available n_sats lat_deg lon_deg h_m sigma_vert_m sigma_lat_m vpl_h0_m vpl_h1_m "
+    "lpl_h0_m lpl_h1_m vpl_m lpl_m"
+).split()
+NAV_COLUMNS = (
+    "run t_s lat_deg lon_deg h_m vn_mps ve_mps vd_mps roll_deg pitch_deg yaw_deg err_n_m err_e_m "
+    "err_d_m sigma_n_m sigma_e_m sigma_d_m gbas_available vpl_m lpl_m vpl_alert lpl_alert"
+).split()
+RUN_KEYS = {"scenario", "runs", "wall_s", "verdict", "configs"}
+CONFIG_KEYS = {
+    "imu_count", "err_h_rms_m", "err_v_rms_m", "err_v_max_m", "vpl_max_m", "lpl_max_m", "epochs",
+    "mi_epochs", "hmi_epochs", "alert_epochs", "availability", "longest_bridged_outage_s",
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def default_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "edve"
+    proc = subprocess.run(
+        [sys.executable, "-m", "cosim", "run", "--out", str(out), "--json"],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    return out, json.loads(proc.stdout)
+
+
+@pytest.mark.slow
+def test_default_scenario_keeps_integrity(default_run):
+    out, summary = default_run
+    assert RUN_KEYS <= summary.keys()
+    (cfg,) = summary["configs"].values()
+    assert CONFIG_KEYS <= cfg.keys()
+    assert cfg["imu_count"] == 3
+    # the default approach: 10 s outage bridged by three IMUs, no misleading information
+    assert cfg["mi_epochs"] == 0 and cfg["hmi_epochs"] == 0 and cfg["alert_epochs"] == 0
+    assert cfg["longest_bridged_outage_s"] >= 10.0
+    assert summary["verdict"].startswith("approach flown, integrity kept")
+    assert json.loads((out / "summary.json").read_text()) == summary
+
+
+@pytest.mark.slow
+def test_run_directory_matches_the_contract(default_run):
+    out, _ = default_run
+    assert list(pd.read_parquet(out / "truth.parquet").columns[: len(TRUTH_COLUMNS)]) == TRUTH_COLUMNS
+    assert list(pd.read_parquet(out / "gbas.parquet").columns[: len(GBAS_COLUMNS)]) == GBAS_COLUMNS
+    nav = pd.read_parquet(out / "nav.parquet")
+    assert list(nav.columns[: len(NAV_COLUMNS)]) == NAV_COLUMNS
+    assert (out / "scenario.toml").is_file() and (out / "telemetry.tlog").stat().st_size > 0
+    # the outage is in the table: 10 s without a fix starting at 200 s
+    out_rows = nav[~nav["gbas_available"]]
+    assert out_rows["t_s"].min() == pytest.approx(200.0) and out_rows["t_s"].max() == pytest.approx(209.9)
+
+
+@pytest.mark.slow
+def test_telemetry_matches_the_tables(default_run):
+    out, _ = default_run
+    nav = pd.read_parquet(out / "nav.parquet")
+    log = mavutil.mavlink_connection(str(out / "telemetry.tlog"), dialect="common")
+    pos, vpl = [], []
+    while (m := log.recv_match(type=["GLOBAL_POSITION_INT", "NAMED_VALUE_FLOAT"])) is not None:
+        if m.get_type() == "GLOBAL_POSITION_INT":
+            pos.append((m.time_boot_ms / 1000.0, m.lat / 1e7, m.lon / 1e7))
+        elif m.name == "VPL":
+            vpl.append((m.time_boot_ms / 1000.0, m.value))
+    assert len(pos) == len(nav)  # 10 Hz, one per navigator epoch
+    t, lat, lon = map(list, zip(*pos, strict=True))
+    assert max(abs(a - b) for a, b in zip(lat, nav["lat_deg"], strict=True)) <= 1e-7  # degE7
+    assert max(abs(a - b) for a, b in zip(lon, nav["lon_deg"], strict=True)) <= 1e-7
+    by_t = nav.set_index("t_s")["vpl_m"]
+    for t_s, v in vpl[1:]:
+        assert v == pytest.approx(by_t.loc[round(t_s, 1)], rel=1e-6)  # float32 on the wire

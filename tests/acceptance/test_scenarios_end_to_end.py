@@ -1,0 +1,74 @@
+"""Acceptance tests driven by the shipped scenario files (issue 10)."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from cosim import approach
+from cosim.scenario import load_scenario, shipped_scenarios
+from cosim.sim import prepare_truth, run_scenario, run_statistics, simulate
+
+
+@pytest.mark.parametrize("path", shipped_scenarios(), ids=lambda p: p.stem)
+def test_every_shipped_scenario_runs_a_few_seconds_cleanly(path):
+    """STYLE.md rule 12: a few simulated seconds of each scenario, floating-point traps on."""
+    sc = load_scenario(path)
+    short = sc.with_updates({"scenario": {"duration_s": 3.0}, "gbas": {"outages": []},
+                             "imu": {"faults": []}})  # fmt: skip
+    with np.errstate(all="raise"), warnings.catch_warnings():
+        warnings.simplefilter("error")
+        result = run_scenario(short, runs=2)
+    assert result.nav["t_s"].max() == pytest.approx(3.0)
+    assert np.isfinite(result.nav[["err_n_m", "err_e_m", "err_d_m"]].to_numpy()).all()
+
+
+@pytest.mark.slow
+def test_30s_outage_alerts_before_the_vertical_error_reaches_val():
+    sc = load_scenario("edve-rwy26-outage30")
+    truth = prepare_truth(sc)
+    series = simulate(sc, truth, np.arange(20))
+    stats = run_statistics(sc, series)
+    t = series.t_s
+    coast = (t >= 190.0) & (t < 220.0)
+    for r in range(series.runs.size):
+        alert = np.flatnonzero(series.vpl_alert[r] & coast)
+        assert alert.size, f"run {r}: no VPL alert in a 30 s outage"
+        over = np.flatnonzero((np.abs(series.err_vert_m[r]) > series.val_m) & coast)
+        t_alert = t[alert[0]]
+        if over.size:
+            assert t_alert < t[over[0]], f"run {r}: alert at {t_alert} s after error > VAL"
+    tta = stats["time_to_alert_s"]
+    assert tta.notna().all() and (tta > 0).all()
+    print(f"time to alert after the outage start: {tta.min():.1f}–{tta.max():.1f} s")
+
+
+@pytest.mark.slow
+def test_imu_fault_is_isolated_and_integrity_kept():
+    sc = load_scenario("edve-rwy26-imu-fault")
+    result = run_scenario(sc, runs=10)
+    stats = result.stats
+    # detected within 1 s of the step at 100 s, IMU 1 isolated in every run
+    assert ((stats["fdi_alarm_s"] >= 100.0) & (stats["fdi_alarm_s"] <= 101.0)).all()
+    assert (stats["excluded_imu"] == 1).all()
+    (cfg,) = result.summary["configs"].values()
+    assert cfg["mi_epochs"] == 0 and cfg["hmi_epochs"] == 0
+    assert (stats["bridged"]).all()
+
+
+@pytest.mark.slow
+def test_closed_loop_stays_stabilized():
+    sc = load_scenario("edve-rwy26-closed-loop")
+    result = run_scenario(sc, runs=1)
+    flown = result.truth
+    fas = approach.Fas.from_config(sc.approach)
+    dev = approach.deviations(fas, flown.lat_rad, flown.lon_rad, flown.h_m)
+    low = dev.h_above_ltp_m < 1000 * 0.3048
+    assert low.any()
+    # stabilized below 1000 ft: within one dot vertically and laterally, speed ±10 kt, bank ±15°
+    assert np.all(np.abs(dev.vert_dev_m[low]) <= dev.vert_dot_m[low])
+    assert np.all(np.abs(dev.lat_dev_m[low]) <= dev.lat_dot_m[low])
+    assert np.all(np.abs(flown.airspeed_kcas[low] - sc.aircraft.approach_speed_kcas) <= 10.0)
+    assert np.all(np.abs(np.degrees(flown.euler_rad[low, 0])) <= 15.0)
+    (cfg,) = result.summary["configs"].values()
+    assert cfg["mi_epochs"] == 0
