@@ -288,15 +288,38 @@ class IntegrityConfig(_Section):
 
 
 class CampaignConfiguration(_Section):
-    """One IMU configuration of a campaign."""
+    """One IMU configuration of a campaign (``[[campaign.configurations]]``)."""
 
     name: str
     imu_count: int = Field(ge=1, le=12)
     mounting: str = "aligned"
+    mounting_euler_deg: list[tuple[float, float, float]] | None = None  # mounting = "custom"
+
+    @field_validator("name")
+    @classmethod
+    def _plain_name(cls, v: str) -> str:
+        if not v or not all(c.isalnum() or c in "-_." for c in v):
+            raise ValueError("must be a non-empty name of letters, digits, '-', '_' or '.'")
+        return v
+
+    @model_validator(mode="after")
+    def _rows_match(self) -> CampaignConfiguration:
+        rows = self.mounting_euler_deg
+        if rows is not None and len(rows) != self.imu_count:
+            raise ValueError(f"mounting_euler_deg has {len(rows)} rows for {self.imu_count} IMUs")
+        return self
 
 
 class CampaignConfig(_Section):
-    """``[campaign]``: the Monte-Carlo sweep (paper section IV)."""
+    """``[campaign]``: the Monte-Carlo sweep (paper section IV).
+
+    Cells are configurations × outage durations, plus one free-inertial cell per configuration
+    (one ``free_inertial_s`` outage, paper Fig. 3). The outage starts at ``outage_start_s``,
+    ``outage_at_height_m`` (above the LTP), ``outage_at_distance_m`` (to go to the LTP) or at each
+    of ``outage_starts_s`` (one outage per start in every run); none given: where the scenario's
+    first ``[[gbas.outages]]`` starts. ``seed`` (default: ``[scenario] seed``) makes run ``i`` use
+    the same random streams in every cell (common random numbers).
+    """
 
     configurations: list[CampaignConfiguration] = [
         CampaignConfiguration(name="single", imu_count=1),
@@ -305,15 +328,42 @@ class CampaignConfig(_Section):
     outage_durations_s: list[float] = [1.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]
     outage_start_s: float | None = Field(None, ge=0.0)
     outage_at_height_m: float | None = Field(None, ge=0.0)
+    outage_at_distance_m: float | None = Field(None, ge=0.0)
+    outage_starts_s: list[float] | None = None
+    free_inertial_s: float = Field(60.0, ge=0.0, le=600.0)  # 0: no free-inertial cell
     runs: int = Field(100, ge=1)
     chunk_runs: int = Field(50, ge=1)
+    seed: int | None = Field(None, ge=0)
+    # a duration counts as bridged when at least this fraction of runs keep PL ≤ AL throughout
+    bridged_min_fraction: float = Field(0.95, gt=0.0, le=1.0)
+    bootstrap_samples: int = Field(2000, ge=100, le=100000)  # for the claims' 95 % intervals
 
     @field_validator("outage_durations_s")
     @classmethod
     def _positive(cls, v: list[float]) -> list[float]:
         if not v or min(v) <= 0:
             raise ValueError("must be a non-empty list of positive durations")
+        if len(set(v)) != len(v):
+            raise ValueError("must not repeat a duration")
         return v
+
+    @field_validator("outage_starts_s")
+    @classmethod
+    def _starts(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None and (not v or min(v) < 0 or sorted(v) != v or len(set(v)) != len(v)):
+            raise ValueError("must be a non-empty, increasing list of start times ≥ 0 s")
+        return v
+
+    @model_validator(mode="after")
+    def _one_start_and_unique_names(self) -> CampaignConfig:
+        starts = ("outage_start_s", "outage_at_height_m", "outage_at_distance_m", "outage_starts_s")
+        given = [k for k in starts if getattr(self, k) is not None]
+        if len(given) > 1:
+            raise ValueError(f"give at most one of {', '.join(starts)} (got {', '.join(given)})")
+        names = [c.name for c in self.configurations]
+        if not names or len(set(names)) != len(names):
+            raise ValueError(f"configurations need distinct names, got {names}")
+        return self
 
 
 class TelemetryConfig(_Section):

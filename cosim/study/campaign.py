@@ -1,0 +1,404 @@
+"""Monte-Carlo campaigns: the paper's section IV as one command (``cosim campaign``).
+
+The campaign flies the truth once, plans its cells (IMU configurations × outage durations, and
+one free-inertial cell per configuration; :mod:`cosim.study.cells`), splits every cell's runs
+into chunks and runs them on an executor (a local process pool or a Dask cluster;
+:mod:`cosim.study.executors`). Each finished chunk is streamed to its Parquet parts, written
+atomically (the run table last, as the chunk's commit mark), so a campaign killed at any moment
+resumes with ``--resume`` where it stopped and gives the same results: run ``i`` is bit-identical
+whatever its chunk, process or machine (DESIGN.md principles 4 and 6).
+
+Campaign directory::
+
+    manifest.json       scenario hash, cells, status (refuses another scenario's directory)
+    scenario.toml       the campaign's resolved scenario
+    truth.parquet       the flight all cells share
+    parts/<cell>/runs-<first>-<last>.{curves,stanford,runs}.parquet
+    campaign.parquet    one row per run × cell: cell keys + run statistics, sorted
+    curves.parquet      per cell and epoch offset from the outage start: counts and µm sums
+    stanford.parquet    per configuration: Stanford-diagram counts (normalised by the AL)
+    summary.json        per cell summaries, improvement factors, bridged outages, claims
+    report/             figures and report.html (:mod:`cosim.study.report`)
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from cosim import __version__
+from cosim.errors import CosimError, InputError
+from cosim.io import (
+    default_run_dir,
+    read_table,
+    write_json_atomic,
+    write_parquet_atomic,
+    write_text_atomic,
+)
+from cosim.scenario import Scenario, load_scenario, scenario_to_toml
+from cosim.study import claims as claims_mod
+from cosim.study.cells import (
+    CELL_KEYS,
+    Cell,
+    CellKind,
+    ChunkTask,
+    campaign_base,
+    plan_cells,
+    plan_tasks,
+    scenario_hash,
+)
+from cosim.study.chunk import ChunkFailure, ChunkFn, ChunkResult, compute_chunk
+from cosim.study.executors import run_dask, run_local
+
+MANIFEST = "manifest.json"
+KIND = "cosim-campaign"
+PART_KINDS = ("curves", "stanford", "runs")  # written in this order: "runs" commits the chunk
+OUTPUTS = ("campaign.parquet", "curves.parquet", "stanford.parquet", "summary.json",
+           "truth.parquet", "scenario.toml", MANIFEST)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class CampaignDir:
+    """The files of one campaign directory."""
+
+    root: Path
+
+    def part(self, task: ChunkTask, kind: str) -> Path:
+        return self.root / "parts" / task.cell.cell_id / f"{task.part_name}.{kind}.parquet"
+
+    @property
+    def manifest(self) -> Path:
+        return self.root / MANIFEST
+
+
+# --- the directory: ownership, resume ------------------------------------------------------------
+
+
+def _read_manifest(d: CampaignDir) -> dict[str, Any] | None:
+    if not d.manifest.is_file():
+        return None
+    try:
+        m = json.loads(d.manifest.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return m if isinstance(m, dict) else {}
+
+
+def claim_directory(d: CampaignDir, sc: Scenario, digest: str, resume: bool, force: bool) -> None:
+    """Make ``d`` this campaign's directory, or refuse (:class:`InputError`) when it holds
+    another scenario's campaign or other files, unless ``force``. Without ``resume`` the
+    previous parts of this campaign are removed (a fresh start)."""
+    m = _read_manifest(d)
+    others = d.root.is_dir() and any(d.root.iterdir())
+    mine = m is not None and m.get("kind") == KIND and m.get("scenario_hash") == digest
+    if others and not mine and not force:
+        what = (
+            f"the campaign of another scenario ({m.get('scenario', '?')}, hash "
+            f"{str(m.get('scenario_hash', '?'))[:12]}…, this one {digest[:12]}…)"
+            if m
+            else "files that are not a cosim campaign"
+        )
+        raise InputError(
+            f"{d.root}: the directory holds {what}; choose another --out or pass --force"
+        )
+    if (others and not mine) or not resume:
+        _remove_outputs(d)
+    d.root.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(d.manifest, {
+        "kind": KIND, "scenario": sc.scenario.name, "scenario_hash": digest,
+        "cosim_version": __version__, "started_utc": datetime.now(UTC).isoformat(),
+        "runs": sc.campaign.runs, "chunk_runs": sc.campaign.chunk_runs,
+        "cells": [c.cell_id for c in plan_cells(sc)], "status": "running",
+    })  # fmt: skip
+
+
+def _remove_outputs(d: CampaignDir) -> None:
+    """Remove what a campaign writes (and nothing else) from ``d``."""
+    for name in OUTPUTS:
+        (d.root / name).unlink(missing_ok=True)
+    for sub in ("parts", "report"):
+        if (d.root / sub).is_dir():
+            shutil.rmtree(d.root / sub)
+
+
+def _part_complete(d: CampaignDir, task: ChunkTask) -> bool:
+    """A chunk is finished when all its parts exist and its run table holds exactly its runs."""
+    if not all(d.part(task, k).is_file() for k in PART_KINDS):
+        return False
+    try:
+        runs = pd.read_parquet(d.part(task, "runs"), columns=["run"])["run"].to_numpy()
+    except (OSError, ValueError):  # unreadable: compute it again
+        return False
+    return bool(np.array_equal(runs, task.runs))
+
+
+def _clean_temporaries(d: CampaignDir) -> None:
+    """Remove the half-written temporaries of a killed campaign (never read as parts)."""
+    parts = d.root / "parts"
+    if parts.is_dir():
+        for tmp in parts.glob("*/.*.tmp-*"):
+            tmp.unlink(missing_ok=True)
+
+
+def write_chunk(d: CampaignDir, result: ChunkResult) -> None:
+    """Stream a finished chunk to its parts (atomic files; the run table last)."""
+    tables = {"curves": result.curves, "stanford": result.stanford, "runs": result.runs}
+    for kind in PART_KINDS:
+        write_parquet_atomic(d.part(result.task, kind), tables[kind])
+
+
+# --- execution ------------------------------------------------------------------------------------
+
+
+def execute(
+    tasks: Sequence[ChunkTask],
+    truth: Any,
+    executor: str,
+    scheduler: str | None,
+    workers: int | None,
+    chunk_fn: ChunkFn,
+) -> Iterator[ChunkResult | ChunkFailure]:
+    """The outcomes of ``tasks`` on the chosen executor, as they finish."""
+    if executor == "local":
+        if scheduler is not None:
+            raise InputError("--scheduler needs --executor dask")
+        return run_local(tasks, truth, workers, chunk_fn)
+    if executor == "dask":
+        return run_dask(tasks, truth, scheduler, workers, chunk_fn)
+    raise InputError(f"--executor {executor!r}: allowed local, dask")
+
+
+def _run_chunks(
+    d: CampaignDir, tasks: Sequence[ChunkTask], truth: Any, options: dict[str, Any], progress: bool
+) -> list[ChunkFailure]:
+    """Run the unfinished chunks, writing each as it finishes; return the failures."""
+    todo = [t for t in tasks if not _part_complete(d, t)]
+    total = sum(len(t.runs) for t in tasks)
+    failures: list[ChunkFailure] = []
+    with tqdm(total=total, initial=total - sum(len(t.runs) for t in todo), unit="run",
+              desc="campaign", disable=not progress, smoothing=0.1) as bar:  # fmt: skip
+        for outcome in execute(todo, truth, **options):
+            if isinstance(outcome, ChunkFailure):
+                failures.append(outcome)
+                bar.write(f"cosim campaign: {outcome.describe()}")
+            else:
+                write_chunk(d, outcome)
+            bar.update(len(outcome.task.runs))
+    return failures
+
+
+# --- merging and the summary ------------------------------------------------------------------------
+
+
+def _cell_order(cells: Sequence[Cell]) -> dict[str, int]:
+    return {c.cell_id: i for i, c in enumerate(cells)}
+
+
+def _cell_ids(df: pd.DataFrame) -> pd.Series:
+    return df["configuration"] + "." + df["kind"] + "-" + df["outage_s"].map("{:g}".format) + "s"
+
+
+def merge_parts(
+    d: CampaignDir, tasks: Sequence[ChunkTask], cells: Sequence[Cell]
+) -> dict[str, pd.DataFrame]:
+    """Combine every chunk's parts: the run rows sorted by (cell order, run); the curves and the
+    Stanford counts summed exactly (integers) per cell and offset / bin."""
+    order = _cell_order(cells)
+    tables = {k: pd.concat([pd.read_parquet(d.part(t, k)) for t in tasks], ignore_index=True)
+              for k in PART_KINDS}  # fmt: skip
+    runs = tables["runs"]
+    runs = runs.assign(_o=_cell_ids(runs).map(order)).sort_values(["_o", "run"], kind="stable")
+    runs = runs.drop(columns="_o").reset_index(drop=True)
+    curves = tables["curves"]
+    keys = [*CELL_KEYS, "offset", "offset_s"]
+    agg = {c: ("max" if c.startswith("max_") else "sum") for c in curves.columns if c not in keys}
+    curves = curves.groupby(keys, sort=False).agg(agg).reset_index()
+    curves = curves.assign(_o=_cell_ids(curves).map(order)).sort_values(["_o", "offset"])
+    stanford = tables["stanford"].groupby(["configuration", "imu_count", "axis", "i_pl", "i_err"],
+                                          sort=True)["count"].sum().reset_index()  # fmt: skip
+    return {"campaign": runs, "curves": curves.drop(columns="_o").reset_index(drop=True),
+            "stanford": stanford}  # fmt: skip
+
+
+def _cell_summary(g: pd.DataFrame) -> dict[str, Any]:
+    from cosim.sim import summarize_runs
+
+    first = g.iloc[0]
+    entry = {"configuration": first["configuration"], "imu_count": int(first["imu_count"]),
+             "kind": first["kind"], "outage_s": float(first["outage_s"])}  # fmt: skip
+    entry.update(summarize_runs(g))
+    entry.update({
+        "runs": len(g),
+        "bridged_fraction": float(g["bridged"].mean()),
+        "coast_err_pos_max_mean_m": float(g["coast_err_pos_max_m"].mean()),
+        "coast_vpl_max_mean_m": float(g["coast_vpl_max_m"].mean()),
+        "coast_val_min_m": float(g["coast_val_min_m"].min()),
+        "coast_mi_epochs": int(g["coast_mi_epochs"].sum()),
+        "coast_hmi_epochs": int(g["coast_hmi_epochs"].sum()),
+    })  # fmt: skip
+    return entry
+
+
+def summarize_campaign(sc: Scenario, df: pd.DataFrame, cells: Sequence[Cell]) -> dict[str, Any]:
+    """``summary.json`` (DESIGN.md): per cell, improvement factors, bridged outages, claims."""
+    ids = _cell_ids(df)
+    cell_entries = {c.cell_id: _cell_summary(df[ids == c.cell_id]) for c in cells}
+    need, samples = sc.campaign.bridged_min_fraction, sc.campaign.bootstrap_samples
+    claims, details = claims_mod.build_claims(df, need, samples)
+    by_count: dict[str, float] = {}
+    for conf in sc.campaign.configurations:  # keyed by IMU count: the first configuration of it
+        if conf.name in details["max_bridged"]:
+            by_count.setdefault(str(conf.imu_count), details["max_bridged"][conf.name]["value"])
+    factor = details["improvement_factor"]
+    return {
+        "scenario": sc.scenario.name,
+        "scenario_hash": scenario_hash(sc),
+        "runs": sc.campaign.runs,
+        "seed": sc.scenario.seed,
+        "cells": cell_entries,
+        "improvement_factor": {k: v["value"] for k, v in factor.get("by_duration", {}).items()},
+        "improvement_factor_ci95": {k: v["ci95"] for k, v in factor.get("by_duration", {}).items()},
+        "max_bridged_outage_s": by_count,
+        "max_bridged": details["max_bridged"],
+        "free_inertial": details["free_inertial"],
+        "integrity_during_outages": details["integrity"],
+        "claims": claims,
+    }
+
+
+# --- the campaign ---------------------------------------------------------------------------------------
+
+
+def run_campaign(
+    sc: Scenario,
+    out_dir: Path,
+    executor: str = "local",
+    scheduler: str | None = None,
+    workers: int | None = None,
+    resume: bool = False,
+    force: bool = False,
+    progress: bool = False,
+    chunk_fn: ChunkFn = compute_chunk,
+    report: bool = True,
+) -> dict[str, Any]:
+    """Run (or resume) the campaign of ``sc`` into ``out_dir`` and return its summary.
+
+    Raises
+    ------
+    InputError : a bad campaign section, or a directory that holds another campaign (no force).
+    CosimError : some chunks failed (the message names each cell, run and error; the finished
+        chunks are kept, so ``resume`` finishes the campaign once the cause is fixed).
+    """
+    from cosim.flight.truth import truth_to_table
+    from cosim.sim import prepare_truth
+
+    t0 = time.perf_counter()
+    d = CampaignDir(Path(out_dir))
+    cells, tasks, digest = plan_cells(sc), plan_tasks(sc), scenario_hash(sc)
+    claim_directory(d, sc, digest, resume, force)
+    _clean_temporaries(d)
+    write_text_atomic(d.root / "scenario.toml", scenario_to_toml(sc))
+    truth = prepare_truth(sc)  # one flight for every cell
+    if not (d.root / "truth.parquet").is_file():
+        write_parquet_atomic(d.root / "truth.parquet", truth_to_table(truth))
+    options = {
+        "executor": executor,
+        "scheduler": scheduler,
+        "workers": workers,
+        "chunk_fn": chunk_fn,
+    }
+    failures = _run_chunks(d, tasks, truth, options, progress)
+    if failures:
+        lines = "\n".join(f"  {f.describe()}" for f in failures)
+        raise CosimError(
+            f"{len(failures)} of {len(tasks)} chunks failed; the other chunks are kept in "
+            f"{d.root / 'parts'} (fix the cause, then run again with --resume):\n{lines}"
+        )
+    tables = merge_parts(d, tasks, cells)
+    for name, df in tables.items():
+        write_parquet_atomic(d.root / f"{name}.parquet", df)
+    summary = summarize_campaign(sc, tables["campaign"], cells)
+    summary["wall_s"] = time.perf_counter() - t0
+    write_json_atomic(d.root / "summary.json", summary)
+    if report:
+        from cosim.study.report import build_campaign_report
+
+        summary["report"] = str(build_campaign_report(d.root))
+    manifest = _read_manifest(d) or {}
+    write_json_atomic(d.manifest, {**manifest, "status": "complete"})
+    return summary
+
+
+def format_summary(summary: dict[str, Any], out_dir: Path) -> str:
+    """The human summary of a campaign: one line per cell, the factors, the claims."""
+    lines = [f"campaign {summary['scenario']}: {summary['runs']} runs per cell, "
+             f"{len(summary['cells'])} cells, {summary.get('wall_s', 0.0):.1f} s → {out_dir}"]  # fmt: skip
+    lines.append(f"  {'cell':<40} {'err_h_rms':>9} {'err_v_rms':>9} {'VPL max':>8} {'bridged':>8}")
+    for cid, c in summary["cells"].items():
+        lines.append(f"  {cid:<40} {c['err_h_rms_m']:9.2f} {c['err_v_rms_m']:9.2f} "
+                     f"{c['vpl_max_m']:8.2f} {c['bridged_fraction']:8.0%}")  # fmt: skip
+    if summary["improvement_factor"]:
+        f = ", ".join(f"{k} s: {v:.2f}" for k, v in summary["improvement_factor"].items())
+        lines.append(f"  improvement factor K=1/K=3: {f}")
+    b = ", ".join(f"K={k}: {v:g} s" for k, v in summary["max_bridged_outage_s"].items())
+    lines.append(f"  longest bridged outage: {b}")
+    for c in summary["claims"]:
+        ci = "–".join(f"{x:.3g}" for x in c["ci95"])
+        lines.append(f"  [{'agrees' if c['agrees'] else 'differs'}] {c['claim']}: paper "
+                     f"{c['paper']:g}, cosim {c['measured']:.3g} (95 % CI {ci})")  # fmt: skip
+    return "\n".join(lines)
+
+
+def campaign_command(
+    scenario: str,
+    out_dir: str | None = None,
+    runs: int | None = None,
+    executor: str = "local",
+    scheduler: str | None = None,
+    resume: bool = False,
+    force: bool = False,
+    chunk_runs: int | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+) -> tuple[dict[str, Any], str]:
+    """``cosim campaign``: load the scenario, run the campaign, return (summary, human text)."""
+    sc = campaign_base(load_scenario(scenario), runs, chunk_runs)
+    out = Path(out_dir) if out_dir else default_run_dir(f"{sc.scenario.name}-campaign")
+    summary = run_campaign(sc, out, executor, scheduler, workers, resume, force, progress)
+    summary["out_dir"] = str(out)
+    return summary, format_summary(summary, out)
+
+
+def campaign_throughput(sc: Scenario, truth: Any, runs: int, workers: int | None = None) -> float:
+    """Monte-Carlo throughput of ``sc`` as it stands [run · simulated s per wall s]: ``runs``
+    runs in chunks of ``[campaign] chunk_runs`` on the local executor (``cosim bench``)."""
+    outage_s = sc.gbas.outages[0].duration_s if sc.gbas.outages else 0.0
+    cell = Cell("bench", sc.imu.count, sc.imu.mounting, CellKind.SWEEP, outage_s)
+    per = sc.campaign.chunk_runs
+    tasks = [ChunkTask(cell, sc, np.arange(i, min(i + per, runs), dtype=np.int64))
+             for i in range(0, runs, per)]  # fmt: skip
+    t0 = time.perf_counter()
+    for outcome in run_local(tasks, truth, workers):
+        if isinstance(outcome, ChunkFailure):
+            raise CosimError(f"benchmark: {outcome.describe()}")
+    return runs * sc.scenario.duration_s / (time.perf_counter() - t0)
+
+
+def read_campaign(directory: Path) -> dict[str, Any]:
+    """The merged tables and the summary of a finished campaign directory."""
+    d = Path(directory)
+    out: dict[str, Any] = {
+        n: read_table(d / f"{n}.parquet") for n in ("campaign", "curves", "stanford")
+    }
+    out["summary"] = json.loads((d / "summary.json").read_text(encoding="utf-8"))
+    return out

@@ -1,0 +1,166 @@
+"""The plan of a campaign: its cells, their scenario variants and their chunks of runs.
+
+A cell is one IMU configuration with one GBAS outage schedule: the sweep cells are the
+configurations × the outage durations of ``[campaign]`` (paper Fig. 4–7), and each configuration
+also gets one free-inertial cell with one long outage (paper Fig. 3). Every cell's scenario is the
+campaign's scenario with only ``[imu]`` and ``[gbas] outages`` changed, so the flight is the same
+in every cell (flown once, DESIGN.md principle 3) and run ``i`` draws the same random streams in
+every cell (common random numbers: the cell-to-cell differences are not sampling noise).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cosim.errors import InputError
+from cosim.scenario import Scenario, scenario_to_toml
+
+CELL_KEYS = ("configuration", "imu_count", "kind", "outage_s")  # the key columns of a cell
+
+
+class CellKind(StrEnum):
+    """What a cell is for."""
+
+    SWEEP = "sweep"  # one outage duration of the sweep (Fig. 4–7)
+    FREE_INERTIAL = "free-inertial"  # one long outage: the INS alone (Fig. 3)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One cell of the campaign: a configuration, an outage duration [s] and the cell's kind."""
+
+    configuration: str
+    imu_count: int
+    mounting: str
+    kind: CellKind
+    outage_s: float
+    mounting_euler_deg: tuple[tuple[float, float, float], ...] | None = None
+
+    @property
+    def cell_id(self) -> str:
+        """A stable, file-name-safe name: ``<configuration>.<kind>-<duration>s``."""
+        return f"{self.configuration}.{self.kind.value}-{self.outage_s:g}s"
+
+    def keys(self) -> dict[str, Any]:
+        """The cell's key columns (:data:`CELL_KEYS`) as a row."""
+        return {
+            "configuration": self.configuration,
+            "imu_count": self.imu_count,
+            "kind": self.kind.value,
+            "outage_s": float(self.outage_s),
+        }
+
+
+@dataclass(frozen=True)
+class ChunkTask:
+    """One unit of work: runs ``runs`` (consecutive, int64) of one cell's scenario."""
+
+    cell: Cell
+    scenario: Scenario
+    runs: NDArray[np.int64]
+
+    @property
+    def part_name(self) -> str:
+        """The file stem of this chunk's parts: ``runs-<first>-<last>``."""
+        return f"runs-{int(self.runs[0]):07d}-{int(self.runs[-1]):07d}"
+
+
+def campaign_base(sc: Scenario, runs: int | None = None, chunk_runs: int | None = None) -> Scenario:
+    """The scenario with the command line's overrides and the campaign seed applied."""
+    updates: dict[str, Any] = {}
+    cmp: dict[str, Any] = {}
+    if runs is not None:
+        cmp["runs"] = runs
+    if chunk_runs is not None:
+        cmp["chunk_runs"] = chunk_runs
+    if cmp:
+        updates["campaign"] = cmp
+    if sc.campaign.seed is not None:
+        updates["scenario"] = {"seed": sc.campaign.seed}
+    return sc.with_updates(updates) if updates else sc
+
+
+def scenario_hash(sc: Scenario) -> str:
+    """SHA-256 of what decides every run's result: the resolved scenario without the number of
+    runs and the chunk size (so a campaign can be resumed in other chunks, or extended)."""
+    neutral = sc.with_updates({"campaign": {"runs": 1, "chunk_runs": 1}})
+    return hashlib.sha256(scenario_to_toml(neutral).encode("utf-8")).hexdigest()
+
+
+def outage_starts(sc: Scenario) -> list[dict[str, float]]:
+    """Where each outage of a cell starts, as ``[[gbas.outages]]`` start keys.
+
+    The campaign's own start if it gives one, else the scenario's first outage's start.
+    """
+    c = sc.campaign
+    if c.outage_starts_s is not None:
+        return [{"start_s": s} for s in c.outage_starts_s]
+    for key, value in (
+        ("start_s", c.outage_start_s),
+        ("at_height_m", c.outage_at_height_m),
+        ("at_distance_m", c.outage_at_distance_m),
+    ):
+        if value is not None:
+            return [{key: value}]
+    if sc.gbas.outages:
+        first = sc.gbas.outages[0].model_dump()
+        return [{k: v for k, v in first.items() if k != "duration_s" and v is not None}]
+    raise InputError(
+        f"{sc.scenario.name}: campaign: no outage start; give one of campaign.outage_start_s, "
+        "outage_at_height_m, outage_at_distance_m, outage_starts_s, or a [[gbas.outages]]"
+    )
+
+
+def plan_cells(sc: Scenario) -> list[Cell]:
+    """The cells of the campaign, in their deterministic order (configurations as listed; the
+    sweep durations ascending, then the free-inertial cell)."""
+    cells = []
+    for conf in sc.campaign.configurations:
+        euler = tuple(conf.mounting_euler_deg) if conf.mounting_euler_deg is not None else None
+        common = (conf.name, conf.imu_count, conf.mounting)
+        for d in sorted(sc.campaign.outage_durations_s):
+            cells.append(Cell(*common, CellKind.SWEEP, float(d), euler))
+        if sc.campaign.free_inertial_s > 0:
+            cells.append(Cell(*common, CellKind.FREE_INERTIAL, sc.campaign.free_inertial_s, euler))
+    return cells
+
+
+def cell_scenario(sc: Scenario, cell: Cell) -> Scenario:
+    """The scenario of one cell: ``[imu] count, mounting`` and ``[gbas] outages`` replaced."""
+    euler = [list(r) for r in cell.mounting_euler_deg] if cell.mounting_euler_deg else None
+    outages = [{**start, "duration_s": cell.outage_s} for start in outage_starts(sc)]
+    try:
+        return sc.with_updates(
+            {
+                "imu": {
+                    "count": cell.imu_count,
+                    "mounting": cell.mounting,
+                    "mounting_euler_deg": euler,
+                },
+                "gbas": {"outages": outages},
+            }
+        )
+    except InputError as exc:
+        raise InputError(f"campaign cell {cell.cell_id}: {exc}") from None
+
+
+def chunk_runs(n_runs: int, per_chunk: int) -> list[NDArray[np.int64]]:
+    """Runs ``0 … n_runs − 1`` in consecutive chunks of ``per_chunk`` (the last one shorter)."""
+    runs = np.arange(n_runs, dtype=np.int64)
+    return [runs[i : i + per_chunk] for i in range(0, n_runs, per_chunk)]
+
+
+def plan_tasks(sc: Scenario) -> list[ChunkTask]:
+    """Every chunk of every cell, cell by cell (cell scenarios validated here, up front)."""
+    tasks = []
+    for cell in plan_cells(sc):
+        cell_sc = cell_scenario(sc, cell)
+        for runs in chunk_runs(sc.campaign.runs, sc.campaign.chunk_runs):
+            tasks.append(ChunkTask(cell, cell_sc, runs))
+    return tasks
