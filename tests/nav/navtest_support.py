@@ -180,3 +180,99 @@ def antenna_fix(truth_lat, truth_lon, truth_h, q_nb, lever_b_m, cov_ned_m2, rng_
             truth_lon + d[..., 1] / ((R_E + truth_h) * np.cos(truth_lat)),
             truth_h - d[..., 2])  # fmt: skip
 
+
+
+# --- the navigator flown on a truth with the real IMU array and fusion ----------------------
+
+COV_NED_M2 = np.diag([0.6, 0.6, 1.2]) ** 2  # a GBAS-like fix: σ_lat ≈ 0.6 m, σ_vert ≈ 1.2 m
+
+
+@dataclass
+class NavRecord:
+    """Per-epoch records of one navigator batch: ``t_s (E,)``, ``err (R, E, 6)`` position and
+    velocity estimate − truth (NED), ``sigma (R, E, 6)``, ``nees (R, E)`` of those 6 states,
+    ``P (E, 15, 15)`` the full covariance of the first run."""
+
+    t_s: np.ndarray
+    err: np.ndarray
+    sigma: np.ndarray
+    nees: np.ndarray
+    P: np.ndarray
+    nav: object
+
+
+def fly_navigator(truth, runs, imu_count, *, seed=2010, k0=0, duration_s=60.0, outage_s=None,
+                  init_errors=True, cov_ned_m2=COV_NED_M2, block=10, fix_every=5):
+    """Navigator of ``runs`` on ``truth``: K aligned IMUs (``cosim.sensors.imu.ImuArray``, the
+    paper's Table I), averaged by ``cosim.nav.fusion``, fixes of the antenna every ``fix_every``
+    blocks of ``block`` IMU steps except in ``outage_s = (start, end)``; errors recorded per block.
+    """
+    from cosim.nav.fusion import fuse, fused_error_model
+    from cosim.nav.navigator import Navigator, NavigatorParams, initial_state_from_truth
+    from cosim.nav.strapdown import NavState
+    from cosim.scenario import default_scenario
+    from cosim.sensors.imu import ImuArray, ImuErrorModel
+
+    sc = default_scenario()
+    runs = np.asarray(runs)
+    C_sb = np.tile(np.eye(3), (imu_count, 1, 1))
+    model = ImuErrorModel.from_config(sc.imu)
+    imu = ImuArray(model, C_sb, None, sc.imu.rate_hz, seed, runs)
+    params = NavigatorParams.from_scenario(sc, fused_error_model(model, C_sb))
+    args = (truth.lat_rad[k0], truth.lon_rad[k0], truth.h_m[k0], truth.v_n_mps[k0], truth.q_nb[k0])
+    state, P0 = initial_state_from_truth(*args, runs, seed, params.initial)
+    if not init_errors:
+        state = NavState.from_arrays(*(np.broadcast_to(a, (runs.size, *np.shape(a))) for a in args))
+    nav = Navigator(params, state, P0, float(truth.t_s[k0]), runs=runs)
+    n_blocks = int(round(duration_s * sc.imu.rate_hz / block))
+    fix_noise = np.stack([generator(seed, int(r), Source.GBAS).standard_normal((n_blocks, 3))
+                          for r in runs], axis=1)  # fmt: skip
+    dt = 1.0 / sc.imu.rate_hz
+    E = n_blocks + 1
+    rec = NavRecord(np.empty(E), np.empty((runs.size, E, 6)), np.empty((runs.size, E, 6)),
+                    np.empty((runs.size, E)), np.empty((E, 15, 15)), nav)  # fmt: skip
+    _record(rec, 0, nav, truth, k0)
+    for b in range(n_blocks):
+        k = k0 + b * block
+        s = imu.sample(truth.dtheta_b_rad[k + 1 : k + 1 + block], truth.dv_b_mps[k + 1 : k + 1 + block],
+                       truth.t_s[k + 1 : k + 1 + block])  # fmt: skip
+        nav.propagate(*fuse(s.dtheta_s_rad, s.dv_s_mps, C_sb), dt)
+        k += block
+        t = truth.t_s[k]
+        in_outage = outage_s is not None and outage_s[0] < t <= outage_s[1] + 1e-9
+        if (b + 1) % fix_every == 0 and not in_outage:
+            fix = antenna_fix(truth.lat_rad[k], truth.lon_rad[k], truth.h_m[k], truth.q_nb[k],
+                              params.lever_arm_b_m, cov_ned_m2, fix_noise[b])  # fmt: skip
+            nav.update(*fix, cov_ned_m2, np.ones(runs.size, dtype=bool))
+        _record(rec, b + 1, nav, truth, k)
+    return rec
+
+
+def _record(rec, e, nav, truth, k):
+    s = nav.state
+    rec.t_s[e] = truth.t_s[k]
+    dp = ned_error(s.lat_rad, s.lon_rad, s.h_m, truth.lat_rad[k], truth.lon_rad[k], truth.h_m[k])
+    x = np.concatenate([dp, s.v_n_mps - truth.v_n_mps[k]], axis=1)
+    rec.P[e] = nav.P[0]
+    P = nav.P[:, :6, :6]
+    rec.err[:, e] = x
+    rec.sigma[:, e] = np.sqrt(np.diagonal(P, axis1=1, axis2=2))
+    rec.nees[:, e] = np.einsum("ri,ri->r", x, np.linalg.solve(P, x[..., None])[..., 0])
+
+
+def error_transition(truth, k0, k1, per=10, tau_a_s=100.0, tau_g_s=300.0):
+    """Φ (15, 15) of the error state from sample k0 to k1 along the truth (ekf functions, F at
+    each segment's middle, f_n from the truth increments)."""
+    from cosim.nav import ekf
+
+    Phi = np.eye(15)
+    dt = truth.t_s[1] - truth.t_s[0]
+    for k in range(k0, k1, per):
+        m = k + per // 2
+        C = geo.quat_to_dcm(truth.q_nb[m])
+        f_n = C @ truth.dv_b_mps[k + 1 : k + 1 + per].sum(axis=0) / (per * dt)
+        F, G = ekf.error_dynamics(truth.lat_rad[m : m + 1], truth.h_m[m : m + 1],
+                                  truth.v_n_mps[m : m + 1], C[None], f_n[None],
+                                  np.full(3, tau_a_s), np.full(3, tau_g_s))  # fmt: skip
+        Phi = ekf.discretize(F, G, np.zeros((12, 12)), per * dt)[0][0] @ Phi
+    return Phi

@@ -1,0 +1,210 @@
+"""The navigator stage: statistical consistency, coasting, batch invariance, guard, lever arm."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from cosim import geo
+from cosim.errors import CosimError
+from cosim.nav.navigator import (
+    FilterImuModel,
+    InitialSigmas,
+    Navigator,
+    NavigatorParams,
+    bench_navigator,
+    initial_state_from_truth,
+)
+from cosim.nav.strapdown import NavState
+from cosim.scenario import default_scenario
+
+sys.path.insert(0, str(Path(__file__).parent))
+import navtest_support as sup  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return sup.synthetic_truth(duration_s=125.0)
+
+
+def _params(lever=(5.0, 0.0, -2.5)) -> NavigatorParams:
+    one = np.ones(3)
+    imu = FilterImuModel(one * 5.7e-3, one * 6.8e-3, one * 100.0, one * 5e-4, one * 1e-3,
+                         one * 300.0)  # fmt: skip
+    sig = InitialSigmas(one, one * 0.1, one * 1e-3, one * 6.8e-3, one * 1e-3)
+    return NavigatorParams(imu, 10.0, 0.9999, np.asarray(lever, dtype=float), sig)
+
+
+def _truth_state(truth, k, R=1) -> NavState:
+    return NavState.from_arrays(*(np.broadcast_to(a, (R, *np.shape(a))) for a in (
+        truth.lat_rad[k], truth.lon_rad[k], truth.h_m[k], truth.v_n_mps[k], truth.q_nb[k])))  # fmt: skip
+
+
+@pytest.mark.slow
+def test_filter_is_consistent_over_200_seeded_runs(truth):
+    # 200 runs, 120 s of S-turns, one IMU with the paper's Table I errors (cosim.sensors.imu),
+    # 2 Hz GBAS-like fixes of the antenna (σ 0.6/0.6/1.2 m, white), seeded initial errors.
+    # NEES of the 6 position/velocity states averaged over the 200 runs at one epoch is
+    # χ²(6·200)/200 if the filter is consistent; its time average has the same mean and no more
+    # spread, so the 95 % band of χ²(1200)/200, [5.53, 6.49], is a valid (conservative) band.
+    # Measured: 6.08; RMS(error/σ) per axis 0.996 … 1.012.
+    N = 200
+    rec = sup.fly_navigator(truth, np.arange(N), 1, duration_s=120.0)
+    lo, hi = chi2.ppf([0.025, 0.975], 6 * N) / N
+    assert lo < rec.nees.mean() < hi, (rec.nees.mean(), lo, hi)
+    rms = np.sqrt(np.mean((rec.err / rec.sigma) ** 2, axis=(0, 1)))
+    assert np.all((rms > 0.8) & (rms < 1.25)), rms
+
+
+def _rms(x):
+    return float(np.sqrt(np.mean(x**2)))
+
+
+@pytest.mark.slow
+def test_coasting_from_an_aligned_state_grows_sqrt3_slower_with_three_imus(truth):
+    # Free-inertial coasting for 10 s from the truth (no initial navigation error), 2000 runs:
+    # every IMU error of the fused triple is 1/√3 of one IMU's (white noise and Gauss–Markov
+    # biases, aligned and independent), so the vertical error growth must be √3 = 1.73 times
+    # smaller, within 10 %. Measured: 1.15 m / 0.668 m, ratio 1.720 = 0.993 √3 (2000 runs; other
+    # seeds give 1.65 … 1.76 with 1000 runs). The paper claims an average position-error improvement of "a factor of two"
+    # (abstract, section IV.A); the sensor-level averaging of independent errors gives √3.
+    runs = np.arange(2000)
+    growth = {}
+    for K in (1, 3):
+        rec = sup.fly_navigator(truth, runs, K, k0=2000, duration_s=10.0, init_errors=False,
+                                outage_s=(0.0, 1e9))  # fmt: skip
+        growth[K] = _rms(rec.err[:, -1, 2] - rec.err[:, 0, 2])
+    ratio = growth[1] / growth[3]
+    assert abs(ratio / np.sqrt(3.0) - 1.0) < 0.10, (growth, ratio)
+
+
+@pytest.mark.slow
+def test_coasting_through_a_10s_outage_after_gbas_aiding_matches_the_filter(truth):
+    # 500 runs aided by 2 Hz fixes for 60 s, then a 10 s outage. The vertical error growth
+    # e(70 s) − e(60 s) has variance P1 + P0 − 2 [Φ P0] from the filter's own covariance and
+    # the error transition along the truth; measured and predicted agree within 10 % for K = 1
+    # and K = 3 (measured 1.67 m / 1.15 m, predicted 1.69 m / 1.18 m). The K = 1 / K = 3 ratio
+    # is then 1.46 (predicted 1.44), less than √3 = 1.73 and the paper's factor 2: after GBAS
+    # aiding both start from errors partly set by the same GBAS noise, which does not shrink
+    # with K (the free-inertial test above shows the √3 of the IMU part alone).
+    runs, k_out, k_end = np.arange(500), 6000, 7000
+    measured, predicted = {}, {}
+    Phi = sup.error_transition(truth, k_out, k_end)
+    for K in (1, 3):
+        rec = sup.fly_navigator(truth, runs, K, duration_s=70.0, outage_s=(60.0, 70.0))
+        i0, i1 = np.searchsorted(rec.t_s, [60.0 - 1e-9, 70.0 - 1e-9])
+        measured[K] = _rms(rec.err[:, i1, 2] - rec.err[:, i0, 2])
+        P0, P1 = rec.P[i0], rec.P[i1]
+        predicted[K] = float(np.sqrt(P1[2, 2] + P0[2, 2] - 2.0 * (Phi @ P0)[2, 2]))
+        assert abs(measured[K] / predicted[K] - 1.0) < 0.10, (K, measured, predicted)
+    ratio, ratio_pred = measured[1] / measured[3], predicted[1] / predicted[3]
+    assert abs(ratio / ratio_pred - 1.0) < 0.10, (ratio, ratio_pred)
+    assert 1.0 < ratio < np.sqrt(3.0)
+
+
+def test_run_i_is_bit_identical_alone_and_in_a_batch_of_200(truth):
+    kw = dict(duration_s=20.0, outage_s=(8.0, 13.0))
+    batch = sup.fly_navigator(truth, np.arange(200), 3, **kw)
+    for i in (0, 137):
+        alone = sup.fly_navigator(truth, np.array([i]), 3, **kw)
+        assert np.array_equal(alone.err[0], batch.err[i])
+        assert np.array_equal(alone.nav.P[0], batch.nav.P[i])
+        assert np.array_equal(alone.nav.bias_gyro_radps[0], batch.nav.bias_gyro_radps[i])
+
+
+def test_divergence_stops_the_run_naming_run_time_and_state(truth):
+    R = 4
+    nav = Navigator(_params(), _truth_state(truth, 0, R), _params().initial.covariance(), 0.0,
+                    runs=np.array([20, 21, 22, 23]))  # fmt: skip
+    dth = np.tile(truth.dtheta_b_rad[1:26], (R, 1, 1))
+    dv = np.tile(truth.dv_b_mps[1:26], (R, 1, 1))
+    dv[2, 13, 1] = np.nan
+    with np.errstate(invalid="ignore"), pytest.raises(
+        CosimError, match=r"run 22 at t = 0\.200 s: the navigation state"
+    ):
+        nav.propagate(dth, dv, 0.01)
+    P0 = _params().initial.covariance()
+    P0[0, 1] = P0[1, 0] = 2.0  # |ρ| > 1 between δp_N and δp_E
+    with pytest.raises(CosimError, match=r"run 0 at t = 5\.000 s.*not positive definite.*dp_E_m"):
+        Navigator(_params(), _truth_state(truth, 0), P0, 5.0)
+
+
+def test_lever_arm_innovation_vanishes_on_a_perfect_ins(truth):
+    # INS on the truth, error-free increments, fixes exactly at the antenna: the innovation is
+    # the mechanization error only (< 1 mm). With the lever arm's sign or frame wrong it would be
+    # up to 2 |l| ≈ 11 m (the aircraft banks and turns).
+    nav = Navigator(_params(), _truth_state(truth, 0), _params().initial.covariance(), 0.0)
+    for k in range(0, 3000, 50):
+        nav.propagate(truth.dtheta_b_rad[None, k + 1 : k + 51], truth.dv_b_mps[None, k + 1 : k + 51],
+                      0.01)  # fmt: skip
+        fix = sup.antenna_fix(truth.lat_rad[k + 50], truth.lon_rad[k + 50], truth.h_m[k + 50],
+                              truth.q_nb[k + 50], _params().lever_arm_b_m, np.eye(3),
+                              np.zeros((1, 3)))  # fmt: skip
+        res = nav.update(*fix, np.eye(3) * 0.01, np.array([True]))
+        assert res.accepted[0]
+        assert np.all(np.abs(res.innovation_ned_m) < 1e-3), (k, res.innovation_ned_m)
+
+
+def test_gate_rejects_an_outlier_and_invalid_fixes_change_nothing(truth):
+    R = 3
+    nav = Navigator(_params(), _truth_state(truth, 0, R), _params().initial.covariance(), 0.0)
+    nav.propagate(np.tile(truth.dtheta_b_rad[1:51], (R, 1, 1)),
+                  np.tile(truth.dv_b_mps[1:51], (R, 1, 1)), 0.01)  # fmt: skip
+    before, P_before = nav.state, nav.P
+    lat, lon, h = sup.antenna_fix(truth.lat_rad[50], truth.lon_rad[50], truth.h_m[50],
+                                  truth.q_nb[50], _params().lever_arm_b_m, np.eye(3),
+                                  np.zeros((R, 3)))  # fmt: skip
+    lat = lat + np.array([0.0, 1000.0 / geo.A_M, 0.0])  # run 1: 1 km north
+    lat[2] = np.nan  # run 2: no fix
+    res = nav.update(lat, lon, h, np.eye(3), np.array([True, True, False]))
+    assert list(res.accepted) == [True, False, False]
+    assert res.nis[1] > 1e4 and np.isnan(res.nis[2]) and np.isnan(res.innovation_ned_m[2]).all()
+    after = nav.state
+    for r in (1, 2):
+        assert after.lat_rad[r] == before.lat_rad[r] and np.array_equal(after.q_nb[r], before.q_nb[r])
+        assert np.array_equal(nav.P[r], P_before[r])
+    assert np.trace(nav.P[0]) < np.trace(P_before[0])
+    assert nav.last_innovation_ratio[1] > 1.0 and np.isnan(nav.last_innovation_ratio[2])
+
+
+def test_initial_errors_are_seeded_per_run_with_the_configured_sigmas(truth):
+    # 4000 runs: the sample std of each of the 9 drawn errors is within 5 % of its sigma (the
+    # std of a sample std is 1/√(2·4000) = 1.1 %, so 5 % is 4.5 of those).
+    sig = InitialSigmas(np.array([1.0, 2.0, 3.0]), np.array([0.1, 0.2, 0.3]),
+                        np.radians([0.05, 0.05, 0.2]), np.full(3, 1e-2), np.full(3, 1e-3))  # fmt: skip
+    args = (truth.lat_rad[0], truth.lon_rad[0], truth.h_m[0], truth.v_n_mps[0], truth.q_nb[0])
+    s, P0 = initial_state_from_truth(*args, 4000, 2010, sig)
+    dp = sup.ned_error(s.lat_rad, s.lon_rad, s.h_m, *args[:3])
+    e = np.concatenate([dp, s.v_n_mps - args[3], sup.attitude_error(s.q_nb, args[4])], axis=1)
+    want = np.concatenate([sig.pos_ned_m, sig.vel_ned_mps, sig.att_rad])
+    np.testing.assert_allclose(e.std(axis=0), want, rtol=0.05)
+    np.testing.assert_allclose(np.sqrt(np.diag(P0)[:9]), want, rtol=1e-12)
+    one, _ = initial_state_from_truth(*args, [1234], 2010, sig)
+    many, _ = initial_state_from_truth(*args, np.arange(1230, 1240), 2010, sig)
+    assert np.array_equal(one.q_nb[0], many.q_nb[4]) and one.h_m[0] == many.h_m[4]
+
+
+def test_params_from_the_default_scenario_and_the_fused_model():
+    from cosim.nav.fusion import fused_error_model
+    from cosim.sensors.imu import ImuErrorModel
+
+    sc = default_scenario()
+    model = ImuErrorModel.from_config(sc.imu)
+    p = NavigatorParams.from_scenario(sc, fused_error_model(model, np.tile(np.eye(3), (3, 1, 1))))
+    np.testing.assert_allclose(p.imu.accel_gm_sigma_mps2, 1.2e-3 * 9.80665 / np.sqrt(3))
+    np.testing.assert_allclose(p.imu.gyro_noise_density_radps_rthz, np.radians(0.05) / np.sqrt(3))
+    np.testing.assert_allclose(p.imu.gyro_gm_tau_s, 300.0)
+    np.testing.assert_allclose(p.initial.att_rad, np.radians(sc.navigator.init_att_sigma_deg))
+    np.testing.assert_allclose(p.initial.gyro_bias_radps, np.radians(0.1) / np.sqrt(3))
+    assert p.lever_arm_b_m.tolist() == list(sc.aircraft.gnss_antenna_b_m)
+    assert p.covariance_rate_hz == sc.navigator.covariance_rate_hz
+
+
+def test_bench_reports_cost_per_step_and_real_time_factor():
+    out = bench_navigator(seconds_r1=1.0, seconds_r1000=0.5)
+    assert set(out) == {"step_us_r1", "rtf_r1", "run_step_us_r1000", "run_sim_s_per_s_r1000"}
+    assert all(np.isfinite(v) and v > 0 for v in out.values())
