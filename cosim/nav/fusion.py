@@ -104,15 +104,19 @@ def fuse(dtheta_s_rad: Array, dv_s_mps: Array, C_sb: Array, include: NDArray[np.
         n = inc.sum(axis=1)
         if (n == 0).any():
             raise CosimError("fusion: a run has every IMU excluded; nothing left to fuse")
-        Cbs = np.swapaxes(C, 1, 2)
+        aligned = bool(np.all(C == C[:1]))
+        w = (inc / n[:, None])[:, :, None, None]  # (R, K, 1, 1)
 
         def combine(m: Array, _s: int) -> Array:
-            return np.einsum("rk,kij,rktj->rti", inc, Cbs, m) / n[:, None, None]  # mean of C_bs m
+            if aligned:  # the paper: the mean of the K outputs, then one rotation to body
+                mean = (m * w).sum(axis=1)
+                return mean if np.array_equal(C[0], np.eye(3)) else mean @ C[0]
+            return ((m @ C) * w).sum(axis=1)  # mean of C_bs m (rows: mᵀ C_sb)
     elif method == "least_squares":
         gains = [fusion_gains(C, inc, None if weights is None else weights[s]) for s in (0, 1)]
 
         def combine(m: Array, s: int) -> Array:
-            return np.einsum("rkij,rktj->rti", gains[s], m)  # WLS
+            return (m @ np.swapaxes(gains[s], -1, -2)).sum(axis=1)  # WLS: Σ_k G_k m_k
     else:
         raise InputError(f"fusion.method = {method!r}: allowed auto, average, least_squares")
     dtheta_b = combine(dtheta_s_rad, 0)
@@ -303,6 +307,9 @@ class ParityFdi:
         self._short, self._base = np.zeros((R, 2, n)), np.zeros((R, 2, n))
         self._chunks, self._nb = 0, 0
         self._var_cache: dict[int, Array] = {}
+        self._q_cache: dict[tuple[int, bytes], Array] = {}
+        self._signal_terms = any(sm.scale_factor_sigma > 0.0 or sm.misalignment_sigma_rad > 0.0
+                                 for sm in (model.gyro, model.accel))
         self.include = np.ones((R, self.K), dtype=bool)
         self.isolated_imu = np.full(R, -1, dtype=np.int64)
         self.detect_time_s = np.full(R, np.nan)
@@ -324,7 +331,7 @@ class ParityFdi:
                    exclude)
 
     def _variance(self, n_base_chunks: int) -> Array:
-        """(6,) fault-free variance of d per channel (gyro xyz, accel xyz), signal terms aside."""
+        """(2, 3K) fault-free variance of d per sensor type and measurement, signal terms aside."""
         if n_base_chunks not in self._var_cache:
             dt, ns, nb = self.dt_s, self.n_short * self.n_c, n_base_chunks * self.n_c
             var = []
@@ -334,7 +341,7 @@ class ParityFdi:
                 q = sm.quantum_u_s**2 / 12.0 / dt**2  # carried remainders at the window edges
                 quant = q * (1.0 / ns**2 + (1.0 / ns + 1.0 / nb) ** 2 + 1.0 / nb**2)
                 var.append(white + gm + quant)
-            self._var_cache[n_base_chunks] = np.repeat(var, 3)
+            self._var_cache[n_base_chunks] = np.repeat(np.array(var)[:, None], 3 * self.K, axis=1)
         return self._var_cache[n_base_chunks]
 
     def _push(self, chunk: Array) -> None:
@@ -373,9 +380,6 @@ class ParityFdi:
         """
         sig = []
         for s, sm in enumerate((self.model.gyro, self.model.accel)):
-            if sm.scale_factor_sigma == 0.0 and sm.misalignment_sigma_rad == 0.0:
-                sig.append(np.zeros((self.R, 3 * self.K)))
-                continue
             ds_s = d_rate[:, s].reshape(self.R, self.K, 3)
             ds_b = np.einsum("rk,kji,rkj->ri", self.include, self.C_sb, ds_s)
             ds_b /= self.include.sum(axis=1)[:, None]
@@ -385,16 +389,36 @@ class ParityFdi:
             sig.append(v.reshape(self.R, -1))
         return np.stack(sig, axis=1)
 
+    def _projectors(self, d: Array) -> tuple[Array, NDArray[np.intp]]:
+        """Q per distinct (Σ, include) pattern ``(P, 2, 3K, 3K)`` and each run's pattern (R,)."""
+        var = self._variance(self._nb)
+        if self._signal_terms:  # Σ differs per run: one pattern per run
+            inc3 = np.repeat(self.include, 3, axis=1)[:, None, :]  # (R, 1, 3K)
+            W = inc3 / (var + self._signal_variance(d))  # Σ⁻¹, 0 for excluded IMUs
+            return parity_projector(self.H, W), np.arange(self.R)
+        codes = self.include @ (1 << np.arange(self.K))  # include pattern as an integer
+        if (codes == codes[0]).all():
+            patterns, which = codes[:1], np.zeros(self.R, dtype=np.intp)
+        else:
+            patterns, which = np.unique(codes, return_inverse=True)
+        Q = []
+        for code in patterns:
+            key = (self._nb, int(code))
+            if key not in self._q_cache:
+                row = np.repeat((int(code) >> np.arange(self.K)) & 1, 3).astype(float)
+                self._q_cache[key] = parity_projector(self.H, row[None] / var)
+            Q.append(self._q_cache[key])
+        return np.stack(Q), which.ravel()
+
     def _test(self, t_s: float) -> Array:
         """Test the current window; isolate and exclude. Returns the test ratio (R,)."""
         dur = self.n_c * self.dt_s
         d = self._short / (self.n_short * dur) - self._base / (self._nb * dur)  # mean rates
-        var = np.tile(self._variance(self._nb).reshape(2, 1, 3), (1, self.K, 1)).reshape(2, -1)
-        var = var + self._signal_variance(d)  # (R, 2, 3K): Σ, diagonal
-        inc3 = np.repeat(self.include, 3, axis=1)[:, None, :]  # (R, 1, 3K)
-        W = inc3 / var  # Σ⁻¹, 0 for excluded IMUs
-        Q = parity_projector(self.H, W)  # (R, 2, 3K, 3K)
-        y = np.einsum("rcij,rcj->rci", Q, d)
+        Q, which = self._projectors(d)
+        y = np.empty_like(d)
+        for p in range(Q.shape[0]):
+            runs = which == p
+            y[runs] = np.einsum("cij,rcj->rci", Q[p], d[runs])
         D = np.einsum("rci,rci->rc", d, y)  # eq. GLT detection: pᵀ(VΣVᵀ)⁻¹p
         n_inc = self.include.sum(axis=1)
         ratio = D / self.thresholds[n_inc][:, None]  # (R, 2)
@@ -402,7 +426,7 @@ class ParityFdi:
         self.detect_time_s[alarm & np.isnan(self.detect_time_s)] = t_s
         if self.exclude:
             for r in np.flatnonzero(alarm & (n_inc >= 2)):
-                self._isolate(r, Q[r], y[r], ratio[r])
+                self._isolate(r, Q[which[r]], y[r], ratio[r])
         return ratio.max(axis=1)
 
     def _isolate(self, r: int, Q: Array, y: Array, ratio: Array) -> None:
@@ -442,9 +466,8 @@ class ParityFdi:
         if self.lever_arm_b_m is not None and np.any(self.lever_arm_b_m):
             dth_b, _ = fuse(dth, dv, self.C_sb, self.include)
             dv = dv - centripetal_s(dth_b, self.C_sb, self.lever_arm_b_m, self.dt_s)
-        m = np.concatenate([dth, dv], axis=-1)  # (R, K, T, 6)
-        m = np.moveaxis(m.reshape(self.R, self.K, -1, 2, 3), 1, 3).reshape(self.R, -1, 2,
-                                                                              3 * self.K)
+        m = np.stack([dth, dv], axis=3)  # (R, K, T, 2, 3)
+        m = m.transpose(0, 2, 3, 1, 4).reshape(self.R, -1, 2, 3 * self.K)  # (R, T, 2, 3K)
         alarm = np.zeros(self.R, dtype=bool)
         stat = np.full(self.R, np.nan)
         for chunk, i in self._chunks_of(m):

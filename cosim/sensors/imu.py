@@ -539,6 +539,11 @@ class ImuArray:
         self.seed = int(seed)
         self.faults = tuple(faults)
         self._turn_on()
+        self._has_lever_arm = bool(np.any(arm))
+        tau = model.channel("gm_tau_s")
+        self._phi = np.exp(-self.dt_s / tau)  # eq. (2), exact for any step
+        self._gm_drive = model.channel("gm_sigma_u") * np.sqrt(-np.expm1(-2.0 * self.dt_s / tau))
+        self._white_sd = model.channel("white_density_u_rthz") * math.sqrt(self.dt_s)  # N √dt
         R = self.runs.size
         self._rem = np.zeros((2, R, K, 3))
         self._last = np.zeros((2, R, K, 3))
@@ -600,16 +605,19 @@ class ImuArray:
     def _true_sensor(self, dtheta_b: Array, dv_b: Array) -> Array:
         """(K, T, 6) true increments at each IMU in its sensor frame."""
         dt = self.dt_s
-        w = dtheta_b / dt
-        w_prev = w[:1] if self._w_prev is None else self._w_prev[None]
-        w_dot = np.diff(np.concatenate([w_prev, w]), axis=0) / dt  # backward difference
-        self._w_prev = w[-1].copy()
-        r = self.lever_arm_b_m[:, None, :]  # (K, 1, 3)
-        lever = np.cross(w_dot, r) + np.cross(w, np.cross(w, r))  # Groves eq. (2.174)
-        dv_k = dv_b[None] + lever * dt  # (K, T, 3)
+        dv_k = np.broadcast_to(dv_b, (self.count,) + dv_b.shape)
+        if self._has_lever_arm:
+            w = dtheta_b / dt
+            w_prev = w[:1] if self._w_prev is None else self._w_prev[None]
+            w_dot = np.diff(np.concatenate([w_prev, w]), axis=0) / dt  # backward difference
+            self._w_prev = w[-1].copy()
+            r = self.lever_arm_b_m[:, None, :]  # (K, 1, 3)
+            lever = np.cross(w_dot, r) + np.cross(w, np.cross(w, r))  # Groves eq. (2.174)
+            dv_k = dv_k + lever * dt  # (K, T, 3)
         true_s = np.empty((self.count, dtheta_b.shape[0], 6))
-        true_s[..., :3] = np.einsum("kij,tj->kti", self.C_sb, dtheta_b)
-        true_s[..., 3:] = np.einsum("kij,ktj->kti", self.C_sb, dv_k)
+        C_bs = np.swapaxes(self.C_sb, 1, 2)
+        true_s[..., :3] = dtheta_b @ C_bs  # rows: (C_sb Δθ)ᵀ
+        true_s[..., 3:] = dv_k @ C_bs
         return true_s
 
     def _apply_faults(self, out: tuple[Array, Array], t_s: Array) -> Array:
@@ -658,19 +666,15 @@ class ImuArray:
             )
         R, K, dt, m = self.runs.size, self.count, self.dt_s, self.model
         true_s = self._true_sensor(dth, dv)
-        tau = m.channel("gm_tau_s")
-        phi = np.exp(-dt / tau)
-        gm_drive = m.channel("gm_sigma_u") * np.sqrt(-np.expm1(-2.0 * dt / tau))  # exact eq. (2)
-        white_sd = m.channel("white_density_u_rthz") * math.sqrt(dt)  # ∫w dt ~ N(0, N² dt)
         out = (np.empty((R, K, T, 3)), np.empty((R, K, T, 3)))
         _error_kernel(
             self._pcg,
             self._gm,
             self._A,
             self._b0,
-            phi,
-            gm_drive,
-            white_sd,
+            self._phi,
+            self._gm_drive,
+            self._white_sd,
             true_s,
             dt,
             out[0],
