@@ -53,6 +53,31 @@ def test_kfe_matches_exact_reduction_for_a_bimodal_start() -> None:
     assert np.sum(np.abs(p - exact) * np.diff(edges)) < 1e-3
 
 
+def test_altitude_reduction_matches_monte_carlo_of_the_sde() -> None:
+    """The exact reduction against paths of (b1, v, h) integrated directly from eq. (7), for a
+    bimodal start (a non-Gaussian altitude density)."""
+    sd = d.diffusion_sigma(d.PAPER_SIGMA_B1_MPS2, TAU, "diffusion")
+    m, n_paths, dt, t_end = 2e-2, 20_000, 0.05, 10.0  # modes at ±0.97 m, σ_h 0.81 m
+    rng = generator(11, 0, Source.IMU)
+    b = d.simulate_averaged_bias(rng, 1, TAU, sd, dt, int(t_end / dt), n_paths, b0_sigma_mps2=S0)
+    b += np.where(rng.random(n_paths) < 0.5, -m, m)[:, None] * np.exp(
+        -np.arange(b.shape[1]) * dt / TAU
+    )
+    v = np.concatenate((np.zeros((n_paths, 1)), np.cumsum(0.5 * (b[:, 1:] + b[:, :-1]) * dt, 1)), 1)
+    h = np.sum(0.5 * (v[:, 1:] + v[:, :-1]) * dt, axis=1)  # trapezoid: var error ~ (dt/t)² ≈ 3e-5
+    b1 = d.averaged_b1(1, sd, S0)
+    nodes = np.concatenate((b1.nodes_mps2 - m, b1.nodes_mps2 + m))
+    weights = np.concatenate((b1.weights, b1.weights)) / 2
+    x = np.quantile(h, [0.001, 0.01, 0.1, 0.3, 0.5, 0.7, 0.9, 0.99, 0.999])
+    cdf, _ = d.altitude_tails(x, nodes, weights, d.altitude_kernel(t_end, TAU, sd))
+    emp = np.array([0.001, 0.01, 0.1, 0.3, 0.5, 0.7, 0.9, 0.99, 0.999])
+    # 5 binomial σ of the empirical CDF at 2e4 paths (≤ 0.018 at the median)
+    np.testing.assert_array_less(np.abs(cdf - emp), 5 * np.sqrt(emp * (1 - emp) / n_paths) + 1e-4)
+    kern = d.altitude_kernel(t_end, TAU, sd)
+    var = kern.var_m2 + kern.gain_m_per_mps2**2 * (m**2 + S0**2)
+    assert np.var(h) == pytest.approx(var, rel=0.04)  # sample-variance std ≈ √(2/N) = 1 %
+
+
 def test_altitude_overbound_of_a_gaussian_is_its_std() -> None:
     sd = d.diffusion_sigma(d.PAPER_SIGMA_B1_MPS2, TAU, "diffusion")
     b1 = d.averaged_b1(1, sd, S0)
