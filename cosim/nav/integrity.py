@@ -332,6 +332,8 @@ class IntegrityMonitor:
             self._mem.update(
                 {k: np.zeros((r, 2)) for k in ("pl", "sigma", "p", "max_sigma", "max_bias")}
             )
+        if not fix.any():
+            return
         sym = 0.5 * (p_ba + np.swapaxes(p_ba, -1, -2))
         lam = np.maximum(np.linalg.eigvalsh(sym)[..., -1], 0.0)  # λmax: any direction
         rho = 1.0 if self.ba_prior_var is None else np.minimum(1.0, lam / self.ba_prior_var)
