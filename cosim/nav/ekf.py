@@ -158,15 +158,14 @@ def predict(P: ArrayLike, Phi: ArrayLike, Q: ArrayLike) -> Array:
 
     ``P, Phi, Q`` : (R, n, n) (``Q`` may also be (n, n)). Returns the new (R, n, n).
     """
-    P = np.asarray(P, dtype=np.float64)
-    Phi = np.asarray(Phi, dtype=np.float64)
-    P = Phi @ P @ np.swapaxes(Phi, -1, -2) + Q
-    return 0.5 * (P + np.swapaxes(P, -1, -2))
+    P0, Phi_ = np.asarray(P, dtype=np.float64), np.asarray(Phi, dtype=np.float64)
+    P1: Array = Phi_ @ P0 @ np.swapaxes(Phi_, -1, -2) + np.asarray(Q, dtype=np.float64)
+    return 0.5 * (P1 + np.swapaxes(P1, -1, -2))
 
 
 def predict_state(x: ArrayLike, Phi: ArrayLike) -> Array:
     """State prediction ``x = Φ x``; ``x (R, n)``, ``Phi (R, n, n)``."""
-    return np.einsum("rij,rj->ri", Phi, x)
+    return np.einsum("rij,rj->ri", np.asarray(Phi, dtype=np.float64), np.asarray(x, dtype=np.float64))
 
 
 def correct(
@@ -186,22 +185,22 @@ def correct(
     P : (R, n, n) ``(I − K H) P (I − K H)ᵀ + K R Kᵀ``.
     nis : (R,) normalized innovation squared ``yᵀ S⁻¹ y``, χ²(m) under the filter's model.
     """
-    x, P = np.asarray(x, dtype=np.float64), np.asarray(P, dtype=np.float64)
-    H = np.broadcast_to(np.asarray(H, dtype=np.float64), (P.shape[0], *np.shape(H)[-2:]))
+    x0, P0 = np.asarray(x, dtype=np.float64), np.asarray(P, dtype=np.float64)
+    Hb = np.broadcast_to(np.asarray(H, dtype=np.float64), (P0.shape[0], *np.shape(H)[-2:]))
     Rm = np.asarray(R, dtype=np.float64)
-    y = np.asarray(z, dtype=np.float64) - np.einsum("rmn,rn->rm", H, x)  # innovation
-    PHt = P @ np.swapaxes(H, -1, -2)
-    S = H @ PHt + Rm  # S = H P Hᵀ + R
+    y = np.asarray(z, dtype=np.float64) - np.einsum("rmn,rn->rm", Hb, x0)  # innovation
+    PHt = P0 @ np.swapaxes(Hb, -1, -2)
+    S = Hb @ PHt + Rm  # S = H P Hᵀ + R
     K = np.swapaxes(np.linalg.solve(S, np.swapaxes(PHt, -1, -2)), -1, -2)  # K = P Hᵀ S⁻¹
-    x = x + np.einsum("rnm,rm->rn", K, y)
-    I_KH = np.eye(P.shape[-1]) - K @ H
-    P = I_KH @ P @ np.swapaxes(I_KH, -1, -2) + K @ Rm @ np.swapaxes(K, -1, -2)
-    nis = np.einsum("rm,rm->r", y, np.linalg.solve(S, y[..., None])[..., 0])
-    return x, P, nis
+    x1: Array = x0 + np.einsum("rnm,rm->rn", K, y)
+    I_KH = np.eye(P0.shape[-1]) - K @ Hb
+    P1: Array = I_KH @ P0 @ np.swapaxes(I_KH, -1, -2) + K @ Rm @ np.swapaxes(K, -1, -2)
+    nis: Array = np.einsum("rm,rm->r", y, np.linalg.solve(S, y[..., None])[..., 0])
+    return x1, P1, nis
 
 
 @numba.njit(cache=True)
-def propagate_covariance_kernel(P, lat, lon, h, v, q, f_n_sum, dt, tau_a, tau_g, qc):  # type: ignore[no-untyped-def]  # noqa: E501
+def propagate_covariance_kernel(P, lat, lon, h, v, q, f_n_sum, dt, tau_a, tau_g, qc):  # noqa: E501
     """``error_dynamics`` + ``discretize`` + ``predict`` fused, in place, for ``R`` runs.
 
     The same equations as the three numpy functions (the tests check that they agree), written
@@ -314,7 +313,7 @@ def propagate_covariance_kernel(P, lat, lon, h, v, q, f_n_sum, dt, tau_a, tau_g,
 
 
 @numba.njit(cache=True, inline="always")
-def _put_neg_skew(M, i, j, x, y, z):  # type: ignore[no-untyped-def]
+def _put_neg_skew(M, i, j, x, y, z):
     """``M[i:i+3, j:j+3] = −[(x, y, z)×]``."""
     M[i, j + 1], M[i, j + 2] = z, -y
     M[i + 1, j], M[i + 1, j + 2] = -z, x
@@ -330,7 +329,7 @@ def chi2_gate(probability: float, dof: int) -> float:
 
 
 @numba.njit(cache=True)
-def _first_not_positive_definite(P):  # type: ignore[no-untyped-def]
+def _first_not_positive_definite(P):
     """``(run, pivot)`` of the first covariance whose Cholesky factorization fails, else (−1, −1)."""
     R, n = P.shape[0], P.shape[1]
     L = np.zeros((n, n))

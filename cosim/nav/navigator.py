@@ -325,11 +325,12 @@ class Navigator:
         self._propagate_covariance()  # bring P to the fix time
         R = self._lat.shape[0]
         valid = np.broadcast_to(np.asarray(valid, dtype=bool), (R,))
-        fix = [np.where(valid, np.asarray(a, dtype=np.float64), b)
-               for a, b in ((fix_lat_rad, self._lat), (fix_lon_rad, self._lon), (fix_h_m, self._h))]  # fmt: skip  # noqa: E501
+        lat = np.where(valid, np.asarray(fix_lat_rad, dtype=np.float64), self._lat)
+        lon = np.where(valid, np.asarray(fix_lon_rad, dtype=np.float64), self._lon)
+        h = np.where(valid, np.asarray(fix_h_m, dtype=np.float64), self._h)
         C_nb = geo.quat_to_dcm(self._q)
         l_n = np.einsum("rij,j->ri", C_nb, self._params.lever_arm_b_m)  # lever arm, NED
-        nu = _ned_offset(*fix, self._lat, self._lon, self._h) - l_n  # fix − predicted antenna
+        nu = _ned_offset(lat, lon, h, self._lat, self._lon, self._h) - l_n  # fix − predicted antenna
         nu[~valid] = 0.0
         H = np.zeros((R, 3, ekf.N_STATES))
         H[:, :, ekf.POS] = np.eye(3)
@@ -385,7 +386,7 @@ def initial_state_from_truth(
     -------
     state : NavState of the R runs.             P0 : (15, 15) initial covariance.
     """
-    idx = np.arange(runs) if np.ndim(runs) == 0 else np.asarray(runs)
+    idx = np.arange(int(runs)) if isinstance(runs, int | np.integer) else np.asarray(runs)
     scale = np.concatenate([sigmas.pos_ned_m, sigmas.vel_ned_mps, sigmas.att_rad])
     e = np.stack([generator(seed, int(i), Source.NAV_INIT).standard_normal(9) for i in idx])
     e = e * scale

@@ -98,12 +98,12 @@ class NavState:
 
 
 @numba.njit(cache=True, inline="always")
-def _cross(a0, a1, a2, b0, b1, b2):  # type: ignore[no-untyped-def]
+def _cross(a0, a1, a2, b0, b1, b2):
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
 @numba.njit(cache=True, inline="always")
-def _rotvec_quat(p0, p1, p2):  # type: ignore[no-untyped-def]
+def _rotvec_quat(p0, p1, p2):
     """Exact unit quaternion of a rotation vector; Taylor series below 1e-3 rad (error < 1e-19)."""
     a2 = p0 * p0 + p1 * p1 + p2 * p2
     if a2 < 1e-6:
@@ -117,7 +117,7 @@ def _rotvec_quat(p0, p1, p2):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, inline="always")
-def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):  # type: ignore[no-untyped-def]
+def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):
     return (
         a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
         a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
@@ -127,7 +127,7 @@ def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, inline="always")
-def _radii(sl):  # type: ignore[no-untyped-def]
+def _radii(sl):
     """Meridian and transverse radii from sin(lat) (Groves eq. 2.105–2.106)."""
     d = 1.0 - _E2 * sl * sl
     sd = math.sqrt(d)
@@ -135,7 +135,7 @@ def _radii(sl):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, inline="always")
-def _gravity(sl, h):  # type: ignore[no-untyped-def]
+def _gravity(sl, h):
     """Somigliana normal gravity with the height series (DOMAIN.md 5)."""
     s2 = sl * sl
     g0 = _GE * (1.0 + SOMIGLIANA_K * s2) / math.sqrt(1.0 - _E2 * s2)
@@ -143,7 +143,7 @@ def _gravity(sl, h):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True)
-def mechanize_in_place(lat, lon, h, v, q, dth, dv, dth_prev, dv_prev, dt, f_n_sum):  # type: ignore[no-untyped-def]  # noqa: E501
+def mechanize_in_place(lat, lon, h, v, q, dth, dv, dth_prev, dv_prev, dt, f_n_sum):  # noqa: E501
     """Integrate ``T`` steps for ``R`` runs in place.
 
     ``lat, lon, h (R,)``, ``v (R, 3)``, ``q (R, 4)``, ``dth_prev, dv_prev (R, 3)`` are updated;
