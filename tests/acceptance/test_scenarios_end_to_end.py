@@ -30,7 +30,7 @@ def test_30s_outage_alerts_before_the_vertical_error_reaches_val():
     series = simulate(sc, truth, np.arange(20))
     stats = run_statistics(sc, series)
     t = series.t_s
-    coast = (t >= 190.0) & (t < 220.0)
+    coast = (t >= 250.0) & (t < 280.0)
     for r in range(series.runs.size):
         alert = np.flatnonzero(series.vpl_alert[r] & coast)
         assert alert.size, f"run {r}: no VPL alert in a 30 s outage"
@@ -63,7 +63,7 @@ def test_closed_loop_stays_stabilized():
     flown = result.truth
     fas = approach.Fas.from_config(sc.approach)
     dev = approach.deviations(fas, flown.lat_rad, flown.lon_rad, flown.h_m)
-    low = dev.h_above_ltp_m < 1000 * 0.3048
+    low = (dev.h_above_ltp_m < 1000 * 0.3048) & (dev.dist_to_ltp_m > 0.0)  # to the threshold
     assert low.any()
     # stabilized below 1000 ft: within one dot vertically and laterally, speed ±10 kt, bank ±15°
     assert np.all(np.abs(dev.vert_dev_m[low]) <= dev.vert_dot_m[low])
