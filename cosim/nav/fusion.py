@@ -107,7 +107,7 @@ def fuse(dtheta_s_rad: Array, dv_s_mps: Array, C_sb: Array, include: NDArray[np.
         aligned = bool(np.all(C == C[:1]))
         w = (inc / n[:, None])[:, :, None, None]  # (R, K, 1, 1)
 
-        def combine(m: Array, _s: int) -> Array:
+        def combine(m: Array, s: int) -> Array:
             if aligned:  # the paper: the mean of the K outputs, then one rotation to body
                 mean = (m * w).sum(axis=1)
                 return mean if np.array_equal(C[0], np.eye(3)) else mean @ C[0]
@@ -307,7 +307,7 @@ class ParityFdi:
         self._short, self._base = np.zeros((R, 2, n)), np.zeros((R, 2, n))
         self._chunks, self._nb = 0, 0
         self._var_cache: dict[int, Array] = {}
-        self._q_cache: dict[tuple[int, bytes], Array] = {}
+        self._q_cache: dict[tuple[int, int], Array] = {}
         self._signal_terms = any(sm.scale_factor_sigma > 0.0 or sm.misalignment_sigma_rad > 0.0
                                  for sm in (model.gyro, model.accel))
         self.include = np.ones((R, self.K), dtype=bool)
@@ -359,7 +359,7 @@ class ParityFdi:
         self._short += chunk
         self._chunks += 1
 
-    def _chunks_of(self, m: Array) -> list[Array]:
+    def _chunks_of(self, m: Array) -> list[tuple[Array, int]]:
         """Split (R, T, 2, 3K) samples into completed chunk sums; keep the partial chunk."""
         done, t = [], 0
         T = m.shape[1]
@@ -426,7 +426,7 @@ class ParityFdi:
         self.detect_time_s[alarm & np.isnan(self.detect_time_s)] = t_s
         if self.exclude:
             for r in np.flatnonzero(alarm & (n_inc >= 2)):
-                self._isolate(r, Q[which[r]], y[r], ratio[r])
+                self._isolate(int(r), Q[which[r]], y[r], ratio[r])
         return ratio.max(axis=1)
 
     def _isolate(self, r: int, Q: Array, y: Array, ratio: Array) -> None:

@@ -45,7 +45,7 @@ from numba.np.random._constants import (
     ziggurat_nor_inv_r,
     ziggurat_nor_r,
 )
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from cosim.errors import InputError
 from cosim.geo import euler_to_dcm
@@ -53,6 +53,7 @@ from cosim.rng import Source, generator
 
 if TYPE_CHECKING:
     from cosim.scenario import AccelErrors, GyroErrors, ImuConfig, Scenario
+    from cosim.scenario import ImuFault as ImuFaultConfig
 
 Array = NDArray[np.float64]
 
@@ -202,24 +203,15 @@ class ImuFault:
     magnitude_u: float = 0.0
 
     @classmethod
-    def from_config(cls, f: object) -> ImuFault:
+    def from_config(cls, f: ImuFaultConfig) -> ImuFault:
         """From one ``[[imu.faults]]`` entry (magnitude in deg/h or mg)."""
-        sensor = Sensor(f.sensor)  # type: ignore[attr-defined]
+        sensor = Sensor(f.sensor)
         if sensor is Sensor.GYRO:
-            mag = (f.magnitude_dph or 0.0) * DEG / 3600.0  # type: ignore[attr-defined]
+            mag = (f.magnitude_dph or 0.0) * DEG / 3600.0
         else:
-            mag = (f.magnitude_mg or 0.0) * 1e-3 * G0_MPS2  # type: ignore[attr-defined]
-        dur = f.duration_s  # type: ignore[attr-defined]
-        start = f.start_s  # type: ignore[attr-defined]
-        return cls(
-            f.imu,
-            sensor,
-            "xyz".index(f.axis),
-            FaultKind(f.kind),
-            start,  # type: ignore[attr-defined]
-            math.inf if dur is None else start + dur,
-            mag,
-        )
+            mag = (f.magnitude_mg or 0.0) * 1e-3 * G0_MPS2
+        end = math.inf if f.duration_s is None else f.start_s + f.duration_s
+        return cls(f.imu, sensor, "xyz".index(f.axis), FaultKind(f.kind), f.start_s, end, mag)
 
     @property
     def channel(self) -> int:
@@ -508,10 +500,10 @@ class ImuArray:
         self,
         model: ImuErrorModel,
         C_sb: Array,
-        lever_arm_b_m: Array | None,
+        lever_arm_b_m: ArrayLike | None,
         rate_hz: float,
         seed: int,
-        runs: Sequence[int] | Array,
+        runs: ArrayLike,
         faults: Sequence[ImuFault] = (),
     ) -> None:
         self.model = model
@@ -555,7 +547,7 @@ class ImuArray:
         }
 
     @classmethod
-    def from_scenario(cls, scenario: Scenario, runs: Sequence[int] | Array) -> ImuArray:
+    def from_scenario(cls, scenario: Scenario, runs: ArrayLike) -> ImuArray:
         """The array of ``scenario.imu`` for the given run indices."""
         imu = scenario.imu
         C_sb = mounting_dcms(imu.mounting, imu.count, imu.mounting_euler_deg)
@@ -620,7 +612,7 @@ class ImuArray:
         true_s[..., 3:] = dv_k @ C_bs
         return true_s
 
-    def _apply_faults(self, out: tuple[Array, Array], t_s: Array) -> Array:
+    def _apply_faults(self, out: tuple[Array, Array], t_s: Array) -> NDArray[np.bool_]:
         """Add step/ramp/noise faults in place; return the stuck masks (2, K, T, 3)."""
         stuck = np.zeros((2, self.count, t_s.size, 3), dtype=np.bool_)
         dt = self.dt_s
@@ -643,7 +635,7 @@ class ImuArray:
                 stuck[s, f.imu, idx, f.axis] = True
         return stuck
 
-    def sample(self, dtheta_b_rad: Array, dv_b_mps: Array, t_s: Array) -> ImuSamples:
+    def sample(self, dtheta_b_rad: ArrayLike, dv_b_mps: ArrayLike, t_s: ArrayLike) -> ImuSamples:
         """The next block of IMU output for T truth increments shared by all runs.
 
         Parameters
@@ -715,12 +707,12 @@ def bench_imu(
     """
     from cosim.scenario import ImuConfig
 
-    model = ImuErrorModel.from_config(ImuConfig())
+    model = ImuErrorModel.from_config(ImuConfig.model_validate({}))
     array = ImuArray(model, mounting_dcms("aligned", imu_count), None, rate_hz, 0, np.arange(runs))
     T = max(1, round(block_s * rate_hz))
     dt = 1.0 / rate_hz
-    dth = np.tile([0.01 * dt, -0.02 * dt, 0.03 * dt], (T, 1))
-    dv = np.tile([0.5 * dt, 0.0, -G0_MPS2 * dt], (T, 1))
+    dth = np.tile(np.array([0.01, -0.02, 0.03]) * dt, (T, 1))
+    dv = np.tile(np.array([0.5, 0.0, -G0_MPS2]) * dt, (T, 1))
     array.sample(dth, dv, dt * np.arange(1, T + 1))  # compile / warm
     blocks = max(1, round(duration_s * rate_hz / T))
     t0 = time.perf_counter()
