@@ -281,21 +281,24 @@ def propagate_covariance_kernel(P, lat, lon, h, v, q, f_n_sum, dt, tau_a, tau_g,
                     b = j - j % 3
                     for k in range(b, b + 3):
                         FQ[i, k] += fij * Qg[j, k]
-        # P = Φ P Φᵀ + Q
-        PhiP[:] = 0.0
+        # P = Φ P Φᵀ + Q; the bias rows of Φ are diagonal (F_aa, F_gg), the 9 others dense
         for i in range(n):
-            for j in range(n):
-                pij = Phi[i, j]
-                if pij != 0.0:
-                    for k in range(n):
-                        PhiP[i, k] += pij * P[r, j, k]
+            for k in range(n):
+                s = 0.0
+                if i < 9:
+                    for j in range(n):
+                        s += Phi[i, j] * P[r, j, k]
+                else:
+                    s = Phi[i, i] * P[r, i, k]
+                PhiP[i, k] = s
         for i in range(n):
             for k in range(i, n):
                 s = Qg[i, k] * dt + 0.5 * dt * (FQ[i, k] + FQ[k, i])
-                for j in range(n):
-                    pkj = Phi[k, j]
-                    if pkj != 0.0:
-                        s += PhiP[i, j] * pkj
+                if k < 9:
+                    for j in range(n):
+                        s += PhiP[i, j] * Phi[k, j]
+                else:
+                    s += PhiP[i, k] * Phi[k, k]
                 P[r, i, k] = s
                 P[r, k, i] = s
         if bad_run < 0:
