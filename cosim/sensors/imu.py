@@ -423,27 +423,28 @@ def _error_kernel(pcg, gm, A, b0, phi, gm_drive, white_sd, true_s, dt, out_g, ou
     """
     R, K, T = pcg.shape[0], pcg.shape[1], true_s.shape[1]
     z = np.empty(12)
+    g = np.empty(6)  # GM state of (r, k), kept local so that it stays in cache and registers
+    bias_dt = np.empty(6)
+    a = np.empty((2, 3, 3))
     for r in range(R):
         for k in range(K):
             hi, lo, inc_hi, inc_lo = pcg[r, k, 0], pcg[r, k, 1], pcg[r, k, 2], pcg[r, k, 3]
+            g[:] = gm[r, k]
+            a[:] = A[r, k]
+            for c in range(6):
+                bias_dt[c] = b0[r, k, c] * dt
             for t in range(T):
                 for c in range(12):
                     z[c], hi, lo = _normal(hi, lo, inc_hi, inc_lo)
                 for s in range(2):
+                    x0, x1, x2 = true_s[k, t, 3 * s], true_s[k, t, 3 * s + 1], true_s[k, t, 3 * s + 2]
+                    out = out_g if s == 0 else out_a
                     for i in range(3):
                         c = 3 * s + i
-                        y = (
-                            A[r, k, s, i, 0] * true_s[k, t, 3 * s]
-                            + A[r, k, s, i, 1] * true_s[k, t, 3 * s + 1]
-                            + A[r, k, s, i, 2] * true_s[k, t, 3 * s + 2]
-                            + (b0[r, k, c] + gm[r, k, c]) * dt
-                            + white_sd[c] * z[c]
-                        )  # eq. (1)
-                        gm[r, k, c] = phi[c] * gm[r, k, c] + gm_drive[c] * z[6 + c]  # eq. (2)
-                        if s == 0:
-                            out_g[r, k, t, i] = y
-                        else:
-                            out_a[r, k, t, i] = y
+                        y = a[s, i, 0] * x0 + a[s, i, 1] * x1 + a[s, i, 2] * x2  # eq. (1)
+                        out[r, k, t, i] = y + bias_dt[c] + g[c] * dt + white_sd[c] * z[c]
+                        g[c] = phi[c] * g[c] + gm_drive[c] * z[6 + c]  # eq. (2)
+            gm[r, k] = g
             pcg[r, k, 0], pcg[r, k, 1] = hi, lo
 
 
