@@ -291,8 +291,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument(
         "--convention",
         choices=["stationary", "diffusion"],
-        default="stationary",
-        help="read sigma_b1 as the stationary std (default) or eq. (7)'s diffusion coefficient",
+        default="diffusion",
+        help="read sigma_b1 as eq. (7) literally, the diffusion coefficient (default, as the "
+        "paper's Fig. 1-2), or as the stationary std of the Gauss-Markov bias",
     )
     d.add_argument("--out", metavar="DIR", help="write figures and JSON here")
 
