@@ -111,8 +111,15 @@ def set_initial_conditions(
 
 
 def configure(fdm: Any, flaps_norm: float, gear_down: bool) -> None:
-    """Engines running, flaps and gear commanded (before ``run_ic``, DOMAIN.md 8)."""
+    """Engines running, flaps and gear commanded (before ``run_ic``, DOMAIN.md 8).
+
+    Piston engines also get mixture rich, both magnetos and propellers at full RPM (harmless
+    properties for a jet).
+    """
+    fdm["propulsion/magneto_cmd"] = 3
     for i in range(fdm.get_propulsion().get_num_engines()):
+        fdm[f"fcs/mixture-cmd-norm[{i}]"] = 1.0
+        fdm[f"fcs/advance-cmd-norm[{i}]"] = 1.0
         fdm[f"propulsion/engine[{i}]/set-running"] = 1
     fdm["fcs/flap-cmd-norm"] = flaps_norm
     fdm["gear/gear-cmd-norm"] = 1.0 if gear_down else 0.0
