@@ -300,7 +300,7 @@ class ParityFdi:
         self.n_short = self._whole(window_s, test_interval_s, "fdi_window_s")
         self.n_base = self._whole(baseline_s, test_interval_s, "fdi_baseline_s")
         self.thresholds = fdi_thresholds(p_false_alarm, self.K)
-        self.model, self.lever_arm_b_m, self.exclude = model, lever_arm_b_m, exclude
+        self.model, self.exclude = model, exclude
         R, n = self.R, 3 * self.K
         self._part, self._n_part = np.zeros((R, 2, n)), 0
         self._ring = np.zeros((self.n_short + self.n_base, R, 2, n))
@@ -308,11 +308,16 @@ class ParityFdi:
         self._chunks, self._nb = 0, 0
         self._var_cache: dict[int, Array] = {}
         self._q_cache: dict[tuple[int, int], Array] = {}
+        self._lever_arm = np.zeros((self.K, 3)) if lever_arm_b_m is None else np.asarray(
+            lever_arm_b_m, dtype=float)
+        self._has_lever_arm = bool(np.any(self._lever_arm))
         self._signal_terms = any(sm.scale_factor_sigma > 0.0 or sm.misalignment_sigma_rad > 0.0
                                  for sm in (model.gyro, model.accel))
         self.include = np.ones((R, self.K), dtype=bool)
         self.isolated_imu = np.full(R, -1, dtype=np.int64)
         self.detect_time_s = np.full(R, np.nan)
+        self._patterns: tuple[NDArray[np.int64], NDArray[np.intp]] | None = None
+        self._include_changed()
 
     @staticmethod
     def _whole(a: float, b: float, name: str) -> int:
@@ -359,13 +364,15 @@ class ParityFdi:
         self._short += chunk
         self._chunks += 1
 
-    def _chunks_of(self, m: Array) -> list[tuple[Array, int]]:
-        """Split (R, T, 2, 3K) samples into completed chunk sums; keep the partial chunk."""
+    def _chunks_of(self, dtheta: Array, dv: Array) -> list[tuple[Array, int]]:
+        """Split (R, K, T, 3) samples into completed chunk sums (R, 2, 3K) with the index of
+        their last sample; keep the partial chunk."""
         done, t = [], 0
-        T = m.shape[1]
+        T = dtheta.shape[2]
         while t < T:
             take = min(self.n_c - self._n_part, T - t)
-            self._part += m[:, t:t + take].sum(axis=1)
+            for s, x in enumerate((dtheta, dv)):
+                self._part[:, s] += x[:, :, t:t + take].sum(axis=2).reshape(self.R, -1)
             self._n_part += take
             t += take
             if self._n_part == self.n_c:
@@ -396,11 +403,13 @@ class ParityFdi:
             inc3 = np.repeat(self.include, 3, axis=1)[:, None, :]  # (R, 1, 3K)
             W = inc3 / (var + self._signal_variance(d))  # Σ⁻¹, 0 for excluded IMUs
             return parity_projector(self.H, W), np.arange(self.R)
-        codes = self.include @ (1 << np.arange(self.K))  # include pattern as an integer
-        if (codes == codes[0]).all():
-            patterns, which = codes[:1], np.zeros(self.R, dtype=np.intp)
-        else:
-            patterns, which = np.unique(codes, return_inverse=True)
+        if self._patterns is None:  # recomputed after an exclusion only
+            codes = self.include @ (1 << np.arange(self.K))  # include pattern as an integer
+            if (codes == codes[0]).all():
+                self._patterns = (codes[:1], np.zeros(self.R, dtype=np.intp))
+            else:
+                self._patterns = np.unique(codes, return_inverse=True)
+        patterns, which = self._patterns
         Q = []
         for code in patterns:
             key = (self._nb, int(code))
@@ -408,26 +417,33 @@ class ParityFdi:
                 row = np.repeat((int(code) >> np.arange(self.K)) & 1, 3).astype(float)
                 self._q_cache[key] = parity_projector(self.H, row[None] / var)
             Q.append(self._q_cache[key])
-        return np.stack(Q), which.ravel()
+        return (Q[0][None] if len(Q) == 1 else np.stack(Q)), which.ravel()
 
     def _test(self, t_s: float) -> Array:
         """Test the current window; isolate and exclude. Returns the test ratio (R,)."""
         dur = self.n_c * self.dt_s
         d = self._short / (self.n_short * dur) - self._base / (self._nb * dur)  # mean rates
         Q, which = self._projectors(d)
-        y = np.empty_like(d)
-        for p in range(Q.shape[0]):
-            runs = which == p
-            y[runs] = np.einsum("cij,rcj->rci", Q[p], d[runs])
+        if Q.shape[0] == 1:
+            y = np.einsum("cij,rcj->rci", Q[0], d)
+        else:
+            y = np.einsum("rcij,rcj->rci", Q[which], d)
         D = np.einsum("rci,rci->rc", d, y)  # eq. GLT detection: pᵀ(VΣVᵀ)⁻¹p
-        n_inc = self.include.sum(axis=1)
-        ratio = D / self.thresholds[n_inc][:, None]  # (R, 2)
+        n_inc = self._n_inc
+        ratio = D / self._thresholds_r  # (R, 2)
         alarm = (ratio > 1.0).any(axis=1)
         self.detect_time_s[alarm & np.isnan(self.detect_time_s)] = t_s
-        if self.exclude:
+        if self.exclude and alarm.any():
             for r in np.flatnonzero(alarm & (n_inc >= 2)):
                 self._isolate(int(r), Q[which[r]], y[r], ratio[r])
+            self._include_changed()
         return ratio.max(axis=1)
+
+    def _include_changed(self) -> None:
+        """Refresh what depends on the include mask (patterns, dof, thresholds)."""
+        self._patterns = None
+        self._n_inc = self.include.sum(axis=1)
+        self._thresholds_r = self.thresholds[self._n_inc][:, None]
 
     def _isolate(self, r: int, Q: Array, y: Array, ratio: Array) -> None:
         """GLT isolation in run r: exclude the IMU of the most likely faulty axis once its
@@ -463,14 +479,12 @@ class ParityFdi:
         if dth.shape[:2] != (self.R, self.K) or abs(samples.dt_s - self.dt_s) > 1e-12:
             raise InputError(f"FDI: samples {dth.shape} at dt {samples.dt_s} s; built for R = "
                              f"{self.R}, K = {self.K}, dt = {self.dt_s} s")
-        if self.lever_arm_b_m is not None and np.any(self.lever_arm_b_m):
+        if self._has_lever_arm:
             dth_b, _ = fuse(dth, dv, self.C_sb, self.include)
-            dv = dv - centripetal_s(dth_b, self.C_sb, self.lever_arm_b_m, self.dt_s)
-        m = np.stack([dth, dv], axis=3)  # (R, K, T, 2, 3)
-        m = m.transpose(0, 2, 3, 1, 4).reshape(self.R, -1, 2, 3 * self.K)  # (R, T, 2, 3K)
+            dv = dv - centripetal_s(dth_b, self.C_sb, self._lever_arm, self.dt_s)
         alarm = np.zeros(self.R, dtype=bool)
         stat = np.full(self.R, np.nan)
-        for chunk, i in self._chunks_of(m):
+        for chunk, i in self._chunks_of(dth, dv):
             self._push(chunk)
             if self._chunks >= self.n_short and self._nb >= self.n_short:
                 ratio = self._test(float(t[i]))
