@@ -323,6 +323,110 @@ def _put_neg_skew(M, i, j, x, y, z):
     M[i + 2, j], M[i + 2, j + 1] = y, -x
 
 
+@numba.njit(cache=True)
+def correct_position_kernel(P, nu, l_n, Rm, valid, gate, x, nis, accepted):
+    """χ²-gated Joseph-form update with a lever-arm position fix, in place, for ``R`` runs.
+
+    The measurement of ``correct`` with ``z = −nu`` (estimate − fix) and
+    ``H = [I₃, 0, −[l_n×], 0, 0]``, written out because 15×15 products dominate:
+    ``S = H P Hᵀ + R``, ``K = P Hᵀ S⁻¹``, ``x = K z``,
+    ``P = (I − K H) P (I − K H)ᵀ + K R Kᵀ`` (the tests check that both agree).
+
+    Parameters (R runs): ``P (R, 15, 15)`` updated where accepted; ``nu (R, 3)`` innovation fix −
+    predicted antenna, NED m; ``l_n (R, 3)`` lever arm in NED, m; ``Rm (R, 3, 3)`` fix covariance;
+    ``valid (R,)``; ``gate`` χ² threshold. Outputs: ``x (R, 15)`` (zero where not accepted),
+    ``nis (R,)``, ``accepted (R,)``. Returns ``(run, state)`` of the first updated covariance
+    whose Cholesky factorization fails, else ``(−1, −1)``.
+    """
+    n = 15
+    PHt = np.zeros((n, 3))
+    S = np.zeros((3, 3))
+    Si = np.zeros((3, 3))
+    K = np.zeros((n, 3))
+    M = np.zeros((n, n))
+    MHt = np.zeros((n, 3))
+    L = np.zeros((n, n))
+    bad_run, bad_state = -1, -1
+    for r in range(P.shape[0]):
+        x[r, :] = 0.0
+        accepted[r] = False
+        nis[r] = np.nan
+        if not valid[r]:
+            continue
+        l0, l1, l2 = l_n[r, 0], l_n[r, 1], l_n[r, 2]
+        # P Hᵀ = P[:, p] + P[:, ψ] [l×]   (Hᵀ = [I; 0; [l×]; 0; 0] since (−[l×])ᵀ = [l×])
+        for i in range(n):
+            a0, a1, a2 = P[r, i, 6], P[r, i, 7], P[r, i, 8]
+            PHt[i, 0] = P[r, i, 0] + a1 * l2 - a2 * l1
+            PHt[i, 1] = P[r, i, 1] - a0 * l2 + a2 * l0
+            PHt[i, 2] = P[r, i, 2] + a0 * l1 - a1 * l0
+        # S = H (P Hᵀ) + R, H rows: e_i − ([l×] ψ)_i
+        for j in range(3):
+            b0, b1, b2 = PHt[6, j], PHt[7, j], PHt[8, j]
+            S[0, j] = PHt[0, j] - (l1 * b2 - l2 * b1) + Rm[r, 0, j]
+            S[1, j] = PHt[1, j] - (l2 * b0 - l0 * b2) + Rm[r, 1, j]
+            S[2, j] = PHt[2, j] - (l0 * b1 - l1 * b0) + Rm[r, 2, j]
+        det = (S[0, 0] * (S[1, 1] * S[2, 2] - S[1, 2] * S[2, 1])
+               - S[0, 1] * (S[1, 0] * S[2, 2] - S[1, 2] * S[2, 0])
+               + S[0, 2] * (S[1, 0] * S[2, 1] - S[1, 1] * S[2, 0]))  # fmt: skip
+        if not det > 0.0:
+            continue
+        Si[0, 0] = (S[1, 1] * S[2, 2] - S[1, 2] * S[2, 1]) / det
+        Si[0, 1] = (S[0, 2] * S[2, 1] - S[0, 1] * S[2, 2]) / det
+        Si[0, 2] = (S[0, 1] * S[1, 2] - S[0, 2] * S[1, 1]) / det
+        Si[1, 0] = (S[1, 2] * S[2, 0] - S[1, 0] * S[2, 2]) / det
+        Si[1, 1] = (S[0, 0] * S[2, 2] - S[0, 2] * S[2, 0]) / det
+        Si[1, 2] = (S[0, 2] * S[1, 0] - S[0, 0] * S[1, 2]) / det
+        Si[2, 0] = (S[1, 0] * S[2, 1] - S[1, 1] * S[2, 0]) / det
+        Si[2, 1] = (S[0, 1] * S[2, 0] - S[0, 0] * S[2, 1]) / det
+        Si[2, 2] = (S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]) / det
+        z0, z1, z2 = -nu[r, 0], -nu[r, 1], -nu[r, 2]  # z = estimate − fix = −ν
+        q = 0.0
+        for i in range(3):
+            q += (z0 * Si[0, i] + z1 * Si[1, i] + z2 * Si[2, i]) * (z0, z1, z2)[i]
+        nis[r] = q  # νᵀ S⁻¹ ν
+        if not q <= gate:
+            continue
+        accepted[r] = True
+        for i in range(n):
+            for j in range(3):
+                K[i, j] = PHt[i, 0] * Si[0, j] + PHt[i, 1] * Si[1, j] + PHt[i, 2] * Si[2, j]
+            x[r, i] = K[i, 0] * z0 + K[i, 1] * z1 + K[i, 2] * z2
+        # Joseph form: M = (I − K H) P = P − K (P Hᵀ)ᵀ;  P = M − (M Hᵀ) Kᵀ + K R Kᵀ
+        for i in range(n):
+            for k in range(n):
+                M[i, k] = P[r, i, k] - (K[i, 0] * PHt[k, 0] + K[i, 1] * PHt[k, 1]
+                                        + K[i, 2] * PHt[k, 2])  # fmt: skip
+        for i in range(n):
+            a0, a1, a2 = M[i, 6], M[i, 7], M[i, 8]
+            MHt[i, 0] = M[i, 0] + a1 * l2 - a2 * l1
+            MHt[i, 1] = M[i, 1] - a0 * l2 + a2 * l0
+            MHt[i, 2] = M[i, 2] + a0 * l1 - a1 * l0
+        for i in range(n):
+            for k in range(i, n):
+                s = M[i, k]
+                for j in range(3):
+                    KR = K[i, 0] * Rm[r, 0, j] + K[i, 1] * Rm[r, 1, j] + K[i, 2] * Rm[r, 2, j]
+                    s += (KR - MHt[i, j]) * K[k, j]
+                P[r, i, k] = s
+                P[r, k, i] = s
+        if bad_run < 0:  # Cholesky: positive definite?
+            for j in range(n):
+                d = P[r, j, j]
+                for k in range(j):
+                    d -= L[j, k] * L[j, k]
+                if not d > 0.0:
+                    bad_run, bad_state = r, j
+                    break
+                L[j, j] = np.sqrt(d)
+                for i in range(j + 1, n):
+                    t = P[r, i, j]
+                    for k in range(j):
+                        t -= L[i, k] * L[j, k]
+                    L[i, j] = t / L[j, j]
+    return bad_run, bad_state
+
+
 def chi2_gate(probability: float, dof: int) -> float:
     """Innovation gate: the ``probability`` quantile of χ²(dof); reject when ``nis`` exceeds it."""
     return float(chi2.ppf(probability, dof))

@@ -19,16 +19,18 @@ correction), eq. 14.? lever arm; the paper, section II.C.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cosim import geo
 from cosim.nav import ekf
-from cosim.nav.strapdown import NavState, mechanize_in_place
+from cosim.nav.strapdown import NavState, _qmul, _radii, _rotvec_quat, mechanize_in_place
 from cosim.rng import Source, generator
 
 Array = NDArray[np.float64]
@@ -144,14 +146,6 @@ class UpdateResult:
     innovation_ned_m: Array
     nis: Array
     accepted: NDArray[np.bool_]
-
-
-def _ned_offset(lat: Array, lon: Array, h: Array, lat0: Array, lon0: Array, h0: Array) -> Array:
-    """Small NED offset (m) of (lat, lon, h) from (lat0, lon0, h0), curvilinear (Groves eq. 2.119)."""
-    R_N, R_E = geo.radii_of_curvature(lat0)
-    return np.stack(
-        [(lat - lat0) * (R_N + h0), (lon - lon0) * (R_E + h0) * np.cos(lat0), -(h - h0)], axis=-1
-    )
 
 
 class Navigator:
@@ -324,39 +318,69 @@ class Navigator:
         """
         self._propagate_covariance()  # bring P to the fix time
         R = self._lat.shape[0]
-        valid = np.broadcast_to(np.asarray(valid, dtype=bool), (R,))
-        lat = np.where(valid, np.asarray(fix_lat_rad, dtype=np.float64), self._lat)
-        lon = np.where(valid, np.asarray(fix_lon_rad, dtype=np.float64), self._lon)
-        h = np.where(valid, np.asarray(fix_h_m, dtype=np.float64), self._h)
-        C_nb = geo.quat_to_dcm(self._q)
-        l_n = np.einsum("rij,j->ri", C_nb, self._params.lever_arm_b_m)  # lever arm, NED
-        nu = _ned_offset(lat, lon, h, self._lat, self._lon, self._h) - l_n  # fix − predicted antenna
-        nu[~valid] = 0.0
-        H = np.zeros((R, 3, ekf.N_STATES))
-        H[:, :, ekf.POS] = np.eye(3)
-        H[:, :, ekf.ATT] = -geo.skew(l_n)  # Ĉ l − C l = [ψ×] l_n = −[l_n×] ψ
-        Rm = np.broadcast_to(np.asarray(cov_ned_m2, dtype=np.float64), (R, 3, 3))
-        x, P, nis = ekf.correct(np.zeros((R, ekf.N_STATES)), self._P, -nu, H, Rm)  # z = est − fix
-        accepted = valid & (nis <= self._gate)
-        self._P = np.where(accepted[:, None, None], 0.5 * (P + np.swapaxes(P, 1, 2)), self._P)
-        self._feed_back(np.where(accepted[:, None], x, 0.0))
+        valid = np.ascontiguousarray(np.broadcast_to(np.asarray(valid, dtype=bool), (R,)))
+        fix = [np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), (R,)))
+               for a in (fix_lat_rad, fix_lon_rad, fix_h_m)]  # fmt: skip
+        Rm = np.ascontiguousarray(np.broadcast_to(np.asarray(cov_ned_m2, dtype=np.float64), (R, 3, 3)))
+        nu, l_n = np.empty((R, 3)), np.empty((R, 3))
+        _innovation_kernel(self._lat, self._lon, self._h, self._q, fix[0], fix[1], fix[2], valid,
+                           self._params.lever_arm_b_m, nu, l_n)  # fmt: skip
+        x, nis, accepted = np.empty((R, ekf.N_STATES)), np.empty(R), np.empty(R, dtype=bool)
+        r, i = ekf.correct_position_kernel(self._P, nu, l_n, Rm, valid, self._gate, x, nis, accepted)
+        if r >= 0:
+            raise ekf.divergence_error(self._runs, r, self._t_s, i, self._P)
+        _feedback_kernel(x, accepted, self._lat, self._lon, self._h, self._v, self._q, self._b_a,
+                         self._b_g)  # fmt: skip
         self._mark_start()
-        ekf.check_divergence(self._P, self._t_s, self._runs, self._nav_arrays())
-        nan = np.where(valid, 0.0, np.nan)
-        self._nis_ratio = (nis + nan) / self._gate
-        return UpdateResult(innovation_ned_m=nu + nan[:, None], nis=nis + nan, accepted=accepted)
+        nu[~valid] = np.nan
+        self._nis_ratio = nis / self._gate
+        return UpdateResult(innovation_ned_m=nu, nis=nis, accepted=accepted)
 
-    def _feed_back(self, x: Array) -> None:
-        """Closed-loop correction of the strapdown and bias estimates, then δx = 0 (Groves 14.1.1)."""
-        R_N, R_E = geo.radii_of_curvature(self._lat)
-        dp, dv, psi = x[:, ekf.POS], x[:, ekf.VEL], x[:, ekf.ATT]
-        self._lat -= dp[:, 0] / (R_N + self._h)
-        self._lon -= dp[:, 1] / ((R_E + self._h) * np.cos(self._lat))
-        self._h += dp[:, 2]
-        self._v -= dv
-        self._q = geo.quat_normalize(geo.quat_multiply(geo.rotvec_to_quat(-psi), self._q))
-        self._b_a -= x[:, ekf.BA]
-        self._b_g -= x[:, ekf.BG]
+
+@numba.njit(cache=True)
+def _innovation_kernel(lat, lon, h, q, fix_lat, fix_lon, fix_h, valid, lever_b, nu, l_n):
+    """Lever arm ``l_n = C_nb l_b`` and innovation ``ν = fix − (p + l_n)`` in NED metres
+    (curvilinear small offsets, Groves eq. 2.119); ν = 0 where there is no fix."""
+    for r in range(lat.shape[0]):
+        q0, q1, q2, q3 = q[r, 0], q[r, 1], q[r, 2], q[r, 3]
+        b0, b1, b2 = lever_b[0], lever_b[1], lever_b[2]
+        l_n[r, 0] = (q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3) * b0 + 2 * (q1 * q2 - q0 * q3) * b1 \
+            + 2 * (q1 * q3 + q0 * q2) * b2
+        l_n[r, 1] = 2 * (q1 * q2 + q0 * q3) * b0 + (q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3) * b1 \
+            + 2 * (q2 * q3 - q0 * q1) * b2
+        l_n[r, 2] = 2 * (q1 * q3 - q0 * q2) * b0 + 2 * (q2 * q3 + q0 * q1) * b1 \
+            + (q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3) * b2
+        if not valid[r]:
+            nu[r, 0], nu[r, 1], nu[r, 2] = 0.0, 0.0, 0.0
+            continue
+        RN, RE = _radii(math.sin(lat[r]))
+        nu[r, 0] = (fix_lat[r] - lat[r]) * (RN + h[r]) - l_n[r, 0]
+        nu[r, 1] = (fix_lon[r] - lon[r]) * (RE + h[r]) * math.cos(lat[r]) - l_n[r, 1]
+        nu[r, 2] = -(fix_h[r] - h[r]) - l_n[r, 2]
+
+
+@numba.njit(cache=True)
+def _feedback_kernel(x, accepted, lat, lon, h, v, q, b_a, b_g):
+    """Closed-loop correction of the accepted runs with ``x = estimate − truth``, then δx = 0.
+
+    ``p −= δp`` (curvilinear), ``v −= δv``, ``Ĉ ← exp(−[ψ×]) Ĉ`` (``q ← q(−ψ) ⊗ q``),
+    ``b̂ −= δb`` (Groves 2nd ed. ch. 14.1.1, closed-loop integration).
+    """
+    for r in range(lat.shape[0]):
+        if not accepted[r]:
+            continue
+        RN, RE = _radii(math.sin(lat[r]))
+        lat[r] -= x[r, 0] / (RN + h[r])
+        lon[r] -= x[r, 1] / ((RE + h[r]) * math.cos(lat[r]))
+        h[r] += x[r, 2]
+        for i in range(3):
+            v[r, i] -= x[r, 3 + i]
+            b_a[r, i] -= x[r, 9 + i]
+            b_g[r, i] -= x[r, 12 + i]
+        p0, p1, p2, p3 = _rotvec_quat(-x[r, 6], -x[r, 7], -x[r, 8])
+        q0, q1, q2, q3 = _qmul(p0, p1, p2, p3, q[r, 0], q[r, 1], q[r, 2], q[r, 3])
+        nq = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        q[r, 0], q[r, 1], q[r, 2], q[r, 3] = q0 / nq, q1 / nq, q2 / nq, q3 / nq
 
 
 def initial_state_from_truth(

@@ -211,3 +211,32 @@ def test_kernel_flags_a_non_finite_state():
     bad = ekf.propagate_covariance_kernel(P, lat, np.zeros(3), h, v, q, f_n * 0.1, 0.1,
                                           TAU_A, TAU_G, np.ascontiguousarray(np.diagonal(QC)))  # fmt: skip
     assert bad[0] == 1
+
+
+def test_position_update_kernel_equals_correct_with_the_lever_arm_h():
+    # z = estimate − fix = −ν and H = [I, 0, −[l_n×], 0, 0]: the kernel's x, P and NIS equal the
+    # readable Joseph-form correct(); a run beyond the gate and an invalid run are left alone.
+    rng = np.random.default_rng(6)
+    R = 40
+    P = _random_spd(rng, R, 15) * 0.05
+    nu = rng.normal(0, 1.0, (R, 3))
+    nu[7] = [300.0, 0.0, 0.0]  # far beyond the gate
+    l_n = rng.normal(0, 4.0, (R, 3))
+    Rm = _random_spd(rng, R, 3) * 0.3
+    valid = np.ones(R, dtype=bool)
+    valid[11] = False
+    H = np.zeros((R, 3, 15))
+    H[:, :, 0:3] = np.eye(3)
+    H[:, :, 6:9] = -geo.skew(l_n)
+    x_ref, P_ref, nis_ref = ekf.correct(np.zeros((R, 15)), P, -nu, H, Rm)
+    gate = ekf.chi2_gate(0.9999, 3)
+    Pk, x, nis, acc = P.copy(), np.empty((R, 15)), np.empty(R), np.empty(R, dtype=bool)
+    assert ekf.correct_position_kernel(Pk, nu, l_n, Rm, valid, gate, x, nis, acc) == (-1, -1)
+    want = valid & (nis_ref <= gate)
+    assert not want[7] and not want[11] and want.sum() == R - 2
+    assert np.array_equal(acc, want)
+    np.testing.assert_allclose(nis[valid], nis_ref[valid], rtol=1e-10)
+    assert np.isnan(nis[11])
+    np.testing.assert_allclose(x[want], x_ref[want], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(Pk[want], P_ref[want], rtol=1e-9, atol=1e-12)
+    assert np.array_equal(Pk[~want], P[~want]) and not x[~want].any()
