@@ -271,8 +271,11 @@ class ParityFdi:
     of the slowly varying GM bias differences that the parity vector would otherwise carry; its
     exact covariance (white noise, discrete GM, quantisation, scale factor and misalignment on
     the signal change) is Σ, so ``D = dᵀ Q d ~ χ²(3n - 3)`` fault-free with n trusted IMUs.
-    A fault is isolated by GLT and the IMU excluded when its parity column is distinguishable
-    from every other IMU's (|correlation| < 1; for aligned IMUs n >= 3).
+    Tests start once the baseline is as long as the window (2 s with the defaults). A fault is
+    isolated by GLT and the IMU excluded when its parity column is distinguishable from every
+    other IMU's (|correlation| < 1; for aligned IMUs n >= 3) and its statistic exceeds every
+    other IMU's by ``ISOLATION_MARGIN`` (else the alarm stands and isolation waits for the next
+    alarming test). With two aligned IMUs left a second fault is detected, not isolated.
 
     Parameters
     ----------

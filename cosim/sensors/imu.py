@@ -282,8 +282,8 @@ def mounting_dcms(
     Parameters
     ----------
     preset : ``single`` (K = 1), ``aligned`` (K identical triads), ``orthogonal-3`` (the paper:
-        3 aligned triads), ``tetrahedral`` (K <= 4 triads whose x axes point along the faces of
-        a tetrahedron, pairwise cos -1/3, DOMAIN.md 6) or ``custom``.
+        3 aligned triads), ``tetrahedral`` (K <= 4 triads whose x axes point along the four
+        tetrahedron directions of DOMAIN.md 6, pairwise cos -1/3) or ``custom``.
     count : K.
     euler_deg : (K, 3) roll, pitch, yaw [deg] of sensor frame k relative to the body
         (``C_bs = euler_to_dcm(...)``, ``C_sb = C_bsᵀ``), for ``custom``.
@@ -304,8 +304,8 @@ def mounting_dcms(
             )
         return np.stack([_axis_frame(a) for a in TETRAHEDRON_AXES[:count]])
     if preset == "custom":
-        e = np.asarray(euler_deg, dtype=float) * DEG
-        if euler_deg is None or e.shape != (count, 3):
+        e = np.asarray([] if euler_deg is None else euler_deg, dtype=float) * DEG
+        if e.shape != (count, 3) or not np.isfinite(e).all():
             raise InputError(f"imu.mounting_euler_deg: need {count} rows of 3 angles [deg]")
         return check_mounting(np.swapaxes(euler_to_dcm(e[:, 0], e[:, 1], e[:, 2]), 1, 2))
     raise InputError(
@@ -422,7 +422,7 @@ def _error_kernel(pcg, gm, A, b0, phi, gm_drive, white_sd, true_s, dt, out_g, ou
     out_g/out_a (R,K,T,3) increments.
     """
     R, K, T = pcg.shape[0], pcg.shape[1], true_s.shape[1]
-    z = np.empty(12)
+    z = np.empty(NORMALS_PER_SAMPLE)
     g = np.empty(6)  # GM state of (r, k), kept local so that it stays in cache and registers
     bias_dt = np.empty(6)
     a = np.empty((2, 3, 3))
@@ -434,7 +434,7 @@ def _error_kernel(pcg, gm, A, b0, phi, gm_drive, white_sd, true_s, dt, out_g, ou
             for c in range(6):
                 bias_dt[c] = b0[r, k, c] * dt
             for t in range(T):
-                for c in range(12):
+                for c in range(NORMALS_PER_SAMPLE):
                     z[c], hi, lo = _normal(hi, lo, inc_hi, inc_lo)
                 for s in range(2):
                     x0, x1, x2 = true_s[k, t, 3 * s], true_s[k, t, 3 * s + 1], true_s[k, t, 3 * s + 2]

@@ -278,3 +278,34 @@ def test_fdi_from_scenario_and_bad_settings() -> None:
         fdi.step(ImuArray.from_scenario(sc, [0, 1, 2]).sample(*static_truth(10)))
     with pytest.raises(InputError, match="fdi_window_s"):
         sc.with_updates({"fusion": {"fdi_window_s": 0.55}})
+
+
+@pytest.mark.slow
+def test_fdi_threshold_covers_scale_factor_and_misalignment_in_motion() -> None:
+    # a body whose rates and specific force ramp up: window and baseline means differ, so a
+    # 5000 ppm scale factor and 5 mrad misalignment show in the parity vector. Their variance
+    # (σ_sf² Δs² + σ_m² Σ_other Δs²) is part of Σ, so D keeps its χ² law (KS on 2000 runs).
+    g, a = MODEL.gyro, MODEL.accel
+    from dataclasses import replace
+
+    model = ImuErrorModel(replace(g, scale_factor_sigma=5e-3, misalignment_sigma_rad=5e-3),
+                          replace(a, scale_factor_sigma=5e-3, misalignment_sigma_rad=5e-3))
+    R, T = 2000, 10
+    arr = ImuArray(model, mounting_dcms("tetrahedral", 3), None, 1 / DT, 3, np.arange(R))
+    fdi = ParityFdi(model, arr.C_sb, R, 1 / DT, p_false_alarm=0.01, exclude=False)
+    plain = ParityFdi(only(dict(white_density_u_rthz=g.white_density_u_rthz,
+                                gm_sigma_u=g.gm_sigma_u, gm_tau_s=g.gm_tau_s),
+                           dict(white_density_u_rthz=a.white_density_u_rthz,
+                                gm_sigma_u=a.gm_sigma_u, gm_tau_s=a.gm_tau_s)),
+                      arr.C_sb, R, 1 / DT, p_false_alarm=0.01, exclude=False)
+    for b in range(60):
+        t = DT * np.arange(b * T + 1, (b + 1) * T + 1)
+        w = np.outer(t, [0.02, -0.03, 0.025])  # rad/s, ramping
+        f = np.column_stack([0.3 * t, 0.1 * t, -G - 0.2 * t])
+        s = arr.sample(w * DT, f * DT, t)
+        state, naive = fdi.step(s), plain.step(s)
+    T_d = fdi_thresholds(0.01, 3)[3]
+    ks = stats.kstest(state.statistic, lambda x: stats.chi2.cdf(x * T_d, 6) ** 2)
+    assert ks.pvalue > 1e-3
+    assert naive.alarm.mean() > 3 * 0.01  # without the signal terms: far too many alarms
+    assert abs(state.alarm.mean() - 0.01) < 3 * math.sqrt(0.01 * 0.99 / R)
