@@ -208,3 +208,41 @@ def test_bench_reports_cost_per_step_and_real_time_factor():
     out = bench_navigator(seconds_r1=1.0, seconds_r1000=0.5)
     assert set(out) == {"step_us_r1", "rtf_r1", "run_step_us_r1000", "run_sim_s_per_s_r1000"}
     assert all(np.isfinite(v) and v > 0 for v in out.values())
+
+
+def _noisy_increments(truth, R, T, seed=9):
+    rng = np.random.default_rng(seed)
+    dth = truth.dtheta_b_rad[1 : T + 1] + rng.normal(0, 1e-5, (R, T, 3))
+    dv = truth.dv_b_mps[1 : T + 1] + rng.normal(0, 1e-3, (R, T, 3))
+    return dth, dv
+
+
+def test_any_block_split_gives_the_same_result(truth):
+    # The loop may hand over blocks of any length: covariance epochs stay on whole IMU steps
+    # (every 10 at 100 Hz / 10 Hz), so blocks of 7 and one block of 210 agree bit for bit.
+    R, T = 3, 210
+    dth, dv = _noisy_increments(truth, R, T)
+    navs = [Navigator(_params(), _truth_state(truth, 0, R), _params().initial.covariance(), 0.0)
+            for _ in range(2)]  # fmt: skip
+    navs[0].propagate(dth, dv, 0.01)
+    for k in range(0, T, 7):
+        navs[1].propagate(dth[:, k : k + 7], dv[:, k : k + 7], 0.01)
+    assert navs[0].t_s == pytest.approx(2.1) and navs[1].t_s == pytest.approx(2.1)
+    assert np.array_equal(navs[0].P, navs[1].P)
+    assert np.array_equal(navs[0].state.q_nb, navs[1].state.q_nb)
+
+
+def test_covariance_rate_is_independent_of_the_strapdown_rate(truth):
+    # 10 Hz and 100 Hz covariance propagation over 20 s of coasting give the same σ within 1 %
+    # (second-order discretization along a manoeuvring flight); the strapdown is the same.
+    R, T = 1, 2000
+    dth, dv = _noisy_increments(truth, R, T)
+    sig = []
+    for rate in (10.0, 100.0):
+        p = _params()
+        p = NavigatorParams(p.imu, rate, p.gate_probability, p.lever_arm_b_m, p.initial)
+        nav = Navigator(p, _truth_state(truth, 0, R), p.initial.covariance(), 0.0)
+        nav.propagate(dth, dv, 0.01)
+        sig.append(np.sqrt(np.diagonal(nav.P[0])))
+    np.testing.assert_allclose(sig[0], sig[1], rtol=0.01)
+    assert sig[0][2] > 3.0  # the vertical has grown from 1 m to 3.5 m: the rates matter here
