@@ -38,6 +38,9 @@ from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba.core import types
+from numba.extending import intrinsic
 from numba.np.random._constants import (
     fi_double,
     ki_double,
@@ -315,20 +318,23 @@ def mounting_dcms(
 
 # --- the random stream: PCG64 + numpy's ziggurat, in numba -------------------------------------
 
-_M32 = np.uint64(0xFFFFFFFF)
-_S32 = np.uint64(32)
 _MUL_HI = np.uint64(2549297995355413924)  # PCG_DEFAULT_MULTIPLIER_128 (numpy pcg64.h)
 _MUL_LO = np.uint64(4865540595714422341)
 _ONE = np.uint64(1)
 _ZERO = np.uint64(0)
 
 
-@numba.njit(cache=True, inline="always")
-def _mulhi(a: np.uint64, b: np.uint64) -> np.uint64:
-    a_lo, a_hi, b_lo, b_hi = a & _M32, a >> _S32, b & _M32, b >> _S32
-    p0, p1, p2 = a_lo * b_lo, a_lo * b_hi, a_hi * b_lo
-    mid = (p0 >> _S32) + (p1 & _M32) + (p2 & _M32)
-    return a_hi * b_hi + (p1 >> _S32) + (p2 >> _S32) + (mid >> _S32)
+@intrinsic
+def _mulhi(typingctx, a, b):  # noqa: ANN001, ANN202
+    """High 64 bits of the 128-bit product of two uint64 (one ``mul`` instruction in LLVM IR)."""
+    sig = types.uint64(types.uint64, types.uint64)
+
+    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202
+        i128 = ir.IntType(128)
+        p = builder.mul(builder.zext(args[0], i128), builder.zext(args[1], i128))
+        return builder.trunc(builder.lshr(p, ir.Constant(i128, 64)), ir.IntType(64))
+
+    return sig, codegen
 
 
 @numba.njit(cache=True, inline="always")
