@@ -347,7 +347,7 @@ def _next_uint64(
     it in registers.
     """
     new_lo = lo * _MUL_LO
-    new_hi = _mulhi(lo, _MUL_LO) + lo * _MUL_HI + hi * _MUL_LO
+    new_hi = _mulhi(lo, _MUL_LO) + lo * _MUL_HI + hi * _MUL_LO  # type: ignore[call-arg]
     lo2 = new_lo + inc_lo
     hi2 = new_hi + inc_hi + (_ONE if lo2 < new_lo else _ZERO)
     x = hi2 ^ lo2
