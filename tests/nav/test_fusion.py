@@ -310,3 +310,16 @@ def test_fdi_threshold_covers_scale_factor_and_misalignment_in_motion() -> None:
     assert ks.pvalue > 1e-3
     assert naive.alarm.mean() > 3 * 0.01  # without the signal terms: far too many alarms
     assert abs(state.alarm.mean() - 0.01) < 3 * math.sqrt(0.01 * 0.99 / R)
+
+
+def test_fdi_blocks_of_any_length_give_the_same_decisions() -> None:
+    fault = ImuFault(0, Sensor.GYRO, 1, FaultKind.RAMP, 2.3, math.inf, 0.05)  # 0.05 rad/s²
+    results = []
+    for block in (7, 50):
+        _, states = run_fdi(MODEL, mounting_dcms("aligned", 3), np.arange(10), [fault], 3.5,
+                            block=block, baseline_s=2.0)
+        results.append(states[-1])
+    a, b = results
+    assert np.all(np.isfinite(a.detect_time_s)) and np.all(a.isolated_imu == 0)
+    np.testing.assert_array_equal(a.detect_time_s, b.detect_time_s)
+    np.testing.assert_array_equal(a.include, b.include)
