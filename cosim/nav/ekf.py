@@ -200,119 +200,145 @@ def correct(
 
 
 @numba.njit(cache=True)
-def propagate_covariance_kernel(P, lat, lon, h, v, q, f_n_sum, dt, tau_a, tau_g, qc):  # noqa: E501
+def propagate_covariance_kernel(P, lat, lon, h, v, q, f_n_sum, dt, tau_a, tau_g, qc):
     """``error_dynamics`` + ``discretize`` + ``predict`` fused, in place, for ``R`` runs.
 
-    The same equations as the three numpy functions (the tests check that they agree), written
-    as sparse scalar loops because 15×15 products dominate the campaign cost. ``P (R, 15, 15)``
-    is overwritten; ``lat, h (R,)``, ``v (R, 3)``, ``q (R, 4)`` are the state at which ``F`` is
-    evaluated (the navigator passes the mid-interval state, which makes the time-varying ``F``
-    second-order accurate too); ``lon`` is only checked; ``f_n_sum (R, 3)`` is ``∫ f_n dt`` over
-    ``dt``; ``qc (12,)`` the diagonal of ``Qc``. Each run is computed alone and in the same order whatever ``R`` (batch invariance).
-    Returns ``(run, state)`` of the first non-finite navigation state (state −1) or covariance
-    with a non-finite or non-positive variance, else ``(−1, −1)``.
+    The same equations as the three numpy functions (the tests check that they agree), as
+    scalar loops that skip the structural zeros, because 15×15 products dominate the campaign
+    cost. ``P (R, 15, 15)`` is overwritten; ``lat, h (R,)``, ``v (R, 3)``, ``q (R, 4)`` are the
+    state at which ``F`` is evaluated (the navigator passes the mid-interval state, which keeps
+    the time-varying ``F`` second-order accurate); ``lon`` is only checked; ``f_n_sum (R, 3)`` is
+    ``∫ f_n dt`` over ``dt``; ``qc (12,)`` the diagonal of ``Qc``. Each run is computed alone and
+    in the same order whatever ``R`` (batch invariance). Returns ``(run, state)`` of the first
+    non-finite navigation state (state −1) or non-finite / non-positive variance, else (−1, −1).
     """
-    n = 15
-    F = np.zeros((n, n))
-    Phi = np.zeros((n, n))
-    Qg = np.zeros((n, n))
-    FQ = np.zeros((n, n))
-    PhiP = np.zeros((n, n))
+    n = N_STATES
+    F, Phi, Qg = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
+    FQ, PhiP = np.zeros((n, n)), np.zeros((n, n))
+    C = np.zeros((3, 3))
     bad_run, bad_state = -1, -1
     for r in range(P.shape[0]):
-        sL, cL = np.sin(lat[r]), np.cos(lat[r])
-        d = 1.0 - _E2 * sL * sL
-        RN, RE = _A * (1.0 - _E2) / (d * np.sqrt(d)), _A / np.sqrt(d)
-        hh, vN, vE = h[r], v[r, 0], v[r, 1]
-        wie = (_WIE * cL, 0.0, -_WIE * sL)
-        wen = (vE / (RE + hh), -vN / (RN + hh), -vE * sL / cL / (RE + hh))
-        s2 = sL * sL
-        g = _GE * (1.0 + SOMIGLIANA_K * s2) / np.sqrt(d) * (
-            1.0 - 2.0 / _A * (1.0 + _F * (1.0 - 2.0 * s2) + M_GRAVITY) * hh + 3.0 * hh * hh / _A**2
-        )
-        g_r = g / (np.sqrt(RN * RE) + hh)
-        q0, q1, q2, q3 = q[r, 0], q[r, 1], q[r, 2], q[r, 3]
-        C = np.array([
-            [q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3, 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2)],
-            [2 * (q1 * q2 + q0 * q3), q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3, 2 * (q2 * q3 - q0 * q1)],
-            [2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3],
-        ])  # fmt: skip
-        F[:] = 0.0
-        _put_neg_skew(F, 0, 0, wen[0], wen[1], wen[2])  # F_pp = −[ω_en×]
-        _put_neg_skew(F, 3, 3, 2 * wie[0] + wen[0], wen[1], 2 * wie[2] + wen[2])  # F_vv
-        _put_neg_skew(F, 3, 6, f_n_sum[r, 0] / dt, f_n_sum[r, 1] / dt, f_n_sum[r, 2] / dt)  # F_vψ
-        _put_neg_skew(F, 6, 6, wie[0] + wen[0], wen[1], wie[2] + wen[2])  # F_ψψ
-        F[5, 2] = 2.0 * g_r  # F_vp
-        F[6, 4], F[7, 3], F[8, 4] = -1.0 / (RE + hh), 1.0 / (RN + hh), sL / cL / (RE + hh)  # F_ψv
-        for i in range(3):
-            F[i, 3 + i] = 1.0  # F_pv
-            F[9 + i, 9 + i] = -1.0 / tau_a[i]  # F_aa
-            F[12 + i, 12 + i] = -1.0 / tau_g[i]  # F_gg
-            for j in range(3):
-                F[3 + i, 9 + j] = -C[i, j]  # F_va
-                F[6 + i, 12 + j] = -C[i, j]  # F_ψg
-        # Φ = I + F Δt + (F Δt)² / 2
-        Phi[:] = 0.0
-        for i in range(n):
-            Phi[i, i] = 1.0
-            for j in range(n):
-                fij = F[i, j] * dt
-                if fij != 0.0:
-                    Phi[i, j] += fij
-                    for k in range(n):
-                        Phi[i, k] += 0.5 * fij * F[j, k] * dt
-        # Qg = G Qc Gᵀ: C diag(q_a) Cᵀ, C diag(q_g) Cᵀ, diag(q_ba), diag(q_bg)
-        Qg[:] = 0.0
-        for i in range(3):
-            Qg[9 + i, 9 + i] = qc[6 + i]
-            Qg[12 + i, 12 + i] = qc[9 + i]
-            for j in range(3):
-                sa, sg = 0.0, 0.0
-                for k in range(3):
-                    sa += C[i, k] * qc[k] * C[j, k]
-                    sg += C[i, k] * qc[3 + k] * C[j, k]
-                Qg[3 + i, 3 + j], Qg[6 + i, 6 + j] = sa, sg
-        # Q = Qg Δt + (F Qg + Qg Fᵀ) Δt² / 2 ; FQ = F Δt Qg (Qg is 3×3 block diagonal)
-        FQ[:] = 0.0
-        for i in range(n):
-            for j in range(3, n):
-                fij = F[i, j] * dt
-                if fij != 0.0:
-                    b = j - j % 3
-                    for k in range(b, b + 3):
-                        FQ[i, k] += fij * Qg[j, k]
-        # P = Φ P Φᵀ + Q; the bias rows of Φ are diagonal (F_aa, F_gg), the 9 others dense
-        for i in range(n):
-            for k in range(n):
-                s = 0.0
-                if i < 9:
-                    for j in range(n):
-                        s += Phi[i, j] * P[r, j, k]
-                else:
-                    s = Phi[i, i] * P[r, i, k]
-                PhiP[i, k] = s
-        for i in range(n):
-            for k in range(i, n):
-                s = Qg[i, k] * dt + 0.5 * dt * (FQ[i, k] + FQ[k, i])
-                if k < 9:
-                    for j in range(n):
-                        s += PhiP[i, j] * Phi[k, j]
-                else:
-                    s += PhiP[i, k] * Phi[k, k]
-                P[r, i, k] = s
-                P[r, k, i] = s
+        _fill_error_dynamics(F, C, lat[r], h[r], v[r], q[r], f_n_sum[r] / dt, tau_a, tau_g)
+        _fill_discrete(F, C, qc, dt, Phi, Qg, FQ)
+        _predict_run(P[r], Phi, Qg, FQ, dt, PhiP)
         if bad_run < 0:
-            nav_ok = math.isfinite(lat[r]) and math.isfinite(lon[r]) and math.isfinite(h[r])
-            for i in range(3):
-                nav_ok = nav_ok and math.isfinite(v[r, i])
-            for i in range(4):
-                nav_ok = nav_ok and math.isfinite(q[r, i])
-            if not nav_ok:
-                bad_run, bad_state = r, -1
-            for i in range(n):
-                if bad_run < 0 and not (P[r, i, i] > 0.0 and math.isfinite(P[r, i, i])):
-                    bad_run, bad_state = r, i
-    return bad_run, bad_state
+            bad_state = _first_bad(lat[r], lon[r], h[r], v[r], q[r], P[r])
+            if bad_state != -2:
+                bad_run = r
+    return bad_run, (bad_state if bad_run >= 0 else -1)
+
+
+@numba.njit(cache=True)
+def _fill_error_dynamics(F, C, lat, h, v, q, f_n, tau_a, tau_g):
+    """``F`` of :func:`error_dynamics` and ``C = C_nb(q)`` for one run, into preallocated arrays."""
+    sL, cL = math.sin(lat), math.cos(lat)
+    d = 1.0 - _E2 * sL * sL
+    RN, RE = _A * (1.0 - _E2) / (d * math.sqrt(d)), _A / math.sqrt(d)
+    wie0, wie2 = _WIE * cL, -_WIE * sL
+    wen0, wen1, wen2 = v[1] / (RE + h), -v[0] / (RN + h), -v[1] * sL / cL / (RE + h)
+    s2 = sL * sL
+    g = _GE * (1.0 + SOMIGLIANA_K * s2) / math.sqrt(d) * (
+        1.0 - 2.0 / _A * (1.0 + _F * (1.0 - 2.0 * s2) + M_GRAVITY) * h + 3.0 * h * h / _A**2
+    )
+    q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
+    C[0, 0], C[0, 1], C[0, 2] = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3, 2 * (q1 * q2 - q0 * q3), \
+        2 * (q1 * q3 + q0 * q2)
+    C[1, 0], C[1, 1], C[1, 2] = 2 * (q1 * q2 + q0 * q3), q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3, \
+        2 * (q2 * q3 - q0 * q1)
+    C[2, 0], C[2, 1], C[2, 2] = 2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), \
+        q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
+    F[:] = 0.0
+    _put_neg_skew(F, 0, 0, wen0, wen1, wen2)  # F_pp = −[ω_en×]
+    _put_neg_skew(F, 3, 3, 2 * wie0 + wen0, wen1, 2 * wie2 + wen2)  # F_vv
+    _put_neg_skew(F, 3, 6, f_n[0], f_n[1], f_n[2])  # F_vψ = −[f_n×]
+    _put_neg_skew(F, 6, 6, wie0 + wen0, wen1, wie2 + wen2)  # F_ψψ = −[ω_in×]
+    F[5, 2] = 2.0 * g / (math.sqrt(RN * RE) + h)  # F_vp
+    F[6, 4], F[7, 3], F[8, 4] = -1.0 / (RE + h), 1.0 / (RN + h), sL / cL / (RE + h)  # F_ψv
+    for i in range(3):
+        F[i, 3 + i] = 1.0  # F_pv
+        F[9 + i, 9 + i] = -1.0 / tau_a[i]  # F_aa
+        F[12 + i, 12 + i] = -1.0 / tau_g[i]  # F_gg
+        for j in range(3):
+            F[3 + i, 9 + j] = -C[i, j]  # F_va
+            F[6 + i, 12 + j] = -C[i, j]  # F_ψg
+
+
+@numba.njit(cache=True)
+def _fill_discrete(F, C, qc, dt, Phi, Qg, FQ):
+    """``Φ = I + F Δt + (F Δt)²/2``, ``Qg = G Qc Gᵀ`` and ``FQ = F Δt Qg`` (as :func:`discretize`)."""
+    n = F.shape[0]
+    Phi[:] = 0.0
+    for i in range(n):
+        Phi[i, i] = 1.0
+        for j in range(n):
+            fij = F[i, j] * dt
+            if fij != 0.0:
+                Phi[i, j] += fij
+                for k in range(n):
+                    Phi[i, k] += 0.5 * fij * F[j, k] * dt
+    # Qg: C diag(q_a) Cᵀ, C diag(q_g) Cᵀ, diag(q_ba), diag(q_bg)
+    Qg[:] = 0.0
+    for i in range(3):
+        Qg[9 + i, 9 + i] = qc[6 + i]
+        Qg[12 + i, 12 + i] = qc[9 + i]
+        for j in range(3):
+            sa, sg = 0.0, 0.0
+            for k in range(3):
+                sa += C[i, k] * qc[k] * C[j, k]
+                sg += C[i, k] * qc[3 + k] * C[j, k]
+            Qg[3 + i, 3 + j], Qg[6 + i, 6 + j] = sa, sg
+    FQ[:] = 0.0  # Qg is 3×3 block diagonal
+    for i in range(n):
+        for j in range(3, n):
+            fij = F[i, j] * dt
+            if fij != 0.0:
+                b = j - j % 3
+                for k in range(b, b + 3):
+                    FQ[i, k] += fij * Qg[j, k]
+
+
+@numba.njit(cache=True)
+def _predict_run(P, Phi, Qg, FQ, dt, PhiP):
+    """``P = Φ P Φᵀ + Qg Δt + (F Qg + Qg Fᵀ) Δt²/2`` in place for one run.
+
+    The bias rows of Φ are diagonal (F_aa, F_gg); the 9 navigation rows are dense.
+    """
+    n = P.shape[0]
+    for i in range(n):
+        for k in range(n):
+            s = 0.0
+            if i < 9:
+                for j in range(n):
+                    s += Phi[i, j] * P[j, k]
+            else:
+                s = Phi[i, i] * P[i, k]
+            PhiP[i, k] = s
+    for i in range(n):
+        for k in range(i, n):
+            s = Qg[i, k] * dt + 0.5 * dt * (FQ[i, k] + FQ[k, i])
+            if k < 9:
+                for j in range(n):
+                    s += PhiP[i, j] * Phi[k, j]
+            else:
+                s += PhiP[i, k] * Phi[k, k]
+            P[i, k] = s
+            P[k, i] = s
+
+
+@numba.njit(cache=True)
+def _first_bad(lat, lon, h, v, q, P):
+    """−1: the navigation state is not finite; i: variance i is not finite and > 0; else −2."""
+    ok = math.isfinite(lat) and math.isfinite(lon) and math.isfinite(h)
+    for i in range(3):
+        ok = ok and math.isfinite(v[i])
+    for i in range(4):
+        ok = ok and math.isfinite(q[i])
+    if not ok:
+        return -1
+    for i in range(P.shape[0]):
+        if not (P[i, i] > 0.0 and math.isfinite(P[i, i])):
+            return i
+    return -2
 
 
 @numba.njit(cache=True, inline="always")
@@ -327,7 +353,7 @@ def _put_neg_skew(M, i, j, x, y, z):
 def correct_position_kernel(P, nu, l_n, Rm, valid, gate, x, nis, accepted):
     """χ²-gated Joseph-form update with a lever-arm position fix, in place, for ``R`` runs.
 
-    The measurement of ``correct`` with ``z = −nu`` (estimate − fix) and
+    The measurement of :func:`correct` with ``z = −nu`` (estimate − fix) and
     ``H = [I₃, 0, −[l_n×], 0, 0]``, written out because 15×15 products dominate:
     ``S = H P Hᵀ + R``, ``K = P Hᵀ S⁻¹``, ``x = K z``,
     ``P = (I − K H) P (I − K H)ᵀ + K R Kᵀ`` (the tests check that both agree).
@@ -335,17 +361,13 @@ def correct_position_kernel(P, nu, l_n, Rm, valid, gate, x, nis, accepted):
     Parameters (R runs): ``P (R, 15, 15)`` updated where accepted; ``nu (R, 3)`` innovation fix −
     predicted antenna, NED m; ``l_n (R, 3)`` lever arm in NED, m; ``Rm (R, 3, 3)`` fix covariance;
     ``valid (R,)``; ``gate`` χ² threshold. Outputs: ``x (R, 15)`` (zero where not accepted),
-    ``nis (R,)``, ``accepted (R,)``. Returns ``(run, state)`` of the first updated covariance
-    whose Cholesky factorization fails, else ``(−1, −1)``.
+    ``nis (R,)`` (NaN without a fix), ``accepted (R,)``. Returns ``(run, state)`` of the first
+    updated covariance whose Cholesky factorization fails, else ``(−1, −1)``.
     """
-    n = 15
-    PHt = np.zeros((n, 3))
-    S = np.zeros((3, 3))
-    Si = np.zeros((3, 3))
-    K = np.zeros((n, 3))
-    M = np.zeros((n, n))
-    MHt = np.zeros((n, 3))
-    L = np.zeros((n, n))
+    n = N_STATES
+    PHt, K, MHt = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
+    S, Si = np.zeros((3, 3)), np.zeros((3, 3))
+    M, L = np.zeros((n, n)), np.zeros((n, n))
     bad_run, bad_state = -1, -1
     for r in range(P.shape[0]):
         x[r, :] = 0.0
@@ -353,34 +375,15 @@ def correct_position_kernel(P, nu, l_n, Rm, valid, gate, x, nis, accepted):
         nis[r] = np.nan
         if not valid[r]:
             continue
-        l0, l1, l2 = l_n[r, 0], l_n[r, 1], l_n[r, 2]
-        # P Hᵀ = P[:, p] + P[:, ψ] [l×]   (Hᵀ = [I; 0; [l×]; 0; 0] since (−[l×])ᵀ = [l×])
-        for i in range(n):
-            a0, a1, a2 = P[r, i, 6], P[r, i, 7], P[r, i, 8]
-            PHt[i, 0] = P[r, i, 0] + a1 * l2 - a2 * l1
-            PHt[i, 1] = P[r, i, 1] - a0 * l2 + a2 * l0
-            PHt[i, 2] = P[r, i, 2] + a0 * l1 - a1 * l0
-        # S = H (P Hᵀ) + R, H rows: e_i − ([l×] ψ)_i
-        for j in range(3):
+        _times_ht(P[r], l_n[r], PHt)  # P Hᵀ
+        for j in range(3):  # S = H (P Hᵀ) + R, row i of H ψ-part: −([l×] ·)_i
             b0, b1, b2 = PHt[6, j], PHt[7, j], PHt[8, j]
-            S[0, j] = PHt[0, j] - (l1 * b2 - l2 * b1) + Rm[r, 0, j]
-            S[1, j] = PHt[1, j] - (l2 * b0 - l0 * b2) + Rm[r, 1, j]
-            S[2, j] = PHt[2, j] - (l0 * b1 - l1 * b0) + Rm[r, 2, j]
-        det = (S[0, 0] * (S[1, 1] * S[2, 2] - S[1, 2] * S[2, 1])
-               - S[0, 1] * (S[1, 0] * S[2, 2] - S[1, 2] * S[2, 0])
-               + S[0, 2] * (S[1, 0] * S[2, 1] - S[1, 1] * S[2, 0]))  # fmt: skip
-        if not det > 0.0:
+            S[0, j] = PHt[0, j] - (l_n[r, 1] * b2 - l_n[r, 2] * b1) + Rm[r, 0, j]
+            S[1, j] = PHt[1, j] - (l_n[r, 2] * b0 - l_n[r, 0] * b2) + Rm[r, 1, j]
+            S[2, j] = PHt[2, j] - (l_n[r, 0] * b1 - l_n[r, 1] * b0) + Rm[r, 2, j]
+        if not _inverse3(S, Si):
             continue
-        Si[0, 0] = (S[1, 1] * S[2, 2] - S[1, 2] * S[2, 1]) / det
-        Si[0, 1] = (S[0, 2] * S[2, 1] - S[0, 1] * S[2, 2]) / det
-        Si[0, 2] = (S[0, 1] * S[1, 2] - S[0, 2] * S[1, 1]) / det
-        Si[1, 0] = (S[1, 2] * S[2, 0] - S[1, 0] * S[2, 2]) / det
-        Si[1, 1] = (S[0, 0] * S[2, 2] - S[0, 2] * S[2, 0]) / det
-        Si[1, 2] = (S[0, 2] * S[1, 0] - S[0, 0] * S[1, 2]) / det
-        Si[2, 0] = (S[1, 0] * S[2, 1] - S[1, 1] * S[2, 0]) / det
-        Si[2, 1] = (S[0, 1] * S[2, 0] - S[0, 0] * S[2, 1]) / det
-        Si[2, 2] = (S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]) / det
-        z0, z1, z2 = -nu[r, 0], -nu[r, 1], -nu[r, 2]  # z = estimate − fix = −ν
+        z0, z1, z2 = -nu[r, 0], -nu[r, 1], -nu[r, 2]  # z = estimate − fix
         q = 0.0
         for i in range(3):
             q += (z0 * Si[0, i] + z1 * Si[1, i] + z2 * Si[2, i]) * (z0, z1, z2)[i]
@@ -388,43 +391,84 @@ def correct_position_kernel(P, nu, l_n, Rm, valid, gate, x, nis, accepted):
         if not q <= gate:
             continue
         accepted[r] = True
-        for i in range(n):
+        for i in range(n):  # K = P Hᵀ S⁻¹, x = K z
             for j in range(3):
                 K[i, j] = PHt[i, 0] * Si[0, j] + PHt[i, 1] * Si[1, j] + PHt[i, 2] * Si[2, j]
             x[r, i] = K[i, 0] * z0 + K[i, 1] * z1 + K[i, 2] * z2
-        # Joseph form: M = (I − K H) P = P − K (P Hᵀ)ᵀ;  P = M − (M Hᵀ) Kᵀ + K R Kᵀ
-        for i in range(n):
-            for k in range(n):
-                M[i, k] = P[r, i, k] - (K[i, 0] * PHt[k, 0] + K[i, 1] * PHt[k, 1]
-                                        + K[i, 2] * PHt[k, 2])  # fmt: skip
-        for i in range(n):
-            a0, a1, a2 = M[i, 6], M[i, 7], M[i, 8]
-            MHt[i, 0] = M[i, 0] + a1 * l2 - a2 * l1
-            MHt[i, 1] = M[i, 1] - a0 * l2 + a2 * l0
-            MHt[i, 2] = M[i, 2] + a0 * l1 - a1 * l0
-        for i in range(n):
-            for k in range(i, n):
-                s = M[i, k]
-                for j in range(3):
-                    KR = K[i, 0] * Rm[r, 0, j] + K[i, 1] * Rm[r, 1, j] + K[i, 2] * Rm[r, 2, j]
-                    s += (KR - MHt[i, j]) * K[k, j]
-                P[r, i, k] = s
-                P[r, k, i] = s
-        if bad_run < 0:  # Cholesky: positive definite?
-            for j in range(n):
-                d = P[r, j, j]
-                for k in range(j):
-                    d -= L[j, k] * L[j, k]
-                if not d > 0.0:
-                    bad_run, bad_state = r, j
-                    break
-                L[j, j] = np.sqrt(d)
-                for i in range(j + 1, n):
-                    t = P[r, i, j]
-                    for k in range(j):
-                        t -= L[i, k] * L[j, k]
-                    L[i, j] = t / L[j, j]
-    return bad_run, bad_state
+        _joseph_run(P[r], PHt, K, l_n[r], Rm[r], M, MHt)
+        if bad_run < 0:
+            bad_state = _cholesky_fails(P[r], L)
+            if bad_state >= 0:
+                bad_run = r
+    return bad_run, (bad_state if bad_run >= 0 else -1)
+
+
+@numba.njit(cache=True)
+def _joseph_run(P, PHt, K, l, Rm, M, MHt):
+    """``P = (I − K H) P (I − K H)ᵀ + K R Kᵀ`` in place for one run, as
+    ``M = P − K (P Hᵀ)ᵀ`` and ``P = M − (M Hᵀ) Kᵀ + K R Kᵀ`` (symmetric by construction)."""
+    n = P.shape[0]
+    for i in range(n):
+        for k in range(n):
+            M[i, k] = P[i, k] - (K[i, 0] * PHt[k, 0] + K[i, 1] * PHt[k, 1] + K[i, 2] * PHt[k, 2])
+    _times_ht(M, l, MHt)
+    for i in range(n):
+        for k in range(i, n):
+            s = M[i, k]
+            for j in range(3):
+                KR = K[i, 0] * Rm[0, j] + K[i, 1] * Rm[1, j] + K[i, 2] * Rm[2, j]
+                s += (KR - MHt[i, j]) * K[k, j]
+            P[i, k] = s
+            P[k, i] = s
+
+
+@numba.njit(cache=True)
+def _times_ht(A, l, out):
+    """``out (n, 3) = A Hᵀ`` for ``H = [I₃, 0, −[l×], 0, 0]``: ``A[:, p] + A[:, ψ] [l×]``."""
+    for i in range(A.shape[0]):
+        a0, a1, a2 = A[i, 6], A[i, 7], A[i, 8]
+        out[i, 0] = A[i, 0] + a1 * l[2] - a2 * l[1]
+        out[i, 1] = A[i, 1] - a0 * l[2] + a2 * l[0]
+        out[i, 2] = A[i, 2] + a0 * l[1] - a1 * l[0]
+
+
+@numba.njit(cache=True)
+def _inverse3(S, Si):
+    """``Si = S⁻¹`` (adjugate) for a 3×3 ``S``; False if ``det S`` is not positive."""
+    det = (S[0, 0] * (S[1, 1] * S[2, 2] - S[1, 2] * S[2, 1])
+           - S[0, 1] * (S[1, 0] * S[2, 2] - S[1, 2] * S[2, 0])
+           + S[0, 2] * (S[1, 0] * S[2, 1] - S[1, 1] * S[2, 0]))  # fmt: skip
+    if not det > 0.0:
+        return False
+    Si[0, 0] = (S[1, 1] * S[2, 2] - S[1, 2] * S[2, 1]) / det
+    Si[0, 1] = (S[0, 2] * S[2, 1] - S[0, 1] * S[2, 2]) / det
+    Si[0, 2] = (S[0, 1] * S[1, 2] - S[0, 2] * S[1, 1]) / det
+    Si[1, 0] = (S[1, 2] * S[2, 0] - S[1, 0] * S[2, 2]) / det
+    Si[1, 1] = (S[0, 0] * S[2, 2] - S[0, 2] * S[2, 0]) / det
+    Si[1, 2] = (S[0, 2] * S[1, 0] - S[0, 0] * S[1, 2]) / det
+    Si[2, 0] = (S[1, 0] * S[2, 1] - S[1, 1] * S[2, 0]) / det
+    Si[2, 1] = (S[0, 1] * S[2, 0] - S[0, 0] * S[2, 1]) / det
+    Si[2, 2] = (S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]) / det
+    return True
+
+
+@numba.njit(cache=True)
+def _cholesky_fails(P, L):
+    """The pivot at which the Cholesky factorization of ``P (n, n)`` fails (NaN too), else −1."""
+    n = P.shape[0]
+    for j in range(n):
+        d = P[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            return j
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, n):
+            t = P[i, j]
+            for k in range(j):
+                t -= L[i, k] * L[j, k]
+            L[i, j] = t / L[j, j]
+    return -1
 
 
 def chi2_gate(probability: float, dof: int) -> float:
@@ -438,21 +482,11 @@ def chi2_gate(probability: float, dof: int) -> float:
 @numba.njit(cache=True)
 def _first_not_positive_definite(P):
     """``(run, pivot)`` of the first covariance whose Cholesky factorization fails, else (−1, −1)."""
-    R, n = P.shape[0], P.shape[1]
-    L = np.zeros((n, n))
-    for r in range(R):
-        for j in range(n):
-            s = P[r, j, j]
-            for k in range(j):
-                s -= L[j, k] * L[j, k]
-            if not s > 0.0:  # also catches NaN
-                return r, j
-            L[j, j] = np.sqrt(s)
-            for i in range(j + 1, n):
-                t = P[r, i, j]
-                for k in range(j):
-                    t -= L[i, k] * L[j, k]
-                L[i, j] = t / L[j, j]
+    L = np.zeros((P.shape[1], P.shape[1]))
+    for r in range(P.shape[0]):
+        j = _cholesky_fails(P[r], L)
+        if j >= 0:
+            return r, j
     return -1, -1
 
 
