@@ -336,6 +336,8 @@ class CampaignConfig(_Section):
     seed: int | None = Field(None, ge=0)
     # a duration counts as bridged when at least this fraction of runs keep PL ≤ AL throughout
     bridged_min_fraction: float = Field(0.95, gt=0.0, le=1.0)
+    # "vertical": VPL ≤ VAL (the paper, section III and Fig. 6-7); "both": and LPL ≤ LAL
+    bridged_criterion: Literal["vertical", "both"] = "vertical"
     bootstrap_samples: int = Field(2000, ge=100, le=100000)  # for the claims' 95 % intervals
 
     @field_validator("outage_durations_s")

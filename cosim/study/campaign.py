@@ -240,6 +240,7 @@ def _cell_summary(g: pd.DataFrame) -> dict[str, Any]:
     entry.update({
         "runs": len(g),
         "bridged_fraction": float(g["bridged"].mean()),
+        "bridged_vert_fraction": float(g["bridged_vert"].mean()),
         "coast_err_pos_max_mean_m": float(g["coast_err_pos_max_m"].mean()),
         "coast_vpl_max_mean_m": float(g["coast_vpl_max_m"].mean()),
         "coast_val_min_m": float(g["coast_val_min_m"].min()),
@@ -254,11 +255,13 @@ def summarize_campaign(sc: Scenario, df: pd.DataFrame, cells: Sequence[Cell]) ->
     ids = _cell_ids(df)
     cell_entries = {c.cell_id: _cell_summary(df[ids == c.cell_id]) for c in cells}
     need, samples = sc.campaign.bridged_min_fraction, sc.campaign.bootstrap_samples
-    claims, details = claims_mod.build_claims(df, need, samples)
+    criterion = sc.campaign.bridged_criterion
+    claims, details = claims_mod.build_claims(df, need, samples, criterion)
     by_count: dict[str, float] = {}
     for conf in sc.campaign.configurations:  # keyed by IMU count: the first configuration of it
-        if conf.name in details["max_bridged"]:
-            by_count.setdefault(str(conf.imu_count), details["max_bridged"][conf.name]["value"])
+        if conf.name in details["max_bridged"][criterion]:
+            value = details["max_bridged"][criterion][conf.name]["value"]
+            by_count.setdefault(str(conf.imu_count), value)
     factor = details["improvement_factor"]
     return {
         "scenario": sc.scenario.name,
@@ -269,6 +272,7 @@ def summarize_campaign(sc: Scenario, df: pd.DataFrame, cells: Sequence[Cell]) ->
         "improvement_factor": {k: v["value"] for k, v in factor.get("by_duration", {}).items()},
         "improvement_factor_ci95": {k: v["ci95"] for k, v in factor.get("by_duration", {}).items()},
         "max_bridged_outage_s": by_count,
+        "bridged_criterion": criterion,
         "max_bridged": details["max_bridged"],
         "free_inertial": details["free_inertial"],
         "integrity_during_outages": details["integrity"],

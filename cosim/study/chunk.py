@@ -13,6 +13,7 @@ leaves it is small and combines exactly across chunks, whatever their size or or
 
 from __future__ import annotations
 
+import math
 import time
 import traceback
 from collections.abc import Callable
@@ -78,9 +79,19 @@ def outage_segments(gbas_available: NDArray[np.bool_]) -> list[tuple[int, int]]:
 
 
 def _position_errors(series: Any) -> tuple[Array, Array, Array]:
-    """(R, E) horizontal, vertical (absolute) and 3-D position errors [m]."""
-    e = series.err_ned_m
-    return np.hypot(e[..., 0], e[..., 1]), np.abs(e[..., 2]), np.linalg.norm(e, axis=-1)
+    """(R, E) horizontal, vertical (absolute) and 3-D position errors [m] (element-wise, so a
+    run's values do not depend on the batch it was computed in)."""
+    n, e, d = (series.err_ned_m[..., i] for i in range(3))
+    return np.hypot(n, e), np.abs(d), np.sqrt(n * n + e * e + d * d)
+
+
+def _row_means(x: Array) -> Array:
+    """Mean of each row, exactly rounded (``math.fsum``): independent of the batch's shape."""
+    return (
+        np.array([math.fsum(row) / row.size for row in x])
+        if x.shape[1]
+        else np.full(len(x), np.nan)
+    )
 
 
 def coast_statistics(series: Any) -> pd.DataFrame:
@@ -88,7 +99,8 @@ def coast_statistics(series: Any) -> pd.DataFrame:
 
     Columns: ``run, outages, outage_start_s, outage_end_s`` (first outage; end = first epoch with
     a fix again), ``coast_epochs, coast_mi_epochs, coast_hmi_epochs, coast_alert_epochs``
-    (Stanford classes of the coasting epochs, vertical and lateral together),
+    (Stanford classes of the coasting epochs, vertical and lateral together), ``bridged_vert``
+    (VPL ≤ VAL at every coasting epoch: the paper's criterion; ``bridged`` adds LPL ≤ LAL),
     ``coast_err_pos_max_m, coast_err_pos_mean_m, coast_err_pos_end_m`` (3-D error: maximum,
     time mean, at the last coasting epoch of the last outage), ``coast_lpl_max_m,
     coast_val_min_m, coast_lal_min_m``.
@@ -119,10 +131,11 @@ def coast_statistics(series: Any) -> pd.DataFrame:
     ).astype(np.int64)
     out["coast_hmi_epochs"] = np.sum(code == IntegrityClass.HAZARDOUS, axis=1).astype(np.int64)
     out["coast_alert_epochs"] = np.sum(code == IntegrityClass.UNAVAILABLE, axis=1).astype(np.int64)
+    out["bridged_vert"] = ~np.any(sc.vert_code == IntegrityClass.UNAVAILABLE, axis=1)
     has = coast.any()
     ep = err_pos[:, coast]
     out["coast_err_pos_max_m"] = ep.max(axis=1) if has else np.full(n_runs, np.nan)
-    out["coast_err_pos_mean_m"] = ep.mean(axis=1) if has else np.full(n_runs, np.nan)
+    out["coast_err_pos_mean_m"] = _row_means(ep)
     out["coast_err_pos_end_m"] = ep[:, -1] if has else np.full(n_runs, np.nan)
     out["coast_lpl_max_m"] = series.lpl_m[:, coast].max(axis=1) if has else np.full(n_runs, np.nan)
     out["coast_val_min_m"] = np.full(n_runs, series.val_m[coast].min() if has else np.nan)

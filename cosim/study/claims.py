@@ -28,6 +28,10 @@ PAPER_FACTOR = 2.0  # abstract and section IV.A: "an average factor of two"
 PAPER_BRIDGED_S = {3: 10.0, 1: 5.0}  # section IV.C: PL ≤ AL up to 10 s (K = 3) and 5 s (K = 1)
 IMPROVEMENT_METRIC = "coast_err_pos_max_m"  # the position error of an outage: its 3-D maximum
 FREE_INERTIAL_METRIC = "coast_err_pos_mean_m"  # Fig. 3: the time mean over the whole coast
+# per-run "every outage bridged": the paper's criterion (section III considers only the VPL;
+# Fig. 6-7 compare it with the VAL) and cosim's stricter one (``cosim.sim.run_statistics``)
+BRIDGED_COLUMNS = {"vertical": "bridged_vert", "both": "bridged"}
+BRIDGED_LABELS = {"vertical": "VPL ≤ VAL", "both": "VPL ≤ VAL and LPL ≤ LAL"}
 
 
 def bootstrap_indices(n_runs: int, samples: int) -> NDArray[np.int64]:
@@ -105,11 +109,13 @@ def _max_bridged(
     return np.where(count > 0, np.concatenate(([0.0], durations))[count], 0.0)
 
 
-def max_bridged(df: pd.DataFrame, configuration: str, need: float, samples: int) -> dict[str, Any]:
-    """Longest sweep outage that at least a fraction ``need`` of the runs bridge (PL ≤ AL
-    throughout), with its paired-bootstrap 95 % interval and the bridged fraction per duration."""
+def max_bridged(
+    df: pd.DataFrame, configuration: str, need: float, samples: int, column: str = "bridged"
+) -> dict[str, Any]:
+    """Longest sweep outage that at least a fraction ``need`` of the runs bridge (per-run bool
+    ``column``), with its paired-bootstrap 95 % interval and the bridged fraction per duration."""
     g = df[(df["kind"] == CellKind.SWEEP.value) & (df["configuration"] == configuration)]
-    table = g.pivot(index="outage_s", columns="run", values="bridged").sort_index()
+    table = g.pivot(index="outage_s", columns="run", values=column).sort_index()
     durations = table.index.to_numpy(float)
     b = table.to_numpy(dtype=bool)  # (D, R)
     frac = b.mean(axis=1)
@@ -119,6 +125,13 @@ def max_bridged(df: pd.DataFrame, configuration: str, need: float, samples: int)
         "ci95": _ci(_max_bridged(durations, boot, need)),
         "bridged_fraction": {f"{d:g}": float(f) for d, f in zip(durations, frac, strict=True)},
     }
+
+
+def bridged_by_configuration(df: pd.DataFrame, need: float, samples: int) -> dict[str, Any]:
+    """:func:`max_bridged` of every configuration with sweep cells, for each criterion."""
+    confs = df.loc[df["kind"] == CellKind.SWEEP.value, "configuration"].unique()
+    return {crit: {str(c): max_bridged(df, c, need, samples, col) for c in confs}
+            for crit, col in BRIDGED_COLUMNS.items()}  # fmt: skip
 
 
 def integrity_during_outages(df: pd.DataFrame) -> dict[str, Any]:
@@ -140,37 +153,53 @@ def _within(value: float, ci: list[float]) -> bool:
     return bool(ci[0] <= value <= ci[1])
 
 
-def build_claims(
-    df: pd.DataFrame, need: float, samples: int
-) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    """The claims table and the numbers behind it (``improvement_factor``, ``free_inertial``,
-    ``max_bridged`` by configuration, ``integrity``)."""
-    sweep = improvement_factors(df, samples)
-    free = improvement_factors(df, samples, CellKind.FREE_INERTIAL, FREE_INERTIAL_METRIC)
-    bridged = {c: max_bridged(df, c, need, samples) for c in df["configuration"].unique()
-               if (df[(df["configuration"] == c)]["kind"] == CellKind.SWEEP.value).any()}  # fmt: skip
-    integrity = integrity_during_outages(df)
-    claims: list[dict[str, Any]] = []
+def _factor_claims(sweep: dict[str, Any], free: dict[str, Any]) -> list[dict[str, Any]]:
+    out = []
     for label, f in (("averaged over the outage durations (Fig. 5)", sweep),
                      ("free-inertial, time mean of one long outage (Fig. 3)", free)):  # fmt: skip
         if f:
             m = f["mean"]
-            claims.append({
+            out.append({
                 "claim": f"three IMUs reduce the INS/GBAS position error by about a factor of 2, {label}",
                 "paper": PAPER_FACTOR, "measured": m["value"], "ci95": m["ci95"],
                 "theory": math.sqrt(3.0), "unit": "ratio K=1/K=3",
                 "agrees": _within(PAPER_FACTOR, m["ci95"]),
             })  # fmt: skip
-    for k, paper_s in PAPER_BRIDGED_S.items():
-        conf = first_configuration(df, k)
-        if conf is not None and conf in bridged:
-            m = bridged[conf]
-            claims.append({
-                "claim": f"{'three IMUs bridge' if k == 3 else 'one IMU bridges'} GBAS outages up "
-                f"to {paper_s:g} s with PL ≤ AL (in ≥ {need:.0%} of the runs)",
+    return out
+
+
+def _bridged_claims(
+    df: pd.DataFrame, bridged: dict[str, Any], need: float, order: list[str]
+) -> list[dict[str, Any]]:
+    out = []
+    for crit in order:
+        for k, paper_s in PAPER_BRIDGED_S.items():
+            conf = first_configuration(df, k)
+            if conf is None or conf not in bridged[crit]:
+                continue
+            m = bridged[crit][conf]
+            who = "three IMUs bridge" if k == 3 else "one IMU bridges"
+            out.append({
+                "claim": f"{who} GBAS outages up to {paper_s:g} s with {BRIDGED_LABELS[crit]} "
+                f"throughout (in ≥ {need:.0%} of the runs)",
                 "paper": paper_s, "measured": m["value"], "ci95": m["ci95"], "theory": None,
                 "unit": "s", "agrees": m["value"] == paper_s,
             })  # fmt: skip
+    return out
+
+
+def build_claims(
+    df: pd.DataFrame, need: float, samples: int, criterion: str = "vertical"
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """The claims table and the numbers behind it (``improvement_factor``, ``free_inertial``,
+    ``max_bridged`` by criterion and configuration, ``integrity``). The bridged claims of
+    ``criterion`` come first, then those of the other criterion."""
+    sweep = improvement_factors(df, samples)
+    free = improvement_factors(df, samples, CellKind.FREE_INERTIAL, FREE_INERTIAL_METRIC)
+    bridged = bridged_by_configuration(df, need, samples)
+    integrity = integrity_during_outages(df)
+    order = [criterion, *(c for c in BRIDGED_COLUMNS if c != criterion)]
+    claims = _factor_claims(sweep, free) + _bridged_claims(df, bridged, need, order)
     if integrity["runs"]:
         claims.append({
             "claim": "integrity is kept during outages: no misleading information (|err| > PL ≤ AL)",

@@ -171,12 +171,12 @@ def fig_protection_levels(
     ax2.plot(durations, by["coast_vpl_max_m"].mean(), "o-", label="max VPL in the outage (mean)")
     ax2.plot(durations, by["coast_vpl_max_m"].quantile(0.95), "s--", label="… 95th percentile")
     ax2.plot(durations, by["coast_val_min_m"].min(), "r-", lw=2, label="VAL (lowest in the outage)")
-    frac = by["bridged"].mean()
+    frac = by["bridged_vert"].mean()
     for d, fr in frac.items():
         ax2.annotate(f"{fr:.0%}", (d, by["coast_vpl_max_m"].mean()[d]), textcoords="offset points",
                      xytext=(0, 8), ha="center", fontsize=7)  # fmt: skip
     ax2.set(xlabel="outage duration Δt [s]", ylabel="VPL [m]",
-            title="largest coasting VPL (labels: runs bridged)")  # fmt: skip
+            title="largest coasting VPL (labels: runs with VPL ≤ VAL throughout)")  # fmt: skip
     ax2.legend(fontsize=8)
     return _save(fig, path)
 

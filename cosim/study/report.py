@@ -92,7 +92,7 @@ def _claims_html(claims: Sequence[dict[str, Any]]) -> str:
 
 def _cells_html(summary: dict[str, Any]) -> str:
     keys = ["imu_count", "outage_s", "runs", "err_h_rms_m", "err_v_rms_m", "coast_err_pos_max_mean_m",
-            "vpl_max_m", "coast_vpl_max_mean_m", "coast_val_min_m", "bridged_fraction",
+            "vpl_max_m", "coast_vpl_max_mean_m", "coast_val_min_m", "bridged_vert_fraction", "bridged_fraction",
             "mi_epochs", "hmi_epochs", "availability"]  # fmt: skip
     rows = [[cid, *(c.get(k) for k in keys)] for cid, c in summary["cells"].items()]
     f = summary.get("improvement_factor", {})
