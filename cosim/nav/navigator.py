@@ -13,8 +13,14 @@ navigator; ``initial_state_from_truth`` takes the truth at ``t0`` and adds seede
 position, velocity and attitude errors with the configured sigmas (``[navigator] init_*``), and
 the bias estimates start at zero with the IMU's stationary Gauss–Markov sigma as uncertainty.
 
-References: Groves 2nd ed. (2013) ch. 14.1–14.2 (loosely coupled INS/GNSS, closed-loop
-correction), eq. 14.? lever arm; the paper, section II.C.
+Covariance epochs fall on whole IMU steps (``round(imu_rate / covariance_rate_hz)`` steps), so
+any block split of the increments gives bit-identical results; the covariance is also brought
+to the fix time before each update. The hot paths (strapdown, covariance epoch, update,
+feedback) are numba kernels that loop over runs one by one, so run i is bit-identical whatever
+the batch; they are tested equal to the readable numpy functions of ``cosim.nav.ekf``.
+
+References: Groves 2nd ed. (2013) ch. 14 (loosely coupled INS/GNSS: closed-loop correction,
+position measurement with the antenna lever arm); the paper, section II.C.
 """
 
 from __future__ import annotations

@@ -144,7 +144,10 @@ def _gravity(sl, h):
 
 @numba.njit(cache=True)
 def mechanize_in_place(lat, lon, h, v, q, dth, dv, dth_prev, dv_prev, dt, f_n_sum):  # noqa: E501
-    """Integrate ``T`` steps for ``R`` runs in place.
+    """Integrate ``T`` steps for ``R`` runs in place (the numba kernel of :func:`mechanize`).
+
+    One function on purpose: a step reads top to bottom as the algorithm of the module
+    docstring, with ~20 scalars of state that a split would have to pass around.
 
     ``lat, lon, h (R,)``, ``v (R, 3)``, ``q (R, 4)``, ``dth_prev, dv_prev (R, 3)`` are updated;
     ``f_n_sum (R, 3)`` accumulates the NED specific-force increments ``dv_n`` (for the EKF).
