@@ -29,9 +29,10 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
-from scipy.stats import chi2
+from scipy.special import chdtri
 
 from cosim.errors import CosimError, InputError
 
@@ -236,11 +237,35 @@ def fdi_thresholds(p_false_alarm: float, K: int) -> Array:
     p_each = -math.expm1(0.5 * math.log1p(-p_false_alarm))
     T = np.full(K + 1, np.inf)
     for n in range(2, K + 1):
-        T[n] = chi2.isf(p_each, 3 * n - 3)
+        T[n] = chdtri(3 * n - 3, p_each)  # χ² inverse survival function
     return T
 
 
 # --- fault detection and isolation ---------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def _parity_statistics(Q, which, d, thresholds):  # noqa: ANN001, ANN202
+    """y = Q d and the test ratios D / T with D = dᵀ Q d (GLT detection, pᵀ(VΣVᵀ)⁻¹p).
+
+    Q (P, 2, n, n) per pattern, which (R,) pattern of each run, d (R, 2, n), thresholds (R, 1).
+    Returns y (R, 2, n) and ratio (R, 2).
+    """
+    R, S, n = d.shape
+    y = np.empty_like(d)
+    ratio = np.empty((R, S))
+    for r in range(R):
+        q = which[r]
+        for c in range(S):
+            D = 0.0
+            for i in range(n):
+                acc = 0.0
+                for j in range(n):
+                    acc += Q[q, c, i, j] * d[r, c, j]
+                y[r, c, i] = acc
+                D += d[r, c, i] * acc
+            ratio[r, c] = D / thresholds[r, 0]
+    return y, ratio
 
 
 @dataclass(frozen=True)
@@ -427,13 +452,8 @@ class ParityFdi:
         dur = self.n_c * self.dt_s
         d = self._short / (self.n_short * dur) - self._base / (self._nb * dur)  # mean rates
         Q, which = self._projectors(d)
-        if Q.shape[0] == 1:
-            y = np.einsum("cij,rcj->rci", Q[0], d)
-        else:
-            y = np.einsum("rcij,rcj->rci", Q[which], d)
-        D = np.einsum("rci,rci->rc", d, y)  # eq. GLT detection: pᵀ(VΣVᵀ)⁻¹p
+        y, ratio = _parity_statistics(Q, which, d, self._thresholds_r)
         n_inc = self._n_inc
-        ratio = D / self._thresholds_r  # (R, 2)
         alarm = (ratio > 1.0).any(axis=1)
         self.detect_time_s[alarm & np.isnan(self.detect_time_s)] = t_s
         if self.exclude and alarm.any():
