@@ -76,9 +76,16 @@ def fusion_gains(C_sb: Array, include: NDArray[np.bool_], weights: Array | None 
     return np.linalg.solve(A[..., None, :, :], HtW)  # (Hᵀ W H)⁻¹ Hᵀ W, per IMU block
 
 
-def fuse(dtheta_s_rad: Array, dv_s_mps: Array, C_sb: Array, include: NDArray[np.bool_] | None = None,
-         weights: tuple[Array, Array] | None = None, lever_arm_b_m: Array | None = None,
-         dt_s: float | None = None, method: Method = "auto") -> tuple[Array, Array]:
+def fuse(
+    dtheta_s_rad: Array,
+    dv_s_mps: Array,
+    C_sb: Array,
+    include: NDArray[np.bool_] | None = None,
+    weights: tuple[Array, Array] | None = None,
+    lever_arm_b_m: Array | None = None,
+    dt_s: float | None = None,
+    method: Method = "auto",
+) -> tuple[Array, Array]:
     """Fuse K IMUs into one body-frame measurement per run.
 
     Parameters
@@ -163,8 +170,12 @@ class FusedErrorModel:
     gyro_misalignment_sigma_rad: Array
 
 
-def fused_error_model(model: ImuErrorModel, C_sb: Array, include: NDArray[np.bool_] | None = None,
-                      weights: tuple[Array, Array] | None = None) -> FusedErrorModel:
+def fused_error_model(
+    model: ImuErrorModel,
+    C_sb: Array,
+    include: NDArray[np.bool_] | None = None,
+    weights: tuple[Array, Array] | None = None,
+) -> FusedErrorModel:
     """Per-axis error parameters after fusing identical, independent IMUs.
 
     The fused covariance of a per-axis quantity with variance σ² in every sensor axis is
@@ -181,8 +192,9 @@ def fused_error_model(model: ImuErrorModel, C_sb: Array, include: NDArray[np.boo
     C = np.asarray(C_sb, dtype=float)
     inc = np.ones(C.shape[0], dtype=bool) if include is None else np.asarray(include, bool)
     out = {}
-    for s, (name, sm, unit) in enumerate((("accel", model.accel, "mps2"),
-                                          ("gyro", model.gyro, "radps"))):
+    for s, (name, sm, unit) in enumerate(
+        (("accel", model.accel, "mps2"), ("gyro", model.gyro, "radps"))
+    ):
         G = fusion_gains(C, inc, None if weights is None else weights[1 - s])
         f = np.sqrt(np.einsum("...kij,...kij->...i", G, G))  # sqrt(diag Σ_k G_k G_kᵀ)
         out[f"{name}_noise_density_{unit}_rthz"] = sm.white_density_u_rthz * f
@@ -315,10 +327,19 @@ class ParityFdi:
     exclude : isolate and exclude (True) or only detect (False).
     """
 
-    def __init__(self, model: ImuErrorModel, C_sb: Array, runs: int, rate_hz: float,
-                 p_false_alarm: float = 1e-6, window_s: float = 1.0, test_interval_s: float = 0.1,
-                 baseline_s: float = 10.0, lever_arm_b_m: Array | None = None,
-                 exclude: bool = True) -> None:
+    def __init__(
+        self,
+        model: ImuErrorModel,
+        C_sb: Array,
+        runs: int,
+        rate_hz: float,
+        p_false_alarm: float = 1e-6,
+        window_s: float = 1.0,
+        test_interval_s: float = 0.1,
+        baseline_s: float = 10.0,
+        lever_arm_b_m: Array | None = None,
+        exclude: bool = True,
+    ) -> None:
         self.H = np.asarray(C_sb, dtype=float).reshape(-1, 3)  # (3K, 3) stacked sensor axes
         self.C_sb, self.K, self.R = np.asarray(C_sb, float), C_sb.shape[0], int(runs)
         if not 0.0 < p_false_alarm < 0.5:
@@ -336,11 +357,16 @@ class ParityFdi:
         self._chunks, self._nb = 0, 0
         self._var_cache: dict[int, Array] = {}
         self._q_cache: dict[tuple[int, int], Array] = {}
-        self._lever_arm = np.zeros((self.K, 3)) if lever_arm_b_m is None else np.asarray(
-            lever_arm_b_m, dtype=float)
+        self._lever_arm = (
+            np.zeros((self.K, 3))
+            if lever_arm_b_m is None
+            else np.asarray(lever_arm_b_m, dtype=float)
+        )
         self._has_lever_arm = bool(np.any(self._lever_arm))
-        self._signal_terms = any(sm.scale_factor_sigma > 0.0 or sm.misalignment_sigma_rad > 0.0
-                                 for sm in (model.gyro, model.accel))
+        self._signal_terms = any(
+            sm.scale_factor_sigma > 0.0 or sm.misalignment_sigma_rad > 0.0
+            for sm in (model.gyro, model.accel)
+        )
         self.include = np.ones((R, self.K), dtype=bool)
         self.isolated_imu = np.full(R, -1, dtype=np.int64)
         self.detect_time_s = np.full(R, np.nan)
@@ -355,13 +381,23 @@ class ParityFdi:
         return int(round(n))
 
     @classmethod
-    def from_scenario(cls, scenario: Scenario, imu: ImuArray, runs: int,
-                      exclude: bool = True) -> ParityFdi:
+    def from_scenario(
+        cls, scenario: Scenario, imu: ImuArray, runs: int, exclude: bool = True
+    ) -> ParityFdi:
         """The FDI of ``scenario.fusion`` over the IMU array ``imu`` and R runs."""
         fu = scenario.fusion
-        return cls(imu.models, imu.C_sb, runs, 1.0 / imu.dt_s, fu.fdi_p_false_alarm,
-                   fu.fdi_window_s, fu.fdi_test_interval_s, fu.fdi_baseline_s, imu.lever_arm_b_m,
-                   exclude)
+        return cls(
+            imu.models,
+            imu.C_sb,
+            runs,
+            1.0 / imu.dt_s,
+            fu.fdi_p_false_alarm,
+            fu.fdi_window_s,
+            fu.fdi_test_interval_s,
+            fu.fdi_baseline_s,
+            imu.lever_arm_b_m,
+            exclude,
+        )
 
     def _variance(self, n_base_chunks: int) -> Array:
         """(2, 3K) fault-free variance of d per sensor type and measurement, signal terms aside."""
@@ -400,7 +436,7 @@ class ParityFdi:
         while t < T:
             take = min(self.n_c - self._n_part, T - t)
             for s, x in enumerate((dtheta, dv)):
-                self._part[:, s] += x[:, :, t:t + take].sum(axis=2).reshape(self.R, -1)
+                self._part[:, s] += x[:, :, t : t + take].sum(axis=2).reshape(self.R, -1)
             self._n_part += take
             t += take
             if self._n_part == self.n_c:
@@ -500,8 +536,10 @@ class ParityFdi:
         t = samples.t_s if t_s is None else np.asarray(t_s, float)
         dth, dv = samples.dtheta_s_rad, samples.dv_s_mps
         if dth.shape[:2] != (self.R, self.K) or abs(samples.dt_s - self.dt_s) > 1e-12:
-            raise InputError(f"FDI: samples {dth.shape} at dt {samples.dt_s} s; built for R = "
-                             f"{self.R}, K = {self.K}, dt = {self.dt_s} s")
+            raise InputError(
+                f"FDI: samples {dth.shape} at dt {samples.dt_s} s; built for R = "
+                f"{self.R}, K = {self.K}, dt = {self.dt_s} s"
+            )
         if self._has_lever_arm:
             dth_b, _ = fuse(dth, dv, self.C_sb, self.include)
             dv = dv - centripetal_s(dth_b, self.C_sb, self._lever_arm, self.dt_s)
@@ -513,5 +551,6 @@ class ParityFdi:
                 ratio = self._test(float(t[i]))
                 alarm |= ratio > 1.0
                 stat = np.fmax(stat, ratio)
-        return FdiState(alarm, self.isolated_imu.copy(), self.include.copy(), stat,
-                        self.detect_time_s.copy())
+        return FdiState(
+            alarm, self.isolated_imu.copy(), self.include.copy(), stat, self.detect_time_s.copy()
+        )

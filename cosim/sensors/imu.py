@@ -443,7 +443,11 @@ def _error_kernel(pcg, gm, A, b0, phi, gm_drive, white_sd, true_s, dt, out_g, ou
                 for c in range(NORMALS_PER_SAMPLE):
                     z[c], hi, lo = _normal(hi, lo, inc_hi, inc_lo)
                 for s in range(2):
-                    x0, x1, x2 = true_s[k, t, 3 * s], true_s[k, t, 3 * s + 1], true_s[k, t, 3 * s + 2]
+                    x0, x1, x2 = (
+                        true_s[k, t, 3 * s],
+                        true_s[k, t, 3 * s + 1],
+                        true_s[k, t, 3 * s + 2],
+                    )
                     out = out_g if s == 0 else out_a
                     for i in range(3):
                         c = 3 * s + i

@@ -35,13 +35,19 @@ DT = 0.01
 
 
 def static_truth(T: int, t0: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    return np.zeros((T, 3)), np.tile([0.0, 0.0, -G * DT], (T, 1)), DT * np.arange(t0 + 1, t0 + T + 1)
+    return (
+        np.zeros((T, 3)),
+        np.tile([0.0, 0.0, -G * DT], (T, 1)),
+        DT * np.arange(t0 + 1, t0 + T + 1),
+    )
 
 
 def only(gyro: dict | None = None, accel: dict | None = None) -> ImuErrorModel:
     zero = dict(white_density_u_rthz=0.0, gm_sigma_u=0.0, gm_tau_s=1.0)
-    return ImuErrorModel(SensorErrorModel(Sensor.GYRO, **{**zero, **(gyro or {})}),
-                         SensorErrorModel(Sensor.ACCEL, **{**zero, **(accel or {})}))
+    return ImuErrorModel(
+        SensorErrorModel(Sensor.GYRO, **{**zero, **(gyro or {})}),
+        SensorErrorModel(Sensor.ACCEL, **{**zero, **(accel or {})}),
+    )
 
 
 # --- fusion -----------------------------------------------------------------------------------
@@ -65,7 +71,10 @@ def test_wls_equals_average_for_aligned_and_equal_weights() -> None:
 def test_fusion_recovers_the_body_truth_for_any_geometry() -> None:
     rng = np.random.default_rng(2)
     truth_th, truth_v = rng.normal(size=(2, 5, 3))
-    for C in (mounting_dcms("tetrahedral", 4), mounting_dcms("custom", 2, [(10, 20, 30), (0, 90, 0)])):
+    for C in (
+        mounting_dcms("tetrahedral", 4),
+        mounting_dcms("custom", 2, [(10, 20, 30), (0, 90, 0)]),
+    ):
         m_th = np.einsum("kij,tj->kti", C, truth_th)[None]
         m_v = np.einsum("kij,tj->kti", C, truth_v)[None]
         w = (np.array([[1.0, 2, 3]] * C.shape[0]), np.array([[3.0, 1, 1]] * C.shape[0]))
@@ -94,10 +103,16 @@ def test_averaging_three_imus_reduces_white_and_gm_by_sqrt3() -> None:
     # minus truth. Std estimates pool 3 axes × 1000 runs (GM, one instant) — relative std
     # 1/sqrt(2·3000) = 1.3 %, so 5 % is a ~4-σ bound — or 3 axes × 1000 runs × 100 samples (white).
     runs = np.arange(1000)
-    for kind, model in (("white", only({"white_density_u_rthz": 8.7e-4},
-                                       {"white_density_u_rthz": 9.8e-3})),
-                        ("gm", only({"gm_sigma_u": 1.745e-3, "gm_tau_s": 300.0},
-                                    {"gm_sigma_u": 1.18e-2, "gm_tau_s": 100.0}))):
+    for kind, model in (
+        ("white", only({"white_density_u_rthz": 8.7e-4}, {"white_density_u_rthz": 9.8e-3})),
+        (
+            "gm",
+            only(
+                {"gm_sigma_u": 1.745e-3, "gm_tau_s": 300.0},
+                {"gm_sigma_u": 1.18e-2, "gm_tau_s": 100.0},
+            ),
+        ),
+    ):
         out = {}
         for k in (1, 3):
             arr = ImuArray(model, mounting_dcms("aligned", k), None, 1 / DT, 2010, runs)
@@ -109,9 +124,14 @@ def test_averaging_three_imus_reduces_white_and_gm_by_sqrt3() -> None:
         for s1, s3 in zip(out[1], out[3], strict=True):
             assert s1 / s3 == pytest.approx(math.sqrt(3.0), rel=0.05), kind
         fm = fused_error_model(model, mounting_dcms("aligned", 3))
-        want = (fm.gyro_noise_density_radps_rthz / math.sqrt(DT), fm.accel_noise_density_mps2_rthz
-                / math.sqrt(DT)) if kind == "white" else (fm.gyro_gm_sigma_radps,
-                                                          fm.accel_gm_sigma_mps2)
+        want = (
+            (
+                fm.gyro_noise_density_radps_rthz / math.sqrt(DT),
+                fm.accel_noise_density_mps2_rthz / math.sqrt(DT),
+            )
+            if kind == "white"
+            else (fm.gyro_gm_sigma_radps, fm.accel_gm_sigma_mps2)
+        )
         for s3, w in zip(out[3], want, strict=True):
             assert s3 == pytest.approx(w[0], rel=0.05), kind
 
@@ -119,16 +139,20 @@ def test_averaging_three_imus_reduces_white_and_gm_by_sqrt3() -> None:
 def test_fused_error_model() -> None:
     g, a = MODEL.gyro, MODEL.accel
     fm = fused_error_model(MODEL, mounting_dcms("orthogonal-3", 3))
-    np.testing.assert_allclose(fm.gyro_noise_density_radps_rthz, g.white_density_u_rthz / math.sqrt(3))
+    np.testing.assert_allclose(
+        fm.gyro_noise_density_radps_rthz, g.white_density_u_rthz / math.sqrt(3)
+    )
     np.testing.assert_allclose(fm.accel_gm_sigma_mps2, a.gm_sigma_u / math.sqrt(3))
     np.testing.assert_allclose(fm.accel_gm_tau_s, [a.gm_tau_s] * 3)
     tet = fused_error_model(MODEL, mounting_dcms("tetrahedral", 4))  # (HᵀH)⁻¹ = I/4
     np.testing.assert_allclose(tet.gyro_gm_sigma_radps, g.gm_sigma_u / 2)
-    per_run = fused_error_model(MODEL, mounting_dcms("aligned", 3),
-                                np.array([[True, True, True], [True, False, True]]))
+    per_run = fused_error_model(
+        MODEL, mounting_dcms("aligned", 3), np.array([[True, True, True], [True, False, True]])
+    )
     assert per_run.accel_noise_density_mps2_rthz.shape == (2, 3)
-    np.testing.assert_allclose(per_run.accel_noise_density_mps2_rthz[1],
-                               a.white_density_u_rthz / math.sqrt(2))
+    np.testing.assert_allclose(
+        per_run.accel_noise_density_mps2_rthz[1], a.white_density_u_rthz / math.sqrt(2)
+    )
     single = fused_error_model(MODEL, mounting_dcms("single", 1))
     np.testing.assert_allclose(single.gyro_gm_sigma_radps, g.gm_sigma_u)
 
@@ -172,7 +196,9 @@ def test_parity_matrix_and_projector_form_agree() -> None:
         Vr = parity_matrix(H[3:])
         pr = Vr @ m[3:]
         Sr = Vr @ np.diag(var[3:]) @ Vr.T
-        assert m @ parity_projector(H, w) @ m == pytest.approx(pr @ np.linalg.solve(Sr, pr), rel=1e-10)
+        assert m @ parity_projector(H, w) @ m == pytest.approx(
+            pr @ np.linalg.solve(Sr, pr), rel=1e-10
+        )
 
 
 def test_gm_window_variance_against_brute_force() -> None:
@@ -186,8 +212,15 @@ def test_gm_window_variance_against_brute_force() -> None:
 # --- FDI ---------------------------------------------------------------------------------------
 
 
-def run_fdi(model: ImuErrorModel, C: np.ndarray, runs: np.ndarray, faults: list[ImuFault],
-            duration_s: float, block: int = 50, **kw: object) -> tuple[ParityFdi, list]:
+def run_fdi(
+    model: ImuErrorModel,
+    C: np.ndarray,
+    runs: np.ndarray,
+    faults: list[ImuFault],
+    duration_s: float,
+    block: int = 50,
+    **kw: object,
+) -> tuple[ParityFdi, list]:
     arr = ImuArray(model, C, None, 1 / DT, 7, runs, faults)
     fdi = ParityFdi(model, C, runs.size, 1 / DT, **kw)  # type: ignore[arg-type]
     states = []
@@ -207,13 +240,22 @@ def test_fdi_step_fault_of_10_sigma_detected_within_1s_and_isolated(sensor: Sens
     sm = MODEL.gyro if sensor is Sensor.GYRO else MODEL.accel
     C = mounting_dcms("orthogonal-3", 3)
     ok, n, early = 0, 0, 0
-    for case, (k, axis, sign) in enumerate([(k, a, s) for k in range(3) for a in range(3)
-                                            for s in (1, -1)]):
+    for case, (k, axis, sign) in enumerate(
+        [(k, a, s) for k in range(3) for a in range(3) for s in (1, -1)]
+    ):
         t0 = 10.0025 + 0.0055 * case
         fault = ImuFault(k, sensor, axis, FaultKind.STEP, t0, math.inf, sign * 10 * sm.gm_sigma_u)
-        _, states = run_fdi(MODEL, C, np.arange(56) + 100 * case, [fault], 11.5,
-                            p_false_alarm=fu.fdi_p_false_alarm, window_s=fu.fdi_window_s,
-                            test_interval_s=fu.fdi_test_interval_s, baseline_s=fu.fdi_baseline_s)
+        _, states = run_fdi(
+            MODEL,
+            C,
+            np.arange(56) + 100 * case,
+            [fault],
+            11.5,
+            p_false_alarm=fu.fdi_p_false_alarm,
+            window_s=fu.fdi_window_s,
+            test_interval_s=fu.fdi_test_interval_s,
+            baseline_s=fu.fdi_baseline_s,
+        )
         delay = states[-1].detect_time_s - t0
         early += int(np.sum(delay < 0))
         ok += int(np.sum((delay >= 0) & (delay <= 1.0) & (states[-1].isolated_imu == k)))
@@ -229,8 +271,16 @@ def test_fdi_false_alarm_rate_matches_the_chosen_probability() -> None:
     # fault-free, 2000 runs, P_FA = 0.01 per test, detection only. One test per 0.1 s block, so
     # `statistic` is max(D_gyro/T, D_accel/T) of that test: its law is chi2.cdf(x T; 6)².
     p, R = 0.01, 2000
-    fdi, states = run_fdi(MODEL, mounting_dcms("aligned", 3), np.arange(R), [], 6.0, block=10,
-                          p_false_alarm=p, exclude=False)
+    fdi, states = run_fdi(
+        MODEL,
+        mounting_dcms("aligned", 3),
+        np.arange(R),
+        [],
+        6.0,
+        block=10,
+        p_false_alarm=p,
+        exclude=False,
+    )
     T = fdi_thresholds(p, 3)[3]
     tested = [s for s in states if np.isfinite(s.statistic).all()]
     assert len(tested) == 60 - 19  # the first test needs a window and an equal baseline (2 s)
@@ -244,8 +294,9 @@ def test_fdi_false_alarm_rate_matches_the_chosen_probability() -> None:
 
 def test_fdi_two_aligned_imus_detect_but_cannot_isolate() -> None:
     fault = ImuFault(1, Sensor.GYRO, 2, FaultKind.STEP, 2.5, math.inf, 20 * MODEL.gyro.gm_sigma_u)
-    fdi, states = run_fdi(MODEL, mounting_dcms("aligned", 2), np.arange(20), [fault], 4.0,
-                          baseline_s=2.0)
+    fdi, states = run_fdi(
+        MODEL, mounting_dcms("aligned", 2), np.arange(20), [fault], 4.0, baseline_s=2.0
+    )
     last = states[-1]
     assert np.all(last.detect_time_s > 2.5) and np.all(last.detect_time_s < 3.5)
     assert np.all(last.isolated_imu == -1) and last.include.all()
@@ -253,7 +304,9 @@ def test_fdi_two_aligned_imus_detect_but_cannot_isolate() -> None:
 
 def test_fdi_isolates_on_a_skewed_set_and_is_batch_invariant() -> None:
     C = mounting_dcms("tetrahedral", 4)
-    fault = ImuFault(2, Sensor.ACCEL, 0, FaultKind.STEP, 2.55, math.inf, 20 * MODEL.accel.gm_sigma_u)
+    fault = ImuFault(
+        2, Sensor.ACCEL, 0, FaultKind.STEP, 2.55, math.inf, 20 * MODEL.accel.gm_sigma_u
+    )
     kw = dict(baseline_s=2.0)
     _, states = run_fdi(MODEL, C, np.arange(30), [fault], 4.0, **kw)
     last = states[-1]
@@ -289,16 +342,32 @@ def test_fdi_threshold_covers_scale_factor_and_misalignment_in_motion() -> None:
     g, a = MODEL.gyro, MODEL.accel
     from dataclasses import replace
 
-    model = ImuErrorModel(replace(g, scale_factor_sigma=5e-3, misalignment_sigma_rad=5e-3),
-                          replace(a, scale_factor_sigma=5e-3, misalignment_sigma_rad=5e-3))
+    model = ImuErrorModel(
+        replace(g, scale_factor_sigma=5e-3, misalignment_sigma_rad=5e-3),
+        replace(a, scale_factor_sigma=5e-3, misalignment_sigma_rad=5e-3),
+    )
     R, T = 2000, 10
     arr = ImuArray(model, mounting_dcms("tetrahedral", 3), None, 1 / DT, 3, np.arange(R))
     fdi = ParityFdi(model, arr.C_sb, R, 1 / DT, p_false_alarm=0.01, exclude=False)
-    plain = ParityFdi(only(dict(white_density_u_rthz=g.white_density_u_rthz,
-                                gm_sigma_u=g.gm_sigma_u, gm_tau_s=g.gm_tau_s),
-                           dict(white_density_u_rthz=a.white_density_u_rthz,
-                                gm_sigma_u=a.gm_sigma_u, gm_tau_s=a.gm_tau_s)),
-                      arr.C_sb, R, 1 / DT, p_false_alarm=0.01, exclude=False)
+    plain = ParityFdi(
+        only(
+            dict(
+                white_density_u_rthz=g.white_density_u_rthz,
+                gm_sigma_u=g.gm_sigma_u,
+                gm_tau_s=g.gm_tau_s,
+            ),
+            dict(
+                white_density_u_rthz=a.white_density_u_rthz,
+                gm_sigma_u=a.gm_sigma_u,
+                gm_tau_s=a.gm_tau_s,
+            ),
+        ),
+        arr.C_sb,
+        R,
+        1 / DT,
+        p_false_alarm=0.01,
+        exclude=False,
+    )
     for b in range(60):
         t = DT * np.arange(b * T + 1, (b + 1) * T + 1)
         w = np.outer(t, [0.02, -0.03, 0.025])  # rad/s, ramping
@@ -316,8 +385,15 @@ def test_fdi_blocks_of_any_length_give_the_same_decisions() -> None:
     fault = ImuFault(0, Sensor.GYRO, 1, FaultKind.RAMP, 2.3, math.inf, 0.05)  # 0.05 rad/s²
     results = []
     for block in (7, 50):
-        _, states = run_fdi(MODEL, mounting_dcms("aligned", 3), np.arange(10), [fault], 3.5,
-                            block=block, baseline_s=2.0)
+        _, states = run_fdi(
+            MODEL,
+            mounting_dcms("aligned", 3),
+            np.arange(10),
+            [fault],
+            3.5,
+            block=block,
+            baseline_s=2.0,
+        )
         results.append(states[-1])
     a, b = results
     assert np.all(np.isfinite(a.detect_time_s)) and np.all(a.isolated_imu == 0)

@@ -34,14 +34,20 @@ MODEL = ImuErrorModel.from_config(ImuConfig())
 
 def static_truth(T: int, dt: float, t0: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A level, non-rotating body: Δθ = 0, Δv = -g dt (z down), times of samples t0+1 … t0+T."""
-    return np.zeros((T, 3)), np.tile([0.0, 0.0, -G * dt], (T, 1)), dt * np.arange(t0 + 1, t0 + T + 1)
+    return (
+        np.zeros((T, 3)),
+        np.tile([0.0, 0.0, -G * dt], (T, 1)),
+        dt * np.arange(t0 + 1, t0 + T + 1),
+    )
 
 
 def only(gyro: dict | None = None, accel: dict | None = None) -> ImuErrorModel:
     """A model with every error zero except the ones given."""
     zero = dict(white_density_u_rthz=0.0, gm_sigma_u=0.0, gm_tau_s=1.0)
-    return ImuErrorModel(SensorErrorModel(Sensor.GYRO, **{**zero, **(gyro or {})}),
-                         SensorErrorModel(Sensor.ACCEL, **{**zero, **(accel or {})}))
+    return ImuErrorModel(
+        SensorErrorModel(Sensor.GYRO, **{**zero, **(gyro or {})}),
+        SensorErrorModel(Sensor.ACCEL, **{**zero, **(accel or {})}),
+    )
 
 
 def test_kernel_stream_is_numpy_pcg64_bit_for_bit() -> None:
@@ -65,17 +71,25 @@ def test_output_is_the_documented_draw_order() -> None:
             g = generator(42, run, Source.IMU, k)
             g.standard_normal(TURN_ON_NORMALS)
             z = g.standard_normal((20, 12))
-            np.testing.assert_allclose(s.dtheta_s_rad[i, k], 1e-3 * math.sqrt(dt) * z[:, :3],
-                                       rtol=1e-13, atol=0)
-            np.testing.assert_allclose(s.dv_s_mps[i, k] - dv, 2e-3 * math.sqrt(dt) * z[:, 3:6],
-                                       rtol=0, atol=1e-15)
+            np.testing.assert_allclose(
+                s.dtheta_s_rad[i, k], 1e-3 * math.sqrt(dt) * z[:, :3], rtol=1e-13, atol=0
+            )
+            np.testing.assert_allclose(
+                s.dv_s_mps[i, k] - dv, 2e-3 * math.sqrt(dt) * z[:, 3:6], rtol=0, atol=1e-15
+            )
     np.testing.assert_allclose(s.f_s_mps2, s.dv_s_mps / dt)
 
 
 def gm_series(rate_hz: float, duration_s: float, runs: int, sigma: float, tau: float) -> np.ndarray:
     """(R, T, 3) GM-only gyro rate output of one IMU (b1 exactly, since Δθ = b1 dt)."""
-    arr = ImuArray(only({"gm_sigma_u": sigma, "gm_tau_s": tau}), mounting_dcms("single", 1), None,
-                   rate_hz, 11, np.arange(runs))
+    arr = ImuArray(
+        only({"gm_sigma_u": sigma, "gm_tau_s": tau}),
+        mounting_dcms("single", 1),
+        None,
+        rate_hz,
+        11,
+        np.arange(runs),
+    )
     T = round(duration_s * rate_hz)
     return arr.sample(*static_truth(T, 1 / rate_hz)).w_s_radps[:, 0]
 
@@ -109,9 +123,19 @@ def test_step_size_independence_100_vs_400_hz() -> None:
         assert c100 - c400 == pytest.approx(0.0, abs=0.1)
         assert c100 == pytest.approx(math.exp(-lag_s / tau), abs=0.07)
     n = 1e-3
-    w = [ImuArray(only({"white_density_u_rthz": n}), mounting_dcms("single", 1), None, r, 3,
-                  np.arange(200)).sample(*static_truth(round(r), 1 / r)).dtheta_s_rad[:, 0]
-         for r in (100.0, 400.0)]
+    w = [
+        ImuArray(
+            only({"white_density_u_rthz": n}),
+            mounting_dcms("single", 1),
+            None,
+            r,
+            3,
+            np.arange(200),
+        )
+        .sample(*static_truth(round(r), 1 / r))
+        .dtheta_s_rad[:, 0]
+        for r in (100.0, 400.0)
+    ]
     per_10ms = [w[0], w[1].reshape(200, 100, 4, 3).sum(axis=2)]  # Δθ over 10 ms: var N² · 0.01 s
     for x in per_10ms:  # 60,000 samples: rel. std of the variance 0.6 %; 3 % is 5 σ
         assert np.var(x) / (n**2 * 0.01) == pytest.approx(1.0, abs=0.03)
@@ -142,8 +166,10 @@ def test_allan_deviation_one_hour_static_matches_analytic() -> None:
         dth.append(s.w_s_radps)
         dv.append(s.f_s_mps2 - np.array([0, 0, -G]))
     taus = np.array([0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100, 200, 300])
-    for series, sm in ((np.concatenate(dth, axis=2), MODEL.gyro),
-                       (np.concatenate(dv, axis=2), MODEL.accel)):
+    for series, sm in (
+        (np.concatenate(dth, axis=2), MODEL.gyro),
+        (np.concatenate(dv, axis=2), MODEL.accel),
+    ):
         avar = []
         for x in series.transpose(0, 1, 3, 2).reshape(-1, series.shape[2]):
             tau_out, adev, _, _ = allantools.oadev(x, rate=rate, data_type="freq", taus=taus)
@@ -156,11 +182,31 @@ def test_allan_deviation_one_hour_static_matches_analytic() -> None:
 
 def test_batch_invariance_and_block_split() -> None:
     sc = default_scenario()
-    faulty = sc.with_updates({"imu": {"faults": [
-        {"imu": 1, "sensor": "gyro", "axis": "y", "kind": "noise", "start_s": 0.2,
-         "magnitude_dph": 500.0},
-        {"imu": 2, "sensor": "accel", "axis": "x", "kind": "ramp", "start_s": 0.1,
-         "duration_s": 0.5, "magnitude_mg": 30.0}]}})
+    faulty = sc.with_updates(
+        {
+            "imu": {
+                "faults": [
+                    {
+                        "imu": 1,
+                        "sensor": "gyro",
+                        "axis": "y",
+                        "kind": "noise",
+                        "start_s": 0.2,
+                        "magnitude_dph": 500.0,
+                    },
+                    {
+                        "imu": 2,
+                        "sensor": "accel",
+                        "axis": "x",
+                        "kind": "ramp",
+                        "start_s": 0.1,
+                        "duration_s": 0.5,
+                        "magnitude_mg": 30.0,
+                    },
+                ]
+            }
+        }
+    )
     dt = 0.01
     big = ImuArray.from_scenario(faulty, np.arange(50)).sample(*static_truth(100, dt))
     one = ImuArray.from_scenario(faulty, np.array([37]))
@@ -173,8 +219,10 @@ def test_batch_invariance_and_block_split() -> None:
 def test_scale_factor_misalignment_bias_and_lever_arm() -> None:
     # deterministic parts of eq. (1): turn-on values are fixed per run; the output is their
     # affine map of the truth
-    m = only({"bias_sigma_u": 1e-3, "scale_factor_sigma": 1e-3, "misalignment_sigma_rad": 2e-3},
-             {"bias_sigma_u": 1e-2, "scale_factor_sigma": 1e-3, "misalignment_sigma_rad": 2e-3})
+    m = only(
+        {"bias_sigma_u": 1e-3, "scale_factor_sigma": 1e-3, "misalignment_sigma_rad": 2e-3},
+        {"bias_sigma_u": 1e-2, "scale_factor_sigma": 1e-3, "misalignment_sigma_rad": 2e-3},
+    )
     dt = 0.01
     arr = ImuArray(m, mounting_dcms("aligned", 1), None, 1 / dt, 5, [0])
     rng = np.random.default_rng(0)
@@ -183,11 +231,12 @@ def test_scale_factor_misalignment_bias_and_lever_arm() -> None:
     g = generator(5, 0, Source.IMU, 0)
     z = g.standard_normal(TURN_ON_NORMALS)
     for sens, true, out, sm in ((0, dth, s.dtheta_s_rad, m.gyro), (1, dv, s.dv_s_mps, m.accel)):
-        b0 = sm.bias_sigma_u * z[6 + 3 * sens:9 + 3 * sens]
-        sf = sm.scale_factor_sigma * z[12 + 3 * sens:15 + 3 * sens]
+        b0 = sm.bias_sigma_u * z[6 + 3 * sens : 9 + 3 * sens]
+        sf = sm.scale_factor_sigma * z[12 + 3 * sens : 15 + 3 * sens]
         M = np.zeros((3, 3))
-        M[[0, 0, 1, 1, 2, 2], [1, 2, 0, 2, 0, 1]] = sm.misalignment_sigma_rad * z[
-            18 + 6 * sens:24 + 6 * sens]
+        M[[0, 0, 1, 1, 2, 2], [1, 2, 0, 2, 0, 1]] = (
+            sm.misalignment_sigma_rad * z[18 + 6 * sens : 24 + 6 * sens]
+        )
         want = true @ ((np.eye(3) + M) * (1 + sf)).T + b0 * dt
         np.testing.assert_allclose(out[0, 0], want, rtol=1e-12, atol=1e-17)
     # lever arm: an IMU 2 m ahead of the CG in a steady yaw turn senses -ω² r (centripetal)
@@ -195,16 +244,19 @@ def test_scale_factor_misalignment_bias_and_lever_arm() -> None:
     w = 0.3
     arr = ImuArray(only(), mounting_dcms("single", 1), r, 1 / dt, 0, [0])
     s = arr.sample(np.tile([0, 0, w * dt], (10, 1)), np.zeros((10, 3)), dt * np.arange(1, 11))
-    np.testing.assert_allclose(s.f_s_mps2[0, 0], np.tile([-w**2 * 2.0, 0, 0], (10, 1)),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        s.f_s_mps2[0, 0], np.tile([-(w**2) * 2.0, 0, 0], (10, 1)), atol=1e-12
+    )
 
 
 def test_faults_step_ramp_stuck_noise() -> None:
     dt, mag = 0.01, 0.05
-    faults = [ImuFault(0, Sensor.GYRO, 1, FaultKind.STEP, 0.3, 0.6, mag),
-              ImuFault(1, Sensor.ACCEL, 2, FaultKind.RAMP, 0.2, math.inf, mag),
-              ImuFault(1, Sensor.GYRO, 0, FaultKind.STUCK, 0.5),
-              ImuFault(0, Sensor.ACCEL, 0, FaultKind.NOISE, 0.4, 0.9, mag)]
+    faults = [
+        ImuFault(0, Sensor.GYRO, 1, FaultKind.STEP, 0.3, 0.6, mag),
+        ImuFault(1, Sensor.ACCEL, 2, FaultKind.RAMP, 0.2, math.inf, mag),
+        ImuFault(1, Sensor.GYRO, 0, FaultKind.STUCK, 0.5),
+        ImuFault(0, Sensor.ACCEL, 0, FaultKind.NOISE, 0.4, 0.9, mag),
+    ]
     clean = ImuArray(MODEL, mounting_dcms("aligned", 2), None, 1 / dt, 9, [4])
     dirty = ImuArray(MODEL, mounting_dcms("aligned", 2), None, 1 / dt, 9, [4], faults)
     truth = static_truth(100, dt)
@@ -213,14 +265,17 @@ def test_faults_step_ramp_stuck_noise() -> None:
     d_g, d_a = (b.dtheta_s_rad - a.dtheta_s_rad)[0], (b.dv_s_mps - a.dv_s_mps)[0]
     step = (t >= 0.3) & (t < 0.6)
     np.testing.assert_allclose(d_g[0, :, 1], np.where(step, mag * dt, 0.0), atol=1e-15)
-    np.testing.assert_allclose(d_a[1, :, 2], np.where(t >= 0.2, mag * (t - 0.2) * dt, 0), atol=1e-15)
+    np.testing.assert_allclose(
+        d_a[1, :, 2], np.where(t >= 0.2, mag * (t - 0.2) * dt, 0), atol=1e-15
+    )
     i0 = np.flatnonzero(t >= 0.5)[0]
     assert np.all(b.dtheta_s_rad[0, 1, i0:, 0] == a.dtheta_s_rad[0, 1, i0 - 1, 0])  # frozen
     burst = (t >= 0.4) & (t < 0.9)
     assert np.all(d_a[0, ~burst, 0] == 0.0) and np.all(d_a[0, burst, 0] != 0.0)
     g = generator(9, 4, Source.IMU, 1000 + 3)
-    np.testing.assert_allclose(d_a[0, burst, 0], mag * dt * g.standard_normal(burst.sum()),
-                               rtol=1e-9)
+    np.testing.assert_allclose(
+        d_a[0, burst, 0], mag * dt * g.standard_normal(burst.sum()), rtol=1e-9
+    )
     untouched = np.ones((2, 100, 3), bool)
     untouched[0, :, 1] = untouched[1, :, 0] = False
     assert np.array_equal(d_g[untouched], np.zeros(untouched.sum()))
@@ -251,38 +306,61 @@ def test_mounting_presets_are_rotations() -> None:
     np.testing.assert_allclose(C[1], np.diag([1.0, -1, -1]), atol=1e-15)
 
 
-@pytest.mark.parametrize("bad", [
-    lambda: mounting_dcms("aligned", 0),
-    lambda: mounting_dcms("single", 3),
-    lambda: mounting_dcms("tetrahedral", 5),
-    lambda: mounting_dcms("custom", 2, [(0, 0, 0)]),
-    lambda: check_mounting(np.diag([1.0, 1.0, 2.0])[None]),  # not orthonormal
-    lambda: check_mounting(np.diag([1.0, 1.0, -1.0])[None]),  # a reflection
-    lambda: check_mounting(np.zeros((0, 3, 3))),  # K = 0
-    lambda: replace(MODEL.gyro, gm_sigma_u=-1.0),
-    lambda: replace(MODEL.accel, gm_tau_s=-5.0),
-    lambda: replace(MODEL.accel, gm_tau_s=0.0),
-    lambda: replace(MODEL.gyro, white_density_u_rthz=float("nan")),
-    lambda: ImuArray(MODEL, mounting_dcms("aligned", 3), None, 100.0, 0, [0],
-                     [ImuFault(3, Sensor.GYRO, 0, FaultKind.STEP, 1.0)]),
-    lambda: ImuArray(MODEL, np.diag([1.0, 2.0, 1.0])[None], None, 100.0, 0, [0]),
-    lambda: ImuArray(MODEL, mounting_dcms("aligned", 2), np.zeros((3, 3)), 100.0, 0, [0]),
-    lambda: ImuArray(MODEL, mounting_dcms("aligned", 2), None, 100.0, 0, []),
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        lambda: mounting_dcms("aligned", 0),
+        lambda: mounting_dcms("single", 3),
+        lambda: mounting_dcms("tetrahedral", 5),
+        lambda: mounting_dcms("custom", 2, [(0, 0, 0)]),
+        lambda: check_mounting(np.diag([1.0, 1.0, 2.0])[None]),  # not orthonormal
+        lambda: check_mounting(np.diag([1.0, 1.0, -1.0])[None]),  # a reflection
+        lambda: check_mounting(np.zeros((0, 3, 3))),  # K = 0
+        lambda: replace(MODEL.gyro, gm_sigma_u=-1.0),
+        lambda: replace(MODEL.accel, gm_tau_s=-5.0),
+        lambda: replace(MODEL.accel, gm_tau_s=0.0),
+        lambda: replace(MODEL.gyro, white_density_u_rthz=float("nan")),
+        lambda: ImuArray(
+            MODEL,
+            mounting_dcms("aligned", 3),
+            None,
+            100.0,
+            0,
+            [0],
+            [ImuFault(3, Sensor.GYRO, 0, FaultKind.STEP, 1.0)],
+        ),
+        lambda: ImuArray(MODEL, np.diag([1.0, 2.0, 1.0])[None], None, 100.0, 0, [0]),
+        lambda: ImuArray(MODEL, mounting_dcms("aligned", 2), np.zeros((3, 3)), 100.0, 0, [0]),
+        lambda: ImuArray(MODEL, mounting_dcms("aligned", 2), None, 100.0, 0, []),
+    ],
+)
 def test_bad_input_raises_input_error(bad) -> None:  # noqa: ANN001
     with pytest.raises(InputError):
         bad()
 
 
-@pytest.mark.parametrize("imu", [
-    {"count": 0},
-    {"gyro": {"gm_sigma_dph": -1.0}},
-    {"accel": {"gm_tau_s": -3.0}},
-    {"mounting": "skewed-7"},
-    {"mounting": "orthogonal-3", "count": 2},
-    {"faults": [{"imu": 3, "sensor": "gyro", "axis": "x", "kind": "step", "start_s": 1.0,
-                 "magnitude_dph": 10.0}]},
-])
+@pytest.mark.parametrize(
+    "imu",
+    [
+        {"count": 0},
+        {"gyro": {"gm_sigma_dph": -1.0}},
+        {"accel": {"gm_tau_s": -3.0}},
+        {"mounting": "skewed-7"},
+        {"mounting": "orthogonal-3", "count": 2},
+        {
+            "faults": [
+                {
+                    "imu": 3,
+                    "sensor": "gyro",
+                    "axis": "x",
+                    "kind": "step",
+                    "start_s": 1.0,
+                    "magnitude_dph": 10.0,
+                }
+            ]
+        },
+    ],
+)
 def test_bad_scenario_imu_section_is_an_input_error(imu: dict) -> None:
     with pytest.raises(InputError, match="imu"):
         validate_scenario({"imu": imu}, "bad.toml")
