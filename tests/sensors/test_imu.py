@@ -387,3 +387,29 @@ def test_smoke_every_shipped_imu_section() -> None:
             s = arr.sample(*static_truth(round(2 / dt), dt))
             assert s.dtheta_s_rad.shape == (2, sc.imu.count, round(2 / dt), 3)
             assert np.isfinite(s.dv_s_mps).all()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "section",
+    [
+        "[imu]\ncount = 0\n",
+        "[imu.accel]\ngm_tau_s = -100.0\n",
+        '[[imu.faults]]\nimu = 5\nsensor = "gyro"\naxis = "x"\nkind = "step"\nstart_s = 1.0\n'
+        "magnitude_dph = 100.0\n",
+    ],
+)
+def test_bad_imu_scenario_exits_2_through_the_cli(tmp_path, section: str) -> None:  # noqa: ANN001
+    import subprocess
+    import sys
+
+    path = tmp_path / "bad.toml"
+    path.write_text(section)
+    proc = subprocess.run(
+        [sys.executable, "-m", "cosim", "run", str(path), "--out", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert "imu" in proc.stderr and "Traceback" not in proc.stderr
