@@ -9,12 +9,12 @@ attitude with rate damping to the elevator and ailerons, calibrated airspeed to 
 
 Loop structure (first-order outer loops, each about twice as slow as the loop inside it):
 
-- vertical: ``γ_c = −GPA − K_h·d_v / V_g`` (eq. F1), so the deviation decays as
+- vertical: ``γ_c = γ_path − K_h·d_v / V_g`` (eq. F1; γ_path ≈ −GPA, in the local frame), so the deviation decays as
   ``ḋ_v ≈ V_g (γ − γ_path) = −K_h d_v`` with time constant 1/K_h; K_h grows as 1/distance inside
   ``k_h_near_m`` (to ``k_h_scale_max`` times), as the gain of an angular deviation does;
   ``θ_c = θ_trim + K_γ(γ_c − γ) +
   K_γi ∫(γ_c − γ)`` (eq. F2);
-- lateral: ``χ_c = course − K_y·d_y / V_g`` (eq. F3) and the bank command ``φ_c = K_χ (χ_c − χ)``
+- lateral: ``χ_c = course − K_y·d_y / V_g`` (eq. F3; the course in the local frame) and the bank command ``φ_c = K_χ (χ_c − χ)``
   (eq. F4) with ``χ̇ = g tan φ / V_g``: the track loop tracks the course through a crosswind;
 - autothrottle: ``δ_T = δ_trim + K_V ΔV + K_Vi ∫ΔV + K_Tγ (γ_c − γ)`` (eq. F6): the flight-path
   error feeds the thrust too (total-energy control), so a downdraft does not bleed the speed;
@@ -49,6 +49,7 @@ class Gains:
     k_theta_i_ps: float = 1.0
     k_q_s: float = 1.5  # pitch rate damping [s]
     k_phi: float = 2.0  # roll attitude -> aileron [1/rad]
+    k_phi_i_ps: float = 0.5  # ... and its integral (the aileron trim of a straight track)
     k_p_s: float = 0.5  # roll rate damping [s]
     k_v_pkt: float = 0.05  # airspeed -> throttle [1/kt]
     k_v_i_pkts: float = 0.01
@@ -75,22 +76,25 @@ class Autopilot:
     """Guidance and control state (integrators, commands) of one flight."""
 
     def __init__(
-        self, airframe: Airframe, course_rad: float, gpa_rad: float, guidance_dt_s: float,
-        control_dt_s: float, flare_height_m: float, gains: Gains | None = None,
+        self, airframe: Airframe, guidance_dt_s: float, control_dt_s: float,
+        flare_height_m: float, gains: Gains | None = None,
     ) -> None:  # fmt: skip
         self.af, self.g = airframe, gains or Gains()
-        self.course_rad, self.gpa_rad = course_rad, gpa_rad
         self.dt_g, self.dt_c = guidance_dt_s, control_dt_s
         self.flare_height_m = flare_height_m
         self.theta_cmd_rad, self.phi_cmd_rad = airframe.theta_trim_rad, 0.0
         self.flaring = False
-        self._i_gamma = self._i_theta = self._i_v = self.gamma_err_rad = 0.0
+        self._i_gamma = self._i_theta = self._i_phi = self._i_v = self.gamma_err_rad = 0.0
 
     def guide(
-        self, vert_dev_m: float, lat_dev_m: float, h_above_ltp_m: float,
-        dist_to_ltp_m: float, vn_mps: float, ve_mps: float, vd_mps: float,
+        self, vert_dev_m: float, lat_dev_m: float, h_above_ltp_m: float, dist_to_ltp_m: float,
+        course_rad: float, path_gamma_rad: float, vn_mps: float, ve_mps: float, vd_mps: float,
     ) -> None:  # fmt: skip
-        """One guidance step: deviations (from the position source) -> attitude commands."""
+        """One guidance step -> attitude commands.
+
+        Deviations [m] from the position source; the glide path's course and flight-path angle
+        in the local NED frame there [rad]; the aircraft's NED velocity [m/s].
+        """
         g = self.g
         vg = max(math.hypot(vn_mps, ve_mps), 1.0)
         gamma = math.atan2(-vd_mps, vg)
@@ -101,14 +105,14 @@ class Autopilot:
         else:
             scale = min(max(g.k_h_near_m / max(dist_to_ltp_m, 1.0), 1.0), g.k_h_scale_max)
             corr = _clip(scale * g.k_h_ps * vert_dev_m / vg, g.gamma_corr_max_rad)
-            gamma_c = -self.gpa_rad - corr  # eq. F1
+            gamma_c = path_gamma_rad - corr  # eq. F1
         self.gamma_err_rad = gamma_c - gamma
         corr = g.k_gamma * self.gamma_err_rad + g.k_gamma_i_ps * self._i_gamma  # eq. F2
         if abs(corr) < g.pitch_corr_max_rad:  # anti-windup: integrate only when not limited
             self._i_gamma += self.gamma_err_rad * self.dt_g
         self.theta_cmd_rad = self.af.theta_trim_rad + _clip(corr, g.pitch_corr_max_rad)
         track = math.atan2(ve_mps, vn_mps)
-        track_c = self.course_rad - _clip(g.k_y_ps * lat_dev_m / vg, g.track_corr_max_rad)  # F3
+        track_c = course_rad - _clip(g.k_y_ps * lat_dev_m / vg, g.track_corr_max_rad)  # eq. F3
         err = (track_c - track + math.pi) % (2.0 * math.pi) - math.pi
         self.phi_cmd_rad = _clip(g.k_track * err, g.bank_max_rad)  # eq. F4
 
@@ -121,7 +125,9 @@ class Autopilot:
         self._i_theta += e_theta * self.dt_c
         pitch_up = g.k_theta * e_theta + g.k_theta_i_ps * self._i_theta - g.k_q_s * q_radps
         elevator = _clip(-self.af.elevator_sign * pitch_up, 1.0)
-        aileron = _clip(g.k_phi * (self.phi_cmd_rad - phi_rad) - g.k_p_s * p_radps, 1.0)
+        e_phi = self.phi_cmd_rad - phi_rad
+        self._i_phi += e_phi * self.dt_c
+        aileron = _clip(g.k_phi * e_phi + g.k_phi_i_ps * self._i_phi - g.k_p_s * p_radps, 1.0)
         if self.flaring:
             return elevator, aileron, 0.0
         e_v = self.af.target_kcas - kcas

@@ -92,31 +92,40 @@ def open_fdm(model: str, dt_s: float) -> Any:
     fdm.set_debug_level(0)
     if not fdm.load_model(model):
         raise InputError(f"aircraft.model = {model!r}: JSBSim could not load it")
+    fdm.disable_input()  # the 737 (and others) would listen on TCP/UDP sockets ...
+    fdm.disable_output()  # ... or write output files of their own
     fdm.set_dt(dt_s)
     return fdm
 
 
 def set_initial_conditions(
     fdm: Any, lat_rad: float, lon_rad: float, h_m: float, course_rad: float,
-    kcas: float, gamma_rad: float, terrain_h_m: float,
+    kcas: float, gamma_rad: float, terrain_h_m: float, alpha_rad: float | None = None,
 ) -> None:  # fmt: skip
-    """Set JSBSim's ``ic/`` properties (heights ellipsoidal [m], speed CAS [kt])."""
+    """Set JSBSim's ``ic/`` properties (heights ellipsoidal [m], speed CAS [kt]).
+
+    Position first: JSBSim keeps the true airspeed, so a later height change would move the CAS.
+    """
     fdm["ic/lat-geod-rad"] = lat_rad
     fdm["ic/long-gc-rad"] = lon_rad
     fdm["ic/terrain-elevation-ft"] = terrain_h_m / FT_M
     fdm["ic/h-sl-ft"] = h_m / FT_M  # JSBSim's sea level is the WGS-84 ellipsoid here
     fdm["ic/psi-true-rad"] = course_rad
+    fdm["ic/phi-rad"] = 0.0
     fdm["ic/vc-kts"] = kcas
     fdm["ic/gamma-rad"] = gamma_rad
+    if alpha_rad is not None:
+        fdm["ic/alpha-rad"] = alpha_rad
 
 
 def configure(fdm: Any, flaps_norm: float, gear_down: bool) -> None:
     """Engines running, flaps and gear commanded (before ``run_ic``, DOMAIN.md 8).
 
-    Piston engines also get mixture rich, both magnetos and propellers at full RPM (harmless
-    properties for a jet).
+    Piston engines also get mixture rich, both magnetos, the starter and propellers at full
+    RPM (harmless properties for a jet); :func:`start_engines` after ``run_ic`` runs them.
     """
     fdm["propulsion/magneto_cmd"] = 3
+    fdm["propulsion/starter_cmd"] = 1
     for i in range(fdm.get_propulsion().get_num_engines()):
         fdm[f"fcs/mixture-cmd-norm[{i}]"] = 1.0
         fdm[f"fcs/advance-cmd-norm[{i}]"] = 1.0
@@ -125,15 +134,9 @@ def configure(fdm: Any, flaps_norm: float, gear_down: bool) -> None:
     fdm["gear/gear-cmd-norm"] = 1.0 if gear_down else 0.0
 
 
-def trim(fdm: Any, what: str) -> None:
-    """Full JSBSim trim; a failure is bad input naming ``what`` (the initial conditions)."""
-    try:
-        fdm.do_trim(1)
-    except (jsbsim.TrimFailureError, RuntimeError) as exc:
-        raise InputError(
-            f"JSBSim trim failed ({exc}) for {what}; change aircraft.approach_speed_kcas, "
-            "aircraft.flaps_norm or aircraft.start_distance_m / start_height_offset_m"
-        ) from None
+def start_engines(fdm: Any) -> None:
+    """All engines running (after the first ``run_ic``; piston engines need it then)."""
+    fdm["propulsion/set-running"] = -1
 
 
 def set_environment(fdm: Any, env: Any, seed: int) -> None:

@@ -28,6 +28,7 @@ from tqdm import tqdm
 from cosim import approach, geo
 from cosim.errors import InputError
 from cosim.flight import fdm as jsb
+from cosim.flight import trim
 from cosim.flight.autopilot import Airframe, Autopilot
 from cosim.flight.truth import Truth, TruthBlock, concat_blocks
 
@@ -58,6 +59,8 @@ class _PathGeometry:
         self._C = [[float(x) for x in row] for row in C_ae]
         self._to_gpip_m = fas.gpip_beyond_ltp_m
         self._tan_gpa = math.tan(fas.gpa_rad)
+        d_e = C_ae.T @ [math.cos(fas.gpa_rad), 0.0, -math.sin(fas.gpa_rad)]
+        self._path_e = [float(x) for x in d_e]  # unit vector down the glide path, ECEF
 
     def deviations(self, lat: float, lon: float, h: float) -> tuple[float, float, float, float]:
         """``(vert_dev_m, lat_dev_m, h_above_ltp_m, dist_to_ltp_m)`` of a geodetic position."""
@@ -70,6 +73,19 @@ class _PathGeometry:
         )
         x, y, z = (sum(c * di for c, di in zip(row, d, strict=True)) for row in self._C)
         return z - (-x + self._to_gpip_m) * self._tan_gpa, -y, z, -x
+
+    def local_path(self, lat: float, lon: float) -> tuple[float, float]:
+        """``(course_rad, gamma_rad)`` of the glide path in the local NED frame at a position.
+
+        They differ from the FAS course and −GPA, which hold in the tangent plane at the LTP,
+        by the meridian convergence and the earth's curvature: 0.25° and 0.2° 22 km out.
+        """
+        sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
+        dx, dy, dz = self._path_e
+        n = -sl * co * dx - sl * so * dy + cl * dz  # C_ne rows (Groves eq. 2.150)
+        e = -so * dx + co * dy
+        dn = -cl * co * dx - cl * so * dy - sl * dz
+        return math.atan2(e, n), -math.asin(max(-1.0, min(1.0, dn)))
 
 
 def _truth_source(t_s: float, lat_rad: float, lon_rad: float, h_m: float) -> tuple[float, ...]:
@@ -101,9 +117,8 @@ class Flight:
         self._probe = jsb.Probe(self._fdm)
         self._guide_every = max(1, int(round(scenario.imu.rate_hz / ac.guidance_rate_hz)))
         self._ap = Autopilot(
-            airframe, self.fas.course_rad, self.fas.gpa_rad, self._guide_every * self.dt_s,
-            self.dt_s, ac.flare_height_m,
-        )  # fmt: skip
+            airframe, self._guide_every * self.dt_s, self.dt_s, ac.flare_height_m
+        )
         jsb.set_environment(self._fdm, env, env.turbulence_seed)
         self._imu_prev = self._probe.imu()
         self._k = 0
@@ -114,27 +129,25 @@ class Flight:
     def _start(self, ac: Any, env: Any) -> Airframe:
         """Initial conditions on the extended centreline, configured and trimmed."""
         lat, lon, h = approach.path_point(self.fas, ac.start_distance_m, ac.start_height_offset_m)
-        ic = (
-            float(lat), float(lon), float(h), self.fas.course_rad, ac.approach_speed_kcas,
-            -self.fas.gpa_rad, self.fas.ltp_h_m,
-        )  # fmt: skip
+        course, gamma = self._path.local_path(float(lat), float(lon))
+        ic = (float(lat), float(lon), float(h), course, ac.approach_speed_kcas, gamma,
+              self.fas.ltp_h_m)  # fmt: skip
         fdm = self._fdm
         jsb.set_environment(fdm, env.model_copy(update={"turbulence": "none"}), 0)
         jsb.set_initial_conditions(fdm, *ic)
         jsb.configure(fdm, ac.flaps_norm, ac.gear_down)
         fdm.run_ic()
+        jsb.start_engines(fdm)
         for _ in range(int(SETTLE_S / fdm.get_delta_t())):
             fdm.run()
-        jsb.set_initial_conditions(fdm, *ic)  # back to the start, flaps and gear now in place
-        fdm.run_ic()
-        jsb.trim(
-            fdm, f"{ac.model} at {ac.approach_speed_kcas:g} KCAS, flaps {ac.flaps_norm:g}, "
+        # back to the start, flaps and gear now in place
+        trim.trim(
+            fdm, lambda alpha: jsb.set_initial_conditions(fdm, *ic, alpha_rad=alpha),
+            f"{ac.model} at {ac.approach_speed_kcas:g} KCAS, flaps {ac.flaps_norm:g}, "
             f"gear {'down' if ac.gear_down else 'up'}, on a {math.degrees(self.fas.gpa_rad):g}° "
             f"path {ac.start_distance_m:g} m before the threshold",
         )  # fmt: skip
-        n_gear = fdm.get_ground_reactions().get_num_gear_units()
-        cg_z_in = fdm["inertia/cg-z-in"]
-        td_m = max(cg_z_in - fdm[f"gear/unit[{i}]/z-position"] for i in range(n_gear)) * 0.0254
+        td_m = _touchdown_height_m(fdm)
         return Airframe(
             theta_trim_rad=fdm["attitude/theta-rad"],
             throttle_trim=fdm["fcs/throttle-cmd-norm[0]"],
@@ -200,7 +213,8 @@ class Flight:
 
     def _guide(self, t_s: float, s: tuple[float, ...]) -> None:
         lat, lon, h = self._source(t_s, s[0], s[1], s[2])
-        self._ap.guide(*self._path.deviations(lat, lon, h), s[3], s[4], s[5])
+        course, gamma = self._path.local_path(lat, lon)
+        self._ap.guide(*self._path.deviations(lat, lon, h), course, gamma, s[3], s[4], s[5])
 
     def _control(self, s: tuple[float, ...]) -> None:
         fdm, w = self._fdm, self._imu_prev
@@ -225,6 +239,13 @@ class Flight:
                 raise FlightEnvelopeError(
                     f"flight: ground contact {dist:.0f} m before the threshold {where}"
                 )
+
+
+def _touchdown_height_m(fdm: Any) -> float:
+    """Height of the CG above the lowest gear contact point (structural frame, z up) [m]."""
+    names = [p.split(" ")[0] for p in fdm.get_property_catalog() if "/z-position" in p]
+    gear_z_in = [fdm[p] for p in names if p.startswith("gear/unit")]
+    return (fdm["inertia/cg-z-in"] - min(gear_z_in)) * 0.0254 if gear_z_in else 0.0
 
 
 def check_envelope(s: tuple[float, ...], stall_alpha_rad: float, where: str) -> None:
@@ -274,7 +295,7 @@ def _block(
         h_above_ltp_m=dev.h_above_ltp_m, vert_dev_m=dev.vert_dev_m, lat_dev_m=dev.lat_dev_m,
         on_ground=a[:, 13] > 0.5,
     )  # fmt: skip
-    return block, dg_b[-1]
+    return block, (dg_b[-1] if len(rows) else dg_b_prev)
 
 
 def fly(scenario: Any, progress: bool = False) -> Truth:

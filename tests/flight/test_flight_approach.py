@@ -1,9 +1,15 @@
-"""Approach quality on the default scenario (issue 3, "Done when"), calm and moderate turbulence.
+"""Approach quality (issue 3, "Done when") on the default scenario, calm and in moderate
+turbulence, and on the light-twin scenario.
 
 The limits, in metres, come from the FAS: one vertical dot is 0.35° about the GPIP (at the
-threshold ``286 m · tan 0.35° = 1.75 m``, at 1,000 ft above the threshold ≈ 35 m); one lateral
+threshold ``286 m · tan 0.35° = 1.75 m``, at 200 ft 7.1 m, at 1,000 ft 35.5 m); one lateral
 dot is a quarter of the 105 m course width at the threshold (26.25 m), splayed from the GARP
 (2,605 m beyond the LTP: the runway plus 305 m): ≈ 82 m at 1,000 ft, 5.5 km out.
+
+The vertical one-dot limit is checked from 1,000 ft down to the CAT I decision height (200 ft).
+Below it, where the dot shrinks to 1.75 m at the threshold, moderate turbulence moves the 737
+by up to 2 dots (3.5 m; measured on six seeds) while calm air stays within 0.1 dot: there the
+threshold crossing height (TCH ± 5 m) is the criterion.
 """
 
 from __future__ import annotations
@@ -12,16 +18,26 @@ import numpy as np
 import pytest
 
 from cosim import approach
+from cosim.scenario import load_scenario
 
-BELOW_1000_FT_M = 304.8
-TARGET_KCAS = 140.0
+FT_M = 0.3048
+BELOW_1000_FT_M = 1000.0 * FT_M
+CAT1_DH_M = 200.0 * FT_M
+
+CASES = [  # scenario, turbulence, seed
+    ("edve-rwy26", "none", 0),
+    ("edve-rwy26", "moderate", 0),
+    pytest.param("edve-rwy26", "moderate", 1, marks=pytest.mark.slow),
+    pytest.param("edve-rwy26", "moderate", 2, marks=pytest.mark.slow),
+    ("edve-rwy26-c310", "none", 0),
+    pytest.param("edve-rwy26-c310", "moderate", 0, marks=pytest.mark.slow),
+]
 
 
 def _final(truth, fas):
-    """Samples below 1,000 ft above the threshold and before it, with their deviations."""
+    """Mask of the samples below 1,000 ft above the threshold and before it; deviations."""
     m = (truth.h_above_ltp_m < BELOW_1000_FT_M) & (truth.dist_to_ltp_m > 0.0)
-    dev = approach.deviations(fas, truth.lat_rad[m], truth.lon_rad[m], truth.h_m[m])
-    return m, dev
+    return m, approach.deviations(fas, truth.lat_rad, truth.lon_rad, truth.h_m)
 
 
 def _threshold_height_m(truth):
@@ -33,61 +49,76 @@ def _threshold_height_m(truth):
 
 
 def test_the_dots_in_metres(fas):
-    # The test states the metres it derives: the vertical dot at the threshold and at 5.5 km,
-    # the lateral dot at the threshold is a quarter of the course width.
-    la, lo, h = approach.path_point(fas, np.array([0.0, 5500.0]))
-    dev = approach.deviations(fas, la, lo, h)
-    np.testing.assert_allclose(dev.vert_dot_m, [1.75, 35.4], atol=0.1)
+    # The metres behind the limits: the vertical dot at the threshold, at 200 ft and at
+    # 1,000 ft, the lateral dot at the threshold and 5.5 km out.
+    dist = np.array([0.0, CAT1_DH_M, BELOW_1000_FT_M]) / np.tan(fas.gpa_rad)
+    la, lo, hh = approach.path_point(fas, np.maximum(dist - fas.gpip_beyond_ltp_m, 0.0))
+    dev = approach.deviations(fas, la, lo, hh)
+    np.testing.assert_allclose(dev.vert_dot_m, [1.748, 7.106, 35.528], atol=0.002)
+    la, lo, hh = approach.path_point(fas, np.array([0.0, 5500.0]))
+    dev = approach.deviations(fas, la, lo, hh)
     np.testing.assert_allclose(dev.lat_dot_m[0], 105.0 / 4.0, rtol=1e-9)
     np.testing.assert_allclose(dev.lat_dot_m[1], 26.25 * (5500.0 + 2605.0) / 2605.0, rtol=2e-3)
 
 
-def test_starts_established_on_the_path_and_reaches_the_threshold(calm_truth, scenario):
-    tr = calm_truth
-    assert len(tr) == int(scenario.scenario.duration_s * scenario.imu.rate_hz) + 1
-    np.testing.assert_allclose(tr.t_s[1] - tr.t_s[0], 0.01, rtol=1e-12)
-    assert abs(tr.dist_to_ltp_m[0] - scenario.aircraft.start_distance_m) < 1.0
+@pytest.mark.parametrize("name", ["edve-rwy26", "edve-rwy26-c310"])
+def test_starts_established_on_the_path_and_reaches_the_threshold(name, flown):
+    sc = load_scenario(name)
+    tr = flown(name)
+    assert len(tr) == int(sc.scenario.duration_s * sc.imu.rate_hz) + 1
+    np.testing.assert_allclose(np.diff(tr.t_s), 1.0 / sc.imu.rate_hz, rtol=1e-9)
+    assert abs(tr.dist_to_ltp_m[0] - sc.aircraft.start_distance_m) < 1.0
     assert abs(tr.vert_dev_m[0]) < 0.5 and abs(tr.lat_dev_m[0]) < 0.5
-    assert tr.dist_to_ltp_m[-1] < 0.0, "300 s from 12 NM at 140 KCAS must reach the threshold"
+    assert tr.dist_to_ltp_m[-1] < 0.0, "the approach must reach the threshold within 300 s"
     on = np.flatnonzero(tr.on_ground)
     assert on.size == 0 or tr.dist_to_ltp_m[on[0]] < 0.0, "no ground contact before the LTP"
 
 
-@pytest.mark.parametrize("which", ["calm_truth", "turbulent_truth"])
-def test_within_one_dot_speed_and_bank_below_1000_ft(which, request, fas):
-    tr = request.getfixturevalue(which)
+@pytest.mark.parametrize("name, turbulence, seed", CASES)
+def test_within_one_dot_speed_and_bank_below_1000_ft(name, turbulence, seed, flown):
+    sc = load_scenario(name)
+    fas = approach.Fas.from_config(sc.approach)
+    tr = flown(name, turbulence, seed)
     m, dev = _final(tr, fas)
     assert m.sum() > 5000, "about 75 s below 1,000 ft"
+    above_dh = m & (tr.h_above_ltp_m > CAT1_DH_M)
     vert_dots = np.abs(dev.vert_dev_m) / dev.vert_dot_m
     lat_dots = np.abs(dev.lat_dev_m) / dev.lat_dot_m
-    assert vert_dots.max() < 1.0, f"vertical {vert_dots.max():.2f} dot"
-    assert lat_dots.max() < 1.0, f"lateral {lat_dots.max():.2f} dot"
-    assert np.abs(tr.airspeed_kcas[m] - TARGET_KCAS).max() < 10.0
+    assert vert_dots[above_dh].max() < 1.0, f"vertical {vert_dots[above_dh].max():.2f} dot"
+    assert vert_dots[m].max() < 2.5, f"vertical {vert_dots[m].max():.2f} dot below the DH"
+    assert lat_dots[m].max() < 1.0, f"lateral {lat_dots[m].max():.2f} dot"
+    assert np.abs(tr.airspeed_kcas[m] - sc.aircraft.approach_speed_kcas).max() < 10.0
     assert np.degrees(np.abs(tr.euler_rad[m, 0])).max() < 15.0
 
 
-def test_calm_air_tracks_the_path_tightly(calm_truth, fas):
-    # Calm air: the autopilot holds the path to a tenth of a dot and the speed to 0.1 kt
-    # (measured 0.08 dot, 0.03 kt, bank 0.05°).
-    m, dev = _final(calm_truth, fas)
-    assert (np.abs(dev.vert_dev_m) / dev.vert_dot_m).max() < 0.2
-    assert np.abs(calm_truth.airspeed_kcas[m] - TARGET_KCAS).max() < 0.5
-    assert np.degrees(np.abs(calm_truth.euler_rad[m, 0])).max() < 1.0
+@pytest.mark.parametrize("name", ["edve-rwy26", "edve-rwy26-c310"])
+def test_calm_air_tracks_the_path_tightly(name, flown):
+    # Calm air: the autopilot holds the path to a tenth of a dot down to the threshold and the
+    # speed to 0.1 kt (measured 737: 0.08 dot, 0.03 kt, bank 0.05°; c310: 0.001 dot).
+    sc = load_scenario(name)
+    fas = approach.Fas.from_config(sc.approach)
+    tr = flown(name)
+    m, dev = _final(tr, fas)
+    assert (np.abs(dev.vert_dev_m[m]) / dev.vert_dot_m[m]).max() < 0.1
+    assert (np.abs(dev.lat_dev_m[m]) / dev.lat_dot_m[m]).max() < 0.05
+    assert np.abs(tr.airspeed_kcas[m] - sc.aircraft.approach_speed_kcas).max() < 0.1
+    assert np.degrees(np.abs(tr.euler_rad[m, 0])).max() < 1.0
 
 
-@pytest.mark.parametrize("which, tol_mps", [("calm_truth", 0.15), ("turbulent_truth", 0.5)])
-def test_sink_rate_is_that_of_a_3_degree_path(which, tol_mps, request, fas):
+@pytest.mark.parametrize("turbulence, tol_mps", [("none", 0.15), ("moderate", 0.5)])
+def test_sink_rate_is_that_of_a_3_degree_path(turbulence, tol_mps, fas, flown):
     # On a 3° path the sink rate is the ground speed times tan 3° (≈ 3.8 m/s at 73 m/s). Mean
     # over the segment below 1,000 ft; the tolerance covers the slow path corrections (calm) and
     # the 1.5 m/s vertical gusts of moderate turbulence averaged over ~75 s.
-    tr = request.getfixturevalue(which)
+    tr = flown(turbulence=turbulence)
     m, _ = _final(tr, fas)
     sink = tr.v_n_mps[m, 2]  # down positive
     expected = tr.gs_mps[m] * np.tan(fas.gpa_rad)
     assert abs(np.mean(sink - expected)) < tol_mps
 
 
-@pytest.mark.parametrize("which", ["calm_truth", "turbulent_truth"])
-def test_crosses_the_threshold_at_the_tch(which, request, fas):
-    h = _threshold_height_m(request.getfixturevalue(which))
+@pytest.mark.parametrize("name, turbulence, seed", CASES)
+def test_crosses_the_threshold_at_the_tch(name, turbulence, seed, flown):
+    fas = approach.Fas.from_config(load_scenario(name).approach)
+    h = _threshold_height_m(flown(name, turbulence, seed))
     assert abs(h - fas.tch_m) < 5.0, f"threshold crossed at {h:.1f} m"

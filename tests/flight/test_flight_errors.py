@@ -1,0 +1,88 @@
+"""Bad input and leaving the flight envelope (issue 3): clear errors, exit status 2."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from cosim.errors import InputError
+from cosim.flight import Flight, FlightEnvelopeError, shipped_models
+from cosim.flight.flight import check_envelope
+
+
+def _fly_out(flight):
+    while not flight.done:
+        flight.advance(100)
+
+
+def test_unknown_model_lists_the_shipped_ones(scenario):
+    with pytest.raises(InputError) as err:
+        Flight(scenario.with_updates({"aircraft": {"model": "B737-MAX"}}))
+    msg = str(err.value)
+    assert "aircraft.model = 'B737-MAX'" in msg
+    assert all(m in msg for m in ("737", "c310", "DHC6", "A320"))
+    assert err.value.exit_status == 2
+    assert {"737", "c310", "DHC6"} <= set(shipped_models())
+
+
+def test_trim_failure_says_which_initial_condition_to_change(scenario):
+    # A 737 with full flaps cannot hold a 3° path at 60 KCAS (it trims from ~130 KCAS).
+    with pytest.raises(InputError) as err:
+        Flight(scenario.with_updates({"aircraft": {"approach_speed_kcas": 60.0}}))
+    msg = str(err.value)
+    assert "trim failed" in msg and "60 KCAS" in msg and "approach_speed_kcas" in msg
+    assert not isinstance(err.value, FlightEnvelopeError)
+
+
+def test_stall_names_time_and_state(scenario):
+    # Moderate turbulence moves alpha by several degrees from its 3.9° trim: with the envelope
+    # limit set at 5.5° the flight must stop at the first exceedance, within the first seconds.
+    sc = scenario.with_updates(
+        {"aircraft": {"stall_alpha_deg": 5.5}, "environment": {"turbulence": "moderate"}}
+    )
+    with pytest.raises(FlightEnvelopeError) as err:
+        _fly_out(Flight(sc))
+    msg = str(err.value)
+    assert "stall" in msg and "stall_alpha_deg = 5.5" in msg
+    assert "at t = " in msg and "KCAS" in msg and "alpha" in msg
+    assert err.value.exit_status == 2
+
+
+def test_ground_contact_before_the_threshold(scenario):
+    # A position source 300 m too high: the guidance follows the false glide path into the
+    # ground 2.7 km before the threshold, about 45 s after a start 6 km out.
+    def too_high(t_s, lat, lon, h):
+        return lat, lon, h + 300.0
+
+    sc = scenario.with_updates({"aircraft": {"start_distance_m": 6000.0}})
+    with pytest.raises(FlightEnvelopeError) as err:
+        _fly_out(Flight(sc, too_high))
+    msg = str(err.value)
+    assert "ground contact" in msg and "before the threshold" in msg and "at t = " in msg
+    t = float(msg.split("at t = ")[1].split(" s")[0])
+    assert 20.0 < t < 80.0
+
+
+_STATE = (0.9131, 0.1846, 500.0, -6.0, -72.0, 3.8, 0.0, 0.015, 4.62, 140.0, 0.068, 0.5, 0.0)
+
+
+@pytest.mark.parametrize(
+    "index, value, words",
+    [(2, math.nan, "non-finite"), (4, math.inf, "non-finite"), (10, math.radians(16.0), "stall"),
+     (6, math.radians(70.0), "loss of control"), (7, math.radians(-35.0), "loss of control")],
+)  # fmt: skip
+def test_envelope_checks(index, value, words):
+    s = list(_STATE)
+    s[index] = value
+    with pytest.raises(FlightEnvelopeError, match=words):
+        check_envelope(tuple(s), math.radians(15.0), "at t = 1.00 s (state)")
+    check_envelope(_STATE, math.radians(15.0), "at t = 1.00 s (state)")  # nominal: no error
+
+
+def test_stall_alpha_is_not_checked_on_the_ground():
+    s = list(_STATE)
+    s[10], s[12] = math.radians(16.0), 1.0
+    check_envelope(tuple(s), math.radians(15.0), "on the ground")
+    assert np.isfinite(s[10])
