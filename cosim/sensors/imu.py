@@ -216,11 +216,6 @@ class ImuFault:
         end = math.inf if f.duration_s is None else f.start_s + f.duration_s
         return cls(f.imu, sensor, "xyz".index(f.axis), FaultKind(f.kind), f.start_s, end, mag)
 
-    @property
-    def channel(self) -> int:
-        """Channel 0..5 (gyro xyz, accel xyz)."""
-        return self.axis + (0 if self.sensor is Sensor.GYRO else 3)
-
 
 @dataclass(frozen=True)
 class ImuSamples:
