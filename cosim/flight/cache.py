@@ -62,6 +62,6 @@ def cached_truth(scenario: Any, cache_dir: Path, progress: bool = False) -> Trut
             pass
     truth = fly(scenario, progress=progress)
     buf = io.BytesIO()
-    np.savez(buf, **truth_to_arrays(truth))
+    np.savez(buf, allow_pickle=False, **truth_to_arrays(truth))
     cio.write_bytes_atomic(path, buf.getvalue())
     return truth

@@ -226,18 +226,12 @@ class Flight:
 
     def _check(self, t_s: float, s: tuple[float, ...]) -> None:
         """Raise :class:`FlightEnvelopeError` if the state at ``t_s`` left the envelope."""
-        lat, lon, h, vn, ve, vd, roll, pitch, yaw, kcas, alpha, thr, wow = s
-        where = (
-            f"at t = {t_s:.2f} s (lat {math.degrees(lat):.6f}°, lon {math.degrees(lon):.6f}°, "
-            f"h {h:.1f} m, {kcas:.1f} KCAS, alpha {math.degrees(alpha):.1f}°, roll "
-            f"{math.degrees(roll):.1f}°, pitch {math.degrees(pitch):.1f}°, sink {vd:.1f} m/s)"
-        )
-        check_envelope(s, self._stall_alpha_rad, where)
-        if wow:
-            dist = self._path.deviations(lat, lon, h)[3]
+        check_envelope(t_s, s, self._stall_alpha_rad)
+        if s[12]:  # weight on wheels
+            dist = self._path.deviations(s[0], s[1], s[2])[3]
             if dist > 0.0:
                 raise FlightEnvelopeError(
-                    f"flight: ground contact {dist:.0f} m before the threshold {where}"
+                    f"flight: ground contact {dist:.0f} m before the threshold {_where(t_s, s)}"
                 )
 
 
@@ -248,21 +242,30 @@ def _touchdown_height_m(fdm: Any) -> float:
     return (fdm["inertia/cg-z-in"] - min(gear_z_in)) * 0.0254 if gear_z_in else 0.0
 
 
-def check_envelope(s: tuple[float, ...], stall_alpha_rad: float, where: str) -> None:
+def check_envelope(t_s: float, s: tuple[float, ...], stall_alpha_rad: float) -> None:
     """Raise :class:`FlightEnvelopeError` for a non-finite state, a stall or loss of control.
 
-    ``s`` is :meth:`cosim.flight.fdm.Probe.state`; ``where`` names the time and state.
+    ``s`` is :meth:`cosim.flight.fdm.Probe.state` at ``t_s``; the message names both.
     """
     if not all(math.isfinite(x) for x in s):
-        raise FlightEnvelopeError(f"flight: non-finite JSBSim state {where}")
-    alpha, wow = s[10], s[12]
-    if alpha > stall_alpha_rad and not wow:
+        raise FlightEnvelopeError(f"flight: non-finite JSBSim state {_where(t_s, s)}")
+    if s[10] > stall_alpha_rad and not s[12]:
         raise FlightEnvelopeError(
             f"flight: stall, alpha above aircraft.stall_alpha_deg = "
-            f"{math.degrees(stall_alpha_rad):g}° {where}"
+            f"{math.degrees(stall_alpha_rad):g}° {_where(t_s, s)}"
         )
     if abs(s[6]) > MAX_BANK_RAD or abs(s[7]) > MAX_PITCH_RAD:
-        raise FlightEnvelopeError(f"flight: loss of control {where}")
+        raise FlightEnvelopeError(f"flight: loss of control {_where(t_s, s)}")
+
+
+def _where(t_s: float, s: tuple[float, ...]) -> str:
+    """The time and state for an error message."""
+    lat, lon, h, vn, ve, vd, roll, pitch, yaw, kcas, alpha, thr, wow = s
+    return (
+        f"at t = {t_s:.2f} s (lat {math.degrees(lat):.6f}°, lon {math.degrees(lon):.6f}°, "
+        f"h {h:.1f} m, {kcas:.1f} KCAS, alpha {math.degrees(alpha):.1f}°, roll "
+        f"{math.degrees(roll):.1f}°, pitch {math.degrees(pitch):.1f}°, sink {vd:.1f} m/s)"
+    )
 
 
 def _block(

@@ -119,7 +119,7 @@ def concat_blocks(blocks: Sequence[TruthBlock]) -> Truth:
 
 def truth_to_table(truth: TruthBlock) -> pd.DataFrame:
     """The truth as DESIGN.md's ``truth.parquet`` columns, then the extra columns."""
-    cols: dict[str, Array] = {
+    cols: dict[str, NDArray] = {
         "t_s": truth.t_s,
         "lat_deg": np.degrees(truth.lat_rad),
         "lon_deg": np.degrees(truth.lon_rad),

@@ -76,13 +76,14 @@ _STATE = (0.9131, 0.1846, 500.0, -6.0, -72.0, 3.8, 0.0, 0.015, 4.62, 140.0, 0.06
 def test_envelope_checks(index, value, words):
     s = list(_STATE)
     s[index] = value
-    with pytest.raises(FlightEnvelopeError, match=words):
-        check_envelope(tuple(s), math.radians(15.0), "at t = 1.00 s (state)")
-    check_envelope(_STATE, math.radians(15.0), "at t = 1.00 s (state)")  # nominal: no error
+    with pytest.raises(FlightEnvelopeError, match=words) as err:
+        check_envelope(1.0, tuple(s), math.radians(15.0))
+    assert "at t = 1.00 s" in str(err.value)
+    check_envelope(1.0, _STATE, math.radians(15.0))  # nominal: no error
 
 
 def test_stall_alpha_is_not_checked_on_the_ground():
     s = list(_STATE)
     s[10], s[12] = math.radians(16.0), 1.0
-    check_envelope(tuple(s), math.radians(15.0), "on the ground")
+    check_envelope(1.0, tuple(s), math.radians(15.0))
     assert np.isfinite(s[10])
