@@ -23,8 +23,11 @@ Campaign directory::
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
+import signal
+import threading
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -363,6 +366,24 @@ def format_summary(summary: dict[str, Any], out_dir: Path) -> str:
     return "\n".join(lines)
 
 
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """In the main thread, SIGTERM raises KeyboardInterrupt (the campaign stops its workers and
+    the command exits 130; every finished chunk is kept for --resume)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def campaign_command(
     scenario: str,
     out_dir: str | None = None,
@@ -378,7 +399,8 @@ def campaign_command(
     """``cosim campaign``: load the scenario, run the campaign, return (summary, human text)."""
     sc = campaign_base(load_scenario(scenario), runs, chunk_runs)
     out = Path(out_dir) if out_dir else default_run_dir(f"{sc.scenario.name}-campaign")
-    summary = run_campaign(sc, out, executor, scheduler, workers, resume, force, progress)
+    with _sigterm_as_interrupt():
+        summary = run_campaign(sc, out, executor, scheduler, workers, resume, force, progress)
     summary["out_dir"] = str(out)
     return summary, format_summary(summary, out)
 

@@ -42,6 +42,16 @@ def _run_local(task: ChunkTask) -> Outcome:
     return execute_chunk(task, _worker["truth"], _worker["chunk_fn"])
 
 
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """Stop a pool at once (an interrupted campaign): cancel what waits, end the workers. The
+    chunks they were computing are lost; every chunk already written stays complete."""
+    # the executor has no public terminate: its worker processes, taken before the shutdown
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        proc.terminate()
+
+
 def run_local(
     tasks: Sequence[ChunkTask],
     truth: Any,
@@ -49,34 +59,37 @@ def run_local(
     chunk_fn: ChunkFn = compute_chunk,
 ) -> Iterator[Outcome]:
     """Run ``tasks`` on a pool of ``workers`` processes (default: all cores), yielding each
-    outcome as its chunk finishes. A worker process that dies raises :class:`CosimError`."""
+    outcome as its chunk finishes. A worker process that dies raises :class:`CosimError`; an
+    interrupt (or the consumer closing the iterator) ends the workers at once."""
     n = workers or default_workers()
     pending = iter(tasks)
     running: dict[Future[Outcome], ChunkTask] = {}
-    with ProcessPoolExecutor(n, initializer=_init_local, initargs=(truth, chunk_fn)) as pool:
-        try:
-            while True:
-                while len(running) < IN_FLIGHT_PER_WORKER * n:
-                    task = next(pending, None)
-                    if task is None:
-                        break
-                    running[pool.submit(_run_local, task)] = task
-                if not running:
-                    return
-                done, _ = wait(running, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    task = running.pop(fut)
-                    try:
-                        yield fut.result()
-                    except BrokenProcessPool as exc:
-                        raise CosimError(
-                            f"a worker process died while running cell {task.cell.cell_id}, runs "
-                            f"{int(task.runs[0])}–{int(task.runs[-1])} ({exc}); finished chunks "
-                            "are kept: run again with --resume"
-                        ) from None
-        finally:
-            for fut in running:
-                fut.cancel()
+    pool = ProcessPoolExecutor(n, initializer=_init_local, initargs=(truth, chunk_fn))
+    finished = False
+    try:
+        while True:
+            while len(running) < IN_FLIGHT_PER_WORKER * n and (task := next(pending, None)):
+                running[pool.submit(_run_local, task)] = task
+            if not running:
+                finished = True
+                return
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in done:
+                task = running.pop(fut)
+                try:
+                    outcome = fut.result()
+                except BrokenProcessPool as exc:
+                    raise CosimError(
+                        f"a worker process died while running cell {task.cell.cell_id}, runs "
+                        f"{int(task.runs[0])}–{int(task.runs[-1])} ({exc}); finished chunks "
+                        "are kept: run again with --resume"
+                    ) from None
+                yield outcome
+    finally:
+        if finished:
+            pool.shutdown(wait=True)
+        else:
+            _stop(pool)
 
 
 def _dask_client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
@@ -120,20 +133,26 @@ def run_dask(
         n = max(1, sum(client.nthreads().values()))
         truth_f = client.scatter(truth, broadcast=True, hash=False)
         pending = iter(tasks)
-        live = as_completed()
+        live, of = as_completed(), {}
 
-        def submit() -> bool:
-            task = next(pending, None)
-            if task is None:
-                return False
-            live.add(client.submit(execute_chunk, task, truth_f, chunk_fn, pure=False))
-            return True
+        def submit() -> None:
+            if (task := next(pending, None)) is not None:
+                fut = client.submit(execute_chunk, task, truth_f, chunk_fn, pure=False)
+                of[fut.key] = task
+                live.add(fut)
 
         for _ in range(IN_FLIGHT_PER_WORKER * n):
-            if not submit():
-                break
+            submit()
         for fut in live:
-            outcome = fut.result()
+            task = of.pop(fut.key)
+            try:
+                outcome = fut.result()
+            except Exception as exc:  # the cluster lost the chunk (a worker died, a network)
+                raise CosimError(
+                    f"dask: cell {task.cell.cell_id}, runs {int(task.runs[0])}–"
+                    f"{int(task.runs[-1])} was lost ({type(exc).__name__}: {exc}); finished "
+                    "chunks are kept: run again with --resume"
+                ) from None
             fut.release()
             yield outcome
             submit()

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from cosim import approach
 from cosim.nav.integrity import StanfordHistogram, plot_stanford
 from cosim.study.cells import CellKind
-from cosim.study.chunk import STANFORD_BINS, STANFORD_TOP, UM_PER_M
+from cosim.study.chunk import STANFORD_BINS, STANFORD_TOP, UM_PER_M, outage_segments
 
 Array = NDArray[np.float64]
 DPI = 110
@@ -238,17 +238,12 @@ def fig_profile(
 # --- a single run directory -------------------------------------------------------------------------
 
 
-def _outage_spans(t: Array, available: Array) -> list[tuple[float, float]]:
-    no = np.concatenate(([0], (~available.astype(bool)).astype(np.int8), [0]))
-    e = np.diff(no)
-    return [(float(t[i]), float(t[min(j, t.size - 1)])) for i, j in
-            zip(np.flatnonzero(e == 1), np.flatnonzero(e == -1), strict=True)]  # fmt: skip
-
-
 def run_spans(nav: pd.DataFrame) -> list[tuple[float, float]]:
     """GBAS outages of a run directory's first run, as ``(start_s, end_s)``."""
     r0 = nav[nav["run"] == nav["run"].min()]
-    return _outage_spans(r0["t_s"].to_numpy(float), r0["gbas_available"].to_numpy(bool))
+    t = r0["t_s"].to_numpy(float)
+    segments = outage_segments(r0["gbas_available"].to_numpy(bool))
+    return [(float(t[i0]), float(t[min(i1, t.size - 1)])) for i0, i1 in segments]
 
 
 def fig_run_errors(nav: pd.DataFrame, path: Path, max_runs: int = 20) -> Path:

@@ -336,18 +336,38 @@ def _wait_for_parts(parts: Path, n: int, proc: subprocess.Popen, timeout_s: floa
     raise AssertionError(f"no {n} parts after {timeout_s} s")
 
 
+def _group_gone(pgid: int, timeout_s: float = 20.0) -> bool:
+    """True once no process of the group is left (the campaign's workers included)."""
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.2)
+    return False
+
+
 @pytest.mark.slow
-def test_killed_campaign_resumes_to_identical_results(env, reference):
-    out = env.root / "killed"
+@pytest.mark.parametrize("how", ["SIGKILL", "SIGTERM"])
+def test_killed_campaign_resumes_to_identical_results(env, reference, how):
+    out = env.root / f"killed-{how}"
     args = [sys.executable, "-m", "cosim", "campaign", str(env.scenario), "--out", str(out),
             "--chunk-runs", "2", "--workers", "1", "--no-progress"]  # fmt: skip
     proc = subprocess.Popen(args, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
                             start_new_session=True, env=os.environ.copy())  # fmt: skip
     try:
         _wait_for_parts(out / "parts", 2, proc)
+        if how == "SIGKILL":
+            os.killpg(proc.pid, signal.SIGKILL)  # the campaign and its worker process at once
+        else:
+            os.kill(proc.pid, signal.SIGTERM)  # the campaign alone: it must stop its workers
+        status = proc.wait(60)
     finally:
-        os.killpg(proc.pid, signal.SIGKILL)  # the campaign and its worker process
-        proc.wait(30)
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert status == (-9 if how == "SIGKILL" else 130)
+    assert _group_gone(proc.pid), "worker processes outlived the campaign"
     done = sorted((out / "parts").glob("*/*.runs.parquet"))
     assert 2 <= len(done) < 8 and not (out / "campaign.parquet").exists()
     # what a kill can leave: a temporary of a part being written; and a damaged part file
