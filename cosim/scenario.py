@@ -12,6 +12,7 @@ the value and what is allowed (the command line exits with status 2).
 from __future__ import annotations
 
 import difflib
+import importlib.util
 import math
 import tomllib
 from datetime import UTC, datetime
@@ -86,6 +87,15 @@ class AircraftConfig(_Section):
     stall_alpha_deg: float = Field(15.0, gt=5.0, le=30.0)  # flight envelope: above it a stall
     flare_height_m: float = Field(9.0, ge=0.0, le=30.0)  # flare: CG height above touchdown
 
+    @field_validator("model")
+    @classmethod
+    def _shipped_model(cls, v: str) -> str:
+        models = _jsbsim_models()
+        if models and v not in models:
+            shipped = ", ".join(models)
+            raise ValueError(f"not a JSBSim model of the installed wheel; shipped: {shipped}")
+        return v
+
 
 class EnvironmentConfig(_Section):
     """``[environment]``: steady wind, turbulence and a discrete gust."""
@@ -98,6 +108,21 @@ class EnvironmentConfig(_Section):
     gust_start_s: float = Field(0.0, ge=0.0)
     gust_duration_s: float = Field(0.0, ge=0.0)
     turbulence_seed: int = Field(0, ge=0, le=2**31 - 1)  # JSBSim's turbulence random stream
+
+    @model_validator(mode="after")
+    def _gust_has_a_duration(self) -> EnvironmentConfig:
+        if self.gust_speed_kt > 0.0 and self.gust_duration_s <= 0.0:
+            raise ValueError("a gust (gust_speed_kt > 0) needs gust_duration_s > 0")
+        return self
+
+
+def _jsbsim_models() -> list[str]:
+    """Aircraft of the installed jsbsim wheel (``aircraft/<name>/<name>.xml``), not imported."""
+    spec = importlib.util.find_spec("jsbsim")
+    if spec is None or not spec.submodule_search_locations:
+        return []
+    root = Path(next(iter(spec.submodule_search_locations))) / "aircraft"
+    return sorted(d.name for d in root.iterdir() if (d / f"{d.name}.xml").is_file())
 
 
 class GyroErrors(_Section):
