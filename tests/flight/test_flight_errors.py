@@ -10,6 +10,7 @@ import pytest
 from cosim.errors import InputError
 from cosim.flight import Flight, FlightEnvelopeError, shipped_models
 from cosim.flight.flight import check_envelope
+from cosim.scenario import load_scenario
 
 
 def _fly_out(flight):
@@ -25,6 +26,20 @@ def test_unknown_model_lists_the_shipped_ones(scenario):
     assert all(m in msg for m in ("737", "c310", "DHC6", "A320"))
     assert err.value.exit_status == 2
     assert {"737", "c310", "DHC6"} <= set(shipped_models())
+
+
+def test_unknown_model_in_a_scenario_file_names_the_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[aircraft]\nmodel = "Cessna-310"\n', encoding="utf-8")
+    with pytest.raises(InputError) as err:
+        load_scenario(bad)
+    msg = str(err.value)
+    assert str(bad) in msg and "aircraft.model = 'Cessna-310'" in msg and "c310" in msg
+
+
+def test_a_gust_needs_a_duration(scenario):
+    with pytest.raises(InputError, match="gust_duration_s"):
+        scenario.with_updates({"environment": {"gust_speed_kt": 10.0}})
 
 
 def test_trim_failure_says_which_initial_condition_to_change(scenario):
