@@ -139,3 +139,25 @@ def test_every_shipped_scenario_flies(path):
         block = f.advance(int(3 * sc.imu.rate_hz))
     assert np.all(np.isfinite(block.f_b_mps2)) and not block.on_ground.any()
     assert abs(block.vert_dev_m).max() < 5.0 and abs(block.lat_dev_m).max() < 5.0
+
+
+def test_a_failed_flight_leaves_no_cache_entry(scenario, tmp_path):
+    from cosim.flight import FlightEnvelopeError
+
+    sc = scenario.with_updates(
+        {"aircraft": {"stall_alpha_deg": 5.5}, "environment": {"turbulence": "moderate"}}
+    )
+    with pytest.raises(FlightEnvelopeError):
+        cached_truth(sc, tmp_path)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("rate_hz", [50.0, 200.0])
+def test_other_imu_rates(scenario, rate_hz):
+    # The truth follows [imu] rate_hz (JSBSim at 4× it) and stays self-consistent: the mean
+    # specific force over each interval (Δv / Δt) matches the sampled one.
+    tr = fly(_short(scenario, 5.0, imu={"rate_hz": rate_hz}))
+    assert len(tr) == int(5.0 * rate_hz) + 1
+    np.testing.assert_allclose(np.diff(tr.t_s), 1.0 / rate_hz, rtol=1e-9)
+    mid_f = 0.5 * (tr.f_b_mps2[1:] + tr.f_b_mps2[:-1])
+    np.testing.assert_allclose(tr.dv_b_mps[1:] * rate_hz, mid_f, atol=0.02)
