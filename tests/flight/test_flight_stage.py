@@ -74,11 +74,8 @@ def test_steady_crosswind_is_flown_with_a_crab_angle(scenario):
     fas = approach.Fas.from_config(sc.approach)
     late = slice(-1500, None)
     assert np.abs(tr.lat_dev_m[late]).max() < 3.0
-    tas = np.linalg.norm(tr.v_n_mps[late] - [0.0, 20.0 * 1852 / 3600 * -1 * -1 * 0 + 0.0, 0.0],
-                         axis=1)  # fmt: skip
-    wind_e = 0.0
     wind_n = 20.0 * 1852.0 / 3600.0  # blowing towards the north
-    v_air = tr.v_n_mps[late] - np.array([wind_n, wind_e, 0.0])
+    v_air = tr.v_n_mps[late] - np.array([wind_n, 0.0, 0.0])
     tas = np.hypot(v_air[:, 0], v_air[:, 1])
     cross = wind_n * math.sin(fas.course_rad)  # component across the track, to the left
     crab = (tr.euler_rad[late, 2] - fas.course_rad + np.pi) % (2 * np.pi) - np.pi
