@@ -297,6 +297,9 @@ class NavigatorConfig(_Section):
     init_pos_sigma_m: float = Field(1.0, ge=0.0)
     init_vel_sigma_mps: float = Field(0.1, ge=0.0)
     init_att_sigma_deg: tuple[float, float, float] = (0.05, 0.05, 0.2)
+    # GBAS fix errors as the filter models them: Gauss–Markov with the 100 s carrier-smoothing
+    # time (Annex 10 App. B 3.6.5.1); 0 treats the 2 Hz fixes as white (the 15-state filter)
+    fix_error_tau_s: float = Field(100.0, ge=0.0, le=3600.0)
 
 
 class IntegrityConfig(_Section):

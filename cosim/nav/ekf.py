@@ -1,13 +1,20 @@
-"""The 15-state error-state Kalman filter of the loosely coupled INS/GBAS navigator, batched.
+"""The error-state Kalman filter of the loosely coupled INS/GBAS navigator, batched over runs.
 
 Plain functions over ``R`` runs that read like the equations: the error dynamics ``F, G`` of the
 NED strapdown (DOMAIN.md 5, Gebre-Egziabher's ``gnss_ins`` formulation), their second-order
 discretization, the covariance prediction, the Joseph-form correction with the normalized
 innovation squared, the χ² gate and the divergence guard.
 
-Error state (``cosim`` convention, estimate − truth), 15 states in this order::
+Error state (``cosim`` convention, estimate − truth): the 15 navigation states in this order,
+then 3 states of the GBAS fix error::
 
-    δp_n (N, E, D; m) | δv_n (m/s) | ψ (rad) | δb_a (body, m/s²) | δb_g (body, rad/s)
+    δp_n (N, E, D; m) | δv_n (m/s) | ψ (rad) | δb_a (body, m/s²) | δb_g (body, rad/s) | δe_n (m)
+
+The GBAS fix error ``e_n`` (fix − true antenna, NED) is correlated over the 100 s carrier
+smoothing (DOMAIN.md 1.1), so fixes at 2 Hz are not independent: it is modelled as a first-order
+Gauss–Markov process with correlation time ``τ_f`` and the broadcast covariance as its stationary
+covariance, decoupled from the INS errors and discretized exactly (``τ_f = 0``: white fixes, the
+classic 15-state filter); a small white part (``FIX_WHITE_FRACTION``) keeps the update regular.
 
 The attitude error ψ is defined by ``Ĉ_nb = (I + [ψ×]) C_nb``; ``δb = b̂ − b`` is the error of
 the bias estimate the navigator subtracts from the raw increments, so the corrected specific force
@@ -36,14 +43,18 @@ Array = NDArray[np.float64]
 
 _A, _E2, _F, _WIE, _GE = geo.A_M, geo.E2, geo.F, geo.OMEGA_IE_RADPS, geo.GAMMA_EQUATOR_MPS2
 
-N_STATES = 15
+N_NAV_STATES = 15  # the navigation error states (the navigator's public P)
+N_STATES = 18
 POS, VEL, ATT, BA, BG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
+FIX = slice(15, 18)
+FIX_WHITE_FRACTION = 0.01  # white share of the fix covariance in the update (regularizes S)
 STATE_NAMES = (
     "dp_N_m", "dp_E_m", "dp_D_m",
     "dv_N_mps", "dv_E_mps", "dv_D_mps",
     "psi_N_rad", "psi_E_rad", "psi_D_rad",
     "dba_x_mps2", "dba_y_mps2", "dba_z_mps2",
     "dbg_x_radps", "dbg_y_radps", "dbg_z_radps",
+    "de_N_m", "de_E_m", "de_D_m",
 )  # fmt: skip
 
 
@@ -72,7 +83,7 @@ def error_dynamics(
     f_n_mps2 : (R, 3) specific force in NED (mean over the interval), m/s².
     accel_gm_tau_s, gyro_gm_tau_s : (3,) Gauss–Markov correlation times per body axis, s.
 
-    Returns
+    Returns (the 15 navigation states; the fix-error block is :func:`fix_error_discrete`)
     -------
     F : (R, 15, 15) system matrix, 1/s.
     G : (R, 15, 12) noise mapping of ``w = [w_a (m/s²), w_g (rad/s), η_a, η_g]`` (white noise of
@@ -86,7 +97,7 @@ def error_dynamics(
     R_N, R_E = geo.radii_of_curvature(lat)
     g_over_r = geo.normal_gravity(lat, h) / (np.sqrt(R_N * R_E) + h)
     I3 = np.eye(3)
-    F = np.zeros((R, N_STATES, N_STATES))
+    F = np.zeros((R, N_NAV_STATES, N_NAV_STATES))
     F[:, POS, POS] = -geo.skew(w_en)  # F_pp = −[ω_en×]
     F[:, POS, VEL] = I3  # F_pv = I
     F[:, 5, 2] = 2.0 * g_over_r  # F_vp: vertical gravity gradient, δg_D = 2γ/r δp_D
@@ -100,7 +111,7 @@ def error_dynamics(
     F[:, ATT, BG] = -C  # F_ψg = −C_nb
     F[:, BA, BA] = -I3 / np.asarray(accel_gm_tau_s, dtype=np.float64)[:, None]  # eq. (2)
     F[:, BG, BG] = -I3 / np.asarray(gyro_gm_tau_s, dtype=np.float64)[:, None]  # eq. (2)
-    G = np.zeros((R, N_STATES, 12))
+    G = np.zeros((R, N_NAV_STATES, 12))
     G[:, VEL, 0:3] = C
     G[:, ATT, 3:6] = C
     G[:, BA, 6:9] = I3
@@ -153,6 +164,17 @@ def discretize(F: ArrayLike, G: ArrayLike, Qc: ArrayLike, dt_s: float) -> tuple[
     return Phi, Q
 
 
+def fix_error_discrete(cov_ned_m2: ArrayLike, tau_s: float, dt_s: float) -> tuple[float, Array]:
+    """Exact discretization of the GBAS fix-error Gauss–Markov process over ``dt_s``.
+
+    ``e_{k+1} = φ e_k + w_k`` with ``φ = exp(−Δt/τ)`` (0 for ``τ = 0``: white) and
+    ``Q = C (1 − φ²)``, so that ``C`` (3, 3) or (R, 3, 3) stays the stationary covariance
+    (DOMAIN.md 4, the same law as the IMU biases). Returns ``(φ, Q)``.
+    """
+    phi = math.exp(-dt_s / tau_s) if tau_s > 0.0 else 0.0
+    return phi, np.asarray(cov_ned_m2, dtype=np.float64) * (1.0 - phi * phi)
+
+
 def predict(P: ArrayLike, Phi: ArrayLike, Q: ArrayLike) -> Array:
     """Covariance prediction ``P = Φ P Φᵀ + Q`` (Groves eq. 3.46), symmetrized.
 
@@ -200,15 +222,16 @@ def correct(
 
 
 @numba.njit(cache=True)
-def propagate_covariance_kernel(P, lat, lon, h, v, q, f_n_sum, dt, tau_a, tau_g, qc):
-    """``error_dynamics`` + ``discretize`` + ``predict`` fused, in place, for ``R`` runs.
+def propagate_covariance_kernel(P, lat, lon, h, v, q, f_n_sum, dt, tau_a, tau_g, qc, phi_f, C_fix):
+    """``error_dynamics`` + ``discretize`` + ``fix_error_discrete`` + ``predict``, in place.
 
     The same equations as the three numpy functions (the tests check that they agree), as
     scalar loops that skip the structural zeros, because 15×15 products dominate the campaign
     cost. ``P (R, 15, 15)`` is overwritten; ``lat, h (R,)``, ``v (R, 3)``, ``q (R, 4)`` are the
     state at which ``F`` is evaluated (the navigator passes the mid-interval state, which keeps
     the time-varying ``F`` second-order accurate); ``lon`` is only checked; ``f_n_sum (R, 3)`` is
-    ``∫ f_n dt`` over ``dt``; ``qc (12,)`` the diagonal of ``Qc``. Each run is computed alone and
+    ``∫ f_n dt`` over ``dt``; ``qc (12,)`` the diagonal of ``Qc``; ``phi_f`` and ``C_fix (R, 3, 3)``
+    the fix-error transition and stationary covariance. Each run is computed alone and
     in the same order whatever ``R`` (batch invariance). Returns ``(run, state)`` of the first
     non-finite navigation state (state −1) or non-finite / non-positive variance, else (−1, −1).
     """
@@ -220,7 +243,12 @@ def propagate_covariance_kernel(P, lat, lon, h, v, q, f_n_sum, dt, tau_a, tau_g,
     for r in range(P.shape[0]):
         _fill_error_dynamics(F, C, lat[r], h[r], v[r], q[r], f_n_sum[r] / dt, tau_a, tau_g)
         _fill_discrete(F, C, qc, dt, Phi, Qg, FQ)
+        for i in range(3):
+            Phi[15 + i, 15 + i] = phi_f  # exact fix-error transition (F, Qg are zero there)
         _predict_run(P[r], Phi, Qg, FQ, dt, PhiP)
+        for i in range(3):
+            for j in range(3):
+                P[r, 15 + i, 15 + j] += C_fix[r, i, j] * (1.0 - phi_f * phi_f)
         if bad_run < 0:
             bad_state = _first_bad(lat[r], lon[r], h[r], v[r], q[r], P[r])
             if bad_state != -2:
@@ -301,7 +329,7 @@ def _fill_discrete(F, C, qc, dt, Phi, Qg, FQ):
 def _predict_run(P, Phi, Qg, FQ, dt, PhiP):
     """``P = Φ P Φᵀ + Qg Δt + (F Qg + Qg Fᵀ) Δt²/2`` in place for one run.
 
-    The bias rows of Φ are diagonal (F_aa, F_gg); the 9 navigation rows are dense.
+    The bias and fix-error rows of Φ are diagonal (F_aa, F_gg, φ_f); the 9 others are dense.
     """
     n = P.shape[0]
     for i in range(n):
@@ -354,12 +382,12 @@ def correct_position_kernel(P, nu, l_n, Rm, valid, gate, x, nis, accepted):
     """χ²-gated Joseph-form update with a lever-arm position fix, in place, for ``R`` runs.
 
     The measurement of :func:`correct` with ``z = −nu`` (estimate − fix) and
-    ``H = [I₃, 0, −[l_n×], 0, 0]``, written out because 15×15 products dominate:
+    ``H = [I₃, 0, −[l_n×], 0, 0, I₃]``, written out because the products dominate:
     ``S = H P Hᵀ + R``, ``K = P Hᵀ S⁻¹``, ``x = K z``,
     ``P = (I − K H) P (I − K H)ᵀ + K R Kᵀ`` (the tests check that both agree).
 
-    Parameters (R runs): ``P (R, 15, 15)`` updated where accepted; ``nu (R, 3)`` innovation fix −
-    predicted antenna, NED m; ``l_n (R, 3)`` lever arm in NED, m; ``Rm (R, 3, 3)`` fix covariance;
+    Parameters (R runs): ``P (R, 18, 18)`` updated where accepted; ``nu (R, 3)`` innovation fix −
+    predicted fix, NED m; ``l_n (R, 3)`` lever arm in NED, m; ``Rm (R, 3, 3)`` white fix covariance;
     ``valid (R,)``; ``gate`` χ² threshold. Outputs: ``x (R, 15)`` (zero where not accepted),
     ``nis (R,)`` (NaN without a fix), ``accepted (R,)``. Returns ``(run, state)`` of the first
     updated covariance whose Cholesky factorization fails, else ``(−1, −1)``.
@@ -376,11 +404,11 @@ def correct_position_kernel(P, nu, l_n, Rm, valid, gate, x, nis, accepted):
         if not valid[r]:
             continue
         _times_ht(P[r], l_n[r], PHt)  # P Hᵀ
-        for j in range(3):  # S = H (P Hᵀ) + R, row i of H ψ-part: −([l×] ·)_i
+        for j in range(3):  # S = H (P Hᵀ) + R: rows p, −[l×] ψ, e of P Hᵀ
             b0, b1, b2 = PHt[6, j], PHt[7, j], PHt[8, j]
-            S[0, j] = PHt[0, j] - (l_n[r, 1] * b2 - l_n[r, 2] * b1) + Rm[r, 0, j]
-            S[1, j] = PHt[1, j] - (l_n[r, 2] * b0 - l_n[r, 0] * b2) + Rm[r, 1, j]
-            S[2, j] = PHt[2, j] - (l_n[r, 0] * b1 - l_n[r, 1] * b0) + Rm[r, 2, j]
+            S[0, j] = PHt[0, j] - (l_n[r, 1] * b2 - l_n[r, 2] * b1) + PHt[15, j] + Rm[r, 0, j]
+            S[1, j] = PHt[1, j] - (l_n[r, 2] * b0 - l_n[r, 0] * b2) + PHt[16, j] + Rm[r, 1, j]
+            S[2, j] = PHt[2, j] - (l_n[r, 0] * b1 - l_n[r, 1] * b0) + PHt[17, j] + Rm[r, 2, j]
         if not _inverse3(S, Si):
             continue
         z0, z1, z2 = -nu[r, 0], -nu[r, 1], -nu[r, 2]  # z = estimate − fix
@@ -424,12 +452,12 @@ def _joseph_run(P, PHt, K, l, Rm, M, MHt):
 
 @numba.njit(cache=True)
 def _times_ht(A, l, out):
-    """``out (n, 3) = A Hᵀ`` for ``H = [I₃, 0, −[l×], 0, 0]``: ``A[:, p] + A[:, ψ] [l×]``."""
+    """``out (n, 3) = A Hᵀ`` for ``H = [I₃, 0, −[l×], 0, 0, I₃]``: ``A[:, p] + A[:, ψ] [l×] + A[:, e]``."""
     for i in range(A.shape[0]):
         a0, a1, a2 = A[i, 6], A[i, 7], A[i, 8]
-        out[i, 0] = A[i, 0] + a1 * l[2] - a2 * l[1]
-        out[i, 1] = A[i, 1] - a0 * l[2] + a2 * l[0]
-        out[i, 2] = A[i, 2] + a0 * l[1] - a1 * l[0]
+        out[i, 0] = A[i, 0] + a1 * l[2] - a2 * l[1] + A[i, 15]
+        out[i, 1] = A[i, 1] - a0 * l[2] + a2 * l[0] + A[i, 16]
+        out[i, 2] = A[i, 2] + a0 * l[1] - a1 * l[0] + A[i, 17]
 
 
 @numba.njit(cache=True)

@@ -104,6 +104,7 @@ class NavigatorParams:
     gate_probability : χ² gate probability of the 3-D position innovation.
     lever_arm_b_m : (3,) GNSS antenna position from the IMU, body axes, m.
     initial : initial one-sigma errors.
+    fix_error_tau_s : correlation time of the GBAS fix errors the filter models, s (0: white).
     """
 
     imu: FilterImuModel
@@ -111,6 +112,7 @@ class NavigatorParams:
     gate_probability: float
     lever_arm_b_m: Array
     initial: InitialSigmas
+    fix_error_tau_s: float = 0.0
 
     @classmethod
     def from_scenario(cls, scenario: Any, fused_model: Any) -> NavigatorParams:
@@ -137,6 +139,7 @@ class NavigatorParams:
                 accel_bias_mps2=np.hypot(imu.accel_gm_sigma_mps2, b0_a),
                 gyro_bias_radps=np.hypot(imu.gyro_gm_sigma_radps, b0_g),
             ),
+            fix_error_tau_s=float(nav.fix_error_tau_s),
         )
 
 
@@ -144,7 +147,8 @@ class NavigatorParams:
 class UpdateResult:
     """Outcome of one GBAS update for ``R`` runs.
 
-    ``innovation_ned_m (R, 3)``: fix − predicted antenna position, NED, m (NaN where no fix);
+    ``innovation_ned_m (R, 3)``: fix − predicted fix (antenna position plus the fix-error
+    estimate), NED, m (NaN where no fix);
     ``nis (R,)``: normalized innovation squared (NaN where no fix); ``accepted (R,)``: the fix
     was valid and passed the χ² gate, and was applied.
     """
@@ -155,7 +159,11 @@ class UpdateResult:
 
 
 class Navigator:
-    """Strapdown + 15-state EKF for ``R`` runs (closed loop, GBAS position aiding).
+    """Strapdown + error-state EKF for ``R`` runs (closed loop, GBAS position aiding).
+
+    The filter carries the 15 navigation error states and 3 GBAS fix-error states
+    (``cosim.nav.ekf``); ``P`` shows the 15 navigation states. The fix-error block starts at the
+    first fix of each run, with the fix covariance as its stationary covariance.
 
     Parameters
     ----------
@@ -187,7 +195,13 @@ class Navigator:
         self._lat, self._lon = initial.lat_rad.copy(), initial.lon_rad.copy()
         self._h, self._v, self._q = initial.h_m.copy(), initial.v_n_mps.copy(), initial.q_nb.copy()
         self._b_a, self._b_g = np.zeros((R, 3)), np.zeros((R, 3))
-        self._P = np.array(np.broadcast_to(P0, (R, ekf.N_STATES, ekf.N_STATES)), dtype=np.float64)
+        n, k = ekf.N_STATES, ekf.N_NAV_STATES
+        self._P = np.zeros((R, n, n))
+        self._P[:, :k, :k] = np.broadcast_to(np.asarray(P0, dtype=np.float64), (R, k, k))
+        self._P[:, ekf.FIX, ekf.FIX] = np.eye(3)  # placeholder until the first fix (decoupled)
+        self._e = np.zeros((R, 3))  # fix-error estimate, NED m
+        self._C_fix = np.tile(np.eye(3), (R, 1, 1))  # its stationary covariance (GM part)
+        self._has_fix = np.zeros(R, dtype=bool)
         self._runs = np.arange(R) if runs is None else np.asarray(runs)
         self._t_s = float(t0_s)
         self._dth_prev, self._dv_prev = np.zeros((R, 3)), np.zeros((R, 3))
@@ -208,8 +222,13 @@ class Navigator:
 
     @property
     def P(self) -> Array:
-        """(R, 15, 15) error covariance as of the last covariance epoch or update (a copy)."""
-        return self._P.copy()
+        """(R, 15, 15) navigation error covariance as of the last covariance epoch or update."""
+        return self._P[:, : ekf.N_NAV_STATES, : ekf.N_NAV_STATES].copy()
+
+    @property
+    def fix_error_ned_m(self) -> Array:
+        """(R, 3) estimate of the GBAS fix error (fix − true antenna), NED, m."""
+        return self._e.copy()
 
     @property
     def sigma_ned_m(self) -> Array:
@@ -273,24 +292,28 @@ class Navigator:
                 self._propagate_covariance()
 
     def _propagate_covariance(self) -> None:
-        """``P = Φ P Φᵀ + Q`` over the steps since the last epoch; decay the bias estimates."""
+        """``P = Φ P Φᵀ + Q`` over the steps since the last epoch; decay the bias and fix-error
+        estimates."""
         dt = self._elapsed_s
         if self._steps == 0:
             return
         # F at the mid-interval estimate with the mean specific force of the interval (numba
-        # kernel of ekf.error_dynamics + ekf.discretize + ekf.predict)
+        # kernel of ekf.error_dynamics + ekf.discretize + ekf.fix_error_discrete + ekf.predict)
         lat0, h0, v0, q0 = self._start
         q_mid = self._q + q0
         q_mid /= np.linalg.norm(q_mid, axis=1, keepdims=True)
+        phi_f, _ = ekf.fix_error_discrete(0.0, self._params.fix_error_tau_s, dt)
         r, i = ekf.propagate_covariance_kernel(
             self._P, 0.5 * (lat0 + self._lat), self._lon, 0.5 * (h0 + self._h),
             0.5 * (v0 + self._v), q_mid, self._f_n_sum, dt, self._tau_a, self._tau_g, self._qc,
+            phi_f, self._C_fix,
         )  # fmt: skip
         if r >= 0:
             raise ekf.divergence_error(self._runs, r, self._t_s, i, self._P)
         # the estimates follow the Gauss–Markov mean, b̂' = exp(−Δt/τ) b̂ (eq. (2), F_aa, F_gg)
         self._b_a *= np.exp(-dt / self._tau_a)
         self._b_g *= np.exp(-dt / self._tau_g)
+        self._e *= phi_f
         self._f_n_sum[:] = 0.0
         self._steps, self._elapsed_s = 0, 0.0
         self._mark_start()
@@ -327,26 +350,41 @@ class Navigator:
         valid = np.ascontiguousarray(np.broadcast_to(np.asarray(valid, dtype=bool), (R,)))
         fix = [np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), (R,)))
                for a in (fix_lat_rad, fix_lon_rad, fix_h_m)]  # fmt: skip
-        Rm = np.ascontiguousarray(np.broadcast_to(np.asarray(cov_ned_m2, dtype=np.float64), (R, 3, 3)))
+        cov = np.broadcast_to(np.asarray(cov_ned_m2, dtype=np.float64), (R, 3, 3))
+        self._start_fix_errors(valid, cov)
+        Rm = np.ascontiguousarray(cov * ekf.FIX_WHITE_FRACTION)  # the white part of the fix error
         nu, l_n = np.empty((R, 3)), np.empty((R, 3))
-        _innovation_kernel(self._lat, self._lon, self._h, self._q, fix[0], fix[1], fix[2], valid,
-                           self._params.lever_arm_b_m, nu, l_n)  # fmt: skip
+        _innovation_kernel(self._lat, self._lon, self._h, self._q, self._e, fix[0], fix[1],
+                           fix[2], valid, self._params.lever_arm_b_m, nu, l_n)  # fmt: skip
         x, nis, accepted = np.empty((R, ekf.N_STATES)), np.empty(R), np.empty(R, dtype=bool)
         r, i = ekf.correct_position_kernel(self._P, nu, l_n, Rm, valid, self._gate, x, nis, accepted)
         if r >= 0:
             raise ekf.divergence_error(self._runs, r, self._t_s, i, self._P)
         _feedback_kernel(x, accepted, self._lat, self._lon, self._h, self._v, self._q, self._b_a,
-                         self._b_g)  # fmt: skip
+                         self._b_g, self._e)  # fmt: skip
         self._mark_start()
         nu[~valid] = np.nan
         self._nis_ratio = nis / self._gate
         return UpdateResult(innovation_ned_m=nu, nis=nis, accepted=accepted)
 
+    def _start_fix_errors(self, valid: NDArray[np.bool_], cov: Array) -> None:
+        """The fix-error model follows the latest fix covariance; at a run's first fix its
+        block starts from that stationary covariance, uncorrelated with the INS errors."""
+        gm = cov * (1.0 - ekf.FIX_WHITE_FRACTION)
+        self._C_fix[valid] = gm[valid]
+        first = valid & ~self._has_fix
+        if first.any():
+            self._P[first, ekf.FIX, :] = 0.0
+            self._P[first, :, ekf.FIX] = 0.0
+            self._P[first, ekf.FIX, ekf.FIX] = gm[first]
+            self._e[first] = 0.0
+            self._has_fix |= first
+
 
 @numba.njit(cache=True)
-def _innovation_kernel(lat, lon, h, q, fix_lat, fix_lon, fix_h, valid, lever_b, nu, l_n):
-    """Lever arm ``l_n = C_nb l_b`` and innovation ``ν = fix − (p + l_n)`` in NED metres
-    (curvilinear small offsets, Groves eq. 2.119); ν = 0 where there is no fix."""
+def _innovation_kernel(lat, lon, h, q, e, fix_lat, fix_lon, fix_h, valid, lever_b, nu, l_n):
+    """Lever arm ``l_n = C_nb l_b`` and innovation ``ν = fix − (p + l_n + ê)`` in NED metres
+    (curvilinear small offsets, Groves eq. 2.119; ê the fix-error estimate); ν = 0 without a fix."""
     for r in range(lat.shape[0]):
         q0, q1, q2, q3 = q[r, 0], q[r, 1], q[r, 2], q[r, 3]
         b0, b1, b2 = lever_b[0], lever_b[1], lever_b[2]
@@ -360,17 +398,17 @@ def _innovation_kernel(lat, lon, h, q, fix_lat, fix_lon, fix_h, valid, lever_b, 
             nu[r, 0], nu[r, 1], nu[r, 2] = 0.0, 0.0, 0.0
             continue
         RN, RE = _radii(math.sin(lat[r]))
-        nu[r, 0] = (fix_lat[r] - lat[r]) * (RN + h[r]) - l_n[r, 0]
-        nu[r, 1] = (fix_lon[r] - lon[r]) * (RE + h[r]) * math.cos(lat[r]) - l_n[r, 1]
-        nu[r, 2] = -(fix_h[r] - h[r]) - l_n[r, 2]
+        nu[r, 0] = (fix_lat[r] - lat[r]) * (RN + h[r]) - l_n[r, 0] - e[r, 0]
+        nu[r, 1] = (fix_lon[r] - lon[r]) * (RE + h[r]) * math.cos(lat[r]) - l_n[r, 1] - e[r, 1]
+        nu[r, 2] = -(fix_h[r] - h[r]) - l_n[r, 2] - e[r, 2]
 
 
 @numba.njit(cache=True)
-def _feedback_kernel(x, accepted, lat, lon, h, v, q, b_a, b_g):
+def _feedback_kernel(x, accepted, lat, lon, h, v, q, b_a, b_g, e):
     """Closed-loop correction of the accepted runs with ``x = estimate − truth``, then δx = 0.
 
     ``p −= δp`` (curvilinear), ``v −= δv``, ``Ĉ ← exp(−[ψ×]) Ĉ`` (``q ← q(−ψ) ⊗ q``),
-    ``b̂ −= δb`` (Groves 2nd ed. ch. 14.1.1, closed-loop integration).
+    ``b̂ −= δb``, ``ê −= δe`` (Groves 2nd ed. ch. 14.1.1, closed-loop integration).
     """
     for r in range(lat.shape[0]):
         if not accepted[r]:
@@ -383,6 +421,7 @@ def _feedback_kernel(x, accepted, lat, lon, h, v, q, b_a, b_g):
             v[r, i] -= x[r, 3 + i]
             b_a[r, i] -= x[r, 9 + i]
             b_g[r, i] -= x[r, 12 + i]
+            e[r, i] -= x[r, 15 + i]
         p0, p1, p2, p3 = _rotvec_quat(-x[r, 6], -x[r, 7], -x[r, 8])
         q0, q1, q2, q3 = _qmul(p0, p1, p2, p3, q[r, 0], q[r, 1], q[r, 2], q[r, 3])
         nq = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)

@@ -10,7 +10,7 @@ independent truth for the mechanization (it shares only the earth model of ``cos
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -202,10 +202,14 @@ class NavRecord:
 
 
 def fly_navigator(truth, runs, imu_count, *, seed=2010, k0=0, duration_s=60.0, outage_s=None,
-                  init_errors=True, cov_ned_m2=COV_NED_M2, block=10, fix_every=5):
+                  init_errors=True, cov_ned_m2=COV_NED_M2, block=10, fix_every=5,
+                  fix_tau_s=100.0, filter_fix_tau_s=None):
     """Navigator of ``runs`` on ``truth``: K aligned IMUs (``cosim.sensors.imu.ImuArray``, the
     paper's Table I), averaged by ``cosim.nav.fusion``, fixes of the antenna every ``fix_every``
     blocks of ``block`` IMU steps except in ``outage_s = (start, end)``; errors recorded per block.
+    The fix errors are Gauss–Markov with correlation time ``fix_tau_s`` (0: white) and stationary
+    covariance ``cov_ned_m2``, like the GBAS emulator's; the filter assumes ``filter_fix_tau_s``
+    (the scenario's ``[navigator] fix_error_tau_s`` if None).
     """
     from cosim.nav.fusion import fuse, fused_error_model
     from cosim.nav.navigator import Navigator, NavigatorParams, initial_state_from_truth
@@ -219,14 +223,15 @@ def fly_navigator(truth, runs, imu_count, *, seed=2010, k0=0, duration_s=60.0, o
     model = ImuErrorModel.from_config(sc.imu)
     imu = ImuArray(model, C_sb, None, sc.imu.rate_hz, seed, runs)
     params = NavigatorParams.from_scenario(sc, fused_error_model(model, C_sb))
+    if filter_fix_tau_s is not None:
+        params = replace(params, fix_error_tau_s=float(filter_fix_tau_s))
     args = (truth.lat_rad[k0], truth.lon_rad[k0], truth.h_m[k0], truth.v_n_mps[k0], truth.q_nb[k0])
     state, P0 = initial_state_from_truth(*args, runs, seed, params.initial)
     if not init_errors:
         state = NavState.from_arrays(*(np.broadcast_to(a, (runs.size, *np.shape(a))) for a in args))
     nav = Navigator(params, state, P0, float(truth.t_s[k0]), runs=runs)
     n_blocks = int(round(duration_s * sc.imu.rate_hz / block))
-    fix_noise = np.stack([generator(seed, int(r), Source.GBAS).standard_normal((n_blocks, 3))
-                          for r in runs], axis=1)  # fmt: skip
+    fix_noise = _unit_gauss_markov(seed, runs, n_blocks, block / sc.imu.rate_hz, fix_tau_s)
     dt = 1.0 / sc.imu.rate_hz
     E = n_blocks + 1
     rec = NavRecord(np.empty(E), np.empty((runs.size, E, 6)), np.empty((runs.size, E, 6)),
@@ -246,6 +251,18 @@ def fly_navigator(truth, runs, imu_count, *, seed=2010, k0=0, duration_s=60.0, o
             nav.update(*fix, cov_ned_m2, np.ones(runs.size, dtype=bool))
         _record(rec, b + 1, nav, truth, k)
     return rec
+
+
+def _unit_gauss_markov(seed, runs, n, dt_s, tau_s):
+    """(n, R, 3) unit-variance GM sequences (stationary start; white for τ = 0), run r from
+    ``generator(seed, r, Source.GBAS)``."""
+    w = np.stack([generator(seed, int(r), Source.GBAS).standard_normal((n, 3)) for r in runs], 1)
+    phi = np.exp(-dt_s / tau_s) if tau_s > 0 else 0.0
+    out = np.empty_like(w)
+    out[0] = w[0]
+    for k in range(1, n):
+        out[k] = phi * out[k - 1] + np.sqrt(1.0 - phi**2) * w[k]
+    return out
 
 
 def _record(rec, e, nav, truth, k):

@@ -87,18 +87,36 @@ def _random_nav(rng, R):
     return lat, h, v, q, f_n
 
 
-def test_fused_kernel_equals_the_numpy_equations():
+def _block_diag(A, B):
+    R, n, m = A.shape[0], A.shape[1], B.shape[-1]
+    out = np.zeros((R, n + m, n + m))
+    out[:, :n, :n], out[:, n:, n:] = A, B
+    return out
+
+
+@pytest.mark.parametrize("tau_f", [100.0, 0.0])
+def test_fused_kernel_equals_the_numpy_equations(tau_f):
+    # 18 states: the 15 navigation states of error_dynamics/discretize and the decoupled GBAS
+    # fix-error block of fix_error_discrete (GM, or white for τ_f = 0), predicted together.
     rng = np.random.default_rng(3)
     R, dt = 50, 0.1
     lat, h, v, q, f_n = _random_nav(rng, R)
-    P = _random_spd(rng, R, 15) * 1e-3
+    P = _random_spd(rng, R, 18) * 1e-3
+    C_fix = _random_spd(rng, R, 3) * 0.2
     F, G = ekf.error_dynamics(lat, h, v, geo.quat_to_dcm(q), f_n, TAU_A, TAU_G)
-    expected = ekf.predict(P, *ekf.discretize(F, G, QC, dt))
+    Phi, Q = ekf.discretize(F, G, QC, dt)
+    phi_f, Q_f = ekf.fix_error_discrete(C_fix, tau_f, dt)
+    expected = ekf.predict(P, _block_diag(Phi, np.broadcast_to(phi_f * np.eye(3), (R, 3, 3))),
+                           _block_diag(Q, Q_f))  # fmt: skip
     got = P.copy()
-    bad = ekf.propagate_covariance_kernel(got, lat, np.zeros(R), h, v, q, f_n * dt, dt,
-                                          TAU_A, TAU_G, np.ascontiguousarray(np.diagonal(QC)))  # fmt: skip
+    bad = ekf.propagate_covariance_kernel(got, lat, np.zeros(R), h, v, q, f_n * dt, dt, TAU_A,
+                                          TAU_G, np.ascontiguousarray(np.diagonal(QC)), phi_f,
+                                          C_fix)  # fmt: skip
     assert bad == (-1, -1)
     np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-15)
+    if tau_f == 0.0:  # white fixes: the fix-error block forgets everything each epoch
+        np.testing.assert_allclose(got[:, 15:, 15:], C_fix, rtol=1e-14)
+        assert not got[:, :15, 15:].any()
 
 
 def _van_loan(F, G, Qc, dt):
@@ -207,30 +225,32 @@ def test_kernel_flags_a_non_finite_state():
     rng = np.random.default_rng(5)
     lat, h, v, q, f_n = _random_nav(rng, 3)
     v[1, 0] = np.nan
-    P = _random_spd(rng, 3, 15)
-    bad = ekf.propagate_covariance_kernel(P, lat, np.zeros(3), h, v, q, f_n * 0.1, 0.1,
-                                          TAU_A, TAU_G, np.ascontiguousarray(np.diagonal(QC)))  # fmt: skip
+    P = _random_spd(rng, 3, 18)
+    bad = ekf.propagate_covariance_kernel(P, lat, np.zeros(3), h, v, q, f_n * 0.1, 0.1, TAU_A,
+                                          TAU_G, np.ascontiguousarray(np.diagonal(QC)), 0.99,
+                                          np.tile(np.eye(3), (3, 1, 1)))  # fmt: skip
     assert bad[0] == 1
 
 
 def test_position_update_kernel_equals_correct_with_the_lever_arm_h():
-    # z = estimate − fix = −ν and H = [I, 0, −[l_n×], 0, 0]: the kernel's x, P and NIS equal the
+    # z = estimate − fix = −ν and H = [I, 0, −[l_n×], 0, 0, I]: the kernel's x, P and NIS equal the
     # readable Joseph-form correct(); a run beyond the gate and an invalid run are left alone.
     rng = np.random.default_rng(6)
     R = 40
-    P = _random_spd(rng, R, 15) * 0.05
+    P = _random_spd(rng, R, 18) * 0.05
     nu = rng.normal(0, 1.0, (R, 3))
     nu[7] = [300.0, 0.0, 0.0]  # far beyond the gate
     l_n = rng.normal(0, 4.0, (R, 3))
     Rm = _random_spd(rng, R, 3) * 0.3
     valid = np.ones(R, dtype=bool)
     valid[11] = False
-    H = np.zeros((R, 3, 15))
+    H = np.zeros((R, 3, 18))
     H[:, :, 0:3] = np.eye(3)
     H[:, :, 6:9] = -geo.skew(l_n)
-    x_ref, P_ref, nis_ref = ekf.correct(np.zeros((R, 15)), P, -nu, H, Rm)
+    H[:, :, 15:18] = np.eye(3)
+    x_ref, P_ref, nis_ref = ekf.correct(np.zeros((R, 18)), P, -nu, H, Rm)
     gate = ekf.chi2_gate(0.9999, 3)
-    Pk, x, nis, acc = P.copy(), np.empty((R, 15)), np.empty(R), np.empty(R, dtype=bool)
+    Pk, x, nis, acc = P.copy(), np.empty((R, 18)), np.empty(R), np.empty(R, dtype=bool)
     assert ekf.correct_position_kernel(Pk, nu, l_n, Rm, valid, gate, x, nis, acc) == (-1, -1)
     want = valid & (nis_ref <= gate)
     assert not want[7] and not want[11] and want.sum() == R - 2

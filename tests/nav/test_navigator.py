@@ -45,19 +45,36 @@ def _truth_state(truth, k, R=1) -> NavState:
 
 
 @pytest.mark.slow
-def test_filter_is_consistent_over_200_seeded_runs(truth):
+@pytest.mark.parametrize(
+    ("fix_tau_s", "measured"),
+    [(100.0, "NEES 5.71, RMS(error/σ) 0.92 … 1.01"), (0.0, "NEES 6.08, RMS(error/σ) 1.00 … 1.01")],
+)
+def test_filter_is_consistent_over_200_seeded_runs(truth, fix_tau_s, measured):
     # 200 runs, 120 s of S-turns, one IMU with the paper's Table I errors (cosim.sensors.imu),
-    # 2 Hz GBAS-like fixes of the antenna (σ 0.6/0.6/1.2 m, white), seeded initial errors.
-    # NEES of the 6 position/velocity states averaged over the 200 runs at one epoch is
-    # χ²(6·200)/200 if the filter is consistent; its time average has the same mean and no more
-    # spread, so the 95 % band of χ²(1200)/200, [5.53, 6.49], is a valid (conservative) band.
-    # Measured: 6.08; RMS(error/σ) per axis 0.996 … 1.012.
+    # 2 Hz fixes of the antenna with σ 0.6/0.6/1.2 m, Gauss–Markov in time with the GBAS
+    # emulator's 100 s correlation (or white), the filter modelling the same (fix_error_tau_s),
+    # seeded initial errors. The NEES of the 6 position/velocity states averaged over the 200 runs
+    # at one epoch is χ²(6·200)/200 if the filter is consistent; its time average has the same
+    # mean and no more spread, so the 95 % band of χ²(1200)/200, [5.53, 6.49], is a valid
+    # (conservative) band. Measured: see ``measured``.
     N = 200
-    rec = sup.fly_navigator(truth, np.arange(N), 1, duration_s=120.0)
+    rec = sup.fly_navigator(truth, np.arange(N), 1, duration_s=120.0, fix_tau_s=fix_tau_s,
+                            filter_fix_tau_s=fix_tau_s)  # fmt: skip
     lo, hi = chi2.ppf([0.025, 0.975], 6 * N) / N
-    assert lo < rec.nees.mean() < hi, (rec.nees.mean(), lo, hi)
+    assert lo < rec.nees.mean() < hi, (rec.nees.mean(), lo, hi, measured)
     rms = np.sqrt(np.mean((rec.err / rec.sigma) ** 2, axis=(0, 1)))
-    assert np.all((rms > 0.8) & (rms < 1.25)), rms
+    assert np.all((rms > 0.8) & (rms < 1.25)), (rms, measured)
+
+
+@pytest.mark.slow
+def test_white_fix_model_is_overconfident_on_correlated_gbas_errors(truth):
+    # Why the filter models the fix errors: with the GBAS errors correlated over 100 s but
+    # assumed white, the filter averages 2 Hz fixes as if independent: NEES 38 instead of 6,
+    # vertical RMS(error/σ) 2.7 (measured, 200 runs).
+    rec = sup.fly_navigator(truth, np.arange(200), 1, duration_s=120.0, fix_tau_s=100.0,
+                            filter_fix_tau_s=0.0)  # fmt: skip
+    assert rec.nees.mean() > 20.0
+    assert np.sqrt(np.mean((rec.err[..., 2] / rec.sigma[..., 2]) ** 2)) > 2.0
 
 
 def _rms(x):
@@ -84,13 +101,14 @@ def test_coasting_from_an_aligned_state_grows_sqrt3_slower_with_three_imus(truth
 
 @pytest.mark.slow
 def test_coasting_through_a_10s_outage_after_gbas_aiding_matches_the_filter(truth):
-    # 500 runs aided by 2 Hz fixes for 60 s, then a 10 s outage. The vertical error growth
-    # e(70 s) − e(60 s) has variance P1 + P0 − 2 [Φ P0] from the filter's own covariance and
-    # the error transition along the truth; measured and predicted agree within 10 % for K = 1
-    # and K = 3 (measured 1.67 m / 1.15 m, predicted 1.69 m / 1.18 m). The K = 1 / K = 3 ratio
-    # is then 1.46 (predicted 1.44), less than √3 = 1.73 and the paper's factor 2: after GBAS
-    # aiding both start from errors partly set by the same GBAS noise, which does not shrink
-    # with K (the free-inertial test above shows the √3 of the IMU part alone).
+    # 500 runs aided by 2 Hz fixes (GM errors, 100 s) for 60 s, then a 10 s outage. The vertical
+    # error growth e(70 s) − e(60 s) has variance P1 + P0 − 2 [Φ P0] from the filter's own
+    # covariance and the error transition along the truth; measured and predicted agree within
+    # 10 % for K = 1 and K = 3 (measured 1.26 m / 0.94 m, predicted 1.31 m / 0.98 m). The
+    # K = 1 / K = 3 ratio is then 1.33 (predicted 1.34), less than √3 = 1.73 and the paper's
+    # factor 2: after GBAS aiding both start from velocity and bias errors partly set by the same
+    # GBAS errors, which do not shrink with K (the free-inertial test above shows the √3 of the
+    # IMU part alone). With white fixes the same test gives 1.46.
     runs, k_out, k_end = np.arange(500), 6000, 7000
     measured, predicted = {}, {}
     Phi = sup.error_transition(truth, k_out, k_end)
