@@ -82,7 +82,7 @@ class _PathGeometry:
         """
         sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
         dx, dy, dz = self._path_e
-        n = -sl * co * dx - sl * so * dy + cl * dz  # C_ne rows (Groves eq. 2.150)
+        n = -sl * co * dx - sl * so * dy + cl * dz  # rows of C_ne (geo.ecef_to_ned_matrix)
         e = -so * dx + co * dy
         dn = -cl * co * dx - cl * so * dy - sl * dz
         return math.atan2(e, n), -math.asin(max(-1.0, min(1.0, dn)))

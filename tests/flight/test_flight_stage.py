@@ -158,3 +158,28 @@ def test_other_imu_rates(scenario, rate_hz):
     np.testing.assert_allclose(np.diff(tr.t_s), 1.0 / rate_hz, rtol=1e-9)
     mid_f = 0.5 * (tr.f_b_mps2[1:] + tr.f_b_mps2[:-1])
     np.testing.assert_allclose(tr.dv_b_mps[1:] * rate_hz, mid_f, atol=0.02)
+
+
+def test_guidance_geometry_is_cosim_approach(fas):
+    # The guidance's float fast path against the vectorised ground floor: deviations to 1e-6 m,
+    # and the glide path's local course and angle against C_ne of the path direction.
+    from cosim import geo
+    from cosim.flight.flight import _PathGeometry
+
+    g = _PathGeometry(fas)
+    rng = np.random.default_rng(3)
+    d = rng.uniform(-500.0, 25000.0, 50)
+    la, lo, h = approach.path_point(fas, d, rng.uniform(-50.0, 50.0, 50))
+    la, lo = la + rng.normal(0, 2e-5, 50), lo + rng.normal(0, 2e-5, 50)
+    ref = approach.deviations(fas, la, lo, h)
+    fast = np.array([g.deviations(*p) for p in zip(la, lo, h, strict=True)])
+    want = np.stack([ref.vert_dev_m, ref.lat_dev_m, ref.h_above_ltp_m, ref.dist_to_ltp_m], -1)
+    np.testing.assert_allclose(fast, want, atol=1e-6)
+    C_an = approach.approach_to_ned_matrix(fas)
+    C_ea = geo.ecef_to_ned_matrix(fas.ltp_lat_rad, fas.ltp_lon_rad).T @ C_an
+    down_path_e = C_ea @ [np.cos(fas.gpa_rad), 0.0, -np.sin(fas.gpa_rad)]
+    for p in zip(la[:5], lo[:5], strict=True):
+        v = geo.ecef_to_ned_matrix(*p) @ down_path_e
+        course, gamma = g.local_path(*p)
+        assert course == pytest.approx(np.arctan2(v[1], v[0]), abs=1e-12)
+        assert gamma == pytest.approx(-np.arcsin(v[2]), abs=1e-12)
