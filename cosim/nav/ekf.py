@@ -329,14 +329,15 @@ def _fill_discrete(F, C, qc, dt, Phi, Qg, FQ):
 def _predict_run(P, Phi, Qg, FQ, dt, PhiP):
     """``P = Φ P Φᵀ + Qg Δt + (F Qg + Qg Fᵀ) Δt²/2`` in place for one run.
 
-    The bias and fix-error rows of Φ are diagonal (F_aa, F_gg, φ_f); the 9 others are dense.
+    The bias and fix-error rows of Φ are diagonal (F_aa, F_gg, φ_f); the 9 others are dense
+    over the 15 navigation columns (the fix error does not drive the INS errors).
     """
-    n = P.shape[0]
+    n, m = P.shape[0], N_NAV_STATES
     for i in range(n):
         for k in range(n):
             s = 0.0
             if i < 9:
-                for j in range(n):
+                for j in range(m):
                     s += Phi[i, j] * P[j, k]
             else:
                 s = Phi[i, i] * P[i, k]
@@ -345,7 +346,7 @@ def _predict_run(P, Phi, Qg, FQ, dt, PhiP):
         for k in range(i, n):
             s = Qg[i, k] * dt + 0.5 * dt * (FQ[i, k] + FQ[k, i])
             if k < 9:
-                for j in range(n):
+                for j in range(m):
                     s += PhiP[i, j] * Phi[k, j]
             else:
                 s += PhiP[i, k] * Phi[k, k]
