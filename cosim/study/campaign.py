@@ -171,14 +171,19 @@ def execute(
     workers: int | None,
     chunk_fn: ChunkFn,
 ) -> Iterator[ChunkResult | ChunkFailure]:
-    """The outcomes of ``tasks`` on the chosen executor, as they finish."""
+    """The outcomes of ``tasks`` on the chosen executor (checked by :func:`check_executor`),
+    as they finish."""
     if executor == "local":
-        if scheduler is not None:
-            raise InputError("--scheduler needs --executor dask")
         return run_local(tasks, truth, workers, chunk_fn)
-    if executor == "dask":
-        return run_dask(tasks, truth, scheduler, workers, chunk_fn)
-    raise InputError(f"--executor {executor!r}: allowed local, dask")
+    return run_dask(tasks, truth, scheduler, workers, chunk_fn)
+
+
+def check_executor(executor: str, scheduler: str | None) -> None:
+    """Refuse an unknown executor, or a scheduler address without the dask executor."""
+    if executor not in ("local", "dask"):
+        raise InputError(f"--executor {executor!r}: allowed local, dask")
+    if executor == "local" and scheduler is not None:
+        raise InputError(f"--scheduler {scheduler}: needs --executor dask")
 
 
 def _run_chunks(
@@ -310,6 +315,7 @@ def run_campaign(
     from cosim.sim import prepare_truth
 
     t0 = time.perf_counter()
+    check_executor(executor, scheduler)
     d = CampaignDir(Path(out_dir))
     cells, tasks, digest = plan_cells(sc), plan_tasks(sc), scenario_hash(sc)
     claim_directory(d, sc, digest, resume, force)

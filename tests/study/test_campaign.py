@@ -440,3 +440,12 @@ def test_throughput_is_positive_and_counts_simulated_time(env):
     sc = load_scenario(env.scenario).with_updates({"campaign": {"chunk_runs": 2}})
     rate = cmp.campaign_throughput(sc, prepare_truth(sc), runs=4, workers=2)
     assert np.isfinite(rate) and rate > 0
+
+
+def test_bad_executor_options_exit_2_before_anything_is_written(env, tmp_path, capsys):
+    out = tmp_path / "never"
+    assert cli.main(["campaign", str(env.scenario), "--out", str(out), "--scheduler",
+                     "tcp://127.0.0.1:1", "--no-progress"]) == 2  # fmt: skip
+    assert "needs --executor dask" in capsys.readouterr().err and not out.exists()
+    with pytest.raises(InputError, match="allowed local, dask"):
+        cmp.run_campaign(load_scenario(env.scenario), out, executor="slurm")
