@@ -227,7 +227,7 @@ def propagate_covariance_kernel(P, lat, lon, h, v, q, f_n_sum, dt, tau_a, tau_g,
 
     The same equations as the three numpy functions (the tests check that they agree), as
     scalar loops that skip the structural zeros, because 15×15 products dominate the campaign
-    cost. ``P (R, 15, 15)`` is overwritten; ``lat, h (R,)``, ``v (R, 3)``, ``q (R, 4)`` are the
+    cost. ``P (R, 18, 18)`` is overwritten; ``lat, h (R,)``, ``v (R, 3)``, ``q (R, 4)`` are the
     state at which ``F`` is evaluated (the navigator passes the mid-interval state, which keeps
     the time-varying ``F`` second-order accurate); ``lon`` is only checked; ``f_n_sum (R, 3)`` is
     ``∫ f_n dt`` over ``dt``; ``qc (12,)`` the diagonal of ``Qc``; ``phi_f`` and ``C_fix (R, 3, 3)``
@@ -537,7 +537,7 @@ def check_divergence(
 
     Parameters
     ----------
-    P : (R, 15, 15) covariance (Cholesky-tested run by run).
+    P : (R, n, n) covariance (Cholesky-tested run by run).
     t_s : simulation time, s.
     runs : (R,) global run indices (for the message).
     states : navigation arrays ``name -> (R, ...)`` checked for NaN/Inf.

@@ -1,12 +1,14 @@
 """The onboard navigator: strapdown + loosely coupled error-state EKF, one stage, batched over runs.
 
 ``Navigator.propagate`` integrates the fused IMU increments (bias estimates removed) with the
-strapdown of eq. (3) and propagates the 15-state covariance at ``covariance_rate_hz``, whatever
+strapdown of eq. (3) and propagates the error covariance at ``covariance_rate_hz``, whatever
 the block length the loop hands over. ``Navigator.update`` takes the GBAS position fix of each
 run (with its broadcast covariance mapped to NED), corrects for the GNSS antenna lever arm,
 gates the innovation with a χ² test, applies the Joseph-form correction and feeds the error
 estimate back into the strapdown and the bias estimates (closed loop), resetting the error state.
-Without fixes the navigator coasts on the INS.
+The GBAS fix errors, correlated over the 100 s smoothing, are three Gauss–Markov states of the
+filter (``[navigator] fix_error_tau_s``; 0 treats fixes as white). Without fixes the navigator
+coasts on the INS.
 
 Initialisation (documented alignment): the approach starts with an aligned, GBAS-initialised
 navigator; ``initial_state_from_truth`` takes the truth at ``t0`` and adds seeded Gaussian
