@@ -166,12 +166,11 @@ def _strapdown(lat, lon, h, v, C, dth, dv, dt, consts):
 @pytest.mark.slow
 @pytest.mark.parametrize("which", ["calm_truth", "turbulent_truth"])
 def test_strapdown_fed_with_the_increments_reproduces_the_trajectory(which, request):
-    # Free inertial from the first sample to 1 s before the first ground contact (or the end):
-    # ≈ 299 s. Issue 6 needs < 1 m horizontal and < 0.5 m vertical; measured ≈ 4e-6 m
-    # horizontal and 4e-5 m vertical in calm air, 0.04 m and 0.024 m in moderate turbulence
-    # (the coning of the gusts beyond the strapdown's two-sample correction). Left-rectangle rate increments that did not
-    # match JSBSim's attitude step, or JSBSim's J2 gravity, would give tens of centimetres to
-    # metres.
+    # Free inertial from the first sample to 1 s before the first ground contact: ≈ 299 s.
+    # Issue 6 needs < 1 m horizontal and < 0.5 m vertical. Measured with the rate increments
+    # of eq. T1 (left sums, as JSBSim's attitude step): 7e-6 m / 4e-5 m in calm air, 0.03 m /
+    # 0.03 m in moderate turbulence (coning beyond the two-sample correction). Trapezoidal rate
+    # increments would give 5e-3 m / 0.3 m; JSBSim's J2 gravity without eq. T3, metres.
     tr = request.getfixturevalue(which)
     n = _airborne(tr).stop
     consts = np.array([geo.A_M, geo.E2, geo.F, geo._M_GRAVITY, geo.GAMMA_EQUATOR_MPS2,
