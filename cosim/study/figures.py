@@ -79,7 +79,7 @@ def fig3_free_inertial(df: pd.DataFrame, curves: pd.DataFrame, path: Path) -> Pa
         t, m1 = means[1]
         with np.errstate(invalid="ignore", divide="ignore"):
             ratio = m1 / means[3][1]
-        inside = (t > 0) & (t <= dur)
+        inside = (t > 0) & (t < dur)  # the coast: at t = dur the fix is back
         ax2.plot(t[inside], ratio[inside], "k-", label="K = 1 / K = 3")
         ax2.axhline(SQRT3, color="tab:green", ls="--", label="√3 (independent IMUs)")
         ax2.axhline(2.0, color="tab:red", ls=":", label="paper: ≈ 2")
@@ -165,7 +165,9 @@ def fig_protection_levels(
         ax.plot(t, vpl, color=col, label=f"VPL Δt = {d:g} s")
         ax.plot(t, val, color=col, ls=":", lw=1)
     ax.plot([], [], "k:", lw=1, label="VAL")
-    ax.set(xlabel="time since the outage started [s]", ylabel="mean VPL [m]", title=title)
+    ax.set(xlabel="time since the outage started [s]", ylabel="mean VPL [m]",
+           title="VPL through each outage (dotted: VAL)")  # fmt: skip
+    fig.suptitle(title)
     ax.legend(fontsize=8)
     by = g.groupby("outage_s")
     ax2.plot(durations, by["coast_vpl_max_m"].mean(), "o-", label="max VPL in the outage (mean)")
@@ -176,7 +178,7 @@ def fig_protection_levels(
         ax2.annotate(f"{fr:.0%}", (d, by["coast_vpl_max_m"].mean()[d]), textcoords="offset points",
                      xytext=(0, 8), ha="center", fontsize=7)  # fmt: skip
     ax2.set(xlabel="outage duration Δt [s]", ylabel="VPL [m]",
-            title="largest coasting VPL (labels: runs with VPL ≤ VAL throughout)")  # fmt: skip
+            title="largest VPL of an outage (labels: runs with VPL ≤ VAL)")  # fmt: skip
     ax2.legend(fontsize=8)
     return _save(fig, path)
 
