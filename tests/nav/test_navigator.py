@@ -124,14 +124,17 @@ def test_coasting_through_a_10s_outage_after_gbas_aiding_matches_the_filter(trut
     assert 1.0 < ratio < np.sqrt(3.0)
 
 
-def test_run_i_is_bit_identical_alone_and_in_a_batch_of_200(truth):
+def test_run_i_is_bit_identical_alone_and_in_a_batch_of_1000(truth):
+    # IMU array, fusion, navigator (strapdown, covariance, updates, an outage): run i alone
+    # and inside R = 1000 give the same bits (each kernel loops over runs one by one).
     kw = dict(duration_s=20.0, outage_s=(8.0, 13.0))
-    batch = sup.fly_navigator(truth, np.arange(200), 3, **kw)
-    for i in (0, 137):
+    batch = sup.fly_navigator(truth, np.arange(1000), 3, **kw)
+    for i in (0, 137, 999):
         alone = sup.fly_navigator(truth, np.array([i]), 3, **kw)
         assert np.array_equal(alone.err[0], batch.err[i])
         assert np.array_equal(alone.nav.P[0], batch.nav.P[i])
         assert np.array_equal(alone.nav.bias_gyro_radps[0], batch.nav.bias_gyro_radps[i])
+        assert np.array_equal(alone.nav.fix_error_ned_m[0], batch.nav.fix_error_ned_m[i])
 
 
 def test_divergence_stops_the_run_naming_run_time_and_state(truth):
