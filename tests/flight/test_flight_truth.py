@@ -182,7 +182,8 @@ def test_strapdown_fed_with_the_increments_reproduces_the_trajectory(which, requ
     err = geo.lla_to_ned(pos[:, 0], pos[:, 1], pos[:, 2], tr.lat_rad[:n], tr.lon_rad[:n], tr.h_m[:n])
     assert n > 29000
     horiz, vert = np.hypot(err[:, 0], err[:, 1]).max(), np.abs(err[:, 2]).max()
-    assert horiz < 0.1 and vert < 0.05, f"drift {horiz:.2e} m horizontal, {vert:.2e} m vertical"
+    limit_m = 1e-3 if which == "calm_truth" else 0.1  # measured ×(25–150), ×3 below
+    assert horiz < limit_m and vert < limit_m, f"drift {horiz:.2e} m horiz., {vert:.2e} m vert."
 
 
 def test_increments_integrate_rate_and_specific_force(calm_truth):
