@@ -182,7 +182,7 @@ def test_strapdown_fed_with_the_increments_reproduces_the_trajectory(which, requ
     err = geo.lla_to_ned(pos[:, 0], pos[:, 1], pos[:, 2], tr.lat_rad[:n], tr.lon_rad[:n], tr.h_m[:n])
     assert n > 29000
     horiz, vert = np.hypot(err[:, 0], err[:, 1]).max(), np.abs(err[:, 2]).max()
-    limit_m = 1e-3 if which == "calm_truth" else 0.1  # measured ×(25–150), ×3 below
+    limit_m = 1e-3 if which == "calm_truth" else 0.1  # ≥ 3× the drifts measured
     assert horiz < limit_m and vert < limit_m, f"drift {horiz:.2e} m horiz., {vert:.2e} m vert."
 
 
