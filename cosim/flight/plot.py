@@ -17,31 +17,45 @@ from cosim.flight.truth import TruthBlock  # noqa: E402
 
 
 def plot_profile(truth: TruthBlock, fas: approach.Fas, path: Path) -> Path:
-    """Write a PNG: height above the LTP and cross-track offset against the distance to go.
+    """Write a PNG of the approach against the FAS and return ``path`` (written atomically).
 
-    The glide path (through the GPIP at the GPA) and the one-dot limits (0.35° vertical; a quarter
-    of the course width at the threshold, splayed from the GARP) are drawn around the flown path.
-    The file is written atomically; returns ``path``.
+    Top: height above the LTP against the distance to go, with the glide path (through the
+    GPIP at the GPA), the one-dot band (0.35°) and the TCH. Middle and bottom: the vertical and
+    lateral deviations in dots (vertical: 0.35° about the GPIP; lateral: a quarter of the course
+    width at the threshold, splayed from the GARP) up to the threshold, with the metres of one
+    dot at the threshold in the legend.
     """
     d_km = truth.dist_to_ltp_m / 1000.0
     dev = approach.deviations(fas, truth.lat_rad, truth.lon_rad, truth.h_m)
     path_h = truth.h_above_ltp_m - dev.vert_dev_m
-    fig, (ax_v, ax_l) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
-    ax_v.fill_between(d_km, path_h - dev.vert_dot_m, path_h + dev.vert_dot_m, color="0.9",
+    before = truth.dist_to_ltp_m > 0.0
+    fig, (ax_p, ax_v, ax_l) = plt.subplots(
+        3, 1, figsize=(9, 9), sharex=True, gridspec_kw={"height_ratios": [2, 1, 1]}
+    )
+    ax_p.fill_between(d_km, path_h - dev.vert_dot_m, path_h + dev.vert_dot_m, color="0.9",
                       label="±1 dot (0.35°)")  # fmt: skip
-    ax_v.plot(d_km, path_h, "k--", lw=1, label=f"glide path {np.degrees(fas.gpa_rad):.2f}°")
-    ax_v.plot(d_km, truth.h_above_ltp_m, "C0", lw=1.2, label="flown (truth)")
-    ax_v.axhline(fas.tch_m, color="C3", lw=0.8, ls=":", label=f"TCH {fas.tch_m:g} m")
-    ax_v.set_ylabel("height above LTP [m]")
-    ax_v.legend(loc="upper left")
-    ax_l.fill_between(d_km, -dev.lat_dot_m, dev.lat_dot_m, color="0.9", label="±1 dot")
-    ax_l.plot(d_km, np.zeros_like(d_km), "k--", lw=1, label="FAS course")
-    ax_l.plot(d_km, truth.lat_dev_m, "C0", lw=1.2, label="flown, right of course +")
-    ax_l.set_ylabel("cross track [m]")
+    ax_p.plot(d_km, path_h, "k--", lw=1, label=f"glide path {np.degrees(fas.gpa_rad):.2f}°")
+    ax_p.plot(d_km, truth.h_above_ltp_m, "C0", lw=1.2, label="flown (truth)")
+    ax_p.axhline(fas.tch_m, color="C3", lw=0.8, ls=":", label=f"TCH {fas.tch_m:g} m")
+    ax_p.set_ylabel("height above LTP [m]")
+    ax_p.legend(loc="upper left")
+    at_thr = approach.deviations(fas, *approach.path_point(fas, 0.0))
+    for ax, dev_m, dot_m, what in (
+        (ax_v, dev.vert_dev_m, dev.vert_dot_m, f"vertical, above +; 1 dot = "
+         f"{float(at_thr.vert_dot_m):.2f} m at the threshold"),
+        (ax_l, dev.lat_dev_m, dev.lat_dot_m, f"lateral, right +; 1 dot = "
+         f"{float(at_thr.lat_dot_m):.2f} m at the threshold"),
+    ):  # fmt: skip
+        dots = np.where(before, dev_m / np.where(before, dot_m, 1.0), np.nan)
+        ax.axhspan(-1.0, 1.0, color="0.9")
+        ax.axhline(0.0, color="k", lw=1, ls="--")
+        ax.plot(d_km, dots, "C0", lw=1.0, label=what)
+        ax.set_ylim(-1.5, 1.5)
+        ax.set_ylabel("deviation [dot]")
+        ax.legend(loc="upper left")
     ax_l.set_xlabel("distance to the LTP [km]")
     ax_l.invert_xaxis()
-    ax_l.legend(loc="upper left")
-    fig.suptitle("Approach: vertical profile and ground track against the FAS")
+    fig.suptitle("Approach: vertical profile and deviations against the FAS")
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
