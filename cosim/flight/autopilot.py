@@ -9,25 +9,28 @@ attitude with rate damping to the elevator and ailerons, calibrated airspeed to 
 
 Loop structure (first-order outer loops, each about twice as slow as the loop inside it):
 
-- vertical: ``γ_c = γ_path − K_h·d_v / V_g`` (eq. F1; γ_path ≈ −GPA, in the local frame), so the deviation decays as
-  ``ḋ_v ≈ V_g (γ − γ_path) = −K_h d_v`` with time constant 1/K_h; K_h grows as 1/distance inside
-  ``k_h_near_m`` (to ``k_h_scale_max`` times), as the gain of an angular deviation does;
-  ``θ_c = θ_trim + K_γ(γ_c − γ) +
-  K_γi ∫(γ_c − γ)`` (eq. F2);
-- lateral: ``χ_c = course − K_y·d_y / V_g`` (eq. F3; the course in the local frame) and the bank command ``φ_c = K_χ (χ_c − χ)``
-  (eq. F4) with ``χ̇ = g tan φ / V_g``: the track loop tracks the course through a crosswind;
+- vertical: ``γ_c = γ_path − K_h·d_v / V_g`` (eq. F1; γ_path ≈ −GPA is the glide path's angle
+  in the local frame), so the deviation decays as ``ḋ_v ≈ V_g (γ − γ_path) = −K_h d_v`` with
+  time constant 1/K_h; K_h grows as 1/distance inside ``k_h_near_m`` (up to ``k_h_scale_max``
+  times), as the gain on an angular deviation does;
+  ``θ_c = θ_trim + K_γ (γ_c − γ) + K_γi ∫(γ_c − γ)`` (eq. F2), limited about the trim;
+- lateral: ``χ_c = course − K_y·d_y / V_g`` (eq. F3; the course in the local frame) and the bank
+  command ``φ_c = K_χ (χ_c − χ)`` (eq. F4) with ``χ̇ = g tan φ / V_g``: a track loop, so a
+  crosswind is flown with a crab angle;
 - autothrottle: ``δ_T = δ_trim + K_V ΔV + K_Vi ∫ΔV + K_Tγ (γ_c − γ)`` (eq. F6): the flight-path
   error feeds the thrust too (total-energy control), so a downdraft does not bleed the speed;
-- flare below ``flare_height_m`` above the LTP: the sink rate follows ``ḣ = −h_td'/τ_flare``
-  (eq. F5) with ``h_td'`` the height above the touchdown height of the CG, throttle to idle.
+- flare once the CG is ``flare_height_m`` above its touchdown height (within 1 km of the LTP):
+  the sink rate follows ``ḣ = −h'/τ_flare − 0.3 m/s`` (eq. F5), ``h'`` the height above the
+  touchdown height; throttle to idle.
+
+Pitch and roll loops are PI on the attitude with rate damping (elevator positive nose down, the
+JSBSim convention); the flight-path and speed integrators stop while their outputs are limited.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-
-G0_MPS2 = 9.80665
 
 
 @dataclass(frozen=True)
@@ -59,17 +62,13 @@ class Gains:
 
 @dataclass(frozen=True)
 class Airframe:
-    """What the autopilot knows of its aircraft: the trim and its sign conventions.
-
-    ``elevator_sign``: +1 if a positive ``fcs/elevator-cmd-norm`` pitches the nose down (JSBSim's
-    usual convention); ``td_height_m``: CG height above the ground on the wheels.
-    """
+    """What the autopilot knows of its aircraft: the trim, the target speed [kt] and the CG
+    height above the ground on the wheels ``td_height_m``."""
 
     theta_trim_rad: float
     throttle_trim: float
     target_kcas: float
     td_height_m: float
-    elevator_sign: float = 1.0
 
 
 class Autopilot:
@@ -124,7 +123,7 @@ class Autopilot:
         e_theta = self.theta_cmd_rad - theta_rad
         self._i_theta += e_theta * self.dt_c
         pitch_up = g.k_theta * e_theta + g.k_theta_i_ps * self._i_theta - g.k_q_s * q_radps
-        elevator = _clip(-self.af.elevator_sign * pitch_up, 1.0)
+        elevator = _clip(-pitch_up, 1.0)
         e_phi = self.phi_cmd_rad - phi_rad
         self._i_phi += e_phi * self.dt_c
         aileron = _clip(g.k_phi * e_phi + g.k_phi_i_ps * self._i_phi - g.k_p_s * p_radps, 1.0)

@@ -39,7 +39,6 @@ from cosim.errors import InputError
 
 FT_M = 0.3048
 KT_MPS = 1852.0 / 3600.0
-G0_MPS2 = 9.80665
 
 # JSBSim's gravity (FGInertial, WGS-84 + J2; imperial in its source, SI here)
 JSBSIM_GM_M3PS2 = 14.0764417572e15 * FT_M**3
