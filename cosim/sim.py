@@ -249,7 +249,10 @@ def simulate(
                 rec.excluded[:, e] = fdi.isolated_imu
                 new = np.isnan(rec.fdi_alarm_s) & fdi.alarm
                 rec.fdi_alarm_s[new] = blk.t_s[-1]
-            dth, dv = fuse(samples.dtheta_s_rad, samples.dv_s_mps, stages.imu.C_sb, include)
+            dth, dv = fuse(
+                samples.dtheta_s_rad, samples.dv_s_mps, stages.imu.C_sb, include,
+                lever_arm_b_m=stages.imu.lever_arm_b_m, dt_s=clock.dt_s, method=sc.fusion.method,
+            )  # fmt: skip
             stages.nav.propagate(dth, dv, clock.dt_s)
         t = e / sc.navigator.output_rate_hz
         j = e // clock.gbas_every  # the latest GBAS epoch
