@@ -271,8 +271,10 @@ def summarize_campaign(sc: Scenario, df: pd.DataFrame, cells: Sequence[Cell]) ->
             value = details["max_bridged"][criterion][conf.name]["value"]
             by_count.setdefault(str(conf.imu_count), value)
     factor = details["improvement_factor"]
+    agree = sum(bool(c["agrees"]) for c in claims)
     return {
         "scenario": sc.scenario.name,
+        "verdict": f"{agree} of {len(claims)} claims of the paper reproduced",
         "scenario_hash": scenario_hash(sc),
         "runs": sc.campaign.runs,
         "seed": sc.scenario.seed,
@@ -369,6 +371,7 @@ def format_summary(summary: dict[str, Any], out_dir: Path) -> str:
         ci = "–".join(f"{x:.3g}" for x in c["ci95"])
         lines.append(f"  [{'agrees' if c['agrees'] else 'differs'}] {c['claim']}: paper "
                      f"{c['paper']:g}, cosim {c['measured']:.3g} (95 % CI {ci})")  # fmt: skip
+    lines.append(f"  verdict: {summary['verdict']}")
     return "\n".join(lines)
 
 

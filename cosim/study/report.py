@@ -168,7 +168,8 @@ def build_campaign_report(directory: Path) -> Path:
     figs = campaign_figures(d)
     intro = (f"<p>Scenario <b>{html.escape(summary['scenario'])}</b> (hash "
              f"{html.escape(summary['scenario_hash'][:16])}…), {summary['runs']} runs per cell, "
-             f"seed {summary['seed']}. Paper: Grosch, Belabbas &amp; Meurer, NAVITEC 2010.</p>")  # fmt: skip
+             f"seed {summary['seed']}. Paper: Grosch, Belabbas &amp; Meurer, NAVITEC 2010.</p>"
+             f"<p><b>{html.escape(summary.get('verdict', ''))}</b>.</p>")  # fmt: skip
     sections = [intro, _claims_html(summary["claims"]), _cells_html(summary)]
     return write_html(
         d / "report" / "report.html", f"cosim campaign — {summary['scenario']}", sections, figs

@@ -151,6 +151,7 @@ def test_small_campaign_summary_has_the_contract_keys(small):
                 "longest_bridged_outage_s"} <= set(cell)  # fmt: skip
         assert cell["runs"] == 20 and cell["epochs"] == 20 * 601
     assert set(s["improvement_factor"]) == {"5", "10"}
+    assert s["verdict"].endswith(f"of {len(s['claims'])} claims of the paper reproduced")
     assert set(s["max_bridged_outage_s"]) == {"1", "3"}
     for claim in s["claims"]:
         assert {"claim", "paper", "measured", "ci95", "theory"} <= set(claim)
