@@ -10,7 +10,7 @@ processes through the pool's initializer, to Dask workers by one broadcast ``sca
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
@@ -53,7 +53,7 @@ def _stop(pool: ProcessPoolExecutor) -> None:
 
 
 def run_local(
-    tasks: Sequence[ChunkTask],
+    tasks: Iterable[ChunkTask],
     truth: Any,
     workers: int | None = None,
     chunk_fn: ChunkFn = compute_chunk,
@@ -118,7 +118,7 @@ def _dask_client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
 
 
 def run_dask(
-    tasks: Sequence[ChunkTask],
+    tasks: Iterable[ChunkTask],
     truth: Any,
     scheduler: str | None = None,
     workers: int | None = None,
