@@ -370,7 +370,7 @@ def format_summary(summary: dict[str, Any], out_dir: Path) -> str:
     for c in summary["claims"]:
         ci = "–".join(f"{x:.3g}" for x in c["ci95"])
         lines.append(f"  [{'agrees' if c['agrees'] else 'differs'}] {c['claim']}: paper "
-                     f"{c['paper']:g}, cosim {c['measured']:.3g} (95 % CI {ci})")  # fmt: skip
+                     f"{c['paper']}, cosim {c['measured']:.3g} (95 % CI {ci})")  # fmt: skip
     lines.append(f"  verdict: {summary['verdict']}")
     return "\n".join(lines)
 

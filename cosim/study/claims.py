@@ -79,7 +79,8 @@ def improvement_factors(
     """Mean position error K = 1 over K = 3, per outage duration, with paired-bootstrap 95 %
     intervals; ``"mean"``: the average over durations (paper: "an average factor of two").
 
-    Returns ``{"by_duration": {"5": {"value", "ci95"}}, "mean": {"value", "ci95"}}``, or ``{}``
+    Returns ``{"by_duration": {"5": {"value", "ci95"}}, "mean": {"value", "ci95"},
+    "short_minus_long": {"value", "ci95"}}`` (the last with two durations or more), or ``{}``
     when the campaign lacks K = 1 or K = 3.
     """
     single, triple = first_configuration(df, 1), first_configuration(df, 3)
@@ -96,8 +97,17 @@ def improvement_factors(
         boots.append(boot)
     if not by:
         return {}
-    mean = float(np.mean([v["value"] for v in by.values()]))
-    return {"by_duration": by, "mean": {"value": mean, "ci95": _ci(np.mean(boots, axis=0))}}
+    values = [v["value"] for v in by.values()]
+    out = {
+        "by_duration": by,
+        "mean": {"value": float(np.mean(values)), "ci95": _ci(np.mean(boots, axis=0))},
+    }
+    if len(by) > 1:  # the factor at the shortest outage minus that at the longest
+        out["short_minus_long"] = {
+            "value": values[0] - values[-1],
+            "ci95": _ci(boots[0] - boots[-1]),
+        }
+    return out
 
 
 def _max_bridged(
@@ -168,6 +178,20 @@ def _factor_claims(sweep: dict[str, Any], free: dict[str, Any]) -> list[dict[str
     return out
 
 
+def _trend_claim(sweep: dict[str, Any]) -> list[dict[str, Any]]:
+    """Section IV.A: "the most performance improvement ... for short-time GPS outages"."""
+    if "short_minus_long" not in sweep:
+        return []
+    m, d = sweep["short_minus_long"], list(sweep["by_duration"])
+    return [{
+        "claim": f"the improvement is largest for short outages: factor at {d[0]} s minus factor "
+        f"at {d[-1]} s is positive (Fig. 3, 5)",
+        "paper": "> 0", "measured": m["value"], "ci95": m["ci95"],
+        "theory": 0.0,  # √K at every duration for independent identical IMUs
+        "unit": "ratio difference", "agrees": m["ci95"][0] > 0,
+    }]  # fmt: skip
+
+
 def _bridged_claims(
     df: pd.DataFrame, bridged: dict[str, Any], need: float, order: list[str]
 ) -> list[dict[str, Any]]:
@@ -199,7 +223,11 @@ def build_claims(
     bridged = bridged_by_configuration(df, need, samples)
     integrity = integrity_during_outages(df)
     order = [criterion, *(c for c in BRIDGED_COLUMNS if c != criterion)]
-    claims = _factor_claims(sweep, free) + _bridged_claims(df, bridged, need, order)
+    claims = (
+        _factor_claims(sweep, free)
+        + _trend_claim(sweep)
+        + _bridged_claims(df, bridged, need, order)
+    )
     if integrity["runs"]:
         claims.append({
             "claim": "integrity is kept during outages: no misleading information (|err| > PL ≤ AL)",

@@ -256,7 +256,9 @@ def test_improvement_factor_and_bridged_outages_of_a_known_table():
     assert claims.max_bridged(df, "orthogonal-3", 0.95, 500)["value"] == 10.0
     assert claims.max_bridged(df, "single", 0.95, 500)["value"] == 5.0
     table, _ = claims.build_claims(df, 0.95, 500)
-    assert [c["agrees"] for c in table] == [True] * 6  # factor; 10 s and 5 s twice; integrity
+    # factor; trend (equal factors: the difference is 0, not > 0); 10 s and 5 s twice; integrity
+    assert [c["agrees"] for c in table] == [True, False, True, True, True, True, True]
+    assert table[1]["measured"] == pytest.approx(0.0, abs=1e-12)
     assert table[0]["theory"] == pytest.approx(np.sqrt(3.0))
 
 
