@@ -112,7 +112,7 @@ def _dask_client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
         n_workers=workers or default_workers(),
         threads_per_worker=1,
         processes=True,
-        dashboard_address=None,
+        dashboard_address=":0",
     )
     return Client(cluster), cluster
 

@@ -343,7 +343,7 @@ def test_dask_local_cluster_gives_identical_results(env, reference):
     from dask.distributed import LocalCluster
 
     with LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0"
     ) as cluster:
         out = env.root / "dask"
         cmp.run_campaign(load_scenario(env.scenario), out, executor="dask",
