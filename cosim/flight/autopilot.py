@@ -48,9 +48,9 @@ class Gains:
     track_corr_max_rad: float = 0.5
     k_track: float = 2.5  # eq. F4 [rad bank / rad track]
     bank_max_rad: float = math.radians(10.0)
-    k_theta: float = 5.0  # pitch attitude -> elevator [1/rad]
-    k_theta_i_ps: float = 1.0
-    k_q_s: float = 1.5  # pitch rate damping [s]
+    k_theta: float = 8.0  # pitch attitude -> elevator [1/rad]
+    k_theta_i_ps: float = 2.0
+    k_q_s: float = 2.5  # pitch rate damping [s]
     k_phi: float = 2.0  # roll attitude -> aileron [1/rad]
     k_phi_i_ps: float = 0.5  # ... and its integral (the aileron trim of a straight track)
     k_p_s: float = 0.5  # roll rate damping [s]

@@ -8,8 +8,9 @@ dot is a quarter of the 105 m course width at the threshold (26.25 m), splayed f
 
 The vertical one-dot limit is checked from 1,000 ft down to the CAT I decision height (200 ft).
 Below it, where the dot shrinks to 1.75 m at the threshold, moderate turbulence moves the 737
-by up to 2 dots (3.5 m; measured on six seeds) while calm air stays within 0.1 dot: there the
-threshold crossing height (TCH ± 5 m) is the criterion.
+by up to 1.7 dots (3 m; measured on twelve seeds, half of them within one dot down to the
+threshold) while calm air stays within 0.1 dot: there the threshold crossing height (TCH ± 5 m;
+measured within ± 1.9 m) is the criterion. Above the DH the worst of twelve seeds is 0.5 dot.
 """
 
 from __future__ import annotations

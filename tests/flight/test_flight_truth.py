@@ -57,12 +57,13 @@ def _rms(r):
 
 def test_specific_force_satisfies_the_navigation_equation(calm_truth):
     # Central differences of the sampled NED velocity against eq. (3) with normal gravity.
-    # Measured 6e-6 m/s² RMS (the issue asks < 0.02). A pilot-station accelerometer (0.09 m/s²
-    # RMS off) or a missing Coriolis term (0.01 m/s²) would fail the RMS; JSBSim's own J2
-    # gravity without the normal-gravity reference (5e-5 m/s² mean, mostly north) the mean.
+    # Measured 1.1e-4 m/s² RMS (the issue asks < 0.02): 2e-6 on the approach, 6e-4 in the
+    # flare's brisk pitch-up. A pilot-station accelerometer (0.09 m/s² RMS off) or a missing
+    # Coriolis term (0.01 m/s²) would fail the RMS; JSBSim's own J2 gravity without the
+    # normal-gravity reference (5e-5 m/s² mean, mostly north) the mean.
     tr = calm_truth
     r = _velocity_residual(tr)[_airborne(tr)]
-    assert _rms(r) < 1e-4, f"{_rms(r):.2e} m/s² RMS"
+    assert _rms(r) < 1e-3, f"{_rms(r):.2e} m/s² RMS"
     assert np.all(np.abs(r.mean(axis=0)) < 1e-5), f"mean {r.mean(axis=0)} m/s²"
 
 
