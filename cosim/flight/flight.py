@@ -122,6 +122,7 @@ class Flight:
         jsb.set_environment(self._fdm, env, env.turbulence_seed)
         self._imu_prev = self._probe.imu()
         self._k = 0
+        self._braking = False
         self._dg_b_prev = np.zeros(3)  # eq. T3 term of the last sample returned
 
     # --- set-up ------------------------------------------------------------------------------
@@ -223,6 +224,9 @@ class Flight:
         fdm["fcs/aileron-cmd-norm"] = aileron
         for i in range(fdm.get_propulsion().get_num_engines()):
             fdm[f"fcs/throttle-cmd-norm[{i}]"] = throttle
+        if self._ap.flaring and s[12] and not self._braking:  # touched down: brakes on
+            self._braking = True
+            fdm["fcs/left-brake-cmd-norm"] = fdm["fcs/right-brake-cmd-norm"] = 1.0
 
     def _check(self, t_s: float, s: tuple[float, ...]) -> None:
         """Raise :class:`FlightEnvelopeError` if the state at ``t_s`` left the envelope."""
