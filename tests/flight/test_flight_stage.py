@@ -183,3 +183,15 @@ def test_guidance_geometry_is_cosim_approach(fas):
         course, gamma = g.local_path(*p)
         assert course == pytest.approx(np.arctan2(v[1], v[0]), abs=1e-12)
         assert gamma == pytest.approx(-np.arcsin(v[2]), abs=1e-12)
+
+
+@pytest.mark.slow
+def test_lands_past_the_threshold_and_stops_on_the_runway(scenario, fas):
+    # 400 s: flare, touchdown beyond the threshold, brakes; the 737 stops on the 2,300 m runway
+    # near the centreline (measured: touchdown 293 m past the LTP, stop at 950 m, 0.02 m off).
+    tr = fly(scenario.with_updates({"scenario": {"duration_s": 400.0}}))
+    first = int(np.argmax(tr.on_ground))
+    assert tr.on_ground[first] and 0.0 < -tr.dist_to_ltp_m[first] < 900.0
+    assert tr.v_n_mps[first, 2] < 2.0, "touchdown sink rate below 2 m/s (flare)"
+    assert tr.gs_mps[-1] < 0.5 and 0.0 < -tr.dist_to_ltp_m[-1] < fas.ltp_to_fpap_m
+    assert abs(tr.lat_dev_m[-1]) < 10.0
