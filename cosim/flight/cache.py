@@ -23,7 +23,7 @@ from cosim import io as cio
 from cosim.flight.flight import fly
 from cosim.flight.truth import Truth, truth_from_arrays, truth_to_arrays
 
-FLIGHT_CODE_VERSION = 1  # bump when the flight or its guidance changes the truth it produces
+FLIGHT_CODE_VERSION = 2  # bump when the flight or its guidance changes the truth it produces
 _NOT_FLIGHT = {"gnss_antenna_b_m", "guidance"}
 
 
