@@ -2,9 +2,9 @@
 
 The key is a SHA-256 of the flight-relevant scenario fields — ``[approach]``, ``[aircraft]``
 (without the GNSS antenna lever arm and the guidance mode, which do not change the truth flight),
-``[environment]``, ``[scenario] duration_s`` and ``[imu] rate_hz`` — and of the versions of the
-flight code and of JSBSim. The entry is one ``.npz`` written atomically (temporary file + rename),
-so a killed run never leaves an entry that looks complete.
+``[environment]``, ``[scenario] duration_s`` and ``[imu] rate_hz`` — and of the flight code (the
+bytes of its modules) and the JSBSim version. The entry is one ``.npz`` written atomically
+(temporary file + rename), so a killed run never leaves an entry that looks complete.
 """
 
 from __future__ import annotations
@@ -23,8 +23,16 @@ from cosim import io as cio
 from cosim.flight.flight import fly
 from cosim.flight.truth import Truth, truth_from_arrays, truth_to_arrays
 
-FLIGHT_CODE_VERSION = 2  # bump when the flight or its guidance changes the truth it produces
 _NOT_FLIGHT = {"gnss_antenna_b_m", "guidance"}
+_FLIGHT_CODE = ("flight.py", "autopilot.py", "fdm.py", "trim.py", "truth.py")
+
+
+def _code_digest() -> str:
+    """SHA-256 of the modules that produce the truth: a changed flight is flown again."""
+    h = hashlib.sha256()
+    for name in _FLIGHT_CODE:
+        h.update((Path(__file__).parent / name).read_bytes())
+    return h.hexdigest()
 
 
 def flight_key(scenario: Any) -> str:
@@ -36,7 +44,7 @@ def flight_key(scenario: Any) -> str:
         "environment": scenario.environment.model_dump(),
         "duration_s": scenario.scenario.duration_s,
         "imu_rate_hz": scenario.imu.rate_hz,
-        "flight_code": FLIGHT_CODE_VERSION,
+        "flight_code": _code_digest(),
         "jsbsim": jsbsim.__version__,
     }
     text = json.dumps(fields, sort_keys=True, default=str)
