@@ -14,7 +14,10 @@ steps with a finite-difference Jacobian (eq. R2), limited to ``STEP_MAX``.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+import os
+import sys
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import jsbsim
@@ -46,7 +49,8 @@ def trim(fdm: Any, set_ic: Callable[[float | None], None], what: str) -> None:
     set_ic(None)
     fdm.run_ic()
     try:
-        fdm.do_trim(1)
+        with _stdout_to_devnull():  # JSBSim prints its trim diagnostics on C stdout
+            fdm.do_trim(1)
         return
     except (jsbsim.TrimFailureError, RuntimeError):
         pass
@@ -58,6 +62,20 @@ def trim(fdm: Any, set_ic: Callable[[float | None], None], what: str) -> None:
             "start_height_offset_m"
         )
     _apply(fdm, set_ic, x)
+
+
+@contextlib.contextmanager
+def _stdout_to_devnull() -> Iterator[None]:
+    """File descriptor 1 to /dev/null for the duration (``--json`` owns stdout)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def _n_engines(fdm: Any) -> int:
