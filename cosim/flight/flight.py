@@ -204,9 +204,9 @@ class Flight:
                 f0 = f1
             self._imu_prev = f0
             s = probe.state()
-            if k * self.dt_s >= self._env.gust_start_s > (k - 1) * self.dt_s and (
+            if (k - 1) * self.dt_s <= self._env.gust_start_s < k * self.dt_s and (
                 self._env.gust_speed_kt > 0.0
-            ):
+            ):  # the gust starts in this interval
                 jsb.start_gust(fdm, self._env)
         self._k += 1
         self._check(k * self.dt_s, s)

@@ -195,3 +195,9 @@ def test_lands_past_the_threshold_and_stops_on_the_runway(scenario, fas):
     assert tr.v_n_mps[first, 2] < 2.0, "touchdown sink rate below 2 m/s (flare)"
     assert tr.gs_mps[-1] < 0.5 and 0.0 < -tr.dist_to_ltp_m[-1] < fas.ltp_to_fpap_m
     assert abs(tr.lat_dev_m[-1]) < 10.0
+
+
+def test_a_gust_at_the_start(scenario):
+    env = {"wind_from_deg": 264.7, "gust_speed_kt": 10.0, "gust_start_s": 0.0, "gust_duration_s": 2.0}
+    tr = fly(_short(scenario, 4.0, environment=env))
+    assert tr.airspeed_kcas[:300].max() - tr.airspeed_kcas[0] > 6.0
