@@ -290,7 +290,9 @@ class IntegrityMonitor:
         P = np.asarray(P, dtype=np.float64)
         r = P.shape[0]
         fix = np.broadcast_to(np.asarray(gbas_available, dtype=bool), (r,))
-        p_lat = np.einsum("i,rij,j->r", self.u_lat_n, P[:, :3, :3], self.u_lat_n)
+        u = self.u_lat_n  # uᵀ P u written out: einsum's summation order depends on R, and run i
+        # must be bit-identical whatever the batch (DESIGN.md principle 4); u has no down part
+        p_lat = u[0] * u[0] * P[:, 0, 0] + 2.0 * u[0] * u[1] * P[:, 0, 1] + u[1] * u[1] * P[:, 1, 1]
         p = np.stack([P[:, 2, 2], p_lat], axis=-1)  # δp_D and lateral variances (R, 2)
         gbas = [np.broadcast_to(np.asarray(x, dtype=np.float64), (r,)) for x in
                 (gbas_vpl_m, gbas_lpl_m, gbas_sigma_vert_m, gbas_sigma_lat_m)]  # fmt: skip
