@@ -307,6 +307,24 @@ def run_campaign(
 ) -> dict[str, Any]:
     """Run (or resume) the campaign of ``sc`` into ``out_dir`` and return its summary.
 
+    Parameters
+    ----------
+    sc : the campaign's scenario (``[campaign]`` declares the sweep; overrides already applied,
+        :func:`cosim.study.cells.campaign_base`).
+    out_dir : the campaign directory (module docstring).
+    executor : "local" (a process pool) or "dask"; scheduler : a Dask scheduler address (dask
+        only; None: a LocalCluster of ``workers`` processes); workers : processes (None: all
+        cores).
+    resume : keep the finished chunks of this campaign; force : take over a directory that
+        holds another scenario's campaign or other files (the campaign's own files are replaced).
+    progress : a tqdm bar on stderr (runs done, rate, ETA).
+    chunk_fn : what a worker does with a chunk (default :func:`cosim.study.chunk.compute_chunk`).
+    report : draw ``report/`` at the end.
+
+    Returns
+    -------
+    The ``summary.json`` object (plus ``wall_s`` and ``report``, the HTML path).
+
     Raises
     ------
     InputError : a bad campaign section, or a directory that holds another campaign (no force).
@@ -415,8 +433,19 @@ def campaign_command(
 
 
 def campaign_throughput(sc: Scenario, truth: Any, runs: int, workers: int | None = None) -> float:
-    """Monte-Carlo throughput of ``sc`` as it stands [run · simulated s per wall s]: ``runs``
-    runs in chunks of ``[campaign] chunk_runs`` on the local executor (``cosim bench``)."""
+    """Monte-Carlo throughput of ``sc`` as it stands, for ``cosim bench``.
+
+    Parameters
+    ----------
+    sc : the scenario (its own ``[imu]`` and ``[gbas] outages``; chunks of ``[campaign]
+        chunk_runs``); truth : its flight (``cosim.sim.prepare_truth``); runs : how many runs;
+    workers : local processes (None: all cores).
+
+    Returns
+    -------
+    ``runs × duration_s / wall time`` [run · simulated s per wall s], pool start included;
+    nothing is written.
+    """
     outage_s = sc.gbas.outages[0].duration_s if sc.gbas.outages else 0.0
     cell = Cell("bench", sc.imu.count, sc.imu.mounting, CellKind.SWEEP, outage_s)
     per = sc.campaign.chunk_runs
