@@ -107,6 +107,12 @@ class Series:
     lpl_alert: NDArray[np.bool_]
     excluded_imu: NDArray[np.int64]  # (R, E), −1 none
     fdi_alarm_s: Array  # (R,) first FDI alarm time, NaN none
+    # against the FAS (above the glide path, right of the course): total system error (the truth)
+    # and the deviations the guidance sees from the estimate; FTE = est dev, NSE = TSE − FTE
+    tse_vert_m: Array  # (R, E)
+    tse_lat_m: Array
+    est_dev_vert_m: Array  # (R, E)
+    est_dev_lat_m: Array
 
     @property
     def err_vert_m(self) -> Array:
@@ -368,7 +374,10 @@ def _series(
     err_ned = geo.lla_to_ned(
         rec.lat, rec.lon, rec.h, truth.lat_rad[idx], truth.lon_rad[idx], truth.h_m[idx]
     )
-    course = approach.Fas.from_config(sc.approach).course_rad
+    fas = approach.Fas.from_config(sc.approach)
+    dev_true = approach.deviations(fas, truth.lat_rad[idx], truth.lon_rad[idx], truth.h_m[idx])
+    dev_est = approach.deviations(fas, rec.lat, rec.lon, rec.h)
+    course = fas.course_rad
     u_right = np.array([-np.sin(course), np.cos(course), 0.0])
     gbas_avail = np.repeat(g.available, clock.gbas_every)[: idx.size]
     val = np.repeat(g.val_m, clock.gbas_every)[: idx.size]
@@ -394,6 +403,10 @@ def _series(
         lpl_alert=rec.lpl_alert,
         excluded_imu=rec.excluded,
         fdi_alarm_s=rec.fdi_alarm_s,
+        tse_vert_m=np.broadcast_to(dev_true.vert_dev_m, rec.lat.shape).copy(),
+        tse_lat_m=np.broadcast_to(dev_true.lat_dev_m, rec.lat.shape).copy(),
+        est_dev_vert_m=dev_est.vert_dev_m,
+        est_dev_lat_m=dev_est.lat_dev_m,
     )
 
 
@@ -458,6 +471,10 @@ def run_statistics(sc: Scenario, series: Series) -> pd.DataFrame:
                 np.nanmax(err_v * coast_or_nan, axis=-1, initial=0.0)
             ),
             "coast_vpl_max_m": _finite_max(np.where(coast, s.vpl_m, -np.inf)).clip(0.0),
+            "tse_vert_rms_m": _rms(s.tse_vert_m),
+            "tse_lat_rms_m": _rms(s.tse_lat_m),
+            "fte_vert_rms_m": _rms(s.est_dev_vert_m),
+            "fte_lat_rms_m": _rms(s.est_dev_lat_m),
             "fdi_alarm_s": s.fdi_alarm_s,
             "excluded_imu": s.excluded_imu[:, -1],
         }
@@ -485,7 +502,13 @@ def summarize_runs(stats: pd.DataFrame) -> dict[str, Any]:
         "availability": float(stats["availability"].mean()),
         "longest_bridged_outage_s": float(stats["longest_bridged_outage_s"].min()),
         "time_to_alert_s": _nan_to_none(float(stats["time_to_alert_s"].min())),
+        # flight technical error (estimate vs FAS), total system error (truth vs FAS); the
+        # navigation system error is err_*: TSE = FTE − NSE (estimate − truth)
+        **{k: float(np.sqrt(np.mean(stats[k] ** 2))) for k in _PATH_ERRORS},
     }
+
+
+_PATH_ERRORS = ("tse_vert_rms_m", "tse_lat_rms_m", "fte_vert_rms_m", "fte_lat_rms_m")
 
 
 def _nan_to_none(x: float) -> float | None:
@@ -493,7 +516,8 @@ def _nan_to_none(x: float) -> float | None:
 
 
 def nav_table(series: Series) -> pd.DataFrame:
-    """``nav.parquet``: DESIGN.md's columns first, then ``val_m, lal_m, err_lat_m, excluded_imu``."""
+    """``nav.parquet``: DESIGN.md's columns first, then ``val_m, lal_m, err_lat_m, excluded_imu``
+    and the approach errors ``tse_*`` (truth against the FAS) and ``fte_*`` (estimate against it)."""
     s = series
     R, E = s.lat_rad.shape
     deg = np.degrees
@@ -518,6 +542,8 @@ def nav_table(series: Series) -> pd.DataFrame:
     cols["val_m"], cols["lal_m"] = np.tile(s.val_m, R), np.tile(s.lal_m, R)
     cols["err_lat_m"] = s.err_lat_m.ravel()
     cols["excluded_imu"] = s.excluded_imu.ravel()
+    cols["tse_vert_m"], cols["tse_lat_m"] = s.tse_vert_m.ravel(), s.tse_lat_m.ravel()
+    cols["fte_vert_m"], cols["fte_lat_m"] = s.est_dev_vert_m.ravel(), s.est_dev_lat_m.ravel()
     return pd.DataFrame(cols)
 
 
