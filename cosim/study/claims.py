@@ -87,18 +87,20 @@ def improvement_factors(
     if single is None or triple is None:
         return {}
     pairs = _paired(df, kind, metric, single, triple)
-    by, boots = {}, []
+    by: dict[str, dict[str, Any]] = {}
+    values: list[float] = []
+    boots: list[NDArray[np.float64]] = []
     for d, (x1, x3) in pairs.items():
         if x1.size == 0:
             continue
         idx = bootstrap_indices(x1.size, samples)
         boot = x1[idx].mean(axis=1) / x3[idx].mean(axis=1)
-        by[f"{d:g}"] = {"value": float(x1.mean() / x3.mean()), "ci95": _ci(boot)}
+        values.append(float(x1.mean() / x3.mean()))
+        by[f"{d:g}"] = {"value": values[-1], "ci95": _ci(boot)}
         boots.append(boot)
     if not by:
         return {}
-    values = [v["value"] for v in by.values()]
-    out = {
+    out: dict[str, Any] = {
         "by_duration": by,
         "mean": {"value": float(np.mean(values)), "ci95": _ci(np.mean(boots, axis=0))},
     }
