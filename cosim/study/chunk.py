@@ -121,17 +121,17 @@ def coast_statistics(series: Any) -> pd.DataFrame:
         out["outage_end_s"] = np.full(n_runs, end_s)
     else:
         out["outage_start_s"] = out["outage_end_s"] = np.full(n_runs, np.nan)
-    sc = score_epochs(series.err_vert_m[:, coast], series.err_lat_m[:, coast],
+    scores = score_epochs(series.err_vert_m[:, coast], series.err_lat_m[:, coast],
                       series.vpl_m[:, coast], series.lpl_m[:, coast],
                       series.val_m[coast], series.lal_m[coast])  # fmt: skip
-    code = sc.code
+    code = scores.code
     out["coast_epochs"] = np.full(n_runs, int(coast.sum()), dtype=np.int64)
     out["coast_mi_epochs"] = np.sum(
         (code == IntegrityClass.MISLEADING) | (code == IntegrityClass.HAZARDOUS), axis=1
     ).astype(np.int64)
     out["coast_hmi_epochs"] = np.sum(code == IntegrityClass.HAZARDOUS, axis=1).astype(np.int64)
     out["coast_alert_epochs"] = np.sum(code == IntegrityClass.UNAVAILABLE, axis=1).astype(np.int64)
-    out["bridged_vert"] = ~np.any(sc.vert_code == IntegrityClass.UNAVAILABLE, axis=1)
+    out["bridged_vert"] = ~np.any(scores.vert_code == IntegrityClass.UNAVAILABLE, axis=1)
     has = coast.any()
     ep = err_pos[:, coast]
     out["coast_err_pos_max_m"] = ep.max(axis=1) if has else np.full(n_runs, np.nan)
