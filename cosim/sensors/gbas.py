@@ -411,6 +411,7 @@ class GbasEmulator:
     error_fraction: float = 0.7
     error_tau_s: float = 100.0
     outages: tuple[Any, ...] = ()
+    fixed_limits_m: tuple[float, float] | None = None  # (VAL, LAL); None: CAT I scaled
 
     def __post_init__(self) -> None:
         _check_choice("gad", self.gad, _GAD)
@@ -445,7 +446,11 @@ class GbasEmulator:
             error_fraction=g.error_fraction,
             error_tau_s=g.error_tau_s,
             outages=tuple(g.outages),
-        )
+            fixed_limits_m=(
+                (scenario.integrity.val_m, scenario.integrity.lal_m)
+                if scenario.integrity.alert_limits == "fixed" else None
+            ),
+        )  # fmt: skip
 
     @property
     def h1_active(self) -> bool:
@@ -544,7 +549,10 @@ class GbasEmulator:
         lv = self._levels(t, vis, s_vert, s_lat, sigmas)
         dev = deviations(self.fas, lat, lon, h)
         out = outage_mask(t, self.outages, dev.dist_to_ltp_m, dev.h_above_ltp_m)
-        val, lal = cat1_alert_limits(self.fas, dev.dist_to_ltp_m, dev.h_above_ltp_m)
+        if self.fixed_limits_m is None:  # CAT I scaled with height and distance (DOMAIN.md 1.4)
+            val, lal = cat1_alert_limits(self.fas, dev.dist_to_ltp_m, dev.h_above_ltp_m)
+        else:  # [integrity] alert_limits = "fixed"
+            val, lal = (np.full(t.shape, x, dtype=np.float64) for x in self.fixed_limits_m)
         n = vis.sum(axis=1)
         enough = n >= (MIN_SATS_H1 if self.h1_active else MIN_SATS_H0)
         shown = ~out & solvable
