@@ -360,7 +360,7 @@ class CampaignConfig(_Section):
     outage_starts_s: list[float] | None = None
     free_inertial_s: float = Field(60.0, ge=0.0, le=600.0)  # 0: no free-inertial cell
     runs: int = Field(100, ge=1)
-    chunk_runs: int = Field(50, ge=1)
+    chunk_runs: int = Field(250, ge=1)
     seed: int | None = Field(None, ge=0)
     # a duration counts as bridged when at least this fraction of runs keep PL ≤ AL throughout
     bridged_min_fraction: float = Field(0.95, gt=0.0, le=1.0)
