@@ -16,6 +16,11 @@ Gauss–Markov process with correlation time ``τ_f`` and the broadcast covarian
 covariance, decoupled from the INS errors and discretized exactly (``τ_f = 0``: white fixes, the
 classic 15-state filter); a small white part (``FIX_WHITE_FRACTION``) keeps the update regular.
 
+``F_vψ`` is evaluated at :func:`jacobian_specific_force` (low-passed, with its horizontal part
+shrunk where it is indistinguishable from its own error) and the covariance is re-referenced to
+the rotated lever arm after each correction (:func:`antenna_reset`): both keep the heading of a
+straight flight unobservable, as it is, instead of manufacturing heading information.
+
 The attitude error ψ is defined by ``Ĉ_nb = (I + [ψ×]) C_nb``; ``δb = b̂ − b`` is the error of
 the bias estimate the navigator subtracts from the raw increments, so the corrected specific force
 and rate carry ``−δb_a`` and ``−δb_g``. The biases are first-order Gauss–Markov processes with the
@@ -37,7 +42,7 @@ from scipy.stats import chi2
 
 from cosim import geo
 from cosim.errors import CosimError
-from cosim.nav.strapdown import M_GRAVITY, SOMIGLIANA_K
+from cosim.nav.strapdown import M_GRAVITY, SOMIGLIANA_K, _gravity
 
 Array = NDArray[np.float64]
 
@@ -48,6 +53,8 @@ N_STATES = 18
 POS, VEL, ATT, BA, BG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 FIX = slice(15, 18)
 FIX_WHITE_FRACTION = 0.01  # white share of the fix covariance in the update (regularizes S)
+SPECIFIC_FORCE_TAU_S = 1.0  # low-pass of the specific force in F: white noise 0.018 → 0.004 m/s²
+SPECIFIC_FORCE_SHRINK = 6.0  # k of jacobian_specific_force: P(χ²(2) > 6) = 5 %
 STATE_NAMES = (
     "dp_N_m", "dp_E_m", "dp_D_m",
     "dv_N_mps", "dv_E_mps", "dv_D_mps",
@@ -175,6 +182,85 @@ def fix_error_discrete(cov_ned_m2: ArrayLike, tau_s: float, dt_s: float) -> tupl
     return phi, np.asarray(cov_ned_m2, dtype=np.float64) * (1.0 - phi * phi)
 
 
+def jacobian_specific_force(
+    f_lp_n_mps2: ArrayLike,
+    P: ArrayLike,
+    gravity_mps2: ArrayLike,
+    accel_noise_psd_m2ps3: ArrayLike,
+) -> Array:
+    """The specific force at which ``F_vψ = −[f_n×]`` is evaluated.
+
+    ``F_vψ`` needs the *true* specific force; the navigator only has its estimate
+    ``f̂_n = Ĉ_nb (f̃_b − b̂_a)``, whose horizontal part carries its own errors: white
+    accelerometer noise and ``g × tilt error`` plus the accelerometer-bias error — about
+    0.02 m/s² each with the paper's MEMS IMU. Used as an exactly known coefficient, that
+    horizontal part multiplies the heading error ψ_D (``δv̇ = ψ_D e_D × f_h``) and manufactures
+    heading observability in straight flight, where in truth there is none; the filter then
+    becomes overconfident in heading once ψ_D is tens of degrees. So ``f̂_n`` is low-passed
+    (``f_lp_n_mps2``, removing most of the white noise) and its horizontal part is shrunk by
+    the positive-part Wiener factor ``s = max(0, 1 − k σ_f² / |f_h|²)`` (``k =
+    SPECIFIC_FORCE_SHRINK``), ``σ_f²`` the variance of its error per horizontal axis from ``P``:
+    ``γ² (P_ψN + P_ψE)/2 + mean P_ba + q_a / (2 τ_lp)``. In turns (``|f_h|`` ≳ 1 m/s²) ``s``
+    is 1 to 1e-3; on a straight approach it is 0. The vertical component is used as is.
+
+    Parameters
+    ----------
+    f_lp_n_mps2 : (R, 3) low-passed estimated specific force (``SPECIFIC_FORCE_TAU_S``), NED.
+    P : (R, n, n) covariance (n ≥ 15) of the error state.
+    gravity_mps2 : (R,) normal gravity γ.
+    accel_noise_psd_m2ps3 : (R,) accelerometer white-noise PSD (mean over the axes).
+
+    Returns
+    -------
+    (R, 3) specific force for ``F``, m/s².
+    """
+    f = np.array(f_lp_n_mps2, dtype=np.float64)
+    Pm = np.asarray(P, dtype=np.float64)
+    var = (np.asarray(gravity_mps2) ** 2 * 0.5 * (Pm[:, 6, 6] + Pm[:, 7, 7])
+           + np.diagonal(Pm[:, BA, BA], axis1=1, axis2=2).mean(axis=1)
+           + np.asarray(accel_noise_psd_m2ps3) / (2.0 * SPECIFIC_FORCE_TAU_S))  # fmt: skip
+    fh2 = f[:, 0] ** 2 + f[:, 1] ** 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(fh2 > 0.0, np.maximum(0.0, 1.0 - SPECIFIC_FORCE_SHRINK * var / fh2), 0.0)
+    f[:, 0:2] *= s[:, None]
+    return f
+
+
+def antenna_reset(P: ArrayLike, dl_n_m: ArrayLike) -> Array:
+    """Covariance after a closed-loop correction that rotated the lever arm by ``δl = l⁺ − l⁻``.
+
+    The fixes measure the antenna error ``δp + ψ × l_n`` (H = [I₃, 0, −[l_n×], …]); the
+    attitude correction rotates the estimated lever arm ``l_n = Ĉ_nb l_b`` while the true one
+    does not move. The error state is re-referenced so that the antenna error is carried over
+    unchanged: ``δp⁺ − [l⁺×] ψ⁺ = δp − [l⁻×] ψ``, i.e. ``P⁺ = G P Gᵀ`` with ``G = I`` except
+    ``G_pψ = [δl×]``. Without it the filter reads its own heading corrections as rotations of
+    the lever arm and gains heading information it does not have (the EKF inconsistency of
+    linearising at moving estimates: Huang, Mourikis & Roumeliotis, ISER 2008 / IJRR 2010).
+    ``P (R, n, n)``, ``dl_n_m (R, 3)`` NED m; returns the new ``(R, n, n)``.
+    """
+    P0 = np.asarray(P, dtype=np.float64)
+    G = np.broadcast_to(np.eye(P0.shape[-1]), P0.shape).copy()
+    G[:, POS, ATT] = geo.skew(np.asarray(dl_n_m, dtype=np.float64))
+    out: Array = G @ P0 @ np.swapaxes(G, -1, -2)
+    return out
+
+
+@numba.njit(cache=True)
+def antenna_reset_run(P, d0, d1, d2):
+    """:func:`antenna_reset` in place for one run, ``δl = (d0, d1, d2)``: rows then columns."""
+    n = P.shape[0]
+    for k in range(n):  # rows p += [δl×] P_ψ
+        a0, a1, a2 = P[6, k], P[7, k], P[8, k]
+        P[0, k] += -d2 * a1 + d1 * a2
+        P[1, k] += d2 * a0 - d0 * a2
+        P[2, k] += -d1 * a0 + d0 * a1
+    for k in range(n):  # columns p += P_ψ [δl×]ᵀ
+        a0, a1, a2 = P[k, 6], P[k, 7], P[k, 8]
+        P[k, 0] += -d2 * a1 + d1 * a2
+        P[k, 1] += d2 * a0 - d0 * a2
+        P[k, 2] += -d1 * a0 + d0 * a1
+
+
 def predict(P: ArrayLike, Phi: ArrayLike, Q: ArrayLike) -> Array:
     """Covariance prediction ``P = Φ P Φᵀ + Q`` (Groves eq. 3.46), symmetrized.
 
@@ -222,7 +308,9 @@ def correct(
 
 
 @numba.njit(cache=True)
-def propagate_covariance_kernel(P, lat, lon, h, v, q, f_n_sum, dt, tau_a, tau_g, qc, phi_f, C_fix):
+def propagate_covariance_kernel(
+    P, lat, lon, h, v, q, f_n_sum, f_lp, alpha, dt, tau_a, tau_g, qc, phi_f, C_fix
+):
     """``error_dynamics`` + ``discretize`` + ``fix_error_discrete`` + ``predict``, in place.
 
     The same equations as the three numpy functions (the tests check that they agree), as
@@ -230,19 +318,28 @@ def propagate_covariance_kernel(P, lat, lon, h, v, q, f_n_sum, dt, tau_a, tau_g,
     cost. ``P (R, 18, 18)`` is overwritten; ``lat, h (R,)``, ``v (R, 3)``, ``q (R, 4)`` are the
     state at which ``F`` is evaluated (the navigator passes the mid-interval state, which keeps
     the time-varying ``F`` second-order accurate); ``lon`` is only checked; ``f_n_sum (R, 3)`` is
-    ``∫ f_n dt`` over ``dt``; ``qc (12,)`` the diagonal of ``Qc``; ``phi_f`` and ``C_fix (R, 3, 3)``
-    the fix-error transition and stationary covariance. Each run is computed alone and
-    in the same order whatever ``R`` (batch invariance). Returns ``(run, state)`` of the first
-    non-finite navigation state (state −1) or non-finite / non-positive variance, else (−1, −1).
+    ``∫ f̂_n dt`` over ``dt``, which updates the low-pass ``f_lp (R, 3)`` in place with gain
+    ``alpha`` (1: start it), and ``F_vψ`` takes :func:`jacobian_specific_force` of ``f_lp`` and
+    the covariance at the start of the interval; ``tau_a, tau_g (R, 3)``
+    the Gauss–Markov times and ``qc (R, 12)`` the diagonal of ``Qc`` of each run; ``phi_f`` and
+    ``C_fix (R, 3, 3)`` the fix-error transition and stationary covariance. Each run is computed
+    alone and in the same order whatever ``R`` (batch invariance). Returns ``(run, state)`` of the
+    first non-finite navigation state (state −1) or non-finite / non-positive variance, else
+    (−1, −1).
     """
     n = N_STATES
     F, Phi, Qg = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
     FQ, PhiP = np.zeros((n, n)), np.zeros((n, n))
     C = np.zeros((3, 3))
+    f_jac = np.zeros(3)
     bad_run, bad_state = -1, -1
     for r in range(P.shape[0]):
-        _fill_error_dynamics(F, C, lat[r], h[r], v[r], q[r], f_n_sum[r] / dt, tau_a, tau_g)
-        _fill_discrete(F, C, qc, dt, Phi, Qg, FQ)
+        for i in range(3):
+            f_lp[r, i] += alpha * (f_n_sum[r, i] / dt - f_lp[r, i])
+        _jacobian_force_run(f_lp[r], P[r], _gravity(math.sin(lat[r]), h[r]),
+                            (qc[r, 0] + qc[r, 1] + qc[r, 2]) / 3.0, f_jac)  # fmt: skip
+        _fill_error_dynamics(F, C, lat[r], h[r], v[r], q[r], f_jac, tau_a[r], tau_g[r])
+        _fill_discrete(F, C, qc[r], dt, Phi, Qg, FQ)
         for i in range(3):
             Phi[15 + i, 15 + i] = phi_f  # exact fix-error transition (F, Qg are zero there)
         _predict_run(P[r], Phi, Qg, FQ, dt, PhiP)
@@ -254,6 +351,16 @@ def propagate_covariance_kernel(P, lat, lon, h, v, q, f_n_sum, dt, tau_a, tau_g,
             if bad_state != -2:
                 bad_run = r
     return bad_run, (bad_state if bad_run >= 0 else -1)
+
+
+@numba.njit(cache=True)
+def _jacobian_force_run(f_lp, P, gamma, q_a, out):
+    """:func:`jacobian_specific_force` for one run into ``out (3,)``."""
+    var = gamma * gamma * 0.5 * (P[6, 6] + P[7, 7]) + (P[9, 9] + P[10, 10] + P[11, 11]) / 3.0 \
+        + q_a / (2.0 * SPECIFIC_FORCE_TAU_S)
+    fh2 = f_lp[0] * f_lp[0] + f_lp[1] * f_lp[1]
+    s = max(0.0, 1.0 - SPECIFIC_FORCE_SHRINK * var / fh2) if fh2 > 0.0 else 0.0
+    out[0], out[1], out[2] = s * f_lp[0], s * f_lp[1], f_lp[2]
 
 
 @numba.njit(cache=True)

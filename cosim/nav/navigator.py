@@ -6,6 +6,13 @@ the block length the loop hands over. ``Navigator.update`` takes the GBAS positi
 run (with its broadcast covariance mapped to NED), corrects for the GNSS antenna lever arm,
 gates the innovation with a χ² test, applies the Joseph-form correction and feeds the error
 estimate back into the strapdown and the bias estimates (closed loop), resetting the error state.
+
+Heading consistency: on a straight approach the heading is all but unobservable, and an EKF that
+evaluates its Jacobians at its own moving, noisy estimate gains heading information that does not
+exist (Huang, Mourikis & Roumeliotis 2008). Two places did so: the lever-arm column of the
+update, rotated by the filter's own heading corrections (fixed by ``ekf.antenna_reset`` at each
+feedback), and ``F_vψ`` evaluated at the noisy estimated specific force (fixed by
+``ekf.jacobian_specific_force``). ``set_imu_model`` changes the process noise per run (FDI).
 The GBAS fix errors, correlated over the 100 s smoothing, are three Gauss–Markov states of the
 filter (``[navigator] fix_error_tau_s``; 0 treats fixes as white). Without fixes the navigator
 coasts on the INS.
@@ -186,13 +193,9 @@ class Navigator:
     ) -> None:
         R = initial.runs
         self._params = params
-        m = params.imu
-        self._tau_a = np.asarray(m.accel_gm_tau_s, dtype=np.float64)
-        self._tau_g = np.asarray(m.gyro_gm_tau_s, dtype=np.float64)
-        self._qc = np.ascontiguousarray(np.diagonal(ekf.process_noise_psd(
-            m.accel_noise_density_mps2_rthz, m.gyro_noise_density_radps_rthz,
-            m.accel_gm_sigma_mps2, self._tau_a, m.gyro_gm_sigma_radps, self._tau_g,
-        )))  # fmt: skip
+        self._tau_a, self._tau_g = np.empty((R, 3)), np.empty((R, 3))
+        self._qc = np.empty((R, 12))
+        self.set_imu_model(params.imu)
         self._gate = ekf.chi2_gate(params.gate_probability, 3)
         self._lat, self._lon = initial.lat_rad.copy(), initial.lon_rad.copy()
         self._h, self._v, self._q = initial.h_m.copy(), initial.v_n_mps.copy(), initial.q_nb.copy()
@@ -208,11 +211,42 @@ class Navigator:
         self._t_s = float(t0_s)
         self._dth_prev, self._dv_prev = np.zeros((R, 3)), np.zeros((R, 3))
         self._f_n_sum = np.zeros((R, 3))  # ∫ f_n dt since the last covariance epoch
+        self._f_lp = np.zeros((R, 3))  # its low-pass (ekf.SPECIFIC_FORCE_TAU_S) for F
+        self._f_lp_started = False
         self._steps = 0  # IMU steps since the last covariance epoch
         self._elapsed_s = 0.0  # their duration
         self._nis_ratio = np.full(R, np.nan)
         self._mark_start()
         ekf.check_divergence(self._P, self._t_s, self._runs, self._nav_arrays())
+
+    def set_imu_model(self, fused_model: Any) -> None:
+        """Use another fused IMU error model from the next covariance step on (e.g. after the
+        FDI excluded an IMU: the fused noise grows from K = 3 to K = 2).
+
+        ``fused_model`` has the six fields of :class:`FilterImuModel` (a ``FilterImuModel`` or
+        ``cosim.nav.fusion.fused_error_model(...)``), each (3,) for all runs or (R, 3) per run
+        (``fused_error_model(models, C_sb, include)`` with ``include (R, K)``). It sets the
+        process-noise PSD ``Qc`` and the bias correlation times of each run; the covariance
+        already accumulated is kept.
+        """
+        R = self._qc.shape[0]
+        f = {n: np.asarray(getattr(fused_model, n), dtype=np.float64)
+             for n in FilterImuModel.__dataclass_fields__}  # fmt: skip
+        for n, a in f.items():
+            if a.shape not in ((3,), (R, 3)) or not np.all(np.isfinite(a) & (a >= 0.0)):
+                raise ValueError(f"set_imu_model: {n} must be finite, ≥ 0, (3,) or (R={R}, 3)")
+        tau_a = np.broadcast_to(f["accel_gm_tau_s"], (R, 3))
+        tau_g = np.broadcast_to(f["gyro_gm_tau_s"], (R, 3))
+        if not (np.all(tau_a > 0.0) and np.all(tau_g > 0.0)):
+            raise ValueError("set_imu_model: Gauss–Markov correlation times must be > 0")
+        # Qc = diag(N_a², N_g², 2σ_a²/τ_a, 2σ_g²/τ_g) per run (ekf.process_noise_psd)
+        self._qc[:] = np.concatenate([
+            np.broadcast_to(f["accel_noise_density_mps2_rthz"], (R, 3)) ** 2,
+            np.broadcast_to(f["gyro_noise_density_radps_rthz"], (R, 3)) ** 2,
+            2.0 * np.broadcast_to(f["accel_gm_sigma_mps2"], (R, 3)) ** 2 / tau_a,
+            2.0 * np.broadcast_to(f["gyro_gm_sigma_radps"], (R, 3)) ** 2 / tau_g,
+        ], axis=1)  # fmt: skip
+        self._tau_a[:], self._tau_g[:] = tau_a, tau_g
 
     # --- read-only views ----------------------------------------------------------------------
 
@@ -299,16 +333,19 @@ class Navigator:
         dt = self._elapsed_s
         if self._steps == 0:
             return
-        # F at the mid-interval estimate with the mean specific force of the interval (numba
-        # kernel of ekf.error_dynamics + ekf.discretize + ekf.fix_error_discrete + ekf.predict)
+        # F at the mid-interval estimate, with ekf.jacobian_specific_force of the low-passed
+        # specific force (numba kernel of ekf.error_dynamics + ekf.discretize +
+        # ekf.fix_error_discrete + ekf.predict)
         lat0, h0, v0, q0 = self._start
         q_mid = self._q + q0
         q_mid /= np.linalg.norm(q_mid, axis=1, keepdims=True)
+        alpha = 1.0 - math.exp(-dt / ekf.SPECIFIC_FORCE_TAU_S) if self._f_lp_started else 1.0
+        self._f_lp_started = True
         phi_f, _ = ekf.fix_error_discrete(0.0, self._params.fix_error_tau_s, dt)
         r, i = ekf.propagate_covariance_kernel(
             self._P, 0.5 * (lat0 + self._lat), self._lon, 0.5 * (h0 + self._h),
-            0.5 * (v0 + self._v), q_mid, self._f_n_sum, dt, self._tau_a, self._tau_g, self._qc,
-            phi_f, self._C_fix,
+            0.5 * (v0 + self._v), q_mid, self._f_n_sum, self._f_lp, alpha, dt, self._tau_a,
+            self._tau_g, self._qc, phi_f, self._C_fix,
         )  # fmt: skip
         if r >= 0:
             raise ekf.divergence_error(self._runs, r, self._t_s, i, self._P)
@@ -363,7 +400,7 @@ class Navigator:
         if r >= 0:
             raise ekf.divergence_error(self._runs, r, self._t_s, i, self._P)
         _feedback_kernel(x, accepted, self._lat, self._lon, self._h, self._v, self._q, self._b_a,
-                         self._b_g, self._e)  # fmt: skip
+                         self._b_g, self._e, self._P, self._params.lever_arm_b_m)  # fmt: skip
         self._mark_start()
         nu[~valid] = np.nan
         self._nis_ratio = nis / self._gate
@@ -388,14 +425,7 @@ def _innovation_kernel(lat, lon, h, q, e, fix_lat, fix_lon, fix_h, valid, lever_
     """Lever arm ``l_n = C_nb l_b`` and innovation ``ν = fix − (p + l_n + ê)`` in NED metres
     (curvilinear small offsets, Groves eq. 2.119; ê the fix-error estimate); ν = 0 without a fix."""
     for r in range(lat.shape[0]):
-        q0, q1, q2, q3 = q[r, 0], q[r, 1], q[r, 2], q[r, 3]
-        b0, b1, b2 = lever_b[0], lever_b[1], lever_b[2]
-        l_n[r, 0] = (q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3) * b0 + 2 * (q1 * q2 - q0 * q3) * b1 \
-            + 2 * (q1 * q3 + q0 * q2) * b2
-        l_n[r, 1] = 2 * (q1 * q2 + q0 * q3) * b0 + (q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3) * b1 \
-            + 2 * (q2 * q3 - q0 * q1) * b2
-        l_n[r, 2] = 2 * (q1 * q3 - q0 * q2) * b0 + 2 * (q2 * q3 + q0 * q1) * b1 \
-            + (q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3) * b2
+        l_n[r, 0], l_n[r, 1], l_n[r, 2] = _lever_n(q[r], lever_b[0], lever_b[1], lever_b[2])
         if not valid[r]:
             nu[r, 0], nu[r, 1], nu[r, 2] = 0.0, 0.0, 0.0
             continue
@@ -405,13 +435,27 @@ def _innovation_kernel(lat, lon, h, q, e, fix_lat, fix_lon, fix_h, valid, lever_
         nu[r, 2] = -(fix_h[r] - h[r]) - l_n[r, 2] - e[r, 2]
 
 
+@numba.njit(cache=True, inline="always")
+def _lever_n(q, b0, b1, b2):
+    """``l_n = C_nb(q) l_b``."""
+    q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
+    return ((q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3) * b0 + 2 * (q1 * q2 - q0 * q3) * b1
+            + 2 * (q1 * q3 + q0 * q2) * b2,
+            2 * (q1 * q2 + q0 * q3) * b0 + (q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3) * b1
+            + 2 * (q2 * q3 - q0 * q1) * b2,
+            2 * (q1 * q3 - q0 * q2) * b0 + 2 * (q2 * q3 + q0 * q1) * b1
+            + (q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3) * b2)  # fmt: skip
+
+
 @numba.njit(cache=True)
-def _feedback_kernel(x, accepted, lat, lon, h, v, q, b_a, b_g, e):
+def _feedback_kernel(x, accepted, lat, lon, h, v, q, b_a, b_g, e, P, lever_b):
     """Closed-loop correction of the accepted runs with ``x = estimate − truth``, then δx = 0.
 
     ``p −= δp`` (curvilinear), ``v −= δv``, ``Ĉ ← exp(−[ψ×]) Ĉ`` (``q ← q(−ψ) ⊗ q``),
-    ``b̂ −= δb``, ``ê −= δe`` (Groves 2nd ed. ch. 14.1.1, closed-loop integration).
+    ``b̂ −= δb``, ``ê −= δe`` (Groves 2nd ed. ch. 14.1.1, closed-loop integration); the
+    covariance is re-referenced to the rotated lever arm (:func:`ekf.antenna_reset`).
     """
+    b0, b1, b2 = lever_b[0], lever_b[1], lever_b[2]
     for r in range(lat.shape[0]):
         if not accepted[r]:
             continue
@@ -424,10 +468,13 @@ def _feedback_kernel(x, accepted, lat, lon, h, v, q, b_a, b_g, e):
             b_a[r, i] -= x[r, 9 + i]
             b_g[r, i] -= x[r, 12 + i]
             e[r, i] -= x[r, 15 + i]
+        l0, l1, l2 = _lever_n(q[r], b0, b1, b2)
         p0, p1, p2, p3 = _rotvec_quat(-x[r, 6], -x[r, 7], -x[r, 8])
         q0, q1, q2, q3 = _qmul(p0, p1, p2, p3, q[r, 0], q[r, 1], q[r, 2], q[r, 3])
         nq = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
         q[r, 0], q[r, 1], q[r, 2], q[r, 3] = q0 / nq, q1 / nq, q2 / nq, q3 / nq
+        m0, m1, m2 = _lever_n(q[r], b0, b1, b2)
+        ekf.antenna_reset_run(P[r], m0 - l0, m1 - l1, m2 - l2)
 
 
 def initial_state_from_truth(

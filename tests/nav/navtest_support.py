@@ -36,28 +36,38 @@ class SyntheticTruth:
     dv_b_mps: np.ndarray
 
 
-def _speed(t):
-    return 75.0 - 0.05 * t
+@dataclass(frozen=True)
+class Profile:
+    """Analytic flight: speed ``V = V0 − decel·t``, track ``χ = χ0 + A_χ sin(2πt/60 s)``, path
+    angle ``γ = −3° + A_γ sin(2πt/40 s)``, coordinated roll ``atan(V χ̇ / g)``, pitch ``γ + 3°``."""
+
+    speed0_mps: float = 75.0
+    decel_mps2: float = 0.05
+    track_amp_rad: float = 0.5
+    gamma_amp_rad: float = float(np.radians(1.0))
+
+    def speed(self, t):
+        return self.speed0_mps - self.decel_mps2 * t
+
+    def chi(self, t):  # track angle
+        return np.radians(250.0) + self.track_amp_rad * np.sin(2 * np.pi * t / 60.0)
+
+    def gamma(self, t):  # flight path angle
+        return np.radians(-3.0) + self.gamma_amp_rad * np.sin(2 * np.pi * t / 40.0)
+
+    def velocity(self, t):
+        V, c, g = self.speed(t), self.chi(t), self.gamma(t)
+        return np.stack([V * np.cos(g) * np.cos(c), V * np.cos(g) * np.sin(c), -V * np.sin(g)], -1)
+
+    def euler(self, t):
+        chi_dot = self.track_amp_rad * 2 * np.pi / 60.0 * np.cos(2 * np.pi * t / 60.0)
+        roll = np.arctan(self.speed(t) * chi_dot / 9.81)
+        pitch = self.gamma(t) + np.radians(3.0)
+        return np.stack([roll, pitch, self.chi(t)], -1)
 
 
-def _chi(t):  # track angle
-    return np.radians(250.0) + 0.5 * np.sin(2 * np.pi * t / 60.0)
-
-
-def _gamma(t):  # flight path angle
-    return np.radians(-3.0) + np.radians(1.0) * np.sin(2 * np.pi * t / 40.0)
-
-
-def _velocity(t):
-    V, c, g = _speed(t), _chi(t), _gamma(t)
-    return np.stack([V * np.cos(g) * np.cos(c), V * np.cos(g) * np.sin(c), -V * np.sin(g)], -1)
-
-
-def _euler(t):
-    chi_dot = 0.5 * 2 * np.pi / 60.0 * np.cos(2 * np.pi * t / 60.0)  # d(_chi)/dt
-    roll = np.arctan(_speed(t) * chi_dot / 9.81)
-    pitch = _gamma(t) + np.radians(3.0)
-    return np.stack([roll, pitch, _chi(t)], -1)
+S_TURNS = Profile()  # decelerating descent with S-turns (banked up to ~20°)
+STRAIGHT = Profile(speed0_mps=70.0, decel_mps2=0.0, track_amp_rad=0.0, gamma_amp_rad=0.0)
 
 
 def _d(fun, t, h=1e-3):
@@ -65,9 +75,9 @@ def _d(fun, t, h=1e-3):
     return (fun(t - 2 * h) - 8 * fun(t - h) + 8 * fun(t + h) - fun(t + 2 * h)) / (12 * h)
 
 
-def _position_solution(duration_s):
+def _position_solution(profile, duration_s):
     def rhs(t, y):
-        v = _velocity(np.array(t))
+        v = profile.velocity(np.array(t))
         R_N, R_E = geo.radii_of_curvature(y[0])
         return [v[0] / (R_N + y[2]), v[1] / ((R_E + y[2]) * np.cos(y[0])), -v[2]]
 
@@ -75,15 +85,15 @@ def _position_solution(duration_s):
                      rtol=1e-13, atol=[1e-15, 1e-15, 1e-9], dense_output=True).sol  # fmt: skip
 
 
-def _kinematics(sol, t):
+def _kinematics(profile, sol, t):
     """Specific force f_b and inertial rate w_ib_b at times t (any shape), from the truth."""
     lat, _, h = sol(t.ravel())
-    v = _velocity(t.ravel())
-    e = _euler(t.ravel())
-    e_dot = _d(_euler, t.ravel())
+    v = profile.velocity(t.ravel())
+    e = profile.euler(t.ravel())
+    e_dot = _d(profile.euler, t.ravel())
     C_nb = geo.euler_to_dcm(e[:, 0], e[:, 1], e[:, 2])
     w_ie, w_en = geo.earth_rate_n(lat), geo.transport_rate_n(lat, h, v)
-    a_n = _d(_velocity, t.ravel())
+    a_n = _d(profile.velocity, t.ravel())
     f_n = a_n - geo.gravity_n(lat, h) + np.cross(2 * w_ie + w_en, v)  # Groves eq. 5.54
     r, p = e[:, 0], e[:, 1]
     rd, pd, yd = e_dot[:, 0], e_dot[:, 1], e_dot[:, 2]
@@ -95,21 +105,23 @@ def _kinematics(sol, t):
     return f_b.reshape(*t.shape, 3), w_ib_b.reshape(*t.shape, 3)
 
 
-def synthetic_truth(duration_s: float = 120.0, rate_hz: float = 100.0) -> SyntheticTruth:
-    """The synthetic flight sampled at ``rate_hz`` with exact increments."""
+def synthetic_truth(
+    duration_s: float = 120.0, rate_hz: float = 100.0, profile: Profile = S_TURNS
+) -> SyntheticTruth:
+    """The synthetic flight ``profile`` sampled at ``rate_hz`` with exact increments."""
     n = int(round(duration_s * rate_hz))
     t = np.arange(n + 1) / rate_hz
-    sol = _position_solution(duration_s)
+    sol = _position_solution(profile, duration_s)
     x, w = np.polynomial.legendre.leggauss(5)
     dt = 1.0 / rate_hz
     nodes = t[:-1, None] + 0.5 * dt * (x + 1.0)  # (n, 5)
-    f_b, w_ib = _kinematics(sol, nodes)
+    f_b, w_ib = _kinematics(profile, sol, nodes)
     dv = 0.5 * dt * np.einsum("q,tqi->ti", w, f_b)
     dth = 0.5 * dt * np.einsum("q,tqi->ti", w, w_ib)
     zero = np.zeros((1, 3))
     lat, lon, h = sol(t)
-    e = _euler(t)
-    return SyntheticTruth(t, lat, lon, h, _velocity(t), geo.euler_to_quat(e[:, 0], e[:, 1], e[:, 2]),
+    e = profile.euler(t)
+    return SyntheticTruth(t, lat, lon, h, profile.velocity(t), geo.euler_to_quat(e[:, 0], e[:, 1], e[:, 2]),
                           np.vstack([zero, dth]), np.vstack([zero, dv]))  # fmt: skip
 
 
@@ -191,7 +203,8 @@ COV_NED_M2 = np.diag([0.6, 0.6, 1.2]) ** 2  # a GBAS-like fix: σ_lat ≈ 0.6 m,
 class NavRecord:
     """Per-epoch records of one navigator batch: ``t_s (E,)``, ``err (R, E, 6)`` position and
     velocity estimate − truth (NED), ``sigma (R, E, 6)``, ``nees (R, E)`` of those 6 states,
-    ``P (E, 15, 15)`` the full covariance of the first run."""
+    ``P (E, 15, 15)`` the full covariance of the first run, ``att_err (R, E, 3)`` the attitude
+    error ψ (rad) and ``att_sigma (R, E, 3)`` its filter sigma."""
 
     t_s: np.ndarray
     err: np.ndarray
@@ -199,17 +212,20 @@ class NavRecord:
     nees: np.ndarray
     P: np.ndarray
     nav: object
+    att_err: np.ndarray
+    att_sigma: np.ndarray
 
 
 def fly_navigator(truth, runs, imu_count, *, seed=2010, k0=0, duration_s=60.0, outage_s=None,
                   init_errors=True, cov_ned_m2=COV_NED_M2, block=10, fix_every=5,
-                  fix_tau_s=100.0, filter_fix_tau_s=None):
+                  fix_tau_s=100.0, filter_fix_tau_s=None, scenario=None):
     """Navigator of ``runs`` on ``truth``: K aligned IMUs (``cosim.sensors.imu.ImuArray``, the
     paper's Table I), averaged by ``cosim.nav.fusion``, fixes of the antenna every ``fix_every``
     blocks of ``block`` IMU steps except in ``outage_s = (start, end)``; errors recorded per block.
     The fix errors are Gauss–Markov with correlation time ``fix_tau_s`` (0: white) and stationary
     covariance ``cov_ned_m2``, like the GBAS emulator's; the filter assumes ``filter_fix_tau_s``
-    (the scenario's ``[navigator] fix_error_tau_s`` if None).
+    (the scenario's ``[navigator] fix_error_tau_s`` if None). ``scenario`` (default: the
+    default scenario) gives the IMU errors, the lever arm and the navigator settings.
     """
     from cosim.nav.fusion import fuse, fused_error_model
     from cosim.nav.navigator import Navigator, NavigatorParams, initial_state_from_truth
@@ -217,7 +233,7 @@ def fly_navigator(truth, runs, imu_count, *, seed=2010, k0=0, duration_s=60.0, o
     from cosim.scenario import default_scenario
     from cosim.sensors.imu import ImuArray, ImuErrorModel
 
-    sc = default_scenario()
+    sc = default_scenario() if scenario is None else scenario
     runs = np.asarray(runs)
     C_sb = np.tile(np.eye(3), (imu_count, 1, 1))
     model = ImuErrorModel.from_config(sc.imu)
@@ -235,7 +251,8 @@ def fly_navigator(truth, runs, imu_count, *, seed=2010, k0=0, duration_s=60.0, o
     dt = 1.0 / sc.imu.rate_hz
     E = n_blocks + 1
     rec = NavRecord(np.empty(E), np.empty((runs.size, E, 6)), np.empty((runs.size, E, 6)),
-                    np.empty((runs.size, E)), np.empty((E, 15, 15)), nav)  # fmt: skip
+                    np.empty((runs.size, E)), np.empty((E, 15, 15)), nav,
+                    np.empty((runs.size, E, 3)), np.empty((runs.size, E, 3)))  # fmt: skip
     _record(rec, 0, nav, truth, k0)
     for b in range(n_blocks):
         k = k0 + b * block
@@ -275,6 +292,8 @@ def _record(rec, e, nav, truth, k):
     rec.err[:, e] = x
     rec.sigma[:, e] = np.sqrt(np.diagonal(P, axis1=1, axis2=2))
     rec.nees[:, e] = np.einsum("ri,ri->r", x, np.linalg.solve(P, x[..., None])[..., 0])
+    rec.att_err[:, e] = attitude_error(s.q_nb, truth.q_nb[k])
+    rec.att_sigma[:, e] = np.sqrt(np.diagonal(nav.P, axis1=1, axis2=2)[:, 6:9])
 
 
 def error_transition(truth, k0, k1, per=10, tau_a_s=100.0, tau_g_s=300.0):

@@ -87,6 +87,12 @@ def _random_nav(rng, R):
     return lat, h, v, q, f_n
 
 
+def _per_run(R):
+    """``tau_a, tau_g (R, 3)`` and ``qc (R, 12)`` of the kernel: the same model in every run."""
+    return (np.tile(TAU_A, (R, 1)), np.tile(TAU_G, (R, 1)),
+            np.ascontiguousarray(np.tile(np.diagonal(QC), (R, 1))))  # fmt: skip
+
+
 def _block_diag(A, B):
     R, n, m = A.shape[0], A.shape[1], B.shape[-1]
     out = np.zeros((R, n + m, n + m))
@@ -103,17 +109,23 @@ def test_fused_kernel_equals_the_numpy_equations(tau_f):
     lat, h, v, q, f_n = _random_nav(rng, R)
     P = _random_spd(rng, R, 18) * 1e-3
     C_fix = _random_spd(rng, R, 3) * 0.2
-    F, G = ekf.error_dynamics(lat, h, v, geo.quat_to_dcm(q), f_n, TAU_A, TAU_G)
+    f_n[::2, :2] *= 1e-3  # half the runs straight (f_h shrunk), half turning (kept)
+    f_jac = ekf.jacobian_specific_force(f_n, P, geo.normal_gravity(lat, h),
+                                        np.diagonal(QC)[:3].mean() * np.ones(R))  # fmt: skip
+    assert np.all(f_jac[::2, :2] == 0.0) and np.any(f_jac[1::2, :2] != 0.0)
+    F, G = ekf.error_dynamics(lat, h, v, geo.quat_to_dcm(q), f_jac, TAU_A, TAU_G)
     Phi, Q = ekf.discretize(F, G, QC, dt)
     phi_f, Q_f = ekf.fix_error_discrete(C_fix, tau_f, dt)
     expected = ekf.predict(P, _block_diag(Phi, np.broadcast_to(phi_f * np.eye(3), (R, 3, 3))),
                            _block_diag(Q, Q_f))  # fmt: skip
-    got = P.copy()
-    bad = ekf.propagate_covariance_kernel(got, lat, np.zeros(R), h, v, q, f_n * dt, dt, TAU_A,
-                                          TAU_G, np.ascontiguousarray(np.diagonal(QC)), phi_f,
-                                          C_fix)  # fmt: skip
+    got, f_lp = P.copy(), np.zeros((R, 3))
+    bad = ekf.propagate_covariance_kernel(got, lat, np.zeros(R), h, v, q, f_n * dt, f_lp, 1.0, dt,
+                                          *_per_run(R), phi_f, C_fix)  # fmt: skip
     assert bad == (-1, -1)
-    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(f_lp, f_n, rtol=1e-15)  # alpha = 1: the low-pass starts at f_n
+    # rtol 1e-9: a shrink factor 1 − kσ²/|f_h|² near 0 amplifies the 1e-16 differences of the two
+    # gravity formulas (numpy and scalar); elsewhere they agree to 1e-13
+    np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-15)
     if tau_f == 0.0:  # white fixes: the fix-error block forgets everything each epoch
         np.testing.assert_allclose(got[:, 15:, 15:], C_fix, rtol=1e-14)
         assert not got[:, :15, 15:].any()
@@ -226,9 +238,8 @@ def test_kernel_flags_a_non_finite_state():
     lat, h, v, q, f_n = _random_nav(rng, 3)
     v[1, 0] = np.nan
     P = _random_spd(rng, 3, 18)
-    bad = ekf.propagate_covariance_kernel(P, lat, np.zeros(3), h, v, q, f_n * 0.1, 0.1, TAU_A,
-                                          TAU_G, np.ascontiguousarray(np.diagonal(QC)), 0.99,
-                                          np.tile(np.eye(3), (3, 1, 1)))  # fmt: skip
+    bad = ekf.propagate_covariance_kernel(P, lat, np.zeros(3), h, v, q, f_n * 0.1, f_n.copy(), 0.5,
+                                          0.1, *_per_run(3), 0.99, np.tile(np.eye(3), (3, 1, 1)))  # fmt: skip
     assert bad[0] == 1
 
 
@@ -260,3 +271,54 @@ def test_position_update_kernel_equals_correct_with_the_lever_arm_h():
     np.testing.assert_allclose(x[want], x_ref[want], rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(Pk[want], P_ref[want], rtol=1e-9, atol=1e-12)
     assert np.array_equal(Pk[~want], P[~want]) and not x[~want].any()
+
+
+def test_antenna_reset_keeps_the_antenna_error_covariance_and_the_kernel_agrees():
+    # The re-referencing after a correction that rotates the lever arm from l⁻ to l⁺: the
+    # covariance of the antenna error δp − [l×] ψ (what the fixes measure) is the same before
+    # (with l⁻) and after (with l⁺), the other blocks are untouched, and the numba kernel equals
+    # the readable function.
+    rng = np.random.default_rng(11)
+    R = 6
+    P = _random_spd(rng, R, 18) * 1e-2
+    l_before = rng.normal(0, 4.0, (R, 3))
+    l_after = l_before + np.cross(rng.normal(0, 0.05, (R, 3)), l_before)  # rotated by ~3°
+    P_after = ekf.antenna_reset(P, l_after - l_before)
+
+    def antenna_cov(P_, l):
+        T = np.zeros((R, 3, 18))
+        T[:, :, 0:3], T[:, :, 6:9] = np.eye(3), -geo.skew(l)
+        return T @ P_ @ np.swapaxes(T, 1, 2)
+
+    np.testing.assert_allclose(antenna_cov(P_after, l_after), antenna_cov(P, l_before), rtol=1e-12)
+    np.testing.assert_array_equal(P_after[:, 3:, 3:], P[:, 3:, 3:])
+    got = P.copy()
+    for r in range(R):
+        d = l_after[r] - l_before[r]
+        ekf.antenna_reset_run(got[r], d[0], d[1], d[2])
+    np.testing.assert_allclose(got, P_after, rtol=1e-13, atol=1e-16)
+
+
+def test_jacobian_specific_force_drops_its_own_error_and_keeps_manoeuvres():
+    # Straight flight: f̂_h is tilt error × g + noise, ~ N(0, σ²) per axis with σ² from P. Then
+    # |f_h|²/σ² ~ χ²(2) and s = max(0, 1 − 6σ²/|f_h|²) > 0 only where χ²(2) > 6, i.e. in
+    # e^{−3} = 5 % of the runs, and then s < 0.5 in all but e^{−6} = 0.25 % (|f_h|² > 12 σ²).
+    # In a 20° banked turn (|f_h| = 3.6 m/s²) the shrink changes f by 6σ²/|f_h|² = 1.5e-4.
+    rng = np.random.default_rng(12)
+    R = 20000
+    P = np.zeros((R, 15, 15))
+    P[:, 6, 6] = P[:, 7, 7] = np.radians(0.1) ** 2
+    P[:, 9, 9] = P[:, 10, 10] = P[:, 11, 11] = 5e-3**2
+    gamma, q_a = np.full(R, 9.81), np.full(R, 5.7e-3**2)
+    sigma2 = 9.81**2 * np.radians(0.1) ** 2 + 5e-3**2 + q_a[0] / (2 * ekf.SPECIFIC_FORCE_TAU_S)
+    f = np.zeros((R, 3))
+    f[:, :2] = rng.normal(0, np.sqrt(sigma2), (R, 2))
+    f[:, 2] = -9.81
+    out = ekf.jacobian_specific_force(f, P, gamma, q_a)
+    s = out[:, 0] / f[:, 0]
+    assert abs(np.mean(s > 0) - np.exp(-3)) < 0.006  # binomial σ = 0.0015
+    assert np.mean(s > 0.5) < 0.005
+    np.testing.assert_array_equal(out[:, 2], f[:, 2])
+    turn = np.array([[3.6 * np.cos(1.0), 3.6 * np.sin(1.0), -10.4]])
+    got = ekf.jacobian_specific_force(turn, P[:1], gamma[:1], q_a[:1])
+    np.testing.assert_allclose(got, turn, rtol=2e-4)

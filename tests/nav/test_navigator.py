@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,8 @@ from cosim.nav.navigator import (
     InitialSigmas,
     Navigator,
     NavigatorParams,
+    _feedback_kernel,
+    _innovation_kernel,
     bench_navigator,
     initial_state_from_truth,
 )
@@ -267,3 +270,143 @@ def test_covariance_rate_is_independent_of_the_strapdown_rate(truth):
         sig.append(np.sqrt(np.diagonal(nav.P[0])))
     np.testing.assert_allclose(sig[0], sig[1], rtol=0.01)
     assert sig[0][2] > 3.0  # the vertical has grown from 1 m to 3.5 m: the rates matter here
+
+
+def _perturbed(truth, k, dx):
+    """The estimate ``truth + dx`` for each row of ``dx (R, 18)`` as the feedback defines the
+    error (estimate − truth): curvilinear δp, δv, ``Ĉ = exp([ψ×]) C``; biases and fix error as is."""
+    R = dx.shape[0]
+    R_N, R_E = geo.radii_of_curvature(truth.lat_rad[k])
+    lat = truth.lat_rad[k] + dx[:, 0] / (R_N + truth.h_m[k])
+    lon = truth.lon_rad[k] + dx[:, 1] / ((R_E + truth.h_m[k]) * np.cos(truth.lat_rad[k]))
+    h = truth.h_m[k] - dx[:, 2]
+    v = truth.v_n_mps[k] + dx[:, 3:6]
+    q = geo.quat_normalize(geo.quat_multiply(geo.rotvec_to_quat(dx[:, 6:9]),
+                                             np.broadcast_to(truth.q_nb[k], (R, 4))))  # fmt: skip
+    return lat, lon, h, v, q, np.ascontiguousarray(dx[:, 15:18])
+
+
+def test_measurement_jacobian_with_the_lever_arm_equals_finite_differences(truth):
+    # Central differences of the navigator's own predicted antenna fix (innovation kernel: p̂ +
+    # Ĉ l_b + ê) for each of the 18 error states, perturbed the way the feedback defines them,
+    # at a 20°-banked turn with the 5.6 m lever arm: they equal the columns of the H of the
+    # update, [I₃, 0, −[l_n×], 0, 0, I₃], to 1e-6 (the curvature terms of ±5 mm / ±1e-4 rad
+    # steps are O(ε²) and cancel in central differences). A wrong sign or frame of the lever-arm
+    # column (e.g. +[l_n×], or l_b for l_n) is off by up to 2 |l| per rad. Then feeding the
+    # perturbation back returns the truth to 1e-9, so H, the kernel and the feedback share one ψ.
+    k = 4500  # mid-turn
+    eps = np.array([5e-3] * 3 + [1e-2] * 3 + [1e-4] * 3 + [1e-3] * 6 + [5e-3] * 3)
+    dx = np.concatenate([np.diag(eps), -np.diag(eps)])  # (36, 18): +ε then −ε per state
+    lat, lon, h, v, q, e = _perturbed(truth, k, dx)
+    lever = np.array([5.0, 0.0, -2.5])
+    R = dx.shape[0]
+    fix = sup.antenna_fix(truth.lat_rad[k], truth.lon_rad[k], truth.h_m[k], truth.q_nb[k], lever,
+                          np.eye(3), np.zeros((1, 3)))  # fmt: skip
+    fix = [np.full(R, a[0]) for a in fix]
+    nu, l_n = np.empty((R, 3)), np.empty((R, 3))
+    _innovation_kernel(lat, lon, h, q, e, *fix, np.ones(R, dtype=bool), lever, nu, l_n)
+    predicted_minus_fix = -nu
+    H_fd = (predicted_minus_fix[:18] - predicted_minus_fix[18:]).T / (2 * eps)  # (3, 18)
+    l_true = geo.quat_to_dcm(truth.q_nb[k]) @ lever
+    H = np.zeros((3, 18))
+    H[:, 0:3], H[:, 6:9], H[:, 15:18] = np.eye(3), -geo.skew(l_true), np.eye(3)
+    np.testing.assert_allclose(H_fd, H, rtol=0, atol=1e-6)
+    assert np.hypot(H[0, 8], H[1, 8]) > 4.9  # the heading column is there (5 m ahead)
+    b_a, b_g = dx[:, 9:12].copy(), dx[:, 12:15].copy()
+    _feedback_kernel(np.ascontiguousarray(dx), np.ones(R, dtype=bool), lat, lon, h, v, q, b_a,
+                     b_g, e, np.zeros((R, 18, 18)), lever)  # fmt: skip
+    back = np.concatenate([sup.ned_error(lat, lon, h, truth.lat_rad[k], truth.lon_rad[k],
+                                         truth.h_m[k]), v - truth.v_n_mps[k],
+                           sup.attitude_error(q, truth.q_nb[k]), b_a, b_g, e], axis=1)  # fmt: skip
+    np.testing.assert_allclose(back, 0.0, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def straight():
+    return sup.synthetic_truth(duration_s=301.0, profile=sup.STRAIGHT)
+
+
+@pytest.mark.slow
+def test_heading_stays_consistent_on_a_straight_flight_with_a_lever_arm(straight):
+    # 100 seeded runs, 300 s straight and level-attitude at 70 m/s on a constant track (the
+    # runway-26 approach without its manoeuvres), 3 fused IMUs with the paper's errors: the
+    # heading error is the integral of the fused 208 °/h, τ = 300 s gyro bias, unobservable here
+    # but through tiny Coriolis terms. 2 Hz fixes of the antenna 5 m ahead and 2.5 m above the
+    # IMU. The filter's heading sigma must follow the free drift (σ² = σ0² + 2σ_b²τ²(t/τ − 1 +
+    # e^(−t/τ)): 14.7° at 300 s) and the errors must match it.
+    # Tolerances: the RMS of error/σ of a consistent filter over 100 runs has a sampling spread
+    # of 1/√(2·100) = 7 % per epoch, and the heading errors are correlated over the whole run,
+    # so ±21 % is 3σ; [0.7, 1.4] adds the second-order terms of a 15° heading error (~ψ²/2 = 3 %).
+    # N/E/D position errors, correlated over ~100 s (3 independent samples a run, ~300 in all),
+    # must be within [0.8, 1.25]. Measured: heading 1.048 over t > 150 s (1.041 at 300 s), σ
+    # 14.8° at 300 s; N/E/D 1.014, 1.039, 1.043. Before the antenna reset and the Jacobian
+    # specific force: heading 2.7 at 300 s with σ 7.5°, north (cross track) 1.34.
+    rec = sup.fly_navigator(straight, np.arange(100), 3, duration_s=300.0)
+    late = rec.t_s > 150.0
+    yaw = np.sqrt(np.mean((rec.att_err[:, late, 2] / rec.att_sigma[:, late, 2]) ** 2))
+    assert 0.7 < yaw < 1.4, yaw
+    ned = np.sqrt(np.mean((rec.err[..., :3] / rec.sigma[..., :3]) ** 2, axis=(0, 1)))
+    assert np.all((ned > 0.8) & (ned < 1.25)), ned
+    sc = default_scenario()
+    s_b = np.radians(sc.imu.gyro.gm_sigma_dph / 3600.0) / np.sqrt(3.0)
+    tau, t = sc.imu.gyro.gm_tau_s, rec.t_s[-1]
+    free = np.sqrt(np.radians(sc.navigator.init_att_sigma_deg[2]) ** 2
+                   + 2 * s_b**2 * tau**2 * (t / tau - 1 + np.exp(-t / tau)))  # fmt: skip
+    # the lever arm must not make heading observable: σ at 300 s is the free drift, 0.99 of it
+    # on average and ≥ 0.92 in every run (measured; the Coriolis force, 0.008 m/s² across the
+    # track, is a real if weak heading sensor where its estimate passes the shrink)
+    ratio = rec.att_sigma[:, -1, 2] / free
+    assert ratio.mean() > 0.95 and ratio.min() > 0.9, (np.degrees(free), ratio.mean(), ratio.min())
+
+
+def _model(scale):
+    """The _params() IMU model with every noise and bias sigma times ``scale``."""
+    m = _params().imu
+    return FilterImuModel(m.accel_noise_density_mps2_rthz * scale, m.accel_gm_sigma_mps2 * scale,
+                          m.accel_gm_tau_s, m.gyro_noise_density_radps_rthz * scale,
+                          m.gyro_gm_sigma_radps * scale, m.gyro_gm_tau_s)  # fmt: skip
+
+
+def test_set_imu_model_changes_the_process_noise_per_run_from_the_next_step(truth):
+    # Runs 0 and 1 start alike; after 1 s the FDI "excludes" an IMU of run 1 only: its fused
+    # sigmas grow by √(3/2). From then on run 0 equals a navigator that kept the K = 3 model
+    # and run 1 one built with the K = 2 model and the same covariance, bit for bit.
+    R, T = 2, 300
+    dth, dv = _noisy_increments(truth, R, T)
+    k3, k2 = _model(1.0), _model(np.sqrt(1.5))
+    params = _params()
+    navs = {name: Navigator(replace(params, imu=m), _truth_state(truth, 0, R),
+                            params.initial.covariance(), 0.0)
+            for name, m in (("switch", k3), ("k3", k3), ("k2", k2))}  # fmt: skip
+    for nav in navs.values():
+        nav.propagate(dth[:, :100], dv[:, :100], 0.01)
+    navs["k2"]._P[:] = navs["switch"]._P  # the same covariance at the switch
+    per_run = FilterImuModel(*(np.stack([getattr(k3, n), getattr(k2, n)])
+                               for n in FilterImuModel.__dataclass_fields__))  # fmt: skip
+    navs["switch"].set_imu_model(per_run)
+    for nav in navs.values():
+        nav.propagate(dth[:, 100:], dv[:, 100:], 0.01)
+    assert np.array_equal(navs["switch"].P[0], navs["k3"].P[0])
+    assert np.array_equal(navs["switch"].P[1], navs["k2"].P[1])
+    assert not np.array_equal(navs["switch"].P[1], navs["k3"].P[1])
+    # the vertical velocity variance grows faster with the larger noise
+    assert navs["switch"].P[1][5, 5] > navs["switch"].P[0][5, 5]
+
+
+def test_set_imu_model_takes_the_fused_model_of_fdi_exclusions_and_checks_shapes(truth):
+    from cosim.nav.fusion import fused_error_model
+    from cosim.sensors.imu import ImuErrorModel
+
+    sc = default_scenario()
+    model = ImuErrorModel.from_config(sc.imu)
+    C_sb = np.tile(np.eye(3), (3, 1, 1))
+    include = np.array([[True, True, True], [True, False, True]])
+    nav = Navigator(_params(), _truth_state(truth, 0, 2), _params().initial.covariance(), 0.0)
+    nav.set_imu_model(fused_error_model(model, C_sb, include))  # (R, 3) fields
+    nav.propagate(*_noisy_increments(truth, 2, 50), 0.01)
+    P = nav.P
+    assert P[1][8, 8] > P[0][8, 8]  # K = 2: more heading noise
+    with pytest.raises(ValueError, match=r"\(R=2, 3\)"):
+        nav.set_imu_model(fused_error_model(model, C_sb, np.ones((5, 3), dtype=bool)))
+    with pytest.raises(ValueError, match="correlation times"):
+        nav.set_imu_model(replace(_params().imu, gyro_gm_tau_s=np.zeros(3)))
