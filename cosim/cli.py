@@ -20,7 +20,8 @@ from cosim.errors import CosimError, InputError
 def _call(module: str, name: str) -> Callable[..., Any]:
     """The function ``module.name``, or a clear 'not built yet' error."""
     try:
-        return getattr(importlib.import_module(module), name)  # type: ignore[no-any-return]
+        func: Callable[..., Any] = getattr(importlib.import_module(module), name)
+        return func
     except (ModuleNotFoundError, AttributeError) as exc:
         if isinstance(exc, ModuleNotFoundError) and not (exc.name or "").startswith("cosim"):
             raise

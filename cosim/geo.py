@@ -207,9 +207,9 @@ def dcm_to_euler(C_nb: ArrayLike) -> tuple[Array, Array, Array]:
 
 def quat_normalize(q: ArrayLike) -> Array:
     """Unit quaternion with a non-negative scalar part."""
-    q = _f(q)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., :1] < 0.0, -q, q)
+    u = _f(q)
+    u = u / np.linalg.norm(u, axis=-1, keepdims=True)
+    return np.where(u[..., :1] < 0.0, -u, u)
 
 
 def quat_multiply(p: ArrayLike, q: ArrayLike) -> Array:

@@ -506,7 +506,7 @@ def validate_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scena
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
-        lines = [_format_error(source, e) for e in exc.errors()]
+        lines = [_format_error(source, dict(e)) for e in exc.errors()]
         raise InputError("\n".join(lines)) from None
 
 

@@ -26,8 +26,9 @@ from numpy.typing import NDArray
 from cosim import approach, geo
 from cosim.errors import InputError
 from cosim.flight import Flight, Truth, TruthBlock, cached_truth, concat_blocks
-from cosim.nav import integrity
-from cosim.nav.fusion import ParityFdi, fuse, fused_error_model
+from cosim.nav import scoring as integrity
+from cosim.nav.fdi import ParityFdi
+from cosim.nav.fusion import fuse, fused_error_model
 from cosim.nav.integrity import IntegrityMonitor
 from cosim.nav.navigator import Navigator, NavigatorParams, initial_state_from_truth
 from cosim.scenario import Scenario
@@ -161,7 +162,7 @@ class _Stages:
     fdi_state: Any = None  # the FDI's latest output
 
 
-def _make_stages(sc: Scenario, truth: Truth, runs: NDArray[np.int64]) -> _Stages:
+def _make_stages(sc: Scenario, truth: TruthBlock, runs: NDArray[np.int64]) -> _Stages:
     imu = ImuArray.from_scenario(sc, runs)
     fused = fused_error_model(imu.models, imu.C_sb, np.ones(imu.count, dtype=bool))
     fdi = ParityFdi.from_scenario(sc, imu, runs.size) if sc.fusion.fdi and imu.count >= 3 else None
@@ -697,7 +698,8 @@ def _fly_runs(sc: Scenario, truth: Truth, runs: NDArray[np.int64], t_run: int, h
         order = np.concatenate([[t_run], np.delete(runs, t_run)])  # the streamed run first
         series = simulate(sc, truth, order, on_epoch=hook, progress=progress)
         return _reorder(series, np.argsort(order)), truth
-    parts, flown_t = [], truth
+    parts: list[Series] = []
+    flown_t: TruthBlock = truth
     for r in runs:
         s, flown = simulate_closed_loop(sc, truth, int(r), on_epoch=hook if r == t_run else None,
                                         progress=progress)  # fmt: skip
