@@ -1,4 +1,4 @@
-"""Shared fixtures of the end-to-end tests: one cache of flown truths for the whole session."""
+"""Session-wide fixtures: one cache of flown truths for the whole test session."""
 
 import os
 
