@@ -19,7 +19,7 @@ The GM bias is discretised exactly for any step (DOMAIN.md 4)::
 Random streams (STYLE.md rule 9): IMU ``k`` of run ``r`` draws from
 ``cosim.rng.generator(seed, r, Source.IMU, k)`` — 30 turn-on normals (b1(0), b0, s_f, M), then 12
 normals per sample (white gyro xyz, white accel xyz, GM drive gyro xyz, GM drive accel xyz). The
-numba kernel reproduces that PCG64 stream and numpy's ziggurat bit for bit (the tests check it),
+numba kernel reproduces that PCG64 stream and numpy's ziggurat bit for bit (``cosim.sensors.pcg``),
 so run ``r`` is identical for any batch size and any block split. Noise-burst faults draw from
 the separate stream ``index = FAULT_STREAM_BASE + fault index``.
 
@@ -33,188 +33,33 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from enum import Enum
 from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
-from llvmlite import ir
-from numba.core import types
-from numba.extending import intrinsic
-from numba.np.random._constants import (
-    fi_double,
-    ki_double,
-    wi_double,
-    ziggurat_nor_inv_r,
-    ziggurat_nor_r,
-)
 from numpy.typing import ArrayLike, NDArray
 
 from cosim.errors import InputError
-from cosim.geo import euler_to_dcm
 from cosim.rng import Source, generator
+from cosim.sensors.imu_model import (
+    G0_MPS2,
+    FaultKind,
+    ImuErrorModel,
+    ImuFault,
+    Sensor,
+    check_mounting,
+    mounting_dcms,
+)
+from cosim.sensors.pcg import next_normal, pcg64_state
 
 if TYPE_CHECKING:
-    from cosim.scenario import AccelErrors, GyroErrors, ImuConfig, Scenario
-    from cosim.scenario import ImuFault as ImuFaultConfig
+    from cosim.scenario import Scenario
 
 Array = NDArray[np.float64]
 
-G0_MPS2 = 9.80665  # standard gravity: mg and g in scenario files
-DEG = math.pi / 180.0
 FAULT_STREAM_BASE = 1000  # rng index of noise-burst fault i: FAULT_STREAM_BASE + i
 TURN_ON_NORMALS = 30  # b1(0) 6, b0 6, s_f 6, M 12
 NORMALS_PER_SAMPLE = 12
-TETRAHEDRON_AXES = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]]) / math.sqrt(3.0)
-
-
-class Sensor(Enum):
-    """The two sensor triads of an IMU."""
-
-    GYRO = "gyro"
-    ACCEL = "accel"
-
-
-class FaultKind(Enum):
-    """Scenario-declared sensor faults (``[[imu.faults]]``)."""
-
-    STEP = "step"  # constant offset [u]
-    RAMP = "ramp"  # offset growing at magnitude [u/s]
-    STUCK = "stuck"  # output frozen at its last value
-    NOISE = "noise"  # extra white noise, std magnitude [u] per sample
-
-
-@dataclass(frozen=True)
-class SensorErrorModel:
-    """Per-axis error parameters of one sensor triad, SI (u = rad/s gyro, m/s² accel).
-
-    Attributes
-    ----------
-    sensor : which triad.
-    white_density_u_rthz : white-noise density N [u/√Hz]; per sample std N/√dt.
-    gm_sigma_u : GM bias **stationary** std σ_b1 [u] (driving PSD 2σ²/τ).
-    gm_tau_s : GM correlation time τ [s].
-    bias_sigma_u : turn-on (constant) bias std [u].
-    scale_factor_sigma : scale-factor error std [-].
-    misalignment_sigma_rad : std of each off-diagonal of M [rad].
-    quantum_u_s : increment quantum (LSB) [u·s = rad or m/s]; 0 = none.
-    saturation_u : output range ±saturation [u]; inf = none.
-    """
-
-    sensor: Sensor
-    white_density_u_rthz: float
-    gm_sigma_u: float
-    gm_tau_s: float
-    bias_sigma_u: float = 0.0
-    scale_factor_sigma: float = 0.0
-    misalignment_sigma_rad: float = 0.0
-    quantum_u_s: float = 0.0
-    saturation_u: float = math.inf
-
-    def __post_init__(self) -> None:
-        for name in (
-            "white_density_u_rthz",
-            "gm_sigma_u",
-            "bias_sigma_u",
-            "scale_factor_sigma",
-            "misalignment_sigma_rad",
-            "quantum_u_s",
-        ):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise InputError(
-                    f"{self.sensor.value} error model: {name} = {value!r}: must be ≥ 0"
-                )
-        if not (math.isfinite(self.gm_tau_s) and self.gm_tau_s > 0.0):
-            raise InputError(
-                f"{self.sensor.value} error model: gm_tau_s = {self.gm_tau_s!r}: "
-                "must be a finite time > 0 s"
-            )
-        if not self.saturation_u > 0.0:
-            raise InputError(
-                f"{self.sensor.value} error model: saturation_u = "
-                f"{self.saturation_u!r}: must be > 0 (inf for none)"
-            )
-
-    @classmethod
-    def from_gyro_config(cls, cfg: GyroErrors) -> SensorErrorModel:
-        """From ``[imu.gyro]`` (deg/s/√Hz, deg/h, ppm, mrad, rad, deg/s)."""
-        sat = cfg.saturation_dps
-        return cls(
-            Sensor.GYRO,
-            cfg.noise_density_dps_rthz * DEG,
-            cfg.gm_sigma_dph * DEG / 3600.0,
-            cfg.gm_tau_s,
-            cfg.bias_sigma_dph * DEG / 3600.0,
-            cfg.scale_factor_sigma_ppm * 1e-6,
-            cfg.misalignment_sigma_mrad * 1e-3,
-            cfg.quantum_rad,
-            math.inf if sat is None else sat * DEG,
-        )
-
-    @classmethod
-    def from_accel_config(cls, cfg: AccelErrors) -> SensorErrorModel:
-        """From ``[imu.accel]`` (mg/√Hz, mg, ppm, mrad, m/s, g)."""
-        mg = 1e-3 * G0_MPS2
-        sat = cfg.saturation_g
-        return cls(
-            Sensor.ACCEL,
-            cfg.noise_density_mg_rthz * mg,
-            cfg.gm_sigma_mg * mg,
-            cfg.gm_tau_s,
-            cfg.bias_sigma_mg * mg,
-            cfg.scale_factor_sigma_ppm * 1e-6,
-            cfg.misalignment_sigma_mrad * 1e-3,
-            cfg.quantum_mps,
-            math.inf if sat is None else sat * G0_MPS2,
-        )
-
-
-@dataclass(frozen=True)
-class ImuErrorModel:
-    """The error models of one IMU (all K IMUs of an array are identical)."""
-
-    gyro: SensorErrorModel
-    accel: SensorErrorModel
-
-    @classmethod
-    def from_config(cls, imu: ImuConfig) -> ImuErrorModel:
-        return cls(
-            SensorErrorModel.from_gyro_config(imu.gyro),
-            SensorErrorModel.from_accel_config(imu.accel),
-        )
-
-    def channel(self, name: str) -> Array:
-        """A parameter over the 6 channels (gyro xyz, accel xyz), shape ``(6,)``."""
-        return np.repeat([getattr(self.gyro, name), getattr(self.accel, name)], 3).astype(float)
-
-
-@dataclass(frozen=True)
-class ImuFault:
-    """One injected fault, SI: on axis ``axis`` (0..2) of ``sensor`` of IMU ``imu``.
-
-    Active for ``start_s <= t_s < end_s``. ``magnitude_u`` is [u] (step), [u/s] (ramp), the
-    std per sample [u] (noise), unused (stuck).
-    """
-
-    imu: int
-    sensor: Sensor
-    axis: int
-    kind: FaultKind
-    start_s: float
-    end_s: float = math.inf
-    magnitude_u: float = 0.0
-
-    @classmethod
-    def from_config(cls, f: ImuFaultConfig) -> ImuFault:
-        """From one ``[[imu.faults]]`` entry (magnitude in deg/h or mg)."""
-        sensor = Sensor(f.sensor)
-        if sensor is Sensor.GYRO:
-            mag = (f.magnitude_dph or 0.0) * DEG / 3600.0
-        else:
-            mag = (f.magnitude_mg or 0.0) * 1e-3 * G0_MPS2
-        end = math.inf if f.duration_s is None else f.start_s + f.duration_s
-        return cls(f.imu, sensor, "xyz".index(f.axis), FaultKind(f.kind), f.start_s, end, mag)
 
 
 @dataclass(frozen=True)
@@ -245,172 +90,6 @@ class ImuSamples:
         return self.dv_s_mps / self.dt_s
 
 
-# --- mounting ---------------------------------------------------------------------------------
-
-
-def check_mounting(C_sb: Array, tol: float = 1e-9) -> Array:
-    """Validate mounting DCMs ``(K, 3, 3)`` (body -> sensor k): proper rotations, K >= 1."""
-    C = np.asarray(C_sb, dtype=float)
-    if C.ndim != 3 or C.shape[1:] != (3, 3) or C.shape[0] < 1:
-        raise InputError(f"IMU mounting: C_sb has shape {C.shape}; need (K, 3, 3) with K >= 1")
-    err = np.abs(C @ np.swapaxes(C, 1, 2) - np.eye(3)).max(axis=(1, 2))
-    det = np.linalg.det(C)
-    bad = np.flatnonzero((err > tol) | (np.abs(det - 1.0) > tol) | ~np.isfinite(det))
-    if bad.size:
-        k = int(bad[0])
-        raise InputError(
-            f"IMU mounting: C_sb[{k}] is not a rotation (|C Cᵀ - I| = {err[k]:.3g}, "
-            f"det = {det[k]:.6g}); need an orthonormal matrix with det +1"
-        )
-    return C
-
-
-def _axis_frame(x_b: Array) -> Array:
-    """C_sb whose sensor x axis is ``x_b`` (unit, body) and z axis leans to body down."""
-    z = np.array([0.0, 0.0, 1.0]) - x_b[2] * x_b
-    z /= np.linalg.norm(z)
-    return np.stack([x_b, np.cross(z, x_b), z])  # rows: sensor axes in body
-
-
-def mounting_dcms(
-    preset: str, count: int, euler_deg: Sequence[Sequence[float]] | None = None
-) -> Array:
-    """Mounting DCMs ``C_sb (K, 3, 3)`` of a preset.
-
-    Parameters
-    ----------
-    preset : ``single`` (K = 1), ``aligned`` (K identical triads), ``orthogonal-3`` (the paper:
-        3 aligned triads), ``tetrahedral`` (K <= 4 triads whose x axes point along the four
-        tetrahedron directions of DOMAIN.md 6, pairwise cos -1/3) or ``custom``.
-    count : K.
-    euler_deg : (K, 3) roll, pitch, yaw [deg] of sensor frame k relative to the body
-        (``C_bs = euler_to_dcm(...)``, ``C_sb = C_bsᵀ``), for ``custom``.
-    """
-    if count < 1:
-        raise InputError(f"imu.count = {count}: need at least one IMU")
-    want = {"single": 1, "orthogonal-3": 3}
-    if preset in want and count != want[preset]:
-        raise InputError(
-            f"imu.mounting = '{preset}' has {want[preset]} IMU(s), imu.count = {count}"
-        )
-    if preset in ("single", "aligned", "orthogonal-3"):
-        return np.repeat(np.eye(3)[None], count, axis=0)
-    if preset == "tetrahedral":
-        if count > 4:
-            raise InputError(
-                f"imu.mounting = 'tetrahedral' has at most 4 IMUs, imu.count = {count}"
-            )
-        return np.stack([_axis_frame(a) for a in TETRAHEDRON_AXES[:count]])
-    if preset == "custom":
-        e = np.asarray([] if euler_deg is None else euler_deg, dtype=float) * DEG
-        if e.shape != (count, 3) or not np.isfinite(e).all():
-            raise InputError(f"imu.mounting_euler_deg: need {count} rows of 3 angles [deg]")
-        return check_mounting(np.swapaxes(euler_to_dcm(e[:, 0], e[:, 1], e[:, 2]), 1, 2))
-    raise InputError(
-        f"imu.mounting = '{preset}': allowed single, aligned, orthogonal-3, tetrahedral, custom"
-    )
-
-
-# --- the random stream: PCG64 + numpy's ziggurat, in numba -------------------------------------
-
-_MUL_HI = np.uint64(2549297995355413924)  # PCG_DEFAULT_MULTIPLIER_128 (numpy pcg64.h)
-_MUL_LO = np.uint64(4865540595714422341)
-_ONE = np.uint64(1)
-_ZERO = np.uint64(0)
-
-
-@intrinsic
-def _mulhi(typingctx, a, b):  # noqa: ANN001, ANN202
-    """High 64 bits of the 128-bit product of two uint64 (one ``mul`` instruction in LLVM IR)."""
-    sig = types.uint64(types.uint64, types.uint64)
-
-    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202
-        i128 = ir.IntType(128)
-        p = builder.mul(builder.zext(args[0], i128), builder.zext(args[1], i128))
-        return builder.trunc(builder.lshr(p, ir.Constant(i128, 64)), ir.IntType(64))
-
-    return sig, codegen
-
-
-@numba.njit(cache=True, inline="always")
-def _next_uint64(
-    hi: np.uint64, lo: np.uint64, inc_hi: np.uint64, inc_lo: np.uint64
-) -> tuple[np.uint64, np.uint64, np.uint64]:
-    """PCG64 (XSL-RR 128/64): state = state·mult + inc; the output comes from the new state.
-
-    Returns (output, new state hi, new state lo). The state lives in locals so that LLVM keeps
-    it in registers.
-    """
-    new_lo = lo * _MUL_LO
-    new_hi = _mulhi(lo, _MUL_LO) + lo * _MUL_HI + hi * _MUL_LO  # type: ignore[call-arg]
-    lo2 = new_lo + inc_lo
-    hi2 = new_hi + inc_hi + (_ONE if lo2 < new_lo else _ZERO)
-    x = hi2 ^ lo2
-    rot = hi2 >> np.uint64(58)
-    return (x >> rot) | (x << ((np.uint64(64) - rot) & np.uint64(63))), hi2, lo2
-
-
-@numba.njit(cache=True, inline="always")
-def _to_double(r: np.uint64) -> float:
-    return float(np.int64(r >> np.uint64(11))) * (1.0 / 9007199254740992.0)
-
-
-@numba.njit(cache=True, inline="always")
-def _normal(
-    hi: np.uint64, lo: np.uint64, inc_hi: np.uint64, inc_lo: np.uint64
-) -> tuple[float, np.uint64, np.uint64]:
-    """numpy's ``random_standard_normal`` (256-layer ziggurat) on a PCG64 state.
-
-    Returns (normal, new state hi, new state lo).
-    """
-    while True:
-        r, hi, lo = _next_uint64(hi, lo, inc_hi, inc_lo)
-        idx = r & np.uint64(0xFF)
-        r >>= np.uint64(8)
-        rabs = (r >> _ONE) & np.uint64(0x000FFFFFFFFFFFFF)
-        x = float(np.int64(rabs)) * wi_double[idx]  # rabs < 2^52: exact
-        if r & _ONE:
-            x = -x
-        if rabs < ki_double[idx]:
-            return x, hi, lo
-        if idx == 0:
-            while True:
-                u1, hi, lo = _next_uint64(hi, lo, inc_hi, inc_lo)
-                u2, hi, lo = _next_uint64(hi, lo, inc_hi, inc_lo)
-                xx = -ziggurat_nor_inv_r * np.log1p(-_to_double(u1))
-                yy = -np.log1p(-_to_double(u2))
-                if yy + yy > xx * xx:
-                    xx = ziggurat_nor_r + xx
-                    return (-xx if (rabs >> np.uint64(8)) & _ONE else xx), hi, lo
-        else:
-            u, hi, lo = _next_uint64(hi, lo, inc_hi, inc_lo)
-            if (fi_double[idx - 1] - fi_double[idx]) * _to_double(u) + fi_double[idx] < np.exp(
-                -0.5 * x * x
-            ):
-                return x, hi, lo
-
-
-@numba.njit(cache=True)
-def _normals(st: NDArray[np.uint64], n: int) -> Array:
-    """``n`` standard normals from the PCG64 state ``st`` (advanced in place)."""
-    out = np.empty(n)
-    hi, lo, inc_hi, inc_lo = st[0], st[1], st[2], st[3]
-    for i in range(n):
-        out[i], hi, lo = _normal(hi, lo, inc_hi, inc_lo)
-    st[0], st[1] = hi, lo
-    return out
-
-
-def pcg64_state(gen: np.random.Generator) -> NDArray[np.uint64]:
-    """The 128-bit state and increment of a PCG64 generator as ``[s_hi, s_lo, inc_hi, inc_lo]``."""
-    s = gen.bit_generator.state
-    if s["bit_generator"] != "PCG64":
-        raise TypeError(f"need a PCG64 generator, got {s['bit_generator']}")
-    m = (1 << 64) - 1
-    st, inc = s["state"]["state"], s["state"]["inc"]
-    return np.array([st >> 64, st & m, inc >> 64, inc & m], dtype=np.uint64)
-
-
 # --- the error kernel --------------------------------------------------------------------------
 
 
@@ -436,7 +115,7 @@ def _error_kernel(pcg, gm, A, b0, phi, gm_drive, white_sd, true_s, dt, out_g, ou
                 bias_dt[c] = b0[r, k, c] * dt
             for t in range(T):
                 for c in range(NORMALS_PER_SAMPLE):
-                    z[c], hi, lo = _normal(hi, lo, inc_hi, inc_lo)
+                    z[c], hi, lo = next_normal(hi, lo, inc_hi, inc_lo)
                 for s in range(2):
                     x0, x1, x2 = (
                         true_s[k, t, 3 * s],

@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from cosim.nav.integrity import IntegrityClass, score_epochs, stanford_histogram
+from cosim.nav.scoring import IntegrityClass, score_epochs, stanford_histogram
 from cosim.study.cells import ChunkTask
 
 Array = NDArray[np.float64]

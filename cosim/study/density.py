@@ -44,7 +44,8 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.special import ndtr, ndtri
 
 from cosim.errors import InputError
-from cosim.nav.integrity import G0_MPS2, gm_chain_moments
+from cosim.nav.integrity import gm_chain_moments
+from cosim.sensors.imu_model import G0_MPS2
 
 Array = NDArray[np.float64]
 

@@ -19,7 +19,7 @@ from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
 from cosim import approach
-from cosim.nav.integrity import StanfordHistogram, plot_stanford
+from cosim.nav.scoring import StanfordHistogram, plot_stanford
 from cosim.study.cells import CellKind
 from cosim.study.chunk import STANFORD_BINS, STANFORD_TOP, UM_PER_M, outage_segments
 

@@ -23,7 +23,7 @@ import pandas as pd
 from cosim import approach
 from cosim.errors import InputError
 from cosim.io import read_table, write_text_atomic
-from cosim.nav.integrity import plot_stanford, stanford_histogram
+from cosim.nav.scoring import plot_stanford, stanford_histogram
 from cosim.scenario import load_scenario
 from cosim.study import figures
 from cosim.study.cells import CellKind

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cosim.nav import integrity as ig
+from cosim.nav import scoring as ig
 from cosim.scenario import default_scenario
 from cosim.sim import run_scenario
 

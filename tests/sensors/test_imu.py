@@ -1,10 +1,9 @@
-"""The MEMS IMU error model and the IMU array (issue 4): streams, GM statistics, step-size
-independence, Allan deviation, batch invariance, faults, mounting, bad input."""
+"""The IMU array (issue 4): draw order, GM statistics, step-size independence, Allan deviation,
+batch invariance, faults, saturation and quantisation, bad input."""
 
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import allantools
 import numpy as np
@@ -13,19 +12,14 @@ import pytest
 from cosim.errors import InputError
 from cosim.rng import Source, generator
 from cosim.scenario import ImuConfig, default_scenario, validate_scenario
-from cosim.sensors.imu import (
-    TETRAHEDRON_AXES,
-    TURN_ON_NORMALS,
+from cosim.sensors.imu import TURN_ON_NORMALS, ImuArray
+from cosim.sensors.imu_model import (
     FaultKind,
-    ImuArray,
     ImuErrorModel,
     ImuFault,
     Sensor,
     SensorErrorModel,
-    _normals,
-    check_mounting,
     mounting_dcms,
-    pcg64_state,
 )
 
 G = 9.80665
@@ -48,15 +42,6 @@ def only(gyro: dict | None = None, accel: dict | None = None) -> ImuErrorModel:
         SensorErrorModel(Sensor.GYRO, **{**zero, **(gyro or {})}),
         SensorErrorModel(Sensor.ACCEL, **{**zero, **(accel or {})}),
     )
-
-
-def test_kernel_stream_is_numpy_pcg64_bit_for_bit() -> None:
-    # 2e6 draws pass through the ziggurat's wedge and tail branches many times
-    for seed, run, k in [(0, 0, 0), (2010, 7, 2), (123456789, 999, 11)]:
-        a, b = generator(seed, run, Source.IMU, k), generator(seed, run, Source.IMU, k)
-        st = pcg64_state(a)
-        assert np.array_equal(_normals(st, 2_000_000), b.standard_normal(2_000_000))
-        assert np.array_equal(_normals(st, 5), b.standard_normal(5))  # the state carried on
 
 
 def test_output_is_the_documented_draw_order() -> None:
@@ -293,33 +278,9 @@ def test_saturation_and_quantisation_carry_the_remainder() -> None:
     np.testing.assert_allclose(out[:, 1:], np.tile([0.01, -0.01], (1000, 1)), atol=q)  # ±1 rad/s
 
 
-def test_mounting_presets_are_rotations() -> None:
-    for preset, k in (("single", 1), ("aligned", 5), ("orthogonal-3", 3), ("tetrahedral", 4)):
-        C = check_mounting(mounting_dcms(preset, k))
-        assert C.shape == (k, 3, 3)
-    tet = mounting_dcms("tetrahedral", 4)
-    np.testing.assert_allclose(tet[:, 0, :], TETRAHEDRON_AXES)  # sensor x axes
-    cos = tet[:, 0] @ tet[:, 0].T
-    np.testing.assert_allclose(cos[~np.eye(4, dtype=bool)], -1 / 3)
-    C = mounting_dcms("custom", 2, [(0, 0, 90), (180, 0, 0)])
-    np.testing.assert_allclose(C[0] @ [1.0, 0, 0], [0, -1, 0], atol=1e-15)  # body x = sensor -y
-    np.testing.assert_allclose(C[1], np.diag([1.0, -1, -1]), atol=1e-15)
-
-
 @pytest.mark.parametrize(
     "bad",
     [
-        lambda: mounting_dcms("aligned", 0),
-        lambda: mounting_dcms("single", 3),
-        lambda: mounting_dcms("tetrahedral", 5),
-        lambda: mounting_dcms("custom", 2, [(0, 0, 0)]),
-        lambda: check_mounting(np.diag([1.0, 1.0, 2.0])[None]),  # not orthonormal
-        lambda: check_mounting(np.diag([1.0, 1.0, -1.0])[None]),  # a reflection
-        lambda: check_mounting(np.zeros((0, 3, 3))),  # K = 0
-        lambda: replace(MODEL.gyro, gm_sigma_u=-1.0),
-        lambda: replace(MODEL.accel, gm_tau_s=-5.0),
-        lambda: replace(MODEL.accel, gm_tau_s=0.0),
-        lambda: replace(MODEL.gyro, white_density_u_rthz=float("nan")),
         lambda: ImuArray(
             MODEL,
             mounting_dcms("aligned", 3),
@@ -334,7 +295,7 @@ def test_mounting_presets_are_rotations() -> None:
         lambda: ImuArray(MODEL, mounting_dcms("aligned", 2), None, 100.0, 0, []),
     ],
 )
-def test_bad_input_raises_input_error(bad) -> None:  # noqa: ANN001
+def test_bad_array_input_raises_input_error(bad) -> None:  # noqa: ANN001
     with pytest.raises(InputError):
         bad()
 

@@ -1,0 +1,383 @@
+"""Parity-space fault detection, isolation and exclusion over K IMUs (DOMAIN.md 6).
+
+Measurement model of one sensor type (gyro or accel), stacking the K triads: ``m = H x + ε``,
+``H = [C_s1b; …; C_sKb]`` (3K × 3), as in ``cosim.nav.fusion``.
+
+FDI (Daly, Gai & Harrison 1979, GLT): the parity matrix V ((3K-3) × 3K, V H = 0, V Vᵀ = I)
+removes x; ``D = pᵀ (V Σ Vᵀ)⁻¹ p ~ χ²(3K - 3)`` with p = V m under no fault, and
+``j* = argmax_j (v_jᵀ S⁻¹ p)² / (v_jᵀ S⁻¹ v_j)`` isolates the faulty measurement. The code uses
+the equivalent projector form ``Vᵀ (V Σ Vᵀ)⁻¹ V = Q = W - W H (Hᵀ W H)⁻¹ Hᵀ W`` with W = Σ⁻¹ (zero
+for excluded IMUs), which handles any exclusion pattern per run without a new V.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+from scipy.special import chdtri
+
+from cosim.errors import InputError
+from cosim.nav.fusion import centripetal_s, fuse
+
+if TYPE_CHECKING:
+    from cosim.scenario import Scenario
+    from cosim.sensors.imu import ImuArray, ImuSamples
+    from cosim.sensors.imu_model import ImuErrorModel
+
+Array = NDArray[np.float64]
+ISOLATION_MARGIN = 1.5  # GLT: best statistic / best of any other IMU before excluding (aligned: 4)
+
+
+# --- parity space ----------------------------------------------------------------------------------
+
+
+def parity_matrix(H: Array) -> Array:
+    """Parity matrix ``V ((n-3) × n)`` of a measurement matrix ``H (n × 3)``: V H = 0, V Vᵀ = I.
+
+    Its rows are the left singular vectors of H beyond its rank (DOMAIN.md 6).
+    """
+    U, s, _ = np.linalg.svd(np.asarray(H, dtype=float), full_matrices=True)
+    if s.size < 3 or s[-1] < 1e-9 * s[0]:
+        raise InputError("parity: H must have rank 3 (the sensor axes must span 3-D)")
+    return U[:, 3:].T
+
+
+def parity_projector(H: Array, W: Array) -> Array:
+    """``Q = W - W H (HᵀWH)⁻¹ HᵀW = Vᵀ(VΣVᵀ)⁻¹V`` for ``W = diag(w) (..., n)`` (0 = excluded)."""
+    WH = W[..., :, None] * H  # (..., n, 3)
+    A = np.einsum("ni,...nj->...ij", H, WH)
+    Q = -WH @ np.linalg.solve(A, np.swapaxes(WH, -1, -2))
+    idx = np.arange(H.shape[0])
+    Q[..., idx, idx] += W
+    return Q
+
+
+def gm_window_variance(phi: float, n_short: int, n_base: int) -> float:
+    """Var(mean of the next ``n_short`` samples - mean of the ``n_base`` before) / σ² for an
+    AR(1) of coefficient φ and unit stationary variance (exact, discrete)."""
+
+    def v(n: int) -> float:  # Σ_ij φ^|i-j| / n²
+        m = np.arange(1, n)
+        return float(n + 2.0 * np.sum((n - m) * phi**m)) / n**2
+
+    s_short = float(np.sum(phi ** np.arange(n_short)))  # Σ_{i=0}^{n_s-1} φ^i
+    s_base = float(np.sum(phi ** np.arange(1, n_base + 1)))  # Σ_{j=1}^{n_b} φ^j
+    return v(n_short) + v(n_base) - 2.0 * s_short * s_base / (n_short * n_base)
+
+
+def fdi_thresholds(p_false_alarm: float, K: int) -> Array:
+    """χ² thresholds ``T[n]`` for n included IMUs (dof 3n - 3) of each of the two tests (gyro,
+    accel), each at ``1 - sqrt(1 - P_FA)`` so that either alarming has probability P_FA."""
+    p_each = -math.expm1(0.5 * math.log1p(-p_false_alarm))
+    T = np.full(K + 1, np.inf)
+    for n in range(2, K + 1):
+        T[n] = chdtri(3 * n - 3, p_each)  # χ² inverse survival function
+    return T
+
+
+# --- fault detection and isolation ---------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def _parity_statistics(Q, which, d, thresholds):  # noqa: ANN001, ANN202
+    """y = Q d and the test ratios D / T with D = dᵀ Q d (GLT detection, pᵀ(VΣVᵀ)⁻¹p).
+
+    Q (P, 2, n, n) per pattern, which (R,) pattern of each run, d (R, 2, n), thresholds (R, 1).
+    Returns y (R, 2, n) and ratio (R, 2).
+    """
+    R, S, n = d.shape
+    y = np.empty_like(d)
+    ratio = np.empty((R, S))
+    for r in range(R):
+        q = which[r]
+        for c in range(S):
+            D = 0.0
+            for i in range(n):
+                acc = 0.0
+                for j in range(n):
+                    acc += Q[q, c, i, j] * d[r, c, j]
+                y[r, c, i] = acc
+                D += d[r, c, i] * acc
+            ratio[r, c] = D / thresholds[r, 0]
+    return y, ratio
+
+
+@dataclass(frozen=True)
+class FdiState:
+    """FDI result after one block.
+
+    Attributes
+    ----------
+    alarm : (R,) a test of this block exceeded its threshold.
+    isolated_imu : (R,) the last IMU isolated and excluded (-1: none).
+    include : (R, K) IMUs still trusted (use for :func:`fuse`).
+    statistic : (R,) the largest test ratio D / T_D of this block (> 1 alarms; NaN: no test).
+    detect_time_s : (R,) time of the first alarm [s] (NaN: none yet).
+    """
+
+    alarm: NDArray[np.bool_]
+    isolated_imu: NDArray[np.int64]
+    include: NDArray[np.bool_]
+    statistic: Array
+    detect_time_s: Array
+
+
+class ParityFdi:
+    """Parity-space fault detection, isolation and exclusion over K IMUs, batched over R runs.
+
+    Every ``test_interval_s`` it tests ``d = mean(m over the last window_s) - mean(m over the
+    baseline_s before it)`` per sensor type. The difference removes the turn-on biases and most
+    of the slowly varying GM bias differences that the parity vector would otherwise carry; its
+    exact covariance (white noise, discrete GM, quantisation, scale factor and misalignment on
+    the signal change) is Σ, so ``D = dᵀ Q d ~ χ²(3n - 3)`` fault-free with n trusted IMUs.
+    Tests start once the baseline is as long as the window (2 s with the defaults). A fault is
+    isolated by GLT and the IMU excluded when its parity column is distinguishable from every
+    other IMU's (|correlation| < 1; for aligned IMUs n >= 3) and its statistic exceeds every
+    other IMU's by ``ISOLATION_MARGIN`` (else the alarm stands and isolation waits for the next
+    alarming test). With two aligned IMUs left a second fault is detected, not isolated.
+
+    Parameters
+    ----------
+    model : error model of each IMU.
+    C_sb : (K, 3, 3) mounting DCMs.
+    runs : R.
+    rate_hz : IMU rate [Hz].
+    p_false_alarm : probability that a fault-free test alarms (gyro or accel).
+    window_s, test_interval_s, baseline_s : test window, test period, baseline length [s]
+        (whole multiples of the test interval and of the IMU interval).
+    lever_arm_b_m : (K, 3) lever arms [m] (centripetal term removed before the test).
+    exclude : isolate and exclude (True) or only detect (False).
+    """
+
+    def __init__(
+        self,
+        model: ImuErrorModel,
+        C_sb: Array,
+        runs: int,
+        rate_hz: float,
+        p_false_alarm: float = 1e-6,
+        window_s: float = 1.0,
+        test_interval_s: float = 0.1,
+        baseline_s: float = 10.0,
+        lever_arm_b_m: Array | None = None,
+        exclude: bool = True,
+    ) -> None:
+        self.H = np.asarray(C_sb, dtype=float).reshape(-1, 3)  # (3K, 3) stacked sensor axes
+        self.C_sb, self.K, self.R = np.asarray(C_sb, float), C_sb.shape[0], int(runs)
+        if not 0.0 < p_false_alarm < 0.5:
+            raise InputError(f"fusion.fdi_p_false_alarm = {p_false_alarm!r}: must be in (0, 0.5)")
+        self.dt_s = 1.0 / rate_hz
+        self.n_c = self._whole(test_interval_s, self.dt_s, "fdi_test_interval_s")
+        self.n_short = self._whole(window_s, test_interval_s, "fdi_window_s")
+        self.n_base = self._whole(baseline_s, test_interval_s, "fdi_baseline_s")
+        self.thresholds = fdi_thresholds(p_false_alarm, self.K)
+        self.model, self.exclude = model, exclude
+        R, n = self.R, 3 * self.K
+        self._part, self._n_part = np.zeros((R, 2, n)), 0
+        self._ring = np.zeros((self.n_short + self.n_base, R, 2, n))
+        self._short, self._base = np.zeros((R, 2, n)), np.zeros((R, 2, n))
+        self._chunks, self._nb = 0, 0
+        self._var_cache: dict[int, Array] = {}
+        self._q_cache: dict[tuple[int, int], Array] = {}
+        self._lever_arm = (
+            np.zeros((self.K, 3))
+            if lever_arm_b_m is None
+            else np.asarray(lever_arm_b_m, dtype=float)
+        )
+        self._has_lever_arm = bool(np.any(self._lever_arm))
+        self._signal_terms = any(
+            sm.scale_factor_sigma > 0.0 or sm.misalignment_sigma_rad > 0.0
+            for sm in (model.gyro, model.accel)
+        )
+        self.include = np.ones((R, self.K), dtype=bool)
+        self.isolated_imu = np.full(R, -1, dtype=np.int64)
+        self.detect_time_s = np.full(R, np.nan)
+        self._patterns: tuple[NDArray[np.int64], NDArray[np.intp]] | None = None
+        self._include_changed()
+
+    @staticmethod
+    def _whole(a: float, b: float, name: str) -> int:
+        n = a / b
+        if round(n) < 1 or abs(n - round(n)) > 1e-6:
+            raise InputError(f"fusion.{name} = {a!r}: must be a whole multiple of {b!r} s")
+        return int(round(n))
+
+    @classmethod
+    def from_scenario(
+        cls, scenario: Scenario, imu: ImuArray, runs: int, exclude: bool = True
+    ) -> ParityFdi:
+        """The FDI of ``scenario.fusion`` over the IMU array ``imu`` and R runs."""
+        fu = scenario.fusion
+        return cls(
+            imu.models,
+            imu.C_sb,
+            runs,
+            1.0 / imu.dt_s,
+            fu.fdi_p_false_alarm,
+            fu.fdi_window_s,
+            fu.fdi_test_interval_s,
+            fu.fdi_baseline_s,
+            imu.lever_arm_b_m,
+            exclude,
+        )
+
+    def _variance(self, n_base_chunks: int) -> Array:
+        """(2, 3K) fault-free variance of d per sensor type and measurement, signal terms aside."""
+        if n_base_chunks not in self._var_cache:
+            dt, ns, nb = self.dt_s, self.n_short * self.n_c, n_base_chunks * self.n_c
+            var = []
+            for sm in (self.model.gyro, self.model.accel):
+                white = sm.white_density_u_rthz**2 / dt * (1.0 / ns + 1.0 / nb)
+                gm = sm.gm_sigma_u**2 * gm_window_variance(math.exp(-dt / sm.gm_tau_s), ns, nb)
+                q = sm.quantum_u_s**2 / 12.0 / dt**2  # carried remainders at the window edges
+                quant = q * (1.0 / ns**2 + (1.0 / ns + 1.0 / nb) ** 2 + 1.0 / nb**2)
+                var.append(white + gm + quant)
+            self._var_cache[n_base_chunks] = np.repeat(np.array(var)[:, None], 3 * self.K, axis=1)
+        return self._var_cache[n_base_chunks]
+
+    def _push(self, chunk: Array) -> None:
+        """Add one chunk sum (R, 2, 3K) to the short window / baseline running sums."""
+        n_ring, j = self._ring.shape[0], self._chunks
+        if j >= self.n_short:
+            moving = self._ring[(j - self.n_short) % n_ring]
+            self._short -= moving
+            self._base += moving
+            self._nb += 1
+        if j >= n_ring:
+            self._base -= self._ring[j % n_ring]
+            self._nb -= 1
+        self._ring[j % n_ring] = chunk
+        self._short += chunk
+        self._chunks += 1
+
+    def _chunks_of(self, dtheta: Array, dv: Array) -> list[tuple[Array, int]]:
+        """Split (R, K, T, 3) samples into completed chunk sums (R, 2, 3K) with the index of
+        their last sample; keep the partial chunk."""
+        done, t = [], 0
+        T = dtheta.shape[2]
+        while t < T:
+            take = min(self.n_c - self._n_part, T - t)
+            for s, x in enumerate((dtheta, dv)):
+                self._part[:, s] += x[:, :, t : t + take].sum(axis=2).reshape(self.R, -1)
+            self._n_part += take
+            t += take
+            if self._n_part == self.n_c:
+                done.append((self._part, t - 1))
+                self._part, self._n_part = np.zeros_like(self._part), 0
+        return done
+
+    def _signal_variance(self, d_rate: Array) -> Array:
+        """(R, 2, 3K) variance of d from scale factor and misalignment on the signal change.
+
+        The signal change is the fused (trusted-IMU average) d rotated into each sensor frame.
+        """
+        sig = []
+        for s, sm in enumerate((self.model.gyro, self.model.accel)):
+            ds_s = d_rate[:, s].reshape(self.R, self.K, 3)
+            ds_b = np.einsum("rk,kji,rkj->ri", self.include, self.C_sb, ds_s)
+            ds_b /= self.include.sum(axis=1)[:, None]
+            ds = np.einsum("kij,rj->rki", self.C_sb, ds_b)  # (R, K, 3)
+            total = np.sum(ds**2, axis=-1, keepdims=True)
+            v = sm.scale_factor_sigma**2 * ds**2 + sm.misalignment_sigma_rad**2 * (total - ds**2)
+            sig.append(v.reshape(self.R, -1))
+        return np.stack(sig, axis=1)
+
+    def _projectors(self, d: Array) -> tuple[Array, NDArray[np.intp]]:
+        """Q per distinct (Σ, include) pattern ``(P, 2, 3K, 3K)`` and each run's pattern (R,)."""
+        var = self._variance(self._nb)
+        if self._signal_terms:  # Σ differs per run: one pattern per run
+            inc3 = np.repeat(self.include, 3, axis=1)[:, None, :]  # (R, 1, 3K)
+            W = inc3 / (var + self._signal_variance(d))  # Σ⁻¹, 0 for excluded IMUs
+            return parity_projector(self.H, W), np.arange(self.R)
+        if self._patterns is None:  # recomputed after an exclusion only
+            codes = self.include @ (1 << np.arange(self.K))  # include pattern as an integer
+            if (codes == codes[0]).all():
+                self._patterns = (codes[:1], np.zeros(self.R, dtype=np.intp))
+            else:
+                self._patterns = np.unique(codes, return_inverse=True)
+        patterns, which = self._patterns
+        Q = []
+        for code in patterns:
+            key = (self._nb, int(code))
+            if key not in self._q_cache:
+                row = np.repeat((int(code) >> np.arange(self.K)) & 1, 3).astype(float)
+                self._q_cache[key] = parity_projector(self.H, row[None] / var)
+            Q.append(self._q_cache[key])
+        return (Q[0][None] if len(Q) == 1 else np.stack(Q)), which.ravel()
+
+    def _test(self, t_s: float) -> Array:
+        """Test the current window; isolate and exclude. Returns the test ratio (R,)."""
+        dur = self.n_c * self.dt_s
+        d = self._short / (self.n_short * dur) - self._base / (self._nb * dur)  # mean rates
+        Q, which = self._projectors(d)
+        y, ratio = _parity_statistics(Q, which, d, self._thresholds_r)
+        n_inc = self._n_inc
+        alarm = (ratio > 1.0).any(axis=1)
+        self.detect_time_s[alarm & np.isnan(self.detect_time_s)] = t_s
+        if self.exclude and alarm.any():
+            for r in np.flatnonzero(alarm & (n_inc >= 2)):
+                self._isolate(int(r), Q[which[r]], y[r], ratio[r])
+            self._include_changed()
+        return ratio.max(axis=1)
+
+    def _include_changed(self) -> None:
+        """Refresh what depends on the include mask (patterns, dof, thresholds)."""
+        self._patterns = None
+        self._n_inc = self.include.sum(axis=1)
+        self._thresholds_r = self.thresholds[self._n_inc][:, None]
+
+    def _isolate(self, r: int, Q: Array, y: Array, ratio: Array) -> None:
+        """GLT isolation in run r: exclude the IMU of the most likely faulty axis once its
+        statistic stands out from every other IMU's by ``ISOLATION_MARGIN`` (else wait)."""
+        c = int(np.argmax(ratio))
+        q = np.diag(Q[c]).copy()
+        ok = q > 0.0
+        stat = np.where(ok, y[c] ** 2 / np.where(ok, q, 1.0), -np.inf)  # (v_jᵀS⁻¹p)²/(v_jᵀS⁻¹v_j)
+        j = int(np.argmax(stat))
+        k = j // 3
+        others = ok & (np.arange(q.size) // 3 != k)
+        if not others.any():
+            return
+        corr = float(np.max(np.abs(Q[c, j, others]) / np.sqrt(q[j] * q[others])))
+        if corr > 1.0 - 1e-6:
+            return  # indistinguishable from another IMU's axis (e.g. two aligned IMUs)
+        # a fault on j alone gives the others at most corr² of its statistic
+        margin = min(ISOLATION_MARGIN, 0.5 * (1.0 + 1.0 / corr**2))
+        if stat[j] >= margin * np.max(stat[others]):
+            self.include[r, k] = False
+            self.isolated_imu[r] = k
+
+    def step(self, samples: ImuSamples, t_s: Array | None = None) -> FdiState:
+        """Run the tests that complete within this block of samples.
+
+        Parameters
+        ----------
+        samples : the block's IMU output, ``(R, K, T, 3)`` increments.
+        t_s : (T,) sample times [s] (default ``samples.t_s``).
+        """
+        t = samples.t_s if t_s is None else np.asarray(t_s, float)
+        dth, dv = samples.dtheta_s_rad, samples.dv_s_mps
+        if dth.shape[:2] != (self.R, self.K) or abs(samples.dt_s - self.dt_s) > 1e-12:
+            raise InputError(
+                f"FDI: samples {dth.shape} at dt {samples.dt_s} s; built for R = "
+                f"{self.R}, K = {self.K}, dt = {self.dt_s} s"
+            )
+        if self._has_lever_arm:
+            dth_b, _ = fuse(dth, dv, self.C_sb, self.include)
+            dv = dv - centripetal_s(dth_b, self.C_sb, self._lever_arm, self.dt_s)
+        alarm = np.zeros(self.R, dtype=bool)
+        stat = np.full(self.R, np.nan)
+        for chunk, i in self._chunks_of(dth, dv):
+            self._push(chunk)
+            if self._chunks >= self.n_short and self._nb >= self.n_short:
+                ratio = self._test(float(t[i]))
+                alarm |= ratio > 1.0
+                stat = np.fmax(stat, ratio)
+        return FdiState(
+            alarm, self.isolated_imu.copy(), self.include.copy(), stat, self.detect_time_s.copy()
+        )
