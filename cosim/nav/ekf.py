@@ -201,7 +201,7 @@ def jacobian_specific_force(
     the positive-part Wiener factor ``s = max(0, 1 − k σ_f² / |f_h|²)`` (``k =
     SPECIFIC_FORCE_SHRINK``), ``σ_f²`` the variance of its error per horizontal axis from ``P``:
     ``γ² (P_ψN + P_ψE)/2 + mean P_ba + q_a / (2 τ_lp)``. In turns (``|f_h|`` ≳ 1 m/s²) ``s``
-    is 1 to 1e-3; on a straight approach it is 0. The vertical component is used as is.
+    is > 0.998; on a straight approach it is 0. The vertical component is used as is.
 
     Parameters
     ----------
