@@ -252,6 +252,10 @@ def simulate(
             samples = stages.imu.sample(blk.dtheta_b_rad, blk.dv_b_mps, blk.t_s)
             if stages.fdi is not None:
                 fdi = stages.fdi_state = stages.fdi.step(samples, blk.t_s)
+                if not np.array_equal(fdi.include, include):  # an IMU excluded: K-1 noise
+                    stages.nav.set_imu_model(
+                        fused_error_model(stages.imu.models, stages.imu.C_sb, fdi.include)
+                    )
                 include = fdi.include
                 rec.excluded[:, e] = fdi.isolated_imu
                 new = np.isnan(rec.fdi_alarm_s) & fdi.alarm
