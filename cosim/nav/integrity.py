@@ -39,10 +39,12 @@ App. B 3.6.5.5 (protection levels). Scoring against the truth: ``cosim.nav.scori
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any
 
+import numba
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
@@ -180,6 +182,7 @@ class IntegrityEpoch:
     coast_s: Array
 
 
+@numba.njit(cache=True)
 def coast_protection_level(
     max_bias_m: Array,
     max_sigma_m: Array,
@@ -190,8 +193,8 @@ def coast_protection_level(
 ) -> Array:
     """eq. (5) with the last fix's H1 bound carried through the coast (module docstring).
 
-    All arrays broadcast: the maxima of |b| and σ over the coast so far [m], the PL and σ of the
-    last fix [m].
+    Scalars or arrays of one shape: the maxima of |b| and σ over the coast so far [m], the PL and
+    σ of the last fix [m].
     """
     h1 = pl_fix_m + k_md * (max_sigma_m - sigma_fix_m)
     return max_bias_m + np.maximum(k_ffmd * max_sigma_m, h1)  # eq. (5)
@@ -227,13 +230,13 @@ class IntegrityMonitor:
         self.k_ffmd, self.k_md = float(k_ffmd), float(k_md)
         self.u_lat_n = np.array([-np.sin(course_rad), np.cos(course_rad), 0.0])  # right of course
         self.ba_prior_var = None if ba_prior_sigma_mps2 is None else ba_prior_sigma_mps2**2
-        if accel is not None:
-            n = int(round(ANALYTIC_TABLE_MAX_S / ANALYTIC_TABLE_DT_S)) + 1
-            self._table_t_s = np.arange(n) * ANALYTIC_TABLE_DT_S
-            self._table_bias_m, self._table_var_m2 = coast_error_table(
-                accel, ANALYTIC_TABLE_DT_S, n
-            )
-        self._mem: dict[str, Array] = {}
+        n = int(round(ANALYTIC_TABLE_MAX_S / ANALYTIC_TABLE_DT_S)) + 1 if accel is not None else 0
+        self._table_t_s = np.arange(n) * ANALYTIC_TABLE_DT_S
+        self._table_bias_m, self._table_var_m2 = (
+            coast_error_table(accel, ANALYTIC_TABLE_DT_S, n) if accel is not None else (
+                np.empty(0), np.empty(0))
+        )  # fmt: skip
+        self._state = _initial_state(0)  # (R, N_STATE): the last fix and the coast maxima
 
     @classmethod
     def from_scenario(cls, scenario: Any, fused_model: Any) -> IntegrityMonitor:
@@ -283,72 +286,153 @@ class IntegrityMonitor:
         P : (R, 15, 15) navigator covariance after this epoch's update (15-state order).
         val_m, lal_m : scalar or (R,) alert limits [m].
 
-        Internally the two axes (vertical, lateral) are the last axis of (R, 2) arrays.
+        Each run's arithmetic is scalar, in one numba kernel, so run i is bit-identical
+        whatever the batch (DESIGN.md principle 4).
         """
         P = np.asarray(P, dtype=np.float64)
         r = P.shape[0]
-        fix = np.broadcast_to(np.asarray(gbas_available, dtype=bool), (r,))
-        u = self.u_lat_n  # uᵀ P u written out: einsum's summation order depends on R, and run i
-        # must be bit-identical whatever the batch (DESIGN.md principle 4); u has no down part
-        p_lat = u[0] * u[0] * P[:, 0, 0] + 2.0 * u[0] * u[1] * P[:, 0, 1] + u[1] * u[1] * P[:, 1, 1]
-        p = np.stack([P[:, 2, 2], p_lat], axis=-1)  # δp_D and lateral variances (R, 2)
-        gbas = [np.broadcast_to(np.asarray(x, dtype=np.float64), (r,)) for x in
-                (gbas_vpl_m, gbas_lpl_m, gbas_sigma_vert_m, gbas_sigma_lat_m)]  # fmt: skip
-        with np.errstate(invalid="ignore"):  # a no-fix epoch's GBAS values (NaN) are not used
-            pl_fix = np.maximum(np.stack(gbas[:2], -1), self.k_ffmd * np.sqrt(p))
-            sigma_fix = np.maximum(np.stack(gbas[2:], -1), np.sqrt(p))
-        self._remember(fix, t_s, pl_fix, sigma_fix, p, P[:, 9:12, 9:12])
-        m = self._mem
-        dt = np.where(fix, 0.0, t_s - m["t_fix"])
-        seeded = np.isfinite(dt)[:, None]
-        sigma, bias = self._coast_sigma_bias(np.where(np.isfinite(dt), dt, 0.0), p)
-        coast = (~fix)[:, None] & seeded
-        m["max_sigma"] = np.where(coast, np.maximum(m["max_sigma"], sigma), m["max_sigma"])
-        m["max_bias"] = np.where(coast, np.maximum(m["max_bias"], bias), m["max_bias"])
-        pl_coast = coast_protection_level(
-            m["max_bias"], m["max_sigma"], m["pl"], m["sigma"], self.k_ffmd, self.k_md
-        )
-        pl = np.where(seeded, np.where(fix[:, None], pl_fix, pl_coast), np.inf)
-        al = np.stack(
-            [np.broadcast_to(np.asarray(x, dtype=np.float64), (r,)) for x in (val_m, lal_m)], -1
-        )
-        alert = ~(pl <= al)
-        return IntegrityEpoch(pl[:, 0], pl[:, 1], alert[:, 0], alert[:, 1], ~fix, dt)
+        if self._state.shape[0] != r:
+            self._state = _initial_state(r)
+        vpl, lpl, vpl_alert, lpl_alert, coasting, coast_s = _monitor_step(
+            float(t_s), _per_run(gbas_available, r, np.bool_),
+            _per_run(gbas_vpl_m, r), _per_run(gbas_lpl_m, r),
+            _per_run(gbas_sigma_vert_m, r), _per_run(gbas_sigma_lat_m, r), P,
+            _per_run(val_m, r), _per_run(lal_m, r), self._state, self.u_lat_n[0],
+            self.u_lat_n[1], self.k_ffmd, self.k_md,
+            -1.0 if self.ba_prior_var is None else self.ba_prior_var,
+            self.method is Method.ANALYTIC, self._table_t_s, self._table_bias_m,
+            self._table_var_m2,
+        )  # fmt: skip
+        return IntegrityEpoch(vpl, lpl, vpl_alert, lpl_alert, coasting, coast_s)
 
-    def _remember(
-        self,
-        fix: NDArray[np.bool_],
-        t_s: float,
-        pl_fix: Array,
-        sigma_fix: Array,
-        p: Array,
-        p_ba: Array,
-    ) -> None:
-        """Store the fix of the runs that have one and restart their coast maxima (eq. 5's max
-        over [0, T] includes the fix, t = 0). ``bu``: the ekf bias rate ρ·√λmax(P_ba)."""
-        r = fix.shape[0]
-        if self._mem.get("t_fix", np.empty(0)).shape != (r,):
-            self._mem = {"t_fix": np.full(r, -np.inf), "bu": np.zeros(r)}
-            self._mem.update(
-                {k: np.zeros((r, 2)) for k in ("pl", "sigma", "p", "max_sigma", "max_bias")}
-            )
-        if not fix.any():
-            return
-        sym = 0.5 * (p_ba + np.swapaxes(p_ba, -1, -2))
-        lam = np.maximum(np.linalg.eigvalsh(sym)[..., -1], 0.0)  # λmax: any direction
-        rho = 1.0 if self.ba_prior_var is None else np.minimum(1.0, lam / self.ba_prior_var)
-        new = {"t_fix": np.full(r, t_s), "bu": rho * np.sqrt(lam), "pl": pl_fix,
-               "sigma": sigma_fix, "p": p, "max_sigma": sigma_fix, "max_bias": np.zeros((r, 2))}  # fmt: skip
-        for name, value in new.items():
-            where = fix if self._mem[name].ndim == 1 else fix[:, None]
-            self._mem[name] = np.where(where, value, self._mem[name])
 
-    def _coast_sigma_bias(self, dt: Array, p: Array) -> tuple[Array, Array]:
-        """σ and |b| [m] (R, 2) after ``dt (R,)`` of coast, by the method (module docstring)."""
-        m = self._mem
-        if self.method is Method.EKF:
-            sigma = np.sqrt(p + np.maximum(0.0, m["sigma"] ** 2 - m["p"]))
-            return sigma, np.repeat((0.5 * dt**2 * m["bu"])[:, None], 2, axis=1)
-        bias = np.interp(dt, self._table_t_s, self._table_bias_m, right=np.inf)
-        var = np.interp(dt, self._table_t_s, self._table_var_m2, right=np.inf)
-        return np.sqrt(m["sigma"] ** 2 + var[:, None]), np.repeat(bias[:, None], 2, axis=1)
+# --- the per-epoch kernel ----------------------------------------------------------------------
+
+# columns of the monitor state (R, N_STATE), per run: the last fix (time, ekf bias rate ρ·√λmax,
+# PL, σ and navigator variance of each axis) and the coast maxima of σ and |b| of each axis
+T_FIX, BU, PL, SIGMA, P_FIX, MAX_SIGMA, MAX_BIAS = 0, 1, 2, 4, 6, 8, 10
+N_STATE = 12
+
+
+def _initial_state(r: int) -> Array:
+    """No fix yet: ``t_fix = -inf`` (every other column 0)."""
+    state = np.zeros((r, N_STATE))
+    state[:, T_FIX] = -np.inf
+    return state
+
+
+def _per_run(x: ArrayLike, r: int, dtype: type = np.float64) -> NDArray[Any]:
+    """A scalar or (R,) input as a 1-D array of 1 or R values (the kernel reads value 0 of 1)."""
+    a = np.asarray(x, dtype=dtype).reshape(-1)
+    if a.size not in (1, r):
+        raise InputError(f"integrity monitor: an input has {a.size} values for {r} runs")
+    return a
+
+
+@numba.njit(cache=True, inline="always")
+def _max(a: float, b: float) -> float:
+    """``np.maximum`` of two scalars (NaN if either is NaN)."""
+    return a if (a >= b or a != a) else b
+
+
+@numba.njit(cache=True)
+def _lambda_max_sym3(P: Array, i: int, o: int) -> float:
+    """λmax of the symmetric part of the 3 × 3 block ``P[i, o:o+3, o:o+3]`` (Smith 1961, closed
+    form: the trigonometric solution of the characteristic cubic)."""
+    a00, a11, a22 = P[i, o, o], P[i, o + 1, o + 1], P[i, o + 2, o + 2]
+    a01 = 0.5 * (P[i, o, o + 1] + P[i, o + 1, o])
+    a02 = 0.5 * (P[i, o, o + 2] + P[i, o + 2, o])
+    a12 = 0.5 * (P[i, o + 1, o + 2] + P[i, o + 2, o + 1])
+    off = a01 * a01 + a02 * a02 + a12 * a12
+    if off == 0.0:
+        return max(a00, a11, a22)
+    q = (a00 + a11 + a22) / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    s = math.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * off) / 6.0)
+    det = (
+        b00 * (b11 * b22 - a12 * a12)
+        - a01 * (a01 * b22 - a12 * a02)
+        + a02 * (a01 * a12 - b11 * a02)
+    )
+    c = min(1.0, max(-1.0, det / (2.0 * s * s * s)))
+    return q + 2.0 * s * math.cos(math.acos(c) / 3.0)
+
+
+@numba.njit(cache=True)
+def _interp_right_inf(x: float, xp: Array, fp: Array) -> float:
+    """``np.interp(x, xp, fp, right=inf)`` for one x >= xp[0], the same arithmetic as numpy's."""
+    n = xp.size
+    if x > xp[n - 1]:
+        return math.inf
+    if x == xp[n - 1]:
+        return fp[n - 1]
+    lo, hi = 0, n - 1  # xp[lo] <= x < xp[hi]
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if xp[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    if xp[lo] == x:
+        return fp[lo]
+    slope = (fp[lo + 1] - fp[lo]) / (xp[lo + 1] - xp[lo])
+    return slope * (x - xp[lo]) + fp[lo]
+
+
+@numba.njit(cache=True)
+def _monitor_step(t_s, fix, g_vpl, g_lpl, g_sv, g_sl, P, val, lal, state, u0, u1, k_ffmd, k_md,
+                  ba_prior_var, analytic, tab_t, tab_bias, tab_var):  # fmt: skip  # noqa: ANN001, ANN202
+    """One epoch of every run (module docstring, eq. 4–5): update the state (R, N_STATE) in
+    place; return vpl, lpl (R,) [m], their alerts, coasting (R,) and the coast time (R,) [s]."""
+    R = P.shape[0]
+    vpl, lpl, coast_s = np.empty(R), np.empty(R), np.empty(R)
+    vpl_alert, lpl_alert, coasting = (
+        np.empty(R, np.bool_),
+        np.empty(R, np.bool_),
+        np.empty(R, np.bool_),
+    )
+    p, pl_fix, sigma_fix, pl = np.empty(2), np.empty(2), np.empty(2), np.empty(2)
+    for i in range(R):
+        f = fix[min(i, fix.size - 1)]
+        st = state[i]
+        p[0] = P[i, 2, 2]  # δp_D; the lateral uᵀ P u written out (u has no down part)
+        p[1] = u0 * u0 * P[i, 0, 0] + 2.0 * u0 * u1 * P[i, 0, 1] + u1 * u1 * P[i, 1, 1]
+        g_pl = (g_vpl[min(i, g_vpl.size - 1)], g_lpl[min(i, g_lpl.size - 1)])
+        g_sigma = (g_sv[min(i, g_sv.size - 1)], g_sl[min(i, g_sl.size - 1)])
+        for a in range(2):
+            pl_fix[a] = _max(g_pl[a], k_ffmd * math.sqrt(p[a]))
+            sigma_fix[a] = _max(g_sigma[a], math.sqrt(p[a]))
+        if f:  # store the fix; restart the coast maxima (eq. 5's max over [0, T] includes it)
+            lam = max(_lambda_max_sym3(P, i, 9), 0.0)  # λmax(P_ba): any direction
+            rho = 1.0 if ba_prior_var < 0.0 else min(1.0, lam / ba_prior_var)
+            st[T_FIX], st[BU] = t_s, rho * math.sqrt(lam)
+            for a in range(2):
+                st[PL + a], st[SIGMA + a], st[P_FIX + a] = pl_fix[a], sigma_fix[a], p[a]
+                st[MAX_SIGMA + a], st[MAX_BIAS + a] = sigma_fix[a], 0.0
+        dt = 0.0 if f else t_s - st[T_FIX]
+        seeded = math.isfinite(dt)
+        dtc = dt if seeded else 0.0
+        if analytic:
+            bias = _interp_right_inf(dtc, tab_t, tab_bias)
+            var = _interp_right_inf(dtc, tab_t, tab_var)
+        else:
+            bias = 0.5 * (dtc * dtc) * st[BU]
+        for a in range(2):
+            if analytic:
+                sigma = math.sqrt(st[SIGMA + a] * st[SIGMA + a] + var)
+            else:
+                sigma = math.sqrt(p[a] + _max(0.0, st[SIGMA + a] * st[SIGMA + a] - st[P_FIX + a]))
+            if seeded and not f:
+                st[MAX_SIGMA + a] = _max(st[MAX_SIGMA + a], sigma)
+                st[MAX_BIAS + a] = _max(st[MAX_BIAS + a], bias)
+            if not seeded:
+                pl[a] = math.inf
+            elif f:
+                pl[a] = pl_fix[a]
+            else:
+                pl[a] = coast_protection_level(st[MAX_BIAS + a], st[MAX_SIGMA + a], st[PL + a],
+                                               st[SIGMA + a], k_ffmd, k_md)  # fmt: skip
+        vpl[i], lpl[i], coasting[i], coast_s[i] = pl[0], pl[1], not f, dt
+        vpl_alert[i] = not pl[0] <= val[min(i, val.size - 1)]
+        lpl_alert[i] = not pl[1] <= lal[min(i, lal.size - 1)]
+    return vpl, lpl, vpl_alert, lpl_alert, coasting, coast_s

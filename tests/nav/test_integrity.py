@@ -147,6 +147,25 @@ def test_runs_are_independent_and_scalar_inputs_broadcast() -> None:
     assert e.vpl_m[0] > 4.0
 
 
+@pytest.mark.parametrize("method", ["ekf", "analytic"])
+def test_run_i_is_bit_identical_whatever_the_batch(method: str) -> None:
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(50, 15, 15))
+    P = np.einsum("rij,rkj->rik", A, A) * 0.1  # (50, 15, 15) positive definite, all different
+    fix = rng.random((300, 50)) < 0.5
+    fix[100:200] = False  # an outage
+
+    def series(r: slice) -> np.ndarray:
+        m = _monitor(method, 2e-3)
+        out = [m.step(0.1 * e, fix[e, r], 4.0, 6.0, 0.6, 0.9, P[r] * (1.0 + 0.01 * e), 20.0, 40.0)
+               for e in range(300)]  # fmt: skip
+        return np.array([[o.vpl_m, o.lpl_m, o.coast_s] for o in out])
+
+    batch = series(slice(0, 50))
+    for i in range(5):
+        assert np.array_equal(series(slice(i, i + 1))[..., 0], batch[..., i])
+
+
 def test_constructor_and_scenario() -> None:
     with pytest.raises(InputError, match="method"):
         ig.IntegrityMonitor("kalman", K_FFMD, K_MD, COURSE)
