@@ -48,13 +48,60 @@ def parity_matrix(H: Array) -> Array:
 
 
 def parity_projector(H: Array, W: Array) -> Array:
-    """``Q = W - W H (HᵀWH)⁻¹ HᵀW = Vᵀ(VΣVᵀ)⁻¹V`` for ``W = diag(w) (..., n)`` (0 = excluded)."""
-    WH = W[..., :, None] * H  # (..., n, 3)
-    A = np.einsum("ni,...nj->...ij", H, WH)
-    Q = -WH @ np.linalg.solve(A, np.swapaxes(WH, -1, -2))
-    idx = np.arange(H.shape[0])
-    Q[..., idx, idx] += W
+    """``Q = W - W H (HᵀWH)⁻¹ HᵀW = Vᵀ(VΣVᵀ)⁻¹V`` for ``W = diag(w) (..., n)`` (0 = excluded).
+
+    Each ``(n, n)`` projector is formed on its own (a numba loop), so it does not depend on the
+    other leading entries (run i is bit-identical whatever the batch).
+    """
+    Hc = np.ascontiguousarray(H, dtype=np.float64)
+    Wc = np.ascontiguousarray(W, dtype=np.float64)
+    n = Hc.shape[0]
+    return _projectors(Hc, Wc.reshape(-1, n)).reshape(Wc.shape + (n,))
+
+
+@numba.njit(cache=True)
+def _projectors(H, W):  # noqa: ANN001, ANN202
+    """Q (M, n, n) of :func:`parity_projector` for each row of W (M, n); H (n, 3)."""
+    M, n = W.shape
+    Q = np.empty((M, n, n))
+    WH, G, A = np.empty((n, 3)), np.empty((n, 3)), np.empty((3, 3))
+    for m in range(M):
+        for i in range(n):
+            for a in range(3):
+                WH[i, a] = W[m, i] * H[i, a]
+        for a in range(3):
+            for b in range(3):
+                acc = 0.0
+                for i in range(n):
+                    acc += H[i, a] * WH[i, b]
+                A[a, b] = acc  # Hᵀ W H
+        inv = _inverse3(A)
+        for i in range(n):
+            for a in range(3):
+                G[i, a] = WH[i, 0] * inv[0, a] + WH[i, 1] * inv[1, a] + WH[i, 2] * inv[2, a]
+        for i in range(n):
+            for j in range(n):
+                Q[m, i, j] = -(G[i, 0] * WH[j, 0] + G[i, 1] * WH[j, 1] + G[i, 2] * WH[j, 2])
+            Q[m, i, i] += W[m, i]
     return Q
+
+
+@numba.njit(cache=True)
+def _inverse3(A):  # noqa: ANN001, ANN202
+    """Inverse of a 3 × 3 matrix by its adjugate (A = HᵀWH is positive definite)."""
+    c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
+    c01 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
+    c02 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
+    det = A[0, 0] * c00 + A[0, 1] * c01 + A[0, 2] * c02
+    inv = np.empty((3, 3))
+    inv[0, 0], inv[1, 0], inv[2, 0] = c00 / det, c01 / det, c02 / det
+    inv[0, 1] = (A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]) / det
+    inv[1, 1] = (A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]) / det
+    inv[2, 1] = (A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]) / det
+    inv[0, 2] = (A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]) / det
+    inv[1, 2] = (A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]) / det
+    inv[2, 2] = (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]) / det
+    return inv
 
 
 def gm_window_variance(phi: float, n_short: int, n_base: int) -> float:
@@ -84,15 +131,60 @@ def fdi_thresholds(p_false_alarm: float, K: int) -> Array:
 
 
 @numba.njit(cache=True)
-def _parity_statistics(Q, which, d, thresholds):  # noqa: ANN001, ANN202
+def _accumulate(dtheta, dv, part, t0, n_part, n_c):  # noqa: ANN001, ANN202
+    """Add samples ``t0 …`` of (R, K, T, 3) increments to the chunk sum ``part (R, 2, 3K)`` (in
+    place, one sample after the other) until it holds ``n_c``; return (next t, samples in it)."""
+    R, K, T = dtheta.shape[0], dtheta.shape[1], dtheta.shape[2]
+    take = min(n_c - n_part, T - t0)
+    acc = np.empty(6)  # the six running sums of (r, k), kept in registers, in sample order
+    for r in range(R):
+        for k in range(K):
+            for i in range(3):
+                acc[i], acc[3 + i] = part[r, 0, 3 * k + i], part[r, 1, 3 * k + i]
+            for t in range(t0, t0 + take):
+                for i in range(3):
+                    acc[i] += dtheta[r, k, t, i]
+                    acc[3 + i] += dv[r, k, t, i]
+            for i in range(3):
+                part[r, 0, 3 * k + i], part[r, 1, 3 * k + i] = acc[i], acc[3 + i]
+    return t0 + take, n_part + take
+
+
+@numba.njit(cache=True)
+def _push_chunk(ring, short, base, chunk, j, n_short):  # noqa: ANN001, ANN202
+    """Chunk j enters the short window, chunk j - n_short moves to the baseline and chunk
+    j - n_ring leaves it (running sums (R, 2, 3K), in place); the chunk sum is then reset to 0.
+    """
+    n_ring = ring.shape[0]
+    ring2, short1, base1 = ring.reshape(n_ring, -1), short.reshape(-1), base.reshape(-1)
+    chunk1 = chunk.reshape(-1)
+    if j >= n_short:
+        moving = ring2[(j - n_short) % n_ring]
+        for i in range(chunk1.size):
+            short1[i] -= moving[i]
+            base1[i] += moving[i]
+    if j >= n_ring:
+        leaving = ring2[j % n_ring]
+        for i in range(chunk1.size):
+            base1[i] -= leaving[i]
+    slot = ring2[j % n_ring]
+    for i in range(chunk1.size):
+        slot[i] = chunk1[i]
+        short1[i] += chunk1[i]
+        chunk1[i] = 0.0
+
+
+@numba.njit(cache=True)
+def _parity_test(Q, which, d, thresholds, t_s, detect_time_s):  # noqa: ANN001, ANN202
     """y = Q d and the test ratios D / T with D = dᵀ Q d (GLT detection, pᵀ(VΣVᵀ)⁻¹p).
 
     Q (P, 2, n, n) per pattern, which (R,) pattern of each run, d (R, 2, n), thresholds (R, 1).
-    Returns y (R, 2, n) and ratio (R, 2).
+    Returns y (R, 2, n), ratio (R, 2), its maximum (R,) and the alarm (R,); the first alarm's
+    time ``t_s`` goes to ``detect_time_s (R,)`` (in place).
     """
     R, S, n = d.shape
     y = np.empty_like(d)
-    ratio = np.empty((R, S))
+    ratio, top, alarm = np.empty((R, S)), np.empty(R), np.zeros(R, np.bool_)
     for r in range(R):
         q = which[r]
         for c in range(S):
@@ -104,7 +196,48 @@ def _parity_statistics(Q, which, d, thresholds):  # noqa: ANN001, ANN202
                 y[r, c, i] = acc
                 D += d[r, c, i] * acc
             ratio[r, c] = D / thresholds[r, 0]
-    return y, ratio
+            top[r] = ratio[r, c] if c == 0 or ratio[r, c] > top[r] else top[r]
+            alarm[r] |= ratio[r, c] > 1.0
+        if alarm[r] and np.isnan(detect_time_s[r]):
+            detect_time_s[r] = t_s
+    return y, ratio, top, alarm
+
+
+@numba.njit(cache=True)
+def _signal_variance(include, C_sb, d_rate, sf2, mis2):  # noqa: ANN001, ANN202
+    """(R, 2, 3K) variance of d from scale factor and misalignment on the signal change.
+
+    include (R, K), C_sb (K, 3, 3), d_rate (R, 2, 3K) mean-rate differences, sf2 / mis2 (2,)
+    the squared scale-factor and misalignment stds of gyro and accel. The signal change is the
+    fused (trusted-IMU average) d rotated into each sensor frame.
+    """
+    R, S, n = d_rate.shape
+    K = n // 3
+    out = np.empty((R, S, n))
+    ds_b, ds = np.empty(3), np.empty(3)
+    for r in range(R):
+        n_inc = 0
+        for k in range(K):
+            n_inc += include[r, k]
+        for c in range(S):
+            for i in range(3):  # mean over trusted IMUs of C_bs d_s
+                acc = 0.0
+                for k in range(K):
+                    if include[r, k]:
+                        for j in range(3):
+                            acc += C_sb[k, j, i] * d_rate[r, c, 3 * k + j]
+                ds_b[i] = acc / n_inc
+            for k in range(K):
+                for i in range(3):
+                    ds[i] = (
+                        C_sb[k, i, 0] * ds_b[0] + C_sb[k, i, 1] * ds_b[1] + C_sb[k, i, 2] * ds_b[2]
+                    )
+                total = ds[0] * ds[0] + ds[1] * ds[1] + ds[2] * ds[2]
+                for i in range(3):
+                    out[r, c, 3 * k + i] = sf2[c] * (ds[i] * ds[i]) + mis2[c] * (
+                        total - ds[i] * ds[i]
+                    )
+    return out
 
 
 @dataclass(frozen=True)
@@ -197,7 +330,12 @@ class ParityFdi:
         self.include = np.ones((R, self.K), dtype=bool)
         self.isolated_imu = np.full(R, -1, dtype=np.int64)
         self.detect_time_s = np.full(R, np.nan)
+        self._sf2 = np.array([model.gyro.scale_factor_sigma**2, model.accel.scale_factor_sigma**2])
+        self._mis2 = np.array(
+            [model.gyro.misalignment_sigma_rad**2, model.accel.misalignment_sigma_rad**2]
+        )
         self._patterns: tuple[NDArray[np.int64], NDArray[np.intp]] | None = None
+        self._q_now: tuple[int, Array] | None = None  # (baseline chunks, Q of the patterns)
         self._include_changed()
 
     @staticmethod
@@ -240,94 +378,57 @@ class ParityFdi:
             self._var_cache[n_base_chunks] = np.repeat(np.array(var)[:, None], 3 * self.K, axis=1)
         return self._var_cache[n_base_chunks]
 
-    def _push(self, chunk: Array) -> None:
-        """Add one chunk sum (R, 2, 3K) to the short window / baseline running sums."""
-        n_ring, j = self._ring.shape[0], self._chunks
-        if j >= self.n_short:
-            moving = self._ring[(j - self.n_short) % n_ring]
-            self._short -= moving
-            self._base += moving
-            self._nb += 1
-        if j >= n_ring:
-            self._base -= self._ring[j % n_ring]
-            self._nb -= 1
-        self._ring[j % n_ring] = chunk
-        self._short += chunk
+    def _push(self) -> None:
+        """The completed chunk sum ``_part`` joins the short window / baseline running sums."""
+        j = self._chunks
+        _push_chunk(self._ring, self._short, self._base, self._part, j, self.n_short)
+        self._nb += int(j >= self.n_short) - int(j >= self._ring.shape[0])
         self._chunks += 1
-
-    def _chunks_of(self, dtheta: Array, dv: Array) -> list[tuple[Array, int]]:
-        """Split (R, K, T, 3) samples into completed chunk sums (R, 2, 3K) with the index of
-        their last sample; keep the partial chunk."""
-        done, t = [], 0
-        T = dtheta.shape[2]
-        while t < T:
-            take = min(self.n_c - self._n_part, T - t)
-            for s, x in enumerate((dtheta, dv)):
-                self._part[:, s] += x[:, :, t : t + take].sum(axis=2).reshape(self.R, -1)
-            self._n_part += take
-            t += take
-            if self._n_part == self.n_c:
-                done.append((self._part, t - 1))
-                self._part, self._n_part = np.zeros_like(self._part), 0
-        return done
-
-    def _signal_variance(self, d_rate: Array) -> Array:
-        """(R, 2, 3K) variance of d from scale factor and misalignment on the signal change.
-
-        The signal change is the fused (trusted-IMU average) d rotated into each sensor frame.
-        """
-        sig = []
-        for s, sm in enumerate((self.model.gyro, self.model.accel)):
-            ds_s = d_rate[:, s].reshape(self.R, self.K, 3)
-            ds_b = np.einsum("rk,kji,rkj->ri", self.include, self.C_sb, ds_s)
-            ds_b /= self.include.sum(axis=1)[:, None]
-            ds = np.einsum("kij,rj->rki", self.C_sb, ds_b)  # (R, K, 3)
-            total = np.sum(ds**2, axis=-1, keepdims=True)
-            v = sm.scale_factor_sigma**2 * ds**2 + sm.misalignment_sigma_rad**2 * (total - ds**2)
-            sig.append(v.reshape(self.R, -1))
-        return np.stack(sig, axis=1)
 
     def _projectors(self, d: Array) -> tuple[Array, NDArray[np.intp]]:
         """Q per distinct (Σ, include) pattern ``(P, 2, 3K, 3K)`` and each run's pattern (R,)."""
         var = self._variance(self._nb)
         if self._signal_terms:  # Σ differs per run: one pattern per run
             inc3 = np.repeat(self.include, 3, axis=1)[:, None, :]  # (R, 1, 3K)
-            W = inc3 / (var + self._signal_variance(d))  # Σ⁻¹, 0 for excluded IMUs
+            sig = _signal_variance(self.include, self.C_sb, d, self._sf2, self._mis2)
+            W = inc3 / (var + sig)  # Σ⁻¹, 0 for excluded IMUs
             return parity_projector(self.H, W), np.arange(self.R)
         if self._patterns is None:  # recomputed after an exclusion only
             codes = self.include @ (1 << np.arange(self.K))  # include pattern as an integer
             if (codes == codes[0]).all():
                 self._patterns = (codes[:1], np.zeros(self.R, dtype=np.intp))
             else:
-                self._patterns = np.unique(codes, return_inverse=True)
+                codes_u, which = np.unique(codes, return_inverse=True)
+                self._patterns = (codes_u, which.ravel())
         patterns, which = self._patterns
-        Q = []
-        for code in patterns:
-            key = (self._nb, int(code))
-            if key not in self._q_cache:
-                row = np.repeat((int(code) >> np.arange(self.K)) & 1, 3).astype(float)
-                self._q_cache[key] = parity_projector(self.H, row[None] / var)
-            Q.append(self._q_cache[key])
-        return (Q[0][None] if len(Q) == 1 else np.stack(Q)), which.ravel()
+        if self._q_now is None or self._q_now[0] != self._nb:  # the baseline grew, or exclusion
+            Q = []
+            for code in patterns:
+                key = (self._nb, int(code))
+                if key not in self._q_cache:
+                    row = np.repeat((int(code) >> np.arange(self.K)) & 1, 3).astype(float)
+                    self._q_cache[key] = parity_projector(self.H, row[None] / var)
+                Q.append(self._q_cache[key])
+            self._q_now = (self._nb, np.stack(Q))
+        return self._q_now[1], which
 
     def _test(self, t_s: float) -> Array:
         """Test the current window; isolate and exclude. Returns the test ratio (R,)."""
         dur = self.n_c * self.dt_s
         d = self._short / (self.n_short * dur) - self._base / (self._nb * dur)  # mean rates
         Q, which = self._projectors(d)
-        y, ratio = _parity_statistics(Q, which, d, self._thresholds_r)
-        n_inc = self._n_inc
-        alarm = (ratio > 1.0).any(axis=1)
-        self.detect_time_s[alarm & np.isnan(self.detect_time_s)] = t_s
+        y, ratio, top, alarm = _parity_test(
+            Q, which, d, self._thresholds_r, t_s, self.detect_time_s
+        )
         if self.exclude and alarm.any():
-            for r in np.flatnonzero(alarm & (n_inc >= 2)):
+            for r in np.flatnonzero(alarm & (self._n_inc >= 2)):
                 self._isolate(int(r), Q[which[r]], y[r], ratio[r])
             self._include_changed()
-        return ratio.max(axis=1)
+        return top
 
     def _include_changed(self) -> None:
         """Refresh what depends on the include mask (patterns, dof, thresholds)."""
-        self._patterns = None
+        self._patterns, self._q_now = None, None
         self._n_inc = self.include.sum(axis=1)
         self._thresholds_r = self.thresholds[self._n_inc][:, None]
 
@@ -372,10 +473,15 @@ class ParityFdi:
             dv = dv - centripetal_s(dth_b, self.C_sb, self._lever_arm, self.dt_s)
         alarm = np.zeros(self.R, dtype=bool)
         stat = np.full(self.R, np.nan)
-        for chunk, i in self._chunks_of(dth, dv):
-            self._push(chunk)
+        i, T = 0, dth.shape[2]
+        while i < T:  # complete the chunks, each sum sample by sample (any block split agrees)
+            i, self._n_part = _accumulate(dth, dv, self._part, i, self._n_part, self.n_c)
+            if self._n_part < self.n_c:
+                break
+            self._push()
+            self._n_part = 0
             if self._chunks >= self.n_short and self._nb >= self.n_short:
-                ratio = self._test(float(t[i]))
+                ratio = self._test(float(t[i - 1]))
                 alarm |= ratio > 1.0
                 stat = np.fmax(stat, ratio)
         return FdiState(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -280,3 +281,34 @@ def test_fdi_blocks_of_any_length_give_the_same_decisions() -> None:
     assert np.all(np.isfinite(a.detect_time_s)) and np.all(a.isolated_imu == 0)
     np.testing.assert_array_equal(a.detect_time_s, b.detect_time_s)
     np.testing.assert_array_equal(a.include, b.include)
+
+
+def test_fdi_statistic_is_bit_identical_for_any_batch_and_block_split() -> None:
+    # Σ per run (scale factor and misalignment in motion) on a skewed set: every run alone, in
+    # a batch of 50, and in blocks of 5 instead of 10 samples gives the same test ratios
+    model = replace(
+        MODEL,
+        gyro=replace(MODEL.gyro, scale_factor_sigma=3e-4, misalignment_sigma_rad=1e-3),
+        accel=replace(MODEL.accel, scale_factor_sigma=3e-4, misalignment_sigma_rad=1e-3),
+    )
+    C = mounting_dcms("tetrahedral", 4)
+    t = DT * np.arange(1, 301)
+    dth = np.stack([0.3 * np.sin(t), 0.2 * np.cos(0.5 * t), 0.1 * t], axis=1) * DT
+    dv = np.tile([0.5 * DT, 0.0, -G * DT], (300, 1))
+
+    def ratios(runs: np.ndarray, block: int) -> np.ndarray:
+        arr = ImuArray(model, C, None, 1 / DT, 7, runs)
+        fdi = ParityFdi(model, C, runs.size, 1 / DT, baseline_s=1.0)
+        out = []
+        for b in range(0, 300, block):
+            out.append(
+                fdi.step(arr.sample(dth[b : b + block], dv[b : b + block], t[b : b + block]))
+            )
+        every = 10 // block  # one test per 10 samples
+        return np.array([o.statistic for o in out[every - 1 :: every]])
+
+    batch = ratios(np.arange(50), 10)
+    assert np.isfinite(batch[-1]).all()
+    for i in range(5):
+        assert np.array_equal(ratios(np.array([i]), 10)[:, 0], batch[:, i], equal_nan=True)
+    assert np.array_equal(ratios(np.arange(5), 5), batch[:, :5], equal_nan=True)
