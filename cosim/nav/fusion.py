@@ -22,6 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -61,7 +62,9 @@ def fusion_gains(C_sb: Array, include: NDArray[np.bool_], weights: Array | None 
     if (include.sum(axis=-1) == 0).any():
         raise CosimError("fusion: a run has every IMU excluded; nothing left to fuse")
     HtW = np.swapaxes(C_sb, -1, -2) * W[..., None, :]  # (..., K, 3, 3): C_kᵀ diag(W_k)
-    A = np.einsum("...kij,kjl->...il", HtW, C_sb)  # Hᵀ W H
+    A = HtW[..., 0, :, :] @ C_sb[0]  # Hᵀ W H = Σ_k C_kᵀ W_k C_k, in IMU order (no einsum,
+    for k in range(1, K):  # whose summation order depends on the batch)
+        A = A + HtW[..., k, :, :] @ C_sb[k]
     return np.linalg.solve(A[..., None, :, :], HtW)  # (Hᵀ W H)⁻¹ Hᵀ W, per IMU block
 
 
@@ -97,23 +100,18 @@ def fuse(
     inc = _include(include, R, K)
     if method == "auto":
         method = "average" if weights is None else "least_squares"
-    if method == "average":
-        n = inc.sum(axis=1)
-        if (n == 0).any():
-            raise CosimError("fusion: a run has every IMU excluded; nothing left to fuse")
-        aligned = bool(np.all(C == C[:1]))
-        w = (inc / n[:, None])[:, :, None, None]  # (R, K, 1, 1)
+    if method == "average":  # the paper: the mean of the K outputs rotated to body
 
         def combine(m: Array, s: int) -> Array:
-            if aligned:  # the paper: the mean of the K outputs, then one rotation to body
-                mean = (m * w).sum(axis=1)
-                return mean if np.array_equal(C[0], np.eye(3)) else mean @ C[0]
-            return ((m @ C) * w).sum(axis=1)  # mean of C_bs m (rows: mᵀ C_sb)
+            out, ok = _average(m, inc, C)
+            if not ok:
+                raise CosimError("fusion: a run has every IMU excluded; nothing left to fuse")
+            return out
     elif method == "least_squares":
         gains = [fusion_gains(C, inc, None if weights is None else weights[s]) for s in (0, 1)]
 
         def combine(m: Array, s: int) -> Array:
-            return (m @ np.swapaxes(gains[s], -1, -2)).sum(axis=1)  # WLS: Σ_k G_k m_k
+            return _gain_sum(m, gains[s])  # WLS: Σ_k G_k m_k
     else:
         raise InputError(f"fusion.method = {method!r}: allowed auto, average, least_squares")
     dtheta_b = combine(dtheta_s_rad, 0)
@@ -122,6 +120,58 @@ def fuse(
             raise InputError("fusion: the lever-arm correction needs dt_s")
         dv_s_mps = dv_s_mps - centripetal_s(dtheta_b, C, np.asarray(lever_arm_b_m, float), dt_s)
     return dtheta_b, combine(dv_s_mps, 1)
+
+
+@numba.njit(cache=True)
+def _average(m, include, C_sb):  # noqa: ANN001, ANN202
+    """Mean over the included IMUs of ``C_bs m`` (rows: mᵀ C_sb): m (R, K, T, 3), include (R, K),
+    C_sb (K, 3, 3). Returns the (R, T, 3) mean and False if a run has no IMU included.
+
+    Identical identity mountings (the paper) skip the rotation: Σ_k (1/n) m_k, in IMU order.
+    """
+    R, K, T = m.shape[0], m.shape[1], m.shape[2]
+    out = np.empty((R, T, 3))
+    plain = True
+    for k in range(K):
+        for i in range(3):
+            for j in range(3):
+                plain &= C_sb[k, i, j] == (1.0 if i == j else 0.0)
+    w = np.empty(K)
+    for r in range(R):
+        n = 0
+        for k in range(K):
+            n += include[r, k]
+        if n == 0:
+            return out, False
+        for k in range(K):
+            w[k] = include[r, k] / n
+        for t in range(T):
+            for i in range(3):
+                acc = 0.0
+                for k in range(K):
+                    x = m[r, k, t, i] if plain else (
+                        C_sb[k, 0, i] * m[r, k, t, 0] + C_sb[k, 1, i] * m[r, k, t, 1]
+                        + C_sb[k, 2, i] * m[r, k, t, 2])  # fmt: skip
+                    acc = x * w[k] if k == 0 else acc + x * w[k]
+                out[r, t, i] = acc
+    return out, True
+
+
+@numba.njit(cache=True)
+def _gain_sum(m, G):  # noqa: ANN001, ANN202
+    """``Σ_k G_k m_k``: m (R, K, T, 3), G (R, K, 3, 3) -> (R, T, 3), in IMU order."""
+    R, K, T = m.shape[0], m.shape[1], m.shape[2]
+    out = np.zeros((R, T, 3))
+    for r in range(R):
+        for k in range(K):
+            for t in range(T):
+                for i in range(3):
+                    out[r, t, i] += (
+                        G[r, k, i, 0] * m[r, k, t, 0]
+                        + G[r, k, i, 1] * m[r, k, t, 1]
+                        + G[r, k, i, 2] * m[r, k, t, 2]
+                    )
+    return out
 
 
 def centripetal_s(dtheta_b_rad: Array, C_sb: Array, lever_arm_b_m: Array, dt_s: float) -> Array:

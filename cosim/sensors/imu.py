@@ -94,12 +94,12 @@ class ImuSamples:
 
 
 @numba.njit(cache=True)
-def _error_kernel(pcg, gm, A, b0, phi, gm_drive, white_sd, true_s, dt, out_g, out_a):  # noqa: ANN001
+def _error_kernel(pcg, gm, A, b0, phi, gm_drive, white_sd, true_s, dt, out):  # noqa: ANN001
     """eq. (1)–(2) on one block: every run r, IMU k, sample t, channel c (gyro xyz, accel xyz).
 
     pcg (R,K,4) uint64, gm (R,K,6) GM state [u] (updated), A (R,K,2,3,3) (I+M)(1+s_f),
     b0 (R,K,6) [u], phi/gm_drive/white_sd (6,), true_s (K,T,6) true increments in sensor frames,
-    out_g/out_a (R,K,T,3) increments.
+    out (2,R,K,T,3) increments of gyro and accel.
     """
     R, K, T = pcg.shape[0], pcg.shape[1], true_s.shape[1]
     z = np.empty(NORMALS_PER_SAMPLE)
@@ -122,11 +122,10 @@ def _error_kernel(pcg, gm, A, b0, phi, gm_drive, white_sd, true_s, dt, out_g, ou
                         true_s[k, t, 3 * s + 1],
                         true_s[k, t, 3 * s + 2],
                     )
-                    out = out_g if s == 0 else out_a
                     for i in range(3):
                         c = 3 * s + i
                         y = a[s, i, 0] * x0 + a[s, i, 1] * x1 + a[s, i, 2] * x2  # eq. (1)
-                        out[r, k, t, i] = y + bias_dt[c] + g[c] * dt + white_sd[c] * z[c]
+                        out[s, r, k, t, i] = y + bias_dt[c] + g[c] * dt + white_sd[c] * z[c]
                         g[c] = phi[c] * g[c] + gm_drive[c] * z[6 + c]  # eq. (2)
             gm[r, k] = g
             pcg[r, k, 0], pcg[r, k, 1] = hi, lo
@@ -217,13 +216,19 @@ class ImuArray:
         self.faults = tuple(faults)
         self._turn_on()
         self._has_lever_arm = bool(np.any(arm))
+        self._body_axes = bool(np.array_equal(self.C_sb, np.broadcast_to(np.eye(3), (K, 3, 3))))
         tau = model.channel("gm_tau_s")
         self._phi = np.exp(-self.dt_s / tau)  # eq. (2), exact for any step
         self._gm_drive = model.channel("gm_sigma_u") * np.sqrt(-np.expm1(-2.0 * self.dt_s / tau))
         self._white_sd = model.channel("white_density_u_rthz") * math.sqrt(self.dt_s)  # N √dt
         R = self.runs.size
         self._rem = np.zeros((2, R, K, 3))
-        self._last = np.zeros((2, R, K, 3))
+        self._last = np.zeros((2, R, K, 3))  # the last output, for stuck faults
+        self._has_stuck = any(f.kind is FaultKind.STUCK for f in self.faults)
+        sms = (model.gyro, model.accel)
+        self._sat_u_s = [np.full(3, sm.saturation_u * self.dt_s) for sm in sms]
+        self._quantum = [np.full(3, sm.quantum_u_s) for sm in sms]
+        self._shaped = [sm.quantum_u_s > 0.0 or math.isfinite(sm.saturation_u) for sm in sms]
         self._w_prev: Array | None = None
         self._fault_gens = {
             i: [generator(self.seed, int(r), Source.IMU, FAULT_STREAM_BASE + i) for r in self.runs]
@@ -292,13 +297,17 @@ class ImuArray:
             lever = np.cross(w_dot, r) + np.cross(w, np.cross(w, r))  # Groves eq. (2.174)
             dv_k = dv_k + lever * dt  # (K, T, 3)
         true_s = np.empty((self.count, dtheta_b.shape[0], 6))
+        if self._body_axes:  # every sensor frame is the body frame
+            true_s[..., :3], true_s[..., 3:] = dtheta_b, dv_k
+            return true_s
         C_bs = np.swapaxes(self.C_sb, 1, 2)
         true_s[..., :3] = dtheta_b @ C_bs  # rows: (C_sb Δθ)ᵀ
         true_s[..., 3:] = dv_k @ C_bs
         return true_s
 
-    def _apply_faults(self, out: tuple[Array, Array], t_s: Array) -> NDArray[np.bool_]:
-        """Add step/ramp/noise faults in place; return the stuck masks (2, K, T, 3)."""
+    def _apply_faults(self, out: Array, t_s: Array) -> NDArray[np.bool_]:
+        """Add step/ramp/noise faults to ``out (2, R, K, T, 3)`` in place; return the stuck masks
+        (2, K, T, 3)."""
         stuck = np.zeros((2, self.count, t_s.size, 3), dtype=np.bool_)
         dt = self.dt_s
         for i, f in enumerate(self.faults):
@@ -341,9 +350,9 @@ class ImuArray:
             raise InputError(
                 f"IMU truth: dtheta {dth.shape}, dv {dv.shape} for {T} times; need (T, 3) each"
             )
-        R, K, dt, m = self.runs.size, self.count, self.dt_s, self.model
+        R, K, dt = self.runs.size, self.count, self.dt_s
         true_s = self._true_sensor(dth, dv)
-        out = (np.empty((R, K, T, 3)), np.empty((R, K, T, 3)))
+        out = np.empty((2, R, K, T, 3))  # gyro, accel
         _error_kernel(
             self._pcg,
             self._gm,
@@ -354,21 +363,22 @@ class ImuArray:
             self._white_sd,
             true_s,
             dt,
-            out[0],
-            out[1],
+            out,
         )
-        stuck = self._apply_faults(out, t)
-        for s, sm in enumerate((m.gyro, m.accel)):
-            if sm.quantum_u_s > 0.0 or math.isfinite(sm.saturation_u) or stuck[s].any():
+        stuck = self._apply_faults(out, t) if self.faults else None
+        for s in range(2):
+            if self._shaped[s] or (stuck is not None and stuck[s].any()):
+                if stuck is None:
+                    stuck = np.zeros((2, K, T, 3), dtype=np.bool_)
                 _output_kernel(
                     out[s],
-                    np.full(3, sm.saturation_u * dt),
-                    np.full(3, sm.quantum_u_s),
+                    self._sat_u_s[s],
+                    self._quantum[s],
                     self._rem[s],
                     stuck[s],
                     self._last[s],
                 )
-            else:
+            elif self._has_stuck:
                 self._last[s] = out[s][:, :, -1]
         return ImuSamples(t, dt, out[0], out[1])
 

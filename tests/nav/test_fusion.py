@@ -157,3 +157,20 @@ def test_fusion_bad_input() -> None:
         fuse(x, x, C, None, (np.ones((3, 2)), np.ones((3, 3))))
     with pytest.raises(InputError):
         fuse(x, x, C, method="median")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("mounting, K", [("aligned", 3), ("tetrahedral", 4)])
+@pytest.mark.parametrize("method", ["average", "least_squares"])
+def test_run_i_is_bit_identical_whatever_the_batch(mounting: str, K: int, method: str) -> None:
+    rng = np.random.default_rng(8)
+    C = mounting_dcms(mounting, K)
+    dth, dv = rng.normal(size=(2, 50, K, 20, 3))
+    inc = rng.random((50, K)) < 0.8
+    inc[:, 0] = True  # every run keeps an IMU
+    w = (rng.uniform(0.5, 2.0, (K, 3)), rng.uniform(0.5, 2.0, (K, 3)))
+    arm = rng.normal(scale=0.3, size=(K, 3))
+    batch = fuse(dth, dv, C, inc, w, arm, 0.01, method)
+    for i in range(5):
+        alone = fuse(dth[i : i + 1], dv[i : i + 1], C, inc[i : i + 1], w, arm, 0.01, method)
+        for a, b in zip(alone, batch, strict=True):
+            assert np.array_equal(a[0], b[i])
