@@ -154,11 +154,24 @@ def coast_error_table(model: AccelDiffusion, dt_s: float, n: int) -> tuple[Array
     mean = np.array([model.b0_mean_mps2, 0.0, 0.0])
     phi_m, qd = gm_chain_moments([dt_s], model.gm_tau_s, model.q_b_m2ps5, model.q_v_m2ps3,
                                  np.eye(3), np.zeros((3, 3)))  # fmt: skip
-    phi, qd = phi_m[0], qd[0]  # mean0 = I gives Φ itself
+    return _moment_recursion(phi_m[0], qd[0], mean, cov, n)  # mean0 = I gives Φ itself
+
+
+@numba.njit(cache=True)
+def _moment_recursion(phi, qd, mean, cov, n):  # noqa: ANN001, ANN202
+    """``(|m_h|, P_hh)`` of ``m ← Φ m``, ``P ← (Φ P) Φᵀ + Q_d`` for n steps (3-state chain)."""
     bias, var = np.empty(n), np.empty(n)
+    m, P, FP = mean.copy(), cov.copy(), np.empty((3, 3))
     for k in range(n):
-        bias[k], var[k] = abs(mean[2]), cov[2, 2]
-        mean, cov = phi @ mean, phi @ cov @ phi.T + qd
+        bias[k], var[k] = abs(m[2]), P[2, 2]
+        m = phi @ m
+        for i in range(3):
+            for j in range(3):
+                FP[i, j] = phi[i, 0] * P[0, j] + phi[i, 1] * P[1, j] + phi[i, 2] * P[2, j]
+        for i in range(3):
+            for j in range(3):
+                P[i, j] = (FP[i, 0] * phi[j, 0] + FP[i, 1] * phi[j, 1] + FP[i, 2] * phi[j, 2]
+                           + qd[i, j])  # fmt: skip
     return bias, var
 
 
@@ -230,10 +243,11 @@ class IntegrityMonitor:
         self.k_ffmd, self.k_md = float(k_ffmd), float(k_md)
         self.u_lat_n = np.array([-np.sin(course_rad), np.cos(course_rad), 0.0])  # right of course
         self.ba_prior_var = None if ba_prior_sigma_mps2 is None else ba_prior_sigma_mps2**2
-        n = int(round(ANALYTIC_TABLE_MAX_S / ANALYTIC_TABLE_DT_S)) + 1 if accel is not None else 0
+        analytic = self.method is Method.ANALYTIC and accel is not None
+        n = int(round(ANALYTIC_TABLE_MAX_S / ANALYTIC_TABLE_DT_S)) + 1 if analytic else 0
         self._table_t_s = np.arange(n) * ANALYTIC_TABLE_DT_S
         self._table_bias_m, self._table_var_m2 = (
-            coast_error_table(accel, ANALYTIC_TABLE_DT_S, n) if accel is not None else (
+            coast_error_table(accel, ANALYTIC_TABLE_DT_S, n) if analytic else (
                 np.empty(0), np.empty(0))
         )  # fmt: skip
         self._state = _initial_state(0)  # (R, N_STATE): the last fix and the coast maxima
