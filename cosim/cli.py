@@ -66,7 +66,7 @@ _positive_int, _non_negative_int = _int_at_least(1), _int_at_least(0)
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
-    run_command = _call("cosim.sim", "run_command")
+    run_command = _call("cosim.run", "run_command")
     summary, text, ok = run_command(
         a.scenario,
         out_dir=a.out,

@@ -13,20 +13,17 @@ navigator's estimate of run 0, one JSBSim per run, flown epoch by epoch inside t
 from __future__ import annotations
 
 import os
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 from numpy.typing import NDArray
 
 from cosim import approach, geo
 from cosim.errors import InputError
 from cosim.flight import Flight, Truth, TruthBlock, cached_truth, concat_blocks
-from cosim.nav import scoring as integrity
 from cosim.nav.fdi import ParityFdi
 from cosim.nav.fusion import fuse, fused_error_model
 from cosim.nav.integrity import IntegrityMonitor
@@ -152,7 +149,7 @@ def gbas_fixes(sc: Scenario, truth: Truth, clock: Clock, runs: NDArray[np.int64]
 
 
 @dataclass
-class _Stages:
+class Stages:
     """The stateful stages of one batch of runs."""
 
     imu: ImuArray
@@ -162,7 +159,7 @@ class _Stages:
     fdi_state: Any = None  # the FDI's latest output
 
 
-def _make_stages(sc: Scenario, truth: TruthBlock, runs: NDArray[np.int64]) -> _Stages:
+def _make_stages(sc: Scenario, truth: TruthBlock, runs: NDArray[np.int64]) -> Stages:
     imu = ImuArray.from_scenario(sc, runs)
     fused = fused_error_model(imu.models, imu.C_sb, np.ones(imu.count, dtype=bool))
     fdi = ParityFdi.from_scenario(sc, imu, runs.size) if sc.fusion.fdi and imu.count >= 3 else None
@@ -173,7 +170,7 @@ def _make_stages(sc: Scenario, truth: TruthBlock, runs: NDArray[np.int64]) -> _S
     )  # fmt: skip
     nav = Navigator(params, state0, P0, float(truth.t_s[0]), runs=runs)
     monitor = IntegrityMonitor.from_scenario(sc, fused)
-    return _Stages(imu, fdi, nav, monitor)
+    return Stages(imu, fdi, nav, monitor)
 
 
 class _Recorder:
@@ -187,7 +184,7 @@ class _Recorder:
         self.excluded = np.full((R, E), -1, np.int64)
         self.fdi_alarm_s = np.full(R, np.nan)
 
-    def put(self, e: int, stages: _Stages, integ: Any) -> None:
+    def put(self, e: int, stages: Stages, integ: Any) -> None:
         st = stages.nav.state
         self.lat[:, e], self.lon[:, e], self.h[:, e] = st.lat_rad, st.lon_rad, st.h_m
         self.v[:, e], self.q[:, e] = st.v_n_mps, st.q_nb
@@ -196,7 +193,7 @@ class _Recorder:
         self.vpl_alert[:, e], self.lpl_alert[:, e] = integ.vpl_alert, integ.lpl_alert
 
 
-EpochHook = Callable[[int, float, "_Stages", Any, Any, GbasFixes, int], None]
+EpochHook = Callable[[int, float, "Stages", Any, Any, GbasFixes, int], None]
 
 
 def simulate(
@@ -415,418 +412,6 @@ def _series(
     )
 
 
-# --- statistics and tables ------------------------------------------------------------------------
-
-
-def _rms(x: Array, axis: int = -1) -> Array:
-    return np.sqrt(np.nanmean(x**2, axis=axis))
-
-
-def _finite_max(x: Array, axis: int = -1) -> Array:
-    return np.max(np.where(np.isfinite(x), x, -np.inf), axis=axis, initial=-np.inf)
-
-
-def run_statistics(sc: Scenario, series: Series) -> pd.DataFrame:
-    """One row per run: errors, protection levels, integrity scores and outages bridged."""
-    s = series
-    err_h = np.hypot(s.err_ned_m[..., 0], s.err_ned_m[..., 1])
-    err_v = np.abs(s.err_vert_m)
-    scores = integrity.score_epochs(s.err_vert_m, s.err_lat_m, s.vpl_m, s.lpl_m, s.val_m, s.lal_m)
-    code = scores.code
-    coast = ~s.gbas_available
-    reports = integrity.outage_reports(
-        s.t_s, np.broadcast_to(s.gbas_available, code.shape), s.vpl_m, s.val_m, s.lpl_m, s.lal_m
-    )
-    bridged = np.ones(s.runs.size, dtype=bool)
-    tta = np.full(s.runs.size, np.nan)
-    for rep in reports:
-        bridged[rep.run] &= rep.bridged
-        if np.isfinite(rep.time_to_alert_s):
-            tta[rep.run] = np.fmin(tta[rep.run], rep.time_to_alert_s)
-    coast_or_nan = np.where(coast, 1.0, np.nan)
-    with np.errstate(invalid="ignore"):
-        table = {
-            "run": s.runs,
-            "err_h_rms_m": _rms(err_h),
-            "err_v_rms_m": _rms(err_v),
-            "err_h_max_m": err_h.max(axis=-1),
-            "err_v_max_m": err_v.max(axis=-1),
-            "vpl_max_m": _finite_max(s.vpl_m),
-            "lpl_max_m": _finite_max(s.lpl_m),
-            "epochs": np.full(s.runs.size, s.t_s.size),
-            "mi_epochs": (code == integrity.IntegrityClass.MISLEADING).sum(-1)
-            + (code == integrity.IntegrityClass.HAZARDOUS).sum(-1),
-            "hmi_epochs": (code == integrity.IntegrityClass.HAZARDOUS).sum(-1),
-            "alert_epochs": (s.vpl_alert | s.lpl_alert).sum(-1),
-            "unavailable_epochs": (code == integrity.IntegrityClass.UNAVAILABLE).sum(-1),
-            "longest_bridged_outage_s": integrity.longest_bridged_outage_s(
-                s.t_s,
-                np.broadcast_to(s.gbas_available, code.shape),
-                s.vpl_m,
-                s.val_m,
-                s.lpl_m,
-                s.lal_m,
-            ),
-            "bridged": bridged,
-            "time_to_alert_s": tta,
-            "coast_err_h_max_m": np.nan_to_num(
-                np.nanmax(err_h * coast_or_nan, axis=-1, initial=0.0)
-            ),
-            "coast_err_v_max_m": np.nan_to_num(
-                np.nanmax(err_v * coast_or_nan, axis=-1, initial=0.0)
-            ),
-            "coast_vpl_max_m": _finite_max(np.where(coast, s.vpl_m, -np.inf)).clip(0.0),
-            "tse_vert_rms_m": _rms(s.tse_vert_m),
-            "tse_lat_rms_m": _rms(s.tse_lat_m),
-            "fte_vert_rms_m": _rms(s.est_dev_vert_m),
-            "fte_lat_rms_m": _rms(s.est_dev_lat_m),
-            "fdi_alarm_s": s.fdi_alarm_s,
-            "excluded_imu": s.excluded_imu[:, -1],
-        }
-    df = pd.DataFrame(table)
-    df["availability"] = 1.0 - df["unavailable_epochs"] / df["epochs"]
-    return df
-
-
-def summarize_runs(stats: pd.DataFrame) -> dict[str, Any]:
-    """The per-configuration entry of ``summary.json`` (DESIGN.md) from :func:`run_statistics`.
-
-    RMS errors are over all runs' epochs; maxima over all runs; counts summed; availability the
-    mean; ``longest_bridged_outage_s`` the smallest over the runs (what every run bridged).
-    """
-    return {
-        "err_h_rms_m": float(np.sqrt(np.mean(stats["err_h_rms_m"] ** 2))),
-        "err_v_rms_m": float(np.sqrt(np.mean(stats["err_v_rms_m"] ** 2))),
-        "err_v_max_m": float(stats["err_v_max_m"].max()),
-        "vpl_max_m": float(stats["vpl_max_m"].max()),
-        "lpl_max_m": float(stats["lpl_max_m"].max()),
-        "epochs": int(stats["epochs"].sum()),
-        "mi_epochs": int(stats["mi_epochs"].sum()),
-        "hmi_epochs": int(stats["hmi_epochs"].sum()),
-        "alert_epochs": int(stats["alert_epochs"].sum()),
-        "availability": float(stats["availability"].mean()),
-        "longest_bridged_outage_s": float(stats["longest_bridged_outage_s"].min()),
-        "time_to_alert_s": _nan_to_none(float(stats["time_to_alert_s"].min())),
-        # flight technical error (estimate vs FAS), total system error (truth vs FAS); the
-        # navigation system error is err_*: TSE = FTE − NSE (estimate − truth)
-        **{k: float(np.sqrt(np.mean(stats[k] ** 2))) for k in _PATH_ERRORS},
-    }
-
-
-_PATH_ERRORS = ("tse_vert_rms_m", "tse_lat_rms_m", "fte_vert_rms_m", "fte_lat_rms_m")
-
-
-def _nan_to_none(x: float) -> float | None:
-    return None if not np.isfinite(x) else x
-
-
-def nav_table(series: Series) -> pd.DataFrame:
-    """``nav.parquet``: DESIGN.md's columns first, then ``val_m, lal_m, err_lat_m, excluded_imu``
-    and the approach errors ``tse_*`` (truth against the FAS) and ``fte_*`` (estimate against it)."""
-    s = series
-    R, E = s.lat_rad.shape
-    deg = np.degrees
-    cols: dict[str, Any] = {
-        "run": np.repeat(s.runs, E),
-        "t_s": np.tile(s.t_s, R),
-        "lat_deg": deg(s.lat_rad).ravel(),
-        "lon_deg": deg(s.lon_rad).ravel(),
-        "h_m": s.h_m.ravel(),
-    }
-    for i, name in enumerate(("vn_mps", "ve_mps", "vd_mps")):
-        cols[name] = s.v_n_mps[..., i].ravel()
-    for i, name in enumerate(("roll_deg", "pitch_deg", "yaw_deg")):
-        cols[name] = deg(s.euler_rad[..., i]).ravel()
-    for i, axis in enumerate("ned"):
-        cols[f"err_{axis}_m"] = s.err_ned_m[..., i].ravel()
-    for i, axis in enumerate("ned"):
-        cols[f"sigma_{axis}_m"] = s.sigma_ned_m[..., i].ravel()
-    cols["gbas_available"] = np.tile(s.gbas_available, R)
-    cols["vpl_m"], cols["lpl_m"] = s.vpl_m.ravel(), s.lpl_m.ravel()
-    cols["vpl_alert"], cols["lpl_alert"] = s.vpl_alert.ravel(), s.lpl_alert.ravel()
-    cols["val_m"], cols["lal_m"] = np.tile(s.val_m, R), np.tile(s.lal_m, R)
-    cols["err_lat_m"] = s.err_lat_m.ravel()
-    cols["excluded_imu"] = s.excluded_imu.ravel()
-    cols["tse_vert_m"], cols["tse_lat_m"] = s.tse_vert_m.ravel(), s.tse_lat_m.ravel()
-    cols["fte_vert_m"], cols["fte_lat_m"] = s.est_dev_vert_m.ravel(), s.est_dev_lat_m.ravel()
-    return pd.DataFrame(cols)
-
-
-# --- telemetry ------------------------------------------------------------------------------------
-
-
-class _TelemetryHook:
-    """Builds the :class:`TelemetryEpoch` of one run of the batch at each output epoch."""
-
-    def __init__(self, sc: Scenario, stream: Any, position: int) -> None:
-        from cosim.telemetry.mavlink import TelemetryEpoch
-
-        self._epoch_cls = TelemetryEpoch
-        self._stream, self._r = stream, position
-        self._geoid_m = sc.approach.geoid_undulation_m
-        self._ltp_h_m = sc.approach.ltp_h_m
-        self._dt_s = 1.0 / sc.imu.rate_hz
-        self._fix = (np.nan, np.nan, np.nan)
-
-    def __call__(self, e: int, t: float, stages: _Stages, samples: Any, integ: Any,
-                 fixes: GbasFixes, j: int) -> None:  # fmt: skip
-        r, g, nav, fdi = self._r, fixes.geometry, stages.nav, stages.fdi_state
-        st = nav.state
-        jl = j if j >= 0 else int(np.searchsorted(g.t_s, t, side="right")) - 1
-        available = bool(g.available[jl])
-        if j >= 0:
-            self._fix = (
-                (fixes.lat_rad[r, j], fixes.lon_rad[r, j], fixes.h_m[r, j]) if available
-                else (np.nan, np.nan, np.nan)
-            )  # fmt: skip
-        roll, pitch, yaw = (float(a[r]) for a in geo.quat_to_euler(st.q_nb))
-        if samples is None:
-            k = stages.imu.count
-            acc, gyr = np.zeros((k, 3)), np.zeros((k, 3))
-        else:
-            acc = samples.dv_s_mps[r, :, -1] / self._dt_s
-            gyr = samples.dtheta_s_rad[r, :, -1] / self._dt_s
-        ep = self._epoch_cls(
-            t_s=t, lat_rad=float(st.lat_rad[r]), lon_rad=float(st.lon_rad[r]), h_m=float(st.h_m[r]),
-            alt_msl_m=float(st.h_m[r]) - self._geoid_m, h_above_ltp_m=float(st.h_m[r]) - self._ltp_h_m,
-            v_n_mps=st.v_n_mps[r], q_nb=st.q_nb[r], roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
-            w_b_radps=gyr.mean(axis=0), sigma_ned_m=nav.sigma_ned_m[r],
-            gbas_available=available, gbas_lat_rad=float(self._fix[0]), gbas_lon_rad=float(self._fix[1]),
-            gbas_h_m=float(self._fix[2]), gbas_alt_msl_m=float(self._fix[2]) - self._geoid_m,
-            gbas_sigma_vert_m=float(g.sigma_vert_m[jl]), gbas_sigma_lat_m=float(g.sigma_lat_m[jl]),
-            n_sats=int(g.n_sats[jl]), gbas_fresh=j >= 0 and available,
-            vpl_m=float(integ.vpl_m[r]), lpl_m=float(integ.lpl_m[r]), val_m=float(g.val_m[jl]),
-            lal_m=float(g.lal_m[jl]), vpl_alert=bool(integ.vpl_alert[r]),
-            lpl_alert=bool(integ.lpl_alert[r]), imu_accel_mps2=acc, imu_gyro_radps=gyr,
-            innovation_ratio=float(nav.last_innovation_ratio[r]),
-            fdi_alarm=fdi is not None and bool(fdi.alarm[r]),
-            excluded_imu=-1 if fdi is None else int(fdi.isolated_imu[r]),
-        )  # fmt: skip
-        self._stream.emit(ep)
-
-
-# --- one scenario end to end ----------------------------------------------------------------------
-
-
 def prepare_truth(sc: Scenario, progress: bool = False) -> Truth:
     """The scenario's flight on truth, flown once and cached (DESIGN.md principle 3)."""
     return cached_truth(sc, cache_dir(), progress=progress)
-
-
-@dataclass(frozen=True)
-class RunResult:
-    """What ``cosim run`` produced: tables, per-run statistics, the summary and the verdict."""
-
-    scenario: Scenario
-    truth: TruthBlock
-    series: Series
-    nav: pd.DataFrame
-    gbas: pd.DataFrame
-    stats: pd.DataFrame
-    summary: dict[str, Any]
-    out_dir: Path | None
-
-
-def config_name(sc: Scenario) -> str:
-    """The name of the scenario's IMU configuration in summaries (``K3-aligned``)."""
-    return f"K{sc.imu.count}-{sc.imu.mounting}"
-
-
-def verdict(sc: Scenario, summary_cfg: dict[str, Any]) -> tuple[bool, str]:
-    """``(integrity kept and approach available, one-line verdict)``."""
-    s = summary_cfg
-    if s["hmi_epochs"]:
-        return (
-            False,
-            f"HAZARDOUSLY MISLEADING: error > AL while PL ≤ AL at {s['hmi_epochs']} epochs",
-        )
-    if s["mi_epochs"]:
-        return False, f"MISLEADING: error > PL ≤ AL at {s['mi_epochs']} epochs"
-    if s["alert_epochs"]:
-        return False, (
-            f"integrity kept (no misleading information), but PL > AL at {s['alert_epochs']} "
-            f"epochs: the approach was not available throughout"
-        )
-    return True, "approach flown, integrity kept: VPL ≤ VAL and LPL ≤ LAL at every epoch"
-
-
-def run_scenario(
-    sc: Scenario,
-    runs: int = 1,
-    out_dir: Path | None = None,
-    *,
-    mavlink: str | None = None,
-    speed: float | None = None,
-    telemetry_run: int | None = None,
-    progress: bool = False,
-) -> RunResult:
-    """Fly, sense, navigate and monitor ``runs`` Monte-Carlo runs; write the run directory.
-
-    Open loop: all runs share the cached flight. Closed loop (``guidance = "navigator"``): each
-    run flies its own JSBSim on its own navigator. Telemetry (``telemetry.tlog``, and the live
-    link if ``mavlink``) carries run ``telemetry_run`` (default ``[telemetry] run``).
-    """
-    t0 = time.perf_counter()
-    t_run = sc.telemetry.run if telemetry_run is None else telemetry_run
-    if t_run >= runs:
-        raise InputError(f"--telemetry-run {t_run}: only runs 0..{runs - 1} exist (--runs {runs})")
-    truth = prepare_truth(sc, progress=progress)
-    stream, tlog_tmp = _open_telemetry(sc, out_dir, mavlink, speed)
-    try:
-        hook = None if stream is None else _TelemetryHook(sc, stream, 0)
-        series, flown = _fly_runs(sc, truth, np.arange(runs), t_run, hook, progress)
-    finally:
-        if stream is not None:
-            stream.close()
-    geometry_fixes = gbas_fixes(sc, truth, Clock.from_scenario(sc), np.arange(runs))
-    from cosim.sensors.gbas import gbas_to_table
-
-    gbas = gbas_to_table(geometry_fixes.geometry, geometry_fixes.err_ned_m, np.arange(runs))
-    stats = run_statistics(sc, series)
-    cfg = {"imu_count": sc.imu.count, **summarize_runs(stats)}
-    ok, line = verdict(sc, cfg)
-    summary = {
-        "scenario": sc.scenario.name, "runs": runs, "wall_s": time.perf_counter() - t0,
-        "verdict": line, "integrity_kept": ok, "configs": {config_name(sc): cfg},
-    }  # fmt: skip
-    result = RunResult(sc, flown, series, nav_table(series), gbas, stats, summary, out_dir)
-    if out_dir is not None:
-        _write_run_dir(result, tlog_tmp)
-    return result
-
-
-def _fly_runs(sc: Scenario, truth: Truth, runs: NDArray[np.int64], t_run: int, hook: Any,
-              progress: bool) -> tuple[Series, TruthBlock]:  # fmt: skip
-    """Open loop: one batch over the shared flight. Closed loop: one flight per run."""
-    if sc.aircraft.guidance == "truth":
-        order = np.concatenate([[t_run], np.delete(runs, t_run)])  # the streamed run first
-        series = simulate(sc, truth, order, on_epoch=hook, progress=progress)
-        return _reorder(series, np.argsort(order)), truth
-    parts: list[Series] = []
-    flown_t: TruthBlock = truth
-    for r in runs:
-        s, flown = simulate_closed_loop(sc, truth, int(r), on_epoch=hook if r == t_run else None,
-                                        progress=progress)  # fmt: skip
-        parts.append(s)
-        flown_t = flown if r == t_run else flown_t
-    return _concat_series(parts), flown_t
-
-
-def _reorder(s: Series, idx: NDArray[np.int64]) -> Series:
-    per_run = {f: getattr(s, f)[idx] for f in _PER_RUN_FIELDS}
-    return Series(**{**{f: getattr(s, f) for f in _ALL_FIELDS}, **per_run})
-
-
-def _concat_series(parts: list[Series]) -> Series:
-    first = parts[0]
-    per_run = {f: np.concatenate([getattr(p, f) for p in parts]) for f in _PER_RUN_FIELDS}
-    return Series(**{**{f: getattr(first, f) for f in _ALL_FIELDS}, **per_run})
-
-
-_ALL_FIELDS = tuple(Series.__dataclass_fields__)
-_PER_RUN_FIELDS = tuple(
-    f for f in _ALL_FIELDS if f not in ("t_s", "gbas_available", "val_m", "lal_m")
-)
-
-
-def _open_telemetry(sc: Scenario, out_dir: Path | None, mavlink: str | None,
-                    speed: float | None) -> tuple[Any, Path | None]:  # fmt: skip
-    if out_dir is None and mavlink is None:
-        return None, None
-    from cosim.telemetry.sinks import TelemetryStream, load_signing_key
-
-    key = (
-        None
-        if sc.telemetry.signing_key_file is None
-        else load_signing_key(sc.telemetry.signing_key_file)
-    )
-    tmp = (out_dir or Path(".")) / ".telemetry.tlog.part"
-    if out_dir is None:
-        tmp = Path(os.devnull)
-    stream = TelemetryStream(sc.telemetry, sc.scenario.epoch_utc, tmp, mavlink, speed, key)
-    return stream, (tmp if out_dir is not None else None)
-
-
-def _write_run_dir(result: RunResult, tlog_tmp: Path | None) -> None:
-    """The run directory of DESIGN.md, every file written atomically."""
-    from cosim.flight import plot_profile, truth_to_table
-    from cosim.io import write_json_atomic, write_parquet_atomic, write_text_atomic
-    from cosim.scenario import scenario_to_toml
-
-    d = result.out_dir
-    assert d is not None
-    d.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(d / "scenario.toml", scenario_to_toml(result.scenario))
-    write_parquet_atomic(d / "truth.parquet", truth_to_table(result.truth))
-    write_parquet_atomic(d / "gbas.parquet", result.gbas)
-    write_parquet_atomic(d / "nav.parquet", result.nav)
-    write_parquet_atomic(d / "runs.parquet", result.stats)
-    if tlog_tmp is not None:
-        os.replace(tlog_tmp, d / "telemetry.tlog")
-    plot_profile(
-        result.truth, approach.Fas.from_config(result.scenario.approach), d / "profile.png"
-    )
-    write_json_atomic(d / "summary.json", result.summary)  # last: its presence means complete
-
-
-def format_summary(result: RunResult) -> str:
-    """The short human summary ``cosim run`` prints."""
-    s = result.summary
-    lines = [f"cosim run: {s['scenario']}, {s['runs']} run(s), {s['wall_s']:.1f} s wall"]
-    head = f"{'config':<14}{'err_h rms':>10}{'err_v rms':>10}{'err_v max':>10}{'VPL max':>9}{'LPL max':>9}{'alerts':>8}{'MI':>5}{'HMI':>5}{'bridged':>9}"
-    lines.append(head)
-    for name, c in s["configs"].items():
-        lines.append(
-            f"{name:<14}{c['err_h_rms_m']:>9.2f}m{c['err_v_rms_m']:>9.2f}m{c['err_v_max_m']:>9.2f}m"
-            f"{c['vpl_max_m']:>8.1f}m{c['lpl_max_m']:>8.1f}m{c['alert_epochs']:>8d}{c['mi_epochs']:>5d}"
-            f"{c['hmi_epochs']:>5d}{c['longest_bridged_outage_s']:>8.1f}s"
-        )
-    lines.append(("verdict: " if s["integrity_kept"] else "VERDICT: ") + s["verdict"])
-    if result.out_dir is not None:
-        lines.append(
-            f"files: {result.out_dir}/ (nav.parquet, gbas.parquet, truth.parquet, summary.json, telemetry.tlog)"
-        )
-    return "\n".join(lines)
-
-
-def run_command(
-    scenario: str | None,
-    out_dir: str | None = None,
-    runs: int = 1,
-    seed: int | None = None,
-    mavlink: str | None = None,
-    speed: float | None = None,
-    telemetry_run: int | None = None,
-    progress: bool = True,
-) -> tuple[dict[str, Any], str, bool]:
-    """``cosim run``: load, check the output directory, run, write; ``(summary, text, ok)``."""
-    from cosim.io import default_run_dir
-    from cosim.scenario import default_scenario, load_scenario
-
-    sc = default_scenario() if scenario is None else load_scenario(scenario)
-    if seed is not None:
-        sc = sc.with_updates({"scenario": {"seed": seed}})
-    out = Path(out_dir) if out_dir else default_run_dir(sc.scenario.name)
-    _check_out_dir(out)
-    result = run_scenario(sc, runs, out, mavlink=mavlink, speed=speed, telemetry_run=telemetry_run,
-                          progress=progress)  # fmt: skip
-    return result.summary, format_summary(result), bool(result.summary["integrity_kept"])
-
-
-_RUN_FILES = {"scenario.toml", "truth.parquet", "gbas.parquet", "nav.parquet", "runs.parquet",
-              "summary.json", "telemetry.tlog", "profile.png", "report"}  # fmt: skip
-
-
-def _check_out_dir(out: Path) -> None:
-    """Refuse a directory that holds anything but an earlier run's files (nothing is lost)."""
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a directory")
-    if out.is_dir():
-        foreign = sorted(
-            p.name for p in out.iterdir() if p.name not in _RUN_FILES and not p.name.startswith(".")
-        )
-        if foreign:
-            raise InputError(
-                f"--out {out}: holds files that are not a cosim run's ({', '.join(foreign[:5])}); "
-                "choose another directory"
-            )

@@ -239,7 +239,7 @@ def merge_parts(
 
 
 def _cell_summary(g: pd.DataFrame) -> dict[str, Any]:
-    from cosim.sim import summarize_runs
+    from cosim.metrics import summarize_runs
 
     first = g.iloc[0]
     entry = {"configuration": first["configuration"], "imu_count": int(first["imu_count"]),

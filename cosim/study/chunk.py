@@ -3,7 +3,7 @@
 A chunk's :class:`~cosim.sim.Series` (every epoch of every run) never leaves the worker. What
 leaves it is small and combines exactly across chunks, whatever their size or order:
 
-- one row per run (``cosim.sim.run_statistics`` plus the coasting columns of this module);
+- one row per run (``cosim.metrics.run_statistics`` plus the coasting columns of this module);
 - the outage curves: per epoch offset from an outage's start, the count and the *integer* sums
   (in micrometres) of the position errors and protection levels over runs, so that the mean
   error curves of paper Fig. 3, 4, 6 and 7 are exact sums, not floating-point sums that depend
@@ -224,11 +224,12 @@ def with_keys(df: pd.DataFrame, task: ChunkTask) -> pd.DataFrame:
 
 def compute_chunk(task: ChunkTask, truth: Any) -> ChunkResult:
     """Simulate the chunk's runs (``cosim.sim.simulate``) and reduce them."""
-    from cosim.sim import run_statistics, simulate
+    from cosim.metrics import run_statistics
+    from cosim.sim import simulate
 
     t0 = time.perf_counter()
     series = simulate(task.scenario, truth, task.runs)
-    stats = run_statistics(task.scenario, series)
+    stats = run_statistics(series)
     coast = coast_statistics(series)
     extra = [c for c in coast.columns if c not in stats.columns or c == "run"]
     runs = stats.merge(coast[extra], on="run", how="left", validate="one_to_one")

@@ -29,7 +29,7 @@ PAPER_BRIDGED_S = {3: 10.0, 1: 5.0}  # section IV.C: PL ≤ AL up to 10 s (K = 3
 IMPROVEMENT_METRIC = "coast_err_pos_max_m"  # the position error of an outage: its 3-D maximum
 FREE_INERTIAL_METRIC = "coast_err_pos_mean_m"  # Fig. 3: the time mean over the whole coast
 # per-run "every outage bridged": the paper's criterion (section III considers only the VPL;
-# Fig. 6-7 compare it with the VAL) and cosim's stricter one (``cosim.sim.run_statistics``)
+# Fig. 6-7 compare it with the VAL) and cosim's stricter one (``cosim.metrics.run_statistics``)
 BRIDGED_COLUMNS = {"vertical": "bridged_vert", "both": "bridged"}
 BRIDGED_LABELS = {"vertical": "VPL ≤ VAL", "both": "VPL ≤ VAL and LPL ≤ LAL"}
 

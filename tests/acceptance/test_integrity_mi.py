@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from cosim.nav import scoring as ig
+from cosim.run import run_scenario
 from cosim.scenario import default_scenario
-from cosim.sim import run_scenario
 
 RUNS = 40  # × 3001 epochs (300 s at 10 Hz) = 120 040 run-epochs ≥ 1e5
 

@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from cosim import approach
+from cosim.metrics import run_statistics
+from cosim.run import run_scenario
 from cosim.scenario import load_scenario, shipped_scenarios
-from cosim.sim import prepare_truth, run_scenario, run_statistics, simulate
+from cosim.sim import prepare_truth, simulate
 
 
 @pytest.mark.parametrize("path", shipped_scenarios(), ids=lambda p: p.stem)
@@ -28,7 +30,7 @@ def test_30s_outage_alerts_before_the_vertical_error_reaches_val():
     sc = load_scenario("edve-rwy26-outage30")
     truth = prepare_truth(sc)
     series = simulate(sc, truth, np.arange(20))
-    stats = run_statistics(sc, series)
+    stats = run_statistics(series)
     t = series.t_s
     coast = (t >= 250.0) & (t < 280.0)
     for r in range(series.runs.size):

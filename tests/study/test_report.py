@@ -174,7 +174,7 @@ def test_report_command_redraws_a_campaign_and_cli_prints_json(small, capsys):
 
 @pytest.mark.slow
 def test_run_directory_report(small):
-    from cosim.sim import run_command
+    from cosim.run import run_command
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("COSIM_CACHE_DIR", str(small.root / "cache"))
