@@ -243,13 +243,14 @@ class IntegrityMonitor:
         self.k_ffmd, self.k_md = float(k_ffmd), float(k_md)
         self.u_lat_n = np.array([-np.sin(course_rad), np.cos(course_rad), 0.0])  # right of course
         self.ba_prior_var = None if ba_prior_sigma_mps2 is None else ba_prior_sigma_mps2**2
-        analytic = self.method is Method.ANALYTIC and accel is not None
-        n = int(round(ANALYTIC_TABLE_MAX_S / ANALYTIC_TABLE_DT_S)) + 1 if analytic else 0
-        self._table_t_s = np.arange(n) * ANALYTIC_TABLE_DT_S
-        self._table_bias_m, self._table_var_m2 = (
-            coast_error_table(accel, ANALYTIC_TABLE_DT_S, n) if analytic else (
-                np.empty(0), np.empty(0))
-        )  # fmt: skip
+        self._table_t_s: Array = np.empty(0)
+        self._table_bias_m, self._table_var_m2 = self._table_t_s, self._table_t_s
+        if self.method is Method.ANALYTIC and accel is not None:
+            n = int(round(ANALYTIC_TABLE_MAX_S / ANALYTIC_TABLE_DT_S)) + 1
+            self._table_t_s = ANALYTIC_TABLE_DT_S * np.arange(n, dtype=np.float64)
+            self._table_bias_m, self._table_var_m2 = coast_error_table(
+                accel, ANALYTIC_TABLE_DT_S, n
+            )
         self._state = _initial_state(0)  # (R, N_STATE): the last fix and the coast maxima
 
     @classmethod
@@ -337,7 +338,7 @@ def _initial_state(r: int) -> Array:
 
 def _per_run(x: ArrayLike, r: int, dtype: type = np.float64) -> NDArray[Any]:
     """A scalar or (R,) input as a 1-D array of 1 or R values (the kernel reads value 0 of 1)."""
-    a = np.asarray(x, dtype=dtype).reshape(-1)
+    a: NDArray[Any] = np.asarray(x, dtype=dtype).reshape(-1)
     if a.size not in (1, r):
         raise InputError(f"integrity monitor: an input has {a.size} values for {r} runs")
     return a

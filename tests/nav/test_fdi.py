@@ -189,12 +189,11 @@ def test_fdi_isolates_on_a_skewed_set_and_is_batch_invariant() -> None:
     fault = ImuFault(
         2, Sensor.ACCEL, 0, FaultKind.STEP, 2.55, math.inf, 20 * MODEL.accel.gm_sigma_u
     )
-    kw = dict(baseline_s=2.0)
-    _, states = run_fdi(MODEL, C, np.arange(30), [fault], 4.0, **kw)
+    _, states = run_fdi(MODEL, C, np.arange(30), [fault], 4.0, baseline_s=2.0)
     last = states[-1]
     assert np.all(last.isolated_imu == 2)
     assert np.array_equal(last.include, np.tile([True, True, False, True], (30, 1)))
-    _, alone = run_fdi(MODEL, C, np.array([17]), [fault], 4.0, **kw)
+    _, alone = run_fdi(MODEL, C, np.array([17]), [fault], 4.0, baseline_s=2.0)
     for name in ("include", "isolated_imu", "detect_time_s", "statistic"):
         assert np.array_equal(getattr(alone[-1], name)[0], getattr(last, name)[17])
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cosim.errors import CosimError, InputError
-from cosim.nav.fusion import fuse, fused_error_model
+from cosim.nav.fusion import Method, fuse, fused_error_model
 from cosim.scenario import ImuConfig
 from cosim.sensors.imu import ImuArray
 from cosim.sensors.imu_model import (
@@ -161,7 +161,7 @@ def test_fusion_bad_input() -> None:
 
 @pytest.mark.parametrize("mounting, K", [("aligned", 3), ("tetrahedral", 4)])
 @pytest.mark.parametrize("method", ["average", "least_squares"])
-def test_run_i_is_bit_identical_whatever_the_batch(mounting: str, K: int, method: str) -> None:
+def test_run_i_is_bit_identical_whatever_the_batch(mounting: str, K: int, method: Method) -> None:
     rng = np.random.default_rng(8)
     C = mounting_dcms(mounting, K)
     dth, dv = rng.normal(size=(2, 50, K, 20, 3))

@@ -131,9 +131,9 @@ def test_coasting_pl_never_decreases_through_an_outage(method: str) -> None:
                 lpl.append(e.lpl_m)
             elif t < 2.0:
                 last_fix_vpl = e.vpl_m
-    vpl, lpl = np.array(vpl), np.array(lpl)
-    assert np.all(np.diff(vpl, axis=0) >= 0) and np.all(np.diff(lpl, axis=0) >= 0)
-    assert np.all(vpl[0] >= last_fix_vpl)  # no drop at the transition
+    v, lat = np.array(vpl), np.array(lpl)
+    assert np.all(np.diff(v, axis=0) >= 0) and np.all(np.diff(lat, axis=0) >= 0)
+    assert np.all(v[0] >= last_fix_vpl)  # no drop at the transition
     assert np.all(vpl[-1] > vpl[0])
 
 
