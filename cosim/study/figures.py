@@ -292,3 +292,29 @@ def fig_run_protection(nav: pd.DataFrame, path: Path) -> Path:
     axes[0].set_title("protection levels and alert limits (grey: outages)")
     axes[-1].set(xlabel="t [s]")
     return _save(fig, path)
+
+
+def fig_run_path_errors(nav: pd.DataFrame, path: Path) -> Path | None:
+    """Total system error = flight technical error + navigation system error, first run.
+
+    Against the FAS (above the glide path, right of the course): TSE is the truth's deviation,
+    FTE the deviation of the estimate the guidance flies, NSE = TSE − FTE = truth − estimate.
+    In closed loop the autopilot nulls the FTE and the NSE shows up in the TSE.
+    """
+    if "tse_vert_m" not in nav:
+        return None
+    g = nav[nav["run"] == nav["run"].min()]
+    fig = Figure(figsize=(10.0, 6.5))
+    axes = fig.subplots(2, 1, sharex=True)
+    for ax, axis, name in ((axes[0], "vert", "vertical (up)"), (axes[1], "lat", "lateral (right)")):
+        tse, fte = g[f"tse_{axis}_m"].to_numpy(float), g[f"fte_{axis}_m"].to_numpy(float)
+        for t0, t1 in run_spans(nav):
+            ax.axvspan(t0, t1, color="0.9", zorder=0)
+        ax.plot(g["t_s"], tse, "k-", lw=1.0, label="TSE (truth vs FAS)")
+        ax.plot(g["t_s"], fte, "tab:blue", lw=0.8, label="FTE (estimate vs FAS)")
+        ax.plot(g["t_s"], tse - fte, "tab:orange", lw=0.8, label="NSE (truth − estimate)")
+        ax.set(ylabel=f"{name} [m]")
+        ax.legend(loc="upper left", fontsize=8)
+    axes[0].set_title("approach errors: TSE = FTE + NSE (grey: outages)")
+    axes[-1].set(xlabel="t [s]")
+    return _save(fig, path)

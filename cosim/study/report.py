@@ -211,6 +211,8 @@ def build_run_report(directory: Path) -> tuple[Path, list[Figure], dict[str, Any
             read_table(d / "truth.parquet"), fas, [(f"{t1 - t0:.1f} s", t0, t1) for t0, t1 in spans],
             out / "profile.png")),
     ]  # fmt: skip
+    if (p := figures.fig_run_path_errors(nav, out / "run-tse-fte-nse.png")) is not None:
+        figs.append(("Total system error = flight technical error + navigation system error", p))
     keys = ["imu_count", "err_h_rms_m", "err_v_rms_m", "err_v_max_m", "vpl_max_m", "lpl_max_m",
             "epochs", "mi_epochs", "hmi_epochs", "alert_epochs", "availability",
             "longest_bridged_outage_s"]  # fmt: skip
