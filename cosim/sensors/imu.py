@@ -217,6 +217,7 @@ class ImuArray:
         self._turn_on()
         self._has_lever_arm = bool(np.any(arm))
         self._body_axes = bool(np.array_equal(self.C_sb, np.broadcast_to(np.eye(3), (K, 3, 3))))
+        self._C_bs = np.swapaxes(self.C_sb, 1, 2)
         tau = model.channel("gm_tau_s")
         self._phi = np.exp(-self.dt_s / tau)  # eq. (2), exact for any step
         self._gm_drive = model.channel("gm_sigma_u") * np.sqrt(-np.expm1(-2.0 * self.dt_s / tau))
@@ -287,7 +288,7 @@ class ImuArray:
     def _true_sensor(self, dtheta_b: Array, dv_b: Array) -> Array:
         """(K, T, 6) true increments at each IMU in its sensor frame."""
         dt = self.dt_s
-        dv_k = np.broadcast_to(dv_b, (self.count,) + dv_b.shape)
+        dv_k = dv_b  # (T, 3) shared by every IMU, or (K, T, 3) with lever arms
         if self._has_lever_arm:
             w = dtheta_b / dt
             w_prev = w[:1] if self._w_prev is None else self._w_prev[None]
@@ -300,9 +301,8 @@ class ImuArray:
         if self._body_axes:  # every sensor frame is the body frame
             true_s[..., :3], true_s[..., 3:] = dtheta_b, dv_k
             return true_s
-        C_bs = np.swapaxes(self.C_sb, 1, 2)
-        true_s[..., :3] = dtheta_b @ C_bs  # rows: (C_sb Δθ)ᵀ
-        true_s[..., 3:] = dv_k @ C_bs
+        true_s[..., :3] = dtheta_b @ self._C_bs  # rows: (C_sb Δθ)ᵀ
+        true_s[..., 3:] = dv_k @ self._C_bs
         return true_s
 
     def _apply_faults(self, out: Array, t_s: Array) -> NDArray[np.bool_]:
