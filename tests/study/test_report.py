@@ -183,7 +183,8 @@ def test_run_directory_report(small):
     summary, text = report_command(run_dir)
     assert summary["kind"] == "run"
     names = sorted(Path(p).name for p in summary["figures"])
-    assert names == ["profile.png", "run-errors.png", "run-pl.png", "run-stanford.png"]
+    assert names == ["profile.png", "run-errors.png", "run-pl.png", "run-stanford.png",
+                     "run-tse-fte-nse.png"]
     page = validate_html(run_dir / "report" / "report.html")
     assert len(page.images) == 4
 
