@@ -186,7 +186,7 @@ def test_run_directory_report(small):
     assert names == ["profile.png", "run-errors.png", "run-pl.png", "run-stanford.png",
                      "run-tse-fte-nse.png"]
     page = validate_html(run_dir / "report" / "report.html")
-    assert len(page.images) == 4
+    assert len(page.images) == 5
 
 
 def test_report_refuses_what_it_cannot_read(tmp_path):
