@@ -2,21 +2,16 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter
 from scipy.linalg import expm
+from support import nav as sup
 
 from cosim import geo
 from cosim.errors import CosimError
 from cosim.nav import ekf
 from cosim.nav.strapdown import mechanize_in_place
-
-sys.path.insert(0, str(Path(__file__).parent))
-import navtest_support as sup  # noqa: E402
 
 TAU_A, TAU_G = np.full(3, 100.0), np.full(3, 300.0)
 QC = ekf.process_noise_psd(np.full(3, 9.8e-3), np.full(3, 8.7e-4), np.full(3, 1.2e-2), TAU_A,

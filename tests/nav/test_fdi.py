@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from scipy import stats
+from support.imu import G, only, static_truth
 
 from cosim.errors import InputError
 from cosim.nav.fdi import (
@@ -24,29 +25,13 @@ from cosim.sensors.imu_model import (
     ImuErrorModel,
     ImuFault,
     Sensor,
-    SensorErrorModel,
     mounting_dcms,
 )
 
-G = 9.80665
 MODEL = ImuErrorModel.from_config(ImuConfig())
 DT = 0.01
 
 
-def static_truth(T: int, t0: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    return (
-        np.zeros((T, 3)),
-        np.tile([0.0, 0.0, -G * DT], (T, 1)),
-        DT * np.arange(t0 + 1, t0 + T + 1),
-    )
-
-
-def only(gyro: dict | None = None, accel: dict | None = None) -> ImuErrorModel:
-    zero = dict(white_density_u_rthz=0.0, gm_sigma_u=0.0, gm_tau_s=1.0)
-    return ImuErrorModel(
-        SensorErrorModel(Sensor.GYRO, **{**zero, **(gyro or {})}),
-        SensorErrorModel(Sensor.ACCEL, **{**zero, **(accel or {})}),
-    )
 
 
 # --- fusion -----------------------------------------------------------------------------------
@@ -107,7 +92,7 @@ def run_fdi(
     fdi = ParityFdi(model, C, runs.size, 1 / DT, **kw)  # type: ignore[arg-type]
     states = []
     for b in range(round(duration_s / DT / block)):
-        states.append(fdi.step(arr.sample(*static_truth(block, b * block))))
+        states.append(fdi.step(arr.sample(*static_truth(block, t0=b * block))))
     return fdi, states
 
 

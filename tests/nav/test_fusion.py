@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from support.imu import G, only, static_truth
 
 from cosim.errors import CosimError, InputError
 from cosim.nav.fusion import Method, fuse, fused_error_model
@@ -13,30 +14,13 @@ from cosim.scenario import ImuConfig
 from cosim.sensors.imu import ImuArray
 from cosim.sensors.imu_model import (
     ImuErrorModel,
-    Sensor,
-    SensorErrorModel,
     mounting_dcms,
 )
 
-G = 9.80665
 MODEL = ImuErrorModel.from_config(ImuConfig())
 DT = 0.01
 
 
-def static_truth(T: int, t0: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    return (
-        np.zeros((T, 3)),
-        np.tile([0.0, 0.0, -G * DT], (T, 1)),
-        DT * np.arange(t0 + 1, t0 + T + 1),
-    )
-
-
-def only(gyro: dict | None = None, accel: dict | None = None) -> ImuErrorModel:
-    zero = dict(white_density_u_rthz=0.0, gm_sigma_u=0.0, gm_tau_s=1.0)
-    return ImuErrorModel(
-        SensorErrorModel(Sensor.GYRO, **{**zero, **(gyro or {})}),
-        SensorErrorModel(Sensor.ACCEL, **{**zero, **(accel or {})}),
-    )
 
 
 # --- fusion -----------------------------------------------------------------------------------

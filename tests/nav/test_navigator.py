@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import sys
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.stats import chi2
+from support import nav as sup
 
 from cosim import geo
 from cosim.errors import CosimError
@@ -24,9 +23,6 @@ from cosim.nav.navigator import (
 )
 from cosim.nav.strapdown import NavState
 from cosim.scenario import default_scenario
-
-sys.path.insert(0, str(Path(__file__).parent))
-import navtest_support as sup  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -2,18 +2,13 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
+from support import nav as sup
 
 from cosim import geo
 from cosim.nav import strapdown
 from cosim.nav.strapdown import NavState, mechanize
-
-sys.path.insert(0, str(Path(__file__).parent))
-import navtest_support as sup  # noqa: E402
 
 
 @pytest.fixture(scope="module")

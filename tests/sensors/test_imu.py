@@ -8,6 +8,7 @@ import math
 import allantools
 import numpy as np
 import pytest
+from support.imu import G, only, static_truth
 
 from cosim.errors import InputError
 from cosim.rng import Source, generator
@@ -18,30 +19,12 @@ from cosim.sensors.imu_model import (
     ImuErrorModel,
     ImuFault,
     Sensor,
-    SensorErrorModel,
     mounting_dcms,
 )
 
-G = 9.80665
 MODEL = ImuErrorModel.from_config(ImuConfig())
 
 
-def static_truth(T: int, dt: float, t0: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A level, non-rotating body: Δθ = 0, Δv = -g dt (z down), times of samples t0+1 … t0+T."""
-    return (
-        np.zeros((T, 3)),
-        np.tile([0.0, 0.0, -G * dt], (T, 1)),
-        dt * np.arange(t0 + 1, t0 + T + 1),
-    )
-
-
-def only(gyro: dict | None = None, accel: dict | None = None) -> ImuErrorModel:
-    """A model with every error zero except the ones given."""
-    zero = dict(white_density_u_rthz=0.0, gm_sigma_u=0.0, gm_tau_s=1.0)
-    return ImuErrorModel(
-        SensorErrorModel(Sensor.GYRO, **{**zero, **(gyro or {})}),
-        SensorErrorModel(Sensor.ACCEL, **{**zero, **(accel or {})}),
-    )
 
 
 def test_output_is_the_documented_draw_order() -> None:

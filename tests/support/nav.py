@@ -149,7 +149,9 @@ class ImuErrors:
 
     def __init__(self, model, runs, seed, imu_count, dt_s):
         self.m, self.dt, self.K = model, dt_s, imu_count
-        self.gens = [[generator(seed, int(r), Source.IMU, k) for k in range(imu_count)] for r in runs]
+        self.gens = [
+            [generator(seed, int(r), Source.IMU, k) for k in range(imu_count)] for r in runs
+        ]
         self.phi_a = np.exp(-dt_s / model.accel_gm_tau_s)
         self.phi_g = np.exp(-dt_s / model.gyro_gm_tau_s)
         b = np.array([[g.standard_normal(6) for g in gs] for gs in self.gens])  # (R, K, 6)
@@ -193,7 +195,6 @@ def antenna_fix(truth_lat, truth_lon, truth_h, q_nb, lever_b_m, cov_ned_m2, rng_
             truth_h - d[..., 2])  # fmt: skip
 
 
-
 # --- the navigator flown on a truth with the real IMU array and fusion ----------------------
 
 COV_NED_M2 = np.diag([0.6, 0.6, 1.2]) ** 2  # a GBAS-like fix: σ_lat ≈ 0.6 m, σ_vert ≈ 1.2 m
@@ -216,9 +217,23 @@ class NavRecord:
     att_sigma: np.ndarray
 
 
-def fly_navigator(truth, runs, imu_count, *, seed=2010, k0=0, duration_s=60.0, outage_s=None,
-                  init_errors=True, cov_ned_m2=COV_NED_M2, block=10, fix_every=5,
-                  fix_tau_s=100.0, filter_fix_tau_s=None, scenario=None):
+def fly_navigator(
+    truth,
+    runs,
+    imu_count,
+    *,
+    seed=2010,
+    k0=0,
+    duration_s=60.0,
+    outage_s=None,
+    init_errors=True,
+    cov_ned_m2=COV_NED_M2,
+    block=10,
+    fix_every=5,
+    fix_tau_s=100.0,
+    filter_fix_tau_s=None,
+    scenario=None,
+):
     """Navigator of ``runs`` on ``truth``: K aligned IMUs (``cosim.sensors.imu.ImuArray``, the
     paper's Table I), averaged by ``cosim.nav.fusion``, fixes of the antenna every ``fix_every``
     blocks of ``block`` IMU steps except in ``outage_s = (start, end)``; errors recorded per block.
