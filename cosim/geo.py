@@ -22,6 +22,7 @@ E2 = F * (2.0 - F)
 B_M = A_M * (1.0 - F)
 OMEGA_IE_RADPS = 7.292115e-5
 GM_M3PS2 = 3.986004418e14
+G0_MPS2 = 9.80665  # standard gravity: the g and mg of sensor specifications (not normal gravity)
 
 # Somigliana normal gravity (DOMAIN.md 5)
 GAMMA_EQUATOR_MPS2 = 9.7803253359

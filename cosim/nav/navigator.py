@@ -50,7 +50,6 @@ from cosim.rng import Source, generator
 
 Array = NDArray[np.float64]
 
-G0_MPS2 = 9.80665  # standard gravity, for mg
 
 
 @dataclass(frozen=True)
@@ -542,7 +541,7 @@ def _bench_once(R: int, seconds: float) -> tuple[float, int]:
     dt, block = 0.01, 50
     lat, lon, h = np.radians(52.3), np.radians(10.6), 500.0
     # the paper's Table I (corrected units, DOMAIN.md 4) fused over 3 aligned IMUs: ÷√3
-    paper = (1e-3 * G0_MPS2, 1.2e-3 * G0_MPS2, 100.0, np.radians(0.05), np.radians(0.1), 300.0)
+    paper = (1e-3 * geo.G0_MPS2, 1.2e-3 * geo.G0_MPS2, 100.0, np.radians(0.05), np.radians(0.1), 300.0)
     k = np.array([1, 1, np.sqrt(3), 1, 1, np.sqrt(3)]) / np.sqrt(3)  # τ is not divided
     imu = FilterImuModel(*(np.full(3, x * f) for x, f in zip(paper, k, strict=True)))
     sig = InitialSigmas(np.ones(3), np.full(3, 0.1), np.full(3, 1e-3), np.full(3, 6.8e-3),

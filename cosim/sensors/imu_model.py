@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cosim.errors import InputError
-from cosim.geo import euler_to_dcm
+from cosim.geo import G0_MPS2, euler_to_dcm
 
 if TYPE_CHECKING:
     from cosim.scenario import AccelErrors, GyroErrors, ImuConfig
@@ -27,7 +27,6 @@ if TYPE_CHECKING:
 
 Array = NDArray[np.float64]
 
-G0_MPS2 = 9.80665  # standard gravity: mg and g in scenario files
 DEG = math.pi / 180.0
 TETRAHEDRON_AXES = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]]) / math.sqrt(3.0)
 
