@@ -533,8 +533,10 @@ def default_scenario() -> Scenario:
 
 
 def shipped_scenarios() -> list[Path]:
-    """The shipped scenario files, sorted by name."""
-    return sorted(SCENARIO_DIR.glob("*.toml")) if SCENARIO_DIR.is_dir() else []
+    """The shipped scenario files: the default first, then by name."""
+    if not SCENARIO_DIR.is_dir():
+        return []
+    return sorted(SCENARIO_DIR.glob("*.toml"), key=lambda p: (p.stem != DEFAULT_SCENARIO, p.stem))
 
 
 def shipped_names() -> list[str]:
