@@ -22,12 +22,11 @@ from cosim.errors import InputError
 from cosim.flight import Truth, TruthBlock
 from cosim.metrics import nav_table, run_statistics, summarize_runs, verdict
 from cosim.scenario import Scenario
+from cosim.sensors.gbas import gbas_to_table
 from cosim.sim import (
-    Clock,
     GbasFixes,
     Series,
     Stages,
-    gbas_fixes,
     prepare_truth,
     simulate,
     simulate_closed_loop,
@@ -133,10 +132,7 @@ def run_scenario(
     finally:
         if stream is not None:
             stream.close()
-    geometry_fixes = gbas_fixes(sc, truth, Clock.from_scenario(sc), np.arange(runs))
-    from cosim.sensors.gbas import gbas_to_table
-
-    gbas = gbas_to_table(geometry_fixes.geometry, geometry_fixes.err_ned_m, np.arange(runs))
+    gbas = gbas_to_table(series.gbas, series.gbas_err_ned_m, series.runs)
     stats = run_statistics(series)
     cfg = {"imu_count": sc.imu.count, **summarize_runs(stats)}
     ok, line = verdict(cfg)
@@ -180,7 +176,7 @@ def _concat_series(parts: list[Series]) -> Series:
 
 _ALL_FIELDS = tuple(Series.__dataclass_fields__)
 _PER_RUN_FIELDS = tuple(
-    f for f in _ALL_FIELDS if f not in ("t_s", "gbas_available", "val_m", "lal_m")
+    f for f in _ALL_FIELDS if f not in ("t_s", "gbas_available", "val_m", "lal_m", "gbas")
 )
 
 

@@ -111,6 +111,8 @@ class Series:
     tse_lat_m: Array
     est_dev_vert_m: Array  # (R, E)
     est_dev_lat_m: Array
+    gbas: GbasGeometry  # at the J GBAS epochs, shared by the runs
+    gbas_err_ned_m: Array  # (R, J, 3) fix − truth antenna, NaN where no fix
 
     @property
     def err_vert_m(self) -> Array:
@@ -283,7 +285,7 @@ def simulate(
     flown = source.flown()
     if flown_out is not None:
         flown_out["flown"] = flown
-    return _series(sc, flown, clock, runs, rec, g)
+    return _series(sc, flown, clock, runs, rec, fixes)
 
 
 class NavPositionSource:
@@ -369,9 +371,10 @@ def _series(
     clock: Clock,
     runs: NDArray[np.int64],
     rec: _Recorder,
-    g: GbasGeometry,
+    fixes: GbasFixes,
 ) -> Series:
     """Errors against the truth, formed once for the whole batch."""
+    g = fixes.geometry
     idx = clock.epoch_samples
     err_ned = geo.lla_to_ned(
         rec.lat, rec.lon, rec.h, truth.lat_rad[idx], truth.lon_rad[idx], truth.h_m[idx]
@@ -409,6 +412,8 @@ def _series(
         tse_lat_m=np.broadcast_to(dev_true.lat_dev_m, rec.lat.shape).copy(),
         est_dev_vert_m=dev_est.vert_dev_m,
         est_dev_lat_m=dev_est.lat_dev_m,
+        gbas=fixes.geometry,
+        gbas_err_ned_m=fixes.err_ned_m,
     )
 
 
