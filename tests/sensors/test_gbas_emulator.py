@@ -18,7 +18,7 @@ from cosim.errors import InputError
 from cosim.io import read_table, write_parquet_atomic
 from cosim.scenario import Outage, default_scenario, load_scenario
 from cosim.sensors import constellation as cst
-from cosim.sensors import gbas
+from cosim.sensors import do253, gbas
 
 SPEED_MPS = 70.0
 GBAS_COLUMNS = ["run", "t_s", "available", "n_sats", "lat_deg", "lon_deg", "h_m", "sigma_vert_m",
@@ -70,9 +70,9 @@ def test_sigmas_are_the_sum_of_the_budget_terms():
     k, el = 0, g.el_rad[0][g.visible[0]]
     r_ref = geo.lla_to_ecef(em.ref_lat_rad, em.ref_lon_rad, em.ref_h_m)
     x_air = np.linalg.norm(geo.lla_to_ecef(lat[k], lon[k], h[k]) - r_ref)
-    want = np.sqrt(gbas.sigma_pr_gnd_m(el, "B", 3) ** 2 + gbas.sigma_pr_air_m(el, "B") ** 2
-                   + gbas.sigma_tropo_m(el, h[k] - em.ref_h_m, 10.0, 8300.0) ** 2
-                   + gbas.sigma_iono_m(el, x_air, SPEED_MPS, 4e-6, 100.0) ** 2)
+    want = np.sqrt(do253.sigma_pr_gnd_m(el, "B", 3) ** 2 + do253.sigma_pr_air_m(el, "B") ** 2
+                   + do253.sigma_tropo_m(el, h[k] - em.ref_h_m, 10.0, 8300.0) ** 2
+                   + do253.sigma_iono_m(el, x_air, SPEED_MPS, 4e-6, 100.0) ** 2)
     np.testing.assert_allclose(g.sigma_pr_m[0][g.visible[0]], want, rtol=1e-12)
     # the covariance the navigator takes as R is symmetric positive definite and gives σ_vert
     C = g.cov_ned_m2[k]
@@ -251,7 +251,7 @@ def test_k_multipliers_follow_the_receiver_count():
     for m in (2, 3, 4):
         sc = default_scenario().with_updates({"gbas": {"reference_receivers": m}})
         em = gbas.GbasEmulator.from_scenario(sc)
-        assert (em.k_ffmd, em.k_md) == (gbas.K_FFMD[m], gbas.K_MD[m])
+        assert (em.k_ffmd, em.k_md) == (do253.K_FFMD[m], do253.K_MD[m])
     sc = default_scenario().with_updates({"gbas": {"k_ffmd": 6.0, "k_md": 3.0}})
     assert (gbas.GbasEmulator.from_scenario(sc).k_ffmd, gbas.GbasEmulator.from_scenario(sc).k_md) \
         == (6.0, 3.0)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cosim.errors import InputError
-from cosim.sensors import gbas
+from cosim.sensors import do253, gbas
 
 ELEVATIONS_DEG = (5.0, 30.0, 90.0)
 
@@ -32,7 +32,7 @@ def _gad_table(theta_deg: float, gad: str, m: int) -> float:
 @pytest.mark.parametrize("gad", ["A", "B", "C"])
 @pytest.mark.parametrize("m", [1, 2, 3, 4])
 def test_sigma_pr_gnd_equals_table(gad, m):
-    got = gbas.sigma_pr_gnd_m(np.deg2rad(ELEVATIONS_DEG), gad, m)
+    got = do253.sigma_pr_gnd_m(np.deg2rad(ELEVATIONS_DEG), gad, m)
     want = [_gad_table(th, gad, m) for th in ELEVATIONS_DEG]
     np.testing.assert_allclose(got, want, rtol=1e-14, atol=0)
 
@@ -40,15 +40,15 @@ def test_sigma_pr_gnd_equals_table(gad, m):
 def test_sigma_pr_gnd_known_values():
     # hand arithmetic: GAD B, M = 3, 90°: (0.16 + 1.07·e^(−90/15.5))²/3 + 0.08² → 0.123611 m;
     # GAD C, M = 3, 30° (flat branch): sqrt(0.24²/3 + 0.04²) = √0.0208 = 0.144222 m
-    assert gbas.sigma_pr_gnd_m(np.deg2rad(90.0), "B", 3) == pytest.approx(0.123611, abs=2e-6)
-    assert gbas.sigma_pr_gnd_m(np.deg2rad(30.0), "C", 3) == pytest.approx(0.144222, abs=2e-6)
+    assert do253.sigma_pr_gnd_m(np.deg2rad(90.0), "B", 3) == pytest.approx(0.123611, abs=2e-6)
+    assert do253.sigma_pr_gnd_m(np.deg2rad(30.0), "C", 3) == pytest.approx(0.144222, abs=2e-6)
 
 
 @pytest.mark.parametrize(
     ("aad", "a0", "a1", "th0"), [("A", 0.15, 0.43, 6.9), ("B", 0.11, 0.13, 4.0)]
 )
 def test_sigma_pr_air_equals_formula(aad, a0, a1, th0):
-    got = gbas.sigma_pr_air_m(np.deg2rad(ELEVATIONS_DEG), aad)
+    got = do253.sigma_pr_air_m(np.deg2rad(ELEVATIONS_DEG), aad)
     want = [
         math.sqrt((a0 + a1 * math.exp(-th / th0)) ** 2 + (0.13 + 0.53 * math.exp(-th / 10.0)) ** 2)
         for th in ELEVATIONS_DEG
@@ -60,13 +60,13 @@ def test_sigma_tropo_and_iono_formulas():
     el = math.radians(30.0)
     # σ_N = 10, h0 = 8300 m, Δh = 500 m (App. B 3.6.5.3)
     want_tropo = 10 * 8300e-6 / math.sqrt(0.002 + 0.25) * (1 - math.exp(-500.0 / 8300.0))
-    assert gbas.sigma_tropo_m(el, 500.0, 10.0, 8300.0) == pytest.approx(want_tropo, rel=1e-14)
-    assert gbas.sigma_tropo_m(el, 0.0, 10.0, 8300.0) == 0.0  # on the reference point
+    assert do253.sigma_tropo_m(el, 500.0, 10.0, 8300.0) == pytest.approx(want_tropo, rel=1e-14)
+    assert do253.sigma_tropo_m(el, 0.0, 10.0, 8300.0) == 0.0  # on the reference point
     # F_pp with R_e = 6378.1363 km, h_I = 350 km; σ_vig 4 mm/km, 5 km, 70 m/s, τ = 100 s
     f_pp = 1 / math.sqrt(1 - (6378.1363 * math.cos(el) / 6728.1363) ** 2)
     want_iono = f_pp * 4e-6 * (5000.0 + 2 * 100.0 * 70.0)
-    assert gbas.sigma_iono_m(el, 5000.0, 70.0, 4e-6, 100.0) == pytest.approx(want_iono, rel=1e-14)
-    assert gbas.iono_obliquity(math.pi / 2) == pytest.approx(1.0, abs=1e-15)
+    assert do253.sigma_iono_m(el, 5000.0, 70.0, 4e-6, 100.0) == pytest.approx(want_iono, rel=1e-14)
+    assert do253.iono_obliquity(math.pi / 2) == pytest.approx(1.0, abs=1e-15)
 
 
 # --- a hand geometry against the closed form ---------------------------------------------------
@@ -118,13 +118,13 @@ def _hand_module():
     el = np.deg2rad([[e for e, _ in HAND_SATS_DEG]])
     az = np.deg2rad([[a for _, a in HAND_SATS_DEG]])
     sigma = np.sqrt(HAND_SIGMA_GND_M**2 + HAND_SIGMA_OTHER_M**2)[None]
-    G = gbas.approach_design_matrix(el, az, COURSE_RAD)
-    S, P, ok = gbas.weighted_projection(G, sigma, np.ones_like(el, dtype=bool))
-    s_vert, s_lat = gbas.vertical_lateral_rows(S, GPA_RAD)
-    sig_v, sig_l = gbas.projected_sigma_m(s_vert, sigma), gbas.projected_sigma_m(s_lat, sigma)
-    vpl0, lpl0 = gbas.protection_levels_h0(sig_v, sig_l, gbas.K_FFMD[3])
-    s2_h1 = gbas.sigma2_h1_m2(HAND_SIGMA_GND_M[None], HAND_SIGMA_OTHER_M[None] ** 2, 3)
-    vpl1, _ = gbas.protection_levels_h1(s_vert, s_lat, HAND_B_M[None], s2_h1, gbas.K_MD[3])
+    G = do253.approach_design_matrix(el, az, COURSE_RAD)
+    S, P, ok = do253.weighted_projection(G, sigma, np.ones_like(el, dtype=bool))
+    s_vert, s_lat = do253.vertical_lateral_rows(S, GPA_RAD)
+    sig_v, sig_l = do253.projected_sigma_m(s_vert, sigma), do253.projected_sigma_m(s_lat, sigma)
+    vpl0, lpl0 = do253.protection_levels_h0(sig_v, sig_l, do253.K_FFMD[3])
+    s2_h1 = do253.sigma2_h1_m2(HAND_SIGMA_GND_M[None], HAND_SIGMA_OTHER_M[None] ** 2, 3)
+    vpl1, _ = do253.protection_levels_h1(s_vert, s_lat, HAND_B_M[None], s2_h1, do253.K_MD[3])
     return (sig_v[0], sig_l[0], vpl0[0], lpl0[0], vpl1[0]), P[0], ok[0]
 
 
@@ -149,18 +149,18 @@ def test_sigma_vert_is_the_covariance_projection():
 def test_too_few_satellites_has_no_solution():
     el, az = np.deg2rad([[80.0, 40.0, 30.0, 20.0]]), np.deg2rad([[0.0, 90.0, 180.0, 270.0]])
     used = np.array([[True, True, True, False]])
-    S, P, ok = gbas.weighted_projection(gbas.approach_design_matrix(el, az, 0.0), np.ones((1, 4)),
+    S, P, ok = do253.weighted_projection(do253.approach_design_matrix(el, az, 0.0), np.ones((1, 4)),
                                         used)
     assert not ok[0] and np.all(S == 0) and np.all(np.isnan(P))
 
 
 def test_b_values_from_receiver_corrections():
     # PRC per receiver 1, 2, 6 m: PRC = 3 m; B_j = 3 − mean of the other two = −1, −0.5, 1.5 m
-    np.testing.assert_allclose(gbas.b_values_m([[1.0, 2.0, 6.0]]), [[-1.0, -0.5, 1.5]],
+    np.testing.assert_allclose(do253.b_values_m([[1.0, 2.0, 6.0]]), [[-1.0, -0.5, 1.5]],
                                atol=1e-15)
     # B-values of equal corrections vanish; with M = 2 they are ±half the difference
-    np.testing.assert_allclose(gbas.b_values_m([[0.7, 0.7, 0.7, 0.7]]), 0.0, atol=1e-15)
-    np.testing.assert_allclose(gbas.b_values_m([[1.0, 3.0]]), [[-1.0, 1.0]], atol=1e-15)
+    np.testing.assert_allclose(do253.b_values_m([[0.7, 0.7, 0.7, 0.7]]), 0.0, atol=1e-15)
+    np.testing.assert_allclose(do253.b_values_m([[1.0, 3.0]]), [[-1.0, 1.0]], atol=1e-15)
 
 
 def test_unit_gauss_markov_is_stationary_with_the_right_correlation():
@@ -187,9 +187,9 @@ def test_unit_gauss_markov_is_stationary_with_the_right_correlation():
 def test_bad_designators_and_receiver_count():
     el = np.deg2rad([10.0])
     with pytest.raises(InputError, match=r"gbas.gad = 'D'"):
-        gbas.sigma_pr_gnd_m(el, "D", 3)
+        do253.sigma_pr_gnd_m(el, "D", 3)
     with pytest.raises(InputError, match=r"gbas.reference_receivers = 5"):
-        gbas.sigma_pr_gnd_m(el, "B", 5)
+        do253.sigma_pr_gnd_m(el, "B", 5)
     with pytest.raises(InputError, match=r"gbas.aad = 'C'"):
-        gbas.sigma_pr_air_m(el, "C")
+        do253.sigma_pr_air_m(el, "C")
     assert InputError.exit_status == 2
