@@ -35,6 +35,9 @@ def run_statistics(series: Series) -> pd.DataFrame:
     err_v = np.abs(s.err_vert_m)
     scores = scoring.score_epochs(s.err_vert_m, s.err_lat_m, s.vpl_m, s.lpl_m, s.val_m, s.lal_m)
     code = scores.code
+    other = scoring.score_epochs(
+        s.err_vert_m, s.err_lat_m, s.vpl_other_m, s.lpl_other_m, s.val_m, s.lal_m
+    ).code
     coast = ~s.gbas_available
     reports = scoring.outage_reports(
         s.t_s, np.broadcast_to(s.gbas_available, code.shape), s.vpl_m, s.val_m, s.lpl_m, s.lal_m
@@ -82,6 +85,10 @@ def run_statistics(series: Series) -> pd.DataFrame:
             "tse_lat_rms_m": _rms(s.tse_lat_m),
             "fte_vert_rms_m": _rms(s.est_dev_vert_m),
             "fte_lat_rms_m": _rms(s.est_dev_lat_m),
+            "other_mi_epochs": (other == scoring.IntegrityClass.MISLEADING).sum(-1)
+            + (other == scoring.IntegrityClass.HAZARDOUS).sum(-1),
+            "other_alert_epochs": (~(s.vpl_other_m <= s.val_m) | ~(s.lpl_other_m <= s.lal_m)).sum(-1),
+            "other_vpl_max_m": _finite_max(s.vpl_other_m),
             "fdi_alarm_s": s.fdi_alarm_s,
             "excluded_imu": s.excluded_imu[:, -1],
         }
@@ -112,6 +119,10 @@ def summarize_runs(stats: pd.DataFrame) -> dict[str, Any]:
         # flight technical error (estimate vs FAS), total system error (truth vs FAS); the
         # navigation system error is err_*: TSE = FTE − NSE (estimate − truth)
         **{k: float(np.sqrt(np.mean(stats[k] ** 2))) for k in _PATH_ERRORS},
+        # the other coasting-PL method on the same runs ([integrity] method, the comparison)
+        "other_method_mi_epochs": int(stats["other_mi_epochs"].sum()),
+        "other_method_alert_epochs": int(stats["other_alert_epochs"].sum()),
+        "other_method_vpl_max_m": float(stats["other_vpl_max_m"].max()),
     }
 
 
@@ -149,6 +160,8 @@ def nav_table(series: Series) -> pd.DataFrame:
     cols["val_m"], cols["lal_m"] = np.tile(s.val_m, R), np.tile(s.lal_m, R)
     cols["err_lat_m"] = s.err_lat_m.ravel()
     cols["excluded_imu"] = s.excluded_imu.ravel()
+    cols[f"vpl_{s.other_method}_m"] = s.vpl_other_m.ravel()  # the other coasting-PL method
+    cols[f"lpl_{s.other_method}_m"] = s.lpl_other_m.ravel()
     cols["tse_vert_m"], cols["tse_lat_m"] = s.tse_vert_m.ravel(), s.tse_lat_m.ravel()
     cols["fte_vert_m"], cols["fte_lat_m"] = s.est_dev_vert_m.ravel(), s.est_dev_lat_m.ravel()
     return pd.DataFrame(cols)

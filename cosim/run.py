@@ -134,7 +134,8 @@ def run_scenario(
             stream.close()
     gbas = gbas_to_table(series.gbas, series.gbas_err_ned_m, series.runs)
     stats = run_statistics(series)
-    cfg = {"imu_count": sc.imu.count, **summarize_runs(stats)}
+    cfg = {"imu_count": sc.imu.count, "integrity_method": sc.integrity.method,
+           "other_method": series.other_method, **summarize_runs(stats)}  # fmt: skip
     ok, line = verdict(cfg)
     summary = {
         "scenario": sc.scenario.name, "runs": runs, "wall_s": time.perf_counter() - t0,
@@ -176,7 +177,7 @@ def _concat_series(parts: list[Series]) -> Series:
 
 _ALL_FIELDS = tuple(Series.__dataclass_fields__)
 _PER_RUN_FIELDS = tuple(
-    f for f in _ALL_FIELDS if f not in ("t_s", "gbas_available", "val_m", "lal_m", "gbas")
+    f for f in _ALL_FIELDS if f not in ("t_s", "gbas_available", "val_m", "lal_m", "gbas", "other_method")
 )
 
 

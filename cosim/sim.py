@@ -111,6 +111,10 @@ class Series:
     tse_lat_m: Array
     est_dev_vert_m: Array  # (R, E)
     est_dev_lat_m: Array
+    # the other coasting-PL method ([integrity] method "ekf" <-> "analytic"), for the comparison
+    other_method: str
+    vpl_other_m: Array  # (R, E)
+    lpl_other_m: Array
     gbas: GbasGeometry  # at the J GBAS epochs, shared by the runs
     gbas_err_ned_m: Array  # (R, J, 3) fix − truth antenna, NaN where no fix
 
@@ -158,6 +162,7 @@ class Stages:
     fdi: ParityFdi | None
     nav: Navigator
     monitor: IntegrityMonitor
+    monitor_other: IntegrityMonitor  # the other method, recorded beside for the comparison
     fdi_state: Any = None  # the FDI's latest output
 
 
@@ -172,7 +177,13 @@ def _make_stages(sc: Scenario, truth: TruthBlock, runs: NDArray[np.int64]) -> St
     )  # fmt: skip
     nav = Navigator(params, state0, P0, float(truth.t_s[0]), runs=runs)
     monitor = IntegrityMonitor.from_scenario(sc, fused)
-    return Stages(imu, fdi, nav, monitor)
+    other = sc.with_updates({"integrity": {"method": other_method(sc)}})
+    return Stages(imu, fdi, nav, monitor, IntegrityMonitor.from_scenario(other, fused))
+
+
+def other_method(sc: Scenario) -> str:
+    """The coasting-PL method the scenario did not choose (recorded beside it)."""
+    return "analytic" if sc.integrity.method == "ekf" else "ekf"
 
 
 class _Recorder:
@@ -182,17 +193,19 @@ class _Recorder:
         self.lat, self.lon, self.h = np.empty((R, E)), np.empty((R, E)), np.empty((R, E))
         self.v, self.q, self.sigma = np.empty((R, E, 3)), np.empty((R, E, 4)), np.empty((R, E, 3))
         self.vpl, self.lpl = np.empty((R, E)), np.empty((R, E))
+        self.vpl_other, self.lpl_other = np.empty((R, E)), np.empty((R, E))
         self.vpl_alert, self.lpl_alert = np.empty((R, E), bool), np.empty((R, E), bool)
         self.excluded = np.full((R, E), -1, np.int64)
         self.fdi_alarm_s = np.full(R, np.nan)
 
-    def put(self, e: int, stages: Stages, integ: Any) -> None:
+    def put(self, e: int, stages: Stages, integ: Any, other: Any) -> None:
         st = stages.nav.state
         self.lat[:, e], self.lon[:, e], self.h[:, e] = st.lat_rad, st.lon_rad, st.h_m
         self.v[:, e], self.q[:, e] = st.v_n_mps, st.q_nb
         self.sigma[:, e] = stages.nav.sigma_ned_m
         self.vpl[:, e], self.lpl[:, e] = integ.vpl_m, integ.lpl_m
         self.vpl_alert[:, e], self.lpl_alert[:, e] = integ.vpl_alert, integ.lpl_alert
+        self.vpl_other[:, e], self.lpl_other[:, e] = other.vpl_m, other.lpl_m
 
 
 EpochHook = Callable[[int, float, "Stages", Any, Any, GbasFixes, int], None]
@@ -270,11 +283,10 @@ def simulate(
         if fix_now:
             lat, lon, h = source.fix(fixes, j)
             stages.nav.update(lat, lon, h, g.cov_ned_m2[j], np.ones(runs.size, dtype=bool))
-        integ = stages.monitor.step(
-            t, fix_now, g.vpl_m[j], g.lpl_m[j], g.sigma_vert_m[j], g.sigma_lat_m[j],
-            stages.nav.P, g.val_m[j], g.lal_m[j],
-        )  # fmt: skip
-        rec.put(e, stages, integ)
+        args = (t, fix_now, g.vpl_m[j], g.lpl_m[j], g.sigma_vert_m[j], g.sigma_lat_m[j],
+                stages.nav.P, g.val_m[j], g.lal_m[j])  # fmt: skip
+        integ = stages.monitor.step(*args)
+        rec.put(e, stages, integ, stages.monitor_other.step(*args))
         if on_epoch is not None:
             on_epoch(e, t, stages, samples, integ, fixes, j if e % clock.gbas_every == 0 else -1)
         if bar is not None and e % 50 == 0:
@@ -412,6 +424,9 @@ def _series(
         tse_lat_m=np.broadcast_to(dev_true.lat_dev_m, rec.lat.shape).copy(),
         est_dev_vert_m=dev_est.vert_dev_m,
         est_dev_lat_m=dev_est.lat_dev_m,
+        other_method=other_method(sc),
+        vpl_other_m=rec.vpl_other,
+        lpl_other_m=rec.lpl_other,
         gbas=fixes.geometry,
         gbas_err_ned_m=fixes.err_ned_m,
     )

@@ -283,6 +283,10 @@ def fig_run_protection(nav: pd.DataFrame, path: Path) -> Path:
         for t0, t1 in run_spans(nav):
             ax.axvspan(t0, t1, color="0.9", zorder=0)
         ax.plot(g["t_s"], g[pl], "tab:blue", label=pl.split("_")[0].upper())
+        for method in ("ekf", "analytic"):  # the coasting-PL method not chosen, for comparison
+            if (col := f"{pl.split('_')[0]}_{method}_m") in g:
+                ax.plot(g["t_s"], g[col], "tab:green", ls="--", lw=0.9,
+                        label=f"{pl.split('_')[0].upper()} ({method} method)")  # fmt: skip
         if al in g:
             ax.plot(g["t_s"], g[al], "r-", label=al.split("_")[0].upper())
         if err is not None:

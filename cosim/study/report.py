@@ -215,7 +215,8 @@ def build_run_report(directory: Path) -> tuple[Path, list[Figure], dict[str, Any
         figs.append(("Total system error = flight technical error + navigation system error", p))
     keys = ["imu_count", "err_h_rms_m", "err_v_rms_m", "err_v_max_m", "vpl_max_m", "lpl_max_m",
             "epochs", "mi_epochs", "hmi_epochs", "alert_epochs", "availability",
-            "longest_bridged_outage_s"]  # fmt: skip
+            "longest_bridged_outage_s", "other_method", "other_method_mi_epochs",
+            "other_method_vpl_max_m"]  # fmt: skip
     rows = [[name, *(c.get(k) for k in keys)] for name, c in summary.get("configs", {}).items()]
     sections = [f"<p>Scenario <b>{html.escape(str(summary.get('scenario')))}</b>, "
                 f"{summary.get('runs')} run(s). {html.escape(str(summary.get('verdict', '')))}</p>",
