@@ -43,9 +43,12 @@ def run_statistics(series: Series) -> pd.DataFrame:
         s.t_s, np.broadcast_to(s.gbas_available, code.shape), s.vpl_m, s.val_m, s.lpl_m, s.lal_m
     )
     bridged = np.ones(s.runs.size, dtype=bool)
+    longest = np.zeros(s.runs.size)  # the longest outage with PL ≤ AL throughout, per run
     tta = np.full(s.runs.size, np.nan)
     for rep in reports:
         bridged[rep.run] &= rep.bridged
+        if rep.bridged:
+            longest[rep.run] = max(longest[rep.run], rep.duration_s)
         if np.isfinite(rep.time_to_alert_s):
             tta[rep.run] = np.fmin(tta[rep.run], rep.time_to_alert_s)
     coast_or_nan = np.where(coast, 1.0, np.nan)
@@ -64,14 +67,7 @@ def run_statistics(series: Series) -> pd.DataFrame:
             "hmi_epochs": (code == scoring.IntegrityClass.HAZARDOUS).sum(-1),
             "alert_epochs": (s.vpl_alert | s.lpl_alert).sum(-1),
             "unavailable_epochs": (code == scoring.IntegrityClass.UNAVAILABLE).sum(-1),
-            "longest_bridged_outage_s": scoring.longest_bridged_outage_s(
-                s.t_s,
-                np.broadcast_to(s.gbas_available, code.shape),
-                s.vpl_m,
-                s.val_m,
-                s.lpl_m,
-                s.lal_m,
-            ),
+            "longest_bridged_outage_s": longest,
             "bridged": bridged,
             "time_to_alert_s": tta,
             "coast_err_h_max_m": np.nan_to_num(
