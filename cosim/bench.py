@@ -58,14 +58,16 @@ def run_bench(runs: int = 1000, duration_s: float | None = None) -> tuple[dict[s
         "duration_s": sc.scenario.duration_s,
     }
     out.update(_stage_benches())
-    text = "\n".join([
-        f"cosim bench on {out['cpu_count']} cores, default scenario ({sc.scenario.duration_s:g} s, "
-        f"K = {sc.imu.count}, IMU {sc.imu.rate_hz:g} Hz)",
-        f"  truth (JSBSim, uncached)      {truth_s:8.2f} s",
-        f"  single run                    {out['single_run_rtf']:8.0f} x real time",
-        f"  campaign, {runs} runs       {throughput:8.0f} run·sim-s per wall s ({campaign_s:.1f} s)",
-        f"  peak memory                   {out['peak_rss_mib']:8.0f} MiB",
-    ])  # fmt: skip
+    text = "\n".join(
+        [
+            f"cosim bench on {out['cpu_count']} cores, default scenario ({sc.scenario.duration_s:g} s, "
+            f"K = {sc.imu.count}, IMU {sc.imu.rate_hz:g} Hz)",
+            f"  truth (JSBSim, uncached)      {truth_s:8.2f} s",
+            f"  single run                    {out['single_run_rtf']:8.0f} x real time",
+            f"  campaign, {runs} runs       {throughput:8.0f} run·sim-s per wall s ({campaign_s:.1f} s)",
+            f"  peak memory                   {out['peak_rss_mib']:8.0f} MiB",
+        ]
+    )
     return out, text
 
 

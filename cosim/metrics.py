@@ -83,7 +83,9 @@ def run_statistics(series: Series) -> pd.DataFrame:
             "fte_lat_rms_m": _rms(s.est_dev_lat_m),
             "other_mi_epochs": (other == scoring.IntegrityClass.MISLEADING).sum(-1)
             + (other == scoring.IntegrityClass.HAZARDOUS).sum(-1),
-            "other_alert_epochs": (~(s.vpl_other_m <= s.val_m) | ~(s.lpl_other_m <= s.lal_m)).sum(-1),
+            "other_alert_epochs": (~(s.vpl_other_m <= s.val_m) | ~(s.lpl_other_m <= s.lal_m)).sum(
+                -1
+            ),
             "other_vpl_max_m": _finite_max(s.vpl_other_m),
             "fdi_alarm_s": s.fdi_alarm_s,
             "excluded_imu": s.excluded_imu[:, -1],

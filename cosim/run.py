@@ -48,17 +48,19 @@ class _TelemetryHook:
         self._dt_s = 1.0 / sc.imu.rate_hz
         self._fix = (np.nan, np.nan, np.nan)
 
-    def __call__(self, e: int, t: float, stages: Stages, samples: Any, integ: Any,
-                 fixes: GbasFixes, j: int) -> None:  # fmt: skip
+    def __call__(
+        self, e: int, t: float, stages: Stages, samples: Any, integ: Any, fixes: GbasFixes, j: int
+    ) -> None:
         r, g, nav, fdi = self._r, fixes.geometry, stages.nav, stages.fdi_state
         st = nav.state
         jl = j if j >= 0 else int(np.searchsorted(g.t_s, t, side="right")) - 1
         available = bool(g.available[jl])
         if j >= 0:
             self._fix = (
-                (fixes.lat_rad[r, j], fixes.lon_rad[r, j], fixes.h_m[r, j]) if available
+                (fixes.lat_rad[r, j], fixes.lon_rad[r, j], fixes.h_m[r, j])
+                if available
                 else (np.nan, np.nan, np.nan)
-            )  # fmt: skip
+            )
         roll, pitch, yaw = (float(a[r]) for a in geo.quat_to_euler(st.q_nb))
         if samples is None:
             k = stages.imu.count
@@ -67,21 +69,40 @@ class _TelemetryHook:
             acc = samples.dv_s_mps[r, :, -1] / self._dt_s
             gyr = samples.dtheta_s_rad[r, :, -1] / self._dt_s
         ep = self._epoch_cls(
-            t_s=t, lat_rad=float(st.lat_rad[r]), lon_rad=float(st.lon_rad[r]), h_m=float(st.h_m[r]),
-            alt_msl_m=float(st.h_m[r]) - self._geoid_m, h_above_ltp_m=float(st.h_m[r]) - self._ltp_h_m,
-            v_n_mps=st.v_n_mps[r], q_nb=st.q_nb[r], roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
-            w_b_radps=gyr.mean(axis=0), sigma_ned_m=nav.sigma_ned_m[r],
-            gbas_available=available, gbas_lat_rad=float(self._fix[0]), gbas_lon_rad=float(self._fix[1]),
-            gbas_h_m=float(self._fix[2]), gbas_alt_msl_m=float(self._fix[2]) - self._geoid_m,
-            gbas_sigma_vert_m=float(g.sigma_vert_m[jl]), gbas_sigma_lat_m=float(g.sigma_lat_m[jl]),
-            n_sats=int(g.n_sats[jl]), gbas_fresh=j >= 0 and available,
-            vpl_m=float(integ.vpl_m[r]), lpl_m=float(integ.lpl_m[r]), val_m=float(g.val_m[jl]),
-            lal_m=float(g.lal_m[jl]), vpl_alert=bool(integ.vpl_alert[r]),
-            lpl_alert=bool(integ.lpl_alert[r]), imu_accel_mps2=acc, imu_gyro_radps=gyr,
+            t_s=t,
+            lat_rad=float(st.lat_rad[r]),
+            lon_rad=float(st.lon_rad[r]),
+            h_m=float(st.h_m[r]),
+            alt_msl_m=float(st.h_m[r]) - self._geoid_m,
+            h_above_ltp_m=float(st.h_m[r]) - self._ltp_h_m,
+            v_n_mps=st.v_n_mps[r],
+            q_nb=st.q_nb[r],
+            roll_rad=roll,
+            pitch_rad=pitch,
+            yaw_rad=yaw,
+            w_b_radps=gyr.mean(axis=0),
+            sigma_ned_m=nav.sigma_ned_m[r],
+            gbas_available=available,
+            gbas_lat_rad=float(self._fix[0]),
+            gbas_lon_rad=float(self._fix[1]),
+            gbas_h_m=float(self._fix[2]),
+            gbas_alt_msl_m=float(self._fix[2]) - self._geoid_m,
+            gbas_sigma_vert_m=float(g.sigma_vert_m[jl]),
+            gbas_sigma_lat_m=float(g.sigma_lat_m[jl]),
+            n_sats=int(g.n_sats[jl]),
+            gbas_fresh=j >= 0 and available,
+            vpl_m=float(integ.vpl_m[r]),
+            lpl_m=float(integ.lpl_m[r]),
+            val_m=float(g.val_m[jl]),
+            lal_m=float(g.lal_m[jl]),
+            vpl_alert=bool(integ.vpl_alert[r]),
+            lpl_alert=bool(integ.lpl_alert[r]),
+            imu_accel_mps2=acc,
+            imu_gyro_radps=gyr,
             innovation_ratio=float(nav.last_innovation_ratio[r]),
             fdi_alarm=fdi is not None and bool(fdi.alarm[r]),
             excluded_imu=-1 if fdi is None else int(fdi.isolated_imu[r]),
-        )  # fmt: skip
+        )
         self._stream.emit(ep)
 
 
@@ -134,21 +155,30 @@ def run_scenario(
             stream.close()
     gbas = gbas_to_table(series.gbas, series.gbas_err_ned_m, series.runs)
     stats = run_statistics(series)
-    cfg = {"imu_count": sc.imu.count, "integrity_method": sc.integrity.method,
-           "other_method": series.other_method, **summarize_runs(stats)}  # fmt: skip
+    cfg = {
+        "imu_count": sc.imu.count,
+        "integrity_method": sc.integrity.method,
+        "other_method": series.other_method,
+        **summarize_runs(stats),
+    }
     ok, line = verdict(cfg)
     summary = {
-        "scenario": sc.scenario.name, "runs": runs, "wall_s": time.perf_counter() - t0,
-        "verdict": line, "integrity_kept": ok, "configs": {config_name(sc): cfg},
-    }  # fmt: skip
+        "scenario": sc.scenario.name,
+        "runs": runs,
+        "wall_s": time.perf_counter() - t0,
+        "verdict": line,
+        "integrity_kept": ok,
+        "configs": {config_name(sc): cfg},
+    }
     result = RunResult(sc, flown, series, nav_table(series), gbas, stats, summary, out_dir)
     if out_dir is not None:
         _write_run_dir(result, tlog_tmp)
     return result
 
 
-def _fly_runs(sc: Scenario, truth: Truth, runs: NDArray[np.int64], t_run: int, hook: Any,
-              progress: bool) -> tuple[Series, TruthBlock]:  # fmt: skip
+def _fly_runs(
+    sc: Scenario, truth: Truth, runs: NDArray[np.int64], t_run: int, hook: Any, progress: bool
+) -> tuple[Series, TruthBlock]:
     """Open loop: one batch over the shared flight. Closed loop: one flight per run."""
     if sc.aircraft.guidance == "truth":
         order = np.concatenate([[t_run], np.delete(runs, t_run)])  # the streamed run first
@@ -157,8 +187,9 @@ def _fly_runs(sc: Scenario, truth: Truth, runs: NDArray[np.int64], t_run: int, h
     parts: list[Series] = []
     flown_t: TruthBlock = truth
     for r in runs:
-        s, flown = simulate_closed_loop(sc, truth, int(r), on_epoch=hook if r == t_run else None,
-                                        progress=progress)  # fmt: skip
+        s, flown = simulate_closed_loop(
+            sc, truth, int(r), on_epoch=hook if r == t_run else None, progress=progress
+        )
         parts.append(s)
         flown_t = flown if r == t_run else flown_t
     return _concat_series(parts), flown_t
@@ -177,12 +208,15 @@ def _concat_series(parts: list[Series]) -> Series:
 
 _ALL_FIELDS = tuple(Series.__dataclass_fields__)
 _PER_RUN_FIELDS = tuple(
-    f for f in _ALL_FIELDS if f not in ("t_s", "gbas_available", "val_m", "lal_m", "gbas", "other_method")
+    f
+    for f in _ALL_FIELDS
+    if f not in ("t_s", "gbas_available", "val_m", "lal_m", "gbas", "other_method")
 )
 
 
-def _open_telemetry(sc: Scenario, out_dir: Path | None, mavlink: str | None,
-                    speed: float | None) -> tuple[Any, Path | None]:  # fmt: skip
+def _open_telemetry(
+    sc: Scenario, out_dir: Path | None, mavlink: str | None, speed: float | None
+) -> tuple[Any, Path | None]:
     if out_dir is None and mavlink is None:
         return None, None
     from cosim.telemetry.sinks import TelemetryStream, load_signing_key
@@ -260,13 +294,23 @@ def run_command(
         sc = sc.with_updates({"scenario": {"seed": seed}})
     out = Path(out_dir) if out_dir else default_run_dir(sc.scenario.name)
     _check_out_dir(out)
-    result = run_scenario(sc, runs, out, mavlink=mavlink, speed=speed, telemetry_run=telemetry_run,
-                          progress=progress)  # fmt: skip
+    result = run_scenario(
+        sc, runs, out, mavlink=mavlink, speed=speed, telemetry_run=telemetry_run, progress=progress
+    )
     return result.summary, format_summary(result), bool(result.summary["integrity_kept"])
 
 
-_RUN_FILES = {"scenario.toml", "truth.parquet", "gbas.parquet", "nav.parquet", "runs.parquet",
-              "summary.json", "telemetry.tlog", "profile.png", "report"}  # fmt: skip
+_RUN_FILES = {
+    "scenario.toml",
+    "truth.parquet",
+    "gbas.parquet",
+    "nav.parquet",
+    "runs.parquet",
+    "summary.json",
+    "telemetry.tlog",
+    "profile.png",
+    "report",
+}
 
 
 def _check_out_dir(out: Path) -> None:

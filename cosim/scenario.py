@@ -239,8 +239,10 @@ class FusionConfig(_Section):
         for name in ("fdi_window_s", "fdi_baseline_s"):
             n = getattr(self, name) / self.fdi_test_interval_s
             if abs(n - round(n)) > 1e-6 or round(n) < 1:
-                raise ValueError(f"{name} = {getattr(self, name)!r} must be a whole multiple of "
-                                 f"fdi_test_interval_s = {self.fdi_test_interval_s!r}")
+                raise ValueError(
+                    f"{name} = {getattr(self, name)!r} must be a whole multiple of "
+                    f"fdi_test_interval_s = {self.fdi_test_interval_s!r}"
+                )
         return self
 
 

@@ -172,9 +172,15 @@ def _make_stages(sc: Scenario, truth: TruthBlock, runs: NDArray[np.int64]) -> St
     fdi = ParityFdi.from_scenario(sc, imu, runs.size) if sc.fusion.fdi and imu.count >= 3 else None
     params = NavigatorParams.from_scenario(sc, fused)
     state0, P0 = initial_state_from_truth(
-        truth.lat_rad[0], truth.lon_rad[0], truth.h_m[0], truth.v_n_mps[0], truth.q_nb[0],
-        runs, sc.scenario.seed, params.initial,
-    )  # fmt: skip
+        truth.lat_rad[0],
+        truth.lon_rad[0],
+        truth.h_m[0],
+        truth.v_n_mps[0],
+        truth.q_nb[0],
+        runs,
+        sc.scenario.seed,
+        params.initial,
+    )
     nav = Navigator(params, state0, P0, float(truth.t_s[0]), runs=runs)
     monitor = IntegrityMonitor.from_scenario(sc, fused)
     other = sc.with_updates({"integrity": {"method": other_method(sc)}})
@@ -273,9 +279,14 @@ def simulate(
                 new = np.isnan(rec.fdi_alarm_s) & fdi.alarm
                 rec.fdi_alarm_s[new] = blk.t_s[-1]
             dth, dv = fuse(
-                samples.dtheta_s_rad, samples.dv_s_mps, stages.imu.C_sb, include,
-                lever_arm_b_m=stages.imu.lever_arm_b_m, dt_s=clock.dt_s, method=sc.fusion.method,
-            )  # fmt: skip
+                samples.dtheta_s_rad,
+                samples.dv_s_mps,
+                stages.imu.C_sb,
+                include,
+                lever_arm_b_m=stages.imu.lever_arm_b_m,
+                dt_s=clock.dt_s,
+                method=sc.fusion.method,
+            )
             stages.nav.propagate(dth, dv, clock.dt_s)
         t = e / sc.navigator.output_rate_hz
         j = e // clock.gbas_every  # the latest GBAS epoch
@@ -283,8 +294,17 @@ def simulate(
         if fix_now:
             lat, lon, h = source.fix(fixes, j)
             stages.nav.update(lat, lon, h, g.cov_ned_m2[j], np.ones(runs.size, dtype=bool))
-        args = (t, fix_now, g.vpl_m[j], g.lpl_m[j], g.sigma_vert_m[j], g.sigma_lat_m[j],
-                stages.nav.P, g.val_m[j], g.lal_m[j])  # fmt: skip
+        args = (
+            t,
+            fix_now,
+            g.vpl_m[j],
+            g.lpl_m[j],
+            g.sigma_vert_m[j],
+            g.sigma_lat_m[j],
+            stages.nav.P,
+            g.val_m[j],
+            g.lal_m[j],
+        )
         integ = stages.monitor.step(*args)
         rec.put(e, stages, integ, stages.monitor_other.step(*args))
         if on_epoch is not None:
@@ -325,8 +345,9 @@ def simulate_closed_loop(
     guidance = NavPositionSource()
     flight = Flight(sc, position_source=guidance)
     holder: dict[str, TruthBlock] = {}
-    series = simulate(sc, nominal, np.array([run]), flight=flight, guidance=guidance,
-                      flown_out=holder, **kwargs)  # fmt: skip
+    series = simulate(
+        sc, nominal, np.array([run]), flight=flight, guidance=guidance, flown_out=holder, **kwargs
+    )
     return series, holder["flown"]
 
 

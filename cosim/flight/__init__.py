@@ -25,7 +25,18 @@ from cosim.flight.truth import (
 )
 
 __all__ = [
-    "TRUTH_COLUMNS", "Flight", "FlightEnvelopeError", "PositionSource", "Truth", "TruthBlock",
-    "cached_truth", "concat_blocks", "flight_key", "fly", "plot_profile", "shipped_models",
-    "truth_from_table", "truth_to_table",
-]  # fmt: skip
+    "TRUTH_COLUMNS",
+    "Flight",
+    "FlightEnvelopeError",
+    "PositionSource",
+    "Truth",
+    "TruthBlock",
+    "cached_truth",
+    "concat_blocks",
+    "flight_key",
+    "fly",
+    "plot_profile",
+    "shipped_models",
+    "truth_from_table",
+    "truth_to_table",
+]

@@ -75,9 +75,13 @@ class Autopilot:
     """Guidance and control state (integrators, commands) of one flight."""
 
     def __init__(
-        self, airframe: Airframe, guidance_dt_s: float, control_dt_s: float,
-        flare_height_m: float, gains: Gains | None = None,
-    ) -> None:  # fmt: skip
+        self,
+        airframe: Airframe,
+        guidance_dt_s: float,
+        control_dt_s: float,
+        flare_height_m: float,
+        gains: Gains | None = None,
+    ) -> None:
         self.af, self.g = airframe, gains or Gains()
         self.dt_g, self.dt_c = guidance_dt_s, control_dt_s
         self.flare_height_m = flare_height_m
@@ -86,9 +90,17 @@ class Autopilot:
         self._i_gamma = self._i_theta = self._i_phi = self._i_v = self.gamma_err_rad = 0.0
 
     def guide(
-        self, vert_dev_m: float, lat_dev_m: float, h_above_ltp_m: float, dist_to_ltp_m: float,
-        course_rad: float, path_gamma_rad: float, vn_mps: float, ve_mps: float, vd_mps: float,
-    ) -> None:  # fmt: skip
+        self,
+        vert_dev_m: float,
+        lat_dev_m: float,
+        h_above_ltp_m: float,
+        dist_to_ltp_m: float,
+        course_rad: float,
+        path_gamma_rad: float,
+        vn_mps: float,
+        ve_mps: float,
+        vd_mps: float,
+    ) -> None:
         """One guidance step -> attitude commands.
 
         Deviations [m] from the position source; the glide path's course and flight-path angle
@@ -131,9 +143,11 @@ class Autopilot:
             return elevator, aileron, 0.0
         e_v = self.af.target_kcas - kcas
         throttle = (
-            self.af.throttle_trim + g.k_v_pkt * e_v + g.k_v_i_pkts * self._i_v
+            self.af.throttle_trim
+            + g.k_v_pkt * e_v
+            + g.k_v_i_pkts * self._i_v
             + g.k_thr_gamma * self.gamma_err_rad
-        )  # eq. F6  # fmt: skip
+        )  # eq. F6
         if 0.0 < throttle < 1.0:  # anti-windup
             self._i_v += e_v * self.dt_c
         return elevator, aileron, min(max(throttle, 0.0), 1.0)

@@ -51,15 +51,29 @@ TURBULENCE_LEVELS = {"light": (15.0, 3), "moderate": (30.0, 4), "severe": (45.0,
 TURBULENCE_TYPES = {"milspec": 3, "tustin": 4}  # atmosphere/turb-type
 
 STATE_PROPERTIES = (
-    "position/lat-geod-rad", "position/long-gc-rad", "position/geod-alt-ft",
-    "velocities/v-north-fps", "velocities/v-east-fps", "velocities/v-down-fps",
-    "attitude/phi-rad", "attitude/theta-rad", "attitude/psi-rad",
-    "velocities/vc-kts", "aero/alpha-rad", "fcs/throttle-cmd-norm[0]", "gear/wow",
-)  # fmt: skip
+    "position/lat-geod-rad",
+    "position/long-gc-rad",
+    "position/geod-alt-ft",
+    "velocities/v-north-fps",
+    "velocities/v-east-fps",
+    "velocities/v-down-fps",
+    "attitude/phi-rad",
+    "attitude/theta-rad",
+    "attitude/psi-rad",
+    "velocities/vc-kts",
+    "aero/alpha-rad",
+    "fcs/throttle-cmd-norm[0]",
+    "gear/wow",
+)
 _IMU_PROPERTIES = (
-    "forces/fbx-total-lbs", "forces/fby-total-lbs", "forces/fbz-total-lbs", "inertia/mass-slugs",
-    "velocities/pi-rad_sec", "velocities/qi-rad_sec", "velocities/ri-rad_sec",
-)  # fmt: skip
+    "forces/fbx-total-lbs",
+    "forces/fby-total-lbs",
+    "forces/fbz-total-lbs",
+    "inertia/mass-slugs",
+    "velocities/pi-rad_sec",
+    "velocities/qi-rad_sec",
+    "velocities/ri-rad_sec",
+)
 
 
 def jsbsim_root() -> Path:
@@ -98,9 +112,16 @@ def open_fdm(model: str, dt_s: float) -> Any:
 
 
 def set_initial_conditions(
-    fdm: Any, lat_rad: float, lon_rad: float, h_m: float, course_rad: float,
-    kcas: float, gamma_rad: float, terrain_h_m: float, alpha_rad: float | None = None,
-) -> None:  # fmt: skip
+    fdm: Any,
+    lat_rad: float,
+    lon_rad: float,
+    h_m: float,
+    course_rad: float,
+    kcas: float,
+    gamma_rad: float,
+    terrain_h_m: float,
+    alpha_rad: float | None = None,
+) -> None:
     """Set JSBSim's ``ic/`` properties (heights ellipsoidal [m], speed CAS [kt]).
 
     Position first: JSBSim keeps the true airspeed, so a later height change would move the CAS.
@@ -188,8 +209,20 @@ class Probe:
         (radians, metres, m/s; CAS in kt; wow 0/1)."""
         lat, lon, h, vn, ve, vd, phi, th, psi, kcas, alpha, thr, wow = (g() for g in self._state)
         return (
-            lat, lon, h * FT_M, vn * FT_M, ve * FT_M, vd * FT_M, phi, th, psi, kcas, alpha, thr, wow
-        )  # fmt: skip
+            lat,
+            lon,
+            h * FT_M,
+            vn * FT_M,
+            ve * FT_M,
+            vd * FT_M,
+            phi,
+            th,
+            psi,
+            kcas,
+            alpha,
+            thr,
+            wow,
+        )
 
 
 def gravity_difference_n(lat_rad: NDArray, lon_rad: NDArray, h_m: NDArray) -> NDArray:
@@ -203,9 +236,17 @@ def gravity_difference_n(lat_rad: NDArray, lon_rad: NDArray, h_m: NDArray) -> ND
     s2 = (r[..., 2] / rr) ** 2  # sin² of the geocentric latitude
     pre = 1.5 * JSBSIM_J2 * (JSBSIM_A_M / rr) ** 2
     gm = JSBSIM_GM_M3PS2 / rr**3
-    g_e = -gm[..., None] * r * np.stack(
-        [1.0 + pre * (1.0 - 5.0 * s2), 1.0 + pre * (1.0 - 5.0 * s2), 1.0 + pre * (3.0 - 5.0 * s2)],
-        axis=-1,
+    g_e = (
+        -gm[..., None]
+        * r
+        * np.stack(
+            [
+                1.0 + pre * (1.0 - 5.0 * s2),
+                1.0 + pre * (1.0 - 5.0 * s2),
+                1.0 + pre * (3.0 - 5.0 * s2),
+            ],
+            axis=-1,
+        )
     )
     w2 = geo.OMEGA_IE_RADPS**2
     g_e[..., 0] += w2 * r[..., 0]  # − ω × (ω × r) for ω along z

@@ -116,9 +116,7 @@ class Flight:
         airframe = self._start(ac, env)
         self._probe = jsb.Probe(self._fdm)
         self._guide_every = max(1, int(round(scenario.imu.rate_hz / ac.guidance_rate_hz)))
-        self._ap = Autopilot(
-            airframe, self._guide_every * self.dt_s, self.dt_s, ac.flare_height_m
-        )
+        self._ap = Autopilot(airframe, self._guide_every * self.dt_s, self.dt_s, ac.flare_height_m)
         jsb.set_environment(self._fdm, env, env.turbulence_seed)
         self._imu_prev = self._probe.imu()
         self._k = 0
@@ -131,8 +129,15 @@ class Flight:
         """Initial conditions on the extended centreline, configured and trimmed."""
         lat, lon, h = approach.path_point(self.fas, ac.start_distance_m, ac.start_height_offset_m)
         course, gamma = self._path.local_path(float(lat), float(lon))
-        ic = (float(lat), float(lon), float(h), course, ac.approach_speed_kcas, gamma,
-              self.fas.ltp_h_m)  # fmt: skip
+        ic = (
+            float(lat),
+            float(lon),
+            float(h),
+            course,
+            ac.approach_speed_kcas,
+            gamma,
+            self.fas.ltp_h_m,
+        )
         fdm = self._fdm
         jsb.set_environment(fdm, env.model_copy(update={"turbulence": "none"}), 0)
         jsb.set_initial_conditions(fdm, *ic)
@@ -143,11 +148,12 @@ class Flight:
             fdm.run()
         # back to the start, flaps and gear now in place
         trim.trim(
-            fdm, lambda alpha: jsb.set_initial_conditions(fdm, *ic, alpha_rad=alpha),
+            fdm,
+            lambda alpha: jsb.set_initial_conditions(fdm, *ic, alpha_rad=alpha),
             f"{ac.model} at {ac.approach_speed_kcas:g} KCAS, flaps {ac.flaps_norm:g}, "
             f"gear {'down' if ac.gear_down else 'up'}, on a {math.degrees(self.fas.gpa_rad):g}° "
             f"path {ac.start_distance_m:g} m before the threshold",
-        )  # fmt: skip
+        )
         td_m = _touchdown_height_m(fdm)
         return Airframe(
             theta_trim_rad=fdm["attitude/theta-rad"],
@@ -273,9 +279,12 @@ def _where(t_s: float, s: tuple[float, ...]) -> str:
 
 
 def _block(
-    rows: list[tuple[float, ...]], fas: approach.Fas, dg_b_prev: np.ndarray, dt_s: float,
+    rows: list[tuple[float, ...]],
+    fas: approach.Fas,
+    dg_b_prev: np.ndarray,
+    dt_s: float,
     first: bool,
-) -> tuple[TruthBlock, np.ndarray]:  # fmt: skip
+) -> tuple[TruthBlock, np.ndarray]:
     """Rows of ``Flight._step`` -> a :class:`TruthBlock`, and the last row's eq. T3 term.
 
     Vectorised here: the quaternion, the deviations and the normal-gravity reference of the
@@ -294,14 +303,27 @@ def _block(
         a[0, 23:26] = 0.0
     dev = approach.deviations(fas, a[:, 1], a[:, 2], a[:, 3])
     block = TruthBlock(
-        t_s=a[:, 0], lat_rad=a[:, 1], lon_rad=a[:, 2], h_m=a[:, 3], v_n_mps=a[:, 4:7],
-        euler_rad=euler, q_nb=q_nb,
-        f_b_mps2=a[:, 14:17], w_ib_b_radps=a[:, 17:20], dtheta_b_rad=a[:, 20:23],
-        dv_b_mps=a[:, 23:26], airspeed_kcas=a[:, 10], gs_mps=np.hypot(a[:, 4], a[:, 5]),
-        alpha_rad=a[:, 11], throttle=a[:, 12], dist_to_ltp_m=dev.dist_to_ltp_m,
-        h_above_ltp_m=dev.h_above_ltp_m, vert_dev_m=dev.vert_dev_m, lat_dev_m=dev.lat_dev_m,
+        t_s=a[:, 0],
+        lat_rad=a[:, 1],
+        lon_rad=a[:, 2],
+        h_m=a[:, 3],
+        v_n_mps=a[:, 4:7],
+        euler_rad=euler,
+        q_nb=q_nb,
+        f_b_mps2=a[:, 14:17],
+        w_ib_b_radps=a[:, 17:20],
+        dtheta_b_rad=a[:, 20:23],
+        dv_b_mps=a[:, 23:26],
+        airspeed_kcas=a[:, 10],
+        gs_mps=np.hypot(a[:, 4], a[:, 5]),
+        alpha_rad=a[:, 11],
+        throttle=a[:, 12],
+        dist_to_ltp_m=dev.dist_to_ltp_m,
+        h_above_ltp_m=dev.h_above_ltp_m,
+        vert_dev_m=dev.vert_dev_m,
+        lat_dev_m=dev.lat_dev_m,
         on_ground=a[:, 13] > 0.5,
-    )  # fmt: skip
+    )
     return block, (dg_b[-1] if len(rows) else dg_b_prev)
 
 

@@ -32,8 +32,9 @@ def plot_profile(truth: TruthBlock, fas: approach.Fas, path: Path) -> Path:
     fig, (ax_p, ax_v, ax_l) = plt.subplots(
         3, 1, figsize=(9, 9), sharex=True, gridspec_kw={"height_ratios": [2, 1, 1]}
     )
-    ax_p.fill_between(d_km, path_h - dev.vert_dot_m, path_h + dev.vert_dot_m, color="0.9",
-                      label="±1 dot (0.35°)")  # fmt: skip
+    ax_p.fill_between(
+        d_km, path_h - dev.vert_dot_m, path_h + dev.vert_dot_m, color="0.9", label="±1 dot (0.35°)"
+    )
     ax_p.plot(d_km, path_h, "k--", lw=1, label=f"glide path {np.degrees(fas.gpa_rad):.2f}°")
     ax_p.plot(d_km, truth.h_above_ltp_m, "C0", lw=1.2, label="flown (truth)")
     ax_p.axhline(fas.tch_m, color="C3", lw=0.8, ls=":", label=f"TCH {fas.tch_m:g} m")
@@ -41,11 +42,19 @@ def plot_profile(truth: TruthBlock, fas: approach.Fas, path: Path) -> Path:
     ax_p.legend(loc="upper left")
     at_thr = approach.deviations(fas, *approach.path_point(fas, 0.0))
     for ax, dev_m, dot_m, what in (
-        (ax_v, dev.vert_dev_m, dev.vert_dot_m, f"vertical, above +; 1 dot = "
-         f"{float(at_thr.vert_dot_m):.2f} m at the threshold"),
-        (ax_l, dev.lat_dev_m, dev.lat_dot_m, f"lateral, right +; 1 dot = "
-         f"{float(at_thr.lat_dot_m):.2f} m at the threshold"),
-    ):  # fmt: skip
+        (
+            ax_v,
+            dev.vert_dev_m,
+            dev.vert_dot_m,
+            f"vertical, above +; 1 dot = {float(at_thr.vert_dot_m):.2f} m at the threshold",
+        ),
+        (
+            ax_l,
+            dev.lat_dev_m,
+            dev.lat_dot_m,
+            f"lateral, right +; 1 dot = {float(at_thr.lat_dot_m):.2f} m at the threshold",
+        ),
+    ):
         dots = np.where(before, dev_m / np.where(before, dot_m, 1.0), np.nan)
         ax.axhspan(-1.0, 1.0, color="0.9")
         ax.axhline(0.0, color="k", lw=1, ls="--")

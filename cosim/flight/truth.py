@@ -23,10 +23,23 @@ Array = NDArray[np.float64]
 
 # DESIGN.md, run directory, truth.parquet (the contract; never rename)
 TRUTH_COLUMNS = (
-    "t_s", "lat_deg", "lon_deg", "h_m", "vn_mps", "ve_mps", "vd_mps",
-    "roll_deg", "pitch_deg", "yaw_deg", "fx_mps2", "fy_mps2", "fz_mps2",
-    "wx_radps", "wy_radps", "wz_radps",
-)  # fmt: skip
+    "t_s",
+    "lat_deg",
+    "lon_deg",
+    "h_m",
+    "vn_mps",
+    "ve_mps",
+    "vd_mps",
+    "roll_deg",
+    "pitch_deg",
+    "yaw_deg",
+    "fx_mps2",
+    "fy_mps2",
+    "fz_mps2",
+    "wx_radps",
+    "wy_radps",
+    "wz_radps",
+)
 
 # field -> its table columns beyond the contract (SI, as the field)
 _EXTRA = {
@@ -35,9 +48,15 @@ _EXTRA = {
     "dv_b_mps": ("dvx_mps", "dvy_mps", "dvz_mps"),
 }
 _SCALARS = (
-    "airspeed_kcas", "gs_mps", "alpha_rad", "throttle",
-    "dist_to_ltp_m", "h_above_ltp_m", "vert_dev_m", "lat_dev_m",
-)  # fmt: skip
+    "airspeed_kcas",
+    "gs_mps",
+    "alpha_rad",
+    "throttle",
+    "dist_to_ltp_m",
+    "h_above_ltp_m",
+    "vert_dev_m",
+    "lat_dev_m",
+)
 
 
 @dataclass(frozen=True)
@@ -112,9 +131,9 @@ class Truth(TruthBlock):
 
 def concat_blocks(blocks: Sequence[TruthBlock]) -> Truth:
     """Consecutive blocks -> one :class:`Truth`."""
-    return Truth(**{
-        f.name: np.concatenate([getattr(b, f.name) for b in blocks]) for f in fields(TruthBlock)
-    })
+    return Truth(
+        **{f.name: np.concatenate([getattr(b, f.name) for b in blocks]) for f in fields(TruthBlock)}
+    )
 
 
 def truth_to_table(truth: TruthBlock) -> pd.DataFrame:

@@ -216,9 +216,11 @@ def jacobian_specific_force(
     """
     f = np.array(f_lp_n_mps2, dtype=np.float64)
     Pm = np.asarray(P, dtype=np.float64)
-    var = (np.asarray(gravity_mps2) ** 2 * 0.5 * (Pm[:, 6, 6] + Pm[:, 7, 7])
-           + np.diagonal(Pm[:, BA, BA], axis1=1, axis2=2).mean(axis=1)
-           + np.asarray(accel_noise_psd_m2ps3) / (2.0 * SPECIFIC_FORCE_TAU_S))  # fmt: skip
+    var = (
+        np.asarray(gravity_mps2) ** 2 * 0.5 * (Pm[:, 6, 6] + Pm[:, 7, 7])
+        + np.diagonal(Pm[:, BA, BA], axis1=1, axis2=2).mean(axis=1)
+        + np.asarray(accel_noise_psd_m2ps3) / (2.0 * SPECIFIC_FORCE_TAU_S)
+    )
     fh2 = f[:, 0] ** 2 + f[:, 1] ** 2
     with np.errstate(divide="ignore", invalid="ignore"):
         s = np.where(fh2 > 0.0, np.maximum(0.0, 1.0 - SPECIFIC_FORCE_SHRINK * var / fh2), 0.0)
@@ -273,7 +275,9 @@ def predict(P: ArrayLike, Phi: ArrayLike, Q: ArrayLike) -> Array:
 
 def predict_state(x: ArrayLike, Phi: ArrayLike) -> Array:
     """State prediction ``x = Φ x``; ``x (R, n)``, ``Phi (R, n, n)``."""
-    return np.einsum("rij,rj->ri", np.asarray(Phi, dtype=np.float64), np.asarray(x, dtype=np.float64))
+    return np.einsum(
+        "rij,rj->ri", np.asarray(Phi, dtype=np.float64), np.asarray(x, dtype=np.float64)
+    )
 
 
 def correct(
@@ -336,8 +340,13 @@ def propagate_covariance_kernel(
     for r in range(P.shape[0]):
         for i in range(3):
             f_lp[r, i] += alpha * (f_n_sum[r, i] / dt - f_lp[r, i])
-        _jacobian_force_run(f_lp[r], P[r], _gravity(math.sin(lat[r]), h[r]),
-                            (qc[r, 0] + qc[r, 1] + qc[r, 2]) / 3.0, f_jac)  # fmt: skip
+        _jacobian_force_run(
+            f_lp[r],
+            P[r],
+            _gravity(math.sin(lat[r]), h[r]),
+            (qc[r, 0] + qc[r, 1] + qc[r, 2]) / 3.0,
+            f_jac,
+        )
         _fill_error_dynamics(F, C, lat[r], h[r], v[r], q[r], f_jac, tau_a[r], tau_g[r])
         _fill_discrete(F, C, qc[r], dt, Phi, Qg, FQ)
         for i in range(3):
@@ -356,8 +365,11 @@ def propagate_covariance_kernel(
 @numba.njit(cache=True)
 def _jacobian_force_run(f_lp, P, gamma, q_a, out):
     """:func:`jacobian_specific_force` for one run into ``out (3,)``."""
-    var = gamma * gamma * 0.5 * (P[6, 6] + P[7, 7]) + (P[9, 9] + P[10, 10] + P[11, 11]) / 3.0 \
+    var = (
+        gamma * gamma * 0.5 * (P[6, 6] + P[7, 7])
+        + (P[9, 9] + P[10, 10] + P[11, 11]) / 3.0
         + q_a / (2.0 * SPECIFIC_FORCE_TAU_S)
+    )
     fh2 = f_lp[0] * f_lp[0] + f_lp[1] * f_lp[1]
     s = max(0.0, 1.0 - SPECIFIC_FORCE_SHRINK * var / fh2) if fh2 > 0.0 else 0.0
     out[0], out[1], out[2] = s * f_lp[0], s * f_lp[1], f_lp[2]
@@ -372,16 +384,28 @@ def _fill_error_dynamics(F, C, lat, h, v, q, f_n, tau_a, tau_g):
     wie0, wie2 = _WIE * cL, -_WIE * sL
     wen0, wen1, wen2 = v[1] / (RE + h), -v[0] / (RN + h), -v[1] * sL / cL / (RE + h)
     s2 = sL * sL
-    g = _GE * (1.0 + SOMIGLIANA_K * s2) / math.sqrt(d) * (
-        1.0 - 2.0 / _A * (1.0 + _F * (1.0 - 2.0 * s2) + M_GRAVITY) * h + 3.0 * h * h / _A**2
+    g = (
+        _GE
+        * (1.0 + SOMIGLIANA_K * s2)
+        / math.sqrt(d)
+        * (1.0 - 2.0 / _A * (1.0 + _F * (1.0 - 2.0 * s2) + M_GRAVITY) * h + 3.0 * h * h / _A**2)
     )
     q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
-    C[0, 0], C[0, 1], C[0, 2] = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3, 2 * (q1 * q2 - q0 * q3), \
-        2 * (q1 * q3 + q0 * q2)
-    C[1, 0], C[1, 1], C[1, 2] = 2 * (q1 * q2 + q0 * q3), q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3, \
-        2 * (q2 * q3 - q0 * q1)
-    C[2, 0], C[2, 1], C[2, 2] = 2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), \
-        q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
+    C[0, 0], C[0, 1], C[0, 2] = (
+        q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3,
+        2 * (q1 * q2 - q0 * q3),
+        2 * (q1 * q3 + q0 * q2),
+    )
+    C[1, 0], C[1, 1], C[1, 2] = (
+        2 * (q1 * q2 + q0 * q3),
+        q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3,
+        2 * (q2 * q3 - q0 * q1),
+    )
+    C[2, 0], C[2, 1], C[2, 2] = (
+        2 * (q1 * q3 - q0 * q2),
+        2 * (q2 * q3 + q0 * q1),
+        q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3,
+    )
     F[:] = 0.0
     _put_neg_skew(F, 0, 0, wen0, wen1, wen2)  # F_pp = −[ω_en×]
     _put_neg_skew(F, 3, 3, 2 * wie0 + wen0, wen1, 2 * wie2 + wen2)  # F_vv
@@ -571,9 +595,11 @@ def _times_ht(A, l, out):
 @numba.njit(cache=True)
 def _inverse3(S, Si):
     """``Si = S⁻¹`` (adjugate) for a 3×3 ``S``; False if ``det S`` is not positive."""
-    det = (S[0, 0] * (S[1, 1] * S[2, 2] - S[1, 2] * S[2, 1])
-           - S[0, 1] * (S[1, 0] * S[2, 2] - S[1, 2] * S[2, 0])
-           + S[0, 2] * (S[1, 0] * S[2, 1] - S[1, 1] * S[2, 0]))  # fmt: skip
+    det = (
+        S[0, 0] * (S[1, 1] * S[2, 2] - S[1, 2] * S[2, 1])
+        - S[0, 1] * (S[1, 0] * S[2, 2] - S[1, 2] * S[2, 0])
+        + S[0, 2] * (S[1, 0] * S[2, 1] - S[1, 1] * S[2, 0])
+    )
     if not det > 0.0:
         return False
     Si[0, 0] = (S[1, 1] * S[2, 2] - S[1, 2] * S[2, 1]) / det

@@ -149,9 +149,15 @@ def _average(m, include, C_sb):  # noqa: ANN001, ANN202
             for i in range(3):
                 acc = 0.0
                 for k in range(K):
-                    x = m[r, k, t, i] if plain else (
-                        C_sb[k, 0, i] * m[r, k, t, 0] + C_sb[k, 1, i] * m[r, k, t, 1]
-                        + C_sb[k, 2, i] * m[r, k, t, 2])  # fmt: skip
+                    x = (
+                        m[r, k, t, i]
+                        if plain
+                        else (
+                            C_sb[k, 0, i] * m[r, k, t, 0]
+                            + C_sb[k, 1, i] * m[r, k, t, 1]
+                            + C_sb[k, 2, i] * m[r, k, t, 2]
+                        )
+                    )
                     acc = x * w[k] if k == 0 else acc + x * w[k]
                 out[r, t, i] = acc
     return out, True

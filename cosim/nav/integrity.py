@@ -152,8 +152,9 @@ def coast_error_table(model: AccelDiffusion, dt_s: float, n: int) -> tuple[Array
     """
     cov = np.diag([model.b0_sigma_mps2**2 / model.count, model.v0_sigma_mps**2, 0.0])
     mean = np.array([model.b0_mean_mps2, 0.0, 0.0])
-    phi_m, qd = gm_chain_moments([dt_s], model.gm_tau_s, model.q_b_m2ps5, model.q_v_m2ps3,
-                                 np.eye(3), np.zeros((3, 3)))  # fmt: skip
+    phi_m, qd = gm_chain_moments(
+        [dt_s], model.gm_tau_s, model.q_b_m2ps5, model.q_v_m2ps3, np.eye(3), np.zeros((3, 3))
+    )
     return _moment_recursion(phi_m[0], qd[0], mean, cov, n)  # mean0 = I gives Φ itself
 
 
@@ -170,8 +171,9 @@ def _moment_recursion(phi, qd, mean, cov, n):  # noqa: ANN001, ANN202
                 FP[i, j] = phi[i, 0] * P[0, j] + phi[i, 1] * P[1, j] + phi[i, 2] * P[2, j]
         for i in range(3):
             for j in range(3):
-                P[i, j] = (FP[i, 0] * phi[j, 0] + FP[i, 1] * phi[j, 1] + FP[i, 2] * phi[j, 2]
-                           + qd[i, j])  # fmt: skip
+                P[i, j] = (
+                    FP[i, 0] * phi[j, 0] + FP[i, 1] * phi[j, 1] + FP[i, 2] * phi[j, 2] + qd[i, j]
+                )
     return bias, var
 
 
@@ -309,15 +311,26 @@ class IntegrityMonitor:
         if self._state.shape[0] != r:
             self._state = _initial_state(r)
         vpl, lpl, vpl_alert, lpl_alert, coasting, coast_s = _monitor_step(
-            float(t_s), _per_run(gbas_available, r, np.bool_),
-            _per_run(gbas_vpl_m, r), _per_run(gbas_lpl_m, r),
-            _per_run(gbas_sigma_vert_m, r), _per_run(gbas_sigma_lat_m, r), P,
-            _per_run(val_m, r), _per_run(lal_m, r), self._state, self.u_lat_n[0],
-            self.u_lat_n[1], self.k_ffmd, self.k_md,
+            float(t_s),
+            _per_run(gbas_available, r, np.bool_),
+            _per_run(gbas_vpl_m, r),
+            _per_run(gbas_lpl_m, r),
+            _per_run(gbas_sigma_vert_m, r),
+            _per_run(gbas_sigma_lat_m, r),
+            P,
+            _per_run(val_m, r),
+            _per_run(lal_m, r),
+            self._state,
+            self.u_lat_n[0],
+            self.u_lat_n[1],
+            self.k_ffmd,
+            self.k_md,
             -1.0 if self.ba_prior_var is None else self.ba_prior_var,
-            self.method is Method.ANALYTIC, self._table_t_s, self._table_bias_m,
+            self.method is Method.ANALYTIC,
+            self._table_t_s,
+            self._table_bias_m,
             self._table_var_m2,
-        )  # fmt: skip
+        )
         return IntegrityEpoch(vpl, lpl, vpl_alert, lpl_alert, coasting, coast_s)
 
 
@@ -395,8 +408,27 @@ def _interp_right_inf(x: float, xp: Array, fp: Array) -> float:
 
 
 @numba.njit(cache=True)
-def _monitor_step(t_s, fix, g_vpl, g_lpl, g_sv, g_sl, P, val, lal, state, u0, u1, k_ffmd, k_md,
-                  ba_prior_var, analytic, tab_t, tab_bias, tab_var):  # fmt: skip  # noqa: ANN001, ANN202
+def _monitor_step(
+    t_s,
+    fix,
+    g_vpl,
+    g_lpl,
+    g_sv,
+    g_sl,
+    P,
+    val,
+    lal,
+    state,
+    u0,
+    u1,
+    k_ffmd,
+    k_md,
+    ba_prior_var,
+    analytic,
+    tab_t,
+    tab_bias,
+    tab_var,
+):  # noqa: ANN001, ANN202
     """One epoch of every run (module docstring, eq. 4–5): update the state (R, N_STATE) in
     place; return vpl, lpl (R,) [m], their alerts, coasting (R,) and the coast time (R,) [s]."""
     R = P.shape[0]
@@ -445,8 +477,9 @@ def _monitor_step(t_s, fix, g_vpl, g_lpl, g_sv, g_sl, P, val, lal, state, u0, u1
             elif f:
                 pl[a] = pl_fix[a]
             else:
-                pl[a] = coast_protection_level(st[MAX_BIAS + a], st[MAX_SIGMA + a], st[PL + a],
-                                               st[SIGMA + a], k_ffmd, k_md)  # fmt: skip
+                pl[a] = coast_protection_level(
+                    st[MAX_BIAS + a], st[MAX_SIGMA + a], st[PL + a], st[SIGMA + a], k_ffmd, k_md
+                )
         vpl[i], lpl[i], coasting[i], coast_s[i] = pl[0], pl[1], not f, dt
         vpl_alert[i] = not pl[0] <= val[min(i, val.size - 1)]
         lpl_alert[i] = not pl[1] <= lal[min(i, lal.size - 1)]

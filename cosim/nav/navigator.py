@@ -51,7 +51,6 @@ from cosim.rng import Source, generator
 Array = NDArray[np.float64]
 
 
-
 @dataclass(frozen=True)
 class FilterImuModel:
     """The per-axis IMU error model the filter assumes (all (3,), body axes).
@@ -74,8 +73,12 @@ class FilterImuModel:
     def from_fused(cls, fused_model: Any) -> FilterImuModel:
         """From the fused model of ``cosim.nav.fusion`` (any object with these six fields)."""
         names = cls.__dataclass_fields__
-        return cls(**{n: np.broadcast_to(np.asarray(getattr(fused_model, n), float), (3,)).copy()
-                      for n in names})  # fmt: skip
+        return cls(
+            **{
+                n: np.broadcast_to(np.asarray(getattr(fused_model, n), float), (3,)).copy()
+                for n in names
+            }
+        )
 
 
 @dataclass(frozen=True)
@@ -95,9 +98,14 @@ class InitialSigmas:
     def covariance(self) -> Array:
         """The diagonal initial covariance ``P0 (15, 15)``."""
         d = np.concatenate(
-            [self.pos_ned_m, self.vel_ned_mps, self.att_rad, self.accel_bias_mps2,
-             self.gyro_bias_radps]
-        )  # fmt: skip
+            [
+                self.pos_ned_m,
+                self.vel_ned_mps,
+                self.att_rad,
+                self.accel_bias_mps2,
+                self.gyro_bias_radps,
+            ]
+        )
         return np.diag(np.asarray(d, dtype=np.float64) ** 2)
 
 
@@ -229,8 +237,10 @@ class Navigator:
         already accumulated is kept.
         """
         R = self._qc.shape[0]
-        f = {n: np.asarray(getattr(fused_model, n), dtype=np.float64)
-             for n in FilterImuModel.__dataclass_fields__}  # fmt: skip
+        f = {
+            n: np.asarray(getattr(fused_model, n), dtype=np.float64)
+            for n in FilterImuModel.__dataclass_fields__
+        }
         for n, a in f.items():
             if a.shape not in ((3,), (R, 3)) or not np.all(np.isfinite(a) & (a >= 0.0)):
                 raise ValueError(f"set_imu_model: {n} must be finite, ≥ 0, (3,) or (R={R}, 3)")
@@ -239,12 +249,15 @@ class Navigator:
         if not (np.all(tau_a > 0.0) and np.all(tau_g > 0.0)):
             raise ValueError("set_imu_model: Gauss–Markov correlation times must be > 0")
         # Qc = diag(N_a², N_g², 2σ_a²/τ_a, 2σ_g²/τ_g) per run (ekf.process_noise_psd)
-        self._qc[:] = np.concatenate([
-            np.broadcast_to(f["accel_noise_density_mps2_rthz"], (R, 3)) ** 2,
-            np.broadcast_to(f["gyro_noise_density_radps_rthz"], (R, 3)) ** 2,
-            2.0 * np.broadcast_to(f["accel_gm_sigma_mps2"], (R, 3)) ** 2 / tau_a,
-            2.0 * np.broadcast_to(f["gyro_gm_sigma_radps"], (R, 3)) ** 2 / tau_g,
-        ], axis=1)  # fmt: skip
+        self._qc[:] = np.concatenate(
+            [
+                np.broadcast_to(f["accel_noise_density_mps2_rthz"], (R, 3)) ** 2,
+                np.broadcast_to(f["gyro_noise_density_radps_rthz"], (R, 3)) ** 2,
+                2.0 * np.broadcast_to(f["accel_gm_sigma_mps2"], (R, 3)) ** 2 / tau_a,
+                2.0 * np.broadcast_to(f["gyro_gm_sigma_radps"], (R, 3)) ** 2 / tau_g,
+            ],
+            axis=1,
+        )
         self._tau_a[:], self._tau_g[:] = tau_a, tau_g
 
     # --- read-only views ----------------------------------------------------------------------
@@ -252,8 +265,9 @@ class Navigator:
     @property
     def state(self) -> NavState:
         """The current navigation estimate (a copy)."""
-        return NavState(self._lat.copy(), self._lon.copy(), self._h.copy(), self._v.copy(),
-                        self._q.copy())  # fmt: skip
+        return NavState(
+            self._lat.copy(), self._lon.copy(), self._h.copy(), self._v.copy(), self._q.copy()
+        )
 
     @property
     def P(self) -> Array:
@@ -291,8 +305,13 @@ class Navigator:
         return self._t_s
 
     def _nav_arrays(self) -> dict[str, Array]:
-        return {"lat_rad": self._lat, "lon_rad": self._lon, "h_m": self._h, "v_n_mps": self._v,
-                "q_nb": self._q}  # fmt: skip
+        return {
+            "lat_rad": self._lat,
+            "lon_rad": self._lon,
+            "h_m": self._h,
+            "v_n_mps": self._v,
+            "q_nb": self._q,
+        }
 
     # --- time update --------------------------------------------------------------------------
 
@@ -317,8 +336,19 @@ class Navigator:
             # the bias estimates, held over the segment, are removed from the raw increments
             th = np.ascontiguousarray(dth[:, k : k + n] - self._b_g[:, None, :] * dt_s)
             u = np.ascontiguousarray(dv[:, k : k + n] - self._b_a[:, None, :] * dt_s)
-            mechanize_in_place(self._lat, self._lon, self._h, self._v, self._q, th, u,
-                              self._dth_prev, self._dv_prev, float(dt_s), self._f_n_sum)  # fmt: skip
+            mechanize_in_place(
+                self._lat,
+                self._lon,
+                self._h,
+                self._v,
+                self._q,
+                th,
+                u,
+                self._dth_prev,
+                self._dv_prev,
+                float(dt_s),
+                self._f_n_sum,
+            )
             self._steps += n
             self._elapsed_s += n * dt_s
             self._t_s += n * dt_s
@@ -342,10 +372,22 @@ class Navigator:
         self._f_lp_started = True
         phi_f, _ = ekf.fix_error_discrete(0.0, self._params.fix_error_tau_s, dt)
         r, i = ekf.propagate_covariance_kernel(
-            self._P, 0.5 * (lat0 + self._lat), self._lon, 0.5 * (h0 + self._h),
-            0.5 * (v0 + self._v), q_mid, self._f_n_sum, self._f_lp, alpha, dt, self._tau_a,
-            self._tau_g, self._qc, phi_f, self._C_fix,
-        )  # fmt: skip
+            self._P,
+            0.5 * (lat0 + self._lat),
+            self._lon,
+            0.5 * (h0 + self._h),
+            0.5 * (v0 + self._v),
+            q_mid,
+            self._f_n_sum,
+            self._f_lp,
+            alpha,
+            dt,
+            self._tau_a,
+            self._tau_g,
+            self._qc,
+            phi_f,
+            self._C_fix,
+        )
         if r >= 0:
             raise ekf.divergence_error(self._runs, r, self._t_s, i, self._P)
         # the estimates follow the Gauss–Markov mean, b̂' = exp(−Δt/τ) b̂ (eq. (2), F_aa, F_gg)
@@ -386,20 +428,48 @@ class Navigator:
         self._propagate_covariance()  # bring P to the fix time
         R = self._lat.shape[0]
         valid = np.ascontiguousarray(np.broadcast_to(np.asarray(valid, dtype=bool), (R,)))
-        fix = [np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), (R,)))
-               for a in (fix_lat_rad, fix_lon_rad, fix_h_m)]  # fmt: skip
+        fix = [
+            np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), (R,)))
+            for a in (fix_lat_rad, fix_lon_rad, fix_h_m)
+        ]
         cov = np.broadcast_to(np.asarray(cov_ned_m2, dtype=np.float64), (R, 3, 3))
         self._start_fix_errors(valid, cov)
         Rm = np.ascontiguousarray(cov * ekf.FIX_WHITE_FRACTION)  # the white part of the fix error
         nu, l_n = np.empty((R, 3)), np.empty((R, 3))
-        _innovation_kernel(self._lat, self._lon, self._h, self._q, self._e, fix[0], fix[1],
-                           fix[2], valid, self._params.lever_arm_b_m, nu, l_n)  # fmt: skip
+        _innovation_kernel(
+            self._lat,
+            self._lon,
+            self._h,
+            self._q,
+            self._e,
+            fix[0],
+            fix[1],
+            fix[2],
+            valid,
+            self._params.lever_arm_b_m,
+            nu,
+            l_n,
+        )
         x, nis, accepted = np.empty((R, ekf.N_STATES)), np.empty(R), np.empty(R, dtype=bool)
-        r, i = ekf.correct_position_kernel(self._P, nu, l_n, Rm, valid, self._gate, x, nis, accepted)
+        r, i = ekf.correct_position_kernel(
+            self._P, nu, l_n, Rm, valid, self._gate, x, nis, accepted
+        )
         if r >= 0:
             raise ekf.divergence_error(self._runs, r, self._t_s, i, self._P)
-        _feedback_kernel(x, accepted, self._lat, self._lon, self._h, self._v, self._q, self._b_a,
-                         self._b_g, self._e, self._P, self._params.lever_arm_b_m)  # fmt: skip
+        _feedback_kernel(
+            x,
+            accepted,
+            self._lat,
+            self._lon,
+            self._h,
+            self._v,
+            self._q,
+            self._b_a,
+            self._b_g,
+            self._e,
+            self._P,
+            self._params.lever_arm_b_m,
+        )
         self._mark_start()
         nu[~valid] = np.nan
         self._nis_ratio = nis / self._gate
@@ -438,12 +508,17 @@ def _innovation_kernel(lat, lon, h, q, e, fix_lat, fix_lon, fix_h, valid, lever_
 def _lever_n(q, b0, b1, b2):
     """``l_n = C_nb(q) l_b``."""
     q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
-    return ((q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3) * b0 + 2 * (q1 * q2 - q0 * q3) * b1
-            + 2 * (q1 * q3 + q0 * q2) * b2,
-            2 * (q1 * q2 + q0 * q3) * b0 + (q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3) * b1
-            + 2 * (q2 * q3 - q0 * q1) * b2,
-            2 * (q1 * q3 - q0 * q2) * b0 + 2 * (q2 * q3 + q0 * q1) * b1
-            + (q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3) * b2)  # fmt: skip
+    return (
+        (q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3) * b0
+        + 2 * (q1 * q2 - q0 * q3) * b1
+        + 2 * (q1 * q3 + q0 * q2) * b2,
+        2 * (q1 * q2 + q0 * q3) * b0
+        + (q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3) * b1
+        + 2 * (q2 * q3 - q0 * q1) * b2,
+        2 * (q1 * q3 - q0 * q2) * b0
+        + 2 * (q2 * q3 + q0 * q1) * b1
+        + (q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3) * b2,
+    )
 
 
 @numba.njit(cache=True)
@@ -541,11 +616,19 @@ def _bench_once(R: int, seconds: float) -> tuple[float, int]:
     dt, block = 0.01, 50
     lat, lon, h = np.radians(52.3), np.radians(10.6), 500.0
     # the paper's Table I (corrected units, DOMAIN.md 4) fused over 3 aligned IMUs: ÷√3
-    paper = (1e-3 * geo.G0_MPS2, 1.2e-3 * geo.G0_MPS2, 100.0, np.radians(0.05), np.radians(0.1), 300.0)
+    paper = (
+        1e-3 * geo.G0_MPS2,
+        1.2e-3 * geo.G0_MPS2,
+        100.0,
+        np.radians(0.05),
+        np.radians(0.1),
+        300.0,
+    )
     k = np.array([1, 1, np.sqrt(3), 1, 1, np.sqrt(3)]) / np.sqrt(3)  # τ is not divided
     imu = FilterImuModel(*(np.full(3, x * f) for x, f in zip(paper, k, strict=True)))
-    sig = InitialSigmas(np.ones(3), np.full(3, 0.1), np.full(3, 1e-3), np.full(3, 6.8e-3),
-                        np.full(3, 1e-3))  # fmt: skip
+    sig = InitialSigmas(
+        np.ones(3), np.full(3, 0.1), np.full(3, 1e-3), np.full(3, 6.8e-3), np.full(3, 1e-3)
+    )
     params = NavigatorParams(imu, 10.0, 0.9999, np.array([5.0, 0.0, -2.5]), sig)
     state, P0 = initial_state_from_truth(lat, lon, h, [70.0, 0.0, 0.0], [1, 0, 0, 0], R, 1, sig)
     nav = Navigator(params, state, P0, 0.0)
@@ -561,6 +644,11 @@ def _bench_once(R: int, seconds: float) -> tuple[float, int]:
         nav.propagate(dth, dv, dt)
         s = nav.state  # fix = the estimated antenna position (an accepted update, closed loop)
         l_n = np.einsum("rij,j->ri", geo.quat_to_dcm(s.q_nb), params.lever_arm_b_m)
-        nav.update(s.lat_rad + l_n[:, 0] / (R_N + h), s.lon_rad + l_n[:, 1] / ((R_E + h) * np.cos(lat)),
-                   s.h_m - l_n[:, 2], cov, valid)  # fmt: skip
+        nav.update(
+            s.lat_rad + l_n[:, 0] / (R_N + h),
+            s.lon_rad + l_n[:, 1] / ((R_E + h) * np.cos(lat)),
+            s.h_m - l_n[:, 2],
+            cov,
+            valid,
+        )
     return time.perf_counter() - t, n_blocks * block

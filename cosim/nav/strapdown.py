@@ -91,7 +91,9 @@ class NavState:
     def take(self, runs: ArrayLike) -> NavState:
         """The sub-batch of the given run positions."""
         i = np.asarray(runs)
-        return NavState(self.lat_rad[i], self.lon_rad[i], self.h_m[i], self.v_n_mps[i], self.q_nb[i])
+        return NavState(
+            self.lat_rad[i], self.lon_rad[i], self.h_m[i], self.v_n_mps[i], self.q_nb[i]
+        )
 
 
 # --- scalar helpers of the kernel (numba) ----------------------------------------------------
@@ -139,7 +141,9 @@ def _gravity(sl, h):
     """Somigliana normal gravity with the height series (DOMAIN.md 5)."""
     s2 = sl * sl
     g0 = _GE * (1.0 + SOMIGLIANA_K * s2) / math.sqrt(1.0 - _E2 * s2)
-    return g0 * (1.0 - 2.0 / _A * (1.0 + _F * (1.0 - 2.0 * s2) + M_GRAVITY) * h + 3.0 * h * h / (_A * _A))
+    return g0 * (
+        1.0 - 2.0 / _A * (1.0 + _F * (1.0 - 2.0 * s2) + M_GRAVITY) * h + 3.0 * h * h / (_A * _A)
+    )
 
 
 @numba.njit(cache=True)
@@ -181,12 +185,21 @@ def mechanize_in_place(lat, lon, h, v, q, dth, dv, dth_prev, dv_prev, dt, f_n_su
             wen0, wen1, wen2 = vE / (RE + hh), -vN / (RN + hh), -vE * sL / cL / (RE + hh)
             z0, z1, z2 = (wie0 + wen0) * dt, wen1 * dt, (wie2 + wen2) * dt  # zeta = w_in dt
             # C_nb dv_b, then the NED-frame rotation over the interval  (Groves eq. 5.84, Savage)
-            x0 = (q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3) * b0 + 2 * (q1 * q2 - q0 * q3) * b1 \
+            x0 = (
+                (q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3) * b0
+                + 2 * (q1 * q2 - q0 * q3) * b1
                 + 2 * (q1 * q3 + q0 * q2) * b2
-            x1 = 2 * (q1 * q2 + q0 * q3) * b0 + (q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3) * b1 \
+            )
+            x1 = (
+                2 * (q1 * q2 + q0 * q3) * b0
+                + (q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3) * b1
                 + 2 * (q2 * q3 - q0 * q1) * b2
-            x2 = 2 * (q1 * q3 - q0 * q2) * b0 + 2 * (q2 * q3 + q0 * q1) * b1 \
+            )
+            x2 = (
+                2 * (q1 * q3 - q0 * q2) * b0
+                + 2 * (q2 * q3 + q0 * q1) * b1
                 + (q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3) * b2
+            )
             e0, e1, e2 = _cross(z0, z1, z2, x0, x1, x2)
             n0, n1, n2 = x0 - 0.5 * e0, x1 - 0.5 * e1, x2 - 0.5 * e2
             fs0, fs1, fs2 = fs0 + n0, fs1 + n1, fs2 + n2

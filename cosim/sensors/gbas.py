@@ -253,9 +253,10 @@ class GbasEmulator:
             outages=tuple(g.outages),
             fixed_limits_m=(
                 (scenario.integrity.val_m, scenario.integrity.lal_m)
-                if scenario.integrity.alert_limits == "fixed" else None
+                if scenario.integrity.alert_limits == "fixed"
+                else None
             ),
-        )  # fmt: skip
+        )
 
     @property
     def h1_active(self) -> bool:

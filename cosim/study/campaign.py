@@ -66,8 +66,15 @@ from cosim.study.executors import run_dask, run_local
 MANIFEST = "manifest.json"
 KIND = "cosim-campaign"
 PART_KINDS = ("curves", "stanford", "runs")  # written in this order: "runs" commits the chunk
-OUTPUTS = ("campaign.parquet", "curves.parquet", "stanford.parquet", "summary.json",
-           "truth.parquet", "scenario.toml", MANIFEST)  # fmt: skip
+OUTPUTS = (
+    "campaign.parquet",
+    "curves.parquet",
+    "stanford.parquet",
+    "summary.json",
+    "truth.parquet",
+    "scenario.toml",
+    MANIFEST,
+)
 
 
 @dataclass(frozen=True)
@@ -117,12 +124,20 @@ def claim_directory(d: CampaignDir, sc: Scenario, digest: str, resume: bool, for
     if (others and not mine) or not resume:
         _remove_outputs(d)
     d.root.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(d.manifest, {
-        "kind": KIND, "scenario": sc.scenario.name, "scenario_hash": digest,
-        "cosim_version": __version__, "started_utc": datetime.now(UTC).isoformat(),
-        "runs": sc.campaign.runs, "chunk_runs": sc.campaign.chunk_runs,
-        "cells": [c.cell_id for c in plan_cells(sc)], "status": "running",
-    })  # fmt: skip
+    write_json_atomic(
+        d.manifest,
+        {
+            "kind": KIND,
+            "scenario": sc.scenario.name,
+            "scenario_hash": digest,
+            "cosim_version": __version__,
+            "started_utc": datetime.now(UTC).isoformat(),
+            "runs": sc.campaign.runs,
+            "chunk_runs": sc.campaign.chunk_runs,
+            "cells": [c.cell_id for c in plan_cells(sc)],
+            "status": "running",
+        },
+    )
 
 
 def _remove_outputs(d: CampaignDir) -> None:
@@ -193,8 +208,14 @@ def _run_chunks(
     todo = [t for t in tasks if not _part_complete(d, t)]
     total = sum(len(t.runs) for t in tasks)
     failures: list[ChunkFailure] = []
-    with tqdm(total=total, initial=total - sum(len(t.runs) for t in todo), unit="run",
-              desc="campaign", disable=not progress, smoothing=0.1) as bar:  # fmt: skip
+    with tqdm(
+        total=total,
+        initial=total - sum(len(t.runs) for t in todo),
+        unit="run",
+        desc="campaign",
+        disable=not progress,
+        smoothing=0.1,
+    ) as bar:
         for outcome in execute(todo, truth, **options):
             if isinstance(outcome, ChunkFailure):
                 failures.append(outcome)
@@ -222,8 +243,10 @@ def merge_parts(
     """Combine every chunk's parts: the run rows sorted by (cell order, run); the curves and the
     Stanford counts summed exactly (integers) per cell and offset / bin."""
     order = _cell_order(cells)
-    tables = {k: pd.concat([pd.read_parquet(d.part(t, k)) for t in tasks], ignore_index=True)
-              for k in PART_KINDS}  # fmt: skip
+    tables = {
+        k: pd.concat([pd.read_parquet(d.part(t, k)) for t in tasks], ignore_index=True)
+        for k in PART_KINDS
+    }
     runs = tables["runs"]
     runs = runs.assign(_o=_cell_ids(runs).map(order)).sort_values(["_o", "run"], kind="stable")
     runs = runs.drop(columns="_o").reset_index(drop=True)
@@ -232,29 +255,42 @@ def merge_parts(
     agg = {c: ("max" if c.startswith("max_") else "sum") for c in curves.columns if c not in keys}
     curves = curves.groupby(keys, sort=False).agg(agg).reset_index()
     curves = curves.assign(_o=_cell_ids(curves).map(order)).sort_values(["_o", "offset"])
-    stanford = tables["stanford"].groupby(["configuration", "imu_count", "axis", "i_pl", "i_err"],
-                                          sort=True)["count"].sum().reset_index()  # fmt: skip
-    return {"campaign": runs, "curves": curves.drop(columns="_o").reset_index(drop=True),
-            "stanford": stanford}  # fmt: skip
+    stanford = (
+        tables["stanford"]
+        .groupby(["configuration", "imu_count", "axis", "i_pl", "i_err"], sort=True)["count"]
+        .sum()
+        .reset_index()
+    )
+    return {
+        "campaign": runs,
+        "curves": curves.drop(columns="_o").reset_index(drop=True),
+        "stanford": stanford,
+    }
 
 
 def _cell_summary(g: pd.DataFrame) -> dict[str, Any]:
     from cosim.metrics import summarize_runs
 
     first = g.iloc[0]
-    entry = {"configuration": first["configuration"], "imu_count": int(first["imu_count"]),
-             "kind": first["kind"], "outage_s": float(first["outage_s"])}  # fmt: skip
+    entry = {
+        "configuration": first["configuration"],
+        "imu_count": int(first["imu_count"]),
+        "kind": first["kind"],
+        "outage_s": float(first["outage_s"]),
+    }
     entry.update(summarize_runs(g))
-    entry.update({
-        "runs": len(g),
-        "bridged_fraction": float(g["bridged"].mean()),
-        "bridged_vert_fraction": float(g["bridged_vert"].mean()),
-        "coast_err_pos_max_mean_m": float(g["coast_err_pos_max_m"].mean()),
-        "coast_vpl_max_mean_m": float(g["coast_vpl_max_m"].mean()),
-        "coast_val_min_m": float(g["coast_val_min_m"].min()),
-        "coast_mi_epochs": int(g["coast_mi_epochs"].sum()),
-        "coast_hmi_epochs": int(g["coast_hmi_epochs"].sum()),
-    })  # fmt: skip
+    entry.update(
+        {
+            "runs": len(g),
+            "bridged_fraction": float(g["bridged"].mean()),
+            "bridged_vert_fraction": float(g["bridged_vert"].mean()),
+            "coast_err_pos_max_mean_m": float(g["coast_err_pos_max_m"].mean()),
+            "coast_vpl_max_mean_m": float(g["coast_vpl_max_m"].mean()),
+            "coast_val_min_m": float(g["coast_val_min_m"].min()),
+            "coast_mi_epochs": int(g["coast_mi_epochs"].sum()),
+            "coast_hmi_epochs": int(g["coast_hmi_epochs"].sum()),
+        }
+    )
     return entry
 
 
@@ -374,12 +410,16 @@ def run_campaign(
 
 def format_summary(summary: dict[str, Any], out_dir: Path) -> str:
     """The human summary of a campaign: one line per cell, the factors, the claims."""
-    lines = [f"campaign {summary['scenario']}: {summary['runs']} runs per cell, "
-             f"{len(summary['cells'])} cells, {summary.get('wall_s', 0.0):.1f} s → {out_dir}"]  # fmt: skip
+    lines = [
+        f"campaign {summary['scenario']}: {summary['runs']} runs per cell, "
+        f"{len(summary['cells'])} cells, {summary.get('wall_s', 0.0):.1f} s → {out_dir}"
+    ]
     lines.append(f"  {'cell':<40} {'err_h_rms':>9} {'err_v_rms':>9} {'VPL max':>8} {'bridged':>8}")
     for cid, c in summary["cells"].items():
-        lines.append(f"  {cid:<40} {c['err_h_rms_m']:9.2f} {c['err_v_rms_m']:9.2f} "
-                     f"{c['vpl_max_m']:8.2f} {c['bridged_fraction']:8.0%}")  # fmt: skip
+        lines.append(
+            f"  {cid:<40} {c['err_h_rms_m']:9.2f} {c['err_v_rms_m']:9.2f} "
+            f"{c['vpl_max_m']:8.2f} {c['bridged_fraction']:8.0%}"
+        )
     if summary["improvement_factor"]:
         f = ", ".join(f"{k} s: {v:.2f}" for k, v in summary["improvement_factor"].items())
         lines.append(f"  improvement factor K=1/K=3: {f}")
@@ -387,8 +427,10 @@ def format_summary(summary: dict[str, Any], out_dir: Path) -> str:
     lines.append(f"  longest bridged outage: {b}")
     for c in summary["claims"]:
         ci = "–".join(f"{x:.3g}" for x in c["ci95"])
-        lines.append(f"  [{'agrees' if c['agrees'] else 'differs'}] {c['claim']}: paper "
-                     f"{c['paper']}, cosim {c['measured']:.3g} (95 % CI {ci})")  # fmt: skip
+        lines.append(
+            f"  [{'agrees' if c['agrees'] else 'differs'}] {c['claim']}: paper "
+            f"{c['paper']}, cosim {c['measured']:.3g} (95 % CI {ci})"
+        )
     lines.append(f"  verdict: {summary['verdict']}")
     return "\n".join(lines)
 
@@ -449,8 +491,10 @@ def campaign_throughput(sc: Scenario, truth: Any, runs: int, workers: int | None
     outage_s = sc.gbas.outages[0].duration_s if sc.gbas.outages else 0.0
     cell = Cell("bench", sc.imu.count, sc.imu.mounting, CellKind.SWEEP, outage_s)
     per = sc.campaign.chunk_runs
-    tasks = [ChunkTask(cell, sc, np.arange(i, min(i + per, runs), dtype=np.int64))
-             for i in range(0, runs, per)]  # fmt: skip
+    tasks = [
+        ChunkTask(cell, sc, np.arange(i, min(i + per, runs), dtype=np.int64))
+        for i in range(0, runs, per)
+    ]
     t0 = time.perf_counter()
     for outcome in run_local(tasks, truth, workers):
         if isinstance(outcome, ChunkFailure):

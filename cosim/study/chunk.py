@@ -74,8 +74,9 @@ def outage_segments(gbas_available: NDArray[np.bool_]) -> list[tuple[int, int]]:
     """Epoch index ranges ``[i0, i1)`` without a GBAS fix (``gbas_available`` is ``(E,)``)."""
     no_fix = np.concatenate(([0], (~np.asarray(gbas_available, dtype=bool)).astype(np.int8), [0]))
     edges = np.diff(no_fix)
-    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(),
-                    strict=True))  # fmt: skip
+    return list(
+        zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(), strict=True)
+    )
 
 
 def _position_errors(series: Any) -> tuple[Array, Array, Array]:
@@ -112,8 +113,10 @@ def coast_statistics(series: Any) -> pd.DataFrame:
     for i0, i1 in segs:
         coast[i0:i1] = True
     _, _, err_pos = _position_errors(series)
-    out: dict[str, Any] = {"run": np.asarray(series.runs, dtype=np.int64),
-                           "outages": np.full(n_runs, len(segs), dtype=np.int64)}  # fmt: skip
+    out: dict[str, Any] = {
+        "run": np.asarray(series.runs, dtype=np.int64),
+        "outages": np.full(n_runs, len(segs), dtype=np.int64),
+    }
     if segs:
         i0, i1 = segs[0]
         end_s = t[i1] if i1 < t.size else t[-1] + (t[-1] - t[-2])
@@ -121,9 +124,14 @@ def coast_statistics(series: Any) -> pd.DataFrame:
         out["outage_end_s"] = np.full(n_runs, end_s)
     else:
         out["outage_start_s"] = out["outage_end_s"] = np.full(n_runs, np.nan)
-    scores = score_epochs(series.err_vert_m[:, coast], series.err_lat_m[:, coast],
-                      series.vpl_m[:, coast], series.lpl_m[:, coast],
-                      series.val_m[coast], series.lal_m[coast])  # fmt: skip
+    scores = score_epochs(
+        series.err_vert_m[:, coast],
+        series.err_lat_m[:, coast],
+        series.vpl_m[:, coast],
+        series.lpl_m[:, coast],
+        series.val_m[coast],
+        series.lal_m[coast],
+    )
     code = scores.code
     out["coast_epochs"] = np.full(n_runs, int(coast.sum()), dtype=np.int64)
     out["coast_mi_epochs"] = np.sum(
@@ -172,11 +180,14 @@ def outage_curves(series: Any, outage_s: float) -> pd.DataFrame:
     err_h, err_v, err_pos = _position_errors(series)
     n_runs = len(series.runs)
     quantities = {
-        "err_h": err_h, "err_v": err_v, "err_pos": err_pos,
-        "vpl": series.vpl_m, "lpl": series.lpl_m,
+        "err_h": err_h,
+        "err_v": err_v,
+        "err_pos": err_pos,
+        "vpl": series.vpl_m,
+        "lpl": series.lpl_m,
         "val": np.broadcast_to(series.val_m, (n_runs, t.size)),
         "lal": np.broadcast_to(series.lal_m, (n_runs, t.size)),
-    }  # fmt: skip
+    }
     cols: dict[str, Any] = {
         "offset": offsets.astype(np.int64),
         "offset_s": np.round(offsets * dt, 9),
@@ -211,8 +222,16 @@ def stanford_counts(series: Any) -> pd.DataFrame:
         pl_all = np.where(np.isfinite(pl), pl, np.inf)  # an infinite PL lands in the last bin
         h = stanford_histogram(err, pl_all, al, bins=STANFORD_BINS, max_value=STANFORD_TOP)
         i, j = np.nonzero(h.counts)
-        rows.append(pd.DataFrame({"axis": axis, "i_pl": i.astype(np.int64),
-                                  "i_err": j.astype(np.int64), "count": h.counts[i, j]}))  # fmt: skip
+        rows.append(
+            pd.DataFrame(
+                {
+                    "axis": axis,
+                    "i_pl": i.astype(np.int64),
+                    "i_err": j.astype(np.int64),
+                    "count": h.counts[i, j],
+                }
+            )
+        )
     return pd.concat(rows, ignore_index=True)
 
 
@@ -257,7 +276,8 @@ def execute_chunk(
             try:
                 chunk_fn(single, truth)
             except Exception as exc:  # noqa: BLE001
-                return ChunkFailure(task, int(run), f"{type(exc).__name__}: {exc}",
-                                    traceback.format_exc())  # fmt: skip
+                return ChunkFailure(
+                    task, int(run), f"{type(exc).__name__}: {exc}", traceback.format_exc()
+                )
         return ChunkFailure(task, None, error, tb)
     return ChunkFailure(task, int(task.runs[0]), error, tb)

@@ -142,8 +142,10 @@ def max_bridged(
 def bridged_by_configuration(df: pd.DataFrame, need: float, samples: int) -> dict[str, Any]:
     """:func:`max_bridged` of every configuration with sweep cells, for each criterion."""
     confs = df.loc[df["kind"] == CellKind.SWEEP.value, "configuration"].unique()
-    return {crit: {str(c): max_bridged(df, c, need, samples, col) for c in confs}
-            for crit, col in BRIDGED_COLUMNS.items()}  # fmt: skip
+    return {
+        crit: {str(c): max_bridged(df, c, need, samples, col) for c in confs}
+        for crit, col in BRIDGED_COLUMNS.items()
+    }
 
 
 def integrity_during_outages(df: pd.DataFrame) -> dict[str, Any]:
@@ -167,16 +169,23 @@ def _within(value: float, ci: list[float]) -> bool:
 
 def _factor_claims(sweep: dict[str, Any], free: dict[str, Any]) -> list[dict[str, Any]]:
     out = []
-    for label, f in (("averaged over the outage durations (Fig. 5)", sweep),
-                     ("free-inertial, time mean of one long outage (Fig. 3)", free)):  # fmt: skip
+    for label, f in (
+        ("averaged over the outage durations (Fig. 5)", sweep),
+        ("free-inertial, time mean of one long outage (Fig. 3)", free),
+    ):
         if f:
             m = f["mean"]
-            out.append({
-                "claim": f"three IMUs reduce the INS/GBAS position error by about a factor of 2, {label}",
-                "paper": PAPER_FACTOR, "measured": m["value"], "ci95": m["ci95"],
-                "theory": math.sqrt(3.0), "unit": "ratio K=1/K=3",
-                "agrees": _within(PAPER_FACTOR, m["ci95"]),
-            })  # fmt: skip
+            out.append(
+                {
+                    "claim": f"three IMUs reduce the INS/GBAS position error by about a factor of 2, {label}",
+                    "paper": PAPER_FACTOR,
+                    "measured": m["value"],
+                    "ci95": m["ci95"],
+                    "theory": math.sqrt(3.0),
+                    "unit": "ratio K=1/K=3",
+                    "agrees": _within(PAPER_FACTOR, m["ci95"]),
+                }
+            )
     return out
 
 
@@ -185,13 +194,18 @@ def _trend_claim(sweep: dict[str, Any]) -> list[dict[str, Any]]:
     if "short_minus_long" not in sweep:
         return []
     m, d = sweep["short_minus_long"], list(sweep["by_duration"])
-    return [{
-        "claim": f"the improvement is largest for short outages: factor at {d[0]} s minus factor "
-        f"at {d[-1]} s is positive (Fig. 3, 5)",
-        "paper": "> 0", "measured": m["value"], "ci95": m["ci95"],
-        "theory": 0.0,  # √K at every duration for independent identical IMUs
-        "unit": "ratio difference", "agrees": m["ci95"][0] > 0,
-    }]  # fmt: skip
+    return [
+        {
+            "claim": f"the improvement is largest for short outages: factor at {d[0]} s minus factor "
+            f"at {d[-1]} s is positive (Fig. 3, 5)",
+            "paper": "> 0",
+            "measured": m["value"],
+            "ci95": m["ci95"],
+            "theory": 0.0,  # √K at every duration for independent identical IMUs
+            "unit": "ratio difference",
+            "agrees": m["ci95"][0] > 0,
+        }
+    ]
 
 
 def _bridged_claims(
@@ -205,12 +219,18 @@ def _bridged_claims(
                 continue
             m = bridged[crit][conf]
             who = "three IMUs bridge" if k == 3 else "one IMU bridges"
-            out.append({
-                "claim": f"{who} GBAS outages up to {paper_s:g} s with {BRIDGED_LABELS[crit]} "
-                f"throughout (in ≥ {need:.0%} of the runs)",
-                "paper": paper_s, "measured": m["value"], "ci95": m["ci95"], "theory": None,
-                "unit": "s", "agrees": m["value"] == paper_s,
-            })  # fmt: skip
+            out.append(
+                {
+                    "claim": f"{who} GBAS outages up to {paper_s:g} s with {BRIDGED_LABELS[crit]} "
+                    f"throughout (in ≥ {need:.0%} of the runs)",
+                    "paper": paper_s,
+                    "measured": m["value"],
+                    "ci95": m["ci95"],
+                    "theory": None,
+                    "unit": "s",
+                    "agrees": m["value"] == paper_s,
+                }
+            )
     return out
 
 
@@ -231,11 +251,21 @@ def build_claims(
         + _bridged_claims(df, bridged, need, order)
     )
     if integrity["runs"]:
-        claims.append({
-            "claim": "integrity is kept during outages: no misleading information (|err| > PL ≤ AL)",
-            "paper": 0.0, "measured": integrity["value"], "ci95": integrity["ci95"], "theory": None,
-            "unit": "fraction of runs × outages with MI", "agrees": integrity["runs_with_mi"] == 0,
-        })  # fmt: skip
-    details = {"improvement_factor": sweep, "free_inertial": free, "max_bridged": bridged,
-               "integrity": integrity}  # fmt: skip
+        claims.append(
+            {
+                "claim": "integrity is kept during outages: no misleading information (|err| > PL ≤ AL)",
+                "paper": 0.0,
+                "measured": integrity["value"],
+                "ci95": integrity["ci95"],
+                "theory": None,
+                "unit": "fraction of runs × outages with MI",
+                "agrees": integrity["runs_with_mi"] == 0,
+            }
+        )
+    details = {
+        "improvement_factor": sweep,
+        "free_inertial": free,
+        "max_bridged": bridged,
+        "integrity": integrity,
+    }
     return claims, details

@@ -38,8 +38,11 @@ def mean_curve(
     curves: pd.DataFrame, configuration: str, kind: str, outage_s: float, q: str
 ) -> tuple[Array, Array]:
     """``(offset_s, mean [m])`` of quantity ``q`` (``err_pos``, ``vpl``, ``val``, …) of a cell."""
-    c = curves[(curves["configuration"] == configuration) & (curves["kind"] == kind)
-               & (curves["outage_s"] == outage_s)].sort_values("offset")  # fmt: skip
+    c = curves[
+        (curves["configuration"] == configuration)
+        & (curves["kind"] == kind)
+        & (curves["outage_s"] == outage_s)
+    ].sort_values("offset")
     n = c[f"n_{q}"].to_numpy(float)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = np.where(n > 0, c[f"sum_{q}_um"].to_numpy(float) / n / UM_PER_M, np.nan)
@@ -111,15 +114,27 @@ def fig4_error_vs_duration(df: pd.DataFrame, curves: pd.DataFrame, path: Path) -
         for d, col in zip(durations, colours, strict=True):
             t, m = mean_curve(curves, conf, CellKind.SWEEP.value, d, "err_pos")
             ax.plot(t, m, styles[ci % 4], color=col, label=f"K={k} Δt={d:g} s")
-        stats = [_ci_mean(sweep[(sweep["configuration"] == conf) & (sweep["outage_s"] == d)]
-                          ["coast_err_pos_max_m"]) for d in durations]  # fmt: skip
+        stats = [
+            _ci_mean(
+                sweep[(sweep["configuration"] == conf) & (sweep["outage_s"] == d)][
+                    "coast_err_pos_max_m"
+                ]
+            )
+            for d in durations
+        ]
         mean, half = np.array(stats).T
         ax2.errorbar(durations, mean, yerr=half, marker="o", capsize=3, label=f"{conf} (K = {k})")
-    ax.set(xlabel="time since the outage started [s]", ylabel="mean 3-D position error [m]",
-           title="Fig. 4 — position error through GBAS outages")  # fmt: skip
+    ax.set(
+        xlabel="time since the outage started [s]",
+        ylabel="mean 3-D position error [m]",
+        title="Fig. 4 — position error through GBAS outages",
+    )
     ax.legend(fontsize=7, ncol=2)
-    ax2.set(xlabel="outage duration Δt [s]", ylabel="max 3-D error in the outage [m] (mean, 95 % CI)",
-            title="error against outage duration")  # fmt: skip
+    ax2.set(
+        xlabel="outage duration Δt [s]",
+        ylabel="max 3-D error in the outage [m] (mean, 95 % CI)",
+        title="error against outage duration",
+    )
     ax2.legend()
     return _save(fig, path)
 
@@ -144,8 +159,11 @@ def fig5_improvement(summary: dict[str, Any], path: Path) -> Path | None:
     ax.errorbar(d, v, yerr=[v - lo, hi - v], fmt="ko-", capsize=3, label="cosim (95 % CI)")
     ax.axhline(SQRT3, color="tab:green", ls="--", label="√3 (independent IMUs)")
     ax.axhline(2.0, color="tab:red", ls=":", label="paper: ≈ 2")
-    ax.set(xlabel="outage duration Δt [s]", ylabel="mean error K = 1 / K = 3",
-           title="Fig. 5 — improvement factor against outage duration")  # fmt: skip
+    ax.set(
+        xlabel="outage duration Δt [s]",
+        ylabel="mean error K = 1 / K = 3",
+        title="Fig. 5 — improvement factor against outage duration",
+    )
     ax.legend()
     return _save(fig, path)
 
@@ -165,8 +183,11 @@ def fig_protection_levels(
         ax.plot(t, vpl, color=col, label=f"VPL Δt = {d:g} s")
         ax.plot(t, val, color=col, ls=":", lw=1)
     ax.plot([], [], "k:", lw=1, label="VAL")
-    ax.set(xlabel="time since the outage started [s]", ylabel="mean VPL [m]",
-           title="VPL through each outage (dotted: VAL)")  # fmt: skip
+    ax.set(
+        xlabel="time since the outage started [s]",
+        ylabel="mean VPL [m]",
+        title="VPL through each outage (dotted: VAL)",
+    )
     fig.suptitle(title)
     ax.legend(fontsize=8)
     by = g.groupby("outage_s")
@@ -175,10 +196,19 @@ def fig_protection_levels(
     ax2.plot(durations, by["coast_val_min_m"].min(), "r-", lw=2, label="VAL (lowest in the outage)")
     frac = by["bridged_vert"].mean()
     for d, fr in frac.items():
-        ax2.annotate(f"{fr:.0%}", (d, by["coast_vpl_max_m"].mean()[d]), textcoords="offset points",
-                     xytext=(0, 8), ha="center", fontsize=7)  # fmt: skip
-    ax2.set(xlabel="outage duration Δt [s]", ylabel="VPL [m]",
-            title="largest VPL of an outage (labels: runs with VPL ≤ VAL)")  # fmt: skip
+        ax2.annotate(
+            f"{fr:.0%}",
+            (d, by["coast_vpl_max_m"].mean()[d]),
+            textcoords="offset points",
+            xytext=(0, 8),
+            ha="center",
+            fontsize=7,
+        )
+    ax2.set(
+        xlabel="outage duration Δt [s]",
+        ylabel="VPL [m]",
+        title="largest VPL of an outage (labels: runs with VPL ≤ VAL)",
+    )
     ax2.legend(fontsize=8)
     return _save(fig, path)
 
@@ -278,15 +308,23 @@ def fig_run_protection(nav: pd.DataFrame, path: Path) -> Path:
     axes = fig.subplots(2, 1, sharex=True)
     err_v = np.abs(g["err_d_m"].to_numpy(float))
     err_l = np.abs(g["err_lat_m"].to_numpy(float)) if "err_lat_m" in g else None
-    for ax, pl, al, err, name in ((axes[0], "vpl_m", "val_m", err_v, "vertical"),
-                                  (axes[1], "lpl_m", "lal_m", err_l, "lateral")):  # fmt: skip
+    for ax, pl, al, err, name in (
+        (axes[0], "vpl_m", "val_m", err_v, "vertical"),
+        (axes[1], "lpl_m", "lal_m", err_l, "lateral"),
+    ):
         for t0, t1 in run_spans(nav):
             ax.axvspan(t0, t1, color="0.9", zorder=0)
         ax.plot(g["t_s"], g[pl], "tab:blue", label=pl.split("_")[0].upper())
         for method in ("ekf", "analytic"):  # the coasting-PL method not chosen, for comparison
             if (col := f"{pl.split('_')[0]}_{method}_m") in g:
-                ax.plot(g["t_s"], g[col], "tab:green", ls="--", lw=0.9,
-                        label=f"{pl.split('_')[0].upper()} ({method} method)")  # fmt: skip
+                ax.plot(
+                    g["t_s"],
+                    g[col],
+                    "tab:green",
+                    ls="--",
+                    lw=0.9,
+                    label=f"{pl.split('_')[0].upper()} ({method} method)",
+                )
         if al in g:
             ax.plot(g["t_s"], g[al], "r-", label=al.split("_")[0].upper())
         if err is not None:

@@ -68,11 +68,16 @@ def _img(path: Path) -> str:
 
 def write_html(path: Path, title: str, sections: Sequence[str], figs: Sequence[Figure]) -> Path:
     """One self-contained HTML page: the sections (HTML), then every figure embedded."""
-    parts = [f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>{html.escape(title)}"
-             f"</title><style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>", *sections]  # fmt: skip
+    parts = [
+        f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}'
+        f"</title><style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>",
+        *sections,
+    ]
     for caption, png in figs:
-        parts.append(f'<figure><img src="{_img(png)}" alt="{html.escape(caption)}">'
-                     f"<figcaption>{html.escape(caption)}</figcaption></figure>")  # fmt: skip
+        parts.append(
+            f'<figure><img src="{_img(png)}" alt="{html.escape(caption)}">'
+            f"<figcaption>{html.escape(caption)}</figcaption></figure>"
+        )
     parts.append("</body></html>")
     write_text_atomic(path, "\n".join(parts) + "\n")
     return path
@@ -82,8 +87,10 @@ def write_html(path: Path, title: str, sections: Sequence[str], figs: Sequence[F
 
 
 def _claims_html(claims: Sequence[dict[str, Any]]) -> str:
-    rows = [[c["claim"], c["paper"], c["measured"], c["ci95"], c["theory"], c["unit"], c["agrees"]]
-            for c in claims]  # fmt: skip
+    rows = [
+        [c["claim"], c["paper"], c["measured"], c["ci95"], c["theory"], c["unit"], c["agrees"]]
+        for c in claims
+    ]
     cls = ["yes" if c["agrees"] else "no" for c in claims]
     return "<h2>Claims of the paper against cosim</h2>" + _table(
         ["claim", "paper", "cosim", "95 % CI", "theory", "unit", "agrees"], rows, cls
@@ -91,9 +98,22 @@ def _claims_html(claims: Sequence[dict[str, Any]]) -> str:
 
 
 def _cells_html(summary: dict[str, Any]) -> str:
-    keys = ["imu_count", "outage_s", "runs", "err_h_rms_m", "err_v_rms_m", "coast_err_pos_max_mean_m",
-            "vpl_max_m", "coast_vpl_max_mean_m", "coast_val_min_m", "bridged_vert_fraction", "bridged_fraction",
-            "mi_epochs", "hmi_epochs", "availability"]  # fmt: skip
+    keys = [
+        "imu_count",
+        "outage_s",
+        "runs",
+        "err_h_rms_m",
+        "err_v_rms_m",
+        "coast_err_pos_max_mean_m",
+        "vpl_max_m",
+        "coast_vpl_max_mean_m",
+        "coast_val_min_m",
+        "bridged_vert_fraction",
+        "bridged_fraction",
+        "mi_epochs",
+        "hmi_epochs",
+        "availability",
+    ]
     rows = [[cid, *(c.get(k) for k in keys)] for cid, c in summary["cells"].items()]
     f = summary.get("improvement_factor", {})
     ci = summary.get("improvement_factor_ci95", {})
@@ -103,9 +123,14 @@ def _cells_html(summary: dict[str, Any]) -> str:
     bridged = _table(
         ["IMUs", "longest bridged outage [s]"], list(summary["max_bridged_outage_s"].items())
     )
-    return ("<h2>Improvement factor (mean maximum position error of an outage)</h2>" + factor
-            + "<h2>Longest outage bridged with PL ≤ AL</h2>" + bridged
-            + "<h2>Cells</h2>" + _table(["cell", *keys], rows))  # fmt: skip
+    return (
+        "<h2>Improvement factor (mean maximum position error of an outage)</h2>"
+        + factor
+        + "<h2>Longest outage bridged with PL ≤ AL</h2>"
+        + bridged
+        + "<h2>Cells</h2>"
+        + _table(["cell", *keys], rows)
+    )
 
 
 def _segments(df: pd.DataFrame) -> list[tuple[str, float, float]]:
@@ -134,8 +159,12 @@ def campaign_figures(directory: Path) -> list[Figure]:
         figs.append(
             ("Fig. 3 — free-inertial position error, and the improvement factor over time", p)
         )
-    figs.append(("Fig. 4 — position error against GBAS outage duration",
-                 figures.fig4_error_vs_duration(df, curves, out / "fig4-error-vs-outage.png")))  # fmt: skip
+    figs.append(
+        (
+            "Fig. 4 — position error against GBAS outage duration",
+            figures.fig4_error_vs_duration(df, curves, out / "fig4-error-vs-outage.png"),
+        )
+    )
     if (p := figures.fig5_improvement(summary, out / "fig5-improvement.png")) is not None:
         figs.append(("Fig. 5 — improvement factor K = 1 / K = 3 against outage duration", p))
     named = {3: ("fig6", "Fig. 6"), 1: ("fig7", "Fig. 7")}
@@ -152,12 +181,22 @@ def campaign_figures(directory: Path) -> list[Figure]:
         )
     for conf, _ in figures._configs(df):
         for axis in ("vert", "lat"):
-            figs.append((f"Stanford diagram of {conf}, {axis}",
-                         figures.fig_stanford(stanford, conf, axis, out / f"stanford-{conf}-{axis}.png")))  # fmt: skip
+            figs.append(
+                (
+                    f"Stanford diagram of {conf}, {axis}",
+                    figures.fig_stanford(stanford, conf, axis, out / f"stanford-{conf}-{axis}.png"),
+                )
+            )
     sc = load_scenario(d / "scenario.toml")
     truth = read_table(d / "truth.parquet")
-    figs.append(("Approach profile with the outage segments", figures.fig_profile(
-        truth, approach.Fas.from_config(sc.approach), _segments(df), out / "profile.png")))  # fmt: skip
+    figs.append(
+        (
+            "Approach profile with the outage segments",
+            figures.fig_profile(
+                truth, approach.Fas.from_config(sc.approach), _segments(df), out / "profile.png"
+            ),
+        )
+    )
     return figs
 
 
@@ -166,10 +205,12 @@ def build_campaign_report(directory: Path) -> Path:
     d = Path(directory)
     summary = json.loads((d / "summary.json").read_text(encoding="utf-8"))
     figs = campaign_figures(d)
-    intro = (f"<p>Scenario <b>{html.escape(summary['scenario'])}</b> (hash "
-             f"{html.escape(summary['scenario_hash'][:16])}…), {summary['runs']} runs per cell, "
-             f"seed {summary['seed']}. Paper: Grosch, Belabbas &amp; Meurer, NAVITEC 2010.</p>"
-             f"<p><b>{html.escape(summary.get('verdict', ''))}</b>.</p>")  # fmt: skip
+    intro = (
+        f"<p>Scenario <b>{html.escape(summary['scenario'])}</b> (hash "
+        f"{html.escape(summary['scenario_hash'][:16])}…), {summary['runs']} runs per cell, "
+        f"seed {summary['seed']}. Paper: Grosch, Belabbas &amp; Meurer, NAVITEC 2010.</p>"
+        f"<p><b>{html.escape(summary.get('verdict', ''))}</b>.</p>"
+    )
     sections = [intro, _claims_html(summary["claims"]), _cells_html(summary)]
     return write_html(
         d / "report" / "report.html", f"cosim campaign — {summary['scenario']}", sections, figs
@@ -180,8 +221,13 @@ def build_campaign_report(directory: Path) -> Path:
 
 
 def _run_stanford(nav: pd.DataFrame, path: Path) -> Path:
-    hist = stanford_histogram(nav["err_d_m"], nav["vpl_m"].where(np.isfinite(nav["vpl_m"]), np.inf),
-                              nav["val_m"], bins=STANFORD_BINS, max_value=STANFORD_TOP)  # fmt: skip
+    hist = stanford_histogram(
+        nav["err_d_m"],
+        nav["vpl_m"].where(np.isfinite(nav["vpl_m"]), np.inf),
+        nav["val_m"],
+        bins=STANFORD_BINS,
+        max_value=STANFORD_TOP,
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
     return plot_stanford(hist, path, f"Stanford diagram, vertical, {hist.counts.sum()} epochs")
 
@@ -190,8 +236,12 @@ def _with_alert_limits(nav: pd.DataFrame, fas: approach.Fas) -> pd.DataFrame:
     """``nav`` with ``val_m, lal_m`` (computed from the estimated position when not stored)."""
     if "val_m" in nav and "lal_m" in nav:
         return nav
-    dev = approach.deviations(fas, np.radians(nav["lat_deg"].to_numpy(float)),
-                              np.radians(nav["lon_deg"].to_numpy(float)), nav["h_m"].to_numpy(float))  # fmt: skip
+    dev = approach.deviations(
+        fas,
+        np.radians(nav["lat_deg"].to_numpy(float)),
+        np.radians(nav["lon_deg"].to_numpy(float)),
+        nav["h_m"].to_numpy(float),
+    )
     val, lal = approach.cat1_alert_limits(fas, dev.dist_to_ltp_m, dev.h_above_ltp_m)
     return nav.assign(val_m=val, lal_m=lal)
 
@@ -204,23 +254,50 @@ def build_run_report(directory: Path) -> tuple[Path, list[Figure], dict[str, Any
     nav = _with_alert_limits(read_table(d / "nav.parquet"), fas)
     spans = figures.run_spans(nav)
     figs: list[Figure] = [
-        ("Navigation errors N, E, D with the ±σ of the filter", figures.fig_run_errors(nav, out / "run-errors.png")),
-        ("Protection levels against the alert limits", figures.fig_run_protection(nav, out / "run-pl.png")),
+        (
+            "Navigation errors N, E, D with the ±σ of the filter",
+            figures.fig_run_errors(nav, out / "run-errors.png"),
+        ),
+        (
+            "Protection levels against the alert limits",
+            figures.fig_run_protection(nav, out / "run-pl.png"),
+        ),
         ("Stanford diagram (vertical, all runs)", _run_stanford(nav, out / "run-stanford.png")),
-        ("Approach profile with the GBAS outages", figures.fig_profile(
-            read_table(d / "truth.parquet"), fas, [(f"{t1 - t0:.1f} s", t0, t1) for t0, t1 in spans],
-            out / "profile.png")),
-    ]  # fmt: skip
+        (
+            "Approach profile with the GBAS outages",
+            figures.fig_profile(
+                read_table(d / "truth.parquet"),
+                fas,
+                [(f"{t1 - t0:.1f} s", t0, t1) for t0, t1 in spans],
+                out / "profile.png",
+            ),
+        ),
+    ]
     if (p := figures.fig_run_path_errors(nav, out / "run-tse-fte-nse.png")) is not None:
         figs.append(("Total system error = flight technical error + navigation system error", p))
-    keys = ["imu_count", "err_h_rms_m", "err_v_rms_m", "err_v_max_m", "vpl_max_m", "lpl_max_m",
-            "epochs", "mi_epochs", "hmi_epochs", "alert_epochs", "availability",
-            "longest_bridged_outage_s", "other_method", "other_method_mi_epochs",
-            "other_method_vpl_max_m"]  # fmt: skip
+    keys = [
+        "imu_count",
+        "err_h_rms_m",
+        "err_v_rms_m",
+        "err_v_max_m",
+        "vpl_max_m",
+        "lpl_max_m",
+        "epochs",
+        "mi_epochs",
+        "hmi_epochs",
+        "alert_epochs",
+        "availability",
+        "longest_bridged_outage_s",
+        "other_method",
+        "other_method_mi_epochs",
+        "other_method_vpl_max_m",
+    ]
     rows = [[name, *(c.get(k) for k in keys)] for name, c in summary.get("configs", {}).items()]
-    sections = [f"<p>Scenario <b>{html.escape(str(summary.get('scenario')))}</b>, "
-                f"{summary.get('runs')} run(s). {html.escape(str(summary.get('verdict', '')))}</p>",
-                "<h2>Summary</h2>" + _table(["configuration", *keys], rows)]  # fmt: skip
+    sections = [
+        f"<p>Scenario <b>{html.escape(str(summary.get('scenario')))}</b>, "
+        f"{summary.get('runs')} run(s). {html.escape(str(summary.get('verdict', '')))}</p>",
+        "<h2>Summary</h2>" + _table(["configuration", *keys], rows),
+    ]
     title = f"cosim run — {summary.get('scenario')}"
     return write_html(out / "report.html", title, sections, figs), figs, summary
 
@@ -232,18 +309,30 @@ def report_command(directory: Path) -> tuple[dict[str, Any], str]:
         html_path = build_campaign_report(d)
         summary = json.loads((d / "summary.json").read_text(encoding="utf-8"))
         pngs = sorted(str(p) for p in (d / "report").glob("*.png"))
-        out = {"kind": "campaign", "directory": str(d), "html": str(html_path), "figures": pngs,
-               "claims": summary["claims"]}  # fmt: skip
+        out = {
+            "kind": "campaign",
+            "directory": str(d),
+            "html": str(html_path),
+            "figures": pngs,
+            "claims": summary["claims"],
+        }
         lines = [f"campaign report: {html_path} ({len(pngs)} figures)"]
-        lines += [f"  [{'agrees' if c['agrees'] else 'differs'}] {c['claim']}: paper {_fmt(c['paper'])}, "
-                  f"cosim {_fmt(c['measured'])} (95 % CI {_fmt(c['ci95'])})" for c in summary["claims"]]  # fmt: skip
+        lines += [
+            f"  [{'agrees' if c['agrees'] else 'differs'}] {c['claim']}: paper {_fmt(c['paper'])}, "
+            f"cosim {_fmt(c['measured'])} (95 % CI {_fmt(c['ci95'])})"
+            for c in summary["claims"]
+        ]
         return out, "\n".join(lines)
     if all(
         (d / f).is_file() for f in ("nav.parquet", "truth.parquet", "summary.json", "scenario.toml")
     ):
         html_path, figs, _ = build_run_report(d)
-        out = {"kind": "run", "directory": str(d), "html": str(html_path),
-               "figures": [str(p) for _, p in figs]}  # fmt: skip
+        out = {
+            "kind": "run",
+            "directory": str(d),
+            "html": str(html_path),
+            "figures": [str(p) for _, p in figs],
+        }
         return out, f"run report: {html_path} ({len(figs)} figures)"
     if (d / "manifest.json").is_file():
         raise InputError(

@@ -22,9 +22,19 @@ NAV_COLUMNS = (
 ).split()
 RUN_KEYS = {"scenario", "runs", "wall_s", "verdict", "configs"}
 CONFIG_KEYS = {
-    "imu_count", "err_h_rms_m", "err_v_rms_m", "err_v_max_m", "vpl_max_m", "lpl_max_m", "epochs",
-    "mi_epochs", "hmi_epochs", "alert_epochs", "availability", "longest_bridged_outage_s",
-}  # fmt: skip
+    "imu_count",
+    "err_h_rms_m",
+    "err_v_rms_m",
+    "err_v_max_m",
+    "vpl_max_m",
+    "lpl_max_m",
+    "epochs",
+    "mi_epochs",
+    "hmi_epochs",
+    "alert_epochs",
+    "availability",
+    "longest_bridged_outage_s",
+}
 
 
 @pytest.fixture(scope="module")
@@ -32,8 +42,10 @@ def default_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / "edve"
     proc = subprocess.run(
         [sys.executable, "-m", "cosim", "run", "--out", str(out), "--json"],
-        capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr
     return out, json.loads(proc.stdout)
 
@@ -55,14 +67,18 @@ def test_default_scenario_keeps_integrity(default_run):
 @pytest.mark.slow
 def test_run_directory_matches_the_contract(default_run):
     out, _ = default_run
-    assert list(pd.read_parquet(out / "truth.parquet").columns[: len(TRUTH_COLUMNS)]) == TRUTH_COLUMNS
+    assert (
+        list(pd.read_parquet(out / "truth.parquet").columns[: len(TRUTH_COLUMNS)]) == TRUTH_COLUMNS
+    )
     assert list(pd.read_parquet(out / "gbas.parquet").columns[: len(GBAS_COLUMNS)]) == GBAS_COLUMNS
     nav = pd.read_parquet(out / "nav.parquet")
     assert list(nav.columns[: len(NAV_COLUMNS)]) == NAV_COLUMNS
     assert (out / "scenario.toml").is_file() and (out / "telemetry.tlog").stat().st_size > 0
     # the outage is in the table: 10 s without a fix starting at 200 s
     out_rows = nav[~nav["gbas_available"]]
-    assert out_rows["t_s"].min() == pytest.approx(200.0) and out_rows["t_s"].max() == pytest.approx(209.9)
+    assert out_rows["t_s"].min() == pytest.approx(200.0) and out_rows["t_s"].max() == pytest.approx(
+        209.9
+    )
 
 
 @pytest.mark.slow

@@ -16,8 +16,9 @@ from cosim.sim import prepare_truth, simulate
 def test_every_shipped_scenario_runs_a_few_seconds_cleanly(path):
     """STYLE.md rule 12: a few simulated seconds of each scenario, floating-point traps on."""
     sc = load_scenario(path)
-    short = sc.with_updates({"scenario": {"duration_s": 3.0}, "gbas": {"outages": []},
-                             "imu": {"faults": []}})  # fmt: skip
+    short = sc.with_updates(
+        {"scenario": {"duration_s": 3.0}, "gbas": {"outages": []}, "imu": {"faults": []}}
+    )
     with np.errstate(all="raise"), warnings.catch_warnings():
         warnings.simplefilter("error")
         result = run_scenario(short, runs=2)

@@ -85,9 +85,14 @@ _STATE = (0.9131, 0.1846, 500.0, -6.0, -72.0, 3.8, 0.0, 0.015, 4.62, 140.0, 0.06
 
 @pytest.mark.parametrize(
     "index, value, words",
-    [(2, math.nan, "non-finite"), (4, math.inf, "non-finite"), (10, math.radians(16.0), "stall"),
-     (6, math.radians(70.0), "loss of control"), (7, math.radians(-35.0), "loss of control")],
-)  # fmt: skip
+    [
+        (2, math.nan, "non-finite"),
+        (4, math.inf, "non-finite"),
+        (10, math.radians(16.0), "stall"),
+        (6, math.radians(70.0), "loss of control"),
+        (7, math.radians(-35.0), "loss of control"),
+    ],
+)
 def test_envelope_checks(index, value, words):
     s = list(_STATE)
     s[index] = value

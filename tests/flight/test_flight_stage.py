@@ -23,8 +23,20 @@ def _short(scenario, duration_s, **sections):
 
 
 def _fields_equal(a, b):
-    for name in ("t_s", "lat_rad", "lon_rad", "h_m", "v_n_mps", "q_nb", "f_b_mps2",
-                 "w_ib_b_radps", "dtheta_b_rad", "dv_b_mps", "airspeed_kcas", "on_ground"):  # fmt: skip
+    for name in (
+        "t_s",
+        "lat_rad",
+        "lon_rad",
+        "h_m",
+        "v_n_mps",
+        "q_nb",
+        "f_b_mps2",
+        "w_ib_b_radps",
+        "dtheta_b_rad",
+        "dv_b_mps",
+        "airspeed_kcas",
+        "on_ground",
+    ):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
 
 
@@ -85,7 +97,12 @@ def test_steady_crosswind_is_flown_with_a_crab_angle(scenario):
 def test_gust_changes_the_airspeed_while_it_blows(scenario):
     # A 15 kt 1−cos gust from ahead (the course is 264.7°, the gust from 264.7°) at 5 s for 4 s:
     # the airspeed peaks ~15 kt above its value before the gust.
-    env = {"wind_from_deg": 264.7, "gust_speed_kt": 15.0, "gust_start_s": 5.0, "gust_duration_s": 4.0}
+    env = {
+        "wind_from_deg": 264.7,
+        "gust_speed_kt": 15.0,
+        "gust_start_s": 5.0,
+        "gust_duration_s": 4.0,
+    }
     tr = fly(_short(scenario, 12.0, environment=env))
     before = tr.airspeed_kcas[:490]
     during = tr.airspeed_kcas[500:900]
@@ -198,6 +215,11 @@ def test_lands_past_the_threshold_and_stops_on_the_runway(scenario, fas):
 
 
 def test_a_gust_at_the_start(scenario):
-    env = {"wind_from_deg": 264.7, "gust_speed_kt": 10.0, "gust_start_s": 0.0, "gust_duration_s": 2.0}
+    env = {
+        "wind_from_deg": 264.7,
+        "gust_speed_kt": 10.0,
+        "gust_start_s": 0.0,
+        "gust_duration_s": 2.0,
+    }
     tr = fly(_short(scenario, 4.0, environment=env))
     assert tr.airspeed_kcas[:300].max() - tr.airspeed_kcas[0] > 6.0

@@ -81,8 +81,13 @@ def test_navigation_equation_in_turbulence(turbulent_truth):
 
 
 def _vee(M):
-    return np.stack([M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0],
-                     M[..., 1, 0] - M[..., 0, 1]], axis=-1) / 2.0  # fmt: skip
+    return (
+        np.stack(
+            [M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]],
+            axis=-1,
+        )
+        / 2.0
+    )
 
 
 @pytest.mark.parametrize("which", ["calm_truth", "turbulent_truth"])
@@ -143,8 +148,11 @@ def _strapdown(lat, lon, h, v, C, dth, dv, dt, consts):
     for i in range(1, T):
         p_th, p_dv = dth[i - 1] if i > 1 else np.zeros(3), dv[i - 1] if i > 1 else np.zeros(3)
         phi = dth[i] + np.cross(p_th, dth[i]) / 12.0  # coning
-        dvb = dv[i] + 0.5 * np.cross(dth[i], dv[i]) + (
-            np.cross(p_th, dv[i]) + np.cross(p_dv, dth[i])) / 12.0  # rotation + sculling
+        dvb = (
+            dv[i]
+            + 0.5 * np.cross(dth[i], dv[i])
+            + (np.cross(p_th, dv[i]) + np.cross(p_dv, dth[i])) / 12.0
+        )  # rotation + sculling
         RN, RE, g, wie, wen = _earth(lat, h, v, a, e2, f, m, ge, k, w_ie)
         v1 = v + C @ dvb + (np.array([0.0, 0.0, g]) - np.cross(2 * wie + wen, v)) * dt
         for _ in range(2):  # mid-interval quantities
@@ -174,13 +182,32 @@ def test_strapdown_fed_with_the_increments_reproduces_the_trajectory(which, requ
     # increments would give 5e-3 m / 0.3 m; JSBSim's J2 gravity without eq. T3, metres.
     tr = request.getfixturevalue(which)
     n = _airborne(tr).stop
-    consts = np.array([geo.A_M, geo.E2, geo.F, geo._M_GRAVITY, geo.GAMMA_EQUATOR_MPS2,
-                       geo._SOMIGLIANA_K, geo.OMEGA_IE_RADPS])  # fmt: skip
+    consts = np.array(
+        [
+            geo.A_M,
+            geo.E2,
+            geo.F,
+            geo._M_GRAVITY,
+            geo.GAMMA_EQUATOR_MPS2,
+            geo._SOMIGLIANA_K,
+            geo.OMEGA_IE_RADPS,
+        ]
+    )
     with np.errstate(all="raise"):
-        pos = _strapdown(tr.lat_rad[0], tr.lon_rad[0], tr.h_m[0], tr.v_n_mps[0].copy(),
-                         geo.quat_to_dcm(tr.q_nb[0]), tr.dtheta_b_rad[:n], tr.dv_b_mps[:n],
-                         tr.t_s[1] - tr.t_s[0], consts)  # fmt: skip
-    err = geo.lla_to_ned(pos[:, 0], pos[:, 1], pos[:, 2], tr.lat_rad[:n], tr.lon_rad[:n], tr.h_m[:n])
+        pos = _strapdown(
+            tr.lat_rad[0],
+            tr.lon_rad[0],
+            tr.h_m[0],
+            tr.v_n_mps[0].copy(),
+            geo.quat_to_dcm(tr.q_nb[0]),
+            tr.dtheta_b_rad[:n],
+            tr.dv_b_mps[:n],
+            tr.t_s[1] - tr.t_s[0],
+            consts,
+        )
+    err = geo.lla_to_ned(
+        pos[:, 0], pos[:, 1], pos[:, 2], tr.lat_rad[:n], tr.lon_rad[:n], tr.h_m[:n]
+    )
     assert n > 29000
     horiz, vert = np.hypot(err[:, 0], err[:, 1]).max(), np.abs(err[:, 2]).max()
     limit_m = 1e-3 if which == "calm_truth" else 0.1  # ≥ 3× the drifts measured

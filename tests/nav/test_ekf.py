@@ -14,8 +14,9 @@ from cosim.nav import ekf
 from cosim.nav.strapdown import mechanize_in_place
 
 TAU_A, TAU_G = np.full(3, 100.0), np.full(3, 300.0)
-QC = ekf.process_noise_psd(np.full(3, 9.8e-3), np.full(3, 8.7e-4), np.full(3, 1.2e-2), TAU_A,
-                           np.full(3, 1.7e-3), TAU_G)  # fmt: skip
+QC = ekf.process_noise_psd(
+    np.full(3, 9.8e-3), np.full(3, 8.7e-4), np.full(3, 1.2e-2), TAU_A, np.full(3, 1.7e-3), TAU_G
+)
 
 
 def _random_spd(rng, R, n):
@@ -29,8 +30,14 @@ def test_batched_predict_and_correct_equal_filterpy():
     dt, R, steps = 0.5, 4, 40
     Phi = np.eye(4)
     Phi[0, 2] = Phi[1, 3] = dt
-    Q = 0.01 * np.array([[dt**3 / 3, 0, dt**2 / 2, 0], [0, dt**3 / 3, 0, dt**2 / 2],
-                         [dt**2 / 2, 0, dt, 0], [0, dt**2 / 2, 0, dt]])  # fmt: skip
+    Q = 0.01 * np.array(
+        [
+            [dt**3 / 3, 0, dt**2 / 2, 0],
+            [0, dt**3 / 3, 0, dt**2 / 2],
+            [dt**2 / 2, 0, dt, 0],
+            [0, dt**2 / 2, 0, dt],
+        ]
+    )
     H = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
     Rm = np.array([[4.0, 0.5], [0.5, 2.0]])
     x, P = rng.normal(size=(R, 4)), _random_spd(rng, R, 4)
@@ -84,8 +91,11 @@ def _random_nav(rng, R):
 
 def _per_run(R):
     """``tau_a, tau_g (R, 3)`` and ``qc (R, 12)`` of the kernel: the same model in every run."""
-    return (np.tile(TAU_A, (R, 1)), np.tile(TAU_G, (R, 1)),
-            np.ascontiguousarray(np.tile(np.diagonal(QC), (R, 1))))  # fmt: skip
+    return (
+        np.tile(TAU_A, (R, 1)),
+        np.tile(TAU_G, (R, 1)),
+        np.ascontiguousarray(np.tile(np.diagonal(QC), (R, 1))),
+    )
 
 
 def _block_diag(A, B):
@@ -105,17 +115,20 @@ def test_fused_kernel_equals_the_numpy_equations(tau_f):
     P = _random_spd(rng, R, 18) * 1e-3
     C_fix = _random_spd(rng, R, 3) * 0.2
     f_n[::2, :2] *= 1e-3  # half the runs straight (f_h shrunk), half turning (kept)
-    f_jac = ekf.jacobian_specific_force(f_n, P, geo.normal_gravity(lat, h),
-                                        np.diagonal(QC)[:3].mean() * np.ones(R))  # fmt: skip
+    f_jac = ekf.jacobian_specific_force(
+        f_n, P, geo.normal_gravity(lat, h), np.diagonal(QC)[:3].mean() * np.ones(R)
+    )
     assert np.all(f_jac[::2, :2] == 0.0) and np.any(f_jac[1::2, :2] != 0.0)
     F, G = ekf.error_dynamics(lat, h, v, geo.quat_to_dcm(q), f_jac, TAU_A, TAU_G)
     Phi, Q = ekf.discretize(F, G, QC, dt)
     phi_f, Q_f = ekf.fix_error_discrete(C_fix, tau_f, dt)
-    expected = ekf.predict(P, _block_diag(Phi, np.broadcast_to(phi_f * np.eye(3), (R, 3, 3))),
-                           _block_diag(Q, Q_f))  # fmt: skip
+    expected = ekf.predict(
+        P, _block_diag(Phi, np.broadcast_to(phi_f * np.eye(3), (R, 3, 3))), _block_diag(Q, Q_f)
+    )
     got, f_lp = P.copy(), np.zeros((R, 3))
-    bad = ekf.propagate_covariance_kernel(got, lat, np.zeros(R), h, v, q, f_n * dt, f_lp, 1.0, dt,
-                                          *_per_run(R), phi_f, C_fix)  # fmt: skip
+    bad = ekf.propagate_covariance_kernel(
+        got, lat, np.zeros(R), h, v, q, f_n * dt, f_lp, 1.0, dt, *_per_run(R), phi_f, C_fix
+    )
     assert bad == (-1, -1)
     np.testing.assert_allclose(f_lp, f_n, rtol=1e-15)  # alpha = 1: the low-pass starts at f_n
     # rtol 1e-9: a shrink factor 1 − kσ²/|f_h|² near 0 amplifies the 1e-16 differences of the two
@@ -189,12 +202,30 @@ def test_error_model_predicts_how_the_strapdown_propagates_errors(flight):
     for s in range(segments):
         f = np.zeros((R, 3))
         sl = slice(s * per, (s + 1) * per)
-        mechanize_in_place(lat, lon, h, v, q, np.ascontiguousarray(dth[:, sl]),
-                           np.ascontiguousarray(dv[:, sl]), prev_th, prev_v, dt, f)  # fmt: skip
+        mechanize_in_place(
+            lat,
+            lon,
+            h,
+            v,
+            q,
+            np.ascontiguousarray(dth[:, sl]),
+            np.ascontiguousarray(dv[:, sl]),
+            prev_th,
+            prev_v,
+            dt,
+            f,
+        )
         m = k0 + s * per + per // 2  # F along the truth (run 0), mid-segment
         C = geo.quat_to_dcm(flight.q_nb[m : m + 1])
-        F, G = ekf.error_dynamics(flight.lat_rad[m : m + 1], flight.h_m[m : m + 1],
-                                  flight.v_n_mps[m : m + 1], C, f[:1] / (per * dt), CONST, CONST)  # fmt: skip
+        F, G = ekf.error_dynamics(
+            flight.lat_rad[m : m + 1],
+            flight.h_m[m : m + 1],
+            flight.v_n_mps[m : m + 1],
+            C,
+            f[:1] / (per * dt),
+            CONST,
+            CONST,
+        )
         Phi, _ = ekf.discretize(F, G, QC, per * dt)
         Phi_total = Phi[0] @ Phi_total
     dp = sup.ned_error(lat, lon, h, lat[0], lon[0], h[0])
@@ -203,7 +234,10 @@ def test_error_model_predicts_how_the_strapdown_propagates_errors(flight):
     for i in range(15):
         scale = np.abs(predicted[i]).max()
         assert np.max(np.abs(measured[i] - predicted[i])) < 2e-3 * scale, (
-            ekf.STATE_NAMES[i], measured[i], predicted[i])  # fmt: skip
+            ekf.STATE_NAMES[i],
+            measured[i],
+            predicted[i],
+        )
     assert np.all(measured[0, 0] > 4.99)  # sanity: the perturbation is there
 
 
@@ -224,8 +258,12 @@ def test_divergence_guard_names_run_time_and_state():
     with pytest.raises(CosimError, match=r"run 13 at t = 3\.000 s.*not positive definite.*dba_y"):
         ekf.check_divergence(P, 3.0, runs)
     with pytest.raises(CosimError, match=r"run 11 .*navigation state"):
-        ekf.check_divergence(np.broadcast_to(np.eye(15), (4, 15, 15)), 0.0, runs,
-                             {"h_m": np.array([0.0, np.inf, 0.0, 0.0])})  # fmt: skip
+        ekf.check_divergence(
+            np.broadcast_to(np.eye(15), (4, 15, 15)),
+            0.0,
+            runs,
+            {"h_m": np.array([0.0, np.inf, 0.0, 0.0])},
+        )
 
 
 def test_kernel_flags_a_non_finite_state():
@@ -233,8 +271,21 @@ def test_kernel_flags_a_non_finite_state():
     lat, h, v, q, f_n = _random_nav(rng, 3)
     v[1, 0] = np.nan
     P = _random_spd(rng, 3, 18)
-    bad = ekf.propagate_covariance_kernel(P, lat, np.zeros(3), h, v, q, f_n * 0.1, f_n.copy(), 0.5,
-                                          0.1, *_per_run(3), 0.99, np.tile(np.eye(3), (3, 1, 1)))  # fmt: skip
+    bad = ekf.propagate_covariance_kernel(
+        P,
+        lat,
+        np.zeros(3),
+        h,
+        v,
+        q,
+        f_n * 0.1,
+        f_n.copy(),
+        0.5,
+        0.1,
+        *_per_run(3),
+        0.99,
+        np.tile(np.eye(3), (3, 1, 1)),
+    )
     assert bad[0] == 1
 
 

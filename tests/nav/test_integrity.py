@@ -20,8 +20,9 @@ ACCEL = ig.AccelDiffusion(1.2e-3 * G, 100.0, 3, 1e-3 * G, b0_sigma_mps2=1e-3, v0
 
 def _P(r: int, pos_var: float = 0.25, ba_var: float = 1e-6, growth: float = 0.0) -> np.ndarray:
     """A (r, 15, 15) covariance: position variance + growth, accel-bias variance."""
-    d = np.array([pos_var, pos_var, pos_var + growth, *[1e-3] * 3, *[1e-6] * 3, *[ba_var] * 3,
-                  *[1e-9] * 3])  # fmt: skip
+    d = np.array(
+        [pos_var, pos_var, pos_var + growth, *[1e-3] * 3, *[1e-6] * 3, *[ba_var] * 3, *[1e-9] * 3]
+    )
     return np.tile(np.diag(d), (r, 1, 1))
 
 
@@ -80,10 +81,20 @@ def test_analytic_coast_is_the_gbas_density_convolved_with_the_diffusion() -> No
     a, k = 1.0 / ACCEL.gm_tau_s, ACCEL.count
     q_b = 2 * ACCEL.gm_sigma_mps2**2 * a / k  # eq. (15): ÷ K
     g = dt / a - (1 - np.exp(-a * dt)) / a**2  # h response to a unit b1(0)
-    int_g2 = (dt**3 / (3 * a**2) + dt / a**4 + (1 - np.exp(-2 * a * dt)) / (2 * a**5) - dt**2 / a**3
-              + 2 * (1 - np.exp(-a * dt) * (1 + a * dt)) / a**5 - 2 * (1 - np.exp(-a * dt)) / a**5)  # fmt: skip
-    var_h = (ACCEL.b0_sigma_mps2**2 / k * g**2 + ACCEL.v0_sigma_mps**2 * dt**2 + q_b * int_g2
-             + ACCEL.noise_density_mps2_rthz**2 / k * dt**3 / 3)  # fmt: skip
+    int_g2 = (
+        dt**3 / (3 * a**2)
+        + dt / a**4
+        + (1 - np.exp(-2 * a * dt)) / (2 * a**5)
+        - dt**2 / a**3
+        + 2 * (1 - np.exp(-a * dt) * (1 + a * dt)) / a**5
+        - 2 * (1 - np.exp(-a * dt)) / a**5
+    )
+    var_h = (
+        ACCEL.b0_sigma_mps2**2 / k * g**2
+        + ACCEL.v0_sigma_mps**2 * dt**2
+        + q_b * int_g2
+        + ACCEL.noise_density_mps2_rthz**2 / k * dt**3 / 3
+    )
     sigma = np.sqrt(0.5**2 + var_h)
     # tabulated every 50 ms and interpolated linearly in σ²: exact at a table point
     assert e.vpl_m[0] == pytest.approx(max(K_FFMD * sigma, 3.0 + K_MD * (sigma - 0.5)), rel=1e-9)
@@ -95,8 +106,9 @@ def test_coast_table_recursion_equals_the_direct_matrix_exponential() -> None:
     )
     bias, var = ig.coast_error_table(model, 0.05, 6001)
     cov0 = np.diag([1e-6 / 3, 0.01, 0.0])
-    m, c = ig.gm_chain_moments([10.0, 300.0], 100.0, model.q_b_m2ps5, model.q_v_m2ps3,
-                               [1e-3, 0, 0], cov0)  # fmt: skip
+    m, c = ig.gm_chain_moments(
+        [10.0, 300.0], 100.0, model.q_b_m2ps5, model.q_v_m2ps3, [1e-3, 0, 0], cov0
+    )
     np.testing.assert_allclose(bias[[200, 6000]], np.abs(m[:, 2]), rtol=1e-10)
     np.testing.assert_allclose(var[[200, 6000]], c[:, 2, 2], rtol=1e-10)
 
@@ -140,8 +152,17 @@ def test_coasting_pl_never_decreases_through_an_outage(method: str) -> None:
 def test_runs_are_independent_and_scalar_inputs_broadcast() -> None:
     m = _monitor("ekf", 2e-3)
     m.step(0.0, [True, True], 4.0, 6.0, 0.6, 0.9, _P(2), 10.0, 40.0)
-    e = m.step(1.0, [False, True], [np.nan, 3.0], [np.nan, 5.0], [np.nan, 0.5], [np.nan, 0.8],
-               _P(2, growth=1.0), np.array([10.0, 10.0]), 40.0)  # fmt: skip
+    e = m.step(
+        1.0,
+        [False, True],
+        [np.nan, 3.0],
+        [np.nan, 5.0],
+        [np.nan, 0.5],
+        [np.nan, 0.8],
+        _P(2, growth=1.0),
+        np.array([10.0, 10.0]),
+        40.0,
+    )
     assert e.coasting.tolist() == [True, False] and e.coast_s.tolist() == [1.0, 0.0]
     assert e.vpl_m[1] == pytest.approx(max(3.0, K_FFMD * np.sqrt(1.25)))
     assert e.vpl_m[0] > 4.0
@@ -157,8 +178,10 @@ def test_run_i_is_bit_identical_whatever_the_batch(method: str) -> None:
 
     def series(r: slice) -> np.ndarray:
         m = _monitor(method, 2e-3)
-        out = [m.step(0.1 * e, fix[e, r], 4.0, 6.0, 0.6, 0.9, P[r] * (1.0 + 0.01 * e), 20.0, 40.0)
-               for e in range(300)]  # fmt: skip
+        out = [
+            m.step(0.1 * e, fix[e, r], 4.0, 6.0, 0.6, 0.9, P[r] * (1.0 + 0.01 * e), 20.0, 40.0)
+            for e in range(300)
+        ]
         return np.array([[o.vpl_m, o.lpl_m, o.coast_s] for o in out])
 
     batch = series(slice(0, 50))
@@ -175,9 +198,11 @@ def test_constructor_and_scenario() -> None:
         ig.k_multipliers(5)
     assert ig.k_multipliers(3) == (5.81, 2.898) and ig.k_multipliers(2, 6.0)[0] == 6.0
     sc = default_scenario()
-    fused = SimpleNamespace(accel_gm_sigma_mps2=np.full(3, 1.2e-3 * G / np.sqrt(3)),
-                            accel_gm_tau_s=np.full(3, 100.0),
-                            accel_noise_density_mps2_rthz=np.full(3, 1e-3 * G / np.sqrt(3)))  # fmt: skip
+    fused = SimpleNamespace(
+        accel_gm_sigma_mps2=np.full(3, 1.2e-3 * G / np.sqrt(3)),
+        accel_gm_tau_s=np.full(3, 100.0),
+        accel_noise_density_mps2_rthz=np.full(3, 1e-3 * G / np.sqrt(3)),
+    )
     m = ig.IntegrityMonitor.from_scenario(sc, fused)
     assert m.method is ig.Method(sc.integrity.method) and m.k_ffmd == K_FFMD
     np.testing.assert_allclose(m.u_lat_n, [-np.sin(COURSE), np.cos(COURSE), 0.0], atol=1e-3)

@@ -32,15 +32,26 @@ def truth():
 
 def _params(lever=(5.0, 0.0, -2.5)) -> NavigatorParams:
     one = np.ones(3)
-    imu = FilterImuModel(one * 5.7e-3, one * 6.8e-3, one * 100.0, one * 5e-4, one * 1e-3,
-                         one * 300.0)  # fmt: skip
+    imu = FilterImuModel(
+        one * 5.7e-3, one * 6.8e-3, one * 100.0, one * 5e-4, one * 1e-3, one * 300.0
+    )
     sig = InitialSigmas(one, one * 0.1, one * 1e-3, one * 6.8e-3, one * 1e-3)
     return NavigatorParams(imu, 10.0, 0.9999, np.asarray(lever, dtype=float), sig)
 
 
 def _truth_state(truth, k, R=1) -> NavState:
-    return NavState.from_arrays(*(np.broadcast_to(a, (R, *np.shape(a))) for a in (
-        truth.lat_rad[k], truth.lon_rad[k], truth.h_m[k], truth.v_n_mps[k], truth.q_nb[k])))  # fmt: skip
+    return NavState.from_arrays(
+        *(
+            np.broadcast_to(a, (R, *np.shape(a)))
+            for a in (
+                truth.lat_rad[k],
+                truth.lon_rad[k],
+                truth.h_m[k],
+                truth.v_n_mps[k],
+                truth.q_nb[k],
+            )
+        )
+    )
 
 
 @pytest.mark.slow
@@ -57,8 +68,9 @@ def test_filter_is_consistent_over_200_seeded_runs(truth, fix_tau_s, measured):
     # mean and no more spread, so the 95 % band of χ²(1200)/200, [5.53, 6.49], is a valid
     # (conservative) band. Measured: see ``measured``.
     N = 200
-    rec = sup.fly_navigator(truth, np.arange(N), 1, duration_s=120.0, fix_tau_s=fix_tau_s,
-                            filter_fix_tau_s=fix_tau_s)  # fmt: skip
+    rec = sup.fly_navigator(
+        truth, np.arange(N), 1, duration_s=120.0, fix_tau_s=fix_tau_s, filter_fix_tau_s=fix_tau_s
+    )
     lo, hi = chi2.ppf([0.025, 0.975], 6 * N) / N
     assert lo < rec.nees.mean() < hi, (rec.nees.mean(), lo, hi, measured)
     rms = np.sqrt(np.mean((rec.err / rec.sigma) ** 2, axis=(0, 1)))
@@ -70,8 +82,9 @@ def test_white_fix_model_is_overconfident_on_correlated_gbas_errors(truth):
     # Why the filter models the fix errors: with the GBAS errors correlated over 100 s but
     # assumed white, the filter averages 2 Hz fixes as if independent: NEES 38 instead of 6,
     # vertical RMS(error/σ) 2.7 (measured, 200 runs).
-    rec = sup.fly_navigator(truth, np.arange(200), 1, duration_s=120.0, fix_tau_s=100.0,
-                            filter_fix_tau_s=0.0)  # fmt: skip
+    rec = sup.fly_navigator(
+        truth, np.arange(200), 1, duration_s=120.0, fix_tau_s=100.0, filter_fix_tau_s=0.0
+    )
     assert rec.nees.mean() > 20.0
     assert np.sqrt(np.mean((rec.err[..., 2] / rec.sigma[..., 2]) ** 2)) > 2.0
 
@@ -91,8 +104,9 @@ def test_coasting_from_an_aligned_state_grows_sqrt3_slower_with_three_imus(truth
     runs = np.arange(2000)
     growth = {}
     for K in (1, 3):
-        rec = sup.fly_navigator(truth, runs, K, k0=2000, duration_s=10.0, init_errors=False,
-                                outage_s=(0.0, 1e9))  # fmt: skip
+        rec = sup.fly_navigator(
+            truth, runs, K, k0=2000, duration_s=10.0, init_errors=False, outage_s=(0.0, 1e9)
+        )
         growth[K] = _rms(rec.err[:, -1, 2] - rec.err[:, 0, 2])
     ratio = growth[1] / growth[3]
     assert abs(ratio / np.sqrt(3.0) - 1.0) < 0.10, (growth, ratio)
@@ -138,13 +152,19 @@ def test_run_i_is_bit_identical_alone_and_in_a_batch_of_1000(truth):
 
 def test_divergence_stops_the_run_naming_run_time_and_state(truth):
     R = 4
-    nav = Navigator(_params(), _truth_state(truth, 0, R), _params().initial.covariance(), 0.0,
-                    runs=np.array([20, 21, 22, 23]))  # fmt: skip
+    nav = Navigator(
+        _params(),
+        _truth_state(truth, 0, R),
+        _params().initial.covariance(),
+        0.0,
+        runs=np.array([20, 21, 22, 23]),
+    )
     dth = np.tile(truth.dtheta_b_rad[1:26], (R, 1, 1))
     dv = np.tile(truth.dv_b_mps[1:26], (R, 1, 1))
     dv[2, 13, 1] = np.nan
-    with np.errstate(invalid="ignore"), pytest.raises(
-        CosimError, match=r"run 22 at t = 0\.200 s: the navigation state"
+    with (
+        np.errstate(invalid="ignore"),
+        pytest.raises(CosimError, match=r"run 22 at t = 0\.200 s: the navigation state"),
     ):
         nav.propagate(dth, dv, 0.01)
     P0 = _params().initial.covariance()
@@ -159,11 +179,18 @@ def test_lever_arm_innovation_vanishes_on_a_perfect_ins(truth):
     # up to 2 |l| ≈ 11 m (the aircraft banks and turns).
     nav = Navigator(_params(), _truth_state(truth, 0), _params().initial.covariance(), 0.0)
     for k in range(0, 3000, 50):
-        nav.propagate(truth.dtheta_b_rad[None, k + 1 : k + 51], truth.dv_b_mps[None, k + 1 : k + 51],
-                      0.01)  # fmt: skip
-        fix = sup.antenna_fix(truth.lat_rad[k + 50], truth.lon_rad[k + 50], truth.h_m[k + 50],
-                              truth.q_nb[k + 50], _params().lever_arm_b_m, np.eye(3),
-                              np.zeros((1, 3)))  # fmt: skip
+        nav.propagate(
+            truth.dtheta_b_rad[None, k + 1 : k + 51], truth.dv_b_mps[None, k + 1 : k + 51], 0.01
+        )
+        fix = sup.antenna_fix(
+            truth.lat_rad[k + 50],
+            truth.lon_rad[k + 50],
+            truth.h_m[k + 50],
+            truth.q_nb[k + 50],
+            _params().lever_arm_b_m,
+            np.eye(3),
+            np.zeros((1, 3)),
+        )
         res = nav.update(*fix, np.eye(3) * 0.01, np.array([True]))
         assert res.accepted[0]
         assert np.all(np.abs(res.innovation_ned_m) < 1e-3), (k, res.innovation_ned_m)
@@ -172,12 +199,19 @@ def test_lever_arm_innovation_vanishes_on_a_perfect_ins(truth):
 def test_gate_rejects_an_outlier_and_invalid_fixes_change_nothing(truth):
     R = 3
     nav = Navigator(_params(), _truth_state(truth, 0, R), _params().initial.covariance(), 0.0)
-    nav.propagate(np.tile(truth.dtheta_b_rad[1:51], (R, 1, 1)),
-                  np.tile(truth.dv_b_mps[1:51], (R, 1, 1)), 0.01)  # fmt: skip
+    nav.propagate(
+        np.tile(truth.dtheta_b_rad[1:51], (R, 1, 1)), np.tile(truth.dv_b_mps[1:51], (R, 1, 1)), 0.01
+    )
     before, P_before = nav.state, nav.P
-    lat, lon, h = sup.antenna_fix(truth.lat_rad[50], truth.lon_rad[50], truth.h_m[50],
-                                  truth.q_nb[50], _params().lever_arm_b_m, np.eye(3),
-                                  np.zeros((R, 3)))  # fmt: skip
+    lat, lon, h = sup.antenna_fix(
+        truth.lat_rad[50],
+        truth.lon_rad[50],
+        truth.h_m[50],
+        truth.q_nb[50],
+        _params().lever_arm_b_m,
+        np.eye(3),
+        np.zeros((R, 3)),
+    )
     lat = lat + np.array([0.0, 1000.0 / geo.A_M, 0.0])  # run 1: 1 km north
     lat[2] = np.nan  # run 2: no fix
     res = nav.update(lat, lon, h, np.eye(3), np.array([True, True, False]))
@@ -185,7 +219,9 @@ def test_gate_rejects_an_outlier_and_invalid_fixes_change_nothing(truth):
     assert res.nis[1] > 1e4 and np.isnan(res.nis[2]) and np.isnan(res.innovation_ned_m[2]).all()
     after = nav.state
     for r in (1, 2):
-        assert after.lat_rad[r] == before.lat_rad[r] and np.array_equal(after.q_nb[r], before.q_nb[r])
+        assert after.lat_rad[r] == before.lat_rad[r] and np.array_equal(
+            after.q_nb[r], before.q_nb[r]
+        )
         assert np.array_equal(nav.P[r], P_before[r])
     assert np.trace(nav.P[0]) < np.trace(P_before[0])
     assert nav.last_innovation_ratio[1] > 1.0 and np.isnan(nav.last_innovation_ratio[2])
@@ -194,8 +230,13 @@ def test_gate_rejects_an_outlier_and_invalid_fixes_change_nothing(truth):
 def test_initial_errors_are_seeded_per_run_with_the_configured_sigmas(truth):
     # 4000 runs: the sample std of each of the 9 drawn errors is within 5 % of its sigma (the
     # std of a sample std is 1/√(2·4000) = 1.1 %, so 5 % is 4.5 of those).
-    sig = InitialSigmas(np.array([1.0, 2.0, 3.0]), np.array([0.1, 0.2, 0.3]),
-                        np.radians([0.05, 0.05, 0.2]), np.full(3, 1e-2), np.full(3, 1e-3))  # fmt: skip
+    sig = InitialSigmas(
+        np.array([1.0, 2.0, 3.0]),
+        np.array([0.1, 0.2, 0.3]),
+        np.radians([0.05, 0.05, 0.2]),
+        np.full(3, 1e-2),
+        np.full(3, 1e-3),
+    )
     args = (truth.lat_rad[0], truth.lon_rad[0], truth.h_m[0], truth.v_n_mps[0], truth.q_nb[0])
     s, P0 = initial_state_from_truth(*args, 4000, 2010, sig)
     dp = sup.ned_error(s.lat_rad, s.lon_rad, s.h_m, *args[:3])
@@ -242,8 +283,10 @@ def test_any_block_split_gives_the_same_result(truth):
     # (every 10 at 100 Hz / 10 Hz), so blocks of 7 and one block of 210 agree bit for bit.
     R, T = 3, 210
     dth, dv = _noisy_increments(truth, R, T)
-    navs = [Navigator(_params(), _truth_state(truth, 0, R), _params().initial.covariance(), 0.0)
-            for _ in range(2)]  # fmt: skip
+    navs = [
+        Navigator(_params(), _truth_state(truth, 0, R), _params().initial.covariance(), 0.0)
+        for _ in range(2)
+    ]
     navs[0].propagate(dth, dv, 0.01)
     for k in range(0, T, 7):
         navs[1].propagate(dth[:, k : k + 7], dv[:, k : k + 7], 0.01)
@@ -277,8 +320,9 @@ def _perturbed(truth, k, dx):
     lon = truth.lon_rad[k] + dx[:, 1] / ((R_E + truth.h_m[k]) * np.cos(truth.lat_rad[k]))
     h = truth.h_m[k] - dx[:, 2]
     v = truth.v_n_mps[k] + dx[:, 3:6]
-    q = geo.quat_normalize(geo.quat_multiply(geo.rotvec_to_quat(dx[:, 6:9]),
-                                             np.broadcast_to(truth.q_nb[k], (R, 4))))  # fmt: skip
+    q = geo.quat_normalize(
+        geo.quat_multiply(geo.rotvec_to_quat(dx[:, 6:9]), np.broadcast_to(truth.q_nb[k], (R, 4)))
+    )
     return lat, lon, h, v, q, np.ascontiguousarray(dx[:, 15:18])
 
 
@@ -296,8 +340,15 @@ def test_measurement_jacobian_with_the_lever_arm_equals_finite_differences(truth
     lat, lon, h, v, q, e = _perturbed(truth, k, dx)
     lever = np.array([5.0, 0.0, -2.5])
     R = dx.shape[0]
-    fix = sup.antenna_fix(truth.lat_rad[k], truth.lon_rad[k], truth.h_m[k], truth.q_nb[k], lever,
-                          np.eye(3), np.zeros((1, 3)))  # fmt: skip
+    fix = sup.antenna_fix(
+        truth.lat_rad[k],
+        truth.lon_rad[k],
+        truth.h_m[k],
+        truth.q_nb[k],
+        lever,
+        np.eye(3),
+        np.zeros((1, 3)),
+    )
     fix = [np.full(R, a[0]) for a in fix]
     nu, l_n = np.empty((R, 3)), np.empty((R, 3))
     _innovation_kernel(lat, lon, h, q, e, *fix, np.ones(R, dtype=bool), lever, nu, l_n)
@@ -309,11 +360,31 @@ def test_measurement_jacobian_with_the_lever_arm_equals_finite_differences(truth
     np.testing.assert_allclose(H_fd, H, rtol=0, atol=1e-6)
     assert np.hypot(H[0, 8], H[1, 8]) > 4.9  # the heading column is there (5 m ahead)
     b_a, b_g = dx[:, 9:12].copy(), dx[:, 12:15].copy()
-    _feedback_kernel(np.ascontiguousarray(dx), np.ones(R, dtype=bool), lat, lon, h, v, q, b_a,
-                     b_g, e, np.zeros((R, 18, 18)), lever)  # fmt: skip
-    back = np.concatenate([sup.ned_error(lat, lon, h, truth.lat_rad[k], truth.lon_rad[k],
-                                         truth.h_m[k]), v - truth.v_n_mps[k],
-                           sup.attitude_error(q, truth.q_nb[k]), b_a, b_g, e], axis=1)  # fmt: skip
+    _feedback_kernel(
+        np.ascontiguousarray(dx),
+        np.ones(R, dtype=bool),
+        lat,
+        lon,
+        h,
+        v,
+        q,
+        b_a,
+        b_g,
+        e,
+        np.zeros((R, 18, 18)),
+        lever,
+    )
+    back = np.concatenate(
+        [
+            sup.ned_error(lat, lon, h, truth.lat_rad[k], truth.lon_rad[k], truth.h_m[k]),
+            v - truth.v_n_mps[k],
+            sup.attitude_error(q, truth.q_nb[k]),
+            b_a,
+            b_g,
+            e,
+        ],
+        axis=1,
+    )
     np.testing.assert_allclose(back, 0.0, atol=1e-9)
 
 
@@ -346,8 +417,10 @@ def test_heading_stays_consistent_on_a_straight_flight_with_a_lever_arm(straight
     sc = default_scenario()
     s_b = np.radians(sc.imu.gyro.gm_sigma_dph / 3600.0) / np.sqrt(3.0)
     tau, t = sc.imu.gyro.gm_tau_s, rec.t_s[-1]
-    free = np.sqrt(np.radians(sc.navigator.init_att_sigma_deg[2]) ** 2
-                   + 2 * s_b**2 * tau**2 * (t / tau - 1 + np.exp(-t / tau)))  # fmt: skip
+    free = np.sqrt(
+        np.radians(sc.navigator.init_att_sigma_deg[2]) ** 2
+        + 2 * s_b**2 * tau**2 * (t / tau - 1 + np.exp(-t / tau))
+    )
     # the lever arm must not make heading observable: σ at 300 s is the free drift, 0.99 of it
     # on average and ≥ 0.92 in every run (measured; the Coriolis force, 0.008 m/s² across the
     # track, is a real if weak heading sensor where its estimate passes the shrink)
@@ -358,9 +431,14 @@ def test_heading_stays_consistent_on_a_straight_flight_with_a_lever_arm(straight
 def _model(scale):
     """The _params() IMU model with every noise and bias sigma times ``scale``."""
     m = _params().imu
-    return FilterImuModel(m.accel_noise_density_mps2_rthz * scale, m.accel_gm_sigma_mps2 * scale,
-                          m.accel_gm_tau_s, m.gyro_noise_density_radps_rthz * scale,
-                          m.gyro_gm_sigma_radps * scale, m.gyro_gm_tau_s)  # fmt: skip
+    return FilterImuModel(
+        m.accel_noise_density_mps2_rthz * scale,
+        m.accel_gm_sigma_mps2 * scale,
+        m.accel_gm_tau_s,
+        m.gyro_noise_density_radps_rthz * scale,
+        m.gyro_gm_sigma_radps * scale,
+        m.gyro_gm_tau_s,
+    )
 
 
 def test_set_imu_model_changes_the_process_noise_per_run_from_the_next_step(truth):
@@ -371,14 +449,18 @@ def test_set_imu_model_changes_the_process_noise_per_run_from_the_next_step(trut
     dth, dv = _noisy_increments(truth, R, T)
     k3, k2 = _model(1.0), _model(np.sqrt(1.5))
     params = _params()
-    navs = {name: Navigator(replace(params, imu=m), _truth_state(truth, 0, R),
-                            params.initial.covariance(), 0.0)
-            for name, m in (("switch", k3), ("k3", k3), ("k2", k2))}  # fmt: skip
+    navs = {
+        name: Navigator(
+            replace(params, imu=m), _truth_state(truth, 0, R), params.initial.covariance(), 0.0
+        )
+        for name, m in (("switch", k3), ("k3", k3), ("k2", k2))
+    }
     for nav in navs.values():
         nav.propagate(dth[:, :100], dv[:, :100], 0.01)
     navs["k2"]._P[:] = navs["switch"]._P  # the same covariance at the switch
-    per_run = FilterImuModel(*(np.stack([getattr(k3, n), getattr(k2, n)])
-                               for n in FilterImuModel.__dataclass_fields__))  # fmt: skip
+    per_run = FilterImuModel(
+        *(np.stack([getattr(k3, n), getattr(k2, n)]) for n in FilterImuModel.__dataclass_fields__)
+    )
     navs["switch"].set_imu_model(per_run)
     for nav in navs.values():
         nav.propagate(dth[:, 100:], dv[:, 100:], 0.01)

@@ -16,8 +16,15 @@ def test_scoring_counts_constructed_cases_exactly() -> None:
     err_l = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 20.0, 1.0])
     lpl = np.array([15.0, 15.0, 15.0, 15.0, 15.0, 15.0, 45.0])
     s = scoring.score_epochs(err_v, err_l, vpl, lpl, 10.0, 40.0)
-    expect = [C.NOMINAL, C.MISLEADING, C.HAZARDOUS, C.UNAVAILABLE, C.UNAVAILABLE, C.MISLEADING,
-              C.UNAVAILABLE]  # fmt: skip
+    expect = [
+        C.NOMINAL,
+        C.MISLEADING,
+        C.HAZARDOUS,
+        C.UNAVAILABLE,
+        C.UNAVAILABLE,
+        C.MISLEADING,
+        C.UNAVAILABLE,
+    ]
     assert s.code.tolist() == [int(c) for c in expect]
     assert s.counts == scoring.ScoreCounts(
         epochs=7, nominal=1, misleading=2, hazardous=1, unavailable=3
@@ -38,9 +45,13 @@ def test_outages_bridged_and_time_to_alert() -> None:
     vpl[2, (t >= 44) & (t < 45)] = 12.0  # run 2 alerts 4 s into the second
     reps = scoring.outage_reports(t, avail, vpl, 10.0)
     assert [(r.run, r.start_s, r.duration_s, r.bridged) for r in reps] == [
-        (0, 10.0, 10.0, True), (0, 40.0, 5.0, True), (1, 10.0, 10.0, False), (1, 40.0, 5.0, True),
-        (2, 10.0, 10.0, True), (2, 40.0, 5.0, False),
-    ]  # fmt: skip
+        (0, 10.0, 10.0, True),
+        (0, 40.0, 5.0, True),
+        (1, 10.0, 10.0, False),
+        (1, 40.0, 5.0, True),
+        (2, 10.0, 10.0, True),
+        (2, 40.0, 5.0, False),
+    ]
     assert reps[2].time_to_alert_s == 3.0 and reps[5].time_to_alert_s == 4.0
     assert np.isnan(reps[0].time_to_alert_s)
     np.testing.assert_array_equal(

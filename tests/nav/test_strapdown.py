@@ -53,8 +53,9 @@ def test_exact_increments_of_a_manoeuvring_flight_reproduce_the_truth(truth):
     # sculling, Coriolis, transport-rate and gravity terms must all be right. Measured 0.4 mm
     # horizontally, 1.3 mm vertically, 6e-9 rad; a missing term gives metres (e.g. Coriolis
     # 2Ω×v ≈ 0.01 m/s² is 70 m after 120 s, sculling ~cm, coning ~mm in this flight).
-    s0 = NavState.from_arrays(truth.lat_rad[0], truth.lon_rad[0], truth.h_m[0],
-                              truth.v_n_mps[0], truth.q_nb[0])  # fmt: skip
+    s0 = NavState.from_arrays(
+        truth.lat_rad[0], truth.lon_rad[0], truth.h_m[0], truth.v_n_mps[0], truth.q_nb[0]
+    )
     with np.errstate(all="raise"):
         end = mechanize(s0, truth.dtheta_b_rad[None, 1:], truth.dv_b_mps[None, 1:], 0.01)
     dp, dv, psi = _errors(end, truth, -1)
@@ -65,22 +66,31 @@ def test_exact_increments_of_a_manoeuvring_flight_reproduce_the_truth(truth):
 
 
 def test_blocks_with_previous_increments_equal_one_call(truth):
-    s0 = NavState.from_arrays(truth.lat_rad[0], truth.lon_rad[0], truth.h_m[0],
-                              truth.v_n_mps[0], truth.q_nb[0])  # fmt: skip
+    s0 = NavState.from_arrays(
+        truth.lat_rad[0], truth.lon_rad[0], truth.h_m[0], truth.v_n_mps[0], truth.q_nb[0]
+    )
     dth, dv = truth.dtheta_b_rad[None, 1:1001], truth.dv_b_mps[None, 1:1001]
     one = mechanize(s0, dth, dv, 0.01)
     half = mechanize(s0, dth[:, :500], dv[:, :500], 0.01)
     two = mechanize(half, dth[:, 500:], dv[:, 500:], 0.01, dth[:, 499], dv[:, 499])
-    for a, b in zip((one.lat_rad, one.lon_rad, one.h_m, one.v_n_mps, one.q_nb),
-                    (two.lat_rad, two.lon_rad, two.h_m, two.v_n_mps, two.q_nb), strict=True):
+    for a, b in zip(
+        (one.lat_rad, one.lon_rad, one.h_m, one.v_n_mps, one.q_nb),
+        (two.lat_rad, two.lon_rad, two.h_m, two.v_n_mps, two.q_nb),
+        strict=True,
+    ):
         assert np.array_equal(a, b)
 
 
 def test_batch_of_runs_equals_each_run_alone(truth):
     rng = np.random.default_rng(7)
     R, T = 5, 300
-    s0 = NavState.from_arrays(truth.lat_rad[0] + rng.normal(0, 1e-6, R), truth.lon_rad[0],
-                              truth.h_m[0], truth.v_n_mps[0], truth.q_nb[0])  # fmt: skip
+    s0 = NavState.from_arrays(
+        truth.lat_rad[0] + rng.normal(0, 1e-6, R),
+        truth.lon_rad[0],
+        truth.h_m[0],
+        truth.v_n_mps[0],
+        truth.q_nb[0],
+    )
     dth = truth.dtheta_b_rad[1 : T + 1] + rng.normal(0, 1e-5, (R, T, 3))
     dv = truth.dv_b_mps[1 : T + 1] + rng.normal(0, 1e-4, (R, T, 3))
     batch = mechanize(s0, dth, dv, 0.01)
@@ -92,8 +102,9 @@ def test_batch_of_runs_equals_each_run_alone(truth):
 
 
 def test_input_state_is_not_changed_and_shapes_are_checked(truth):
-    s0 = NavState.from_arrays(truth.lat_rad[0], truth.lon_rad[0], truth.h_m[0],
-                              truth.v_n_mps[0], truth.q_nb[0])  # fmt: skip
+    s0 = NavState.from_arrays(
+        truth.lat_rad[0], truth.lon_rad[0], truth.h_m[0], truth.v_n_mps[0], truth.q_nb[0]
+    )
     lat0 = s0.lat_rad.copy()
     mechanize(s0, truth.dtheta_b_rad[None, 1:11], truth.dv_b_mps[None, 1:11], 0.01)
     assert np.array_equal(s0.lat_rad, lat0)

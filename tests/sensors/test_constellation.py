@@ -109,11 +109,13 @@ def test_sps_table_matches_circular_orbit_formula():
         for k in range(dt.size):
             u = np.deg2rad(u0_deg) + n * dt[k]
             lam = np.deg2rad(raan_deg - 279.06) - OMEGA_E_GPS * dt[k]
-            want = a * np.array([
-                np.cos(u) * np.cos(lam) - np.sin(u) * np.cos(inc) * np.sin(lam),
-                np.cos(u) * np.sin(lam) + np.sin(u) * np.cos(inc) * np.cos(lam),
-                np.sin(u) * np.sin(inc),
-            ])
+            want = a * np.array(
+                [
+                    np.cos(u) * np.cos(lam) - np.sin(u) * np.cos(inc) * np.sin(lam),
+                    np.cos(u) * np.sin(lam) + np.sin(u) * np.cos(inc) * np.cos(lam),
+                    np.sin(u) * np.sin(inc),
+                ]
+            )
             np.testing.assert_allclose(r[k, j], want, atol=1e-3)
 
 
@@ -123,8 +125,9 @@ def test_elevation_azimuth_of_placed_satellites():
     offsets = []
     for el_deg, az_deg in [(90.0, 0.0), (45.0, 0.0), (30.0, 90.0), (10.0, 225.0)]:
         el, az = np.deg2rad(el_deg), np.deg2rad(az_deg)
-        offsets.append(2e7 * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az),
-                                       -np.sin(el)]))
+        offsets.append(
+            2e7 * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), -np.sin(el)])
+        )
     r_sat = geo.ned_to_ecef(np.array(offsets), lat, lon, h)[None]
     el, az = cst.elevation_azimuth(r_sat, [lat], [lon], [h])
     np.testing.assert_allclose(np.rad2deg(el[0]), [90.0, 45.0, 30.0, 10.0], atol=1e-9)

@@ -72,18 +72,26 @@ def test_sigma_tropo_and_iono_formulas():
 # --- a hand geometry against the closed form ---------------------------------------------------
 
 # six satellites (elevation, azimuth from north clockwise) in degrees, and their error budget
-HAND_SATS_DEG = [(85.0, 30.0), (50.0, 100.0), (40.0, 200.0), (30.0, 300.0), (15.0, 45.0),
-                 (10.0, 250.0)]
+HAND_SATS_DEG = [
+    (85.0, 30.0),
+    (50.0, 100.0),
+    (40.0, 200.0),
+    (30.0, 300.0),
+    (15.0, 45.0),
+    (10.0, 250.0),
+]
 HAND_SIGMA_GND_M = np.array([0.12, 0.13, 0.14, 0.15, 0.22, 0.30])
 HAND_SIGMA_OTHER_M = np.array([0.20, 0.24, 0.27, 0.31, 0.45, 0.60])  # √(tropo² + air² + iono²)
-HAND_B_M = np.array([  # B_i,j, satellite i (rows), reference receiver j (columns)
-    [0.05, -0.10, 0.05],
-    [0.20, -0.05, -0.15],
-    [-0.10, 0.30, -0.20],
-    [0.00, 0.10, -0.10],
-    [0.40, -0.25, -0.15],
-    [-0.30, 0.05, 0.25],
-])
+HAND_B_M = np.array(
+    [  # B_i,j, satellite i (rows), reference receiver j (columns)
+        [0.05, -0.10, 0.05],
+        [0.20, -0.05, -0.15],
+        [-0.10, 0.30, -0.20],
+        [0.00, 0.10, -0.10],
+        [0.40, -0.25, -0.15],
+        [-0.30, 0.05, 0.25],
+    ]
+)
 COURSE_RAD = math.radians(264.7)  # EDVE runway 26
 GPA_RAD = math.radians(3.0)
 
@@ -110,8 +118,13 @@ def _hand_closed_form():
     )
     b_vert = [abs(sum(s_vert[i] * HAND_B_M[i, j] for i in range(6))) for j in range(3)]
     vpl_h1 = max(b + 2.898 * math.sqrt(var_h1) for b in b_vert)
-    return math.sqrt(var_v), math.sqrt(var_l), 5.81 * math.sqrt(var_v), 5.81 * math.sqrt(var_l), \
-        vpl_h1
+    return (
+        math.sqrt(var_v),
+        math.sqrt(var_l),
+        5.81 * math.sqrt(var_v),
+        5.81 * math.sqrt(var_l),
+        vpl_h1,
+    )
 
 
 def _hand_module():
@@ -132,8 +145,9 @@ def test_hand_geometry_equals_closed_form():
     got, _, ok = _hand_module()
     want = _hand_closed_form()
     assert ok
-    for name, g, w in zip(["sigma_vert", "sigma_lat", "VPL_H0", "LPL_H0", "VPL_H1"], got, want,
-                          strict=True):
+    for name, g, w in zip(
+        ["sigma_vert", "sigma_lat", "VPL_H0", "LPL_H0", "VPL_H1"], got, want, strict=True
+    ):
         assert abs(g - w) < 1e-9, name
     assert 1.0 < want[2] < 10.0 and want[4] > 0.5  # a sane geometry, not a degenerate one
 
@@ -149,15 +163,15 @@ def test_sigma_vert_is_the_covariance_projection():
 def test_too_few_satellites_has_no_solution():
     el, az = np.deg2rad([[80.0, 40.0, 30.0, 20.0]]), np.deg2rad([[0.0, 90.0, 180.0, 270.0]])
     used = np.array([[True, True, True, False]])
-    S, P, ok = do253.weighted_projection(do253.approach_design_matrix(el, az, 0.0), np.ones((1, 4)),
-                                        used)
+    S, P, ok = do253.weighted_projection(
+        do253.approach_design_matrix(el, az, 0.0), np.ones((1, 4)), used
+    )
     assert not ok[0] and np.all(S == 0) and np.all(np.isnan(P))
 
 
 def test_b_values_from_receiver_corrections():
     # PRC per receiver 1, 2, 6 m: PRC = 3 m; B_j = 3 − mean of the other two = −1, −0.5, 1.5 m
-    np.testing.assert_allclose(do253.b_values_m([[1.0, 2.0, 6.0]]), [[-1.0, -0.5, 1.5]],
-                               atol=1e-15)
+    np.testing.assert_allclose(do253.b_values_m([[1.0, 2.0, 6.0]]), [[-1.0, -0.5, 1.5]], atol=1e-15)
     # B-values of equal corrections vanish; with M = 2 they are ±half the difference
     np.testing.assert_allclose(do253.b_values_m([[0.7, 0.7, 0.7, 0.7]]), 0.0, atol=1e-15)
     np.testing.assert_allclose(do253.b_values_m([[1.0, 3.0]]), [[-1.0, 1.0]], atol=1e-15)

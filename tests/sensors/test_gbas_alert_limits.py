@@ -21,7 +21,9 @@ def test_default_limits_scale_with_height_and_distance():
 
 
 def test_fixed_limits_apply_everywhere_and_gate_availability():
-    sc = Scenario().with_updates({"integrity": {"alert_limits": "fixed", "val_m": 2.0, "lal_m": 40.0}})
+    sc = Scenario().with_updates(
+        {"integrity": {"alert_limits": "fixed", "val_m": 2.0, "lal_m": 40.0}}
+    )
     g = _geometry(sc)
     assert np.all(g.val_m == 2.0) and np.all(g.lal_m == 40.0)
     # a 2 m VAL is below any VPL of the nominal constellation: no fix is available

@@ -21,8 +21,23 @@ from cosim.sensors import constellation as cst
 from cosim.sensors import do253, gbas
 
 SPEED_MPS = 70.0
-GBAS_COLUMNS = ["run", "t_s", "available", "n_sats", "lat_deg", "lon_deg", "h_m", "sigma_vert_m",
-                "sigma_lat_m", "vpl_h0_m", "vpl_h1_m", "lpl_h0_m", "lpl_h1_m", "vpl_m", "lpl_m"]
+GBAS_COLUMNS = [
+    "run",
+    "t_s",
+    "available",
+    "n_sats",
+    "lat_deg",
+    "lon_deg",
+    "h_m",
+    "sigma_vert_m",
+    "sigma_lat_m",
+    "vpl_h0_m",
+    "vpl_h1_m",
+    "lpl_h0_m",
+    "lpl_h1_m",
+    "vpl_m",
+    "lpl_m",
+]
 
 
 def _emulator(**changes) -> gbas.GbasEmulator:
@@ -40,8 +55,9 @@ def _approach(em: gbas.GbasEmulator, duration_s: float = 300.0, start_m: float =
 
 def _subset(alm: cst.Almanac, prns) -> cst.Almanac:
     idx = np.flatnonzero(np.isin(alm.prn, prns))
-    return cst.Almanac(**{k: (v[idx] if isinstance(v, np.ndarray) else v)
-                          for k, v in alm.__dict__.items()})
+    return cst.Almanac(
+        **{k: (v[idx] if isinstance(v, np.ndarray) else v) for k, v in alm.__dict__.items()}
+    )
 
 
 @pytest.mark.parametrize("name", ["mops-24", "sps-24"])
@@ -70,9 +86,12 @@ def test_sigmas_are_the_sum_of_the_budget_terms():
     k, el = 0, g.el_rad[0][g.visible[0]]
     r_ref = geo.lla_to_ecef(em.ref_lat_rad, em.ref_lon_rad, em.ref_h_m)
     x_air = np.linalg.norm(geo.lla_to_ecef(lat[k], lon[k], h[k]) - r_ref)
-    want = np.sqrt(do253.sigma_pr_gnd_m(el, "B", 3) ** 2 + do253.sigma_pr_air_m(el, "B") ** 2
-                   + do253.sigma_tropo_m(el, h[k] - em.ref_h_m, 10.0, 8300.0) ** 2
-                   + do253.sigma_iono_m(el, x_air, SPEED_MPS, 4e-6, 100.0) ** 2)
+    want = np.sqrt(
+        do253.sigma_pr_gnd_m(el, "B", 3) ** 2
+        + do253.sigma_pr_air_m(el, "B") ** 2
+        + do253.sigma_tropo_m(el, h[k] - em.ref_h_m, 10.0, 8300.0) ** 2
+        + do253.sigma_iono_m(el, x_air, SPEED_MPS, 4e-6, 100.0) ** 2
+    )
     np.testing.assert_allclose(g.sigma_pr_m[0][g.visible[0]], want, rtol=1e-12)
     # the covariance the navigator takes as R is symmetric positive definite and gives σ_vert
     C = g.cov_ned_m2[k]
@@ -227,10 +246,14 @@ def test_gbas_parquet_columns_and_fix_position(tmp_path: Path):
 
 @pytest.mark.parametrize(
     ("line", "field"),
-    [('gad = "D"', "gbas.gad"), ('aad = "C"', "gbas.aad"),
-     ("reference_receivers = 5", "gbas.reference_receivers"),
-     ("reference_receivers = 1", "gbas.reference_receivers"),
-     ("mask_deg = 35.0", "gbas.mask_deg"), ("mask_deg = -1.0", "gbas.mask_deg")],
+    [
+        ('gad = "D"', "gbas.gad"),
+        ('aad = "C"', "gbas.aad"),
+        ("reference_receivers = 5", "gbas.reference_receivers"),
+        ("reference_receivers = 1", "gbas.reference_receivers"),
+        ("mask_deg = 35.0", "gbas.mask_deg"),
+        ("mask_deg = -1.0", "gbas.mask_deg"),
+    ],
 )
 def test_bad_gbas_scenario_is_an_input_error(tmp_path: Path, line, field):
     p = tmp_path / "bad.toml"
@@ -253,8 +276,10 @@ def test_k_multipliers_follow_the_receiver_count():
         em = gbas.GbasEmulator.from_scenario(sc)
         assert (em.k_ffmd, em.k_md) == (do253.K_FFMD[m], do253.K_MD[m])
     sc = default_scenario().with_updates({"gbas": {"k_ffmd": 6.0, "k_md": 3.0}})
-    assert (gbas.GbasEmulator.from_scenario(sc).k_ffmd, gbas.GbasEmulator.from_scenario(sc).k_md) \
-        == (6.0, 3.0)
+    assert (
+        gbas.GbasEmulator.from_scenario(sc).k_ffmd,
+        gbas.GbasEmulator.from_scenario(sc).k_md,
+    ) == (6.0, 3.0)
 
 
 def test_unhealthy_satellite_is_never_used():

@@ -25,8 +25,6 @@ from cosim.sensors.imu_model import (
 MODEL = ImuErrorModel.from_config(ImuConfig())
 
 
-
-
 def test_output_is_the_documented_draw_order() -> None:
     # white noise only: Δθ = N √dt ξ[0:3], Δv = Δv_true + N √dt ξ[3:6] after the 30 turn-on draws
     m = only({"white_density_u_rthz": 1e-3}, {"white_density_u_rthz": 2e-3})

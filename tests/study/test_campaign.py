@@ -97,13 +97,18 @@ def assert_same_campaign(a: Path, b: Path) -> None:
 
 
 def test_cells_vary_only_imu_and_outages(env):
-    sc = load_scenario(env.scenario).with_updates({"campaign": {"outage_durations_s": [10.0, 1.0],
-                                                                 "free_inertial_s": 15.0}})  # fmt: skip
+    sc = load_scenario(env.scenario).with_updates(
+        {"campaign": {"outage_durations_s": [10.0, 1.0], "free_inertial_s": 15.0}}
+    )
     plan = cells.plan_cells(sc)
     assert [c.cell_id for c in plan] == [
-        "single.sweep-1s", "single.sweep-10s", "single.free-inertial-15s",
-        "orthogonal-3.sweep-1s", "orthogonal-3.sweep-10s", "orthogonal-3.free-inertial-15s",
-    ]  # fmt: skip
+        "single.sweep-1s",
+        "single.sweep-10s",
+        "single.free-inertial-15s",
+        "orthogonal-3.sweep-1s",
+        "orthogonal-3.sweep-10s",
+        "orthogonal-3.free-inertial-15s",
+    ]
     for cell in plan:
         v = cells.cell_scenario(sc, cell)
         assert v.imu.count == cell.imu_count
@@ -168,10 +173,17 @@ def synthetic_series(runs: np.ndarray, seed: int = 0) -> SimpleNamespace:
     ]
     vpl = 3.0 + 0.5 * coast_t[None, :] ** 2 + 0.01 * rng.random((R, t.size))
     return SimpleNamespace(
-        runs=runs, t_s=t, err_ned_m=err, err_vert_m=-err[..., 2], err_lat_m=err[..., 1],
-        gbas_available=avail, vpl_m=vpl, lpl_m=2 * vpl, val_m=np.full(t.size, 10.0),
+        runs=runs,
+        t_s=t,
+        err_ned_m=err,
+        err_vert_m=-err[..., 2],
+        err_lat_m=err[..., 1],
+        gbas_available=avail,
+        vpl_m=vpl,
+        lpl_m=2 * vpl,
+        val_m=np.full(t.size, 10.0),
         lal_m=np.full(t.size, 40.0),
-    )  # fmt: skip
+    )
 
 
 def test_coast_statistics_against_the_errors():
@@ -197,8 +209,9 @@ def _runs_of(s: SimpleNamespace, idx: slice) -> SimpleNamespace:
 def test_run_rows_do_not_depend_on_the_batch():
     whole = synthetic_series(np.arange(7, dtype=np.int64))
     alone = pd.concat([chunk.coast_statistics(_runs_of(whole, slice(i, i + 1))) for i in range(7)])
-    pd.testing.assert_frame_equal(alone.reset_index(drop=True), chunk.coast_statistics(whole),
-                                  check_exact=True)  # fmt: skip
+    pd.testing.assert_frame_equal(
+        alone.reset_index(drop=True), chunk.coast_statistics(whole), check_exact=True
+    )
 
 
 def test_curves_of_chunks_add_up_exactly_to_the_curves_of_all_runs():
@@ -239,11 +252,23 @@ def claims_table(factor: float, n: int = 40) -> pd.DataFrame:
             ("single", 1, factor, 5.0),
             ("orthogonal-3", 3, 1.0, 10.0),
         ):
-            rows.append(pd.DataFrame({
-                "configuration": conf, "imu_count": k, "kind": "sweep", "outage_s": d,
-                "run": np.arange(n), "coast_err_pos_max_m": scale * e, "bridged": d <= bridged_to, "bridged_vert": d <= bridged_to,
-                "coast_epochs": 10 * int(d), "coast_mi_epochs": 0, "coast_hmi_epochs": 0,
-            }))  # fmt: skip
+            rows.append(
+                pd.DataFrame(
+                    {
+                        "configuration": conf,
+                        "imu_count": k,
+                        "kind": "sweep",
+                        "outage_s": d,
+                        "run": np.arange(n),
+                        "coast_err_pos_max_m": scale * e,
+                        "bridged": d <= bridged_to,
+                        "bridged_vert": d <= bridged_to,
+                        "coast_epochs": 10 * int(d),
+                        "coast_mi_epochs": 0,
+                        "coast_hmi_epochs": 0,
+                    }
+                )
+            )
     return pd.concat(rows, ignore_index=True)
 
 
@@ -346,8 +371,13 @@ def test_dask_local_cluster_gives_identical_results(env, reference):
         n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0"
     ) as cluster:
         out = env.root / "dask"
-        cmp.run_campaign(load_scenario(env.scenario), out, executor="dask",
-                         scheduler=cluster.scheduler_address, report=False)  # fmt: skip
+        cmp.run_campaign(
+            load_scenario(env.scenario),
+            out,
+            executor="dask",
+            scheduler=cluster.scheduler_address,
+            report=False,
+        )
     assert_same_campaign(reference.dir, out)
 
 
@@ -378,10 +408,27 @@ def _group_gone(pgid: int, timeout_s: float = 20.0) -> bool:
 @pytest.mark.parametrize("how", ["SIGKILL", "SIGTERM"])
 def test_killed_campaign_resumes_to_identical_results(env, reference, how):
     out = env.root / f"killed-{how}"
-    args = [sys.executable, "-m", "cosim", "campaign", str(env.scenario), "--out", str(out),
-            "--chunk-runs", "2", "--workers", "1", "--no-progress"]  # fmt: skip
-    proc = subprocess.Popen(args, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
-                            start_new_session=True, env=os.environ.copy())  # fmt: skip
+    args = [
+        sys.executable,
+        "-m",
+        "cosim",
+        "campaign",
+        str(env.scenario),
+        "--out",
+        str(out),
+        "--chunk-runs",
+        "2",
+        "--workers",
+        "1",
+        "--no-progress",
+    ]
+    proc = subprocess.Popen(
+        args,
+        stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        start_new_session=True,
+        env=os.environ.copy(),
+    )
     try:
         _wait_for_parts(out / "parts", 2, proc)
         if how == "SIGKILL":
@@ -470,8 +517,20 @@ def test_throughput_is_positive_and_counts_simulated_time(env):
 
 def test_bad_executor_options_exit_2_before_anything_is_written(env, tmp_path, capsys):
     out = tmp_path / "never"
-    assert cli.main(["campaign", str(env.scenario), "--out", str(out), "--scheduler",
-                     "tcp://127.0.0.1:1", "--no-progress"]) == 2  # fmt: skip
+    assert (
+        cli.main(
+            [
+                "campaign",
+                str(env.scenario),
+                "--out",
+                str(out),
+                "--scheduler",
+                "tcp://127.0.0.1:1",
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert "needs --executor dask" in capsys.readouterr().err and not out.exists()
     with pytest.raises(InputError, match="allowed local, dask"):
         cmp.run_campaign(load_scenario(env.scenario), out, executor="slurm")

@@ -179,8 +179,11 @@ def test_cosim_density_json_prints_the_vpl_table() -> None:
     """The command line (`cosim density --json`) end to end, in a fresh interpreter."""
     out = subprocess.run(
         [sys.executable, "-m", "cosim", "density", "--json", "--convention", "diffusion"],
-        capture_output=True, text=True, check=True, timeout=120,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
+    )
     res = json.loads(out.stdout)
     assert res["T_s"] == [1.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]
     assert set(res["vpl_ins_m"]) == {"1", "3"} and all(

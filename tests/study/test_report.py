@@ -101,8 +101,12 @@ def validate_html(path: Path) -> Checker:
         assert png.format == "PNG" and png.size[0] > 300 and png.size[1] > 200
     chromium = shutil.which("chromium") if Path("/usr/bin/chromium").exists() else None
     if chromium:
-        res = subprocess.run([chromium, "--headless", "--disable-gpu", "--no-sandbox", "--dump-dom",
-                              path.as_uri()], capture_output=True, text=True, timeout=120)  # fmt: skip
+        res = subprocess.run(
+            [chromium, "--headless", "--disable-gpu", "--no-sandbox", "--dump-dom", path.as_uri()],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert res.returncode == 0 and "<table>" in res.stdout
     return c
 
@@ -128,10 +132,18 @@ def small(tmp_path_factory: pytest.TempPathFactory):
 @pytest.mark.slow
 def test_small_campaign_report_renders_every_figure(small):
     report = small.out / "report"
-    expected = ["fig3-free-inertial.png", "fig4-error-vs-outage.png", "fig5-improvement.png",
-                "fig6-pl-orthogonal-3.png", "fig7-pl-single.png", "profile.png",
-                "stanford-orthogonal-3-lat.png", "stanford-orthogonal-3-vert.png",
-                "stanford-single-lat.png", "stanford-single-vert.png"]  # fmt: skip
+    expected = [
+        "fig3-free-inertial.png",
+        "fig4-error-vs-outage.png",
+        "fig5-improvement.png",
+        "fig6-pl-orthogonal-3.png",
+        "fig7-pl-single.png",
+        "profile.png",
+        "stanford-orthogonal-3-lat.png",
+        "stanford-orthogonal-3-vert.png",
+        "stanford-single-lat.png",
+        "stanford-single-vert.png",
+    ]
     assert sorted(p.name for p in report.glob("*.png")) == sorted(expected)
     page = validate_html(report / "report.html")
     assert len(page.images) == len(expected)
@@ -143,12 +155,26 @@ def test_small_campaign_report_renders_every_figure(small):
 @pytest.mark.slow
 def test_small_campaign_summary_has_the_contract_keys(small):
     s = json.loads((small.out / "summary.json").read_text())
-    assert set(s["cells"]) == {f"{c}.{k}" for c in ("single", "orthogonal-3")
-                               for k in ("sweep-5s", "sweep-10s", "free-inertial-20s")}  # fmt: skip
+    assert set(s["cells"]) == {
+        f"{c}.{k}"
+        for c in ("single", "orthogonal-3")
+        for k in ("sweep-5s", "sweep-10s", "free-inertial-20s")
+    }
     for cell in s["cells"].values():
-        assert {"imu_count", "err_h_rms_m", "err_v_rms_m", "err_v_max_m", "vpl_max_m", "lpl_max_m",
-                "epochs", "mi_epochs", "hmi_epochs", "alert_epochs", "availability",
-                "longest_bridged_outage_s"} <= set(cell)  # fmt: skip
+        assert {
+            "imu_count",
+            "err_h_rms_m",
+            "err_v_rms_m",
+            "err_v_max_m",
+            "vpl_max_m",
+            "lpl_max_m",
+            "epochs",
+            "mi_epochs",
+            "hmi_epochs",
+            "alert_epochs",
+            "availability",
+            "longest_bridged_outage_s",
+        } <= set(cell)
         assert cell["runs"] == 20 and cell["epochs"] == 20 * 601
     assert set(s["improvement_factor"]) == {"5", "10"}
     assert s["verdict"].endswith(f"of {len(s['claims'])} claims of the paper reproduced")
@@ -183,8 +209,13 @@ def test_run_directory_report(small):
     summary, text = report_command(run_dir)
     assert summary["kind"] == "run"
     names = sorted(Path(p).name for p in summary["figures"])
-    assert names == ["profile.png", "run-errors.png", "run-pl.png", "run-stanford.png",
-                     "run-tse-fte-nse.png"]
+    assert names == [
+        "profile.png",
+        "run-errors.png",
+        "run-pl.png",
+        "run-stanford.png",
+        "run-tse-fte-nse.png",
+    ]
     page = validate_html(run_dir / "report" / "report.html")
     assert len(page.images) == 5
 

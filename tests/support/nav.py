@@ -81,8 +81,15 @@ def _position_solution(profile, duration_s):
         R_N, R_E = geo.radii_of_curvature(y[0])
         return [v[0] / (R_N + y[2]), v[1] / ((R_E + y[2]) * np.cos(y[0])), -v[2]]
 
-    return solve_ivp(rhs, (0.0, duration_s + 1.0), [LAT0, LON0, H0], method="DOP853",
-                     rtol=1e-13, atol=[1e-15, 1e-15, 1e-9], dense_output=True).sol  # fmt: skip
+    return solve_ivp(
+        rhs,
+        (0.0, duration_s + 1.0),
+        [LAT0, LON0, H0],
+        method="DOP853",
+        rtol=1e-13,
+        atol=[1e-15, 1e-15, 1e-9],
+        dense_output=True,
+    ).sol
 
 
 def _kinematics(profile, sol, t):
@@ -97,8 +104,14 @@ def _kinematics(profile, sol, t):
     f_n = a_n - geo.gravity_n(lat, h) + np.cross(2 * w_ie + w_en, v)  # Groves eq. 5.54
     r, p = e[:, 0], e[:, 1]
     rd, pd, yd = e_dot[:, 0], e_dot[:, 1], e_dot[:, 2]
-    w_nb_b = np.stack([rd - yd * np.sin(p), pd * np.cos(r) + yd * np.sin(r) * np.cos(p),
-                       -pd * np.sin(r) + yd * np.cos(r) * np.cos(p)], -1)  # fmt: skip
+    w_nb_b = np.stack(
+        [
+            rd - yd * np.sin(p),
+            pd * np.cos(r) + yd * np.sin(r) * np.cos(p),
+            -pd * np.sin(r) + yd * np.cos(r) * np.cos(p),
+        ],
+        -1,
+    )
     C_bn = np.swapaxes(C_nb, -1, -2)
     f_b = np.einsum("tij,tj->ti", C_bn, f_n)
     w_ib_b = w_nb_b + np.einsum("tij,tj->ti", C_bn, w_ie + w_en)
@@ -121,22 +134,32 @@ def synthetic_truth(
     zero = np.zeros((1, 3))
     lat, lon, h = sol(t)
     e = profile.euler(t)
-    return SyntheticTruth(t, lat, lon, h, profile.velocity(t), geo.euler_to_quat(e[:, 0], e[:, 1], e[:, 2]),
-                          np.vstack([zero, dth]), np.vstack([zero, dv]))  # fmt: skip
+    return SyntheticTruth(
+        t,
+        lat,
+        lon,
+        h,
+        profile.velocity(t),
+        geo.euler_to_quat(e[:, 0], e[:, 1], e[:, 2]),
+        np.vstack([zero, dth]),
+        np.vstack([zero, dv]),
+    )
 
 
 def ned_error(lat, lon, h, lat_t, lon_t, h_t):
     """Estimate − truth in NED metres (curvilinear, exact to ~1e-9 m for metre errors)."""
     R_N, R_E = geo.radii_of_curvature(lat_t)
-    return np.stack([(lat - lat_t) * (R_N + h_t), (lon - lon_t) * (R_E + h_t) * np.cos(lat_t),
-                     -(h - h_t)], -1)  # fmt: skip
+    return np.stack(
+        [(lat - lat_t) * (R_N + h_t), (lon - lon_t) * (R_E + h_t) * np.cos(lat_t), -(h - h_t)], -1
+    )
 
 
 def attitude_error(q_est, q_true):
     """ψ with ``Ĉ = (I + [ψ×]) C``: the rotation vector of ``Ĉ Cᵀ`` (small angles)."""
     D = geo.quat_to_dcm(q_est) @ np.swapaxes(geo.quat_to_dcm(q_true), -1, -2)
-    return 0.5 * np.stack([D[..., 2, 1] - D[..., 1, 2], D[..., 0, 2] - D[..., 2, 0],
-                           D[..., 1, 0] - D[..., 0, 1]], -1)  # fmt: skip
+    return 0.5 * np.stack(
+        [D[..., 2, 1] - D[..., 1, 2], D[..., 0, 2] - D[..., 2, 0], D[..., 1, 0] - D[..., 0, 1]], -1
+    )
 
 
 class ImuErrors:
@@ -190,9 +213,11 @@ def antenna_fix(truth_lat, truth_lon, truth_h, q_nb, lever_b_m, cov_ned_m2, rng_
     e = rng_normals @ np.linalg.cholesky(cov_ned_m2).T
     d = l_n + e
     R_N, R_E = geo.radii_of_curvature(truth_lat)
-    return (truth_lat + d[..., 0] / (R_N + truth_h),
-            truth_lon + d[..., 1] / ((R_E + truth_h) * np.cos(truth_lat)),
-            truth_h - d[..., 2])  # fmt: skip
+    return (
+        truth_lat + d[..., 0] / (R_N + truth_h),
+        truth_lon + d[..., 1] / ((R_E + truth_h) * np.cos(truth_lat)),
+        truth_h - d[..., 2],
+    )
 
 
 # --- the navigator flown on a truth with the real IMU array and fusion ----------------------
@@ -265,21 +290,38 @@ def fly_navigator(
     fix_noise = _unit_gauss_markov(seed, runs, n_blocks, block / sc.imu.rate_hz, fix_tau_s)
     dt = 1.0 / sc.imu.rate_hz
     E = n_blocks + 1
-    rec = NavRecord(np.empty(E), np.empty((runs.size, E, 6)), np.empty((runs.size, E, 6)),
-                    np.empty((runs.size, E)), np.empty((E, 15, 15)), nav,
-                    np.empty((runs.size, E, 3)), np.empty((runs.size, E, 3)))  # fmt: skip
+    rec = NavRecord(
+        np.empty(E),
+        np.empty((runs.size, E, 6)),
+        np.empty((runs.size, E, 6)),
+        np.empty((runs.size, E)),
+        np.empty((E, 15, 15)),
+        nav,
+        np.empty((runs.size, E, 3)),
+        np.empty((runs.size, E, 3)),
+    )
     _record(rec, 0, nav, truth, k0)
     for b in range(n_blocks):
         k = k0 + b * block
-        s = imu.sample(truth.dtheta_b_rad[k + 1 : k + 1 + block], truth.dv_b_mps[k + 1 : k + 1 + block],
-                       truth.t_s[k + 1 : k + 1 + block])  # fmt: skip
+        s = imu.sample(
+            truth.dtheta_b_rad[k + 1 : k + 1 + block],
+            truth.dv_b_mps[k + 1 : k + 1 + block],
+            truth.t_s[k + 1 : k + 1 + block],
+        )
         nav.propagate(*fuse(s.dtheta_s_rad, s.dv_s_mps, C_sb), dt)
         k += block
         t = truth.t_s[k]
         in_outage = outage_s is not None and outage_s[0] < t <= outage_s[1] + 1e-9
         if (b + 1) % fix_every == 0 and not in_outage:
-            fix = antenna_fix(truth.lat_rad[k], truth.lon_rad[k], truth.h_m[k], truth.q_nb[k],
-                              params.lever_arm_b_m, cov_ned_m2, fix_noise[b])  # fmt: skip
+            fix = antenna_fix(
+                truth.lat_rad[k],
+                truth.lon_rad[k],
+                truth.h_m[k],
+                truth.q_nb[k],
+                params.lever_arm_b_m,
+                cov_ned_m2,
+                fix_noise[b],
+            )
             nav.update(*fix, cov_ned_m2, np.ones(runs.size, dtype=bool))
         _record(rec, b + 1, nav, truth, k)
     return rec
@@ -322,8 +364,14 @@ def error_transition(truth, k0, k1, per=10, tau_a_s=100.0, tau_g_s=300.0):
         m = k + per // 2
         C = geo.quat_to_dcm(truth.q_nb[m])
         f_n = C @ truth.dv_b_mps[k + 1 : k + 1 + per].sum(axis=0) / (per * dt)
-        F, G = ekf.error_dynamics(truth.lat_rad[m : m + 1], truth.h_m[m : m + 1],
-                                  truth.v_n_mps[m : m + 1], C[None], f_n[None],
-                                  np.full(3, tau_a_s), np.full(3, tau_g_s))  # fmt: skip
+        F, G = ekf.error_dynamics(
+            truth.lat_rad[m : m + 1],
+            truth.h_m[m : m + 1],
+            truth.v_n_mps[m : m + 1],
+            C[None],
+            f_n[None],
+            np.full(3, tau_a_s),
+            np.full(3, tau_g_s),
+        )
         Phi = ekf.discretize(F, G, np.zeros((12, 12)), per * dt)[0][0] @ Phi
     return Phi

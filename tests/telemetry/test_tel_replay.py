@@ -246,10 +246,22 @@ def test_cli_replay_of_a_truncated_log_exits_0_and_counts(tmp_path, tlog_bytes) 
     path = tmp_path / "cut.tlog"
     path.write_bytes(tlog_bytes[: len(tlog_bytes) // 2])
     out = subprocess.run(
-        [sys.executable, "-m", "cosim", "replay", str(path), "--to", DEAD_URL, "--speed", "1e6",
-         "--json"],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "cosim",
+            "replay",
+            str(path),
+            "--to",
+            DEAD_URL,
+            "--speed",
+            "1e6",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["bad_packets"] == 1 and "Traceback" not in out.stderr
 
