@@ -147,7 +147,7 @@ def _cmd_scenarios(a: argparse.Namespace) -> int:
         rows.append({"name": path.stem, "path": str(path), "description": sc.scenario.description})
     width = max((len(r["name"]) for r in rows), default=0)
     text = "\n".join(f"{r['name']:<{width}}  {r['description']}" for r in rows)
-    _emit({"scenarios": rows}, text or "no shipped scenarios found", a.json)
+    _emit({"scenarios": rows}, text, a.json)
     return 0
 
 

@@ -12,6 +12,7 @@ the value and what is allowed (the command line exits with status 2).
 from __future__ import annotations
 
 import difflib
+import importlib.resources
 import importlib.util
 import math
 import tomllib
@@ -21,9 +22,8 @@ from typing import Any, Literal, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from cosim.errors import InputError
+from cosim.errors import CosimError, InputError
 
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 DEFAULT_SCENARIO = "edve-rwy26"
 
 
@@ -35,7 +35,7 @@ class ScenarioMeta(_Section):
     """``[scenario]``: identity, clock and seed."""
 
     name: str = DEFAULT_SCENARIO
-    description: str = "EDVE (Braunschweig-Wolfsburg) GLS approach runway 26, three MEMS IMUs"
+    description: str = "EDVE GLS RWY 26, 737 from 12 NM, three MEMS IMUs, one 10 s GPS outage"
     epoch_utc: datetime = datetime(2009, 11, 27, 10, 0, 0, tzinfo=UTC)  # the DLR flight trial day
     seed: int = Field(2010, ge=0)
     duration_s: float = Field(300.0, gt=0.0, le=7200.0)
@@ -287,7 +287,9 @@ class GbasConfig(_Section):
     reference_lat_deg: float = Field(52.319167, ge=-90.0, le=90.0)
     reference_lon_deg: float = Field(10.558889, ge=-180.0, le=180.0)
     reference_h_m: float = Field(132.0, ge=-512.0, le=6041.5)
-    outages: list[Outage] = []
+    # the default scenario's one 10 s outage; a scenario's own [[gbas.outages]] replace it (all of
+    # them: the list is not merged), and ``outages = []`` flies without one
+    outages: list[Outage] = [Outage(start_s=200.0, duration_s=10.0)]
 
 
 class NavigatorConfig(_Section):
@@ -512,11 +514,32 @@ def validate_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scena
         raise InputError("\n".join(lines)) from None
 
 
+def scenario_dir() -> Path:
+    """The shipped scenarios, inside the installed package (``cosim/scenarios``).
+
+    In a checkout ``cosim/scenarios`` is a link to the top-level ``scenarios/`` that users
+    browse; a wheel carries the files themselves. Either way they are read through
+    :mod:`importlib.resources`, so an installed cosim runs the experiments it ships.
+
+    Raises
+    ------
+    CosimError : the package has no scenarios (a broken installation; never a silent fallback).
+    """
+    root = importlib.resources.files("cosim") / "scenarios"
+    if not isinstance(root, Path) or not (root / f"{DEFAULT_SCENARIO}.toml").is_file():
+        raise CosimError(
+            f"the installed cosim package has no shipped scenarios ({root}/{DEFAULT_SCENARIO}.toml "
+            "is missing): reinstall cosim (pip install cosim, or pip install -e . in a checkout)"
+        )
+    return root
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Load and validate a scenario file, or a shipped scenario by name (``edve-rwy26``)."""
     p = Path(path)
-    if not p.exists() and not p.suffix and (SCENARIO_DIR / f"{p}.toml").exists():
-        p = SCENARIO_DIR / f"{p}.toml"
+    if not p.exists() and not p.suffix and "/" not in str(path):
+        shipped = scenario_dir() / f"{p}.toml"
+        p = shipped if shipped.is_file() else p
     if not p.is_file():
         raise InputError(f"{path}: no such scenario file (shipped: {', '.join(shipped_names())})")
     try:
@@ -529,16 +552,15 @@ def load_scenario(path: str | Path) -> Scenario:
 
 
 def default_scenario() -> Scenario:
-    """The default EDVE runway 26 scenario (the shipped file, or the built-in defaults)."""
-    path = SCENARIO_DIR / f"{DEFAULT_SCENARIO}.toml"
-    return load_scenario(path) if path.is_file() else Scenario()
+    """The default EDVE runway 26 scenario, read from its shipped file (which equals the built-in
+    defaults, :class:`Scenario` (); a test keeps them one)."""
+    return load_scenario(scenario_dir() / f"{DEFAULT_SCENARIO}.toml")
 
 
 def shipped_scenarios() -> list[Path]:
     """The shipped scenario files: the default first, then by name."""
-    if not SCENARIO_DIR.is_dir():
-        return []
-    return sorted(SCENARIO_DIR.glob("*.toml"), key=lambda p: (p.stem != DEFAULT_SCENARIO, p.stem))
+    files = scenario_dir().glob("*.toml")
+    return sorted(files, key=lambda p: (p.stem != DEFAULT_SCENARIO, p.stem))
 
 
 def shipped_names() -> list[str]:

@@ -1,19 +1,24 @@
 """Scenario validation: every shipped file loads; every bad input gets one clear message."""
 
+import importlib.resources
 import tomllib
 from pathlib import Path
 
 import pytest
 
-from cosim.errors import InputError
+from cosim import scenario as scenario_mod
+from cosim.errors import CosimError, InputError
 from cosim.scenario import (
     Scenario,
     default_scenario,
     load_scenario,
+    scenario_dir,
     scenario_to_toml,
     shipped_scenarios,
     validate_scenario,
 )
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_every_shipped_scenario_loads_and_round_trips():
@@ -32,6 +37,45 @@ def test_default_scenario_is_the_paper_setup():
     assert sc.gbas.reference_receivers == 3 and sc.gbas.gad == "B" and sc.gbas.mask_deg == 5.0
     assert [o.duration_s for o in sc.gbas.outages] == [10.0]
     assert sc.approach.ltp_lat_deg == 52.320297 and sc.approach.fasval_m == 10.0
+
+
+def test_builtin_defaults_are_the_default_file():
+    # one source: a key left out of any scenario takes the value the default file spells out
+    assert Scenario() == default_scenario()
+    assert (
+        Scenario().model_dump()
+        == validate_scenario(
+            tomllib.loads((ROOT / "scenarios" / "edve-rwy26.toml").read_text(encoding="utf-8"))
+        ).model_dump()
+    )
+
+
+def test_left_out_outages_are_the_default_ones_given_ones_replace_them(tmp_path):
+    only_imu = load_scenario(_write(tmp_path, "[imu]\ncount = 1\n"))
+    assert only_imu == default_scenario().with_updates({"imu": {"count": 1}})
+    assert [(o.start_s, o.duration_s) for o in only_imu.gbas.outages] == [(200.0, 10.0)]
+    own = load_scenario(_write(tmp_path, "[[gbas.outages]]\nstart_s = 50.0\nduration_s = 5.0\n"))
+    assert [(o.start_s, o.duration_s) for o in own.gbas.outages] == [(50.0, 5.0)]  # not appended
+    assert load_scenario(_write(tmp_path, "[gbas]\noutages = []\n")).gbas.outages == []
+
+
+def test_shipped_scenarios_are_read_from_the_package():
+    assert scenario_dir() == importlib.resources.files("cosim") / "scenarios"
+    # in a checkout the package's scenarios are the top-level ones users browse: one copy
+    link = ROOT / "cosim" / "scenarios"
+    assert link.is_symlink() and link.resolve() == (ROOT / "scenarios").resolve()
+    assert [p.name for p in shipped_scenarios()][0] == "edve-rwy26.toml"
+    assert sorted(p.name for p in shipped_scenarios()) == sorted(
+        p.name for p in (ROOT / "scenarios").glob("*.toml")
+    )
+
+
+def test_a_package_without_its_scenarios_is_an_error(tmp_path, monkeypatch):
+    (tmp_path / "scenarios").mkdir()
+    monkeypatch.setattr(scenario_mod.importlib.resources, "files", lambda _: tmp_path)
+    for call in (default_scenario, shipped_scenarios, lambda: load_scenario("edve-rwy26")):
+        with pytest.raises(CosimError, match="no shipped scenarios.*edve-rwy26.toml"):
+            call()
 
 
 def _write(tmp_path: Path, text: str) -> Path:
