@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from cosim import approach, geo
+from cosim import geo
 from cosim.errors import InputError
 from cosim.flight import Truth, TruthBlock
 from cosim.metrics import nav_table, run_statistics, summarize_runs, verdict
@@ -234,8 +234,9 @@ def _open_telemetry(
 
 
 def _write_run_dir(result: RunResult, tlog_tmp: Path | None) -> None:
-    """The run directory of DESIGN.md, every file written atomically."""
-    from cosim.flight import plot_profile, truth_to_table
+    """The run directory of DESIGN.md, every file written atomically: data only (the figures
+    cost more than the rest of a short run; ``cosim report DIR`` draws them into ``report/``)."""
+    from cosim.flight import truth_to_table
     from cosim.io import write_json_atomic, write_parquet_atomic, write_text_atomic
     from cosim.scenario import scenario_to_toml
 
@@ -249,9 +250,6 @@ def _write_run_dir(result: RunResult, tlog_tmp: Path | None) -> None:
     write_parquet_atomic(d / "runs.parquet", result.stats)
     if tlog_tmp is not None:
         os.replace(tlog_tmp, d / "telemetry.tlog")
-    plot_profile(
-        result.truth, approach.Fas.from_config(result.scenario.approach), d / "profile.png"
-    )
     write_json_atomic(d / "summary.json", result.summary)  # last: its presence means complete
 
 
@@ -270,7 +268,8 @@ def format_summary(result: RunResult) -> str:
     lines.append(("verdict: " if s["integrity_kept"] else "VERDICT: ") + s["verdict"])
     if result.out_dir is not None:
         lines.append(
-            f"files: {result.out_dir}/ (nav.parquet, gbas.parquet, truth.parquet, summary.json, telemetry.tlog)"
+            f"files: {result.out_dir}/ (nav.parquet, gbas.parquet, truth.parquet, runs.parquet, "
+            f"summary.json, telemetry.tlog); figures: cosim report {result.out_dir}"
         )
     return "\n".join(lines)
 

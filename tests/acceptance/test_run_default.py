@@ -74,6 +74,8 @@ def test_run_directory_matches_the_contract(default_run):
     nav = pd.read_parquet(out / "nav.parquet")
     assert list(nav.columns[: len(NAV_COLUMNS)]) == NAV_COLUMNS
     assert (out / "scenario.toml").is_file() and (out / "telemetry.tlog").stat().st_size > 0
+    # data only: the figures and report.html come from `cosim report DIR` (README, outputs)
+    assert not (out / "report").exists() and not list(out.glob("*.png"))
     # the outage is in the table: 10 s without a fix starting at 200 s
     out_rows = nav[~nav["gbas_available"]]
     assert out_rows["t_s"].min() == pytest.approx(200.0) and out_rows["t_s"].max() == pytest.approx(
