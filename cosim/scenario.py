@@ -18,11 +18,12 @@ import math
 import tomllib
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Literal, get_args, get_origin
+from typing import Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from cosim.errors import CosimError, InputError
+from cosim.scenario_threats import THREAT_KINDS, Threat, check_threats_fit
 
 DEFAULT_SCENARIO = "edve-rwy26"
 
@@ -290,6 +291,8 @@ class GbasConfig(_Section):
     # the default scenario's one 10 s outage; a scenario's own [[gbas.outages]] replace it (all of
     # them: the list is not merged), and ``outages = []`` flies without one
     outages: list[Outage] = [Outage(start_s=200.0, duration_s=10.0)]
+    # GBAS faults flown (ranging, ionospheric front, reference receiver): cosim.scenario_threats
+    threats: list[Threat] = []
 
 
 class NavigatorConfig(_Section):
@@ -456,6 +459,9 @@ class Scenario(_Section):
         for (s0, e0), (s1, _) in zip(timed, timed[1:], strict=False):
             if s1 < e0:
                 raise ValueError(f"gbas.outages: outages starting at {s0:g} s and {s1:g} s overlap")
+        check_threats_fit(
+            self.gbas.threats, self.scenario.duration_s, self.gbas.reference_receivers
+        )
         return self
 
     def with_updates(self, updates: dict[str, Any]) -> Scenario:
@@ -469,40 +475,75 @@ class Scenario(_Section):
 # --- loading and reporting errors ---------------------------------------------------------------
 
 
-def _model_at(loc: tuple[Any, ...]) -> type[BaseModel] | None:
-    """The pydantic model class that holds the field at ``loc`` (for key suggestions)."""
+def _union_models(ann: Any) -> list[type[BaseModel]]:
+    """The pydantic models an annotation holds (``X``, ``list[X]``, ``X | None``, a tagged union)."""
+    if isinstance(ann, type) and issubclass(ann, BaseModel):
+        return [ann]
+    return [m for a in get_args(ann) for m in _union_models(a)]
+
+
+def _locate(loc: tuple[Any, ...]) -> tuple[type[BaseModel] | None, str]:
+    """The model that holds the field at ``loc`` and the field's path as a user writes it.
+
+    A tagged union (``[[gbas.threats]]`` by ``kind``) puts its tag in ``loc``; the tag picks the
+    model and is left out of the path.
+    """
     model: Any = Scenario
-    for part in loc[:-1]:
+    parts: list[str] = []
+    candidates: list[type[BaseModel]] = []
+    for i, part in enumerate(loc):
         if isinstance(part, int):
+            parts.append(f"[{part}]")
             continue
-        field = model.model_fields.get(part)
-        if field is None:
-            return None
-        ann = field.annotation
-        while get_origin(ann) is not None:  # list[X], X | None, ...
-            args = [a for a in get_args(ann) if isinstance(a, type) and issubclass(a, BaseModel)]
-            if not args:
-                return None
-            ann = args[0]
-        if not (isinstance(ann, type) and issubclass(ann, BaseModel)):
-            return None
-        model = ann
-    return model
+        tagged = [m for m in candidates if _tag_of(m) == part]
+        if tagged:
+            model, candidates = tagged[0], []
+            continue
+        parts.append(f".{part}" if parts else str(part))
+        if i == len(loc) - 1:
+            break
+        field = model.model_fields.get(part) if model is not None else None
+        candidates = _union_models(field.annotation) if field is not None else []
+        model = candidates[0] if len(candidates) == 1 else None
+    return model, "".join(parts)
+
+
+def _tag_of(model: type[BaseModel]) -> Any:
+    field = model.model_fields.get("kind")
+    args = get_args(field.annotation) if field is not None else ()
+    return args[0] if len(args) == 1 else None
 
 
 def _format_error(source: str, err: dict[str, Any]) -> str:
     loc = tuple(err["loc"])
-    path = ".".join(f"[{p}]" if isinstance(p, int) else str(p) for p in loc).replace(".[", "[")
+    model, path = _locate(loc)
     msg = err["msg"].removeprefix("Value error, ")
     if err["type"] == "extra_forbidden":
-        model = _model_at(loc)
         valid = sorted(model.model_fields) if model is not None else []
         near = difflib.get_close_matches(str(loc[-1]), valid, n=1)
         hint = f"; did you mean '{near[0]}'?" if near else ""
         return f"{source}: unknown key '{path}'{hint} Valid keys here: {', '.join(valid)}"
+    if err["type"] in ("union_tag_invalid", "union_tag_not_found"):
+        kind = err.get("input", {}).get("kind") if isinstance(err.get("input"), dict) else None
+        shown = "missing" if kind is None else f"= {kind!r}"
+        return f"{source}: {path}.kind {shown}: allowed {', '.join(map(repr, THREAT_KINDS))}"
     value = err.get("input")
     shown = "" if isinstance(value, dict) else f" = {value!r}"
     return f"{source}: {path}{shown}: {msg}" if path else f"{source}: {msg}"
+
+
+def _misspelt_required(errors: list[dict[str, Any]]) -> set[tuple[Any, ...]]:
+    """Locations of 'field required' errors whose key is present under a misspelt name."""
+    out = set()
+    for e in errors:
+        if e["type"] != "extra_forbidden":
+            continue
+        loc = tuple(e["loc"])
+        model, _ = _locate(loc)
+        valid = sorted(model.model_fields) if model is not None else []
+        for near in difflib.get_close_matches(str(loc[-1]), valid, n=1):
+            out.add((*loc[:-1], near))
+    return out
 
 
 def validate_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
@@ -510,7 +551,13 @@ def validate_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scena
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
-        lines = [_format_error(source, dict(e)) for e in exc.errors()]
+        errors: list[dict[str, Any]] = [dict(e) for e in exc.errors()]
+        implied = _misspelt_required(errors)  # "did you mean" already names the missing key
+        lines = [
+            _format_error(source, e)
+            for e in errors
+            if not (e["type"] == "missing" and tuple(e["loc"]) in implied)
+        ]
         raise InputError("\n".join(lines)) from None
 
 
