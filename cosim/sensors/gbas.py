@@ -16,6 +16,10 @@ levels VPL / LPL (H0 and H1), and no fix during scheduled outages, with fewer th
   a true standard deviation ``error_fraction × σ_i``, so the broadcast σ_i overbounds it. A rising
   satellite starts from a fresh stationary draw; a setting one drops out of S. The errors are
   projected through S into the approach frame and rotated to NED.
+- Threats (``[[gbas.threats]]``, :mod:`cosim.sensors.threats`): ranging faults and ionospheric
+  fronts enter each satellite's corrected pseudorange, reference-receiver faults one receiver's
+  corrections (and so the B-values and VPL_H1), all before the projection S, so the fix error,
+  the σ's and the protection levels stay one solution. Common to all runs (deterministic).
 
 References: ICAO Annex 10 Vol. I App. B 3.6.5 (smoothing, tropo, error budget, protection
 levels), 3.6.7.1.1.1 Table B-74 (GAD); Att. D 7.5 / RTCA DO-253 (AAD); DOMAIN.md 1.
@@ -66,6 +70,7 @@ from cosim.sensors.do253 import (
     vertical_lateral_rows,
     weighted_projection,
 )
+from cosim.sensors.threats import Receiver, ThreatErrors, threat_errors
 
 Array = NDArray[np.float64]
 
@@ -153,7 +158,9 @@ class GbasGeometry:
     solution exists. Per satellite: ``prn (N,)``; ``visible``, ``el_rad``, ``az_rad``,
     ``sigma_pr_m`` (broadcast σ_i, NaN when not visible), ``s_vert``, ``s_lat`` ``(T, N)``;
     ``s_a (T, 3, N)`` the S rows x, y, up; ``C_na (3, 3)`` approach → NED; ``gpa_rad`` the
-    glide path angle of the FAS.
+    glide path angle of the FAS. The threats: ``fault_pr_m (T, N)`` the error they put in each
+    corrected pseudorange, ``fault_ned_m (T, 3)`` its projection through S (in every run's fix
+    error; zero where there is no solution), ``threats`` the per-threat record.
     """
 
     t_s: Array
@@ -184,6 +191,9 @@ class GbasGeometry:
     s_lat: Array
     C_na: Array
     gpa_rad: float
+    fault_pr_m: Array
+    fault_ned_m: Array
+    threats: ThreatErrors
 
 
 @dataclass(frozen=True)
@@ -216,6 +226,7 @@ class GbasEmulator:
     error_fraction: float = 0.7
     error_tau_s: float = 100.0
     outages: tuple[Any, ...] = ()
+    threats: tuple[Any, ...] = ()
     fixed_limits_m: tuple[float, float] | None = None  # (VAL, LAL); None: CAT I scaled
 
     def __post_init__(self) -> None:
@@ -251,6 +262,7 @@ class GbasEmulator:
             error_fraction=g.error_fraction,
             error_tau_s=g.error_tau_s,
             outages=tuple(g.outages),
+            threats=tuple(g.threats),
             fixed_limits_m=(
                 (scenario.integrity.val_m, scenario.integrity.lal_m)
                 if scenario.integrity.alert_limits == "fixed"
@@ -283,23 +295,27 @@ class GbasEmulator:
     def _phi(self, t_s: Array) -> Array:
         return np.exp(-np.diff(t_s) / self.error_tau_s)
 
-    def _b_values(self, t_s: Array, vis: NDArray[np.bool_], rx_sigma_m: Array) -> Array:
-        """Simulated B-values ``(T, N, M)`` from time-correlated reference-receiver errors."""
+    def _b_values(
+        self, t_s: Array, vis: NDArray[np.bool_], rx_sigma_m: Array, rx_fault_m: Array
+    ) -> Array:
+        """B-values ``(T, N, M)`` from time-correlated reference-receiver errors (simulated)
+        plus the receiver faults ``rx_fault_m (T, N, M)`` of the threats."""
         T, N = vis.shape
         w = generator(self.seed, 0, Source.GBAS, 1).standard_normal((1, T, N * self.m_receivers))
         rise = np.repeat(_rising(vis), self.m_receivers, axis=1)
         z = unit_gauss_markov(w, self._phi(t_s), rise)[0].reshape(T, N, self.m_receivers)
-        return b_values_m(self.error_fraction * rx_sigma_m[..., None] * z)
+        return b_values_m(self.error_fraction * rx_sigma_m[..., None] * z + rx_fault_m)
 
-    def _satellites(self, t, lat, lon, h) -> tuple[Array, Array, NDArray[np.bool_], NDArray]:
-        """``(el, az, visible)`` ``(T, N)`` and PRNs ``(N,)`` of the satellites ever visible."""
+    def _satellites(self, t, lat, lon, h) -> tuple[Array, Array, NDArray[np.bool_], NDArray, Array]:
+        """``(el, az, visible)`` ``(T, N)``, PRNs ``(N,)`` and ECEF positions ``(T, N, 3)`` of
+        the satellites ever visible."""
         r_sat = satellite_positions_ecef(self.almanac, timebase.gps_seconds(self.epoch_utc, t))
         el, az = elevation_azimuth(r_sat, lat, lon, h)
         vis = visible(el, self.mask_rad) & (self.almanac.health == 0)
         keep = vis.any(axis=0)
-        return el[:, keep], az[:, keep], vis[:, keep], self.almanac.prn[keep]
+        return el[:, keep], az[:, keep], vis[:, keep], self.almanac.prn[keep], r_sat[:, keep]
 
-    def _levels(self, t, vis, s_vert, s_lat, sigmas) -> dict[str, Array]:
+    def _levels(self, t, vis, s_vert, s_lat, sigmas, rx_fault_m) -> dict[str, Array]:
         """σ_vert, σ_lat and the H0 / H1 protection levels ``(T,)`` (3.6.5.5.1)."""
         gnd, other2, rx = sigmas
         sigma = np.sqrt(gnd**2 + other2)
@@ -313,7 +329,7 @@ class GbasEmulator:
         if self.h1_active:
             s2_h1 = sigma2_h1_m2(gnd, other2, self.m_receivers)
             vpl1, lpl1 = protection_levels_h1(
-                s_vert, s_lat, self._b_values(t, vis, rx), s2_h1, self.k_md
+                s_vert, s_lat, self._b_values(t, vis, rx, rx_fault_m), s2_h1, self.k_md
             )
             few = vis.sum(axis=1) < MIN_SATS_H1
             lv["vpl_h1_m"], lv["lpl_h1_m"] = (
@@ -345,15 +361,18 @@ class GbasEmulator:
         t, lat, lon, h = (
             np.atleast_1d(np.asarray(x, np.float64)) for x in (t_s, lat_rad, lon_rad, h_m)
         )
-        el, az, vis, prn = self._satellites(t, lat, lon, h)
+        el, az, vis, prn, r_sat = self._satellites(t, lat, lon, h)
+        dev = deviations(self.fas, lat, lon, h)
+        air, ref = Receiver(lat, lon, h, el, az), (self.ref_lat_rad, self.ref_lon_rad, self.ref_h_m)
+        more = (self.m_receivers, self.smoothing_tau_s, dev)
+        threats = threat_errors(self.threats, t, prn, vis, air, r_sat, ref, *more)
         el_used = np.where(vis, el, np.pi / 2)  # finite σ everywhere; weights zero when unused
         sigmas = self._sigmas(el_used, lat, lon, h, np.atleast_2d(np.asarray(v_n_mps, np.float64)))
         sigma = np.sqrt(sigmas[0] ** 2 + sigmas[1])  # σ_i² = σ²_gnd + σ²_tropo + σ²_air + σ²_iono
         G = approach_design_matrix(el, az, self.fas.course_rad)
         S, P, solvable = weighted_projection(G, sigma, vis)
         s_vert, s_lat = vertical_lateral_rows(S, self.fas.gpa_rad)
-        lv = self._levels(t, vis, s_vert, s_lat, sigmas)
-        dev = deviations(self.fas, lat, lon, h)
+        lv = self._levels(t, vis, s_vert, s_lat, sigmas, threats.rx_m)
         out = outage_mask(t, self.outages, dev.dist_to_ltp_m, dev.h_above_ltp_m)
         if self.fixed_limits_m is None:  # CAT I scaled with height and distance (DOMAIN.md 1.4)
             val, lal = cat1_alert_limits(self.fas, dev.dist_to_ltp_m, dev.h_above_ltp_m)
@@ -366,6 +385,8 @@ class GbasEmulator:
             available = shown & enough & (lv["vpl_m"] <= val) & (lv["lpl_m"] <= lal)
         C_na = approach_to_ned_matrix(self.fas)
         cov = np.where(shown[:, None, None], C_na @ P[:, :3, :3] @ C_na.T, np.nan)
+        fault_pr = threats.corrected_pr_m()  # before the projection: the same S as the nominal
+        fault_a = np.einsum("tin,tn->ti", S[:, :3, :], np.where(vis, fault_pr, 0.0))
         return GbasGeometry(
             t_s=t,
             n_sats=np.where(out, 0, n),
@@ -388,6 +409,9 @@ class GbasEmulator:
             s_lat=s_lat,
             C_na=C_na,
             gpa_rad=self.fas.gpa_rad,
+            fault_pr_m=fault_pr,
+            fault_ned_m=fault_a @ C_na.T,
+            threats=threats,
         )
 
     def fix_errors(self, geometry: GbasGeometry, runs: ArrayLike, chunk: int = 128) -> Array:
@@ -411,7 +435,7 @@ class GbasEmulator:
                 ]
             )
             err_a[c : c + chunk] = np.einsum("rtn,tin->rti", unit_gauss_markov(w, phi, rise), amp)
-        err_n = err_a @ g.C_na.T  # r_n = C_na r_a
+        err_n = err_a @ g.C_na.T + g.fault_ned_m  # r_n = C_na r_a; the threats' error, common
         err_n[:, ~g.available] = np.nan
         return err_n
 
@@ -447,7 +471,9 @@ def gbas_to_table(geometry: GbasGeometry, err_ned_m: ArrayLike, runs: ArrayLike)
     err_ned_m : ``(R, T, 3)`` fix errors from :meth:`GbasEmulator.fix_errors`.
     runs : ``(R,)`` run indices.
 
-    The fix is truth antenna + error (NaN while unavailable); ``val_m`` and ``lal_m`` are added.
+    The fix is truth antenna + error (NaN while unavailable); ``val_m`` and ``lal_m`` are added,
+    and the threats: ``threat_active`` and their share of the fix error ``fault_vert_m``,
+    ``fault_lat_m`` (``Σ s_vert,i·e_i``, ``Σ s_lat,i·e_i``; left of course positive).
     """
     g = geometry
     runs = np.atleast_1d(np.asarray(runs, dtype=np.int64))
@@ -461,4 +487,9 @@ def gbas_to_table(geometry: GbasGeometry, err_ned_m: ArrayLike, runs: ArrayLike)
         "lon_deg": np.rad2deg(lon).ravel(),
         "h_m": h.ravel(),
     }
-    return pd.DataFrame(columns | per_epoch)
+    fault_vert = np.sum(g.s_vert * np.where(g.visible, g.fault_pr_m, 0.0), axis=-1)
+    fault_lat = np.sum(g.s_lat * np.where(g.visible, g.fault_pr_m, 0.0), axis=-1)
+    columns |= per_epoch
+    columns["threat_active"] = np.tile(g.threats.active_at(g.t_s), R)
+    columns["fault_vert_m"], columns["fault_lat_m"] = np.tile(fault_vert, R), np.tile(fault_lat, R)
+    return pd.DataFrame(columns)
