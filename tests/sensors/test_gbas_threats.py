@@ -332,7 +332,8 @@ def test_cosim_run_with_a_prn_not_in_view_exits_2_and_keeps_the_earlier_run(tmp_
     naming the field, exit status 2, and an earlier run's files in --out untouched."""
     bad = tmp_path / "bad.toml"
     bad.write_text(
-        '[scenario]\nduration_s = 10.0\n[[gbas.threats]]\nkind = "ranging"\nsatellite = 1\n'
+        '[scenario]\nduration_s = 10.0\n[gbas]\noutages = []\n[[gbas.threats]]\nkind = "ranging"\n'
+        "satellite = 1\n"
         "step_m = 5.0\nstart_s = 5.0\n",
         encoding="utf-8",
     )
