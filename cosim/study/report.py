@@ -34,7 +34,8 @@ Figure = tuple[str, Path]  # (caption, PNG)
 _CSS = """body{font-family:sans-serif;max-width:72em;margin:2em auto;padding:0 1em;color:#222}
 table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;padding:.25em .6em;
 text-align:right}th{background:#eee}td:first-child{text-align:left}img{max-width:100%}
-figure{margin:2em 0}figcaption{font-style:italic}.yes{color:#060}.no{color:#a00}"""
+figure{margin:2em 0}figcaption{font-style:italic}.yes{color:#060}.no{color:#a00}
+.scroll{overflow-x:auto;max-width:100%}"""  # a table wider than the screen scrolls in its box
 
 
 def _fmt(v: Any) -> str:
@@ -59,7 +60,7 @@ def _table(
         body.append(
             f"<tr{cls}>" + "".join(f"<td>{html.escape(_fmt(v))}</td>" for v in row) + "</tr>"
         )
-    return f"<table><tr>{head}</tr>{''.join(body)}</table>"
+    return f'<div class="scroll"><table><tr>{head}</tr>{"".join(body)}</table></div>'
 
 
 def _img(path: Path) -> str:

@@ -3,8 +3,10 @@ with every figure rendered and its self-contained HTML validated, a run director
 the errors of ``cosim report`` on directories that are neither.
 
 The HTML is parsed with ``html.parser`` (tags balanced, one document) and every ``<img>`` must be
-an embedded PNG that PIL decodes; headless Chromium also loads it when ``/usr/bin/chromium``
-exists (it does not on this CI image).
+an embedded PNG that PIL decodes. Then headless Chromium opens the run's and the campaign's page
+at 1366 × 900 (a laptop): every image loaded, no console error, no table wider than the screen
+unless it scrolls in its own box, and a screenshot that is not blank (``support.browser``; in CI
+a missing Chromium fails these tests).
 """
 
 from __future__ import annotations
@@ -13,8 +15,6 @@ import base64
 import html
 import io
 import json
-import shutil
-import subprocess
 from html.parser import HTMLParser
 from pathlib import Path
 from types import SimpleNamespace
@@ -22,6 +22,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from PIL import Image
+from support.browser import HEIGHT_PX, WIDTH_PX, PageReport, inspect_page
 
 from cosim import cli
 from cosim.errors import InputError
@@ -99,16 +100,20 @@ def validate_html(path: Path) -> Checker:
         png = Image.open(io.BytesIO(base64.b64decode(img["src"].split(",", 1)[1], validate=True)))
         png.verify()
         assert png.format == "PNG" and png.size[0] > 300 and png.size[1] > 200
-    chromium = shutil.which("chromium") if Path("/usr/bin/chromium").exists() else None
-    if chromium:
-        res = subprocess.run(
-            [chromium, "--headless", "--disable-gpu", "--no-sandbox", "--dump-dom", path.as_uri()],
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        assert res.returncode == 0 and "<table>" in res.stdout
     return c
+
+
+def check_in_browser(page: Path, tmp_path: Path, min_images: int) -> PageReport:
+    """Open the page in headless Chromium; assert a reader on a laptop meets no problem."""
+    seen = inspect_page(page)
+    assert seen.problems() == [], seen.problems()
+    assert len(seen.measure["images"]) >= min_images and seen.measure["tables"]
+    shot = Image.open(io.BytesIO(seen.screenshot_png))
+    (tmp_path / f"{page.parent.parent.name}.png").write_bytes(seen.screenshot_png)
+    assert shot.size == (WIDTH_PX, HEIGHT_PX)
+    grey = np.asarray(shot.convert("L"), dtype=float)
+    assert grey.std() > 10.0  # text, tables and a figure, not a blank page
+    return seen
 
 
 def strict_chunk(task: ChunkTask, truth) -> chunk.ChunkResult:
@@ -198,17 +203,23 @@ def test_report_command_redraws_a_campaign_and_cli_prints_json(small, capsys):
     assert json.loads(capsys.readouterr().out)["kind"] == "campaign"
 
 
-@pytest.mark.slow
-def test_run_directory_report(small):
+@pytest.fixture(scope="module")
+def run_dir(small):
+    """A 3-run run directory of the small scenario, with its report drawn."""
     from cosim.run import run_command
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("COSIM_CACHE_DIR", str(small.root / "cache"))
-        run_dir = small.root / "run"
-        run_command(str(small.scenario), out_dir=str(run_dir), runs=3, progress=False)
-    summary, text = report_command(run_dir)
-    assert summary["kind"] == "run"
-    names = sorted(Path(p).name for p in summary["figures"])
+        out = small.root / "run"
+        run_command(str(small.scenario), out_dir=str(out), runs=3, progress=False)
+    summary, _ = report_command(out)
+    return SimpleNamespace(out=out, summary=summary)
+
+
+@pytest.mark.slow
+def test_run_directory_report(run_dir):
+    assert run_dir.summary["kind"] == "run"
+    names = sorted(Path(p).name for p in run_dir.summary["figures"])
     assert names == [
         "profile.png",
         "run-errors.png",
@@ -216,8 +227,48 @@ def test_run_directory_report(small):
         "run-stanford.png",
         "run-tse-fte-nse.png",
     ]
-    page = validate_html(run_dir / "report" / "report.html")
+    page = validate_html(run_dir.out / "report" / "report.html")
     assert len(page.images) == 5
+
+
+@pytest.mark.slow
+def test_run_report_reads_on_a_laptop_in_a_real_browser(run_dir, tmp_path):
+    seen = check_in_browser(run_dir.out / "report" / "report.html", tmp_path, min_images=5)
+    assert seen.measure["title"].startswith("cosim run")
+
+
+@pytest.mark.slow
+def test_campaign_report_reads_on_a_laptop_in_a_real_browser(small, tmp_path):
+    seen = check_in_browser(small.out / "report" / "report.html", tmp_path, min_images=10)
+    # the cells table is wider than the page: it scrolls inside its box, the page does not
+    widest = max(seen.measure["tables"], key=lambda t: t["width"])
+    assert widest["scroller_scroll_width"] > widest["scroller_client_width"]
+
+
+def test_the_browser_check_sees_what_a_reader_would(tmp_path):
+    """The checks can fail: a broken image, a console error, an exception, an overflowing
+    table are each reported (and a sound page is not)."""
+    bad = tmp_path / "bad.html"
+    bad.write_text(
+        '<!DOCTYPE html><html><head><title>bad</title></head><body><img alt="broken" '
+        'src="data:image/png;base64,AAAA"><table><tr><td style="min-width:3000px">wide</td>'
+        '</tr></table><script>console.error("drawn wrong"); undefinedFunction();</script>'
+        "</body></html>",
+        encoding="utf-8",
+    )
+    problems = inspect_page(bad).problems()
+    assert any("image not loaded: 'broken'" in p for p in problems), problems
+    assert any("console.error: drawn wrong" in p for p in problems), problems
+    assert any("uncaught" in p and "undefinedFunction" in p for p in problems), problems
+    assert any("table 0" in p and "overflows" in p for p in problems), problems
+    assert any("scrolls sideways" in p for p in problems), problems
+    good = tmp_path / "good.html"
+    good.write_text(
+        '<!DOCTYPE html><html><head><title>good</title></head><body><div style="overflow-x:auto">'
+        '<table><tr><td style="min-width:3000px">wide</td></tr></table></div></body></html>',
+        encoding="utf-8",
+    )
+    assert inspect_page(good).problems() == []
 
 
 def test_report_refuses_what_it_cannot_read(tmp_path):
