@@ -2,14 +2,20 @@
 
 The key is a SHA-256 of the flight-relevant scenario fields — ``[approach]``, ``[aircraft]``
 (without the GNSS antenna lever arm and the guidance mode, which do not change the truth flight),
-``[environment]``, ``[scenario] duration_s`` and ``[imu] rate_hz`` — and of the flight code (the
-bytes of its modules) and the JSBSim version. The entry is one ``.npz`` written atomically
+``[environment]``, ``[scenario] duration_s`` and ``[imu] rate_hz`` — and of the flight code and the
+JSBSim version. The flight code is every ``cosim`` module the flight imports, found by following
+the import statements of :func:`~cosim.flight.flight.fly`'s module transitively (not a typed
+list, which went stale: it missed ``approach.py`` and ``geo.py``), so editing any of them flies
+the approach again. The entry is one ``.npz`` written atomically
 (temporary file + rename), so a killed run never leaves an entry that looks complete.
 """
 
 from __future__ import annotations
 
+import ast
+import functools
 import hashlib
+import importlib.util
 import io
 import json
 import zipfile
@@ -24,14 +30,59 @@ from cosim.flight.flight import fly
 from cosim.flight.truth import Truth, truth_from_arrays, truth_to_arrays
 
 _NOT_FLIGHT = {"gnss_antenna_b_m", "guidance"}
-_FLIGHT_CODE = ("flight.py", "autopilot.py", "fdm.py", "trim.py", "truth.py")
 
 
+def _is_module(name: str) -> bool:
+    try:
+        return importlib.util.find_spec(name) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def _imported_cosim_modules(name: str, source: bytes) -> set[str]:
+    """The ``cosim`` modules that the source of module ``name`` imports (any nesting level).
+
+    ``from pkg import x`` names the submodule ``pkg.x`` where that is a module, else ``pkg``.
+    """
+    package = name.rpartition(".")[0]
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:  # relative: from the package, up level - 1
+                parts = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join([*parts, base] if base else parts)
+            for a in node.names:
+                sub = f"{base}.{a.name}"
+                out.add(sub if _is_module(sub) else base)
+    return {m for m in out if m == "cosim" or m.startswith("cosim.")}
+
+
+def flight_sources() -> dict[str, Path]:
+    """Module name -> source file of every ``cosim`` module the flight imports, transitively."""
+    seen: dict[str, Path] = {}
+    todo = [fly.__module__]
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.origin is None:
+            raise RuntimeError(f"truth cache: cannot locate the source of {name}")
+        seen[name] = Path(spec.origin)
+        todo.extend(_imported_cosim_modules(name, seen[name].read_bytes()) - seen.keys())
+    return dict(sorted(seen.items()))
+
+
+@functools.cache
 def _code_digest() -> str:
     """SHA-256 of the modules that produce the truth: a changed flight is flown again."""
     h = hashlib.sha256()
-    for name in _FLIGHT_CODE:
-        h.update((Path(__file__).parent / name).read_bytes())
+    for name, path in flight_sources().items():
+        h.update(name.encode("utf-8"))
+        h.update(path.read_bytes())
     return h.hexdigest()
 
 

@@ -12,7 +12,7 @@ import pytest
 
 from cosim import approach
 from cosim.flight import Flight, cached_truth, concat_blocks, flight_key, fly, plot_profile
-from cosim.flight.cache import cache_path
+from cosim.flight.cache import cache_path, flight_sources
 from cosim.scenario import load_scenario, shipped_scenarios
 
 
@@ -123,6 +123,23 @@ def test_cache_miss_then_hit(scenario, tmp_path):
     assert flight_key(sc) == flight_key(sc.with_updates({"imu": {"count": 1}}))
     assert flight_key(sc) != flight_key(sc.with_updates({"environment": {"wind_speed_kt": 5.0}}))
     assert flight_key(sc) != flight_key(sc.with_updates({"imu": {"rate_hz": 200.0}}))
+
+
+def test_the_cache_key_covers_every_module_the_flight_imports():
+    # derived from the import statements: the approach geometry and the earth model count too
+    names = set(flight_sources())
+    assert {
+        "cosim.flight.flight",
+        "cosim.flight.autopilot",
+        "cosim.flight.fdm",
+        "cosim.flight.trim",
+        "cosim.flight.truth",
+        "cosim.approach",
+        "cosim.geo",
+    } <= names
+    # ... and nothing of the sensors, the navigator or the cache itself
+    assert not {n for n in names if n.startswith(("cosim.sensors", "cosim.nav"))}
+    assert "cosim.flight.cache" not in names
 
 
 def test_a_truncated_cache_entry_is_flown_again(scenario, tmp_path):
