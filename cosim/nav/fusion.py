@@ -19,17 +19,14 @@ rates would amplify their noise); co-located IMUs (the default, the paper) need 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from cosim.errors import CosimError, InputError
-
-if TYPE_CHECKING:
-    from cosim.sensors.imu_model import ImuErrorModel
+from cosim.sensors.imu_model import ImuErrorModel, SensorErrorModel
 
 Array = NDArray[np.float64]
 Method = Literal["auto", "average", "least_squares"]
@@ -192,60 +189,48 @@ def centripetal_s(dtheta_b_rad: Array, C_sb: Array, lever_arm_b_m: Array, dt_s: 
 # --- the fused error model (the navigator's process noise) ---------------------------------------
 
 
-@dataclass(frozen=True)
-class FusedErrorModel:
-    """Per body axis errors of the fused IMU, each ``(..., 3)``: the navigator's process noise
-    and initial bias covariance (field names as ``cosim.nav.navigator.ImuErrorModel``).
-
-    Noise densities [unit/√Hz], GM sigmas are stationary stds, τ [s], turn-on bias stds,
-    scale-factor stds [-], misalignment stds [rad].
-    """
-
-    accel_noise_density_mps2_rthz: Array
-    accel_gm_sigma_mps2: Array
-    accel_gm_tau_s: Array
-    accel_bias_sigma_mps2: Array
-    accel_scale_factor_sigma: Array
-    accel_misalignment_sigma_rad: Array
-    gyro_noise_density_radps_rthz: Array
-    gyro_gm_sigma_radps: Array
-    gyro_gm_tau_s: Array
-    gyro_bias_sigma_radps: Array
-    gyro_scale_factor_sigma: Array
-    gyro_misalignment_sigma_rad: Array
-
-
 def fused_error_model(
     model: ImuErrorModel,
     C_sb: Array,
     include: NDArray[np.bool_] | None = None,
     weights: tuple[Array, Array] | None = None,
-) -> FusedErrorModel:
-    """Per-axis error parameters after fusing identical, independent IMUs.
+) -> ImuErrorModel:
+    """The error model of the fused IMU: per body axis, after fusing identical, independent IMUs.
 
     The fused covariance of a per-axis quantity with variance σ² in every sensor axis is
     ``P = Σ_k G_k σ² G_kᵀ`` (= σ² (HᵀH)⁻¹ = σ²/K · I for equal weights), so every std scales by
-    ``sqrt(diag Σ_k G_k G_kᵀ)`` (÷√K for K aligned IMUs); GM correlation times are unchanged.
+    ``sqrt(diag Σ_k G_k G_kᵀ)`` (÷√K for K aligned IMUs); GM correlation times and the output
+    range are unchanged.
 
     Parameters
     ----------
-    model : the error model of each IMU (``ImuArray.models``).
+    model : the error model of each IMU (``ImuArray.model``; parameters alike on every axis).
     C_sb : (K, 3, 3) mounting DCMs.
-    include : (..., K) bool (all if None: results ``(3,)``, else ``(..., 3)``).
+    include : (..., K) bool (all if None: parameters ``(3,)``, else ``(..., 3)``).
     weights : as for :func:`fuse`.
+
+    Returns
+    -------
+    ImuErrorModel
+        Its parameters per body axis, ``(3,)`` or ``(..., 3)`` (one row per run of ``include``).
     """
     C = np.asarray(C_sb, dtype=float)
     inc = np.ones(C.shape[0], dtype=bool) if include is None else np.asarray(include, bool)
-    out = {}
-    for s, (name, sm, unit) in enumerate(
-        (("accel", model.accel, "mps2"), ("gyro", model.gyro, "radps"))
-    ):
-        G = fusion_gains(C, inc, None if weights is None else weights[1 - s])
+    triads = []
+    for s, sm in enumerate((model.gyro, model.accel)):
+        G = fusion_gains(C, inc, None if weights is None else weights[s])
         f = np.sqrt(np.einsum("...kij,...kij->...i", G, G))  # sqrt(diag Σ_k G_k G_kᵀ)
-        out[f"{name}_noise_density_{unit}_rthz"] = sm.white_density_u_rthz * f
-        out[f"{name}_gm_sigma_{unit}"] = sm.gm_sigma_u * f
-        out[f"{name}_gm_tau_s"] = np.full(f.shape, sm.gm_tau_s)
-        out[f"{name}_bias_sigma_{unit}"] = sm.bias_sigma_u * f
-        out[f"{name}_scale_factor_sigma"] = sm.scale_factor_sigma * f
-        out[f"{name}_misalignment_sigma_rad"] = sm.misalignment_sigma_rad * f
-    return FusedErrorModel(**out)
+        triads.append(
+            SensorErrorModel(
+                sm.sensor,
+                white_density_u_rthz=sm.white_density_u_rthz * f,
+                gm_sigma_u=sm.gm_sigma_u * f,
+                gm_tau_s=np.full(f.shape, sm.gm_tau_s),
+                bias_sigma_u=sm.bias_sigma_u * f,
+                scale_factor_sigma=sm.scale_factor_sigma * f,
+                misalignment_sigma_rad=sm.misalignment_sigma_rad * f,
+                quantum_u_s=sm.quantum_u_s * f,
+                saturation_u=np.full(f.shape, sm.saturation_u),
+            )
+        )
+    return ImuErrorModel(*triads)

@@ -42,7 +42,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numba
 import numpy as np
@@ -51,6 +51,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from cosim.approach import Fas
 from cosim.errors import InputError
+
+if TYPE_CHECKING:
+    from cosim.scenario import Scenario
+    from cosim.sensors.imu_model import ImuErrorModel
 
 Array = NDArray[np.float64]
 
@@ -83,6 +87,10 @@ def k_multipliers(
 @dataclass(frozen=True)
 class AccelDiffusion:
     """The fused accelerometer error of ``count`` averaged IMUs, one axis (eq. 12–15).
+
+    The analytic method's own reduction of the IMU noise model (``ImuErrorModel``) to the
+    paper's scalar diffusion, with the initial conditions of a coast; the monitor builds it from
+    the fused model in :meth:`IntegrityMonitor.from_scenario`.
 
     ``gm_sigma_mps2`` is the stationary std of one IMU's Gauss–Markov bias (driving PSD
     ``2σ²/τ``); ``noise_density_mps2_rthz`` its white noise; ``b0_sigma_mps2`` / ``b0_mean_mps2``
@@ -256,10 +264,10 @@ class IntegrityMonitor:
         self._state = _initial_state(0)  # (R, N_STATE): the last fix and the coast maxima
 
     @classmethod
-    def from_scenario(cls, scenario: Any, fused_model: Any) -> IntegrityMonitor:
+    def from_scenario(cls, scenario: Scenario, fused_model: ImuErrorModel) -> IntegrityMonitor:
         """From the scenario (``[integrity]``, ``[gbas]``, ``[approach]``, ``[imu] count``) and
-        the fused IMU model the navigator assumes (per-axis ``accel_gm_sigma_mps2``,
-        ``accel_gm_tau_s``, ``accel_noise_density_mps2_rthz``, already of the K-IMU average).
+        the fused IMU model the navigator assumes (``cosim.nav.fusion.fused_error_model``: per
+        body axis, already of the K-IMU average).
 
         The analytic model takes the worst axis of the fused model (largest σ and noise, shortest
         τ) for both directions, with count 1 (the fused σ is already ÷√K) and the initial b1
@@ -268,11 +276,12 @@ class IntegrityMonitor:
         k_ffmd, k_md = k_multipliers(
             scenario.gbas.reference_receivers, scenario.gbas.k_ffmd, scenario.gbas.k_md
         )
-        sigma = float(np.max(fused_model.accel_gm_sigma_mps2))
+        fused_accel = fused_model.accel
+        sigma = float(np.max(fused_accel.gm_sigma_u))
         accel = AccelDiffusion(
             gm_sigma_mps2=sigma,
-            gm_tau_s=float(np.min(fused_model.accel_gm_tau_s)),
-            noise_density_mps2_rthz=float(np.max(fused_model.accel_noise_density_mps2_rthz)),
+            gm_tau_s=float(np.min(fused_accel.gm_tau_s)),
+            noise_density_mps2_rthz=float(np.max(fused_accel.white_density_u_rthz)),
             b0_sigma_mps2=scenario.integrity.analytic_b1_0_sigma_mps2 / np.sqrt(scenario.imu.count),
             v0_sigma_mps=scenario.integrity.analytic_v0_sigma_mps,
         )

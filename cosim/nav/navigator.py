@@ -37,7 +37,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
@@ -47,38 +47,17 @@ from cosim import geo
 from cosim.nav import ekf
 from cosim.nav.strapdown import NavState, _qmul, _radii, _rotvec_quat, mechanize_in_place
 from cosim.rng import Source, generator
+from cosim.sensors.imu_model import ImuErrorModel
+
+if TYPE_CHECKING:
+    from cosim.scenario import Scenario
 
 Array = NDArray[np.float64]
 
 
-@dataclass(frozen=True)
-class FilterImuModel:
-    """The per-axis IMU error model the filter assumes (all (3,), body axes).
-
-    Attributes
-    ----------
-    accel_noise_density_mps2_rthz, gyro_noise_density_radps_rthz : white-noise densities.
-    accel_gm_sigma_mps2, gyro_gm_sigma_radps : stationary Gauss–Markov sigmas.
-    accel_gm_tau_s, gyro_gm_tau_s : Gauss–Markov correlation times, s.
-    """
-
-    accel_noise_density_mps2_rthz: Array
-    accel_gm_sigma_mps2: Array
-    accel_gm_tau_s: Array
-    gyro_noise_density_radps_rthz: Array
-    gyro_gm_sigma_radps: Array
-    gyro_gm_tau_s: Array
-
-    @classmethod
-    def from_fused(cls, fused_model: Any) -> FilterImuModel:
-        """From the fused model of ``cosim.nav.fusion`` (any object with these six fields)."""
-        names = cls.__dataclass_fields__
-        return cls(
-            **{
-                n: np.broadcast_to(np.asarray(getattr(fused_model, n), float), (3,)).copy()
-                for n in names
-            }
-        )
+def _axes(x: ArrayLike) -> Array:
+    """A per-axis parameter as ``(3,)``."""
+    return np.broadcast_to(np.asarray(x, dtype=np.float64), (3,)).copy()
 
 
 @dataclass(frozen=True)
@@ -115,7 +94,8 @@ class NavigatorParams:
 
     Attributes
     ----------
-    imu : the (fused) IMU error model the filter assumes.
+    imu : the fused IMU's error model the filter assumes (per body axis,
+        ``cosim.nav.fusion.fused_error_model``).
     covariance_rate_hz : covariance propagation rate, Hz.
     gate_probability : χ² gate probability of the 3-D position innovation.
     lever_arm_b_m : (3,) GNSS antenna position from the IMU, body axes, m.
@@ -123,7 +103,7 @@ class NavigatorParams:
     fix_error_tau_s : correlation time of the GBAS fix errors the filter models, s (0: white).
     """
 
-    imu: FilterImuModel
+    imu: ImuErrorModel
     covariance_rate_hz: float
     gate_probability: float
     lever_arm_b_m: Array
@@ -131,20 +111,17 @@ class NavigatorParams:
     fix_error_tau_s: float = 0.0
 
     @classmethod
-    def from_scenario(cls, scenario: Any, fused_model: Any) -> NavigatorParams:
+    def from_scenario(cls, scenario: Scenario, fused_model: ImuErrorModel) -> NavigatorParams:
         """From the scenario's ``[navigator]`` and ``[aircraft]`` sections and the fused IMU model.
 
-        ``fused_model`` is ``cosim.nav.fusion.fused_error_model(...)`` (duck typed: the six fields
-        of :class:`FilterImuModel`, and optionally the turn-on bias sigmas
-        ``accel_bias_sigma_mps2`` / ``gyro_bias_sigma_radps``, added in quadrature to the initial
-        bias uncertainty).
+        ``fused_model`` is ``cosim.nav.fusion.fused_error_model(...)`` of all K IMUs (parameters
+        ``(3,)``). The initial bias uncertainty is the stationary Gauss–Markov sigma and the
+        turn-on bias sigma in quadrature.
         """
         nav = scenario.navigator
-        imu = FilterImuModel.from_fused(fused_model)
-        b0_a = np.asarray(getattr(fused_model, "accel_bias_sigma_mps2", 0.0), dtype=np.float64)
-        b0_g = np.asarray(getattr(fused_model, "gyro_bias_sigma_radps", 0.0), dtype=np.float64)
+        a, g = fused_model.accel, fused_model.gyro
         return cls(
-            imu=imu,
+            imu=fused_model,
             covariance_rate_hz=float(nav.covariance_rate_hz),
             gate_probability=float(nav.gate_probability),
             lever_arm_b_m=np.asarray(scenario.aircraft.gnss_antenna_b_m, dtype=np.float64),
@@ -152,8 +129,8 @@ class NavigatorParams:
                 pos_ned_m=np.full(3, nav.init_pos_sigma_m),
                 vel_ned_mps=np.full(3, nav.init_vel_sigma_mps),
                 att_rad=np.radians(np.asarray(nav.init_att_sigma_deg, dtype=np.float64)),
-                accel_bias_mps2=np.hypot(imu.accel_gm_sigma_mps2, b0_a),
-                gyro_bias_radps=np.hypot(imu.gyro_gm_sigma_radps, b0_g),
+                accel_bias_mps2=_axes(np.hypot(a.gm_sigma_u, a.bias_sigma_u)),
+                gyro_bias_radps=_axes(np.hypot(g.gm_sigma_u, g.bias_sigma_u)),
             ),
             fix_error_tau_s=float(nav.fix_error_tau_s),
         )
@@ -226,35 +203,40 @@ class Navigator:
         self._mark_start()
         ekf.check_divergence(self._P, self._t_s, self._runs, self._nav_arrays())
 
-    def set_imu_model(self, fused_model: Any) -> None:
+    def set_imu_model(self, fused_model: ImuErrorModel) -> None:
         """Use another fused IMU error model from the next covariance step on (e.g. after the
         FDI excluded an IMU: the fused noise grows from K = 3 to K = 2).
 
-        ``fused_model`` has the six fields of :class:`FilterImuModel` (a ``FilterImuModel`` or
-        ``cosim.nav.fusion.fused_error_model(...)``), each (3,) for all runs or (R, 3) per run
-        (``fused_error_model(models, C_sb, include)`` with ``include (R, K)``). It sets the
-        process-noise PSD ``Qc`` and the bias correlation times of each run; the covariance
-        already accumulated is kept.
+        ``fused_model`` is ``cosim.nav.fusion.fused_error_model(model, C_sb, include)``: its
+        white-noise densities, Gauss–Markov sigmas and correlation times per body axis, ``(3,)``
+        for all runs or ``(R, 3)`` per run (``include (R, K)``). It sets the process-noise PSD
+        ``Qc`` and the bias correlation times of each run; the covariance already accumulated is
+        kept.
         """
         R = self._qc.shape[0]
-        f = {
-            n: np.asarray(getattr(fused_model, n), dtype=np.float64)
-            for n in FilterImuModel.__dataclass_fields__
-        }
-        for n, a in f.items():
-            if a.shape not in ((3,), (R, 3)) or not np.all(np.isfinite(a) & (a >= 0.0)):
-                raise ValueError(f"set_imu_model: {n} must be finite, ≥ 0, (3,) or (R={R}, 3)")
-        tau_a = np.broadcast_to(f["accel_gm_tau_s"], (R, 3))
-        tau_g = np.broadcast_to(f["gyro_gm_tau_s"], (R, 3))
-        if not (np.all(tau_a > 0.0) and np.all(tau_g > 0.0)):
-            raise ValueError("set_imu_model: Gauss–Markov correlation times must be > 0")
+        a, g = fused_model.accel, fused_model.gyro
+        per_run = {}
+        for name, x in (
+            ("accel white_density_u_rthz", a.white_density_u_rthz),
+            ("gyro white_density_u_rthz", g.white_density_u_rthz),
+            ("accel gm_sigma_u", a.gm_sigma_u),
+            ("gyro gm_sigma_u", g.gm_sigma_u),
+            ("accel gm_tau_s", a.gm_tau_s),
+            ("gyro gm_tau_s", g.gm_tau_s),
+        ):
+            if x.shape not in ((3,), (R, 3)):
+                raise ValueError(
+                    f"set_imu_model: {name} has shape {x.shape}; need (3,) or (R={R}, 3)"
+                )
+            per_run[name] = np.broadcast_to(x, (R, 3))
+        tau_a, tau_g = per_run["accel gm_tau_s"], per_run["gyro gm_tau_s"]
         # Qc = diag(N_a², N_g², 2σ_a²/τ_a, 2σ_g²/τ_g) per run (ekf.process_noise_psd)
         self._qc[:] = np.concatenate(
             [
-                np.broadcast_to(f["accel_noise_density_mps2_rthz"], (R, 3)) ** 2,
-                np.broadcast_to(f["gyro_noise_density_radps_rthz"], (R, 3)) ** 2,
-                2.0 * np.broadcast_to(f["accel_gm_sigma_mps2"], (R, 3)) ** 2 / tau_a,
-                2.0 * np.broadcast_to(f["gyro_gm_sigma_radps"], (R, 3)) ** 2 / tau_g,
+                per_run["accel white_density_u_rthz"] ** 2,
+                per_run["gyro white_density_u_rthz"] ** 2,
+                2.0 * per_run["accel gm_sigma_u"] ** 2 / tau_a,
+                2.0 * per_run["gyro gm_sigma_u"] ** 2 / tau_g,
             ],
             axis=1,
         )
@@ -615,17 +597,12 @@ def bench_navigator(seconds_r1: float = 20.0, seconds_r1000: float = 2.0) -> dic
 def _bench_once(R: int, seconds: float) -> tuple[float, int]:
     dt, block = 0.01, 50
     lat, lon, h = np.radians(52.3), np.radians(10.6), 500.0
-    # the paper's Table I (corrected units, DOMAIN.md 4) fused over 3 aligned IMUs: ÷√3
-    paper = (
-        1e-3 * geo.G0_MPS2,
-        1.2e-3 * geo.G0_MPS2,
-        100.0,
-        np.radians(0.05),
-        np.radians(0.1),
-        300.0,
-    )
-    k = np.array([1, 1, np.sqrt(3), 1, 1, np.sqrt(3)]) / np.sqrt(3)  # τ is not divided
-    imu = FilterImuModel(*(np.full(3, x * f) for x, f in zip(paper, k, strict=True)))
+    # the default scenario's IMUs (the paper's Table I, cosim.authorities), 3 aligned, fused
+    from cosim.nav.fusion import fused_error_model
+    from cosim.scenario import ImuConfig
+    from cosim.sensors.imu_model import mounting_dcms
+
+    imu = fused_error_model(ImuErrorModel.from_config(ImuConfig()), mounting_dcms("aligned", 3))
     sig = InitialSigmas(
         np.ones(3), np.full(3, 0.1), np.full(3, 1e-3), np.full(3, 6.8e-3), np.full(3, 1e-3)
     )

@@ -157,6 +157,16 @@ def _output_kernel(out, sat_u_s, quantum, rem, stuck, last):  # noqa: ANN001
 # --- the array ---------------------------------------------------------------------------------
 
 
+def _axes3(x: Array) -> Array:
+    """A per-axis parameter of one triad as ``(3,)``."""
+    return np.broadcast_to(np.asarray(x, dtype=np.float64), (3,)).copy()
+
+
+def _channels(gyro: Array, accel: Array) -> Array:
+    """A parameter of both triads over the 6 channels (gyro xyz, accel xyz), ``(6,)``."""
+    return np.concatenate([_axes3(gyro), _axes3(accel)])
+
+
 def _misalignment(z: Array) -> Array:
     """(…, 3, 3) zero-diagonal matrices from (…, 6) off-diagonal values."""
     m = np.zeros(z.shape[:-1] + (3, 3))
@@ -218,18 +228,25 @@ class ImuArray:
         self._has_lever_arm = bool(np.any(arm))
         self._body_axes = bool(np.array_equal(self.C_sb, np.broadcast_to(np.eye(3), (K, 3, 3))))
         self._C_bs = np.swapaxes(self.C_sb, 1, 2)
-        tau = model.channel("gm_tau_s")
+        g, a = model.gyro, model.accel
+        tau = _channels(g.gm_tau_s, a.gm_tau_s)
         self._phi = np.exp(-self.dt_s / tau)  # eq. (2), exact for any step
-        self._gm_drive = model.channel("gm_sigma_u") * np.sqrt(-np.expm1(-2.0 * self.dt_s / tau))
-        self._white_sd = model.channel("white_density_u_rthz") * math.sqrt(self.dt_s)  # N √dt
+        self._gm_drive = _channels(g.gm_sigma_u, a.gm_sigma_u) * np.sqrt(
+            -np.expm1(-2.0 * self.dt_s / tau)
+        )
+        self._white_sd = _channels(g.white_density_u_rthz, a.white_density_u_rthz) * math.sqrt(
+            self.dt_s
+        )  # N √dt
         R = self.runs.size
         self._rem = np.zeros((2, R, K, 3))
         self._last = np.zeros((2, R, K, 3))  # the last output, for stuck faults
         self._has_stuck = any(f.kind is FaultKind.STUCK for f in self.faults)
         sms = (model.gyro, model.accel)
-        self._sat_u_s = [np.full(3, sm.saturation_u * self.dt_s) for sm in sms]
-        self._quantum = [np.full(3, sm.quantum_u_s) for sm in sms]
-        self._shaped = [sm.quantum_u_s > 0.0 or math.isfinite(sm.saturation_u) for sm in sms]
+        self._sat_u_s = [_axes3(sm.saturation_u * self.dt_s) for sm in sms]
+        self._quantum = [_axes3(sm.quantum_u_s) for sm in sms]
+        self._shaped = [
+            bool(np.any(sm.quantum_u_s > 0.0) or np.any(np.isfinite(sm.saturation_u))) for sm in sms
+        ]
         self._w_prev: Array | None = None
         self._fault_gens = {
             i: [generator(self.seed, int(r), Source.IMU, FAULT_STREAM_BASE + i) for r in self.runs]
@@ -272,13 +289,15 @@ class ImuArray:
                 g = generator(self.seed, int(r), Source.IMU, k)
                 z[i, k] = g.standard_normal(TURN_ON_NORMALS)
                 self._pcg[i, k] = pcg64_state(g)
-        self._gm = m.channel("gm_sigma_u") * z[..., 0:6]
-        self._b0 = m.channel("bias_sigma_u") * z[..., 6:12]
-        sf = m.channel("scale_factor_sigma") * z[..., 12:18]
+        gy, ac = m.gyro, m.accel
+        self._gm = _channels(gy.gm_sigma_u, ac.gm_sigma_u) * z[..., 0:6]
+        self._b0 = _channels(gy.bias_sigma_u, ac.bias_sigma_u) * z[..., 6:12]
+        sf = _channels(gy.scale_factor_sigma, ac.scale_factor_sigma) * z[..., 12:18]
+        # the off-diagonals of M row by row (_misalignment), each with the sigma of its row
         mis = np.stack(
             [
-                m.gyro.misalignment_sigma_rad * z[..., 18:24],
-                m.accel.misalignment_sigma_rad * z[..., 24:30],
+                np.repeat(_axes3(gy.misalignment_sigma_rad), 2) * z[..., 18:24],
+                np.repeat(_axes3(ac.misalignment_sigma_rad), 2) * z[..., 24:30],
             ],
             axis=2,
         )

@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from enum import Enum
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from cosim.errors import InputError
 from cosim.geo import G0_MPS2, euler_to_dcm
@@ -47,9 +47,27 @@ class FaultKind(Enum):
     NOISE = "noise"  # extra white noise, std magnitude [u] per sample
 
 
-@dataclass(frozen=True)
+def _axes(x: ArrayLike) -> Array:
+    """A parameter as a float64 array (``()`` for every axis alike, or ``(..., 3)``)."""
+    return np.asarray(x, dtype=np.float64)
+
+
+def _zero() -> Array:
+    return np.zeros(())
+
+
+def _inf() -> Array:
+    return np.full((), math.inf)
+
+
+@dataclass(frozen=True, eq=False)
 class SensorErrorModel:
     """Per-axis error parameters of one sensor triad, SI (u = rad/s gyro, m/s² accel).
+
+    Every parameter is a float64 array that broadcasts over the triad's axes ``(..., 3)``: shape
+    ``()`` for a triad whose three axes are alike (every IMU of a scenario), ``(3,)`` per body
+    axis or ``(R, 3)`` per run for the fused IMU of :func:`cosim.nav.fusion.fused_error_model`.
+    Scalars given to the constructor are stored as 0-d arrays.
 
     Attributes
     ----------
@@ -59,41 +77,44 @@ class SensorErrorModel:
     gm_tau_s : GM correlation time τ [s].
     bias_sigma_u : turn-on (constant) bias std [u].
     scale_factor_sigma : scale-factor error std [-].
-    misalignment_sigma_rad : std of each off-diagonal of M [rad].
-    quantum_u_s : increment quantum (LSB) [u·s = rad or m/s]; 0 = none.
+    misalignment_sigma_rad : std of each off-diagonal of M [rad] (of its row: the sensed axis).
+    quantum_u_s : increment quantum (LSB) [u·s = rad or m/s]; 0 = none. For a fused IMU the
+        noise-equivalent quantum (its σ = q/√12 scales as the noise does).
     saturation_u : output range ±saturation [u]; inf = none.
     """
 
     sensor: Sensor
-    white_density_u_rthz: float
-    gm_sigma_u: float
-    gm_tau_s: float
-    bias_sigma_u: float = 0.0
-    scale_factor_sigma: float = 0.0
-    misalignment_sigma_rad: float = 0.0
-    quantum_u_s: float = 0.0
-    saturation_u: float = math.inf
+    white_density_u_rthz: Array
+    gm_sigma_u: Array
+    gm_tau_s: Array
+    bias_sigma_u: Array = field(default_factory=_zero)
+    scale_factor_sigma: Array = field(default_factory=_zero)
+    misalignment_sigma_rad: Array = field(default_factory=_zero)
+    quantum_u_s: Array = field(default_factory=_zero)
+    saturation_u: Array = field(default_factory=_inf)
 
     def __post_init__(self) -> None:
-        for name in (
-            "white_density_u_rthz",
-            "gm_sigma_u",
-            "bias_sigma_u",
-            "scale_factor_sigma",
-            "misalignment_sigma_rad",
-            "quantum_u_s",
+        for f in fields(self):
+            if f.name != "sensor":
+                object.__setattr__(self, f.name, _axes(getattr(self, f.name)))
+        for name, value in (
+            ("white_density_u_rthz", self.white_density_u_rthz),
+            ("gm_sigma_u", self.gm_sigma_u),
+            ("bias_sigma_u", self.bias_sigma_u),
+            ("scale_factor_sigma", self.scale_factor_sigma),
+            ("misalignment_sigma_rad", self.misalignment_sigma_rad),
+            ("quantum_u_s", self.quantum_u_s),
         ):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
+            if not np.all(np.isfinite(value) & (value >= 0.0)):
                 raise InputError(
                     f"{self.sensor.value} error model: {name} = {value!r}: must be ≥ 0"
                 )
-        if not (math.isfinite(self.gm_tau_s) and self.gm_tau_s > 0.0):
+        if not np.all(np.isfinite(self.gm_tau_s) & (self.gm_tau_s > 0.0)):
             raise InputError(
                 f"{self.sensor.value} error model: gm_tau_s = {self.gm_tau_s!r}: "
                 "must be a finite time > 0 s"
             )
-        if not self.saturation_u > 0.0:
+        if not np.all(self.saturation_u > 0.0):
             raise InputError(
                 f"{self.sensor.value} error model: saturation_u = "
                 f"{self.saturation_u!r}: must be > 0 (inf for none)"
@@ -105,14 +126,14 @@ class SensorErrorModel:
         sat = cfg.saturation_dps
         return cls(
             Sensor.GYRO,
-            cfg.noise_density_dps_rthz * DEG,
-            cfg.gm_sigma_dph * DEG / 3600.0,
-            cfg.gm_tau_s,
-            cfg.bias_sigma_dph * DEG / 3600.0,
-            cfg.scale_factor_sigma_ppm * 1e-6,
-            cfg.misalignment_sigma_mrad * 1e-3,
-            cfg.quantum_rad,
-            math.inf if sat is None else sat * DEG,
+            _axes(cfg.noise_density_dps_rthz * DEG),
+            _axes(cfg.gm_sigma_dph * DEG / 3600.0),
+            _axes(cfg.gm_tau_s),
+            _axes(cfg.bias_sigma_dph * DEG / 3600.0),
+            _axes(cfg.scale_factor_sigma_ppm * 1e-6),
+            _axes(cfg.misalignment_sigma_mrad * 1e-3),
+            _axes(cfg.quantum_rad),
+            _axes(math.inf if sat is None else sat * DEG),
         )
 
     @classmethod
@@ -122,23 +143,36 @@ class SensorErrorModel:
         sat = cfg.saturation_g
         return cls(
             Sensor.ACCEL,
-            cfg.noise_density_mg_rthz * mg,
-            cfg.gm_sigma_mg * mg,
-            cfg.gm_tau_s,
-            cfg.bias_sigma_mg * mg,
-            cfg.scale_factor_sigma_ppm * 1e-6,
-            cfg.misalignment_sigma_mrad * 1e-3,
-            cfg.quantum_mps,
-            math.inf if sat is None else sat * G0_MPS2,
+            _axes(cfg.noise_density_mg_rthz * mg),
+            _axes(cfg.gm_sigma_mg * mg),
+            _axes(cfg.gm_tau_s),
+            _axes(cfg.bias_sigma_mg * mg),
+            _axes(cfg.scale_factor_sigma_ppm * 1e-6),
+            _axes(cfg.misalignment_sigma_mrad * 1e-3),
+            _axes(cfg.quantum_mps),
+            _axes(math.inf if sat is None else sat * G0_MPS2),
         )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ImuErrorModel:
-    """The error models of one IMU (all K IMUs of an array are identical)."""
+    """The noise model of an IMU: its gyro and accelerometer triads (in that order).
+
+    The one record that carries IMU errors between the stages: the sensors corrupt the truth
+    with it (every IMU of an array alike), :func:`cosim.nav.fusion.fused_error_model` returns
+    the fused IMU's model in the same type (per body axis, per run where the FDI excluded IMUs),
+    and the navigator and the integrity monitor take their process noise from that.
+    """
 
     gyro: SensorErrorModel
     accel: SensorErrorModel
+
+    def __post_init__(self) -> None:
+        if self.gyro.sensor is not Sensor.GYRO or self.accel.sensor is not Sensor.ACCEL:
+            raise ValueError(
+                "ImuErrorModel(gyro, accel): got "
+                f"({self.gyro.sensor.value}, {self.accel.sensor.value})"
+            )
 
     @classmethod
     def from_config(cls, imu: ImuConfig) -> ImuErrorModel:
@@ -146,10 +180,6 @@ class ImuErrorModel:
             SensorErrorModel.from_gyro_config(imu.gyro),
             SensorErrorModel.from_accel_config(imu.accel),
         )
-
-    def channel(self, name: str) -> Array:
-        """A parameter over the 6 channels (gyro xyz, accel xyz), shape ``(6,)``."""
-        return np.repeat([getattr(self.gyro, name), getattr(self.accel, name)], 3).astype(float)
 
 
 @dataclass(frozen=True)

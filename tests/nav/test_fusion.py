@@ -12,10 +12,7 @@ from cosim.errors import CosimError, InputError
 from cosim.nav.fusion import Method, fuse, fused_error_model
 from cosim.scenario import ImuConfig
 from cosim.sensors.imu import ImuArray
-from cosim.sensors.imu_model import (
-    ImuErrorModel,
-    mounting_dcms,
-)
+from cosim.sensors.imu_model import ImuErrorModel, Sensor, mounting_dcms
 
 MODEL = ImuErrorModel.from_config(ImuConfig())
 DT = 0.01
@@ -97,11 +94,11 @@ def test_averaging_three_imus_reduces_white_and_gm_by_sqrt3() -> None:
         fm = fused_error_model(model, mounting_dcms("aligned", 3))
         want = (
             (
-                fm.gyro_noise_density_radps_rthz / math.sqrt(DT),
-                fm.accel_noise_density_mps2_rthz / math.sqrt(DT),
+                fm.gyro.white_density_u_rthz / math.sqrt(DT),
+                fm.accel.white_density_u_rthz / math.sqrt(DT),
             )
             if kind == "white"
-            else (fm.gyro_gm_sigma_radps, fm.accel_gm_sigma_mps2)
+            else (fm.gyro.gm_sigma_u, fm.accel.gm_sigma_u)
         )
         for s3, w in zip(out[3], want, strict=True):
             assert s3 == pytest.approx(w[0], rel=0.05), kind
@@ -110,22 +107,25 @@ def test_averaging_three_imus_reduces_white_and_gm_by_sqrt3() -> None:
 def test_fused_error_model() -> None:
     g, a = MODEL.gyro, MODEL.accel
     fm = fused_error_model(MODEL, mounting_dcms("orthogonal-3", 3))
-    np.testing.assert_allclose(
-        fm.gyro_noise_density_radps_rthz, g.white_density_u_rthz / math.sqrt(3)
-    )
-    np.testing.assert_allclose(fm.accel_gm_sigma_mps2, a.gm_sigma_u / math.sqrt(3))
-    np.testing.assert_allclose(fm.accel_gm_tau_s, [a.gm_tau_s] * 3)
+    np.testing.assert_allclose(fm.gyro.white_density_u_rthz, g.white_density_u_rthz / math.sqrt(3))
+    np.testing.assert_allclose(fm.accel.gm_sigma_u, a.gm_sigma_u / math.sqrt(3))
+    np.testing.assert_allclose(fm.accel.gm_tau_s, np.full(3, a.gm_tau_s))
     tet = fused_error_model(MODEL, mounting_dcms("tetrahedral", 4))  # (HᵀH)⁻¹ = I/4
-    np.testing.assert_allclose(tet.gyro_gm_sigma_radps, g.gm_sigma_u / 2)
+    np.testing.assert_allclose(tet.gyro.gm_sigma_u, g.gm_sigma_u / 2)
     per_run = fused_error_model(
         MODEL, mounting_dcms("aligned", 3), np.array([[True, True, True], [True, False, True]])
     )
-    assert per_run.accel_noise_density_mps2_rthz.shape == (2, 3)
+    assert per_run.accel.white_density_u_rthz.shape == (2, 3)
     np.testing.assert_allclose(
-        per_run.accel_noise_density_mps2_rthz[1], a.white_density_u_rthz / math.sqrt(2)
+        per_run.accel.white_density_u_rthz[1], a.white_density_u_rthz / math.sqrt(2)
     )
     single = fused_error_model(MODEL, mounting_dcms("single", 1))
-    np.testing.assert_allclose(single.gyro_gm_sigma_radps, g.gm_sigma_u)
+    np.testing.assert_allclose(single.gyro.gm_sigma_u, g.gm_sigma_u)
+    # every parameter of the one model is fused, per body axis; the range is each IMU's
+    assert fm.gyro.sensor is Sensor.GYRO and fm.accel.sensor is Sensor.ACCEL
+    for name in ("bias_sigma_u", "scale_factor_sigma", "misalignment_sigma_rad", "quantum_u_s"):
+        np.testing.assert_allclose(getattr(fm.accel, name), getattr(a, name) / math.sqrt(3))
+    np.testing.assert_array_equal(fm.accel.saturation_u, np.full(3, a.saturation_u))
 
 
 def test_fusion_bad_input() -> None:

@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-
 import numpy as np
 import pytest
 
 from cosim.errors import InputError
 from cosim.nav import integrity as ig
+from cosim.nav.fusion import fused_error_model
 from cosim.scenario import default_scenario
-from cosim.sensors.imu_model import G0_MPS2
+from cosim.sensors.imu_model import G0_MPS2, ImuErrorModel, mounting_dcms
 
 K_FFMD, K_MD = ig.K_MULTIPLIERS[3]
 COURSE = np.radians(264.7)  # EDVE runway 26
@@ -198,11 +197,7 @@ def test_constructor_and_scenario() -> None:
         ig.k_multipliers(5)
     assert ig.k_multipliers(3) == (5.81, 2.898) and ig.k_multipliers(2, 6.0)[0] == 6.0
     sc = default_scenario()
-    fused = SimpleNamespace(
-        accel_gm_sigma_mps2=np.full(3, 1.2e-3 * G / np.sqrt(3)),
-        accel_gm_tau_s=np.full(3, 100.0),
-        accel_noise_density_mps2_rthz=np.full(3, 1e-3 * G / np.sqrt(3)),
-    )
+    fused = fused_error_model(ImuErrorModel.from_config(sc.imu), mounting_dcms("aligned", 3))
     m = ig.IntegrityMonitor.from_scenario(sc, fused)
     assert m.method is ig.Method(sc.integrity.method) and m.k_ffmd == K_FFMD
     np.testing.assert_allclose(m.u_lat_n, [-np.sin(COURSE), np.cos(COURSE), 0.0], atol=1e-3)

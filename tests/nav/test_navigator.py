@@ -10,9 +10,8 @@ from scipy.stats import chi2
 from support import nav as sup
 
 from cosim import geo
-from cosim.errors import CosimError
+from cosim.errors import CosimError, InputError
 from cosim.nav.navigator import (
-    FilterImuModel,
     InitialSigmas,
     Navigator,
     NavigatorParams,
@@ -23,6 +22,7 @@ from cosim.nav.navigator import (
 )
 from cosim.nav.strapdown import NavState
 from cosim.scenario import default_scenario
+from cosim.sensors.imu_model import ImuErrorModel, Sensor, SensorErrorModel
 
 
 @pytest.fixture(scope="module")
@@ -32,8 +32,9 @@ def truth():
 
 def _params(lever=(5.0, 0.0, -2.5)) -> NavigatorParams:
     one = np.ones(3)
-    imu = FilterImuModel(
-        one * 5.7e-3, one * 6.8e-3, one * 100.0, one * 5e-4, one * 1e-3, one * 300.0
+    imu = ImuErrorModel(
+        SensorErrorModel(Sensor.GYRO, one * 5e-4, one * 1e-3, one * 300.0),
+        SensorErrorModel(Sensor.ACCEL, one * 5.7e-3, one * 6.8e-3, one * 100.0),
     )
     sig = InitialSigmas(one, one * 0.1, one * 1e-3, one * 6.8e-3, one * 1e-3)
     return NavigatorParams(imu, 10.0, 0.9999, np.asarray(lever, dtype=float), sig)
@@ -251,14 +252,13 @@ def test_initial_errors_are_seeded_per_run_with_the_configured_sigmas(truth):
 
 def test_params_from_the_default_scenario_and_the_fused_model():
     from cosim.nav.fusion import fused_error_model
-    from cosim.sensors.imu import ImuErrorModel
 
     sc = default_scenario()
     model = ImuErrorModel.from_config(sc.imu)
     p = NavigatorParams.from_scenario(sc, fused_error_model(model, np.tile(np.eye(3), (3, 1, 1))))
-    np.testing.assert_allclose(p.imu.accel_gm_sigma_mps2, 1.2e-3 * 9.80665 / np.sqrt(3))
-    np.testing.assert_allclose(p.imu.gyro_noise_density_radps_rthz, np.radians(0.05) / np.sqrt(3))
-    np.testing.assert_allclose(p.imu.gyro_gm_tau_s, 300.0)
+    np.testing.assert_allclose(p.imu.accel.gm_sigma_u, 1.2e-3 * 9.80665 / np.sqrt(3))
+    np.testing.assert_allclose(p.imu.gyro.white_density_u_rthz, np.radians(0.05) / np.sqrt(3))
+    np.testing.assert_allclose(p.imu.gyro.gm_tau_s, 300.0)
     np.testing.assert_allclose(p.initial.att_rad, np.radians(sc.navigator.init_att_sigma_deg))
     np.testing.assert_allclose(p.initial.gyro_bias_radps, np.radians(0.1) / np.sqrt(3))
     assert p.lever_arm_b_m.tolist() == list(sc.aircraft.gnss_antenna_b_m)
@@ -431,13 +431,15 @@ def test_heading_stays_consistent_on_a_straight_flight_with_a_lever_arm(straight
 def _model(scale):
     """The _params() IMU model with every noise and bias sigma times ``scale``."""
     m = _params().imu
-    return FilterImuModel(
-        m.accel_noise_density_mps2_rthz * scale,
-        m.accel_gm_sigma_mps2 * scale,
-        m.accel_gm_tau_s,
-        m.gyro_noise_density_radps_rthz * scale,
-        m.gyro_gm_sigma_radps * scale,
-        m.gyro_gm_tau_s,
+    return ImuErrorModel(
+        *(
+            replace(
+                sm,
+                white_density_u_rthz=sm.white_density_u_rthz * scale,
+                gm_sigma_u=sm.gm_sigma_u * scale,
+            )
+            for sm in (m.gyro, m.accel)
+        )
     )
 
 
@@ -458,8 +460,16 @@ def test_set_imu_model_changes_the_process_noise_per_run_from_the_next_step(trut
     for nav in navs.values():
         nav.propagate(dth[:, :100], dv[:, :100], 0.01)
     navs["k2"]._P[:] = navs["switch"]._P  # the same covariance at the switch
-    per_run = FilterImuModel(
-        *(np.stack([getattr(k3, n), getattr(k2, n)]) for n in FilterImuModel.__dataclass_fields__)
+    per_run = ImuErrorModel(
+        *(
+            SensorErrorModel(
+                s3.sensor,
+                np.stack([s3.white_density_u_rthz, s2.white_density_u_rthz]),
+                np.stack([s3.gm_sigma_u, s2.gm_sigma_u]),
+                np.stack([s3.gm_tau_s, s2.gm_tau_s]),
+            )
+            for s3, s2 in ((k3.gyro, k2.gyro), (k3.accel, k2.accel))
+        )
     )
     navs["switch"].set_imu_model(per_run)
     for nav in navs.values():
@@ -473,7 +483,6 @@ def test_set_imu_model_changes_the_process_noise_per_run_from_the_next_step(trut
 
 def test_set_imu_model_takes_the_fused_model_of_fdi_exclusions_and_checks_shapes(truth):
     from cosim.nav.fusion import fused_error_model
-    from cosim.sensors.imu import ImuErrorModel
 
     sc = default_scenario()
     model = ImuErrorModel.from_config(sc.imu)
@@ -486,5 +495,5 @@ def test_set_imu_model_takes_the_fused_model_of_fdi_exclusions_and_checks_shapes
     assert P[1][8, 8] > P[0][8, 8]  # K = 2: more heading noise
     with pytest.raises(ValueError, match=r"\(R=2, 3\)"):
         nav.set_imu_model(fused_error_model(model, C_sb, np.ones((5, 3), dtype=bool)))
-    with pytest.raises(ValueError, match="correlation times"):
-        nav.set_imu_model(replace(_params().imu, gyro_gm_tau_s=np.zeros(3)))
+    with pytest.raises(InputError, match="gm_tau_s"):  # the model itself refuses τ = 0
+        replace(_params().imu.gyro, gm_tau_s=np.zeros(3))

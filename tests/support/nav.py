@@ -162,48 +162,6 @@ def attitude_error(q_est, q_true):
     )
 
 
-class ImuErrors:
-    """Seeded errors of K aligned IMUs per run (paper eq. (1)–(2), no scale factor / offset).
-
-    Per IMU and axis: a first-order Gauss–Markov bias started from its stationary law, and white
-    noise of density N, as increments ``b dt + N √dt n`` (DOMAIN.md 4). Run r, IMU k draws from
-    ``generator(seed, r, Source.IMU, k)``; ``block`` returns the K-average (sensor-level fusion).
-    """
-
-    def __init__(self, model, runs, seed, imu_count, dt_s):
-        self.m, self.dt, self.K = model, dt_s, imu_count
-        self.gens = [
-            [generator(seed, int(r), Source.IMU, k) for k in range(imu_count)] for r in runs
-        ]
-        self.phi_a = np.exp(-dt_s / model.accel_gm_tau_s)
-        self.phi_g = np.exp(-dt_s / model.gyro_gm_tau_s)
-        b = np.array([[g.standard_normal(6) for g in gs] for gs in self.gens])  # (R, K, 6)
-        self.b_a = b[..., :3] * model.accel_gm_sigma_mps2
-        self.b_g = b[..., 3:] * model.gyro_gm_sigma_radps
-
-    def block(self, T):
-        """(dtheta_err (R, T, 3), dv_err (R, T, 3)) fused over the K IMUs, and advance."""
-        m, dt = self.m, self.dt
-        z = np.array([[g.standard_normal((T, 12)) for g in gs] for gs in self.gens])  # (R,K,T,12)
-        da, zi_a = self._gm(z[..., 6:9], self.b_a, self.phi_a, m.accel_gm_sigma_mps2)
-        dg, zi_g = self._gm(z[..., 9:12], self.b_g, self.phi_g, m.gyro_gm_sigma_radps)
-        self.b_a, self.b_g = zi_a, zi_g
-        dv = da * dt + z[..., 0:3] * m.accel_noise_density_mps2_rthz * np.sqrt(dt)
-        dth = dg * dt + z[..., 3:6] * m.gyro_noise_density_radps_rthz * np.sqrt(dt)
-        return dth.mean(axis=1), dv.mean(axis=1)
-
-    @staticmethod
-    def _gm(z, b0, phi, sigma):
-        """Bias at the start of each step, b_{k+1} = φ b_k + σ √(1 − φ²) n_k (DOMAIN.md 4)."""
-        out = np.empty_like(z)
-        b = b0.copy()
-        drive = z * sigma * np.sqrt(1.0 - phi**2)
-        for k in range(z.shape[-2]):
-            out[..., k, :] = b
-            b = phi * b + drive[..., k, :]
-        return out, b
-
-
 def antenna_fix(truth_lat, truth_lon, truth_h, q_nb, lever_b_m, cov_ned_m2, rng_normals):
     """GBAS-like fix of the antenna: truth + C_nb l + Gaussian error with ``cov_ned_m2``.
 
