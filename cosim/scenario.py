@@ -22,6 +22,11 @@ from typing import Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from cosim.authorities import (
+    PAPER_FIG1_B1_0_SIGMA_MPS2,
+    PAPER_TABLE_I,
+    PAPER_TEXT_ACCEL_GM_SIGMA_MG,
+)
 from cosim.errors import CosimError, InputError
 from cosim.scenario_threats import THREAT_KINDS, Threat, check_threats_fit
 
@@ -127,11 +132,12 @@ def _jsbsim_models() -> list[str]:
 
 
 class GyroErrors(_Section):
-    """``[imu.gyro]``: eq. (1)–(2) per axis. The GM sigma is the stationary std (DOMAIN.md)."""
+    """``[imu.gyro]``: eq. (1)–(2) per axis; defaults the paper's Table I (``cosim.authorities``).
+    The GM sigma is the stationary std."""
 
-    noise_density_dps_rthz: float = Field(0.05, ge=0.0)
-    gm_sigma_dph: float = Field(360.0, ge=0.0)
-    gm_tau_s: float = Field(300.0, gt=0.0)
+    noise_density_dps_rthz: float = Field(PAPER_TABLE_I.gyro_noise_density_dps_rthz, ge=0.0)
+    gm_sigma_dph: float = Field(PAPER_TABLE_I.gyro_gm_sigma_dph, ge=0.0)
+    gm_tau_s: float = Field(PAPER_TABLE_I.gyro_gm_tau_s, gt=0.0)
     bias_sigma_dph: float = Field(0.0, ge=0.0)
     scale_factor_sigma_ppm: float = Field(0.0, ge=0.0)
     misalignment_sigma_mrad: float = Field(0.0, ge=0.0)
@@ -140,11 +146,12 @@ class GyroErrors(_Section):
 
 
 class AccelErrors(_Section):
-    """``[imu.accel]``: eq. (1)–(2) per axis. GM sigma 1.2 mg (paper text; 2.4 mg in its table)."""
+    """``[imu.accel]``: eq. (1)–(2) per axis; defaults the paper's Table I, the GM sigma its
+    text's 1.2 mg (2.4 mg in the table; ``cosim.authorities``)."""
 
-    noise_density_mg_rthz: float = Field(1.0, ge=0.0)
-    gm_sigma_mg: float = Field(1.2, ge=0.0)
-    gm_tau_s: float = Field(100.0, gt=0.0)
+    noise_density_mg_rthz: float = Field(PAPER_TABLE_I.accel_noise_density_mg_rthz, ge=0.0)
+    gm_sigma_mg: float = Field(PAPER_TEXT_ACCEL_GM_SIGMA_MG, ge=0.0)
+    gm_tau_s: float = Field(PAPER_TABLE_I.accel_gm_tau_s, gt=0.0)
     bias_sigma_mg: float = Field(0.0, ge=0.0)
     scale_factor_sigma_ppm: float = Field(0.0, ge=0.0)
     misalignment_sigma_mrad: float = Field(0.0, ge=0.0)
@@ -318,7 +325,7 @@ class IntegrityConfig(_Section):
     lal_m: float = Field(40.0, gt=0.0)
     # analytic method: one accelerometer's b1 at the start of a coast, N(0, σ²) (paper Fig. 1),
     # and the velocity error then (the paper assumes 0)
-    analytic_b1_0_sigma_mps2: float = Field(1e-3, ge=0.0, le=1.0)
+    analytic_b1_0_sigma_mps2: float = Field(PAPER_FIG1_B1_0_SIGMA_MPS2, ge=0.0, le=1.0)
     analytic_v0_sigma_mps: float = Field(0.0, ge=0.0, le=10.0)
 
 

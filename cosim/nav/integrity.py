@@ -50,6 +50,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from cosim.approach import Fas
+from cosim.authorities import K_FFMD, K_MD
 from cosim.errors import InputError
 
 if TYPE_CHECKING:
@@ -58,8 +59,6 @@ if TYPE_CHECKING:
 
 Array = NDArray[np.float64]
 
-# K multipliers for CAT I by the number of reference receivers M (DOMAIN.md 1.3, [R]).
-K_MULTIPLIERS = {2: (5.762, 2.935), 3: (5.81, 2.898), 4: (5.847, 2.878)}
 ANALYTIC_TABLE_DT_S = 0.05  # σ_h² tabulated every 50 ms; linear in σ² over-bounds (σ² is convex)
 ANALYTIC_TABLE_MAX_S = 900.0  # beyond it the analytic PL is +inf (alert)
 
@@ -74,10 +73,11 @@ class Method(StrEnum):
 def k_multipliers(
     reference_receivers: int, k_ffmd: float | None = None, k_md: float | None = None
 ) -> tuple[float, float]:
-    """``(K_ffmd, K_md)``: the given values, else the CAT I table for M receivers (DOMAIN.md 1.3)."""
-    if reference_receivers not in K_MULTIPLIERS:
+    """``(K_ffmd, K_md)``: the given values, else the CAT I table for M receivers
+    (``cosim.authorities``; M = 1 has no H1 multiplier)."""
+    if reference_receivers not in K_MD:
         raise InputError(f"gbas.reference_receivers = {reference_receivers}: allowed 2, 3 or 4")
-    ffmd, md = K_MULTIPLIERS[reference_receivers]
+    ffmd, md = K_FFMD[reference_receivers], K_MD[reference_receivers]
     return (ffmd if k_ffmd is None else float(k_ffmd)), (md if k_md is None else float(k_md))
 
 

@@ -17,13 +17,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from cosim.authorities import K_FFMD, K_MD
 from cosim.errors import InputError
 
 Array = NDArray[np.float64]
 
-# K multipliers for CAT I by number of reference receivers M (Annex 10 / DO-253, DOMAIN.md 1.3)
-K_FFMD = {1: 6.86, 2: 5.762, 3: 5.81, 4: 5.847}
-K_MD = {2: 2.935, 3: 2.898, 4: 2.878}
+__all__ = ["K_FFMD", "K_MD"]  # the CAT I K multipliers (cosim.authorities), used with the PLs
 # GAD (a0 m, a1 m, θ0 deg, a2 m), Annex 10 App. B Table B-74; GAD C has two elevation ranges
 GAD_COEFFICIENTS = {
     "A": (0.50, 1.65, 14.3, 0.08),

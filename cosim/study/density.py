@@ -43,6 +43,13 @@ import scipy.sparse.linalg
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import ndtr, ndtri
 
+from cosim.authorities import (
+    K_FFMD,
+    PAPER_FIG1_B1_0_SIGMA_MPS2,
+    PAPER_FIG1_T_S,
+    PAPER_TABLE_I,
+    PAPER_TEXT_ACCEL_GM_SIGMA_MG,
+)
 from cosim.errors import InputError
 from cosim.nav.integrity import gm_chain_moments
 from cosim.sensors.imu_model import G0_MPS2
@@ -50,12 +57,13 @@ from cosim.sensors.imu_model import G0_MPS2
 Array = NDArray[np.float64]
 
 CONVENTIONS = ("diffusion", "stationary")
-PAPER_SIGMA_B1_MPS2 = 1.2e-3 * G0_MPS2  # 1.2 mg (paper Fig. 1-2)
-PAPER_TAU_S = 100.0
-PAPER_B1_0_SIGMA_MPS2 = 1e-3  # initial b1 ~ N(0, (1e-3 m/s²)²) (paper Fig. 1)
-PAPER_KFE_T_S = 5.0  # Fig. 1 integration time
-K_FFMD_M3 = 5.81  # CAT I, M = 3 reference receivers (DOMAIN.md 1.3)
-# median σ_vert of the default scenario's GBAS fixes (GAD B, AAD B, M = 3, MOPS 24 sats, EDVE)
+PAPER_SIGMA_B1_MPS2 = PAPER_TEXT_ACCEL_GM_SIGMA_MG * 1e-3 * G0_MPS2  # 1.2 mg (Fig. 1-2)
+PAPER_TAU_S = PAPER_TABLE_I.accel_gm_tau_s
+PAPER_B1_0_SIGMA_MPS2 = PAPER_FIG1_B1_0_SIGMA_MPS2  # initial b1 ~ N(0, (1e-3 m/s²)²)
+PAPER_KFE_T_S = PAPER_FIG1_T_S  # Fig. 1 integration time
+K_FFMD_M3 = K_FFMD[3]  # CAT I, M = 3 reference receivers
+# median σ_vert of the default scenario's GBAS fixes (GAD B, AAD B, M = 3, MOPS 24 sats, EDVE),
+# to two decimals; tests/foundation/test_authorities.py recomputes it with the emulator
 GBAS_SIGMA_VERT_M = 0.52
 OVERBOUND_P_MIN = 1e-7  # tails below this are not used to fit the overbound
 # ... nor above this: near the median the ratio below is 0/0 and rounding decides it

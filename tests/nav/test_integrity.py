@@ -11,7 +11,7 @@ from cosim.nav.fusion import fused_error_model
 from cosim.scenario import default_scenario
 from cosim.sensors.imu_model import G0_MPS2, ImuErrorModel, mounting_dcms
 
-K_FFMD, K_MD = ig.K_MULTIPLIERS[3]
+K_FFMD, K_MD = ig.k_multipliers(3)
 COURSE = np.radians(264.7)  # EDVE runway 26
 G = G0_MPS2
 ACCEL = ig.AccelDiffusion(1.2e-3 * G, 100.0, 3, 1e-3 * G, b0_sigma_mps2=1e-3, v0_sigma_mps=0.05)
