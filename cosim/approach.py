@@ -13,12 +13,15 @@ References: ICAO Annex 10 Vol. I Att. D Table D-1 (FAS data block), App. B Table
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cosim import geo
+
+if TYPE_CHECKING:
+    from cosim.scenario import ApproachConfig
 
 Array = NDArray[np.float64]
 
@@ -43,7 +46,7 @@ class Fas:
     faslal_m: float
 
     @classmethod
-    def from_config(cls, approach: Any) -> Fas:
+    def from_config(cls, approach: ApproachConfig) -> Fas:
         """From the scenario's ``[approach]`` section (degrees and metres)."""
         return cls(
             ltp_lat_rad=np.radians(approach.ltp_lat_deg),

@@ -20,7 +20,7 @@ import io
 import json
 import zipfile
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import jsbsim
 import numpy as np
@@ -28,6 +28,9 @@ import numpy as np
 from cosim import io as cio
 from cosim.flight.flight import fly
 from cosim.flight.truth import Truth, truth_from_arrays, truth_to_arrays
+
+if TYPE_CHECKING:
+    from cosim.scenario import Scenario
 
 _NOT_FLIGHT = {"gnss_antenna_b_m", "guidance"}
 
@@ -39,14 +42,29 @@ def _is_module(name: str) -> bool:
         return False
 
 
+def _executed_nodes(tree: ast.AST) -> list[ast.AST]:
+    """Every node of ``tree`` except the bodies of ``if TYPE_CHECKING:`` (imports for types only)."""
+    out: list[ast.AST] = []
+    todo = [tree]
+    while todo:
+        node = todo.pop()
+        out.append(node)
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            todo.extend(node.orelse)
+            continue
+        todo.extend(ast.iter_child_nodes(node))
+    return out
+
+
 def _imported_cosim_modules(name: str, source: bytes) -> set[str]:
-    """The ``cosim`` modules that the source of module ``name`` imports (any nesting level).
+    """The ``cosim`` modules that the source of module ``name`` imports when it runs (at any
+    nesting level; not those imported for type checking only).
 
     ``from pkg import x`` names the submodule ``pkg.x`` where that is a module, else ``pkg``.
     """
     package = name.rpartition(".")[0]
     out: set[str] = set()
-    for node in ast.walk(ast.parse(source)):
+    for node in _executed_nodes(ast.parse(source)):
         if isinstance(node, ast.Import):
             out.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom):
@@ -86,7 +104,7 @@ def _code_digest() -> str:
     return h.hexdigest()
 
 
-def flight_key(scenario: Any) -> str:
+def flight_key(scenario: Scenario) -> str:
     """Hex SHA-256 of the fields that determine the flown truth."""
     aircraft = {k: v for k, v in scenario.aircraft.model_dump().items() if k not in _NOT_FLIGHT}
     fields = {
@@ -102,12 +120,12 @@ def flight_key(scenario: Any) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
-def cache_path(scenario: Any, cache_dir: Path) -> Path:
+def cache_path(scenario: Scenario, cache_dir: Path) -> Path:
     """Where the truth of ``scenario`` is cached in ``cache_dir``."""
     return Path(cache_dir) / f"truth-{flight_key(scenario)[:24]}.npz"
 
 
-def cached_truth(scenario: Any, cache_dir: Path, progress: bool = False) -> Truth:
+def cached_truth(scenario: Scenario, cache_dir: Path, progress: bool = False) -> Truth:
     """The truth of ``scenario``: read from ``cache_dir`` if flown before, else flown and stored.
 
     An unreadable entry (truncated, foreign) is flown again and replaced.

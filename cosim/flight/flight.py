@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from tqdm import tqdm
@@ -31,6 +31,9 @@ from cosim.flight import fdm as jsb
 from cosim.flight import trim
 from cosim.flight.autopilot import Airframe, Autopilot
 from cosim.flight.truth import Truth, TruthBlock, concat_blocks
+
+if TYPE_CHECKING:
+    from cosim.scenario import Scenario
 
 PositionSource = Callable[[float, float, float, float], tuple[float, float, float]]
 """``(t_s, lat_rad, lon_rad, h_m) -> (lat_rad, lon_rad, h_m)``: the position the guidance uses."""
@@ -102,7 +105,7 @@ class Flight:
     position_source : the position the guidance flies on (default: the truth).
     """
 
-    def __init__(self, scenario: Any, position_source: PositionSource | None = None) -> None:
+    def __init__(self, scenario: Scenario, position_source: PositionSource | None = None) -> None:
         ac, env = scenario.aircraft, scenario.environment
         self.fas = approach.Fas.from_config(scenario.approach)
         self.dt_s = 1.0 / scenario.imu.rate_hz
@@ -327,7 +330,7 @@ def _block(
     return block, (dg_b[-1] if len(rows) else dg_b_prev)
 
 
-def fly(scenario: Any, progress: bool = False) -> Truth:
+def fly(scenario: Scenario, progress: bool = False) -> Truth:
     """Fly the whole approach (``[scenario] duration_s``) on the truth and return its record."""
     flight = Flight(scenario)
     block = max(1, int(round(scenario.imu.rate_hz)))  # one simulated second per block

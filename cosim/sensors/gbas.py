@@ -30,7 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -71,6 +71,9 @@ from cosim.sensors.do253 import (
     weighted_projection,
 )
 from cosim.sensors.threats import Receiver, ThreatErrors, threat_errors
+
+if TYPE_CHECKING:
+    from cosim.scenario import Scenario
 
 Array = NDArray[np.float64]
 
@@ -236,7 +239,7 @@ class GbasEmulator:
         check_mask(self.mask_rad)
 
     @classmethod
-    def from_scenario(cls, scenario: Any, base_dir: Path | None = None) -> GbasEmulator:
+    def from_scenario(cls, scenario: Scenario, base_dir: Path | None = None) -> GbasEmulator:
         """From a validated scenario; a relative YUMA path is taken from ``base_dir``."""
         g = scenario.gbas
         m = g.reference_receivers
