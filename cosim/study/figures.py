@@ -279,6 +279,11 @@ def run_spans(nav: pd.DataFrame) -> list[tuple[float, float]]:
 
 
 def fig_run_errors(nav: pd.DataFrame, path: Path, max_runs: int = 20) -> Path:
+    """:func:`draw_run_errors` written to ``path``."""
+    return _save(draw_run_errors(nav, max_runs), path)
+
+
+def draw_run_errors(nav: pd.DataFrame, max_runs: int = 20) -> Figure:
     """Errors N, E, D (estimate − truth) of the first runs with the first run's ±σ band."""
     fig = Figure(figsize=(10.0, 7.5))
     axes = fig.subplots(3, 1, sharex=True)
@@ -298,10 +303,15 @@ def fig_run_errors(nav: pd.DataFrame, path: Path, max_runs: int = 20) -> Path:
     axes[0].legend(loc="upper left", fontsize=8)
     axes[0].set_title(f"navigation error, {len(runs)} run(s) (grey: outages)")
     axes[-1].set(xlabel="t [s]")
-    return _save(fig, path)
+    return fig
 
 
 def fig_run_protection(nav: pd.DataFrame, path: Path) -> Path:
+    """:func:`draw_run_protection` written to ``path``."""
+    return _save(draw_run_protection(nav), path)
+
+
+def draw_run_protection(nav: pd.DataFrame) -> Figure:
     """VPL against VAL and LPL against LAL of the first run, with its |error|."""
     g = nav[nav["run"] == nav["run"].min()]
     fig = Figure(figsize=(10.0, 6.5))
@@ -333,10 +343,15 @@ def fig_run_protection(nav: pd.DataFrame, path: Path) -> Path:
         ax.legend(loc="upper left", fontsize=8)
     axes[0].set_title("protection levels and alert limits (grey: outages)")
     axes[-1].set(xlabel="t [s]")
-    return _save(fig, path)
+    return fig
 
 
 def fig_run_path_errors(nav: pd.DataFrame, path: Path) -> Path | None:
+    """:func:`draw_run_path_errors` written to ``path``, or None when the table has no TSE."""
+    return None if "tse_vert_m" not in nav else _save(draw_run_path_errors(nav), path)
+
+
+def draw_run_path_errors(nav: pd.DataFrame) -> Figure:
     """Total system error = flight technical error + navigation system error, first run.
 
     Against the FAS (above the glide path, right of the course): TSE is the truth's deviation,
@@ -344,7 +359,7 @@ def fig_run_path_errors(nav: pd.DataFrame, path: Path) -> Path | None:
     In closed loop the autopilot nulls the FTE and the NSE shows up in the TSE.
     """
     if "tse_vert_m" not in nav:
-        return None
+        raise ValueError("the navigation table has no tse_vert_m / fte_vert_m columns")
     g = nav[nav["run"] == nav["run"].min()]
     fig = Figure(figsize=(10.0, 6.5))
     axes = fig.subplots(2, 1, sharex=True)
@@ -359,4 +374,4 @@ def fig_run_path_errors(nav: pd.DataFrame, path: Path) -> Path | None:
         ax.legend(loc="upper left", fontsize=8)
     axes[0].set_title("approach errors: TSE = FTE + NSE (grey: outages)")
     axes[-1].set(xlabel="t [s]")
-    return _save(fig, path)
+    return fig

@@ -24,7 +24,7 @@ from cosim import approach
 from cosim.errors import InputError
 from cosim.io import read_table, write_text_atomic
 from cosim.nav.scoring import plot_stanford, stanford_histogram
-from cosim.scenario import load_scenario
+from cosim.scenario import Scenario, load_scenario
 from cosim.study import figures
 from cosim.study.cells import CellKind
 from cosim.study.chunk import STANFORD_BINS, STANFORD_TOP
@@ -249,10 +249,25 @@ def _with_alert_limits(nav: pd.DataFrame, fas: approach.Fas) -> pd.DataFrame:
 
 def build_run_report(directory: Path) -> tuple[Path, list[Figure], dict[str, Any]]:
     """Draw a run directory's figures and write its ``report/report.html``."""
-    d, out = Path(directory), Path(directory) / "report"
+    d = Path(directory)
     summary = json.loads((d / "summary.json").read_text(encoding="utf-8"))
-    fas = approach.Fas.from_config(load_scenario(d / "scenario.toml").approach)
-    nav = _with_alert_limits(read_table(d / "nav.parquet"), fas)
+    html_path, figs = write_run_report(
+        d / "report",
+        summary,
+        load_scenario(d / "scenario.toml"),
+        read_table(d / "nav.parquet"),
+        read_table(d / "truth.parquet"),
+    )
+    return html_path, figs, summary
+
+
+def write_run_report(
+    out: Path, summary: dict[str, Any], sc: Scenario, nav: pd.DataFrame, truth: pd.DataFrame
+) -> tuple[Path, list[Figure]]:
+    """A run's figures and ``report.html`` in ``out``, from its tables (a run directory's, or a
+    :class:`cosim.RunResult`'s in memory); returns the HTML path and the figures."""
+    fas = approach.Fas.from_config(sc.approach)
+    nav = _with_alert_limits(nav, fas)
     spans = figures.run_spans(nav)
     figs: list[Figure] = [
         (
@@ -267,7 +282,7 @@ def build_run_report(directory: Path) -> tuple[Path, list[Figure], dict[str, Any
         (
             "Approach profile with the GBAS outages",
             figures.fig_profile(
-                read_table(d / "truth.parquet"),
+                truth,
                 fas,
                 [(f"{t1 - t0:.1f} s", t0, t1) for t0, t1 in spans],
                 out / "profile.png",
@@ -300,7 +315,7 @@ def build_run_report(directory: Path) -> tuple[Path, list[Figure], dict[str, Any
         "<h2>Summary</h2>" + _table(["configuration", *keys], rows),
     ]
     title = f"cosim run — {summary.get('scenario')}"
-    return write_html(out / "report.html", title, sections, figs), figs, summary
+    return write_html(Path(out) / "report.html", title, sections, figs), figs
 
 
 def report_command(directory: Path) -> tuple[dict[str, Any], str]:
