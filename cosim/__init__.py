@@ -41,8 +41,42 @@ Randomness
 Errors
     ``cosim.errors.InputError`` (exit status 2) for bad input, ``CosimError`` (exit 1) otherwise.
 
+The public API (``cosim.api``; each heavy module is imported only when a function runs, so
+``import cosim`` stays cheap)
+    ``load_scenario(name_or_path=None, **overrides)`` -> ``Scenario``;
+    ``run(scenario, runs=1, seed=None, out=None, progress=True)`` -> ``RunResult``
+    (``.truth``, ``.gbas``, ``.nav``, ``.runs`` DataFrames, ``.summary``, ``.verdict``,
+    ``.plot()``, ``.report(dir)``);
+    ``campaign(scenario, runs=None, executor="local", scheduler=None, out=None)`` ->
+    ``CampaignResult`` (``.cells``, ``.claims``, ``.runs``, ``.figures``, ``.summary``);
+    ``replay(tlog, to=URL, speed=1.0)`` -> ``ReplayStats``.
+
 References: Groves, *Principles of GNSS, Inertial and Multisensor Integrated Navigation Systems*,
 2nd ed. (2013); RTCA DO-253 / ICAO Annex 10 Vol. I App. B; the paper above.
 """
 
 __version__ = "0.1.0"
+
+from cosim.api import (  # noqa: E402  (after the version: cosim.cli reads it first)
+    CampaignResult,
+    RunResult,
+    campaign,
+    load_scenario,
+    replay,
+    run,
+    with_overrides,
+)
+from cosim.errors import CosimError, InputError  # noqa: E402
+
+__all__ = [
+    "CampaignResult",
+    "CosimError",
+    "InputError",
+    "RunResult",
+    "__version__",
+    "campaign",
+    "load_scenario",
+    "replay",
+    "run",
+    "with_overrides",
+]

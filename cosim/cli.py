@@ -1,4 +1,5 @@
-"""The ``cosim`` command line: argument parsing only; the work is done by the layers below.
+"""The ``cosim`` command line: argument parsing and printing only; the work is the public API's
+(:mod:`cosim.api`: ``cosim.run``, ``cosim.campaign``, ``cosim.replay``) and the report's.
 
 Exit status: 0 success, 1 a run that could not finish (or a failed verdict where a command says
 so), 2 bad input (scenario, file, option) with one clear message and never a traceback.
@@ -7,7 +8,6 @@ so), 2 bad input (scenario, file, option) with one clear message and never a tra
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -15,17 +15,6 @@ from typing import Any
 
 from cosim import __version__
 from cosim.errors import CosimError, InputError
-
-
-def _call(module: str, name: str) -> Callable[..., Any]:
-    """The function ``module.name``, or a clear 'not built yet' error."""
-    try:
-        func: Callable[..., Any] = getattr(importlib.import_module(module), name)
-        return func
-    except (ModuleNotFoundError, AttributeError) as exc:
-        if isinstance(exc, ModuleNotFoundError) and not (exc.name or "").startswith("cosim"):
-            raise
-        raise CosimError(f"{module}.{name} is not built yet") from None
 
 
 def _emit(summary: dict[str, Any], text: str, as_json: bool) -> None:
@@ -66,75 +55,81 @@ _positive_int, _non_negative_int = _int_at_least(1), _int_at_least(0)
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
-    run_command = _call("cosim.run", "run_command")
-    summary, text, ok = run_command(
-        a.scenario,
-        out_dir=a.out,
+    import cosim
+    from cosim.io import default_run_dir
+
+    sc = cosim.load_scenario(a.scenario)
+    result = cosim.run(
+        sc,
         runs=a.runs,
         seed=a.seed,
+        out=a.out or default_run_dir(sc.scenario.name),
+        progress=not (a.json or a.no_progress),
         mavlink=a.mavlink,
         speed=1.0 if a.realtime else a.speed,
         telemetry_run=a.telemetry_run,
-        progress=not (a.json or a.no_progress),
     )
-    _emit(summary, text, a.json)
-    return 0 if ok or not a.strict else 1
+    _emit(result.summary, str(result), a.json)
+    return 0 if result.integrity_kept or not a.strict else 1
 
 
 def _cmd_campaign(a: argparse.Namespace) -> int:
-    run_campaign = _call("cosim.study.campaign", "campaign_command")
-    summary, text = run_campaign(
+    import cosim
+
+    result = cosim.campaign(
         a.scenario,
-        out_dir=a.out,
         runs=a.runs,
         executor=a.executor,
         scheduler=a.scheduler,
+        out=a.out,
+        workers=a.workers,
+        chunk_runs=a.chunk_runs,
         resume=a.resume,
         force=a.force,
-        chunk_runs=a.chunk_runs,
-        workers=a.workers,
         progress=not (a.json or a.no_progress),
     )
-    _emit(summary, text, a.json)
+    _emit(result.summary, str(result), a.json)
     return 0
 
 
 def _cmd_replay(a: argparse.Namespace) -> int:
-    replay_log = _call("cosim.telemetry.replay", "replay_log")
-    stats = replay_log(
-        Path(a.tlog),
-        a.to,
+    import cosim
+
+    stats = cosim.replay(
+        a.tlog,
+        to=a.to,
         speed=a.speed,
         from_s=a.from_s,
         to_s=a.to_s,
         progress=not (a.json or a.no_progress),
     )
-    summary = stats.as_dict() if hasattr(stats, "as_dict") else dict(vars(stats))
+    summary = stats.as_dict()
     text = (
-        f"replayed {summary.get('packets', 0)} packets to {a.to} "
-        f"({summary.get('bad_packets', 0)} bad packets skipped)"
+        f"replayed {summary['packets']} packets to {a.to} "
+        f"({summary['bad_packets']} bad packets skipped)"
     )
     _emit(summary, text, a.json)
     return 0
 
 
 def _cmd_report(a: argparse.Namespace) -> int:
-    build_report = _call("cosim.study.report", "report_command")
-    summary, text = build_report(Path(a.dir))
+    from cosim.study.report import report_command
+
+    summary, text = report_command(Path(a.dir))
     _emit(summary, text, a.json)
     return 0
 
 
 def _cmd_density(a: argparse.Namespace) -> int:
-    run_density_study = _call("cosim.study.density", "run_density_study")
-    fmt = _call("cosim.study.density", "format_density_summary")
+    from cosim.study.density import format_density_summary, run_density_study
+
     result = run_density_study(
         T_s=a.T_s,
         imu_counts=a.imu_counts,
         convention=a.convention,
         out_dir=Path(a.out) if a.out else None,
     )
-    _emit(result, fmt(result), a.json)
+    _emit(result, format_density_summary(result), a.json)
     return 0
 
 
@@ -152,7 +147,8 @@ def _cmd_scenarios(a: argparse.Namespace) -> int:
 
 
 def _cmd_bench(a: argparse.Namespace) -> int:
-    run_bench = _call("cosim.bench", "run_bench")
+    from cosim.bench import run_bench
+
     summary, text = run_bench(runs=a.runs, duration_s=a.duration_s)
     _emit(summary, text, a.json)
     return 0

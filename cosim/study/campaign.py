@@ -42,20 +42,18 @@ from tqdm import tqdm
 from cosim import __version__
 from cosim.errors import CosimError, InputError
 from cosim.io import (
-    default_run_dir,
     read_table,
     write_json_atomic,
     write_parquet_atomic,
     write_text_atomic,
 )
-from cosim.scenario import Scenario, load_scenario, scenario_to_toml
+from cosim.scenario import Scenario, scenario_to_toml
 from cosim.study import claims as claims_mod
 from cosim.study.cells import (
     CELL_KEYS,
     Cell,
     CellKind,
     ChunkTask,
-    campaign_base,
     plan_cells,
     plan_tasks,
     scenario_hash,
@@ -436,7 +434,7 @@ def format_summary(summary: dict[str, Any], out_dir: Path) -> str:
 
 
 @contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
+def sigterm_as_interrupt() -> Iterator[None]:
     """In the main thread, SIGTERM raises KeyboardInterrupt (the campaign stops its workers and
     the command exits 130; every finished chunk is kept for --resume)."""
     if threading.current_thread() is not threading.main_thread():
@@ -451,27 +449,6 @@ def _sigterm_as_interrupt() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
-
-
-def campaign_command(
-    scenario: str,
-    out_dir: str | None = None,
-    runs: int | None = None,
-    executor: str = "local",
-    scheduler: str | None = None,
-    resume: bool = False,
-    force: bool = False,
-    chunk_runs: int | None = None,
-    workers: int | None = None,
-    progress: bool = True,
-) -> tuple[dict[str, Any], str]:
-    """``cosim campaign``: load the scenario, run the campaign, return (summary, human text)."""
-    sc = campaign_base(load_scenario(scenario), runs, chunk_runs)
-    out = Path(out_dir) if out_dir else default_run_dir(f"{sc.scenario.name}-campaign")
-    with _sigterm_as_interrupt():
-        summary = run_campaign(sc, out, executor, scheduler, workers, resume, force, progress)
-    summary["out_dir"] = str(out)
-    return summary, format_summary(summary, out)
 
 
 def campaign_throughput(sc: Scenario, truth: Any, runs: int, workers: int | None = None) -> float:

@@ -5,19 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import cosim
 from cosim.nav import scoring as ig
-from cosim.run import run_scenario
-from cosim.scenario import default_scenario
 
 RUNS = 40  # × 3001 epochs (300 s at 10 Hz) = 120 040 run-epochs ≥ 1e5
 
 
 @pytest.mark.slow
 def test_ekf_monitor_gives_no_misleading_information_and_grows_through_the_outage() -> None:
-    sc = default_scenario().with_updates({"integrity": {"method": "ekf"}})
+    sc = cosim.load_scenario(**{"integrity.method": "ekf"})
     assert any(o.duration_s >= 10.0 for o in sc.gbas.outages)  # the scheduled 10 s outage
     with np.errstate(all="raise"):
-        res = run_scenario(sc, runs=RUNS, out_dir=None)
+        res = cosim.run(sc, runs=RUNS, progress=False)
     nav = res.nav
     assert len(nav) >= 100_000  # measured: 120 040
     s = ig.score_epochs(nav.err_d_m, nav.err_lat_m, nav.vpl_m, nav.lpl_m, nav.val_m, nav.lal_m)

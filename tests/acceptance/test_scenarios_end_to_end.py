@@ -5,9 +5,10 @@ import warnings
 import numpy as np
 import pytest
 
+import cosim
 from cosim import approach
 from cosim.metrics import run_statistics
-from cosim.run import run_scenario
+from cosim.runner import run_scenario
 from cosim.scenario import load_scenario, shipped_scenarios
 from cosim.sim import prepare_truth, simulate
 
@@ -21,7 +22,7 @@ def test_every_shipped_scenario_runs_a_few_seconds_cleanly(path):
     )
     with np.errstate(all="raise"), warnings.catch_warnings():
         warnings.simplefilter("error")
-        result = run_scenario(short, runs=2)
+        result = cosim.run(short, runs=2, progress=False)
     assert result.nav["t_s"].max() == pytest.approx(3.0)
     assert np.isfinite(result.nav[["err_n_m", "err_e_m", "err_d_m"]].to_numpy()).all()
 
@@ -49,8 +50,8 @@ def test_30s_outage_alerts_before_the_vertical_error_reaches_val():
 @pytest.mark.slow
 def test_imu_fault_is_isolated_and_integrity_kept():
     sc = load_scenario("edve-rwy26-imu-fault")
-    result = run_scenario(sc, runs=10)
-    stats = result.stats
+    result = cosim.run(sc, runs=10, progress=False)
+    stats = result.runs
     # detected within 1 s of the step at 100 s, IMU 1 isolated in every run
     assert ((stats["fdi_alarm_s"] >= 100.0) & (stats["fdi_alarm_s"] <= 101.0)).all()
     assert (stats["excluded_imu"] == 1).all()
@@ -62,7 +63,7 @@ def test_imu_fault_is_isolated_and_integrity_kept():
 @pytest.mark.slow
 def test_closed_loop_stays_stabilized():
     sc = load_scenario("edve-rwy26-closed-loop")
-    result = run_scenario(sc, runs=1)
+    result = run_scenario(sc, runs=1)  # the flown truth block: airspeed and attitude too
     flown = result.truth
     fas = approach.Fas.from_config(sc.approach)
     dev = approach.deviations(fas, flown.lat_rad, flown.lon_rad, flown.h_m)

@@ -24,6 +24,7 @@ import pytest
 from PIL import Image
 from support.browser import HEIGHT_PX, WIDTH_PX, PageReport, inspect_page
 
+import cosim
 from cosim import cli
 from cosim.errors import InputError
 from cosim.scenario import load_scenario
@@ -203,15 +204,25 @@ def test_report_command_redraws_a_campaign_and_cli_prints_json(small, capsys):
     assert json.loads(capsys.readouterr().out)["kind"] == "campaign"
 
 
+@pytest.mark.slow
+def test_campaign_result_is_the_directory_as_tables(small):
+    result = cosim.CampaignResult.from_directory(small.out)
+    assert list(result.cells.index) == list(small.summary["cells"])
+    assert (result.cells["runs"] == 20).all() and result.cells.index.name == "cell"
+    assert list(result.claims["claim"]) == [c["claim"] for c in small.summary["claims"]]
+    assert {"paper", "measured", "ci95", "agrees"} <= set(result.claims.columns)
+    assert len(result.runs) == 20 * len(result.cells)  # campaign.parquet: run × cell
+    assert len(result.figures) == 10 and result.report_html == small.out / "report" / "report.html"
+    assert result.verdict == small.summary["verdict"] and "improvement factor" in str(result)
+
+
 @pytest.fixture(scope="module")
 def run_dir(small):
     """A 3-run run directory of the small scenario, with its report drawn."""
-    from cosim.run import run_command
-
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("COSIM_CACHE_DIR", str(small.root / "cache"))
         out = small.root / "run"
-        run_command(str(small.scenario), out_dir=str(out), runs=3, progress=False)
+        cosim.run(small.scenario, runs=3, out=out, progress=False)
     summary, _ = report_command(out)
     return SimpleNamespace(out=out, summary=summary)
 

@@ -1,4 +1,5 @@
-"""One scenario end to end (``cosim run``): fly, sense, navigate, monitor, write the run directory.
+"""One scenario end to end (``cosim run``, :func:`cosim.run`): fly, sense, navigate, monitor,
+write the run directory.
 
 Open loop: all runs share the cached flight. Closed loop: one JSBSim per run, flown on that run's
 navigator (:func:`cosim.sim.simulate_closed_loop`). The run directory is DESIGN.md's, every file
@@ -107,7 +108,7 @@ class _TelemetryHook:
 
 
 @dataclass(frozen=True)
-class RunResult:
+class RunOutcome:
     """What ``cosim run`` produced: tables, per-run statistics, the summary and the verdict."""
 
     scenario: Scenario
@@ -134,7 +135,7 @@ def run_scenario(
     speed: float | None = None,
     telemetry_run: int | None = None,
     progress: bool = False,
-) -> RunResult:
+) -> RunOutcome:
     """Fly, sense, navigate and monitor ``runs`` Monte-Carlo runs; write the run directory.
 
     Open loop: all runs share the cached flight. Closed loop (``guidance = "navigator"``): each
@@ -170,7 +171,7 @@ def run_scenario(
         "integrity_kept": ok,
         "configs": {config_name(sc): cfg},
     }
-    result = RunResult(sc, flown, series, nav_table(series), gbas, stats, summary, out_dir)
+    result = RunOutcome(sc, flown, series, nav_table(series), gbas, stats, summary, out_dir)
     if out_dir is not None:
         _write_run_dir(result, tlog_tmp)
     return result
@@ -233,7 +234,7 @@ def _open_telemetry(
     return stream, (tmp if out_dir is not None else None)
 
 
-def _write_run_dir(result: RunResult, tlog_tmp: Path | None) -> None:
+def _write_run_dir(result: RunOutcome, tlog_tmp: Path | None) -> None:
     """The run directory of DESIGN.md, every file written atomically: data only (the figures
     cost more than the rest of a short run; ``cosim report DIR`` draws them into ``report/``)."""
     from cosim.flight import truth_to_table
@@ -253,9 +254,9 @@ def _write_run_dir(result: RunResult, tlog_tmp: Path | None) -> None:
     write_json_atomic(d / "summary.json", result.summary)  # last: its presence means complete
 
 
-def format_summary(result: RunResult) -> str:
-    """The short human summary ``cosim run`` prints."""
-    s = result.summary
+def format_summary(summary: dict[str, Any], out_dir: Path | None) -> str:
+    """The short human summary ``cosim run`` prints, from ``summary.json``'s content."""
+    s = summary
     lines = [f"cosim run: {s['scenario']}, {s['runs']} run(s), {s['wall_s']:.1f} s wall"]
     head = f"{'config':<14}{'err_h rms':>10}{'err_v rms':>10}{'err_v max':>10}{'VPL max':>9}{'LPL max':>9}{'alerts':>8}{'MI':>5}{'HMI':>5}{'bridged':>9}"
     lines.append(head)
@@ -266,37 +267,12 @@ def format_summary(result: RunResult) -> str:
             f"{c['hmi_epochs']:>5d}{c['longest_bridged_outage_s']:>8.1f}s"
         )
     lines.append(("verdict: " if s["integrity_kept"] else "VERDICT: ") + s["verdict"])
-    if result.out_dir is not None:
+    if out_dir is not None:
         lines.append(
-            f"files: {result.out_dir}/ (nav.parquet, gbas.parquet, truth.parquet, runs.parquet, "
-            f"summary.json, telemetry.tlog); figures: cosim report {result.out_dir}"
+            f"files: {out_dir}/ (nav.parquet, gbas.parquet, truth.parquet, runs.parquet, "
+            f"summary.json, telemetry.tlog); figures: cosim report {out_dir}"
         )
     return "\n".join(lines)
-
-
-def run_command(
-    scenario: str | None,
-    out_dir: str | None = None,
-    runs: int = 1,
-    seed: int | None = None,
-    mavlink: str | None = None,
-    speed: float | None = None,
-    telemetry_run: int | None = None,
-    progress: bool = True,
-) -> tuple[dict[str, Any], str, bool]:
-    """``cosim run``: load, check the output directory, run, write; ``(summary, text, ok)``."""
-    from cosim.io import default_run_dir
-    from cosim.scenario import default_scenario, load_scenario
-
-    sc = default_scenario() if scenario is None else load_scenario(scenario)
-    if seed is not None:
-        sc = sc.with_updates({"scenario": {"seed": seed}})
-    out = Path(out_dir) if out_dir else default_run_dir(sc.scenario.name)
-    _check_out_dir(out)
-    result = run_scenario(
-        sc, runs, out, mavlink=mavlink, speed=speed, telemetry_run=telemetry_run, progress=progress
-    )
-    return result.summary, format_summary(result), bool(result.summary["integrity_kept"])
 
 
 _RUN_FILES = {
@@ -312,7 +288,7 @@ _RUN_FILES = {
 }
 
 
-def _check_out_dir(out: Path) -> None:
+def check_run_dir(out: Path) -> None:
     """Refuse a directory that holds anything but an earlier run's files (nothing is lost)."""
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a directory")
