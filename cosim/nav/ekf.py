@@ -52,7 +52,14 @@ N_NAV_STATES = 15  # the navigation error states (the navigator's public P)
 N_STATES = 18
 POS, VEL, ATT, BA, BG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 FIX = slice(15, 18)
-FIX_WHITE_FRACTION = 0.01  # white share of the fix covariance in the update (regularizes S)
+# White share of the fix covariance in the update: it only keeps S regular. The emulator's
+# smoothed fix errors have no white part, and over 0.5 s the Gauss–Markov increment is already
+# 1 − e^(−2·0.5/100) ≈ 1 % of the variance, so a 1 % white share doubled the innovation variance
+# the filter expected (innovations at 0.67 of their σ, lag-1 correlation 0.38, 50 runs with
+# gbas.error_fraction = 1); at 1e-4 they are white and consistent (σ ratio 0.99, lag-1 0.006),
+# which the airborne fix monitor's false-alarm probability needs. The navigation errors and
+# their σ do not change (RMS err/σ N, E, D 1.13, 0.98, 0.98 either way, 100 runs).
+FIX_WHITE_FRACTION = 1e-4
 SPECIFIC_FORCE_TAU_S = 1.0  # low-pass of the specific force in F: white noise 0.018 → 0.004 m/s²
 SPECIFIC_FORCE_SHRINK = 6.0  # k of jacobian_specific_force: P(χ²(2) > 6) = 5 %
 STATE_NAMES = (
