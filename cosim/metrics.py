@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from cosim.nav import scoring
 from cosim.sim import Series
+from cosim.threat_metrics import summarize_threats, threat_statistics
 
 Array = NDArray[np.float64]
 
@@ -89,6 +90,7 @@ def run_statistics(series: Series) -> pd.DataFrame:
             "other_vpl_max_m": _finite_max(s.vpl_other_m),
             "fdi_alarm_s": s.fdi_alarm_s,
             "excluded_imu": s.excluded_imu[:, -1],
+            **threat_statistics(s),  # the GBAS threats and the INS monitor of the fix
         }
     df = pd.DataFrame(table)
     df["availability"] = 1.0 - df["unavailable_epochs"] / df["epochs"]
@@ -121,6 +123,7 @@ def summarize_runs(stats: pd.DataFrame) -> dict[str, Any]:
         "other_method_mi_epochs": int(stats["other_mi_epochs"].sum()),
         "other_method_alert_epochs": int(stats["other_alert_epochs"].sum()),
         "other_method_vpl_max_m": float(stats["other_vpl_max_m"].max()),
+        **summarize_threats(stats),  # the GBAS threats and the INS monitor of the fix
     }
 
 
@@ -162,6 +165,10 @@ def nav_table(series: Series) -> pd.DataFrame:
     cols[f"lpl_{s.other_method}_m"] = s.lpl_other_m.ravel()
     cols["tse_vert_m"], cols["tse_lat_m"] = s.tse_vert_m.ravel(), s.tse_lat_m.ravel()
     cols["fte_vert_m"], cols["fte_lat_m"] = s.est_dev_vert_m.ravel(), s.est_dev_lat_m.ravel()
+    # the INS monitor of the GBAS fix: the fix kept out, the tests' statistic / threshold
+    cols["fix_excluded"] = s.fix_excluded.ravel()
+    cols["fix_test_ratio"] = s.fix_test_ratio.ravel()
+    cols["window_test_ratio"] = s.window_test_ratio.ravel()
     return pd.DataFrame(cols)
 
 

@@ -48,6 +48,7 @@ class _TelemetryHook:
         self._ltp_h_m = sc.approach.ltp_h_m
         self._dt_s = 1.0 / sc.imu.rate_hz
         self._fix = (np.nan, np.nan, np.nan)
+        self._fix_ratio = np.nan
 
     def __call__(
         self, e: int, t: float, stages: Stages, samples: Any, integ: Any, fixes: GbasFixes, j: int
@@ -62,6 +63,9 @@ class _TelemetryHook:
                 if available
                 else (np.nan, np.nan, np.nan)
             )
+        mon = stages.fix_monitor
+        if mon is not None and j >= 0 and stages.fix_state is not None:
+            self._fix_ratio = float(stages.fix_state.ratio[r])
         roll, pitch, yaw = (float(a[r]) for a in geo.quat_to_euler(st.q_nb))
         if samples is None:
             k = stages.imu.count
@@ -103,6 +107,8 @@ class _TelemetryHook:
             innovation_ratio=float(nav.last_innovation_ratio[r]),
             fdi_alarm=fdi is not None and bool(fdi.alarm[r]),
             excluded_imu=-1 if fdi is None else int(fdi.isolated_imu[r]),
+            fix_excluded=mon is not None and available and bool(mon.latched[r]),
+            fix_test_ratio=self._fix_ratio,
         )
         self._stream.emit(ep)
 

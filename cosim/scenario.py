@@ -327,6 +327,15 @@ class IntegrityConfig(_Section):
     # and the velocity error then (the paper assumes 0)
     analytic_b1_0_sigma_mps2: float = Field(PAPER_FIG1_B1_0_SIGMA_MPS2, ge=0.0, le=1.0)
     analytic_v0_sigma_mps: float = Field(0.0, ge=0.0, le=10.0)
+    # the airborne INS monitor of the GBAS fix (cosim.nav.fix_monitor): each fix's innovation
+    # against the INS prediction, and the sum over the last window_s (0: no window test), tested
+    # at this false-alarm probability per test; a detection excludes GBAS for the rest of the
+    # approach (exclude = false: observe only)
+    ins_monitor: bool = False
+    ins_monitor_test: Literal["vertical", "vertical-lateral", "chi2"] = "vertical"
+    ins_monitor_p_false_alarm: float = Field(1e-7, gt=0.0, lt=0.5)
+    ins_monitor_window_s: float = Field(5.0, ge=0.0, le=120.0)
+    ins_monitor_exclude: bool = True
 
 
 class CampaignConfiguration(_Section):
@@ -469,6 +478,13 @@ class Scenario(_Section):
         check_threats_fit(
             self.gbas.threats, self.scenario.duration_s, self.gbas.reference_receivers
         )
+        window = self.integrity.ins_monitor_window_s * self.gbas.update_rate_hz
+        if abs(window - round(window)) > 1e-6:
+            raise ValueError(
+                f"integrity.ins_monitor_window_s = {self.integrity.ins_monitor_window_s!r}: must "
+                "be a whole multiple of the GBAS interval 1/gbas.update_rate_hz = "
+                f"{1.0 / self.gbas.update_rate_hz:g} s"
+            )
         return self
 
     def with_updates(self, updates: dict[str, Any]) -> Scenario:

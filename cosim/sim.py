@@ -25,6 +25,7 @@ from cosim import approach, geo
 from cosim.errors import InputError
 from cosim.flight import Flight, Truth, TruthBlock, cached_truth, concat_blocks
 from cosim.nav.fdi import ParityFdi
+from cosim.nav.fix_monitor import FixMonitor, FixMonitorParams, MonitorEpoch, fix_statistics
 from cosim.nav.fusion import fuse, fused_error_model
 from cosim.nav.integrity import IntegrityMonitor
 from cosim.nav.navigator import Navigator, NavigatorParams, initial_state_from_truth
@@ -115,6 +116,14 @@ class Series:
     other_method: str
     vpl_other_m: Array  # (R, E)
     lpl_other_m: Array
+    # the airborne INS monitor of the GBAS fix ([integrity] ins_monitor): per epoch the fix was
+    # there and kept out, the test ratios (statistic / threshold, NaN where not tested); per run
+    # the first alarm [s] and the counts of tests and alarms (per fix, window)
+    fix_excluded: NDArray[np.bool_]  # (R, E)
+    fix_test_ratio: Array  # (R, E)
+    window_test_ratio: Array  # (R, E)
+    ins_detect_s: Array  # (R,)
+    ins_tests: NDArray[np.int64]  # (R, 4): tests, alarms, window tests, window alarms
     gbas: GbasGeometry  # at the J GBAS epochs, shared by the runs
     gbas_err_ned_m: Array  # (R, J, 3) fix − truth antenna, NaN where no fix
 
@@ -163,6 +172,8 @@ class Stages:
     nav: Navigator
     monitor: IntegrityMonitor
     monitor_other: IntegrityMonitor  # the other method, recorded beside for the comparison
+    fix_monitor: FixMonitor | None = None  # the INS monitor of the GBAS fix
+    fix_state: MonitorEpoch | None = None  # its latest output
     fdi_state: Any = None  # the FDI's latest output
 
 
@@ -184,7 +195,26 @@ def _make_stages(sc: Scenario, truth: TruthBlock, runs: NDArray[np.int64]) -> St
     nav = Navigator(params, state0, P0, float(truth.t_s[0]), runs=runs)
     monitor = IntegrityMonitor.from_scenario(sc, fused)
     other = sc.with_updates({"integrity": {"method": other_method(sc)}})
-    return Stages(imu, fdi, nav, monitor, IntegrityMonitor.from_scenario(other, fused))
+    stages = Stages(imu, fdi, nav, monitor, IntegrityMonitor.from_scenario(other, fused))
+    if sc.integrity.ins_monitor:
+        stages.fix_monitor = FixMonitor(FixMonitorParams.from_scenario(sc), runs.size)
+    return stages
+
+
+def _monitor_fixes(
+    stages: Stages, rec: _Recorder, e: int, t_s: float, fix: tuple[Array, Array, Array, Array]
+) -> NDArray[np.bool_]:
+    """The INS monitor's tests of this epoch's fixes against the navigator's prediction;
+    returns which runs use their fix (and records the tests)."""
+    mon = stages.fix_monitor
+    assert mon is not None
+    present = np.ones(rec.fix_excluded.shape[0], dtype=bool)
+    pred = stages.nav.predict_fix(*fix, present)
+    out = mon.step(t_s, present, fix_statistics(mon.params, pred.innovation_ned_m, pred.S_ned_m2))
+    stages.fix_state = out
+    rec.fix_excluded[:, e], rec.fix_ratio[:, e] = out.excluded, out.ratio
+    rec.window_ratio[:, e] = out.window_ratio
+    return out.use
 
 
 def other_method(sc: Scenario) -> str:
@@ -203,6 +233,8 @@ class _Recorder:
         self.vpl_alert, self.lpl_alert = np.empty((R, E), bool), np.empty((R, E), bool)
         self.excluded = np.full((R, E), -1, np.int64)
         self.fdi_alarm_s = np.full(R, np.nan)
+        self.fix_excluded = np.zeros((R, E), bool)
+        self.fix_ratio, self.window_ratio = np.full((R, E), np.nan), np.full((R, E), np.nan)
 
     def put(self, e: int, stages: Stages, integ: Any, other: Any) -> None:
         st = stages.nav.state
@@ -291,12 +323,15 @@ def simulate(
         t = e / sc.navigator.output_rate_hz
         j = e // clock.gbas_every  # the latest GBAS epoch
         fix_now = e % clock.gbas_every == 0 and bool(g.available[j])
+        use = np.full(runs.size, fix_now)
         if fix_now:
             lat, lon, h = source.fix(fixes, j)
-            stages.nav.update(lat, lon, h, g.cov_ned_m2[j], np.ones(runs.size, dtype=bool))
+            if stages.fix_monitor is not None:
+                use = _monitor_fixes(stages, rec, e, t, (lat, lon, h, g.cov_ned_m2[j]))
+            stages.nav.update(lat, lon, h, g.cov_ned_m2[j], use)
         args = (
             t,
-            fix_now,
+            use,
             g.vpl_m[j],
             g.lpl_m[j],
             g.sigma_vert_m[j],
@@ -317,7 +352,7 @@ def simulate(
     flown = source.flown()
     if flown_out is not None:
         flown_out["flown"] = flown
-    return _series(sc, flown, clock, runs, rec, fixes)
+    return _series(sc, flown, clock, runs, rec, fixes, stages.fix_monitor)
 
 
 class NavPositionSource:
@@ -405,6 +440,7 @@ def _series(
     runs: NDArray[np.int64],
     rec: _Recorder,
     fixes: GbasFixes,
+    fm: FixMonitor | None = None,
 ) -> Series:
     """Errors against the truth, formed once for the whole batch."""
     g = fixes.geometry
@@ -448,6 +484,11 @@ def _series(
         other_method=other_method(sc),
         vpl_other_m=rec.vpl_other,
         lpl_other_m=rec.lpl_other,
+        fix_excluded=rec.fix_excluded,
+        fix_test_ratio=rec.fix_ratio,
+        window_test_ratio=rec.window_ratio,
+        ins_detect_s=(np.full(runs.size, np.nan) if fm is None else fm.detect_s.copy()),
+        ins_tests=(np.zeros((runs.size, 4), np.int64) if fm is None else fm.counts()),
         gbas=fixes.geometry,
         gbas_err_ned_m=fixes.err_ned_m,
     )

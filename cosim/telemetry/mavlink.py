@@ -94,6 +94,8 @@ class TelemetryEpoch:
     IMUs: ``imu_accel_mps2 (K, 3)`` specific force, ``imu_gyro_radps (K, 3)`` angular rate,
     each in its IMU's axes. Estimator: ``innovation_ratio`` (normalised innovation test ratio,
     1 = at the gate), ``fdi_alarm`` (IMU fault detected), ``excluded_imu`` (index, −1 none).
+    INS monitor of the GBAS fix: ``fix_excluded`` (a fix is there and the monitor keeps it out),
+    ``fix_test_ratio`` (its test statistic / threshold at the latest fix; NaN: not tested).
     """
 
     t_s: float
@@ -129,6 +131,8 @@ class TelemetryEpoch:
     innovation_ratio: float
     fdi_alarm: bool
     excluded_imu: int
+    fix_excluded: bool = False
+    fix_test_ratio: float = math.nan
 
 
 # periodic message -> the ``[telemetry]`` scenario key of its rate (Hz of simulated time)
@@ -321,6 +325,8 @@ def estimator_status(ep: TelemetryEpoch, epoch_utc: datetime) -> mavlink2.MAVLin
         flags |= mavlink2.ESTIMATOR_POS_VERT_ABS
     if ep.fdi_alarm:
         flags |= mavlink2.ESTIMATOR_ACCEL_ERROR
+    if ep.fix_excluded:  # the INS monitor keeps the GBAS fix out: a GNSS glitch
+        flags |= mavlink2.ESTIMATOR_GPS_GLITCH
     s_n, s_e, s_d = (float(s) for s in ep.sigma_ned_m)
     ratio = float(ep.innovation_ratio)
     return mavlink2.MAVLink_estimator_status_message(
@@ -372,6 +378,8 @@ def events(prev: TelemetryEpoch | None, ep: TelemetryEpoch) -> list[tuple[Severi
         out.append((Severity.ERROR, f"IMU fault detected t={ep.t_s:.1f}s"))
     if ep.excluded_imu >= 0 and (prev is None or prev.excluded_imu != ep.excluded_imu):
         out.append((Severity.ERROR, f"IMU {ep.excluded_imu} excluded t={ep.t_s:.1f}s"))
+    if ep.fix_excluded and (prev is None or not prev.fix_excluded):
+        out.append((Severity.ERROR, f"GBAS fault: fix excluded by INS t={ep.t_s:.1f}s"))
     return out
 
 

@@ -227,3 +227,20 @@ def test_bad_signing_key_length_is_refused() -> None:
 def test_bad_rates_in_the_scenario_name_the_field(rate) -> None:
     with pytest.raises(InputError, match=r"telemetry\.gps_raw_hz"):
         validate_scenario({"telemetry": {"gps_raw_hz": rate}})
+
+
+def test_gbas_fix_excluded_by_the_ins_monitor_is_a_glitch_and_one_statustext(epochs) -> None:
+    """From 9 s the INS monitor keeps the GBAS fix out: ESTIMATOR_STATUS carries
+    ESTIMATOR_GPS_GLITCH from then on, and one ERROR STATUSTEXT says so when it starts."""
+    from dataclasses import replace
+
+    marked = [replace(ep, fix_excluded=ep.t_s >= 9.0 - 1e-9) for ep in epochs]
+    packets, epoch_of = _encode(marked)
+    msgs = list(zip(_decode_all(packets), epoch_of, strict=True))
+    texts = [m.text for m, _ in msgs if m.get_type() == "STATUSTEXT" and "GBAS fault" in m.text]
+    assert texts == ["GBAS fault: fix excluded by INS t=9.0s"]
+    status = [(m, ep) for m, ep in msgs if m.get_type() == "ESTIMATOR_STATUS"]
+    assert status and all(
+        bool(m.flags & mavlink2.ESTIMATOR_GPS_GLITCH) == ep.fix_excluded for m, ep in status
+    )
+    assert any(ep.fix_excluded for _, ep in status) and not all(ep.fix_excluded for _, ep in status)
