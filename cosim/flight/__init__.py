@@ -14,7 +14,6 @@ Public API (the sim loop and the command line call these):
 from cosim.flight.cache import cached_truth, flight_key
 from cosim.flight.fdm import shipped_models
 from cosim.flight.flight import Flight, FlightEnvelopeError, PositionSource, fly
-from cosim.flight.plot import plot_profile
 from cosim.flight.truth import (
     TRUTH_COLUMNS,
     Truth,
@@ -40,3 +39,13 @@ __all__ = [
     "truth_from_table",
     "truth_to_table",
 ]
+
+
+def __getattr__(name: str) -> object:
+    """``plot_profile`` on first use: matplotlib costs more than a short run, and ``cosim run``
+    draws no figure (``cosim report`` does)."""
+    if name == "plot_profile":
+        from cosim.flight.plot import plot_profile
+
+        return plot_profile
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

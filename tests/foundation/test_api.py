@@ -145,3 +145,19 @@ def test_replay_sends_a_run_telemetry(short_runs):
     assert stats.duration_s == pytest.approx(60.0, abs=0.5)
     with pytest.raises(cosim.InputError):
         cosim.replay(on_disk.out / "telemetry.tlog", speed=0.0)
+
+
+@pytest.mark.slow
+def test_a_run_directory_costs_no_plotting(tmp_path):
+    """``cosim run`` writes data only (figures come from ``cosim report``), so it never pays
+    for importing matplotlib."""
+    code = (
+        "import sys, cosim; "
+        f"cosim.run(cosim.load_scenario(**{SHORT!r}), out=sys.argv[1], progress=False); "
+        "print(sorted({m.split('.')[0] for m in sys.modules} & {'matplotlib', 'PIL'}))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(tmp_path / "run")], capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[]" and (tmp_path / "run" / "summary.json").is_file()
