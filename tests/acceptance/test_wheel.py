@@ -46,7 +46,13 @@ def installed(tmp_path_factory):
     _run([sys.executable, "-m", *pip_wheel, str(src)], tmp, env)  # a path: "src" names a package
     (wheel,) = (tmp / "dist").glob("cosim-*.whl")
     venv = tmp / "venv"
-    _run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], tmp, env)
+    # no pip of its own: the system's pip, seen through the system site-packages, installs into
+    # the interpreter that runs it (the venv's)
+    _run(
+        [sys.executable, "-m", "venv", "--system-site-packages", "--without-pip", str(venv)],
+        tmp,
+        env,
+    )
     vpython = venv / "bin" / "python"
     _run(
         [str(vpython), "-m", "pip", "install", "--no-deps", "--no-build-isolation", str(wheel)],
@@ -83,11 +89,22 @@ def test_installed_wheel_lists_and_runs_the_shipped_scenarios(installed, tmp_pat
     assert names[0] == "edve-rwy26"
 
     run = ["run", "--json", "--no-progress", "--out"]
-    from_wheel = json.loads(_run([str(bindir / "cosim"), *run, "w"], elsewhere, env))
     checkout_env = {**env, "PYTHONPATH": str(ROOT)}
-    from_checkout = json.loads(
-        _run([sys.executable, "-m", "cosim", *run, str(tmp_path / "e")], ROOT, checkout_env)
+    checkout = subprocess.Popen(  # the editable install's run, beside the wheel's
+        [sys.executable, "-m", "cosim", *run, str(tmp_path / "e")],
+        cwd=ROOT,
+        env=checkout_env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
+    try:
+        from_wheel = json.loads(_run([str(bindir / "cosim"), *run, "w"], elsewhere, env))
+        stdout, stderr = checkout.communicate(timeout=600)
+    finally:
+        checkout.kill()
+    assert checkout.returncode == 0, stderr[-4000:]
+    from_checkout = json.loads(stdout)
     assert (elsewhere / "w" / "summary.json").is_file()
     # the same experiment: every field but the wall time, bit for bit
     from_wheel.pop("wall_s"), from_checkout.pop("wall_s")
