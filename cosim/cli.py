@@ -139,9 +139,19 @@ def _cmd_scenarios(a: argparse.Namespace) -> int:
     rows = []
     for path in shipped_scenarios():
         sc = load_scenario(path)
-        rows.append({"name": path.stem, "path": str(path), "description": sc.scenario.description})
+        rows.append(
+            {
+                "name": path.stem,
+                "path": str(path),
+                "aircraft": Path(sc.aircraft.model).name,
+                "description": sc.scenario.description,
+            }
+        )
     width = max((len(r["name"]) for r in rows), default=0)
-    text = "\n".join(f"{r['name']:<{width}}  {r['description']}" for r in rows)
+    wide = max((len(r["aircraft"]) for r in rows), default=0)
+    text = "\n".join(
+        f"{r['name']:<{width}}  {r['aircraft']:<{wide}}  {r['description']}" for r in rows
+    )
     _emit({"scenarios": rows}, text, a.json)
     return 0
 

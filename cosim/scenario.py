@@ -12,15 +12,25 @@ the value and what is allowed (the command line exits with status 2).
 from __future__ import annotations
 
 import difflib
+import hashlib
 import importlib.resources
-import importlib.util
+import json
 import math
 import tomllib
 from datetime import UTC, datetime
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, Literal, get_args
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from cosim.authorities import (
     PAPER_FIG1_B1_0_SIGMA_MPS2,
@@ -28,6 +38,15 @@ from cosim.authorities import (
     PAPER_TEXT_ACCEL_GM_SIGMA_MG,
 )
 from cosim.errors import CosimError, InputError
+from cosim.installation import (
+    CO_LOCATED,
+    INSTALLATION_FILE,
+    Installation,
+    imu_mounts,
+    load_installation,
+    looks_like_path,
+    resolve_model_dir,
+)
 from cosim.scenario_threats import THREAT_KINDS, Threat, check_threats_fit
 
 DEFAULT_SCENARIO = "edve-rwy26"
@@ -77,30 +96,82 @@ class ApproachConfig(_Section):
 
 
 class AircraftConfig(_Section):
-    """``[aircraft]``: the JSBSim model, where the approach starts and how it is flown."""
+    """``[aircraft]``: the aircraft flown, where the approach starts and how it is guided.
+
+    ``model`` is a shipped aircraft (``aircraft/<model>/``: 737, DHC6, c310) or the path of a
+    directory holding an ``installation.toml`` (relative to the scenario file). What is the
+    aircraft's — the JSBSim model, the approach configuration, where the IMUs and the GNSS antenna
+    sit, the guidance gains — comes from that file (:mod:`cosim.installation`);
+    ``[aircraft.installation]`` overrides any of its values (a partial ``installation.toml``),
+    and :attr:`resolved` is the result. ``imu_set`` chooses where the IMUs sit: ``co-located``
+    (every IMU at the CG: the paper) or a set of the installation.
+    """
 
     model: str = "737"
     start_distance_m: float = Field(22000.0, gt=0.0, le=60000.0)
     start_height_offset_m: float = Field(0.0, ge=-300.0, le=300.0)
-    approach_speed_kcas: float = Field(140.0, gt=40.0, le=250.0)
-    flaps_norm: float = Field(1.0, ge=0.0, le=1.0)
-    gear_down: bool = True
     guidance: Literal["truth", "navigator"] = "truth"
-    gnss_antenna_b_m: tuple[float, float, float] = (5.0, 0.0, -2.5)
     # JSBSim integrates at this multiple of [imu] rate_hz (400 Hz at the default 100 Hz)
     jsbsim_steps_per_sample: int = Field(4, ge=1, le=20)
     guidance_rate_hz: float = Field(20.0, gt=0.0, le=100.0)  # GLS guidance (deviations) rate
-    stall_alpha_deg: float = Field(15.0, gt=5.0, le=30.0)  # flight envelope: above it a stall
-    flare_height_m: float = Field(9.0, ge=0.0, le=30.0)  # flare: CG height above touchdown
+    installation: dict[str, Any] = {}  # overrides of the aircraft's installation.toml
+    imu_set: str = CO_LOCATED
 
     @field_validator("model")
     @classmethod
-    def _shipped_model(cls, v: str) -> str:
-        models = _jsbsim_models()
-        if models and v not in models:
-            shipped = ", ".join(models)
-            raise ValueError(f"not a JSBSim model of the installed wheel; shipped: {shipped}")
+    def _aircraft(cls, v: str) -> str:
+        try:
+            d = resolve_model_dir(v)
+        except InputError as exc:
+            raise ValueError(str(exc).split(": ", 1)[1]) from None
+        return str(d) if looks_like_path(v) else v
+
+    @field_validator("installation")
+    @classmethod
+    def _installation(cls, v: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
+        model = info.data.get("model")
+        if model is not None:  # else the model's own error is reported
+            try:
+                resolved_installation(model, v)
+            except InputError as exc:
+                text = str(exc)
+                if not text.startswith("scenario: "):
+                    raise  # an error of the aircraft's own file: it names the file
+                raise ValueError(text.removeprefix("scenario: aircraft.installation.")) from None
         return v
+
+    @field_validator("imu_set")
+    @classmethod
+    def _imu_set(cls, v: str, info: ValidationInfo) -> str:
+        model, over = info.data.get("model"), info.data.get("installation")
+        if model is not None and over is not None:
+            names = resolved_installation(model, over).set_names()
+            if v not in names:
+                raise ValueError(
+                    f"not an IMU set of aircraft {model!r}; allowed: {', '.join(names)}"
+                )
+        return v
+
+    @property
+    def resolved(self) -> Installation:
+        """The aircraft's installation with this scenario's overrides merged in."""
+        return resolved_installation(self.model, self.installation)
+
+    @property
+    def directory(self) -> Path:
+        """The aircraft's directory."""
+        return resolve_model_dir(self.model)
+
+
+def resolved_installation(model: str, overrides: dict[str, Any]) -> Installation:
+    """The installation of aircraft ``model`` (name or directory) with ``overrides`` merged in."""
+    key = json.dumps(overrides, sort_keys=True, default=str)
+    return _resolved(str(resolve_model_dir(model)), key)
+
+
+@lru_cache(maxsize=64)
+def _resolved(directory: str, overrides_json: str) -> Installation:
+    return load_installation(Path(directory), json.loads(overrides_json))
 
 
 class EnvironmentConfig(_Section):
@@ -120,15 +191,6 @@ class EnvironmentConfig(_Section):
         if self.gust_speed_kt > 0.0 and self.gust_duration_s <= 0.0:
             raise ValueError("a gust (gust_speed_kt > 0) needs gust_duration_s > 0")
         return self
-
-
-def _jsbsim_models() -> list[str]:
-    """Aircraft of the installed jsbsim wheel (``aircraft/<name>/<name>.xml``), not imported."""
-    spec = importlib.util.find_spec("jsbsim")
-    if spec is None or not spec.submodule_search_locations:
-        return []
-    root = Path(next(iter(spec.submodule_search_locations))) / "aircraft"
-    return sorted(d.name for d in root.iterdir() if (d / f"{d.name}.xml").is_file())
 
 
 class GyroErrors(_Section):
@@ -193,7 +255,6 @@ class ImuConfig(_Section):
     count: int = Field(3, ge=1, le=12)
     mounting: str = "aligned"
     mounting_euler_deg: list[tuple[float, float, float]] | None = None
-    lever_arm_b_m: list[tuple[float, float, float]] | None = None
     rate_hz: float = Field(100.0, ge=10.0, le=2000.0)
     gyro: GyroErrors = GyroErrors()
     accel: AccelErrors = AccelErrors()
@@ -209,10 +270,11 @@ class ImuConfig(_Section):
 
     @model_validator(mode="after")
     def _consistent(self) -> ImuConfig:
-        for name in ("mounting_euler_deg", "lever_arm_b_m"):
-            rows = getattr(self, name)
-            if rows is not None and len(rows) != self.count:
-                raise ValueError(f"{name} has {len(rows)} rows for count = {self.count} IMUs")
+        rows = self.mounting_euler_deg
+        if rows is not None and len(rows) != self.count:
+            raise ValueError(
+                f"mounting_euler_deg has {len(rows)} rows for count = {self.count} IMUs"
+            )
         if self.mounting == "custom" and self.mounting_euler_deg is None:
             raise ValueError("mounting = 'custom' needs mounting_euler_deg (one row per IMU)")
         preset_count = {"single": 1, "orthogonal-3": 3}.get(self.mounting)
@@ -460,6 +522,14 @@ class Scenario(_Section):
     telemetry: TelemetryConfig = TelemetryConfig()
 
     @model_validator(mode="after")
+    def _imus_fit_the_installation(self) -> Scenario:
+        try:
+            imu_mounts(self.aircraft.resolved, self.aircraft.imu_set, self.imu.count)
+        except InputError as exc:
+            raise ValueError(str(exc)) from None
+        return self
+
+    @model_validator(mode="after")
     def _outages_fit(self) -> Scenario:
         timed = sorted(
             (o.start_s, o.start_s + o.duration_s)
@@ -537,10 +607,28 @@ def _tag_of(model: type[BaseModel]) -> Any:
     return args[0] if len(args) == 1 else None
 
 
+# [aircraft] keys that moved to the aircraft's installation.toml (issue 17)
+_MOVED_TO_INSTALLATION = {
+    "approach_speed_kcas": "[aircraft.installation.approach] speed_kcas",
+    "flaps_norm": "[aircraft.installation.approach] flaps_norm",
+    "gear_down": "[aircraft.installation.approach] gear_down",
+    "stall_alpha_deg": "[aircraft.installation.approach] stall_alpha_deg",
+    "flare_height_m": "[aircraft.installation.approach] flare_height_m",
+    "gnss_antenna_b_m": "[aircraft.installation.gnss_antenna] location_in (structural frame)",
+}
+
+
 def _format_error(source: str, err: dict[str, Any]) -> str:
     loc = tuple(err["loc"])
     model, path = _locate(loc)
     msg = err["msg"].removeprefix("Value error, ")
+    if err["type"] == "extra_forbidden" and loc[:1] == ("aircraft",) and len(loc) == 2:
+        moved = _MOVED_TO_INSTALLATION.get(str(loc[-1]))
+        if moved is not None:
+            return (
+                f"{source}: '{path}' is the aircraft's now (aircraft/<model>/installation.toml); "
+                f"a scenario overrides it as {moved}"
+            )
     if err["type"] == "extra_forbidden":
         valid = sorted(model.model_fields) if model is not None else []
         near = difflib.get_close_matches(str(loc[-1]), valid, n=1)
@@ -618,6 +706,12 @@ def load_scenario(path: str | Path) -> Scenario:
         raise InputError(f"{p}: TOML syntax error: {exc}") from None
     except UnicodeDecodeError as exc:
         raise InputError(f"{p}: not a UTF-8 text file ({exc.reason})") from None
+    aircraft = data.get("aircraft")
+    if isinstance(aircraft, dict) and isinstance(aircraft.get("model"), str):
+        model = aircraft["model"]
+        if looks_like_path(model) and not Path(model).expanduser().is_absolute():
+            # a user's aircraft directory is found next to the scenario file
+            data["aircraft"] = {**aircraft, "model": str(p.resolve().parent / model)}
     return validate_scenario(data, str(p))
 
 
@@ -679,8 +773,18 @@ def _is_tables(v: Any) -> bool:
 
 
 def scenario_to_toml(sc: Scenario) -> str:
-    """The fully resolved scenario as TOML text (defaults filled in; loads back equal)."""
-    out = ["# cosim scenario, fully resolved (every default filled in)", ""]
+    """The fully resolved scenario as TOML text (defaults filled in; loads back equal).
+
+    A comment names the aircraft's installation file and the SHA-256 of the installation as
+    resolved, so an edited aircraft file changes the text (and any hash of it).
+    """
+    resolved = json.dumps(sc.aircraft.resolved.model_dump(), sort_keys=True, default=str)
+    digest = hashlib.sha256(resolved.encode("utf-8")).hexdigest()
+    out = [
+        "# cosim scenario, fully resolved (every default filled in)",
+        f"# aircraft: {sc.aircraft.directory / INSTALLATION_FILE} (resolved sha256 {digest})",
+        "",
+    ]
     for section, table in sc.model_dump().items():
         _toml_table(section, table, out)
     return "\n".join(out)

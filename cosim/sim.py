@@ -23,7 +23,8 @@ from numpy.typing import NDArray
 
 from cosim import approach, geo
 from cosim.errors import InputError
-from cosim.flight import Flight, Truth, TruthBlock, cached_truth, concat_blocks
+from cosim.flight import Flight, Truth, TruthBlock, cached_truth, concat_blocks, increments_at
+from cosim.installation import imu_mounts, structural_to_body_m
 from cosim.nav.fdi import ParityFdi
 from cosim.nav.fix_monitor import FixMonitor, FixMonitorParams, MonitorEpoch, fix_statistics
 from cosim.nav.fusion import fuse, fused_error_model
@@ -133,11 +134,52 @@ class Series:
 
 
 def _antenna_positions(
-    truth: TruthBlock, idx: NDArray[np.int64], lever_b_m: Array
+    truth: TruthBlock, idx: NDArray[np.int64], antenna_structural_m: Array
 ) -> tuple[Array, Array, Array]:
-    """Truth GNSS antenna position at the sample indices (CG + C_nb · lever arm)."""
-    r_n = np.einsum("tij,j->ti", geo.quat_to_dcm(truth.q_nb[idx]), lever_b_m)
+    """Truth GNSS antenna position at the sample indices: CG + C_nb · lever arm, the lever arm
+    from the CG of each sample (it moves as fuel burns)."""
+    lever_b = structural_to_body_m(antenna_structural_m, truth.cg_structural_m[idx])
+    r_n = np.einsum("tij,tj->ti", geo.quat_to_dcm(truth.q_nb[idx]), lever_b)
     return geo.ned_to_lla(r_n, truth.lat_rad[idx], truth.lon_rad[idx], truth.h_m[idx])
+
+
+@dataclass(frozen=True)
+class Installed:
+    """Where the scenario's sensors sit (``[aircraft]`` model and imu_set, :mod:`cosim.installation`).
+
+    Attributes
+    ----------
+    antenna_structural_m : (3,) the GNSS antenna, structural frame (x aft, y right, z up) [m].
+    imu_structural_m : (K, 3) the IMUs, structural frame [m]; None: every IMU at the CG.
+    """
+
+    antenna_structural_m: Array
+    imu_structural_m: Array | None
+
+    @classmethod
+    def from_scenario(cls, sc: Scenario) -> Installed:
+        inst = sc.aircraft.resolved
+        mounts = imu_mounts(inst, sc.aircraft.imu_set, sc.imu.count)
+        imus = None if mounts is None else np.stack([m.structural_m for m in mounts])
+        return cls(inst.gnss_antenna.structural_m, imus)
+
+    def imu_increments(self, blk: TruthBlock) -> Array:
+        """The true velocity increments at each IMU: (T, 3) at the CG, or (K, T, 3)."""
+        return (
+            blk.dv_b_mps
+            if self.imu_structural_m is None
+            else increments_at(blk, self.imu_structural_m)
+        )
+
+    def imu_lever_arms_b_m(self, cg_structural_m: Array) -> Array | None:
+        """(K, 3) IMU positions from the CG, body axes [m] (None: at the CG)."""
+        if self.imu_structural_m is None:
+            return None
+        return structural_to_body_m(self.imu_structural_m, cg_structural_m)
+
+    def antenna_b_m(self, cg_structural_m: Array) -> Array:
+        """(3,) the antenna from the CG, body axes [m]."""
+        return structural_to_body_m(self.antenna_structural_m, cg_structural_m)
 
 
 @dataclass(frozen=True)
@@ -154,8 +196,7 @@ class GbasFixes:
 def gbas_fixes(sc: Scenario, truth: Truth, clock: Clock, runs: NDArray[np.int64]) -> GbasFixes:
     """GBAS geometry at its epochs (once for all runs) and each run's fixes."""
     idx = clock.gbas_samples
-    lever = np.asarray(sc.aircraft.gnss_antenna_b_m, dtype=np.float64)
-    lat, lon, h = _antenna_positions(truth, idx, lever)
+    lat, lon, h = _antenna_positions(truth, idx, Installed.from_scenario(sc).antenna_structural_m)
     gbas = GbasEmulator.from_scenario(sc)
     geometry = gbas.geometry(truth.t_s[idx], lat, lon, h, truth.v_n_mps[idx])
     err = gbas.fix_errors(geometry, runs)
@@ -168,6 +209,7 @@ class Stages:
     """The stateful stages of one batch of runs."""
 
     imu: ImuArray
+    installed: Installed
     fdi: ParityFdi | None
     nav: Navigator
     monitor: IntegrityMonitor
@@ -179,9 +221,15 @@ class Stages:
 
 def _make_stages(sc: Scenario, truth: TruthBlock, runs: NDArray[np.int64]) -> Stages:
     imu = ImuArray.from_scenario(sc, runs)
+    installed = Installed.from_scenario(sc)
+    cg0 = truth.cg_structural_m[0]
     fused = fused_error_model(imu.models, imu.C_sb, np.ones(imu.count, dtype=bool))
-    fdi = ParityFdi.from_scenario(sc, imu, runs.size) if sc.fusion.fdi and imu.count >= 3 else None
-    params = NavigatorParams.from_scenario(sc, fused)
+    fdi = (
+        ParityFdi.from_scenario(sc, imu, runs.size, lever_arm_b_m=installed.imu_lever_arms_b_m(cg0))
+        if sc.fusion.fdi and imu.count >= 3
+        else None
+    )
+    params = NavigatorParams.from_scenario(sc, fused, antenna_b_m=installed.antenna_b_m(cg0))
     state0, P0 = initial_state_from_truth(
         truth.lat_rad[0],
         truth.lon_rad[0],
@@ -195,7 +243,9 @@ def _make_stages(sc: Scenario, truth: TruthBlock, runs: NDArray[np.int64]) -> St
     nav = Navigator(params, state0, P0, float(truth.t_s[0]), runs=runs)
     monitor = IntegrityMonitor.from_scenario(sc, fused)
     other = sc.with_updates({"integrity": {"method": other_method(sc)}})
-    stages = Stages(imu, fdi, nav, monitor, IntegrityMonitor.from_scenario(other, fused))
+    stages = Stages(
+        imu, installed, fdi, nav, monitor, IntegrityMonitor.from_scenario(other, fused)
+    )
     if sc.integrity.ins_monitor:
         stages.fix_monitor = FixMonitor(FixMonitorParams.from_scenario(sc), runs.size)
     return stages
@@ -299,7 +349,9 @@ def simulate(
     for e, k1 in enumerate(epochs):
         if e > 0:
             blk = source.block(int(epochs[e - 1]) + 1, int(k1) + 1)
-            samples = stages.imu.sample(blk.dtheta_b_rad, blk.dv_b_mps, blk.t_s)
+            samples = stages.imu.sample(
+                blk.dtheta_b_rad, stages.installed.imu_increments(blk), blk.t_s
+            )
             if stages.fdi is not None:
                 fdi = stages.fdi_state = stages.fdi.step(samples, blk.t_s)
                 if not np.array_equal(fdi.include, include):  # an IMU excluded: K-1 noise
@@ -315,7 +367,7 @@ def simulate(
                 samples.dv_s_mps,
                 stages.imu.C_sb,
                 include,
-                lever_arm_b_m=stages.imu.lever_arm_b_m,
+                lever_arm_b_m=stages.installed.imu_lever_arms_b_m(blk.cg_structural_m[-1]),
                 dt_s=clock.dt_s,
                 method=sc.fusion.method,
             )
@@ -326,6 +378,9 @@ def simulate(
         use = np.full(runs.size, fix_now)
         if fix_now:
             lat, lon, h = source.fix(fixes, j)
+            # the weight-and-balance CG at the fix (the CG moves as fuel burns)
+            cg = source.first.cg_structural_m[0] if e == 0 else blk.cg_structural_m[-1]
+            stages.nav.set_antenna_lever_arm(stages.installed.antenna_b_m(cg))
             if stages.fix_monitor is not None:
                 use = _monitor_fixes(stages, rec, e, t, (lat, lon, h, g.cov_ned_m2[j]))
             stages.nav.update(lat, lon, h, g.cov_ned_m2[j], use)
@@ -392,7 +447,7 @@ class _TruthSource:
     def __init__(self, truth: Truth, flight: Flight | None, clock: Clock, sc: Scenario) -> None:
         self._truth, self._flight = truth, flight
         self._blocks: list[TruthBlock] = []
-        self._lever = np.asarray(sc.aircraft.gnss_antenna_b_m, dtype=np.float64)
+        self._antenna = Installed.from_scenario(sc).antenna_structural_m
         self._gbas_idx = clock.gbas_samples
         if flight is not None:
             self._blocks.append(flight.advance(1))
@@ -411,7 +466,7 @@ class _TruthSource:
         if self._flight is None:
             return fixes.lat_rad[:, j], fixes.lon_rad[:, j], fixes.h_m[:, j]
         b = self._blocks[-1]
-        lat, lon, h = _antenna_positions(b, np.array([len(b) - 1]), self._lever)
+        lat, lon, h = _antenna_positions(b, np.array([len(b) - 1]), self._antenna)
         return geo.ned_to_lla(fixes.err_ned_m[:, j], lat[0], lon[0], h[0])
 
     def flown(self) -> TruthBlock:

@@ -8,12 +8,14 @@ Public API (the sim loop and the command line call these):
 - :func:`cached_truth` ``(scenario, cache_dir) -> Truth``: flown once per flight-relevant fields;
 - :class:`Truth`, :class:`TruthBlock`, :func:`truth_to_table`, :func:`truth_from_table`;
 - :func:`plot_profile` ``(truth, fas, path)``: vertical profile and ground track against the FAS;
+- :func:`increments_at` ``(truth, location_structural_m) -> (K, T, 3)``: the true velocity
+  increments of IMUs anywhere on the airframe (the lever-arm relation), :func:`specific_force_at`;
 - :class:`FlightEnvelopeError` (an :class:`~cosim.errors.InputError`, exit status 2).
 """
 
 from cosim.flight.cache import cached_truth, flight_key
-from cosim.flight.fdm import shipped_models
 from cosim.flight.flight import Flight, FlightEnvelopeError, PositionSource, fly
+from cosim.flight.rigid_body import increments_at, specific_force_at
 from cosim.flight.truth import (
     TRUTH_COLUMNS,
     Truth,
@@ -34,8 +36,9 @@ __all__ = [
     "concat_blocks",
     "flight_key",
     "fly",
+    "increments_at",
     "plot_profile",
-    "shipped_models",
+    "specific_force_at",
     "truth_from_table",
     "truth_to_table",
 ]

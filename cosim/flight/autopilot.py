@@ -25,6 +25,8 @@ Loop structure (first-order outer loops, each about twice as slow as the loop in
 
 Pitch and roll loops are PI on the attitude with rate damping (elevator positive nose down, the
 JSBSim convention); the flight-path and speed integrators stop while their outputs are limited.
+The gains and limits are the aircraft's (``[guidance]`` of its ``installation.toml``,
+:class:`cosim.installation.GuidanceGains`).
 """
 
 from __future__ import annotations
@@ -32,32 +34,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-
-@dataclass(frozen=True)
-class Gains:
-    """Autopilot gains and limits (tuned on the JSBSim 737 and c310, flaps full, 3° path)."""
-
-    k_h_ps: float = 0.15  # eq. F1: vertical deviation -> flight path [1/s], far out
-    k_h_near_m: float = 3000.0  # ... scaled by near / distance to the GPIP inside this
-    k_h_scale_max: float = 3.0  # ... up to this factor (an angular-deviation autopilot's gain)
-    gamma_corr_max_rad: float = 0.05  # ±2.9° about the path
-    k_gamma: float = 2.0  # eq. F2 [rad pitch / rad flight path]
-    k_gamma_i_ps: float = 0.5
-    pitch_corr_max_rad: float = math.radians(6.0)  # pitch command about the trim
-    k_y_ps: float = 0.15  # eq. F3: lateral deviation -> track [1/s]
-    track_corr_max_rad: float = 0.5
-    k_track: float = 2.5  # eq. F4 [rad bank / rad track]
-    bank_max_rad: float = math.radians(10.0)
-    k_theta: float = 8.0  # pitch attitude -> elevator [1/rad]
-    k_theta_i_ps: float = 2.0
-    k_q_s: float = 2.5  # pitch rate damping [s]
-    k_phi: float = 2.0  # roll attitude -> aileron [1/rad]
-    k_phi_i_ps: float = 0.5  # ... and its integral (the aileron trim of a straight track)
-    k_p_s: float = 0.5  # roll rate damping [s]
-    k_v_pkt: float = 0.05  # airspeed -> throttle [1/kt]
-    k_v_i_pkts: float = 0.01
-    k_thr_gamma: float = 3.0  # eq. F6: flight-path error -> throttle (total energy) [1/rad]
-    flare_tau_s: float = 2.5  # eq. F5
+from cosim.installation import GuidanceGains
 
 
 @dataclass(frozen=True)
@@ -80,9 +57,11 @@ class Autopilot:
         guidance_dt_s: float,
         control_dt_s: float,
         flare_height_m: float,
-        gains: Gains | None = None,
+        gains: GuidanceGains,
     ) -> None:
-        self.af, self.g = airframe, gains or Gains()
+        self.af, self.g = airframe, gains
+        self._pitch_corr_max_rad = math.radians(gains.pitch_corr_max_deg)
+        self._bank_max_rad = math.radians(gains.bank_max_deg)
         self.dt_g, self.dt_c = guidance_dt_s, control_dt_s
         self.flare_height_m = flare_height_m
         self.theta_cmd_rad, self.phi_cmd_rad = airframe.theta_trim_rad, 0.0
@@ -119,13 +98,13 @@ class Autopilot:
             gamma_c = path_gamma_rad - corr  # eq. F1
         self.gamma_err_rad = gamma_c - gamma
         corr = g.k_gamma * self.gamma_err_rad + g.k_gamma_i_ps * self._i_gamma  # eq. F2
-        if abs(corr) < g.pitch_corr_max_rad:  # anti-windup: integrate only when not limited
+        if abs(corr) < self._pitch_corr_max_rad:  # anti-windup: integrate only when not limited
             self._i_gamma += self.gamma_err_rad * self.dt_g
-        self.theta_cmd_rad = self.af.theta_trim_rad + _clip(corr, g.pitch_corr_max_rad)
+        self.theta_cmd_rad = self.af.theta_trim_rad + _clip(corr, self._pitch_corr_max_rad)
         track = math.atan2(ve_mps, vn_mps)
         track_c = course_rad - _clip(g.k_y_ps * lat_dev_m / vg, g.track_corr_max_rad)  # eq. F3
         err = (track_c - track + math.pi) % (2.0 * math.pi) - math.pi
-        self.phi_cmd_rad = _clip(g.k_track * err, g.bank_max_rad)  # eq. F4
+        self.phi_cmd_rad = _clip(g.k_track * err, self._bank_max_rad)  # eq. F4
 
     def control(
         self, theta_rad: float, q_radps: float, phi_rad: float, p_radps: float, kcas: float

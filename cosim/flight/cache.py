@@ -1,12 +1,14 @@
 """Truth cache: a campaign flies each approach once (DESIGN.md principle 3).
 
 The key is a SHA-256 of the flight-relevant scenario fields — ``[approach]``, ``[aircraft]``
-(without the GNSS antenna lever arm and the guidance mode, which do not change the truth flight),
-``[environment]``, ``[scenario] duration_s`` and ``[imu] rate_hz`` — and of the flight code and the
-JSBSim version. The flight code is every ``cosim`` module the flight imports, found by following
-the import statements of :func:`~cosim.flight.flight.fly`'s module transitively (not a typed
-list, which went stale: it missed ``approach.py`` and ``geo.py``), so editing any of them flies
-the approach again. The entry is one ``.npz`` written atomically
+with its installation as resolved (without where the GNSS antenna and the IMUs sit and the
+guidance mode, which do not change the truth flight; with the bytes of the aircraft's own JSBSim
+files when it brings them), ``[environment]``, ``[scenario] duration_s`` and ``[imu] rate_hz`` —
+and of the flight code and the JSBSim version. The flight code is every ``cosim`` module the
+flight imports, found by following the import statements of :func:`~cosim.flight.flight.fly`'s
+module transitively (not a typed list, which went stale: it missed ``approach.py`` and
+``geo.py``), so editing any of them flies the approach again. The entry is one ``.npz`` written
+atomically
 (temporary file + rename), so a killed run never leaves an entry that looks complete.
 """
 
@@ -32,7 +34,8 @@ from cosim.flight.truth import Truth, truth_from_arrays, truth_to_arrays
 if TYPE_CHECKING:
     from cosim.scenario import Scenario
 
-_NOT_FLIGHT = {"gnss_antenna_b_m", "guidance"}
+_NOT_FLIGHT = {"guidance", "imu_set", "installation"}  # [aircraft] keys
+_NOT_FLIGHT_INSTALLATION = {"gnss_antenna", "imu_sets", "description"}
 
 
 def _is_module(name: str) -> bool:
@@ -104,9 +107,23 @@ def _code_digest() -> str:
     return h.hexdigest()
 
 
+def _model_files_digest(directory: Path) -> str:
+    """SHA-256 of an aircraft directory's own JSBSim files (``*.xml`` anywhere below it)."""
+    h = hashlib.sha256()
+    for path in sorted(Path(directory).rglob("*.xml")):
+        h.update(str(path.relative_to(directory)).encode("utf-8"))
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
 def flight_key(scenario: Scenario) -> str:
     """Hex SHA-256 of the fields that determine the flown truth."""
-    aircraft = {k: v for k, v in scenario.aircraft.model_dump().items() if k not in _NOT_FLIGHT}
+    ac = scenario.aircraft
+    aircraft = {k: v for k, v in ac.model_dump().items() if k not in _NOT_FLIGHT}
+    inst = ac.resolved
+    aircraft["installation"] = inst.model_dump(exclude=_NOT_FLIGHT_INSTALLATION)
+    if inst.jsbsim.source == "directory":
+        aircraft["model_files"] = _model_files_digest(ac.directory)
     fields = {
         "approach": scenario.approach.model_dump(),
         "aircraft": aircraft,

@@ -7,7 +7,11 @@ What JSBSim gives and what cosim takes from it (DOMAIN.md 8, checked on the 1.3.
   axes; aerodynamic + propulsive + gear forces, no gravity). ``accelerations/a-pilot-*`` is at the
   pilot's eye point, not the CG, and is not used;
 - inertial body rate ω_ib^b: ``velocities/{p,q,r}i-rad_sec`` (``{p,q,r}-rad_sec`` are relative to
-  the earth);
+  the earth), and its derivative ``accelerations/{p,q,r}idot-rad_sec2``, from which JSBSim's
+  rectangular (Euler) rate step ``ω(t + δt) = ω(t) + ω̇(t) δt`` moves the rate
+  (``simulation/integrator/rate/rotational`` = 1);
+- the CG in the structural frame (x aft, y right, z up): ``inertia/cg-{x,y,z}-in``; it moves as
+  the fuel burns;
 - position ``position/lat-geod-rad``, ``position/long-gc-rad``, ``position/geod-alt-ft``
   (above the WGS-84 ellipsoid), NED velocity ``velocities/v-{north,east,down}-fps``, attitude
   ``attitude/{phi,theta,psi}-rad`` (psi: true heading).
@@ -26,7 +30,13 @@ unaffected (the difference is 5e-6 g).
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import io
 import math
+import os
+import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +46,7 @@ from numpy.typing import NDArray
 
 from cosim import geo
 from cosim.errors import InputError
+from cosim.installation import Installation
 
 FT_M = 0.3048
 KT_MPS = 1852.0 / 3600.0
@@ -73,7 +84,12 @@ _IMU_PROPERTIES = (
     "velocities/pi-rad_sec",
     "velocities/qi-rad_sec",
     "velocities/ri-rad_sec",
+    "accelerations/pidot-rad_sec2",
+    "accelerations/qidot-rad_sec2",
+    "accelerations/ridot-rad_sec2",
 )
+_CG_PROPERTIES = ("inertia/cg-x-in", "inertia/cg-y-in", "inertia/cg-z-in")
+IN_M = 0.0254
 
 
 def jsbsim_root() -> Path:
@@ -81,30 +97,95 @@ def jsbsim_root() -> Path:
     return Path(jsbsim.get_default_root_dir())
 
 
-def shipped_models() -> list[str]:
-    """Aircraft models shipped in the jsbsim wheel (``aircraft/<name>/<name>.xml``)."""
-    root = jsbsim_root() / "aircraft"
-    return sorted(d.name for d in root.iterdir() if (d / f"{d.name}.xml").is_file())
+def _libc_flush() -> None:
+    """Flush C stdio before fd 1 moves back (for output that bypasses the binding)."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).fflush(None)
 
 
-def open_fdm(model: str, dt_s: float) -> Any:
-    """A quiet JSBSim instance with ``model`` loaded, integrating at ``dt_s`` [s].
+class _Discard(io.TextIOBase):
+    """A text stream that drops what it is given."""
+
+    def write(self, s: str) -> int:
+        return len(s)
+
+
+@contextlib.contextmanager
+def jsbsim_output(capture: bool = False) -> Iterator[list[str]]:
+    """JSBSim's own output kept off stdout for the duration (``--json`` owns stdout).
+
+    The jsbsim binding writes JSBSim's ``std::cout`` to Python's ``sys.stdout``; that is
+    swapped for a sink (and file descriptor 1 for /dev/null, for anything written on C stdout
+    directly). With ``capture`` the text is appended to the yielded list on exit (for error
+    messages), else dropped.
+    """
+    sys.stdout.flush()
+    saved = os.dup(1)
+    lines: list[str] = []
+    sink: io.TextIOBase = io.StringIO() if capture else _Discard()
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 1)
+        with contextlib.redirect_stdout(sink):
+            yield lines
+    finally:
+        _libc_flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+        if isinstance(sink, io.StringIO):
+            lines.extend(sink.getvalue().splitlines())
+
+
+_COMPLAINTS = ("could not", "cannot", "failed", "error", "not found", "unknown", "problem")
+
+
+def _complaint(lines: list[str]) -> str:
+    """JSBSim's first line saying what went wrong (else its first line); words inside paths
+    do not count."""
+    said = [ln.strip() for ln in lines if ln.strip()]
+
+    def complains(line: str) -> bool:
+        words = " ".join(w for w in line.lower().split() if "/" not in w)
+        return any(c in words for c in _COMPLAINTS)
+
+    return next((ln for ln in said if complains(ln)), said[0] if said else "no message")
+
+
+def open_fdm(installation: Installation, directory: Path, dt_s: float) -> Any:
+    """A quiet JSBSim instance with the aircraft's model loaded, integrating at ``dt_s`` [s].
+
+    The model is the jsbsim wheel's ``aircraft/<model>/<model>.xml`` (``[jsbsim] source =
+    "wheel"``) or the aircraft directory's own ``<model>.xml`` (``"directory"``: engines and
+    systems are looked for in its ``Engines/`` and ``Systems/`` first, then in the wheel's).
 
     Raises
     ------
     InputError
-        ``model`` is not shipped in the wheel (the message lists the shipped ones).
+        JSBSim could not load the model (the message gives JSBSim's first complaint).
     """
-    if model not in shipped_models():
+    model, source = installation.jsbsim.model, installation.jsbsim.source
+    root = jsbsim_root()
+    where = root / "aircraft" / model if source == "wheel" else Path(directory)
+    xml = where / f"{model}.xml"
+    if not xml.is_file():
         raise InputError(
-            f"aircraft.model = {model!r}: not a JSBSim model of the installed wheel; shipped: "
-            f"{', '.join(shipped_models())}"
+            f"{Path(directory) / 'installation.toml'}: jsbsim.model = {model!r} "
+            f"(source = {source!r}): {xml} does not exist"
         )
-    jsbsim.FGJSBBase().debug_lvl = 0  # no start-up banner on stdout
-    fdm = jsbsim.FGFDMExec(str(jsbsim_root()), None)
-    fdm.set_debug_level(0)
-    if not fdm.load_model(model):
-        raise InputError(f"aircraft.model = {model!r}: JSBSim could not load it")
+    jsbsim.FGJSBBase().debug_lvl = 0  # no start-up banner
+    with jsbsim_output(capture=True) as said:  # at JSBSim's debug level 1 it says what fails
+        fdm = jsbsim.FGFDMExec(str(root), None)
+        if source == "wheel":
+            ok = fdm.load_model(model)
+        else:
+            ok = fdm.load_model_with_paths(
+                model, str(where), str(root / "engine"), str(root / "systems"), False
+            )
+        fdm.set_debug_level(0)
+    if not ok:
+        raise InputError(
+            f"jsbsim.model = {model!r}: JSBSim could not load {xml}: {_complaint(said)}"
+        )
     fdm.disable_input()  # the 737 (and others) would listen on TCP/UDP sockets ...
     fdm.disable_output()  # ... or write output files of their own
     fdm.set_dt(dt_s)
@@ -197,12 +278,19 @@ class Probe:
         pm = fdm.get_property_manager()
         self._imu = [pm.get_node(p).get_double_value for p in _IMU_PROPERTIES]
         self._state = [pm.get_node(p).get_double_value for p in STATE_PROPERTIES]
+        self._cg = [pm.get_node(p).get_double_value for p in _CG_PROPERTIES]
 
-    def imu(self) -> tuple[float, float, float, float, float, float]:
-        """``(fx, fy, fz, p, q, r)``: specific force at the CG [m/s²] and ω_ib^b [rad/s]."""
-        fx, fy, fz, m, p, q, r = (g() for g in self._imu)
+    def imu(self) -> tuple[float, ...]:
+        """``(fx, fy, fz, p, q, r, ṗ, q̇, ṙ)``: specific force at the CG [m/s²], ω_ib^b [rad/s]
+        and ω̇_ib^b [rad/s²], body axes."""
+        fx, fy, fz, m, p, q, r, pd, qd, rd = (g() for g in self._imu)
         k = FT_M / m  # lbf / slug = ft/s²
-        return fx * k, fy * k, fz * k, p, q, r
+        return fx * k, fy * k, fz * k, p, q, r, pd, qd, rd
+
+    def cg_m(self) -> tuple[float, float, float]:
+        """The CG in the structural frame (x aft, y right, z up) [m]."""
+        x, y, z = (g() * IN_M for g in self._cg)
+        return x, y, z
 
     def state(self) -> tuple[float, ...]:
         """``(lat, lon, h, vn, ve, vd, roll, pitch, yaw, kcas, alpha, throttle, wow)`` in SI

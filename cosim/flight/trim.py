@@ -14,17 +14,14 @@ steps with a finite-difference Jacobian (eq. R2), limited to ``STEP_MAX``.
 
 from __future__ import annotations
 
-import contextlib
-import os
-import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
 import jsbsim
 import numpy as np
 
 from cosim.errors import InputError
-from cosim.flight.fdm import FT_M
+from cosim.flight.fdm import FT_M, jsbsim_output
 
 FROZEN_S = 3.0
 TOLERANCE = np.array([5e-3, 5e-3, 5e-4])  # u̇, ẇ [m/s²], q̇ [rad/s²]
@@ -49,7 +46,7 @@ def trim(fdm: Any, set_ic: Callable[[float | None], None], what: str) -> None:
     set_ic(None)
     fdm.run_ic()
     try:
-        with _stdout_to_devnull():  # JSBSim prints its trim diagnostics on C stdout
+        with jsbsim_output():  # JSBSim prints its trim diagnostics on C stdout
             fdm.do_trim(1)
         return
     except (jsbsim.TrimFailureError, RuntimeError):
@@ -57,25 +54,12 @@ def trim(fdm: Any, set_ic: Callable[[float | None], None], what: str) -> None:
     x = _newton(fdm, set_ic)
     if x is None:
         raise InputError(
-            f"trim failed (JSBSim's and the frozen-state trim) for {what}; change "
-            "aircraft.approach_speed_kcas, aircraft.flaps_norm or aircraft.start_distance_m / "
+            f"trim failed (JSBSim's and the frozen-state trim) for {what}; change the "
+            "installation's approach.speed_kcas or approach.flaps_norm (a scenario: "
+            "[aircraft.installation.approach]) or aircraft.start_distance_m / "
             "start_height_offset_m"
         )
     _apply(fdm, set_ic, x)
-
-
-@contextlib.contextmanager
-def _stdout_to_devnull() -> Iterator[None]:
-    """File descriptor 1 to /dev/null for the duration (``--json`` owns stdout)."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    try:
-        with open(os.devnull, "wb") as null:
-            os.dup2(null.fileno(), 1)
-        yield
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
 
 
 def _n_engines(fdm: Any) -> int:

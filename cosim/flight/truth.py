@@ -3,7 +3,10 @@
 A :class:`TruthBlock` holds ``T`` consecutive samples ``t_k`` of one flight; :class:`Truth` is the
 whole flight (``t_0 = 0`` to ``duration_s``). Row ``k`` of the increments ``dtheta_b_rad`` and
 ``dv_b_mps`` is the integral over ``(t_{k-1}, t_k]`` of the inertial body rate and of the specific
-force, in the rotating body frame, as a real IMU outputs them (row 0 of a flight is zero).
+force at the CG, in the rotating body frame, as a real IMU outputs them (row 0 of a flight is
+zero). ``dw_ib_b_radps`` and ``ww_ib_b_rad2ps`` (the integrals of ω̇ and of ω ωᵀ) and the CG's
+place in the structural frame make the increments of an IMU anywhere on the airframe derivable
+(:func:`cosim.flight.rigid_body.increments_at`).
 
 ``truth_to_table`` gives DESIGN.md's ``truth.parquet`` columns first, then extra columns (the
 quaternion, the increments, air data, deviations) so that ``truth_from_table`` gives the record
@@ -46,6 +49,10 @@ _EXTRA = {
     "q_nb": ("qw", "qx", "qy", "qz"),
     "dtheta_b_rad": ("dthetax_rad", "dthetay_rad", "dthetaz_rad"),
     "dv_b_mps": ("dvx_mps", "dvy_mps", "dvz_mps"),
+    "w_dot_ib_b_radps2": ("wdotx_radps2", "wdoty_radps2", "wdotz_radps2"),
+    "dw_ib_b_radps": ("dwx_radps", "dwy_radps", "dwz_radps"),
+    "ww_ib_b_rad2ps": tuple(f"ww{c}_rad2ps" for c in ("xx", "yy", "zz", "xy", "xz", "yz")),
+    "cg_structural_m": ("cg_x_m", "cg_y_m", "cg_z_m"),
 }
 _SCALARS = (
     "airspeed_kcas",
@@ -73,8 +80,13 @@ class TruthBlock:
     q_nb : (T, 4) the same attitude as a scalar-first quaternion of ``C_nb``.
     f_b_mps2 : (T, 3) specific force at the CG, body axes [m/s²].
     w_ib_b_radps : (T, 3) inertial angular rate, body axes [rad/s].
+    w_dot_ib_b_radps2 : (T, 3) its derivative (JSBSim's ω̇_ib^b), body axes [rad/s²].
     dtheta_b_rad : (T, 3) ``∫ w_ib_b dt`` over ``(t_{k-1}, t_k]`` [rad].
-    dv_b_mps : (T, 3) ``∫ f_b dt`` over ``(t_{k-1}, t_k]`` [m/s].
+    dv_b_mps : (T, 3) ``∫ f_b dt`` over ``(t_{k-1}, t_k]`` at the CG [m/s].
+    dw_ib_b_radps : (T, 3) ``∫ ω̇_ib^b dt`` over ``(t_{k-1}, t_k]`` [rad/s].
+    ww_ib_b_rad2ps : (T, 6) ``∫ ω ωᵀ dt`` over ``(t_{k-1}, t_k]``: xx, yy, zz, xy, xz, yz
+        [rad²/s].
+    cg_structural_m : (T, 3) the CG in the structural frame (x aft, y right, z up) [m].
     airspeed_kcas : (T,) calibrated airspeed [kt] (air data, named in knots as flown).
     gs_mps : (T,) ground speed [m/s].
     alpha_rad : (T,) angle of attack [rad].
@@ -94,8 +106,12 @@ class TruthBlock:
     q_nb: Array
     f_b_mps2: Array
     w_ib_b_radps: Array
+    w_dot_ib_b_radps2: Array
     dtheta_b_rad: Array
     dv_b_mps: Array
+    dw_ib_b_radps: Array
+    ww_ib_b_rad2ps: Array
+    cg_structural_m: Array
     airspeed_kcas: Array
     gs_mps: Array
     alpha_rad: Array

@@ -347,9 +347,15 @@ class ParityFdi:
 
     @classmethod
     def from_scenario(
-        cls, scenario: Scenario, imu: ImuArray, runs: int, exclude: bool = True
+        cls,
+        scenario: Scenario,
+        imu: ImuArray,
+        runs: int,
+        exclude: bool = True,
+        lever_arm_b_m: Array | None = None,
     ) -> ParityFdi:
-        """The FDI of ``scenario.fusion`` over the IMU array ``imu`` and R runs."""
+        """The FDI of ``scenario.fusion`` over the IMU array ``imu`` and R runs; the IMUs sit at
+        ``lever_arm_b_m (K, 3)`` from the CG [m, body axes] (None: at the CG)."""
         fu = scenario.fusion
         return cls(
             imu.models,
@@ -360,7 +366,7 @@ class ParityFdi:
             fu.fdi_window_s,
             fu.fdi_test_interval_s,
             fu.fdi_baseline_s,
-            imu.lever_arm_b_m,
+            lever_arm_b_m,
             exclude,
         )
 

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numba
@@ -98,7 +98,8 @@ class NavigatorParams:
         ``cosim.nav.fusion.fused_error_model``).
     covariance_rate_hz : covariance propagation rate, Hz.
     gate_probability : χ² gate probability of the 3-D position innovation.
-    lever_arm_b_m : (3,) GNSS antenna position from the IMU, body axes, m.
+    lever_arm_b_m : (3,) GNSS antenna position from the navigation reference point (the CG, to
+        which the fused IMU output is referred), body axes, m.
     initial : initial one-sigma errors.
     fix_error_tau_s : correlation time of the GBAS fix errors the filter models, s (0: white).
     """
@@ -111,8 +112,12 @@ class NavigatorParams:
     fix_error_tau_s: float = 0.0
 
     @classmethod
-    def from_scenario(cls, scenario: Scenario, fused_model: ImuErrorModel) -> NavigatorParams:
-        """From the scenario's ``[navigator]`` and ``[aircraft]`` sections and the fused IMU model.
+    def from_scenario(
+        cls, scenario: Scenario, fused_model: ImuErrorModel, *, antenna_b_m: ArrayLike
+    ) -> NavigatorParams:
+        """From the scenario's ``[navigator]`` section, the fused IMU model and the GNSS antenna's
+        lever arm ``antenna_b_m`` (3,) from the CG, body axes [m] (the aircraft's installation at
+        the flight's CG: ``cosim.installation.structural_to_body_m``).
 
         ``fused_model`` is ``cosim.nav.fusion.fused_error_model(...)`` of all K IMUs (parameters
         ``(3,)``). The initial bias uncertainty is the stationary Gauss–Markov sigma and the
@@ -124,7 +129,7 @@ class NavigatorParams:
             imu=fused_model,
             covariance_rate_hz=float(nav.covariance_rate_hz),
             gate_probability=float(nav.gate_probability),
-            lever_arm_b_m=np.asarray(scenario.aircraft.gnss_antenna_b_m, dtype=np.float64),
+            lever_arm_b_m=np.asarray(antenna_b_m, dtype=np.float64).reshape(3),
             initial=InitialSigmas(
                 pos_ned_m=np.full(3, nav.init_pos_sigma_m),
                 vel_ned_mps=np.full(3, nav.init_vel_sigma_mps),
@@ -247,6 +252,14 @@ class Navigator:
         self._nis_ratio = np.full(R, np.nan)
         self._mark_start()
         ekf.check_divergence(self._P, self._t_s, self._runs, self._nav_arrays())
+
+    def set_antenna_lever_arm(self, lever_arm_b_m: ArrayLike) -> None:
+        """The GNSS antenna's lever arm (3,) from the CG [m, body axes] from the next update on
+        (the CG moves as fuel burns: the aircraft's weight-and-balance CG)."""
+        arm = np.asarray(lever_arm_b_m, dtype=np.float64).reshape(3)
+        if not np.all(np.isfinite(arm)):
+            raise ValueError(f"set_antenna_lever_arm: {arm} must be finite")
+        self._params = replace(self._params, lever_arm_b_m=arm)
 
     def set_imu_model(self, fused_model: ImuErrorModel) -> None:
         """Use another fused IMU error model from the next covariance step on (e.g. after the

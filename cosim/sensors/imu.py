@@ -40,6 +40,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cosim.errors import InputError
+from cosim.geo import euler_to_dcm
+from cosim.installation import imu_mounts
 from cosim.rng import Source, generator
 from cosim.sensors.imu_model import (
     G0_MPS2,
@@ -182,8 +184,6 @@ class ImuArray:
     ----------
     model : the error model of every IMU (identical IMUs).
     C_sb : (K, 3, 3) mounting DCMs, body -> sensor frame k.
-    lever_arm_b_m : (K, 3) IMU positions relative to the truth reference point (the CG), body
-        axes [m]; each IMU senses ``f + ω̇ × r + ω × (ω × r)`` (Groves eq. 2.174).
     rate_hz : IMU sample rate [Hz].
     seed : scenario seed.
     runs : (R,) run indices (each run and IMU its own stream).
@@ -194,7 +194,6 @@ class ImuArray:
         self,
         model: ImuErrorModel,
         C_sb: Array,
-        lever_arm_b_m: ArrayLike | None,
         rate_hz: float,
         seed: int,
         runs: ArrayLike,
@@ -203,9 +202,6 @@ class ImuArray:
         self.model = model
         self.C_sb = check_mounting(C_sb)
         K = self.C_sb.shape[0]
-        arm = np.zeros((K, 3)) if lever_arm_b_m is None else np.asarray(lever_arm_b_m, float)
-        if arm.shape != (K, 3) or not np.isfinite(arm).all():
-            raise InputError(f"imu.lever_arm_b_m: need {K} finite rows of 3 [m], got {arm.shape}")
         if not (math.isfinite(rate_hz) and rate_hz > 0.0):
             raise InputError(f"imu.rate_hz = {rate_hz!r}: must be > 0")
         self.runs = np.atleast_1d(np.asarray(runs, dtype=np.int64))
@@ -220,12 +216,10 @@ class ImuArray:
                 )
             if f.axis not in (0, 1, 2):
                 raise InputError(f"imu.faults[{i}].axis = {f.axis}: must be 0, 1 or 2 (x, y, z)")
-        self.lever_arm_b_m = arm
         self.dt_s = 1.0 / rate_hz
         self.seed = int(seed)
         self.faults = tuple(faults)
         self._turn_on()
-        self._has_lever_arm = bool(np.any(arm))
         self._body_axes = bool(np.array_equal(self.C_sb, np.broadcast_to(np.eye(3), (K, 3, 3))))
         self._C_bs = np.swapaxes(self.C_sb, 1, 2)
         g, a = model.gyro, model.accel
@@ -247,7 +241,6 @@ class ImuArray:
         self._shaped = [
             bool(np.any(sm.quantum_u_s > 0.0) or np.any(np.isfinite(sm.saturation_u))) for sm in sms
         ]
-        self._w_prev: Array | None = None
         self._fault_gens = {
             i: [generator(self.seed, int(r), Source.IMU, FAULT_STREAM_BASE + i) for r in self.runs]
             for i, f in enumerate(self.faults)
@@ -256,13 +249,21 @@ class ImuArray:
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, runs: ArrayLike) -> ImuArray:
-        """The array of ``scenario.imu`` for the given run indices."""
+        """The array of ``scenario.imu`` for the given run indices.
+
+        Each IMU's sensor axes are the mounting preset's turned with the IMU as the aircraft's
+        installation mounts it (``[aircraft] imu_set``): ``C_sb = C_preset C_case,b``.
+        """
         imu = scenario.imu
         C_sb = mounting_dcms(imu.mounting, imu.count, imu.mounting_euler_deg)
+        mounts = imu_mounts(scenario.aircraft.resolved, scenario.aircraft.imu_set, imu.count)
+        if mounts is not None:
+            e = np.radians(np.array([m.orientation_deg for m in mounts], dtype=float))
+            C_b_case = euler_to_dcm(e[:, 0], e[:, 1], e[:, 2])
+            C_sb = check_mounting(C_sb @ np.swapaxes(C_b_case, 1, 2))
         return cls(
             ImuErrorModel.from_config(imu),
             C_sb,
-            imu.lever_arm_b_m,
             imu.rate_hz,
             scenario.scenario.seed,
             runs,
@@ -305,17 +306,9 @@ class ImuArray:
         self._A = np.ascontiguousarray((np.eye(3) + _misalignment(mis)) * scale)
 
     def _true_sensor(self, dtheta_b: Array, dv_b: Array) -> Array:
-        """(K, T, 6) true increments at each IMU in its sensor frame."""
-        dt = self.dt_s
-        dv_k = dv_b  # (T, 3) shared by every IMU, or (K, T, 3) with lever arms
-        if self._has_lever_arm:
-            w = dtheta_b / dt
-            w_prev = w[:1] if self._w_prev is None else self._w_prev[None]
-            w_dot = np.diff(np.concatenate([w_prev, w]), axis=0) / dt  # backward difference
-            self._w_prev = w[-1].copy()
-            r = self.lever_arm_b_m[:, None, :]  # (K, 1, 3)
-            lever = np.cross(w_dot, r) + np.cross(w, np.cross(w, r))  # Groves eq. (2.174)
-            dv_k = dv_k + lever * dt  # (K, T, 3)
+        """(K, T, 6) true increments at each IMU in its sensor frame; ``dv_b`` (T, 3) shared by
+        every IMU, or (K, T, 3) each IMU's own."""
+        dv_k = dv_b
         true_s = np.empty((self.count, dtheta_b.shape[0], 6))
         if self._body_axes:  # every sensor frame is the body frame
             true_s[..., :3], true_s[..., 3:] = dtheta_b, dv_k
@@ -354,7 +347,9 @@ class ImuArray:
         Parameters
         ----------
         dtheta_b_rad : (T, 3) true angle increments ∫ω_ib dt over each IMU interval, body [rad].
-        dv_b_mps : (T, 3) true specific-force increments ∫f dt at the reference point, body [m/s].
+        dv_b_mps : (T, 3) true specific-force increments ∫f dt, body [m/s], the same for every
+            IMU (IMUs at the CG), or (K, T, 3) at each IMU's own place
+            (``cosim.flight.increments_at``: the lever-arm relation over JSBSim's sub-steps).
         t_s : (T,) time of each sample (end of its interval) [s], for the faults.
 
         Returns
@@ -365,9 +360,10 @@ class ImuArray:
         dth, dv = np.asarray(dtheta_b_rad, float), np.asarray(dv_b_mps, float)
         t = np.atleast_1d(np.asarray(t_s, float))
         T = t.size
-        if dth.shape != (T, 3) or dv.shape != (T, 3):
+        if dth.shape != (T, 3) or dv.shape not in ((T, 3), (self.count, T, 3)):
             raise InputError(
-                f"IMU truth: dtheta {dth.shape}, dv {dv.shape} for {T} times; need (T, 3) each"
+                f"IMU truth: dtheta {dth.shape}, dv {dv.shape} for {T} times; need (T, 3), and "
+                f"(T, 3) or (K = {self.count}, T, 3)"
             )
         R, K, dt = self.runs.size, self.count, self.dt_s
         true_s = self._true_sensor(dth, dv)
@@ -422,7 +418,7 @@ def bench_imu(
     from cosim.scenario import ImuConfig
 
     model = ImuErrorModel.from_config(ImuConfig.model_validate({}))
-    array = ImuArray(model, mounting_dcms("aligned", imu_count), None, rate_hz, 0, np.arange(runs))
+    array = ImuArray(model, mounting_dcms("aligned", imu_count), rate_hz, 0, np.arange(runs))
     T = max(1, round(block_s * rate_hz))
     dt = 1.0 / rate_hz
     dth = np.tile(np.array([0.01, -0.02, 0.03]) * dt, (T, 1))

@@ -1,5 +1,5 @@
 """Approach quality (issue 3, "Done when") on the default scenario, calm and in moderate
-turbulence, and on the light-twin scenario.
+turbulence, and on each aircraft's scenario (issue 17: the 737, the c310, the DHC-6).
 
 The limits, in metres, come from the FAS: one vertical dot is 0.35° about the GPIP (at the
 threshold ``286 m · tan 0.35° = 1.75 m``, at 200 ft 7.1 m, at 1,000 ft 35.5 m); one lateral
@@ -32,7 +32,10 @@ CASES = [  # scenario, turbulence, seed
     pytest.param("edve-rwy26", "moderate", 2, marks=pytest.mark.slow),
     ("edve-rwy26-c310", "none", 0),
     pytest.param("edve-rwy26-c310", "moderate", 0, marks=pytest.mark.slow),
+    ("edve-rwy26-dhc6", "none", 0),
+    pytest.param("edve-rwy26-dhc6", "moderate", 0, marks=pytest.mark.slow),
 ]
+AIRCRAFT_SCENARIOS = ["edve-rwy26", "edve-rwy26-c310", "edve-rwy26-dhc6"]  # 737, c310, DHC-6
 
 
 def _final(truth, fas):
@@ -62,7 +65,7 @@ def test_the_dots_in_metres(fas):
     np.testing.assert_allclose(dev.lat_dot_m[1], 26.25 * (5500.0 + 2605.0) / 2605.0, rtol=2e-3)
 
 
-@pytest.mark.parametrize("name", ["edve-rwy26", "edve-rwy26-c310"])
+@pytest.mark.parametrize("name", AIRCRAFT_SCENARIOS)
 def test_starts_established_on_the_path_and_reaches_the_threshold(name, flown):
     sc = load_scenario(name)
     tr = flown(name)
@@ -88,21 +91,22 @@ def test_within_one_dot_speed_and_bank_below_1000_ft(name, turbulence, seed, flo
     assert vert_dots[above_dh].max() < 1.0, f"vertical {vert_dots[above_dh].max():.2f} dot"
     assert vert_dots[m].max() < 2.5, f"vertical {vert_dots[m].max():.2f} dot below the DH"
     assert lat_dots[m].max() < 1.0, f"lateral {lat_dots[m].max():.2f} dot"
-    assert np.abs(tr.airspeed_kcas[m] - sc.aircraft.approach_speed_kcas).max() < 10.0
+    assert np.abs(tr.airspeed_kcas[m] - sc.aircraft.resolved.approach.speed_kcas).max() < 10.0
     assert np.degrees(np.abs(tr.euler_rad[m, 0])).max() < 15.0
 
 
-@pytest.mark.parametrize("name", ["edve-rwy26", "edve-rwy26-c310"])
+@pytest.mark.parametrize("name", AIRCRAFT_SCENARIOS)
 def test_calm_air_tracks_the_path_tightly(name, flown):
     # Calm air: the autopilot holds the path to a tenth of a dot down to the threshold and the
-    # speed to 0.1 kt (measured 737: 0.08 dot, 0.03 kt, bank 0.05°; c310: 0.001 dot).
+    # speed to 0.1 kt (measured 737: 0.08 dot, 0.03 kt, bank 0.05°; c310: 0.001 dot;
+    # DHC-6: 0.0004 dot, 0.006 kt).
     sc = load_scenario(name)
     fas = approach.Fas.from_config(sc.approach)
     tr = flown(name)
     m, dev = _final(tr, fas)
     assert (np.abs(dev.vert_dev_m[m]) / dev.vert_dot_m[m]).max() < 0.1
     assert (np.abs(dev.lat_dev_m[m]) / dev.lat_dot_m[m]).max() < 0.05
-    assert np.abs(tr.airspeed_kcas[m] - sc.aircraft.approach_speed_kcas).max() < 0.1
+    assert np.abs(tr.airspeed_kcas[m] - sc.aircraft.resolved.approach.speed_kcas).max() < 0.1
     assert np.degrees(np.abs(tr.euler_rad[m, 0])).max() < 1.0
 
 

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from cosim.errors import InputError
-from cosim.flight import Flight, FlightEnvelopeError, shipped_models
+from cosim.flight import Flight, FlightEnvelopeError
 from cosim.flight.flight import check_envelope
+from cosim.installation import shipped_aircraft
 from cosim.scenario import load_scenario
 
 
@@ -18,14 +19,16 @@ def _fly_out(flight):
         flight.advance(100)
 
 
-def test_unknown_model_lists_the_shipped_ones(scenario):
+def test_unknown_model_lists_the_aircraft_cosim_flies(scenario):
+    # The aircraft of aircraft/ (issue 15 item 14), not the ~60 models of the jsbsim wheel, most
+    # of which do not fly an approach (A320, c172p and ball do not trim).
     with pytest.raises(InputError) as err:
-        Flight(scenario.with_updates({"aircraft": {"model": "B737-MAX"}}))
+        scenario.with_updates({"aircraft": {"model": "B737-MAX"}})
     msg = str(err.value)
-    assert "aircraft.model = 'B737-MAX'" in msg
-    assert all(m in msg for m in ("737", "c310", "DHC6", "A320"))
+    assert "aircraft.model = 'B737-MAX'" in msg and "\n" not in msg
+    assert "shipped: 737, DHC6, c310" in msg and "A320" not in msg and "ball" not in msg
     assert err.value.exit_status == 2
-    assert {"737", "c310", "DHC6"} <= set(shipped_models())
+    assert shipped_aircraft() == ["737", "DHC6", "c310"]
 
 
 def test_unknown_model_in_a_scenario_file_names_the_file(tmp_path):
@@ -44,10 +47,12 @@ def test_a_gust_needs_a_duration(scenario):
 
 def test_trim_failure_says_which_initial_condition_to_change(scenario):
     # A 737 with full flaps cannot hold a 3° path at 60 KCAS (it trims from ~130 KCAS).
+    slow = {"installation": {"approach": {"speed_kcas": 60.0}}}
     with pytest.raises(InputError) as err:
-        Flight(scenario.with_updates({"aircraft": {"approach_speed_kcas": 60.0}}))
+        Flight(scenario.with_updates({"aircraft": slow}))
     msg = str(err.value)
-    assert "trim failed" in msg and "60 KCAS" in msg and "approach_speed_kcas" in msg
+    assert "trim failed" in msg and "aircraft 737 at 60 KCAS, flaps 1, gear down" in msg
+    assert "approach.speed_kcas" in msg and "\n" not in msg
     assert not isinstance(err.value, FlightEnvelopeError)
 
 
@@ -55,12 +60,15 @@ def test_stall_names_time_and_state(scenario):
     # Moderate turbulence moves alpha by several degrees from its 3.9° trim: with the envelope
     # limit set at 5.5° the flight must stop at the first exceedance, within the first seconds.
     sc = scenario.with_updates(
-        {"aircraft": {"stall_alpha_deg": 5.5}, "environment": {"turbulence": "moderate"}}
+        {
+            "aircraft": {"installation": {"approach": {"stall_alpha_deg": 5.5}}},
+            "environment": {"turbulence": "moderate"},
+        }
     )
     with pytest.raises(FlightEnvelopeError) as err:
         _fly_out(Flight(sc))
     msg = str(err.value)
-    assert "stall" in msg and "stall_alpha_deg = 5.5" in msg
+    assert "stall" in msg and "stall_alpha_deg = 5.5" in msg and "aircraft 737 at 140 KCAS" in msg
     assert "at t = " in msg and "KCAS" in msg and "alpha" in msg
     assert err.value.exit_status == 2
 

@@ -176,7 +176,10 @@ def test_a_failed_flight_leaves_no_cache_entry(scenario, tmp_path):
     from cosim.flight import FlightEnvelopeError
 
     sc = scenario.with_updates(
-        {"aircraft": {"stall_alpha_deg": 5.5}, "environment": {"turbulence": "moderate"}}
+        {
+            "aircraft": {"installation": {"approach": {"stall_alpha_deg": 5.5}}},
+            "environment": {"turbulence": "moderate"},
+        }
     )
     with pytest.raises(FlightEnvelopeError):
         cached_truth(sc, tmp_path)

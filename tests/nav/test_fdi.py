@@ -86,7 +86,7 @@ def run_fdi(
     block: int = 50,
     **kw: object,
 ) -> tuple[ParityFdi, list]:
-    arr = ImuArray(model, C, None, 1 / DT, 7, runs, faults)
+    arr = ImuArray(model, C, 1 / DT, 7, runs, faults)
     fdi = ParityFdi(model, C, runs.size, 1 / DT, **kw)  # type: ignore[arg-type]
     states = []
     for b in range(round(duration_s / DT / block)):
@@ -211,7 +211,7 @@ def test_fdi_threshold_covers_scale_factor_and_misalignment_in_motion() -> None:
         replace(a, scale_factor_sigma=5e-3, misalignment_sigma_rad=5e-3),
     )
     R, T = 2000, 10
-    arr = ImuArray(model, mounting_dcms("tetrahedral", 3), None, 1 / DT, 3, np.arange(R))
+    arr = ImuArray(model, mounting_dcms("tetrahedral", 3), 1 / DT, 3, np.arange(R))
     fdi = ParityFdi(model, arr.C_sb, R, 1 / DT, p_false_alarm=0.01, exclude=False)
     plain = ParityFdi(
         only(
@@ -279,7 +279,7 @@ def test_fdi_statistic_is_bit_identical_for_any_batch_and_block_split() -> None:
     dv = np.tile([0.5 * DT, 0.0, -G * DT], (300, 1))
 
     def ratios(runs: np.ndarray, block: int) -> np.ndarray:
-        arr = ImuArray(model, C, None, 1 / DT, 7, runs)
+        arr = ImuArray(model, C, 1 / DT, 7, runs)
         fdi = ParityFdi(model, C, runs.size, 1 / DT, baseline_s=1.0)
         out = []
         for b in range(0, 300, block):

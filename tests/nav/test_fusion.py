@@ -56,9 +56,10 @@ def test_fusion_removes_the_centripetal_lever_arm_term() -> None:
     arm = np.array([[2.0, 0.0, 0.0], [-1.0, 0.5, 0.0], [0.0, -3.0, 1.0]])
     w = np.array([0.05, -0.1, 0.3])  # steady rate: ω̇ = 0, only ω × (ω × r)
     perfect = only()
-    arr = ImuArray(perfect, mounting_dcms("tetrahedral", 3), arm, 1 / DT, 0, [0])
+    arr = ImuArray(perfect, mounting_dcms("tetrahedral", 3), 1 / DT, 0, [0])
     dv_b = np.tile([1.0 * DT, 0.2 * DT, -G * DT], (20, 1))
-    s = arr.sample(np.tile(w * DT, (20, 1)), dv_b, DT * np.arange(1, 21))
+    dv_k = dv_b + np.cross(w, np.cross(w, arm))[:, None, :] * DT  # each IMU's truth
+    s = arr.sample(np.tile(w * DT, (20, 1)), dv_k, DT * np.arange(1, 21))
     _, dv_plain = fuse(s.dtheta_s_rad, s.dv_s_mps, arr.C_sb)
     _, dv = fuse(s.dtheta_s_rad, s.dv_s_mps, arr.C_sb, lever_arm_b_m=arm, dt_s=DT)
     assert np.abs(dv_plain[0] - dv_b).max() > 1e-4  # the lever arms matter uncompensated
@@ -83,7 +84,7 @@ def test_averaging_three_imus_reduces_white_and_gm_by_sqrt3() -> None:
     ):
         out = {}
         for k in (1, 3):
-            arr = ImuArray(model, mounting_dcms("aligned", k), None, 1 / DT, 2010, runs)
+            arr = ImuArray(model, mounting_dcms("aligned", k), 1 / DT, 2010, runs)
             dth, dv, t = static_truth(100)
             s = arr.sample(dth, dv, t)
             fth, fv = fuse(s.dtheta_s_rad, s.dv_s_mps, arr.C_sb)

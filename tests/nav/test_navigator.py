@@ -255,13 +255,14 @@ def test_params_from_the_default_scenario_and_the_fused_model():
 
     sc = default_scenario()
     model = ImuErrorModel.from_config(sc.imu)
-    p = NavigatorParams.from_scenario(sc, fused_error_model(model, np.tile(np.eye(3), (3, 1, 1))))
+    fused = fused_error_model(model, np.tile(np.eye(3), (3, 1, 1)))
+    p = NavigatorParams.from_scenario(sc, fused, antenna_b_m=[5.0, 0.0, -2.5])
     np.testing.assert_allclose(p.imu.accel.gm_sigma_u, 1.2e-3 * 9.80665 / np.sqrt(3))
     np.testing.assert_allclose(p.imu.gyro.white_density_u_rthz, np.radians(0.05) / np.sqrt(3))
     np.testing.assert_allclose(p.imu.gyro.gm_tau_s, 300.0)
     np.testing.assert_allclose(p.initial.att_rad, np.radians(sc.navigator.init_att_sigma_deg))
     np.testing.assert_allclose(p.initial.gyro_bias_radps, np.radians(0.1) / np.sqrt(3))
-    assert p.lever_arm_b_m.tolist() == list(sc.aircraft.gnss_antenna_b_m)
+    assert p.lever_arm_b_m.tolist() == [5.0, 0.0, -2.5]
     assert p.covariance_rate_hz == sc.navigator.covariance_rate_hz
 
 

@@ -29,7 +29,7 @@ def test_output_is_the_documented_draw_order() -> None:
     # white noise only: Δθ = N √dt ξ[0:3], Δv = Δv_true + N √dt ξ[3:6] after the 30 turn-on draws
     m = only({"white_density_u_rthz": 1e-3}, {"white_density_u_rthz": 2e-3})
     dt = 0.01
-    arr = ImuArray(m, mounting_dcms("aligned", 2), None, 1 / dt, 42, [3, 5])
+    arr = ImuArray(m, mounting_dcms("aligned", 2), 1 / dt, 42, [3, 5])
     dth, dv, t = static_truth(20, dt)
     s = arr.sample(dth, dv, t)
     for i, run in enumerate((3, 5)):
@@ -51,7 +51,6 @@ def gm_series(rate_hz: float, duration_s: float, runs: int, sigma: float, tau: f
     arr = ImuArray(
         only({"gm_sigma_u": sigma, "gm_tau_s": tau}),
         mounting_dcms("single", 1),
-        None,
         rate_hz,
         11,
         np.arange(runs),
@@ -93,7 +92,6 @@ def test_step_size_independence_100_vs_400_hz() -> None:
         ImuArray(
             only({"white_density_u_rthz": n}),
             mounting_dcms("single", 1),
-            None,
             r,
             3,
             np.arange(200),
@@ -125,7 +123,7 @@ def test_allan_deviation_one_hour_static_matches_analytic() -> None:
     # independent 1 h series per sensor) are averaged so that at T = 300 s (only 12 clusters in
     # 1 h, ~45 % scatter of one series' AVAR) the mean's scatter is ~4 % in ADEV: 10 % ≈ 2.5 σ.
     rate, R = 100.0, 4
-    arr = ImuArray(MODEL, mounting_dcms("orthogonal-3", 3), None, rate, 2010, np.arange(R))
+    arr = ImuArray(MODEL, mounting_dcms("orthogonal-3", 3), rate, 2010, np.arange(R))
     dth, dv = [], []
     for b in range(12):  # 1 h in 5-minute blocks
         s = arr.sample(*static_truth(30000, 1 / rate, b * 30000))
@@ -190,7 +188,7 @@ def test_scale_factor_misalignment_bias_and_lever_arm() -> None:
         {"bias_sigma_u": 1e-2, "scale_factor_sigma": 1e-3, "misalignment_sigma_rad": 2e-3},
     )
     dt = 0.01
-    arr = ImuArray(m, mounting_dcms("aligned", 1), None, 1 / dt, 5, [0])
+    arr = ImuArray(m, mounting_dcms("aligned", 1), 1 / dt, 5, [0])
     rng = np.random.default_rng(0)
     dth, dv = rng.normal(0, 0.01, (40, 3)), rng.normal(0, 0.1, (40, 3))
     s = arr.sample(dth, dv, dt * np.arange(1, 41))
@@ -205,14 +203,13 @@ def test_scale_factor_misalignment_bias_and_lever_arm() -> None:
         )
         want = true @ ((np.eye(3) + M) * (1 + sf)).T + b0 * dt
         np.testing.assert_allclose(out[0, 0], want, rtol=1e-12, atol=1e-17)
-    # lever arm: an IMU 2 m ahead of the CG in a steady yaw turn senses -ω² r (centripetal)
-    r = np.array([[2.0, 0.0, 0.0]])
-    w = 0.3
-    arr = ImuArray(only(), mounting_dcms("single", 1), r, 1 / dt, 0, [0])
-    s = arr.sample(np.tile([0, 0, w * dt], (10, 1)), np.zeros((10, 3)), dt * np.arange(1, 11))
-    np.testing.assert_allclose(
-        s.f_s_mps2[0, 0], np.tile([-(w**2) * 2.0, 0, 0], (10, 1)), atol=1e-12
-    )
+    # each IMU's own truth: (K, T, 3) velocity increments go to IMU k, rotated into its frame
+    C = mounting_dcms("custom", 2, [(0.0, 0.0, 90.0), (0.0, 0.0, 0.0)])
+    arr = ImuArray(only(), C, 1 / dt, 0, [0])
+    dv_k = np.stack([np.tile([1.0, 0.0, 0.0], (10, 1)), np.tile([0.0, 2.0, 0.0], (10, 1))]) * dt
+    s = arr.sample(np.zeros((10, 3)), dv_k, dt * np.arange(1, 11))
+    np.testing.assert_allclose(s.f_s_mps2[0, 0], np.tile([0.0, -1.0, 0.0], (10, 1)), atol=1e-12)
+    np.testing.assert_allclose(s.f_s_mps2[0, 1], np.tile([0.0, 2.0, 0.0], (10, 1)), atol=1e-12)
 
 
 def test_faults_step_ramp_stuck_noise() -> None:
@@ -223,8 +220,8 @@ def test_faults_step_ramp_stuck_noise() -> None:
         ImuFault(1, Sensor.GYRO, 0, FaultKind.STUCK, 0.5),
         ImuFault(0, Sensor.ACCEL, 0, FaultKind.NOISE, 0.4, 0.9, mag),
     ]
-    clean = ImuArray(MODEL, mounting_dcms("aligned", 2), None, 1 / dt, 9, [4])
-    dirty = ImuArray(MODEL, mounting_dcms("aligned", 2), None, 1 / dt, 9, [4], faults)
+    clean = ImuArray(MODEL, mounting_dcms("aligned", 2), 1 / dt, 9, [4])
+    dirty = ImuArray(MODEL, mounting_dcms("aligned", 2), 1 / dt, 9, [4], faults)
     truth = static_truth(100, dt)
     a, b = clean.sample(*truth), dirty.sample(*truth)
     t = truth[2]
@@ -250,7 +247,7 @@ def test_faults_step_ramp_stuck_noise() -> None:
 def test_saturation_and_quantisation_carry_the_remainder() -> None:
     dt, q = 0.01, 1e-4
     m = only({"quantum_u_s": q, "saturation_u": 1.0})
-    arr = ImuArray(m, mounting_dcms("single", 1), None, 1 / dt, 0, [0])
+    arr = ImuArray(m, mounting_dcms("single", 1), 1 / dt, 0, [0])
     dth = np.tile([0.3333e-4, 0.02, -0.05], (1000, 1))  # 3.3 mrad/s, 2 rad/s, -5 rad/s
     s = arr.sample(dth, np.zeros((1000, 3)), dt * np.arange(1, 1001))
     out = s.dtheta_s_rad[0, 0]
@@ -265,15 +262,14 @@ def test_saturation_and_quantisation_carry_the_remainder() -> None:
         lambda: ImuArray(
             MODEL,
             mounting_dcms("aligned", 3),
-            None,
             100.0,
             0,
             [0],
             [ImuFault(3, Sensor.GYRO, 0, FaultKind.STEP, 1.0)],
         ),
-        lambda: ImuArray(MODEL, np.diag([1.0, 2.0, 1.0])[None], None, 100.0, 0, [0]),
-        lambda: ImuArray(MODEL, mounting_dcms("aligned", 2), np.zeros((3, 3)), 100.0, 0, [0]),
-        lambda: ImuArray(MODEL, mounting_dcms("aligned", 2), None, 100.0, 0, []),
+        lambda: ImuArray(MODEL, np.diag([1.0, 2.0, 1.0])[None], 100.0, 0, [0]),
+        lambda: ImuArray(MODEL, mounting_dcms("aligned", 2), 0.0, 0, [0]),
+        lambda: ImuArray(MODEL, mounting_dcms("aligned", 2), 100.0, 0, []),
     ],
 )
 def test_bad_array_input_raises_input_error(bad) -> None:  # noqa: ANN001

@@ -225,6 +225,7 @@ def fly_navigator(
     (the scenario's ``[navigator] fix_error_tau_s`` if None). ``scenario`` (default: the
     default scenario) gives the IMU errors, the lever arm and the navigator settings.
     """
+    from cosim.installation import structural_to_body_m
     from cosim.nav.fusion import fuse, fused_error_model
     from cosim.nav.navigator import Navigator, NavigatorParams, initial_state_from_truth
     from cosim.nav.strapdown import NavState
@@ -235,8 +236,16 @@ def fly_navigator(
     runs = np.asarray(runs)
     C_sb = np.tile(np.eye(3), (imu_count, 1, 1))
     model = ImuErrorModel.from_config(sc.imu)
-    imu = ImuArray(model, C_sb, None, sc.imu.rate_hz, seed, runs)
-    params = NavigatorParams.from_scenario(sc, fused_error_model(model, C_sb))
+    imu = ImuArray(model, C_sb, sc.imu.rate_hz, seed, runs)
+    cg = getattr(truth, "cg_structural_m", None)  # a JSBSim truth has the CG; a synthetic not
+    antenna_b_m = (
+        np.array([5.0, 0.0, -2.5])  # 5 m ahead of and 2.5 m above the CG
+        if cg is None
+        else structural_to_body_m(sc.aircraft.resolved.gnss_antenna.structural_m, cg[k0])
+    )
+    params = NavigatorParams.from_scenario(
+        sc, fused_error_model(model, C_sb), antenna_b_m=antenna_b_m
+    )
     if filter_fix_tau_s is not None:
         params = replace(params, fix_error_tau_s=float(filter_fix_tau_s))
     args = (truth.lat_rad[k0], truth.lon_rad[k0], truth.h_m[k0], truth.v_n_mps[k0], truth.q_nb[k0])
