@@ -243,9 +243,7 @@ def _make_stages(sc: Scenario, truth: TruthBlock, runs: NDArray[np.int64]) -> St
     nav = Navigator(params, state0, P0, float(truth.t_s[0]), runs=runs)
     monitor = IntegrityMonitor.from_scenario(sc, fused)
     other = sc.with_updates({"integrity": {"method": other_method(sc)}})
-    stages = Stages(
-        imu, installed, fdi, nav, monitor, IntegrityMonitor.from_scenario(other, fused)
-    )
+    stages = Stages(imu, installed, fdi, nav, monitor, IntegrityMonitor.from_scenario(other, fused))
     if sc.integrity.ins_monitor:
         stages.fix_monitor = FixMonitor(FixMonitorParams.from_scenario(sc), runs.size)
     return stages
