@@ -23,9 +23,10 @@ from cosim.nav.fix_monitor import (
     nis,
     threshold_for,
 )
-from cosim.nav.navigator import FilterImuModel, InitialSigmas, Navigator, NavigatorParams
+from cosim.nav.navigator import InitialSigmas, Navigator, NavigatorParams
 from cosim.nav.strapdown import NavState
 from cosim.scenario import default_scenario
+from cosim.sensors.imu_model import ImuErrorModel, Sensor, SensorErrorModel
 
 # --- statistics and thresholds --------------------------------------------------------------
 
@@ -100,7 +101,10 @@ def truth():
 
 def _navigator(truth, R=3) -> Navigator:
     one = np.ones(3)
-    imu = FilterImuModel(one * 5.7e-3, one * 6.8e-3, one * 100.0, one * 5e-4, one * 1e-3, one * 300)
+    imu = ImuErrorModel(
+        SensorErrorModel(Sensor.GYRO, one * 5e-4, one * 1e-3, one * 300.0),
+        SensorErrorModel(Sensor.ACCEL, one * 5.7e-3, one * 6.8e-3, one * 100.0),
+    )
     sig = InitialSigmas(one, one * 0.1, one * 1e-3, one * 6.8e-3, one * 1e-3)
     params = NavigatorParams(imu, 10.0, 0.9999, np.array([5.0, 0.0, -2.5]), sig, 100.0)
     k = 0
