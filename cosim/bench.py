@@ -72,18 +72,70 @@ def run_bench(runs: int = 1000, duration_s: float | None = None) -> tuple[dict[s
 
 
 def _stage_benches() -> dict[str, Any]:
-    """The stages' own throughput figures, where a stage offers one."""
-    out: dict[str, Any] = {}
-    try:
-        from cosim.sensors.imu import bench_imu
+    """The IMU array's and the navigator's own throughput figures."""
+    from cosim.sensors.imu import bench_imu
 
-        out["imu"] = bench_imu()
-    except ImportError:
-        pass
-    try:
-        from cosim.nav.navigator import bench_navigator
+    return {"imu": bench_imu(), "navigator": bench_navigator()}
 
-        out["navigator"] = bench_navigator()
-    except ImportError:
-        pass
+
+# --- the navigator alone -----------------------------------------------------------------------
+
+
+def bench_navigator(seconds_r1: float = 20.0, seconds_r1000: float = 2.0) -> dict[str, float]:
+    """Cost of the navigator per IMU step at R = 1 and R = 1000, and the single-run real-time factor.
+
+    A level 70 m/s flight at 100 Hz with 3-IMU fused errors, 10 Hz covariance, 2 Hz fixes, in
+    blocks of one fix interval (the loop's calling pattern). Returns
+    ``{"step_us_r1", "run_step_us_r1000", "rtf_r1", "run_sim_s_per_s_r1000"}``.
+    """
+    out: dict[str, float] = {}
+    _bench_once(1, 1.0)  # compile (or load) the numba kernels first
+    for R, seconds in ((1, seconds_r1), (1000, seconds_r1000)):
+        wall, steps = _bench_once(R, seconds)
+        if R == 1:
+            out["step_us_r1"] = wall / steps * 1e6
+            out["rtf_r1"] = seconds / wall
+        else:
+            out["run_step_us_r1000"] = wall / (steps * R) * 1e6
+            out["run_sim_s_per_s_r1000"] = R * seconds / wall
     return out
+
+
+def _bench_once(R: int, seconds: float) -> tuple[float, int]:
+    from cosim import geo
+    from cosim.nav.fusion import fused_error_model
+    from cosim.nav.navigator import Navigator
+    from cosim.nav.params import InitialSigmas, NavigatorParams, initial_state_from_truth
+    from cosim.scenario import ImuConfig
+    from cosim.sensors.imu_model import ImuErrorModel, mounting_dcms
+
+    dt, block = 0.01, 50
+    lat, lon, h = np.radians(52.3), np.radians(10.6), 500.0
+    # the default scenario's IMUs (the paper's Table I, cosim.authorities), 3 aligned, fused
+    imu = fused_error_model(ImuErrorModel.from_config(ImuConfig()), mounting_dcms("aligned", 3))
+    sig = InitialSigmas(
+        np.ones(3), np.full(3, 0.1), np.full(3, 1e-3), np.full(3, 6.8e-3), np.full(3, 1e-3)
+    )
+    params = NavigatorParams(imu, 10.0, 0.9999, np.array([5.0, 0.0, -2.5]), sig)
+    state, P0 = initial_state_from_truth(lat, lon, h, [70.0, 0.0, 0.0], [1, 0, 0, 0], R, 1, sig)
+    nav = Navigator(params, state, P0, 0.0)
+    w_ie_b = geo.earth_rate_n(lat)  # level, north-bound: body = NED
+    dth = np.broadcast_to(w_ie_b * dt, (R, block, 3)).copy()
+    dv = np.broadcast_to([0.0, 0.0, -geo.normal_gravity(lat, h) * dt], (R, block, 3)).copy()
+    cov = np.diag([0.5, 0.5, 1.0]) ** 2
+    valid = np.ones(R, dtype=bool)
+    n_blocks = int(round(seconds / (block * dt)))
+    t = time.perf_counter()
+    R_N, R_E = geo.radii_of_curvature(lat)
+    for _ in range(n_blocks):
+        nav.propagate(dth, dv, dt)
+        s = nav.state  # fix = the estimated antenna position (an accepted update, closed loop)
+        l_n = np.einsum("rij,j->ri", geo.quat_to_dcm(s.q_nb), params.lever_arm_b_m)
+        nav.update(
+            s.lat_rad + l_n[:, 0] / (R_N + h),
+            s.lon_rad + l_n[:, 1] / ((R_E + h) * np.cos(lat)),
+            s.h_m - l_n[:, 2],
+            cov,
+            valid,
+        )
+    return time.perf_counter() - t, n_blocks * block

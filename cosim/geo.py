@@ -24,11 +24,13 @@ OMEGA_IE_RADPS = 7.292115e-5
 GM_M3PS2 = 3.986004418e14
 G0_MPS2 = 9.80665  # standard gravity: the g and mg of sensor specifications (not normal gravity)
 
-# Somigliana normal gravity (DOMAIN.md 5)
+# Somigliana normal gravity (NIMA TR8350.2 ch. 4): equatorial and polar normal gravity, Somigliana's
+# constant k = b γ_p / (a γ_e) − 1 as published (the defining values give it to 6e-12 only), and
+# m = ω² a² b / GM. The one definition: the numba kernels take these too (cosim.nav._kernels).
 GAMMA_EQUATOR_MPS2 = 9.7803253359
 GAMMA_POLE_MPS2 = 9.8321849378
-_SOMIGLIANA_K = 0.00193185265241
-_M_GRAVITY = OMEGA_IE_RADPS**2 * A_M**2 * B_M / GM_M3PS2
+SOMIGLIANA_K = 0.00193185265241
+M_GRAVITY = OMEGA_IE_RADPS**2 * A_M**2 * B_M / GM_M3PS2
 
 
 def _f(x: ArrayLike) -> Array:
@@ -140,9 +142,9 @@ def normal_gravity(lat_rad: ArrayLike, h_m: ArrayLike) -> Array:
     """
     s2 = np.sin(_f(lat_rad)) ** 2
     h = _f(h_m)
-    g0 = GAMMA_EQUATOR_MPS2 * (1.0 + _SOMIGLIANA_K * s2) / np.sqrt(1.0 - E2 * s2)
+    g0 = GAMMA_EQUATOR_MPS2 * (1.0 + SOMIGLIANA_K * s2) / np.sqrt(1.0 - E2 * s2)
     return g0 * (
-        1.0 - 2.0 / A_M * (1.0 + F * (1.0 - 2.0 * s2) + _M_GRAVITY) * h + 3.0 * h**2 / A_M**2
+        1.0 - 2.0 / A_M * (1.0 + F * (1.0 - 2.0 * s2) + M_GRAVITY) * h + 3.0 * h**2 / A_M**2
     )
 
 

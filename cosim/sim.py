@@ -29,7 +29,8 @@ from cosim.nav.fdi import ParityFdi
 from cosim.nav.fix_monitor import FixMonitor, FixMonitorParams, MonitorEpoch, fix_statistics
 from cosim.nav.fusion import fuse, fused_error_model
 from cosim.nav.integrity import IntegrityMonitor
-from cosim.nav.navigator import Navigator, NavigatorParams, initial_state_from_truth
+from cosim.nav.navigator import Navigator
+from cosim.nav.params import NavigatorParams, initial_state_from_truth
 from cosim.scenario import Scenario
 from cosim.sensors.gbas import GbasEmulator, GbasGeometry
 from cosim.sensors.imu import ImuArray

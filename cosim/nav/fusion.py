@@ -21,11 +21,11 @@ from __future__ import annotations
 
 from typing import Literal
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from cosim.errors import CosimError, InputError
+from cosim.nav._kernels import fusion as fusion_kernels
 from cosim.sensors.imu_model import ImuErrorModel, SensorErrorModel
 
 Array = NDArray[np.float64]
@@ -100,7 +100,7 @@ def fuse(
     if method == "average":  # the paper: the mean of the K outputs rotated to body
 
         def combine(m: Array, s: int) -> Array:
-            out, ok = _average(m, inc, C)
+            out, ok = fusion_kernels.average(m, inc, C)
             if not ok:
                 raise CosimError("fusion: a run has every IMU excluded; nothing left to fuse")
             return out
@@ -108,7 +108,7 @@ def fuse(
         gains = [fusion_gains(C, inc, None if weights is None else weights[s]) for s in (0, 1)]
 
         def combine(m: Array, s: int) -> Array:
-            return _gain_sum(m, gains[s])  # WLS: Σ_k G_k m_k
+            return fusion_kernels.gain_sum(m, gains[s])  # WLS: Σ_k G_k m_k
     else:
         raise InputError(f"fusion.method = {method!r}: allowed auto, average, least_squares")
     dtheta_b = combine(dtheta_s_rad, 0)
@@ -117,64 +117,6 @@ def fuse(
             raise InputError("fusion: the lever-arm correction needs dt_s")
         dv_s_mps = dv_s_mps - centripetal_s(dtheta_b, C, np.asarray(lever_arm_b_m, float), dt_s)
     return dtheta_b, combine(dv_s_mps, 1)
-
-
-@numba.njit(cache=True)
-def _average(m, include, C_sb):  # noqa: ANN001, ANN202
-    """Mean over the included IMUs of ``C_bs m`` (rows: mᵀ C_sb): m (R, K, T, 3), include (R, K),
-    C_sb (K, 3, 3). Returns the (R, T, 3) mean and False if a run has no IMU included.
-
-    Identical identity mountings (the paper) skip the rotation: Σ_k (1/n) m_k, in IMU order.
-    """
-    R, K, T = m.shape[0], m.shape[1], m.shape[2]
-    out = np.empty((R, T, 3))
-    plain = True
-    for k in range(K):
-        for i in range(3):
-            for j in range(3):
-                plain &= C_sb[k, i, j] == (1.0 if i == j else 0.0)
-    w = np.empty(K)
-    for r in range(R):
-        n = 0
-        for k in range(K):
-            n += include[r, k]
-        if n == 0:
-            return out, False
-        for k in range(K):
-            w[k] = include[r, k] / n
-        for t in range(T):
-            for i in range(3):
-                acc = 0.0
-                for k in range(K):
-                    x = (
-                        m[r, k, t, i]
-                        if plain
-                        else (
-                            C_sb[k, 0, i] * m[r, k, t, 0]
-                            + C_sb[k, 1, i] * m[r, k, t, 1]
-                            + C_sb[k, 2, i] * m[r, k, t, 2]
-                        )
-                    )
-                    acc = x * w[k] if k == 0 else acc + x * w[k]
-                out[r, t, i] = acc
-    return out, True
-
-
-@numba.njit(cache=True)
-def _gain_sum(m, G):  # noqa: ANN001, ANN202
-    """``Σ_k G_k m_k``: m (R, K, T, 3), G (R, K, 3, 3) -> (R, T, 3), in IMU order."""
-    R, K, T = m.shape[0], m.shape[1], m.shape[2]
-    out = np.zeros((R, T, 3))
-    for r in range(R):
-        for k in range(K):
-            for t in range(T):
-                for i in range(3):
-                    out[r, t, i] += (
-                        G[r, k, i, 0] * m[r, k, t, 0]
-                        + G[r, k, i, 1] * m[r, k, t, 1]
-                        + G[r, k, i, 2] * m[r, k, t, 2]
-                    )
-    return out
 
 
 def centripetal_s(dtheta_b_rad: Array, C_sb: Array, lever_arm_b_m: Array, dt_s: float) -> Array:

@@ -17,16 +17,18 @@ The GBAS fix errors, correlated over the 100 s smoothing, are three Gauss–Mark
 filter (``[navigator] fix_error_tau_s``; 0 treats fixes as white). Without fixes the navigator
 coasts on the INS.
 
-Initialisation (documented alignment): the approach starts with an aligned, GBAS-initialised
-navigator; ``initial_state_from_truth`` takes the truth at ``t0`` and adds seeded Gaussian
-position, velocity and attitude errors with the configured sigmas (``[navigator] init_*``), and
-the bias estimates start at zero with the IMU's stationary Gauss–Markov sigma as uncertainty.
+Its parameters and its initial state (a documented alignment from the truth) are built in
+``cosim.nav.params``.
 
 Covariance epochs fall on whole IMU steps (``round(imu_rate / covariance_rate_hz)`` steps), so
 any block split of the increments gives bit-identical results; the covariance is also brought
-to the fix time before each update. The hot paths (strapdown, covariance epoch, update,
-feedback) are numba kernels that loop over runs one by one, so run i is bit-identical whatever
-the batch; they are tested equal to the readable numpy functions of ``cosim.nav.ekf``.
+to the fix time before each update. The hot paths are numba kernels that loop over runs one
+by one, so run i is bit-identical whatever the batch, each tested equal to the readable
+equations: the strapdown of ``cosim.nav.strapdown`` (``_kernels.strapdown.mechanize_in_place``),
+the covariance epoch (``_kernels.ekf.propagate_covariance_kernel``: ``ekf.error_dynamics``,
+``ekf.discretize``, ``ekf.predict``), the update (``_kernels.navigator.innovation`` and
+``_kernels.ekf.correct_position_kernel``: ``ekf.correct``) and the feedback
+(``_kernels.navigator.feedback``: ``ekf.antenna_reset``).
 
 References: Groves 2nd ed. (2013) ch. 14 (loosely coupled INS/GNSS: closed-loop correction,
 position measurement with the antenna lever arm); the paper, section II.C.
@@ -35,110 +37,20 @@ position measurement with the antenna lever arm); the paper, section II.C.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING
 
-import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cosim import geo
 from cosim.nav import ekf
-from cosim.nav.strapdown import NavState, _qmul, _radii, _rotvec_quat, mechanize_in_place
-from cosim.rng import Source, generator
+from cosim.nav._kernels import ekf as ekf_kernels
+from cosim.nav._kernels import navigator as update_kernels
+from cosim.nav._kernels.strapdown import mechanize_in_place
+from cosim.nav.params import NavigatorParams
+from cosim.nav.strapdown import NavState
 from cosim.sensors.imu_model import ImuErrorModel
 
-if TYPE_CHECKING:
-    from cosim.scenario import Scenario
-
 Array = NDArray[np.float64]
-
-
-def _axes(x: ArrayLike) -> Array:
-    """A per-axis parameter as ``(3,)``."""
-    return np.broadcast_to(np.asarray(x, dtype=np.float64), (3,)).copy()
-
-
-@dataclass(frozen=True)
-class InitialSigmas:
-    """One-sigma initial errors of the navigator (all (3,)).
-
-    ``pos_ned_m`` (m), ``vel_ned_mps`` (m/s), ``att_rad`` (ψ about N, E, D), ``accel_bias_mps2``
-    and ``gyro_bias_radps`` (body axes; the bias estimates start at zero).
-    """
-
-    pos_ned_m: Array
-    vel_ned_mps: Array
-    att_rad: Array
-    accel_bias_mps2: Array
-    gyro_bias_radps: Array
-
-    def covariance(self) -> Array:
-        """The diagonal initial covariance ``P0 (15, 15)``."""
-        d = np.concatenate(
-            [
-                self.pos_ned_m,
-                self.vel_ned_mps,
-                self.att_rad,
-                self.accel_bias_mps2,
-                self.gyro_bias_radps,
-            ]
-        )
-        return np.diag(np.asarray(d, dtype=np.float64) ** 2)
-
-
-@dataclass(frozen=True)
-class NavigatorParams:
-    """Everything the navigator needs besides its initial state.
-
-    Attributes
-    ----------
-    imu : the fused IMU's error model the filter assumes (per body axis,
-        ``cosim.nav.fusion.fused_error_model``).
-    covariance_rate_hz : covariance propagation rate, Hz.
-    gate_probability : χ² gate probability of the 3-D position innovation.
-    lever_arm_b_m : (3,) GNSS antenna position from the navigation reference point (the CG, to
-        which the fused IMU output is referred), body axes, m.
-    initial : initial one-sigma errors.
-    fix_error_tau_s : correlation time of the GBAS fix errors the filter models, s (0: white).
-    """
-
-    imu: ImuErrorModel
-    covariance_rate_hz: float
-    gate_probability: float
-    lever_arm_b_m: Array
-    initial: InitialSigmas
-    fix_error_tau_s: float = 0.0
-
-    @classmethod
-    def from_scenario(
-        cls, scenario: Scenario, fused_model: ImuErrorModel, *, antenna_b_m: ArrayLike
-    ) -> NavigatorParams:
-        """From the scenario's ``[navigator]`` section, the fused IMU model and the GNSS antenna's
-        lever arm ``antenna_b_m`` (3,) from the CG, body axes [m] (the aircraft's installation at
-        the flight's CG: ``cosim.installation.structural_to_body_m``).
-
-        ``fused_model`` is ``cosim.nav.fusion.fused_error_model(...)`` of all K IMUs (parameters
-        ``(3,)``). The initial bias uncertainty is the stationary Gauss–Markov sigma and the
-        turn-on bias sigma in quadrature.
-        """
-        nav = scenario.navigator
-        a, g = fused_model.accel, fused_model.gyro
-        return cls(
-            imu=fused_model,
-            covariance_rate_hz=float(nav.covariance_rate_hz),
-            gate_probability=float(nav.gate_probability),
-            lever_arm_b_m=np.asarray(antenna_b_m, dtype=np.float64).reshape(3),
-            initial=InitialSigmas(
-                pos_ned_m=np.full(3, nav.init_pos_sigma_m),
-                vel_ned_mps=np.full(3, nav.init_vel_sigma_mps),
-                att_rad=np.radians(np.asarray(nav.init_att_sigma_deg, dtype=np.float64)),
-                accel_bias_mps2=_axes(np.hypot(a.gm_sigma_u, a.bias_sigma_u)),
-                gyro_bias_radps=_axes(np.hypot(g.gm_sigma_u, g.bias_sigma_u)),
-            ),
-            fix_error_tau_s=float(nav.fix_error_tau_s),
-        )
 
 
 @dataclass(frozen=True)
@@ -411,7 +323,7 @@ class Navigator:
         alpha = 1.0 - math.exp(-dt / ekf.SPECIFIC_FORCE_TAU_S) if self._f_lp_started else 1.0
         self._f_lp_started = True
         phi_f, _ = ekf.fix_error_discrete(0.0, self._params.fix_error_tau_s, dt)
-        r, i = ekf.propagate_covariance_kernel(
+        r, i = ekf_kernels.propagate_covariance_kernel(
             self._P,
             0.5 * (lat0 + self._lat),
             self._lon,
@@ -476,7 +388,7 @@ class Navigator:
         self._start_fix_errors(valid, cov)
         Rm = np.ascontiguousarray(cov * ekf.FIX_WHITE_FRACTION)  # the white part of the fix error
         nu, l_n = np.empty((R, 3)), np.empty((R, 3))
-        _innovation_kernel(
+        update_kernels.innovation(
             self._lat,
             self._lon,
             self._h,
@@ -491,12 +403,12 @@ class Navigator:
             l_n,
         )
         x, nis, accepted = np.empty((R, ekf.N_STATES)), np.empty(R), np.empty(R, dtype=bool)
-        r, i = ekf.correct_position_kernel(
+        r, i = ekf_kernels.correct_position_kernel(
             self._P, nu, l_n, Rm, valid, self._gate, x, nis, accepted
         )
         if r >= 0:
             raise ekf.divergence_error(self._runs, r, self._t_s, i, self._P)
-        _feedback_kernel(
+        update_kernels.feedback(
             x,
             accepted,
             self._lat,
@@ -570,163 +482,3 @@ class Navigator:
             self._P[first, ekf.FIX, ekf.FIX] = gm[first]
             self._e[first] = 0.0
             self._has_fix |= first
-
-
-@numba.njit(cache=True)
-def _innovation_kernel(lat, lon, h, q, e, fix_lat, fix_lon, fix_h, valid, lever_b, nu, l_n):
-    """Lever arm ``l_n = C_nb l_b`` and innovation ``ν = fix − (p + l_n + ê)`` in NED metres
-    (curvilinear small offsets, Groves eq. 2.119; ê the fix-error estimate); ν = 0 without a fix."""
-    for r in range(lat.shape[0]):
-        l_n[r, 0], l_n[r, 1], l_n[r, 2] = _lever_n(q[r], lever_b[0], lever_b[1], lever_b[2])
-        if not valid[r]:
-            nu[r, 0], nu[r, 1], nu[r, 2] = 0.0, 0.0, 0.0
-            continue
-        RN, RE = _radii(math.sin(lat[r]))
-        nu[r, 0] = (fix_lat[r] - lat[r]) * (RN + h[r]) - l_n[r, 0] - e[r, 0]
-        nu[r, 1] = (fix_lon[r] - lon[r]) * (RE + h[r]) * math.cos(lat[r]) - l_n[r, 1] - e[r, 1]
-        nu[r, 2] = -(fix_h[r] - h[r]) - l_n[r, 2] - e[r, 2]
-
-
-@numba.njit(cache=True, inline="always")
-def _lever_n(q, b0, b1, b2):
-    """``l_n = C_nb(q) l_b``."""
-    q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
-    return (
-        (q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3) * b0
-        + 2 * (q1 * q2 - q0 * q3) * b1
-        + 2 * (q1 * q3 + q0 * q2) * b2,
-        2 * (q1 * q2 + q0 * q3) * b0
-        + (q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3) * b1
-        + 2 * (q2 * q3 - q0 * q1) * b2,
-        2 * (q1 * q3 - q0 * q2) * b0
-        + 2 * (q2 * q3 + q0 * q1) * b1
-        + (q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3) * b2,
-    )
-
-
-@numba.njit(cache=True)
-def _feedback_kernel(x, accepted, lat, lon, h, v, q, b_a, b_g, e, P, lever_b):
-    """Closed-loop correction of the accepted runs with ``x = estimate − truth``, then δx = 0.
-
-    ``p −= δp`` (curvilinear), ``v −= δv``, ``Ĉ ← exp(−[ψ×]) Ĉ`` (``q ← q(−ψ) ⊗ q``),
-    ``b̂ −= δb``, ``ê −= δe`` (Groves 2nd ed. ch. 14.1.1, closed-loop integration); the
-    covariance is re-referenced to the rotated lever arm (:func:`ekf.antenna_reset`).
-    """
-    b0, b1, b2 = lever_b[0], lever_b[1], lever_b[2]
-    for r in range(lat.shape[0]):
-        if not accepted[r]:
-            continue
-        RN, RE = _radii(math.sin(lat[r]))
-        lat[r] -= x[r, 0] / (RN + h[r])
-        lon[r] -= x[r, 1] / ((RE + h[r]) * math.cos(lat[r]))
-        h[r] += x[r, 2]
-        for i in range(3):
-            v[r, i] -= x[r, 3 + i]
-            b_a[r, i] -= x[r, 9 + i]
-            b_g[r, i] -= x[r, 12 + i]
-            e[r, i] -= x[r, 15 + i]
-        l0, l1, l2 = _lever_n(q[r], b0, b1, b2)
-        p0, p1, p2, p3 = _rotvec_quat(-x[r, 6], -x[r, 7], -x[r, 8])
-        q0, q1, q2, q3 = _qmul(p0, p1, p2, p3, q[r, 0], q[r, 1], q[r, 2], q[r, 3])
-        nq = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-        q[r, 0], q[r, 1], q[r, 2], q[r, 3] = q0 / nq, q1 / nq, q2 / nq, q3 / nq
-        m0, m1, m2 = _lever_n(q[r], b0, b1, b2)
-        ekf.antenna_reset_run(P[r], m0 - l0, m1 - l1, m2 - l2)
-
-
-def initial_state_from_truth(
-    lat_rad: float,
-    lon_rad: float,
-    h_m: float,
-    v_n_mps: ArrayLike,
-    q_nb: ArrayLike,
-    runs: int | ArrayLike,
-    seed: int,
-    sigmas: InitialSigmas,
-) -> tuple[NavState, Array]:
-    """Initial estimate = truth + seeded Gaussian errors, and its covariance.
-
-    Each run draws ``[δp_n, δv_n, ψ]`` (9 standard normals scaled by ``sigmas``) from its own
-    stream ``cosim.rng.generator(seed, run, Source.NAV_INIT)``, so run i is the same whatever
-    the batch. The attitude error is applied as ``Ĉ_nb = exp([ψ×]) C_nb``.
-
-    Parameters
-    ----------
-    lat_rad, lon_rad, h_m : true position at t0 (rad, rad, m ellipsoidal).
-    v_n_mps : (3,) true NED velocity, m/s.     q_nb : (4,) true attitude.
-    runs : number of runs R (runs 0 … R−1) or (R,) global run indices.
-    seed : scenario seed.                       sigmas : the one-sigma initial errors.
-
-    Returns
-    -------
-    state : NavState of the R runs.             P0 : (15, 15) initial covariance.
-    """
-    idx = np.arange(int(runs)) if isinstance(runs, int | np.integer) else np.asarray(runs)
-    scale = np.concatenate([sigmas.pos_ned_m, sigmas.vel_ned_mps, sigmas.att_rad])
-    e = np.stack([generator(seed, int(i), Source.NAV_INIT).standard_normal(9) for i in idx])
-    e = e * scale
-    R = idx.shape[0]
-    R_N, R_E = geo.radii_of_curvature(lat_rad)
-    lat = np.full(R, lat_rad) + e[:, 0] / (R_N + h_m)
-    lon = np.full(R, lon_rad) + e[:, 1] / ((R_E + h_m) * np.cos(lat_rad))
-    h = np.full(R, h_m) - e[:, 2]
-    v = np.asarray(v_n_mps, dtype=np.float64) + e[:, 3:6]
-    q = geo.quat_normalize(geo.quat_multiply(geo.rotvec_to_quat(e[:, 6:9]), np.asarray(q_nb)))
-    return NavState.from_arrays(lat, lon, h, v, q), sigmas.covariance()
-
-
-def bench_navigator(seconds_r1: float = 20.0, seconds_r1000: float = 2.0) -> dict[str, float]:
-    """Cost of the navigator per IMU step at R = 1 and R = 1000, and the single-run real-time factor.
-
-    A level 70 m/s flight at 100 Hz with 3-IMU fused errors, 10 Hz covariance, 2 Hz fixes, in
-    blocks of one fix interval (the loop's calling pattern). Returns
-    ``{"step_us_r1", "run_step_us_r1000", "rtf_r1", "run_sim_s_per_s_r1000"}``.
-    """
-    out: dict[str, float] = {}
-    _bench_once(1, 1.0)  # compile (or load) the numba kernels first
-    for R, seconds in ((1, seconds_r1), (1000, seconds_r1000)):
-        wall, steps = _bench_once(R, seconds)
-        if R == 1:
-            out["step_us_r1"] = wall / steps * 1e6
-            out["rtf_r1"] = seconds / wall
-        else:
-            out["run_step_us_r1000"] = wall / (steps * R) * 1e6
-            out["run_sim_s_per_s_r1000"] = R * seconds / wall
-    return out
-
-
-def _bench_once(R: int, seconds: float) -> tuple[float, int]:
-    dt, block = 0.01, 50
-    lat, lon, h = np.radians(52.3), np.radians(10.6), 500.0
-    # the default scenario's IMUs (the paper's Table I, cosim.authorities), 3 aligned, fused
-    from cosim.nav.fusion import fused_error_model
-    from cosim.scenario import ImuConfig
-    from cosim.sensors.imu_model import mounting_dcms
-
-    imu = fused_error_model(ImuErrorModel.from_config(ImuConfig()), mounting_dcms("aligned", 3))
-    sig = InitialSigmas(
-        np.ones(3), np.full(3, 0.1), np.full(3, 1e-3), np.full(3, 6.8e-3), np.full(3, 1e-3)
-    )
-    params = NavigatorParams(imu, 10.0, 0.9999, np.array([5.0, 0.0, -2.5]), sig)
-    state, P0 = initial_state_from_truth(lat, lon, h, [70.0, 0.0, 0.0], [1, 0, 0, 0], R, 1, sig)
-    nav = Navigator(params, state, P0, 0.0)
-    w_ie_b = geo.earth_rate_n(lat)  # level, north-bound: body = NED
-    dth = np.broadcast_to(w_ie_b * dt, (R, block, 3)).copy()
-    dv = np.broadcast_to([0.0, 0.0, -geo.normal_gravity(lat, h) * dt], (R, block, 3)).copy()
-    cov = np.diag([0.5, 0.5, 1.0]) ** 2
-    valid = np.ones(R, dtype=bool)
-    n_blocks = int(round(seconds / (block * dt)))
-    t = time.perf_counter()
-    R_N, R_E = geo.radii_of_curvature(lat)
-    for _ in range(n_blocks):
-        nav.propagate(dth, dv, dt)
-        s = nav.state  # fix = the estimated antenna position (an accepted update, closed loop)
-        l_n = np.einsum("rij,j->ri", geo.quat_to_dcm(s.q_nb), params.lever_arm_b_m)
-        nav.update(
-            s.lat_rad + l_n[:, 0] / (R_N + h),
-            s.lon_rad + l_n[:, 1] / ((R_E + h) * np.cos(lat)),
-            s.h_m - l_n[:, 2],
-            cov,
-            valid,
-        )
-    return time.perf_counter() - t, n_blocks * block

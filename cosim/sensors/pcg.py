@@ -7,7 +7,8 @@ IMU error kernel) draw from many streams inside one loop without touching Python
 PCG64 is XSL-RR 128/64 (O'Neill 2014; numpy ``pcg64.h``); the normal is numpy's 256-layer
 ziggurat ``random_standard_normal`` (Marsaglia & Tsang 2000; numpy ``distributions.c``), whose
 tables numba ships. numba's on-disk cache of a kernel that inlines these functions is keyed on
-the kernel's own file: after editing this one, touch ``cosim/sensors/imu.py`` too.
+the kernel's own file, so ``cosim/sensors/imu.py`` declares this module's kernel digest in its
+``NUMBA_DEPENDS``, which a test keeps current.
 """
 
 from __future__ import annotations

@@ -187,9 +187,9 @@ def test_strapdown_fed_with_the_increments_reproduces_the_trajectory(which, requ
             geo.A_M,
             geo.E2,
             geo.F,
-            geo._M_GRAVITY,
+            geo.M_GRAVITY,
             geo.GAMMA_EQUATOR_MPS2,
-            geo._SOMIGLIANA_K,
+            geo.SOMIGLIANA_K,
             geo.OMEGA_IE_RADPS,
         ]
     )

@@ -11,7 +11,8 @@ from support import nav as sup
 from cosim import geo
 from cosim.errors import CosimError
 from cosim.nav import ekf
-from cosim.nav.strapdown import mechanize_in_place
+from cosim.nav._kernels import ekf as ekf_kernels
+from cosim.nav._kernels.strapdown import mechanize_in_place
 
 TAU_A, TAU_G = np.full(3, 100.0), np.full(3, 300.0)
 QC = ekf.process_noise_psd(
@@ -126,7 +127,7 @@ def test_fused_kernel_equals_the_numpy_equations(tau_f):
         P, _block_diag(Phi, np.broadcast_to(phi_f * np.eye(3), (R, 3, 3))), _block_diag(Q, Q_f)
     )
     got, f_lp = P.copy(), np.zeros((R, 3))
-    bad = ekf.propagate_covariance_kernel(
+    bad = ekf_kernels.propagate_covariance_kernel(
         got, lat, np.zeros(R), h, v, q, f_n * dt, f_lp, 1.0, dt, *_per_run(R), phi_f, C_fix
     )
     assert bad == (-1, -1)
@@ -271,7 +272,7 @@ def test_kernel_flags_a_non_finite_state():
     lat, h, v, q, f_n = _random_nav(rng, 3)
     v[1, 0] = np.nan
     P = _random_spd(rng, 3, 18)
-    bad = ekf.propagate_covariance_kernel(
+    bad = ekf_kernels.propagate_covariance_kernel(
         P,
         lat,
         np.zeros(3),
@@ -308,7 +309,10 @@ def test_position_update_kernel_equals_correct_with_the_lever_arm_h():
     x_ref, P_ref, nis_ref = ekf.correct(np.zeros((R, 18)), P, -nu, H, Rm)
     gate = ekf.chi2_gate(0.9999, 3)
     Pk, x, nis, acc = P.copy(), np.empty((R, 18)), np.empty(R), np.empty(R, dtype=bool)
-    assert ekf.correct_position_kernel(Pk, nu, l_n, Rm, valid, gate, x, nis, acc) == (-1, -1)
+    assert ekf_kernels.correct_position_kernel(Pk, nu, l_n, Rm, valid, gate, x, nis, acc) == (
+        -1,
+        -1,
+    )
     want = valid & (nis_ref <= gate)
     assert not want[7] and not want[11] and want.sum() == R - 2
     assert np.array_equal(acc, want)
@@ -341,7 +345,7 @@ def test_antenna_reset_keeps_the_antenna_error_covariance_and_the_kernel_agrees(
     got = P.copy()
     for r in range(R):
         d = l_after[r] - l_before[r]
-        ekf.antenna_reset_run(got[r], d[0], d[1], d[2])
+        ekf_kernels.antenna_reset_run(got[r], d[0], d[1], d[2])
     np.testing.assert_allclose(got, P_after, rtol=1e-13, atol=1e-16)
 
 

@@ -10,16 +10,12 @@ from scipy.stats import chi2
 from support import nav as sup
 
 from cosim import geo
+from cosim.bench import bench_navigator
 from cosim.errors import CosimError, InputError
-from cosim.nav.navigator import (
-    InitialSigmas,
-    Navigator,
-    NavigatorParams,
-    _feedback_kernel,
-    _innovation_kernel,
-    bench_navigator,
-    initial_state_from_truth,
-)
+from cosim.nav._kernels.navigator import feedback as _feedback_kernel
+from cosim.nav._kernels.navigator import innovation as _innovation_kernel
+from cosim.nav.navigator import Navigator
+from cosim.nav.params import InitialSigmas, NavigatorParams, initial_state_from_truth
 from cosim.nav.strapdown import NavState
 from cosim.scenario import default_scenario
 from cosim.sensors.imu_model import ImuErrorModel, Sensor, SensorErrorModel

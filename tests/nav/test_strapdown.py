@@ -7,7 +7,6 @@ import pytest
 from support import nav as sup
 
 from cosim import geo
-from cosim.nav import strapdown
 from cosim.nav.strapdown import NavState, mechanize
 
 
@@ -19,17 +18,6 @@ def truth():
 def _errors(s: NavState, tr, k):
     dp = sup.ned_error(s.lat_rad, s.lon_rad, s.h_m, tr.lat_rad[k], tr.lon_rad[k], tr.h_m[k])
     return dp, s.v_n_mps - tr.v_n_mps[k], sup.attitude_error(s.q_nb, tr.q_nb[k])
-
-
-def test_kernel_earth_model_is_cosim_geo():
-    lat = np.radians(np.linspace(-89.0, 89.0, 37))
-    for h in (-100.0, 0.0, 600.0, 12000.0):
-        g = np.array([strapdown._gravity(np.sin(x), h) for x in lat])
-        np.testing.assert_allclose(g, geo.normal_gravity(lat, h), rtol=1e-11, atol=0)
-    radii = np.array([strapdown._radii(np.sin(x)) for x in lat])
-    R_N, R_E = geo.radii_of_curvature(lat)
-    np.testing.assert_allclose(radii[:, 0], R_N, rtol=1e-14)
-    np.testing.assert_allclose(radii[:, 1], R_E, rtol=1e-14)
 
 
 def test_at_rest_on_the_earth_stays_at_rest_for_an_hour():

@@ -227,7 +227,8 @@ def fly_navigator(
     """
     from cosim.installation import structural_to_body_m
     from cosim.nav.fusion import fuse, fused_error_model
-    from cosim.nav.navigator import Navigator, NavigatorParams, initial_state_from_truth
+    from cosim.nav.navigator import Navigator
+    from cosim.nav.params import NavigatorParams, initial_state_from_truth
     from cosim.nav.strapdown import NavState
     from cosim.scenario import default_scenario
     from cosim.sensors.imu import ImuArray, ImuErrorModel

@@ -1,0 +1,341 @@
+"""The error-state Kalman filter kernels of ``cosim.nav.ekf``, batched over runs.
+
+``propagate_covariance_kernel`` is ``ekf.error_dynamics`` + ``ekf.discretize`` +
+``ekf.fix_error_discrete`` + ``ekf.predict`` with ``F_vψ`` at ``ekf.jacobian_specific_force``;
+``correct_position_kernel`` is ``ekf.correct`` with the lever-arm position measurement (Joseph
+form, χ² gate); ``antenna_reset_run`` is ``ekf.antenna_reset`` for one run;
+``first_not_positive_definite`` is the Cholesky test of the divergence guard. They are scalar
+loops that skip the structural zeros, because the 18 × 18 products dominate a campaign's cost,
+and each run is computed alone and in the same order whatever ``R`` (batch invariance); the
+tests check that they agree with the readable numpy functions of ``cosim.nav.ekf``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from cosim.nav._kernels.scalar import (
+    earth_rate_n,
+    inverse3,
+    normal_gravity,
+    quat_to_dcm,
+    radii,
+    transport_rate_n,
+)
+
+NUMBA_DEPENDS = {"cosim.nav._kernels.scalar": "dc8bea94ca4fe140"}
+
+# the error state the kernels are written for (cosim.nav.ekf): 15 navigation states, then the
+# 3 GBAS fix-error states; the low-pass time and shrink factor of ekf.jacobian_specific_force
+N_NAV_STATES = 15  # the navigation error states (the navigator's public P)
+N_STATES = 18
+SPECIFIC_FORCE_TAU_S = 1.0  # low-pass of the specific force in F: white noise 0.018 → 0.004 m/s²
+SPECIFIC_FORCE_SHRINK = 6.0  # k of jacobian_specific_force: P(χ²(2) > 6) = 5 %
+
+
+@numba.njit(cache=True)
+def propagate_covariance_kernel(
+    P, lat, lon, h, v, q, f_n_sum, f_lp, alpha, dt, tau_a, tau_g, qc, phi_f, C_fix
+):
+    """``error_dynamics`` + ``discretize`` + ``fix_error_discrete`` + ``predict``, in place.
+
+    The same equations as the three numpy functions (the tests check that they agree), as
+    scalar loops that skip the structural zeros, because 15×15 products dominate the campaign
+    cost. ``P (R, 18, 18)`` is overwritten; ``lat, h (R,)``, ``v (R, 3)``, ``q (R, 4)`` are the
+    state at which ``F`` is evaluated (the navigator passes the mid-interval state, which keeps
+    the time-varying ``F`` second-order accurate); ``lon`` is only checked; ``f_n_sum (R, 3)`` is
+    ``∫ f̂_n dt`` over ``dt``, which updates the low-pass ``f_lp (R, 3)`` in place with gain
+    ``alpha`` (1: start it), and ``F_vψ`` takes :func:`jacobian_specific_force` of ``f_lp`` and
+    the covariance at the start of the interval; ``tau_a, tau_g (R, 3)``
+    the Gauss–Markov times and ``qc (R, 12)`` the diagonal of ``Qc`` of each run; ``phi_f`` and
+    ``C_fix (R, 3, 3)`` the fix-error transition and stationary covariance. Each run is computed
+    alone and in the same order whatever ``R`` (batch invariance). Returns ``(run, state)`` of the
+    first non-finite navigation state (state −1) or non-finite / non-positive variance, else
+    (−1, −1).
+    """
+    n = N_STATES
+    F, Phi, Qg = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
+    FQ, PhiP = np.zeros((n, n)), np.zeros((n, n))
+    C = np.zeros((3, 3))
+    f_jac = np.zeros(3)
+    bad_run, bad_state = -1, -1
+    for r in range(P.shape[0]):
+        for i in range(3):
+            f_lp[r, i] += alpha * (f_n_sum[r, i] / dt - f_lp[r, i])
+        _jacobian_force_run(
+            f_lp[r],
+            P[r],
+            normal_gravity(math.sin(lat[r]), h[r]),
+            (qc[r, 0] + qc[r, 1] + qc[r, 2]) / 3.0,
+            f_jac,
+        )
+        _fill_error_dynamics(F, C, lat[r], h[r], v[r], q[r], f_jac, tau_a[r], tau_g[r])
+        _fill_discrete(F, C, qc[r], dt, Phi, Qg, FQ)
+        for i in range(3):
+            Phi[15 + i, 15 + i] = phi_f  # exact fix-error transition (F, Qg are zero there)
+        _predict_run(P[r], Phi, Qg, FQ, dt, PhiP)
+        for i in range(3):
+            for j in range(3):
+                P[r, 15 + i, 15 + j] += C_fix[r, i, j] * (1.0 - phi_f * phi_f)
+        if bad_run < 0:
+            bad_state = _first_bad(lat[r], lon[r], h[r], v[r], q[r], P[r])
+            if bad_state != -2:
+                bad_run = r
+    return bad_run, (bad_state if bad_run >= 0 else -1)
+
+
+@numba.njit(cache=True)
+def _jacobian_force_run(f_lp, P, gamma, q_a, out):
+    """:func:`jacobian_specific_force` for one run into ``out (3,)``."""
+    var = (
+        gamma * gamma * 0.5 * (P[6, 6] + P[7, 7])
+        + (P[9, 9] + P[10, 10] + P[11, 11]) / 3.0
+        + q_a / (2.0 * SPECIFIC_FORCE_TAU_S)
+    )
+    fh2 = f_lp[0] * f_lp[0] + f_lp[1] * f_lp[1]
+    s = max(0.0, 1.0 - SPECIFIC_FORCE_SHRINK * var / fh2) if fh2 > 0.0 else 0.0
+    out[0], out[1], out[2] = s * f_lp[0], s * f_lp[1], f_lp[2]
+
+
+@numba.njit(cache=True)
+def _fill_error_dynamics(F, C, lat, h, v, q, f_n, tau_a, tau_g):
+    """``F`` of :func:`error_dynamics` and ``C = C_nb(q)`` for one run, into preallocated arrays."""
+    sL, cL = math.sin(lat), math.cos(lat)
+    RN, RE = radii(sL)
+    wie0, wie2 = earth_rate_n(sL, cL)
+    wen0, wen1, wen2 = transport_rate_n(v[0], v[1], sL, cL, RN, RE, h)
+    g = normal_gravity(sL, h)
+    quat_to_dcm(q[0], q[1], q[2], q[3], C)
+    F[:] = 0.0
+    _put_neg_skew(F, 0, 0, wen0, wen1, wen2)  # F_pp = −[ω_en×]
+    _put_neg_skew(F, 3, 3, 2 * wie0 + wen0, wen1, 2 * wie2 + wen2)  # F_vv
+    _put_neg_skew(F, 3, 6, f_n[0], f_n[1], f_n[2])  # F_vψ = −[f_n×]
+    _put_neg_skew(F, 6, 6, wie0 + wen0, wen1, wie2 + wen2)  # F_ψψ = −[ω_in×]
+    F[5, 2] = 2.0 * g / (math.sqrt(RN * RE) + h)  # F_vp
+    F[6, 4], F[7, 3], F[8, 4] = -1.0 / (RE + h), 1.0 / (RN + h), sL / cL / (RE + h)  # F_ψv
+    for i in range(3):
+        F[i, 3 + i] = 1.0  # F_pv
+        F[9 + i, 9 + i] = -1.0 / tau_a[i]  # F_aa
+        F[12 + i, 12 + i] = -1.0 / tau_g[i]  # F_gg
+        for j in range(3):
+            F[3 + i, 9 + j] = -C[i, j]  # F_va
+            F[6 + i, 12 + j] = -C[i, j]  # F_ψg
+
+
+@numba.njit(cache=True)
+def _fill_discrete(F, C, qc, dt, Phi, Qg, FQ):
+    """``Φ = I + F Δt + (F Δt)²/2``, ``Qg = G Qc Gᵀ`` and ``FQ = F Δt Qg`` (as :func:`discretize`)."""
+    n = F.shape[0]
+    Phi[:] = 0.0
+    for i in range(n):
+        Phi[i, i] = 1.0
+        for j in range(n):
+            fij = F[i, j] * dt
+            if fij != 0.0:
+                Phi[i, j] += fij
+                for k in range(n):
+                    Phi[i, k] += 0.5 * fij * F[j, k] * dt
+    # Qg: C diag(q_a) Cᵀ, C diag(q_g) Cᵀ, diag(q_ba), diag(q_bg)
+    Qg[:] = 0.0
+    for i in range(3):
+        Qg[9 + i, 9 + i] = qc[6 + i]
+        Qg[12 + i, 12 + i] = qc[9 + i]
+        for j in range(3):
+            sa, sg = 0.0, 0.0
+            for k in range(3):
+                sa += C[i, k] * qc[k] * C[j, k]
+                sg += C[i, k] * qc[3 + k] * C[j, k]
+            Qg[3 + i, 3 + j], Qg[6 + i, 6 + j] = sa, sg
+    FQ[:] = 0.0  # Qg is 3×3 block diagonal
+    for i in range(n):
+        for j in range(3, n):
+            fij = F[i, j] * dt
+            if fij != 0.0:
+                b = j - j % 3
+                for k in range(b, b + 3):
+                    FQ[i, k] += fij * Qg[j, k]
+
+
+@numba.njit(cache=True)
+def _predict_run(P, Phi, Qg, FQ, dt, PhiP):
+    """``P = Φ P Φᵀ + Qg Δt + (F Qg + Qg Fᵀ) Δt²/2`` in place for one run.
+
+    The bias and fix-error rows of Φ are diagonal (F_aa, F_gg, φ_f); the 9 others are dense
+    over the 15 navigation columns (the fix error does not drive the INS errors).
+    """
+    n, m = P.shape[0], N_NAV_STATES
+    for i in range(n):
+        for k in range(n):
+            s = 0.0
+            if i < 9:
+                for j in range(m):
+                    s += Phi[i, j] * P[j, k]
+            else:
+                s = Phi[i, i] * P[i, k]
+            PhiP[i, k] = s
+    for i in range(n):
+        for k in range(i, n):
+            s = Qg[i, k] * dt + 0.5 * dt * (FQ[i, k] + FQ[k, i])
+            if k < 9:
+                for j in range(m):
+                    s += PhiP[i, j] * Phi[k, j]
+            else:
+                s += PhiP[i, k] * Phi[k, k]
+            P[i, k] = s
+            P[k, i] = s
+
+
+@numba.njit(cache=True)
+def _first_bad(lat, lon, h, v, q, P):
+    """−1: the navigation state is not finite; i: variance i is not finite and > 0; else −2."""
+    ok = math.isfinite(lat) and math.isfinite(lon) and math.isfinite(h)
+    for i in range(3):
+        ok = ok and math.isfinite(v[i])
+    for i in range(4):
+        ok = ok and math.isfinite(q[i])
+    if not ok:
+        return -1
+    for i in range(P.shape[0]):
+        if not (P[i, i] > 0.0 and math.isfinite(P[i, i])):
+            return i
+    return -2
+
+
+@numba.njit(cache=True, inline="always")
+def _put_neg_skew(M, i, j, x, y, z):
+    """``M[i:i+3, j:j+3] = −[(x, y, z)×]``."""
+    M[i, j + 1], M[i, j + 2] = z, -y
+    M[i + 1, j], M[i + 1, j + 2] = -z, x
+    M[i + 2, j], M[i + 2, j + 1] = y, -x
+
+
+@numba.njit(cache=True)
+def correct_position_kernel(P, nu, l_n, Rm, valid, gate, x, nis, accepted):
+    """χ²-gated Joseph-form update with a lever-arm position fix, in place, for ``R`` runs.
+
+    The measurement of :func:`correct` with ``z = −nu`` (estimate − fix) and
+    ``H = [I₃, 0, −[l_n×], 0, 0, I₃]``, written out because the products dominate:
+    ``S = H P Hᵀ + R``, ``K = P Hᵀ S⁻¹``, ``x = K z``,
+    ``P = (I − K H) P (I − K H)ᵀ + K R Kᵀ`` (the tests check that both agree with ``cosim.nav.ekf.correct``).
+
+    Parameters (R runs): ``P (R, 18, 18)`` updated where accepted; ``nu (R, 3)`` innovation fix −
+    predicted fix, NED m; ``l_n (R, 3)`` lever arm in NED, m; ``Rm (R, 3, 3)`` white fix covariance;
+    ``valid (R,)``; ``gate`` χ² threshold. Outputs: ``x (R, 15)`` (zero where not accepted),
+    ``nis (R,)`` (NaN without a fix), ``accepted (R,)``. Returns ``(run, state)`` of the first
+    updated covariance whose Cholesky factorization fails, else ``(−1, −1)``.
+    """
+    n = N_STATES
+    PHt, K, MHt = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
+    S, Si = np.zeros((3, 3)), np.zeros((3, 3))
+    M, L = np.zeros((n, n)), np.zeros((n, n))
+    bad_run, bad_state = -1, -1
+    for r in range(P.shape[0]):
+        x[r, :] = 0.0
+        accepted[r] = False
+        nis[r] = np.nan
+        if not valid[r]:
+            continue
+        _times_ht(P[r], l_n[r], PHt)  # P Hᵀ
+        for j in range(3):  # S = H (P Hᵀ) + R: rows p, −[l×] ψ, e of P Hᵀ
+            b0, b1, b2 = PHt[6, j], PHt[7, j], PHt[8, j]
+            S[0, j] = PHt[0, j] - (l_n[r, 1] * b2 - l_n[r, 2] * b1) + PHt[15, j] + Rm[r, 0, j]
+            S[1, j] = PHt[1, j] - (l_n[r, 2] * b0 - l_n[r, 0] * b2) + PHt[16, j] + Rm[r, 1, j]
+            S[2, j] = PHt[2, j] - (l_n[r, 0] * b1 - l_n[r, 1] * b0) + PHt[17, j] + Rm[r, 2, j]
+        if not inverse3(S, Si):
+            continue
+        z0, z1, z2 = -nu[r, 0], -nu[r, 1], -nu[r, 2]  # z = estimate − fix
+        q = 0.0
+        for i in range(3):
+            q += (z0 * Si[0, i] + z1 * Si[1, i] + z2 * Si[2, i]) * (z0, z1, z2)[i]
+        nis[r] = q  # νᵀ S⁻¹ ν
+        if not q <= gate:
+            continue
+        accepted[r] = True
+        for i in range(n):  # K = P Hᵀ S⁻¹, x = K z
+            for j in range(3):
+                K[i, j] = PHt[i, 0] * Si[0, j] + PHt[i, 1] * Si[1, j] + PHt[i, 2] * Si[2, j]
+            x[r, i] = K[i, 0] * z0 + K[i, 1] * z1 + K[i, 2] * z2
+        _joseph_run(P[r], PHt, K, l_n[r], Rm[r], M, MHt)
+        if bad_run < 0:
+            bad_state = _cholesky_fails(P[r], L)
+            if bad_state >= 0:
+                bad_run = r
+    return bad_run, (bad_state if bad_run >= 0 else -1)
+
+
+@numba.njit(cache=True)
+def _joseph_run(P, PHt, K, l, Rm, M, MHt):
+    """``P = (I − K H) P (I − K H)ᵀ + K R Kᵀ`` in place for one run, as
+    ``M = P − K (P Hᵀ)ᵀ`` and ``P = M − (M Hᵀ) Kᵀ + K R Kᵀ`` (symmetric by construction)."""
+    n = P.shape[0]
+    for i in range(n):
+        for k in range(n):
+            M[i, k] = P[i, k] - (K[i, 0] * PHt[k, 0] + K[i, 1] * PHt[k, 1] + K[i, 2] * PHt[k, 2])
+    _times_ht(M, l, MHt)
+    for i in range(n):
+        for k in range(i, n):
+            s = M[i, k]
+            for j in range(3):
+                KR = K[i, 0] * Rm[0, j] + K[i, 1] * Rm[1, j] + K[i, 2] * Rm[2, j]
+                s += (KR - MHt[i, j]) * K[k, j]
+            P[i, k] = s
+            P[k, i] = s
+
+
+@numba.njit(cache=True)
+def _times_ht(A, l, out):
+    """``out (n, 3) = A Hᵀ`` for ``H = [I₃, 0, −[l×], 0, 0, I₃]``: ``A[:, p] + A[:, ψ] [l×] + A[:, e]``."""
+    for i in range(A.shape[0]):
+        a0, a1, a2 = A[i, 6], A[i, 7], A[i, 8]
+        out[i, 0] = A[i, 0] + a1 * l[2] - a2 * l[1] + A[i, 15]
+        out[i, 1] = A[i, 1] - a0 * l[2] + a2 * l[0] + A[i, 16]
+        out[i, 2] = A[i, 2] + a0 * l[1] - a1 * l[0] + A[i, 17]
+
+
+@numba.njit(cache=True)
+def _cholesky_fails(P, L):
+    """The pivot at which the Cholesky factorization of ``P (n, n)`` fails (NaN too), else −1."""
+    n = P.shape[0]
+    for j in range(n):
+        d = P[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            return j
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, n):
+            t = P[i, j]
+            for k in range(j):
+                t -= L[i, k] * L[j, k]
+            L[i, j] = t / L[j, j]
+    return -1
+
+
+@numba.njit(cache=True)
+def first_not_positive_definite(P):  # noqa: ANN001, ANN201
+    """``(run, pivot)`` of the first covariance whose Cholesky factorization fails, else (−1, −1)."""
+    L = np.zeros((P.shape[1], P.shape[1]))
+    for r in range(P.shape[0]):
+        j = _cholesky_fails(P[r], L)
+        if j >= 0:
+            return r, j
+    return -1, -1
+
+
+@numba.njit(cache=True)
+def antenna_reset_run(P, d0, d1, d2):
+    """``cosim.nav.ekf.antenna_reset`` in place for one run, ``δl = (d0, d1, d2)``: rows then columns."""
+    n = P.shape[0]
+    for k in range(n):  # rows p += [δl×] P_ψ
+        a0, a1, a2 = P[6, k], P[7, k], P[8, k]
+        P[0, k] += -d2 * a1 + d1 * a2
+        P[1, k] += d2 * a0 - d0 * a2
+        P[2, k] += -d1 * a0 + d0 * a1
+    for k in range(n):  # columns p += P_ψ [δl×]ᵀ
+        a0, a1, a2 = P[k, 6], P[k, 7], P[k, 8]
+        P[k, 0] += -d2 * a1 + d1 * a2
+        P[k, 1] += d2 * a0 - d0 * a2
+        P[k, 2] += -d1 * a0 + d0 * a1

@@ -1,0 +1,69 @@
+"""The fusion kernels of ``cosim.nav.fusion``: sums over the K IMUs in IMU order.
+
+``average`` is the paper's mean of the K outputs rotated to the body frame, ``gain_sum`` the
+weighted least-squares ``Σ_k G_k m_k``; both loop over runs and IMUs in a fixed order (no
+einsum, whose summation order depends on the batch), so run i is the same whatever the batch.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True)
+def average(m, include, C_sb):  # noqa: ANN001, ANN202
+    """Mean over the included IMUs of ``C_bs m`` (rows: mᵀ C_sb): m (R, K, T, 3), include (R, K),
+    C_sb (K, 3, 3). Returns the (R, T, 3) mean and False if a run has no IMU included.
+
+    Identical identity mountings (the paper) skip the rotation: Σ_k (1/n) m_k, in IMU order.
+    """
+    R, K, T = m.shape[0], m.shape[1], m.shape[2]
+    out = np.empty((R, T, 3))
+    plain = True
+    for k in range(K):
+        for i in range(3):
+            for j in range(3):
+                plain &= C_sb[k, i, j] == (1.0 if i == j else 0.0)
+    w = np.empty(K)
+    for r in range(R):
+        n = 0
+        for k in range(K):
+            n += include[r, k]
+        if n == 0:
+            return out, False
+        for k in range(K):
+            w[k] = include[r, k] / n
+        for t in range(T):
+            for i in range(3):
+                acc = 0.0
+                for k in range(K):
+                    x = (
+                        m[r, k, t, i]
+                        if plain
+                        else (
+                            C_sb[k, 0, i] * m[r, k, t, 0]
+                            + C_sb[k, 1, i] * m[r, k, t, 1]
+                            + C_sb[k, 2, i] * m[r, k, t, 2]
+                        )
+                    )
+                    acc = x * w[k] if k == 0 else acc + x * w[k]
+                out[r, t, i] = acc
+    return out, True
+
+
+@numba.njit(cache=True)
+def gain_sum(m, G):  # noqa: ANN001, ANN202
+    """``Σ_k G_k m_k``: m (R, K, T, 3), G (R, K, 3, 3) -> (R, T, 3), in IMU order."""
+    R, K, T = m.shape[0], m.shape[1], m.shape[2]
+    out = np.zeros((R, T, 3))
+    for r in range(R):
+        for k in range(K):
+            for t in range(T):
+                for i in range(3):
+                    out[r, t, i] += (
+                        G[r, k, i, 0] * m[r, k, t, 0]
+                        + G[r, k, i, 1] * m[r, k, t, 1]
+                        + G[r, k, i, 2] * m[r, k, t, 2]
+                    )
+    return out

@@ -1,0 +1,70 @@
+"""The private kernels (cosim.nav._kernels): the scalar helper set against cosim.geo, and the
+numba cache dependencies every kernel module declares."""
+
+from __future__ import annotations
+
+import importlib
+
+import numpy as np
+import pytest
+from support.numba_deps import compiled_in, kernel_digest, kernel_modules
+
+from cosim import geo
+from cosim.nav._kernels import scalar
+
+LAT = np.radians(np.linspace(-89.0, 89.0, 37))
+
+
+def test_scalar_earth_model_is_cosim_geo():
+    for h in (-100.0, 0.0, 600.0, 12000.0):
+        g = np.array([scalar.normal_gravity(np.sin(x), h) for x in LAT])
+        np.testing.assert_allclose(g, geo.normal_gravity(LAT, h), rtol=1e-15, atol=0)
+    radii = np.array([scalar.radii(np.sin(x)) for x in LAT])
+    R_N, R_E = geo.radii_of_curvature(LAT)
+    np.testing.assert_allclose(radii[:, 0], R_N, rtol=1e-15)
+    np.testing.assert_allclose(radii[:, 1], R_E, rtol=1e-15)
+    v = np.array([70.0, -20.0, 3.0])
+    for lat in LAT[::6]:
+        sl, cl = np.sin(lat), np.cos(lat)
+        r_n, r_e = scalar.radii(sl)
+        wie = scalar.earth_rate_n(sl, cl)
+        np.testing.assert_allclose(wie, geo.earth_rate_n(lat)[[0, 2]], rtol=1e-15, atol=1e-20)
+        wen = scalar.transport_rate_n(v[0], v[1], sl, cl, r_n, r_e, 500.0)
+        np.testing.assert_allclose(wen, geo.transport_rate_n(lat, 500.0, v), rtol=1e-14)
+
+
+def test_scalar_rotations_are_cosim_geo():
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        q = geo.quat_normalize(rng.standard_normal(4))
+        p = geo.quat_normalize(rng.standard_normal(4))
+        b = rng.standard_normal(3)
+        C = np.empty((3, 3))
+        scalar.quat_to_dcm(*q, C)
+        np.testing.assert_allclose(C, geo.quat_to_dcm(q), atol=1e-15)
+        np.testing.assert_allclose(scalar.quat_rotate(*q, *b), geo.quat_to_dcm(q) @ b, atol=1e-14)
+        np.testing.assert_allclose(
+            scalar.quat_multiply(*p, *q), geo.quat_multiply(p, q), atol=1e-15
+        )
+        np.testing.assert_allclose(scalar.cross(*p[1:], *b), np.cross(p[1:], b), atol=1e-15)
+        for scale in (1e-5, 1e-2, 1.0):  # the series branch and the exact one
+            phi = scale * rng.standard_normal(3)
+            np.testing.assert_allclose(
+                scalar.rotvec_to_quat(*phi), geo.rotvec_to_quat(phi), atol=1e-16
+            )
+        A = rng.standard_normal((3, 3))
+        S, Si = A @ A.T + np.eye(3), np.empty((3, 3))
+        assert scalar.inverse3(S, Si)
+        np.testing.assert_allclose(Si, np.linalg.inv(S), rtol=1e-12)
+    assert not scalar.inverse3(-np.eye(3), np.empty((3, 3)))  # det < 0 is refused
+
+
+@pytest.mark.parametrize("module", kernel_modules())
+def test_numba_dependencies_are_declared_with_current_digests(module):
+    # numba caches a kernel keyed on its own file: what it compiles in from other modules must be
+    # declared with that module's digest, so that editing a helper also edits (and so retires
+    # the cache of) every kernel module that uses it
+    declared = getattr(importlib.import_module(module), "NUMBA_DEPENDS", {})
+    assert set(declared) == compiled_in(module), module
+    current = {dep: kernel_digest(dep) for dep in declared}
+    assert declared == current, f"{module}: set NUMBA_DEPENDS = {current}"
