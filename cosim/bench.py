@@ -38,7 +38,7 @@ def run_bench(runs: int = 1000, duration_s: float | None = None) -> tuple[dict[s
     truth_s = time.perf_counter() - t0
 
     warm = sc.with_updates({"scenario": {"duration_s": 10.0}, "gbas": {"outages": []}})
-    simulate(warm, truth, np.array([0]))  # compile (or load) the numba kernels first
+    _ = simulate(warm, truth, np.array([0]))  # compile (or load) the numba kernels first
     t0 = time.perf_counter()
     simulate(sc, truth, np.array([0]))
     single_s = time.perf_counter() - t0

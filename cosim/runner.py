@@ -22,8 +22,10 @@ from cosim import geo
 from cosim.errors import InputError
 from cosim.flight import Truth, TruthBlock
 from cosim.metrics import nav_table, run_statistics, summarize_runs, verdict
+from cosim.nav.integrity import IntegrityEpoch
 from cosim.scenario import Scenario
 from cosim.sensors.gbas import gbas_to_table
+from cosim.sensors.imu import ImuSamples
 from cosim.sim import (
     GbasFixes,
     Series,
@@ -51,7 +53,14 @@ class _TelemetryHook:
         self._fix_ratio = np.nan
 
     def __call__(
-        self, e: int, t: float, stages: Stages, samples: Any, integ: Any, fixes: GbasFixes, j: int
+        self,
+        e: int,
+        t: float,
+        stages: Stages,
+        samples: ImuSamples | None,
+        integ: IntegrityEpoch,
+        fixes: GbasFixes,
+        j: int,
     ) -> None:
         r, g, nav, fdi = self._r, fixes.geometry, stages.nav, stages.fdi_state
         st = nav.state
@@ -155,8 +164,7 @@ def run_scenario(
     truth = prepare_truth(sc, progress=progress)
     stream, tlog_tmp = _open_telemetry(sc, out_dir, mavlink, speed)
     try:
-        hook = None if stream is None else _TelemetryHook(sc, stream, 0)
-        series, flown = _fly_runs(sc, truth, np.arange(runs), t_run, hook, progress)
+        series, flown = _fly_runs(sc, truth, np.arange(runs), t_run, stream, progress)
     finally:
         if stream is not None:
             stream.close()
@@ -184,41 +192,22 @@ def run_scenario(
 
 
 def _fly_runs(
-    sc: Scenario, truth: Truth, runs: NDArray[np.int64], t_run: int, hook: Any, progress: bool
+    sc: Scenario, truth: Truth, runs: NDArray[np.int64], t_run: int, stream: Any, progress: bool
 ) -> tuple[Series, TruthBlock]:
-    """Open loop: one batch over the shared flight. Closed loop: one flight per run."""
+    """Open loop: one batch over the shared flight. Closed loop: one flight per run. Telemetry
+    (if ``stream``) carries run ``t_run``, selected by its position in the batch."""
     if sc.aircraft.guidance == "truth":
-        order = np.concatenate([[t_run], np.delete(runs, t_run)])  # the streamed run first
-        series = simulate(sc, truth, order, on_epoch=hook, progress=progress)
-        return _reorder(series, np.argsort(order)), truth
+        position = int(np.flatnonzero(runs == t_run)[0])
+        hook = None if stream is None else _TelemetryHook(sc, stream, position)
+        return simulate(sc, truth, runs, on_epoch=hook, progress=progress)
     parts: list[Series] = []
     flown_t: TruthBlock = truth
     for r in runs:
-        s, flown = simulate_closed_loop(
-            sc, truth, int(r), on_epoch=hook if r == t_run else None, progress=progress
-        )
+        hook = None if stream is None or r != t_run else _TelemetryHook(sc, stream, 0)
+        s, flown = simulate_closed_loop(sc, truth, int(r), on_epoch=hook, progress=progress)
         parts.append(s)
         flown_t = flown if r == t_run else flown_t
-    return _concat_series(parts), flown_t
-
-
-def _reorder(s: Series, idx: NDArray[np.int64]) -> Series:
-    per_run = {f: getattr(s, f)[idx] for f in _PER_RUN_FIELDS}
-    return Series(**{**{f: getattr(s, f) for f in _ALL_FIELDS}, **per_run})
-
-
-def _concat_series(parts: list[Series]) -> Series:
-    first = parts[0]
-    per_run = {f: np.concatenate([getattr(p, f) for p in parts]) for f in _PER_RUN_FIELDS}
-    return Series(**{**{f: getattr(first, f) for f in _ALL_FIELDS}, **per_run})
-
-
-_ALL_FIELDS = tuple(Series.__dataclass_fields__)
-_PER_RUN_FIELDS = tuple(
-    f
-    for f in _ALL_FIELDS
-    if f not in ("t_s", "gbas_available", "val_m", "lal_m", "gbas", "other_method")
-)
+    return Series.concat(parts), flown_t
 
 
 def _open_telemetry(

@@ -14,26 +14,26 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from cosim import approach, geo
 from cosim.errors import InputError
 from cosim.flight import Flight, Truth, TruthBlock, cached_truth, concat_blocks, increments_at
 from cosim.installation import imu_mounts, structural_to_body_m
-from cosim.nav.fdi import ParityFdi
+from cosim.nav.fdi import FdiState, ParityFdi
 from cosim.nav.fix_monitor import FixMonitor, FixMonitorParams, MonitorEpoch, fix_statistics
 from cosim.nav.fusion import fuse, fused_error_model
-from cosim.nav.integrity import IntegrityMonitor
+from cosim.nav.integrity import IntegrityEpoch, IntegrityMonitor
 from cosim.nav.navigator import Navigator
 from cosim.nav.params import NavigatorParams, initial_state_from_truth
 from cosim.scenario import Scenario
 from cosim.sensors.gbas import GbasEmulator, GbasGeometry
-from cosim.sensors.imu import ImuArray
+from cosim.sensors.imu import ImuArray, ImuSamples
 
 Array = NDArray[np.float64]
 
@@ -77,61 +77,96 @@ class Clock:
         return np.arange(0, self.n_samples, self.epoch_every)
 
     @property
+    def epoch_t_s(self) -> Array:
+        """Time of each output epoch [s]: its sample index times the IMU interval, as the
+        truth's ``t_s`` (so the monitor, the series and the truth share one clock)."""
+        return np.asarray(self.epoch_samples * self.dt_s, dtype=np.float64)
+
+    @property
     def gbas_samples(self) -> NDArray[np.int64]:
         return self.epoch_samples[:: self.gbas_every]
+
+
+PER_RUN = {"per_run": True}  # metadata of a Series field whose first axis is the run axis
 
 
 @dataclass(frozen=True)
 class Series:
     """What the loop records at each output epoch ``E`` for ``R`` runs (errors: estimate − truth).
 
-    ``err_lat_m`` is the error right of the FAS course; ``err_vert_m = −err_d``.
+    Fields with a leading ``(R, …)`` are per run (:meth:`take`, :meth:`concat` select and join
+    runs); the others (``t_s``, the GBAS availability and alert limits, the GBAS geometry, the
+    other method's name) are shared by the runs. ``err_lat_m`` is the error right of the FAS
+    course; ``err_vert_m = −err_d``.
     """
 
-    runs: NDArray[np.int64]
-    t_s: Array  # (E,)
-    lat_rad: Array  # (R, E)
-    lon_rad: Array
-    h_m: Array
-    v_n_mps: Array  # (R, E, 3)
-    euler_rad: Array  # (R, E, 3)
-    err_ned_m: Array  # (R, E, 3)
-    err_v_n_mps: Array  # (R, E, 3)
-    err_lat_m: Array  # (R, E)
-    sigma_ned_m: Array  # (R, E, 3)
+    runs: NDArray[np.int64] = field(metadata=PER_RUN)
+    t_s: Array  # (E,) Clock.epoch_t_s
+    lat_rad: Array = field(metadata=PER_RUN)  # (R, E)
+    lon_rad: Array = field(metadata=PER_RUN)
+    h_m: Array = field(metadata=PER_RUN)
+    v_n_mps: Array = field(metadata=PER_RUN)  # (R, E, 3)
+    euler_rad: Array = field(metadata=PER_RUN)  # (R, E, 3)
+    err_ned_m: Array = field(metadata=PER_RUN)  # (R, E, 3)
+    err_v_n_mps: Array = field(metadata=PER_RUN)  # (R, E, 3)
+    err_lat_m: Array = field(metadata=PER_RUN)  # (R, E)
+    sigma_ned_m: Array = field(metadata=PER_RUN)  # (R, E, 3)
     gbas_available: NDArray[np.bool_]  # (E,) a fix was used at the last GBAS epoch
-    vpl_m: Array  # (R, E)
-    lpl_m: Array
+    vpl_m: Array = field(metadata=PER_RUN)  # (R, E)
+    lpl_m: Array = field(metadata=PER_RUN)
     val_m: Array  # (E,)
     lal_m: Array
-    vpl_alert: NDArray[np.bool_]  # (R, E)
-    lpl_alert: NDArray[np.bool_]
-    excluded_imu: NDArray[np.int64]  # (R, E), −1 none
-    fdi_alarm_s: Array  # (R,) first FDI alarm time, NaN none
+    vpl_alert: NDArray[np.bool_] = field(metadata=PER_RUN)  # (R, E)
+    lpl_alert: NDArray[np.bool_] = field(metadata=PER_RUN)
+    excluded_imu: NDArray[np.int64] = field(metadata=PER_RUN)  # (R, E), −1 none
+    fdi_alarm_s: Array = field(metadata=PER_RUN)  # (R,) first FDI alarm time, NaN none
     # against the FAS (above the glide path, right of the course): total system error (the truth)
     # and the deviations the guidance sees from the estimate; FTE = est dev, NSE = TSE − FTE
-    tse_vert_m: Array  # (R, E)
-    tse_lat_m: Array
-    est_dev_vert_m: Array  # (R, E)
-    est_dev_lat_m: Array
+    tse_vert_m: Array = field(metadata=PER_RUN)  # (R, E)
+    tse_lat_m: Array = field(metadata=PER_RUN)
+    est_dev_vert_m: Array = field(metadata=PER_RUN)  # (R, E)
+    est_dev_lat_m: Array = field(metadata=PER_RUN)
     # the other coasting-PL method ([integrity] method "ekf" <-> "analytic"), for the comparison
     other_method: str
-    vpl_other_m: Array  # (R, E)
-    lpl_other_m: Array
+    vpl_other_m: Array = field(metadata=PER_RUN)  # (R, E)
+    lpl_other_m: Array = field(metadata=PER_RUN)
     # the airborne INS monitor of the GBAS fix ([integrity] ins_monitor): per epoch the fix was
     # there and kept out, the test ratios (statistic / threshold, NaN where not tested); per run
     # the first alarm [s] and the counts of tests and alarms (per fix, window)
-    fix_excluded: NDArray[np.bool_]  # (R, E)
-    fix_test_ratio: Array  # (R, E)
-    window_test_ratio: Array  # (R, E)
-    ins_detect_s: Array  # (R,)
-    ins_tests: NDArray[np.int64]  # (R, 4): tests, alarms, window tests, window alarms
+    fix_excluded: NDArray[np.bool_] = field(metadata=PER_RUN)  # (R, E)
+    fix_test_ratio: Array = field(metadata=PER_RUN)  # (R, E)
+    window_test_ratio: Array = field(metadata=PER_RUN)  # (R, E)
+    ins_detect_s: Array = field(metadata=PER_RUN)  # (R,)
+    ins_tests: NDArray[np.int64] = field(
+        metadata=PER_RUN
+    )  # (R, 4): tests, alarms, window tests, window alarms
     gbas: GbasGeometry  # at the J GBAS epochs, shared by the runs
-    gbas_err_ned_m: Array  # (R, J, 3) fix − truth antenna, NaN where no fix
+    gbas_err_ned_m: Array = field(
+        metadata=PER_RUN
+    )  # (R, J, 3) fix − truth antenna, NaN where no fix
 
     @property
     def err_vert_m(self) -> Array:
         return -self.err_ned_m[..., 2]
+
+    def take(self, idx: ArrayLike | slice) -> Series:
+        """The runs at positions ``idx`` (an index array or slice over the run axis)."""
+        i = idx if isinstance(idx, slice) else np.asarray(idx)
+        taken: dict[str, Any] = {f.name: getattr(self, f.name)[i] for f in _PER_RUN_FIELDS}
+        return replace(self, **taken)
+
+    @classmethod
+    def concat(cls, parts: list[Series]) -> Series:
+        """The runs of ``parts`` one after the other (the shared fields are the first part's)."""
+        if not parts:
+            raise ValueError("Series.concat: no parts")
+        joined: dict[str, Any] = {
+            f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in _PER_RUN_FIELDS
+        }
+        return replace(parts[0], **joined)
+
+
+_PER_RUN_FIELDS = tuple(f for f in fields(Series) if f.metadata.get("per_run"))
 
 
 def _antenna_positions(
@@ -215,9 +250,35 @@ class Stages:
     nav: Navigator
     monitor: IntegrityMonitor
     monitor_other: IntegrityMonitor  # the other method, recorded beside for the comparison
+    include: NDArray[np.bool_]  # (R, K) the IMUs fused (all until the FDI excludes one)
     fix_monitor: FixMonitor | None = None  # the INS monitor of the GBAS fix
     fix_state: MonitorEpoch | None = None  # its latest output
-    fdi_state: Any = None  # the FDI's latest output
+    fdi_state: FdiState | None = None  # the FDI's latest output
+
+
+def sense_and_propagate(stages: Stages, block: TruthBlock, sc: Scenario) -> ImuSamples:
+    """One block of truth through the inertial chain: the IMU array samples it (each IMU at its
+    installed place), the FDI tests the K outputs (an exclusion switches the navigator to the
+    fused model of the IMUs left), fusion combines the trusted IMUs and the navigator
+    propagates. Returns the IMU samples."""
+    imu = stages.imu
+    samples = imu.sample(block.dtheta_b_rad, stages.installed.imu_increments(block), block.t_s)
+    if stages.fdi is not None:
+        fdi = stages.fdi_state = stages.fdi.step(samples, block.t_s)
+        if not np.array_equal(fdi.include, stages.include):  # an IMU excluded: K-1 noise
+            stages.nav.set_imu_model(fused_error_model(imu.models, imu.C_sb, fdi.include))
+        stages.include = fdi.include
+    dth, dv = fuse(
+        samples.dtheta_s_rad,
+        samples.dv_s_mps,
+        imu.C_sb,
+        stages.include,
+        lever_arm_b_m=stages.installed.imu_lever_arms_b_m(block.cg_structural_m[-1]),
+        dt_s=imu.dt_s,
+        method=sc.fusion.method,
+    )
+    stages.nav.propagate(dth, dv, imu.dt_s)
+    return samples
 
 
 def _make_stages(sc: Scenario, truth: TruthBlock, runs: NDArray[np.int64]) -> Stages:
@@ -244,7 +305,9 @@ def _make_stages(sc: Scenario, truth: TruthBlock, runs: NDArray[np.int64]) -> St
     nav = Navigator(params, state0, P0, float(truth.t_s[0]), runs=runs)
     monitor = IntegrityMonitor.from_scenario(sc, fused)
     other = sc.with_updates({"integrity": {"method": other_method(sc)}})
-    stages = Stages(imu, installed, fdi, nav, monitor, IntegrityMonitor.from_scenario(other, fused))
+    include = np.ones((runs.size, imu.count), dtype=bool)
+    other_monitor = IntegrityMonitor.from_scenario(other, fused)
+    stages = Stages(imu, installed, fdi, nav, monitor, other_monitor, include)
     if sc.integrity.ins_monitor:
         stages.fix_monitor = FixMonitor(FixMonitorParams.from_scenario(sc), runs.size)
     return stages
@@ -285,7 +348,13 @@ class _Recorder:
         self.fix_excluded = np.zeros((R, E), bool)
         self.fix_ratio, self.window_ratio = np.full((R, E), np.nan), np.full((R, E), np.nan)
 
-    def put(self, e: int, stages: Stages, integ: Any, other: Any) -> None:
+    def put_fdi(self, e: int, fdi: FdiState, t_s: float) -> None:
+        """The IMU the FDI isolated by epoch ``e`` and the first alarm times (at ``t_s``)."""
+        self.excluded[:, e] = fdi.isolated_imu
+        new = np.isnan(self.fdi_alarm_s) & fdi.alarm
+        self.fdi_alarm_s[new] = t_s
+
+    def put(self, e: int, stages: Stages, integ: IntegrityEpoch, other: IntegrityEpoch) -> None:
         st = stages.nav.state
         self.lat[:, e], self.lon[:, e], self.h[:, e] = st.lat_rad, st.lon_rad, st.h_m
         self.v[:, e], self.q[:, e] = st.v_n_mps, st.q_nb
@@ -295,20 +364,21 @@ class _Recorder:
         self.vpl_other[:, e], self.lpl_other[:, e] = other.vpl_m, other.lpl_m
 
 
-EpochHook = Callable[[int, float, "Stages", Any, Any, GbasFixes, int], None]
+EpochHook = Callable[
+    [int, float, "Stages", ImuSamples | None, IntegrityEpoch, GbasFixes, int], None
+]
 
 
 def simulate(
     sc: Scenario,
     truth: Truth,
-    runs: NDArray[np.int64] | Any,
+    runs: ArrayLike,
     *,
     flight: Flight | None = None,
     guidance: NavPositionSource | None = None,
     on_epoch: EpochHook | None = None,
     progress: bool = False,
-    flown_out: dict[str, TruthBlock] | None = None,
-) -> Series:
+) -> tuple[Series, TruthBlock]:
     """Run the navigator and monitor of ``R`` runs over one flight.
 
     Parameters
@@ -325,7 +395,11 @@ def simulate(
     on_epoch : called after each output epoch (telemetry): ``(e, t_s, stages, imu_samples,
         integrity, fixes, gbas_index)``.
     progress : show a progress bar over simulated time.
-    flown_out : if given, receives the flown truth under ``"flown"``.
+
+    Returns
+    -------
+    series : the :class:`Series` of the ``R`` runs.
+    flown : the truth flown (open loop: ``truth`` itself).
     """
     runs = np.atleast_1d(np.asarray(runs, dtype=np.int64))
     clock = Clock.from_scenario(sc)
@@ -340,45 +414,25 @@ def simulate(
     stages = _make_stages(sc, source.first, runs)
     if guidance is not None:
         guidance.nav = stages.nav
-    epochs = clock.epoch_samples
+    epochs, epoch_t = clock.epoch_samples, clock.epoch_t_s
     rec = _Recorder(runs.size, epochs.size)
-    include = np.ones((runs.size, stages.imu.count), dtype=bool)
     bar = _progress(progress, sc.scenario.duration_s)
     samples = None
+    blk = source.first
     for e, k1 in enumerate(epochs):
+        t = float(epoch_t[e])
         if e > 0:
             blk = source.block(int(epochs[e - 1]) + 1, int(k1) + 1)
-            samples = stages.imu.sample(
-                blk.dtheta_b_rad, stages.installed.imu_increments(blk), blk.t_s
-            )
-            if stages.fdi is not None:
-                fdi = stages.fdi_state = stages.fdi.step(samples, blk.t_s)
-                if not np.array_equal(fdi.include, include):  # an IMU excluded: K-1 noise
-                    stages.nav.set_imu_model(
-                        fused_error_model(stages.imu.models, stages.imu.C_sb, fdi.include)
-                    )
-                include = fdi.include
-                rec.excluded[:, e] = fdi.isolated_imu
-                new = np.isnan(rec.fdi_alarm_s) & fdi.alarm
-                rec.fdi_alarm_s[new] = blk.t_s[-1]
-            dth, dv = fuse(
-                samples.dtheta_s_rad,
-                samples.dv_s_mps,
-                stages.imu.C_sb,
-                include,
-                lever_arm_b_m=stages.installed.imu_lever_arms_b_m(blk.cg_structural_m[-1]),
-                dt_s=clock.dt_s,
-                method=sc.fusion.method,
-            )
-            stages.nav.propagate(dth, dv, clock.dt_s)
-        t = e / sc.navigator.output_rate_hz
+            samples = sense_and_propagate(stages, blk, sc)
+            if stages.fdi_state is not None:
+                rec.put_fdi(e, stages.fdi_state, t)
         j = e // clock.gbas_every  # the latest GBAS epoch
         fix_now = e % clock.gbas_every == 0 and bool(g.available[j])
         use = np.full(runs.size, fix_now)
         if fix_now:
             lat, lon, h = source.fix(fixes, j)
             # the weight-and-balance CG at the fix (the CG moves as fuel burns)
-            cg = source.first.cg_structural_m[0] if e == 0 else blk.cg_structural_m[-1]
+            cg = blk.cg_structural_m[0 if e == 0 else -1]
             stages.nav.set_antenna_lever_arm(stages.installed.antenna_b_m(cg))
             if stages.fix_monitor is not None:
                 use = _monitor_fixes(stages, rec, e, t, (lat, lon, h, g.cov_ned_m2[j]))
@@ -404,9 +458,7 @@ def simulate(
         bar.update(sc.scenario.duration_s - bar.n)
         bar.close()
     flown = source.flown()
-    if flown_out is not None:
-        flown_out["flown"] = flown
-    return _series(sc, flown, clock, runs, rec, fixes, stages.fix_monitor)
+    return _series(sc, flown, clock, runs, rec, fixes, stages.fix_monitor), flown
 
 
 class NavPositionSource:
@@ -433,11 +485,7 @@ def simulate_closed_loop(
     """One closed-loop run: its own JSBSim flown on its navigator; returns the series and the flight."""
     guidance = NavPositionSource()
     flight = Flight(sc, position_source=guidance)
-    holder: dict[str, TruthBlock] = {}
-    series = simulate(
-        sc, nominal, np.array([run]), flight=flight, guidance=guidance, flown_out=holder, **kwargs
-    )
-    return series, holder["flown"]
+    return simulate(sc, nominal, np.array([run]), flight=flight, guidance=guidance, **kwargs)
 
 
 class _TruthSource:
@@ -512,7 +560,7 @@ def _series(
     lal = np.repeat(g.lal_m, clock.gbas_every)[: idx.size]
     return Series(
         runs=runs,
-        t_s=truth.t_s[idx].copy(),
+        t_s=clock.epoch_t_s,
         lat_rad=rec.lat,
         lon_rad=rec.lon,
         h_m=rec.h,

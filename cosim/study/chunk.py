@@ -247,7 +247,7 @@ def compute_chunk(task: ChunkTask, truth: Any) -> ChunkResult:
     from cosim.sim import simulate
 
     t0 = time.perf_counter()
-    series = simulate(task.scenario, truth, task.runs)
+    series, _ = simulate(task.scenario, truth, task.runs)
     stats = run_statistics(series)
     coast = coast_statistics(series)
     extra = [c for c in coast.columns if c not in stats.columns or c == "run"]

@@ -31,7 +31,7 @@ def test_every_shipped_scenario_runs_a_few_seconds_cleanly(path):
 def test_30s_outage_alerts_before_the_vertical_error_reaches_val():
     sc = load_scenario("edve-rwy26-outage30")
     truth = prepare_truth(sc)
-    series = simulate(sc, truth, np.arange(20))
+    series, _ = simulate(sc, truth, np.arange(20))
     stats = run_statistics(series)
     t = series.t_s
     coast = (t >= 250.0) & (t < 280.0)

@@ -1,0 +1,74 @@
+"""The loop's contract (cosim.sim): the series and the flight it returns, one clock, run selection."""
+
+from __future__ import annotations
+
+from dataclasses import fields
+
+import numpy as np
+import pytest
+
+from cosim.runner import _fly_runs
+from cosim.scenario import default_scenario
+from cosim.sim import PER_RUN, Clock, Series, prepare_truth, simulate
+
+
+@pytest.fixture(scope="module")
+def short():
+    sc = default_scenario().with_updates({"scenario": {"duration_s": 4.0}, "gbas": {"outages": []}})
+    return sc, prepare_truth(sc)
+
+
+def _equal(a: Series, b: Series) -> None:
+    for f in fields(Series):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), f.name
+        elif f.name == "gbas":  # shared by the runs: the same geometry
+            assert np.array_equal(x.sigma_vert_m, y.sigma_vert_m), f.name
+        else:
+            assert x == y, f.name
+
+
+def test_take_and_concat_select_and_join_runs(short):
+    sc, truth = short
+    series, flown = simulate(sc, truth, np.arange(3))
+    assert flown is truth  # open loop: the flight is the shared truth
+    _equal(Series.concat([series.take([0]), series.take(slice(1, 3))]), series)
+    alone, _ = simulate(sc, truth, np.array([2]))  # run 2 alone is run 2 of the batch
+    _equal(alone, series.take([2]))
+    # the run axis is where the fields say it is, and only there
+    for f in fields(Series):
+        value = getattr(series, f.name)
+        if f.metadata == PER_RUN:
+            assert value.shape[0] == 3, f.name
+        elif isinstance(value, np.ndarray):
+            assert value.shape[0] == series.t_s.size, f.name
+    with pytest.raises(ValueError, match="no parts"):
+        Series.concat([])
+
+
+def test_one_clock_for_the_monitor_the_series_and_the_truth(short):
+    sc, truth = short
+    clock = Clock.from_scenario(sc)
+    series, _ = simulate(sc, truth, np.arange(1))
+    assert np.array_equal(series.t_s, clock.epoch_t_s)
+    assert np.array_equal(clock.epoch_t_s, truth.t_s[clock.epoch_samples])  # bit for bit
+    assert np.array_equal(series.gbas.t_s, truth.t_s[clock.gbas_samples])
+
+
+class _Recorder:
+    def __init__(self) -> None:
+        self.epochs: list = []
+
+    def emit(self, epoch) -> None:  # noqa: ANN001
+        self.epochs.append(epoch)
+
+
+def test_telemetry_carries_the_chosen_run_of_the_batch_in_place(short):
+    sc, truth = short
+    rec = _Recorder()
+    series, _ = _fly_runs(sc, truth, np.arange(3), 2, rec, False)
+    assert len(rec.epochs) == series.t_s.size
+    lat = np.array([ep.lat_rad for ep in rec.epochs])
+    assert np.array_equal(lat, series.lat_rad[2])  # run 2, and the batch is not reordered
+    assert np.array_equal(series.runs, np.arange(3))
