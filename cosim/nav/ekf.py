@@ -305,6 +305,38 @@ def correct(
     return x1, P1, nis
 
 
+def innovation_covariance(P: Array, l_n: Array, Rm: Array) -> Array:
+    """``S = H P Hᵀ + R`` of the antenna position fix, ``(R, 3, 3)`` m².
+
+    ``H = [I₃, 0, −[l_n×], 0, 0, I₃]`` over the 18 error states (position, attitude through the
+    lever arm ``l_n (R, 3)`` NED, fix error), ``P (R, 18, 18)``, ``Rm (R, 3, 3)`` the white fix
+    covariance. Element-wise over runs (the same sums as the update kernel), so a run's value does
+    not depend on its batch.
+    """
+    l0, l1, l2 = (l_n[:, i, None] for i in range(3))
+    a, b, c = P[:, :, 6], P[:, :, 7], P[:, :, 8]  # P's attitude columns, (R, 18)
+    PHt = np.stack(  # P Hᵀ, (R, 18, 3): P_p + P_ψ [l×] + P_e
+        [
+            P[:, :, 0] + b * l2 - c * l1 + P[:, :, 15],
+            P[:, :, 1] - a * l2 + c * l0 + P[:, :, 16],
+            P[:, :, 2] + a * l1 - b * l0 + P[:, :, 17],
+        ],
+        axis=-1,
+    )
+    x, y, z = PHt[:, 6], PHt[:, 7], PHt[:, 8]  # (R, 3): the attitude rows of P Hᵀ
+    return (
+        np.stack(
+            [
+                PHt[:, 0] - (l1 * z - l2 * y) + PHt[:, 15],
+                PHt[:, 1] - (l2 * x - l0 * z) + PHt[:, 16],
+                PHt[:, 2] - (l0 * y - l1 * x) + PHt[:, 17],
+            ],
+            axis=1,
+        )
+        + Rm
+    )
+
+
 def chi2_gate(probability: float, dof: int) -> float:
     """Innovation gate: the ``probability`` quantile of χ²(dof); reject when ``nis`` exceeds it."""
     return float(chi2.ppf(probability, dof))

@@ -81,38 +81,6 @@ class FixPrediction:
     S_ned_m2: Array
 
 
-def innovation_covariance(P: Array, l_n: Array, Rm: Array) -> Array:
-    """``S = H P Hᵀ + R`` of the antenna position fix, ``(R, 3, 3)`` m².
-
-    ``H = [I₃, 0, −[l_n×], 0, 0, I₃]`` over the 18 error states (position, attitude through the
-    lever arm ``l_n (R, 3)`` NED, fix error), ``P (R, 18, 18)``, ``Rm (R, 3, 3)`` the white fix
-    covariance. Element-wise over runs (the same sums as the update kernel), so a run's value does
-    not depend on its batch.
-    """
-    l0, l1, l2 = (l_n[:, i, None] for i in range(3))
-    a, b, c = P[:, :, 6], P[:, :, 7], P[:, :, 8]  # P's attitude columns, (R, 18)
-    PHt = np.stack(  # P Hᵀ, (R, 18, 3): P_p + P_ψ [l×] + P_e
-        [
-            P[:, :, 0] + b * l2 - c * l1 + P[:, :, 15],
-            P[:, :, 1] - a * l2 + c * l0 + P[:, :, 16],
-            P[:, :, 2] + a * l1 - b * l0 + P[:, :, 17],
-        ],
-        axis=-1,
-    )
-    x, y, z = PHt[:, 6], PHt[:, 7], PHt[:, 8]  # (R, 3): the attitude rows of P Hᵀ
-    return (
-        np.stack(
-            [
-                PHt[:, 0] - (l1 * z - l2 * y) + PHt[:, 15],
-                PHt[:, 1] - (l2 * x - l0 * z) + PHt[:, 16],
-                PHt[:, 2] - (l0 * y - l1 * x) + PHt[:, 17],
-            ],
-            axis=1,
-        )
-        + Rm
-    )
-
-
 class Navigator:
     """Strapdown + error-state EKF for ``R`` runs (closed loop, GBAS position aiding).
 
@@ -377,31 +345,9 @@ class Navigator:
         -------
         UpdateResult
         """
-        self._propagate_covariance()  # bring P to the fix time
-        R = self._lat.shape[0]
-        valid = np.ascontiguousarray(np.broadcast_to(np.asarray(valid, dtype=bool), (R,)))
-        fix = [
-            np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), (R,)))
-            for a in (fix_lat_rad, fix_lon_rad, fix_h_m)
-        ]
-        cov = np.broadcast_to(np.asarray(cov_ned_m2, dtype=np.float64), (R, 3, 3))
-        self._start_fix_errors(valid, cov)
+        valid, cov, nu, l_n = self._innovation(fix_lat_rad, fix_lon_rad, fix_h_m, cov_ned_m2, valid)
+        R = valid.shape[0]
         Rm = np.ascontiguousarray(cov * ekf.FIX_WHITE_FRACTION)  # the white part of the fix error
-        nu, l_n = np.empty((R, 3)), np.empty((R, 3))
-        update_kernels.innovation(
-            self._lat,
-            self._lon,
-            self._h,
-            self._q,
-            self._e,
-            fix[0],
-            fix[1],
-            fix[2],
-            valid,
-            self._params.lever_arm_b_m,
-            nu,
-            l_n,
-        )
         x, nis, accepted = np.empty((R, ekf.N_STATES)), np.empty(R), np.empty(R, dtype=bool)
         r, i = ekf_kernels.correct_position_kernel(
             self._P, nu, l_n, Rm, valid, self._gate, x, nis, accepted
@@ -442,33 +388,33 @@ class Navigator:
         to the fix time, the fix-error states started at a run's first fix), so a following
         :meth:`update` gives what it gives alone. Arguments as :meth:`update`.
         """
-        self._propagate_covariance()
-        R = self._lat.shape[0]
-        ok = np.ascontiguousarray(np.broadcast_to(np.asarray(valid, dtype=bool), (R,)))
-        fix = [
-            np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), (R,)))
-            for a in (fix_lat_rad, fix_lon_rad, fix_h_m)
-        ]
-        cov = np.broadcast_to(np.asarray(cov_ned_m2, dtype=np.float64), (R, 3, 3))
-        self._start_fix_errors(ok, cov)
-        nu, l_n = np.empty((R, 3)), np.empty((R, 3))
-        _innovation_kernel(
-            self._lat,
-            self._lon,
-            self._h,
-            self._q,
-            self._e,
-            fix[0],
-            fix[1],
-            fix[2],
-            ok,
-            self._params.lever_arm_b_m,
-            nu,
-            l_n,
-        )
-        S = innovation_covariance(self._P, l_n, cov * ekf.FIX_WHITE_FRACTION)
+        ok, cov, nu, l_n = self._innovation(fix_lat_rad, fix_lon_rad, fix_h_m, cov_ned_m2, valid)
+        S = ekf.innovation_covariance(self._P, l_n, cov * ekf.FIX_WHITE_FRACTION)
         nu[~ok], S[~ok] = np.nan, np.nan
         return FixPrediction(nu, S)
+
+    def _innovation(
+        self, lat: ArrayLike, lon: ArrayLike, h: ArrayLike, cov_ned_m2: ArrayLike, valid: ArrayLike
+    ) -> tuple[NDArray[np.bool_], Array, Array, Array]:
+        """Bring P to the fix time, start the fix-error states at a run's first fix, and form
+        the innovation ``ν (R, 3)`` and the NED lever arm ``l_n (R, 3)``
+        (``_kernels.navigator.innovation``); returns ``(valid, cov (R, 3, 3), ν, l_n)``."""
+        self._propagate_covariance()
+        n_runs = self._lat.shape[0]
+        ok = np.ascontiguousarray(np.broadcast_to(np.asarray(valid, dtype=bool), (n_runs,)))
+        fix = [
+            np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), (n_runs,)))
+            for a in (lat, lon, h)
+        ]
+        cov = np.broadcast_to(np.asarray(cov_ned_m2, dtype=np.float64), (n_runs, 3, 3))
+        self._start_fix_errors(ok, cov)
+        nu, l_n = np.empty((n_runs, 3)), np.empty((n_runs, 3))
+        lat_f, lon_f, h_f = fix
+        state = (self._lat, self._lon, self._h, self._q, self._e)
+        update_kernels.innovation(
+            *state, lat_f, lon_f, h_f, ok, self._params.lever_arm_b_m, nu, l_n
+        )
+        return ok, cov, nu, l_n
 
     def _start_fix_errors(self, valid: NDArray[np.bool_], cov: Array) -> None:
         """The fix-error model follows the latest fix covariance; at a run's first fix its

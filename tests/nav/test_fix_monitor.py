@@ -23,7 +23,8 @@ from cosim.nav.fix_monitor import (
     nis,
     threshold_for,
 )
-from cosim.nav.navigator import InitialSigmas, Navigator, NavigatorParams
+from cosim.nav.navigator import Navigator
+from cosim.nav.params import InitialSigmas, NavigatorParams
 from cosim.nav.strapdown import NavState
 from cosim.scenario import default_scenario
 from cosim.sensors.imu_model import ImuErrorModel, Sensor, SensorErrorModel
@@ -160,12 +161,14 @@ def _scenario(count=3, duration_s=300.0, threats=(), gbas=None, **integrity):
 def test_monitor_without_alarms_leaves_the_navigation_bit_identical_and_batch_invariant():
     sc = _scenario(duration_s=40.0)
     truth = sim.prepare_truth(sc)
-    on = sim.simulate(sc, truth, np.arange(4))
-    off = sim.simulate(sc.with_updates({"integrity": {"ins_monitor": False}}), truth, np.arange(4))
+    on, _ = sim.simulate(sc, truth, np.arange(4))
+    off, _ = sim.simulate(
+        sc.with_updates({"integrity": {"ins_monitor": False}}), truth, np.arange(4)
+    )
     assert on.ins_tests[:, 0].min() == 81 and on.ins_tests[:, 1].sum() == 0
     np.testing.assert_array_equal(on.err_ned_m, off.err_ned_m)
     np.testing.assert_array_equal(on.vpl_m, off.vpl_m)
-    alone = sim.simulate(sc, truth, np.array([2]))
+    alone, _ = sim.simulate(sc, truth, np.array([2]))
     np.testing.assert_array_equal(alone.fix_test_ratio[0], on.fix_test_ratio[2])
     np.testing.assert_array_equal(alone.window_test_ratio[0], on.window_test_ratio[2])
 
@@ -181,7 +184,7 @@ def test_a_ramp_that_reaches_the_val_is_detected_and_alerted_in_time_in_99_perce
     0.5–1.0 s after the onset, alerted 24.8–25.3 s after it, the fix beyond the VAL at 63.5 s."""
     ramp = {"kind": "ranging", "satellite": "highest-elevation", "ramp_mps": RAMP_MPS}
     sc = _scenario(duration_s=200.0, threats=[{**ramp, "start_s": 100.0}])
-    st = run_statistics(sim.simulate(sc, sim.prepare_truth(sc), np.arange(200)))
+    st = run_statistics(sim.simulate(sc, sim.prepare_truth(sc), np.arange(200))[0])
     assert np.isfinite(st.fix_beyond_al_s).all()  # the fault does reach the alert limit
     in_time = ~(st.threat_alert_s > st.fix_beyond_al_s) & np.isfinite(st.threat_alert_s)
     ok = st.detected_before_al & in_time & (st.threat_hmi_epochs == 0)
@@ -192,7 +195,7 @@ def test_a_ramp_that_reaches_the_val_is_detected_and_alerted_in_time_in_99_perce
             sc.with_updates({"integrity": {"ins_monitor": False}}),
             sim.prepare_truth(sc),
             np.arange(20),
-        )
+        )[0]
     )
     # without the monitor the same ramp is HMI in 17 of 20 runs (the navigator's own χ² gate and
     # its covariance in the PL save the others, by coasting into an alert)
@@ -212,7 +215,7 @@ def test_fault_free_false_alarm_rate_is_the_stated_probability():
     sc = _scenario(
         ins_monitor_exclude=False, ins_monitor_p_false_alarm=p, gbas={"error_fraction": 1.0}
     )
-    s = sim.simulate(sc, sim.prepare_truth(sc), np.arange(200))
+    s, _ = sim.simulate(sc, sim.prepare_truth(sc), np.arange(200))
     tests, alarms = int(s.ins_tests[:, 0].sum()), int(s.ins_tests[:, 1].sum())
     assert tests == 200 * 601
     assert abs(alarms - p * tests) <= 3 * math.sqrt(tests * p * (1 - p))
@@ -229,7 +232,7 @@ def test_detection_exclusion_and_alert_reach_nav_parquet_and_the_summary():
 
     ramp = {"kind": "ranging", "satellite": "highest-elevation", "ramp_mps": 1.0, "start_s": 100.0}
     sc = _scenario(duration_s=160.0, threats=[ramp])
-    s = sim.simulate(sc, sim.prepare_truth(sc), np.arange(2))
+    s, _ = sim.simulate(sc, sim.prepare_truth(sc), np.arange(2))
     nav = nav_table(s)
     assert {"fix_excluded", "fix_test_ratio", "window_test_ratio"} <= set(nav.columns)
     out = nav[nav.fix_excluded]
