@@ -11,6 +11,11 @@ Frames
     ``i`` inertial, ``e`` ECEF (WGS-84), ``n`` local NED at the vehicle, ``b`` body (x forward,
     y right, z down), ``s1 … sK`` IMU sensor frames, ``a`` the approach frame of the FAS
     (x along track forward, y cross track *left*, z up; DO-253 / Annex 10 App. B 3.6.5.5.1).
+Approach axes
+    ``vert`` is up (above the glide path positive); ``xtrack``, the cross-track axis, is positive
+    *right* of the FAS course (``xtrack = −y_a``), in every name that carries it (``err_xtrack_m``,
+    ``tse_xtrack_m``, ``xtrack_dev_m``, ``u_xtrack_n``). ``lat`` is latitude only; DO-253's
+    lateral quantities keep the standard's names (``sigma_lat_m``, ``lpl_m``, ``lal_m``).
 DCMs and quaternions
     ``C_ab`` maps a vector from frame b to frame a (``C_nb``: body -> NED, ``v_n = C_nb @ v_b``).
     Quaternions are Hamilton, scalar first ``[w, x, y, z]``; ``q_nb`` is the rotation of ``C_nb``.
@@ -28,7 +33,14 @@ Time
 Array axes
     Leading axes are the batch: runs ``R``, then IMUs ``K`` where present, then time ``T`` in
     stored series or blocks; the last axis holds vector or matrix components: ``(R, 3)``,
-    ``(R, K, T, 3)``, ``(R, 15, 15)``. A single run is ``R = 1``.
+    ``(R, K, T, 3)``, ``(R, 15, 15)``. A single run is ``R = 1``. ``R`` names the run axis in
+    shape docs only; in code the run count is ``n_runs`` and ``R`` is a measurement-noise
+    covariance (inside the Kalman functions).
+Sensor order
+    Gyro before accelerometer in every sensor record (``ImuErrorModel(gyro, accel)``, the
+    increments ``(dtheta, dv)``, fusion weights, FDI tests; telemetry follows the MAVLink
+    messages' field order); the navigator's error state orders its biases as the states they
+    drive (``δv`` then ``ψ``, so ``δb_a`` then ``δb_g``), and its process noise the same way.
 Inertial increments
     Over the IMU interval ``[t_k, t_k+1]`` an IMU outputs ``dtheta = ∫ w_ib dt`` (rad) and
     ``dv = ∫ f dt`` (m/s), integrated in its own (rotating) sensor frame, as real IMUs do; the

@@ -113,8 +113,8 @@ class Deviations:
 
     ``dist_to_ltp_m`` is the along-track distance still to go to the LTP (negative past it);
     ``h_above_ltp_m`` the height above the LTP in the approach frame; ``vert_dev_m`` the height
-    above the glide path; ``lat_dev_m`` the distance right of the course; the angular deviations
-    are about the GPIP (vertical) and the GARP (lateral); ``vert_dot_m`` / ``lat_dot_m`` are the
+    above the glide path; ``xtrack_dev_m`` the distance right of the course; the angular deviations
+    are about the GPIP (vertical) and the GARP (lateral); ``vert_dot_m`` / ``xtrack_dot_m`` are the
     metres of one dot at that distance (0.35° vertical; a quarter of the course width at the
     threshold, splayed from the GARP, lateral).
     """
@@ -122,11 +122,11 @@ class Deviations:
     dist_to_ltp_m: Array
     h_above_ltp_m: Array
     vert_dev_m: Array
-    lat_dev_m: Array
+    xtrack_dev_m: Array
     vert_dev_deg: Array
-    lat_dev_deg: Array
+    xtrack_dev_deg: Array
     vert_dot_m: Array
-    lat_dot_m: Array
+    xtrack_dot_m: Array
 
 
 def deviations(fas: Fas, lat_rad: ArrayLike, lon_rad: ArrayLike, h_m: ArrayLike) -> Deviations:
@@ -142,11 +142,11 @@ def deviations(fas: Fas, lat_rad: ArrayLike, lon_rad: ArrayLike, h_m: ArrayLike)
         dist_to_ltp_m=dist,
         h_above_ltp_m=up,
         vert_dev_m=up - to_gpip * np.tan(fas.gpa_rad),
-        lat_dev_m=right,
+        xtrack_dev_m=right,
         vert_dev_deg=np.degrees(np.arctan2(up, to_gpip) - fas.gpa_rad),
-        lat_dev_deg=np.degrees(np.arctan2(right, to_garp)),
+        xtrack_dev_deg=np.degrees(np.arctan2(right, to_garp)),
         vert_dot_m=np.abs(to_gpip) * np.tan(np.radians(VERTICAL_DOT_DEG)),
-        lat_dot_m=fas.course_width_m / 4.0 * to_garp / garp_at_ltp,
+        xtrack_dot_m=fas.course_width_m / 4.0 * to_garp / garp_at_ltp,
     )
 
 

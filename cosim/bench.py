@@ -90,18 +90,18 @@ def bench_navigator(seconds_r1: float = 20.0, seconds_r1000: float = 2.0) -> dic
     """
     out: dict[str, float] = {}
     _bench_once(1, 1.0)  # compile (or load) the numba kernels first
-    for R, seconds in ((1, seconds_r1), (1000, seconds_r1000)):
-        wall, steps = _bench_once(R, seconds)
-        if R == 1:
+    for n_runs, seconds in ((1, seconds_r1), (1000, seconds_r1000)):
+        wall, steps = _bench_once(n_runs, seconds)
+        if n_runs == 1:
             out["step_us_r1"] = wall / steps * 1e6
             out["rtf_r1"] = seconds / wall
         else:
-            out["run_step_us_r1000"] = wall / (steps * R) * 1e6
-            out["run_sim_s_per_s_r1000"] = R * seconds / wall
+            out["run_step_us_r1000"] = wall / (steps * n_runs) * 1e6
+            out["run_sim_s_per_s_r1000"] = n_runs * seconds / wall
     return out
 
 
-def _bench_once(R: int, seconds: float) -> tuple[float, int]:
+def _bench_once(n_runs: int, seconds: float) -> tuple[float, int]:
     from cosim import geo
     from cosim.nav.fusion import fused_error_model
     from cosim.nav.navigator import Navigator
@@ -117,13 +117,15 @@ def _bench_once(R: int, seconds: float) -> tuple[float, int]:
         np.ones(3), np.full(3, 0.1), np.full(3, 1e-3), np.full(3, 6.8e-3), np.full(3, 1e-3)
     )
     params = NavigatorParams(imu, 10.0, 0.9999, np.array([5.0, 0.0, -2.5]), sig)
-    state, P0 = initial_state_from_truth(lat, lon, h, [70.0, 0.0, 0.0], [1, 0, 0, 0], R, 1, sig)
+    state, P0 = initial_state_from_truth(
+        lat, lon, h, [70.0, 0.0, 0.0], [1, 0, 0, 0], n_runs, 1, sig
+    )
     nav = Navigator(params, state, P0, 0.0)
     w_ie_b = geo.earth_rate_n(lat)  # level, north-bound: body = NED
-    dth = np.broadcast_to(w_ie_b * dt, (R, block, 3)).copy()
-    dv = np.broadcast_to([0.0, 0.0, -geo.normal_gravity(lat, h) * dt], (R, block, 3)).copy()
+    dth = np.broadcast_to(w_ie_b * dt, (n_runs, block, 3)).copy()
+    dv = np.broadcast_to([0.0, 0.0, -geo.normal_gravity(lat, h) * dt], (n_runs, block, 3)).copy()
     cov = np.diag([0.5, 0.5, 1.0]) ** 2
-    valid = np.ones(R, dtype=bool)
+    valid = np.ones(n_runs, dtype=bool)
     n_blocks = int(round(seconds / (block * dt)))
     t = time.perf_counter()
     R_N, R_E = geo.radii_of_curvature(lat)

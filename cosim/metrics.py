@@ -34,10 +34,10 @@ def run_statistics(series: Series) -> pd.DataFrame:
     s = series
     err_h = np.hypot(s.err_ned_m[..., 0], s.err_ned_m[..., 1])
     err_v = np.abs(s.err_vert_m)
-    scores = scoring.score_epochs(s.err_vert_m, s.err_lat_m, s.vpl_m, s.lpl_m, s.val_m, s.lal_m)
+    scores = scoring.score_epochs(s.err_vert_m, s.err_xtrack_m, s.vpl_m, s.lpl_m, s.val_m, s.lal_m)
     code = scores.code
     other = scoring.score_epochs(
-        s.err_vert_m, s.err_lat_m, s.vpl_other_m, s.lpl_other_m, s.val_m, s.lal_m
+        s.err_vert_m, s.err_xtrack_m, s.vpl_other_m, s.lpl_other_m, s.val_m, s.lal_m
     ).code
     coast = ~s.gbas_available
     reports = scoring.outage_reports(
@@ -79,9 +79,9 @@ def run_statistics(series: Series) -> pd.DataFrame:
             ),
             "coast_vpl_max_m": _finite_max(np.where(coast, s.vpl_m, -np.inf)).clip(0.0),
             "tse_vert_rms_m": _rms(s.tse_vert_m),
-            "tse_lat_rms_m": _rms(s.tse_lat_m),
+            "tse_xtrack_rms_m": _rms(s.tse_xtrack_m),
             "fte_vert_rms_m": _rms(s.est_dev_vert_m),
-            "fte_lat_rms_m": _rms(s.est_dev_lat_m),
+            "fte_xtrack_rms_m": _rms(s.est_dev_xtrack_m),
             "other_mi_epochs": (other == scoring.IntegrityClass.MISLEADING).sum(-1)
             + (other == scoring.IntegrityClass.HAZARDOUS).sum(-1),
             "other_alert_epochs": (~(s.vpl_other_m <= s.val_m) | ~(s.lpl_other_m <= s.lal_m)).sum(
@@ -127,7 +127,7 @@ def summarize_runs(stats: pd.DataFrame) -> dict[str, Any]:
     }
 
 
-_PATH_ERRORS = ("tse_vert_rms_m", "tse_lat_rms_m", "fte_vert_rms_m", "fte_lat_rms_m")
+_PATH_ERRORS = ("tse_vert_rms_m", "tse_xtrack_rms_m", "fte_vert_rms_m", "fte_xtrack_rms_m")
 
 
 def _nan_to_none(x: float) -> float | None:
@@ -135,14 +135,14 @@ def _nan_to_none(x: float) -> float | None:
 
 
 def nav_table(series: Series) -> pd.DataFrame:
-    """``nav.parquet``: DESIGN.md's columns first, then ``val_m, lal_m, err_lat_m, excluded_imu``
+    """``nav.parquet``: DESIGN.md's columns first, then ``val_m, lal_m, err_xtrack_m, excluded_imu``
     and the approach errors ``tse_*`` (truth against the FAS) and ``fte_*`` (estimate against it)."""
     s = series
-    R, E = s.lat_rad.shape
+    n_runs, E = s.lat_rad.shape
     deg = np.degrees
     cols: dict[str, Any] = {
         "run": np.repeat(s.runs, E),
-        "t_s": np.tile(s.t_s, R),
+        "t_s": np.tile(s.t_s, n_runs),
         "lat_deg": deg(s.lat_rad).ravel(),
         "lon_deg": deg(s.lon_rad).ravel(),
         "h_m": s.h_m.ravel(),
@@ -155,16 +155,16 @@ def nav_table(series: Series) -> pd.DataFrame:
         cols[f"err_{axis}_m"] = s.err_ned_m[..., i].ravel()
     for i, axis in enumerate("ned"):
         cols[f"sigma_{axis}_m"] = s.sigma_ned_m[..., i].ravel()
-    cols["gbas_available"] = np.tile(s.gbas_available, R)
+    cols["gbas_available"] = np.tile(s.gbas_available, n_runs)
     cols["vpl_m"], cols["lpl_m"] = s.vpl_m.ravel(), s.lpl_m.ravel()
     cols["vpl_alert"], cols["lpl_alert"] = s.vpl_alert.ravel(), s.lpl_alert.ravel()
-    cols["val_m"], cols["lal_m"] = np.tile(s.val_m, R), np.tile(s.lal_m, R)
-    cols["err_lat_m"] = s.err_lat_m.ravel()
+    cols["val_m"], cols["lal_m"] = np.tile(s.val_m, n_runs), np.tile(s.lal_m, n_runs)
+    cols["err_xtrack_m"] = s.err_xtrack_m.ravel()
     cols["excluded_imu"] = s.excluded_imu.ravel()
     cols[f"vpl_{s.other_method}_m"] = s.vpl_other_m.ravel()  # the other coasting-PL method
     cols[f"lpl_{s.other_method}_m"] = s.lpl_other_m.ravel()
-    cols["tse_vert_m"], cols["tse_lat_m"] = s.tse_vert_m.ravel(), s.tse_lat_m.ravel()
-    cols["fte_vert_m"], cols["fte_lat_m"] = s.est_dev_vert_m.ravel(), s.est_dev_lat_m.ravel()
+    cols["tse_vert_m"], cols["tse_xtrack_m"] = s.tse_vert_m.ravel(), s.tse_xtrack_m.ravel()
+    cols["fte_vert_m"], cols["fte_xtrack_m"] = s.est_dev_vert_m.ravel(), s.est_dev_xtrack_m.ravel()
     # the INS monitor of the GBAS fix: the fix kept out, the tests' statistic / threshold
     cols["fix_excluded"] = s.fix_excluded.ravel()
     cols["fix_test_ratio"] = s.fix_test_ratio.ravel()

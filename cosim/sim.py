@@ -96,7 +96,7 @@ class Series:
 
     Fields with a leading ``(R, …)`` are per run (:meth:`take`, :meth:`concat` select and join
     runs); the others (``t_s``, the GBAS availability and alert limits, the GBAS geometry, the
-    other method's name) are shared by the runs. ``err_lat_m`` is the error right of the FAS
+    other method's name) are shared by the runs. ``err_xtrack_m`` is the error right of the FAS
     course; ``err_vert_m = −err_d``.
     """
 
@@ -109,7 +109,7 @@ class Series:
     euler_rad: Array = field(metadata=PER_RUN)  # (R, E, 3)
     err_ned_m: Array = field(metadata=PER_RUN)  # (R, E, 3)
     err_v_n_mps: Array = field(metadata=PER_RUN)  # (R, E, 3)
-    err_lat_m: Array = field(metadata=PER_RUN)  # (R, E)
+    err_xtrack_m: Array = field(metadata=PER_RUN)  # (R, E)
     sigma_ned_m: Array = field(metadata=PER_RUN)  # (R, E, 3)
     gbas_available: NDArray[np.bool_]  # (E,) a fix was used at the last GBAS epoch
     vpl_m: Array = field(metadata=PER_RUN)  # (R, E)
@@ -123,9 +123,9 @@ class Series:
     # against the FAS (above the glide path, right of the course): total system error (the truth)
     # and the deviations the guidance sees from the estimate; FTE = est dev, NSE = TSE − FTE
     tse_vert_m: Array = field(metadata=PER_RUN)  # (R, E)
-    tse_lat_m: Array = field(metadata=PER_RUN)
+    tse_xtrack_m: Array = field(metadata=PER_RUN)
     est_dev_vert_m: Array = field(metadata=PER_RUN)  # (R, E)
-    est_dev_lat_m: Array = field(metadata=PER_RUN)
+    est_dev_xtrack_m: Array = field(metadata=PER_RUN)
     # the other coasting-PL method ([integrity] method "ekf" <-> "analytic"), for the comparison
     other_method: str
     vpl_other_m: Array = field(metadata=PER_RUN)  # (R, E)
@@ -266,7 +266,7 @@ def sense_and_propagate(stages: Stages, block: TruthBlock, sc: Scenario) -> ImuS
     if stages.fdi is not None:
         fdi = stages.fdi_state = stages.fdi.step(samples, block.t_s)
         if not np.array_equal(fdi.include, stages.include):  # an IMU excluded: K-1 noise
-            stages.nav.set_imu_model(fused_error_model(imu.models, imu.C_sb, fdi.include))
+            stages.nav.set_imu_model(fused_error_model(imu.model, imu.C_sb, fdi.include))
         stages.include = fdi.include
     dth, dv = fuse(
         samples.dtheta_s_rad,
@@ -285,7 +285,7 @@ def _make_stages(sc: Scenario, truth: TruthBlock, runs: NDArray[np.int64]) -> St
     imu = ImuArray.from_scenario(sc, runs)
     installed = Installed.from_scenario(sc)
     cg0 = truth.cg_structural_m[0]
-    fused = fused_error_model(imu.models, imu.C_sb, np.ones(imu.count, dtype=bool))
+    fused = fused_error_model(imu.model, imu.C_sb, np.ones(imu.count, dtype=bool))
     fdi = (
         ParityFdi.from_scenario(sc, imu, runs.size, lever_arm_b_m=installed.imu_lever_arms_b_m(cg0))
         if sc.fusion.fdi and imu.count >= 3
@@ -337,16 +337,27 @@ def other_method(sc: Scenario) -> str:
 class _Recorder:
     """Preallocated per-epoch records of the batch (errors are formed after the loop)."""
 
-    def __init__(self, R: int, E: int) -> None:
-        self.lat, self.lon, self.h = np.empty((R, E)), np.empty((R, E)), np.empty((R, E))
-        self.v, self.q, self.sigma = np.empty((R, E, 3)), np.empty((R, E, 4)), np.empty((R, E, 3))
-        self.vpl, self.lpl = np.empty((R, E)), np.empty((R, E))
-        self.vpl_other, self.lpl_other = np.empty((R, E)), np.empty((R, E))
-        self.vpl_alert, self.lpl_alert = np.empty((R, E), bool), np.empty((R, E), bool)
-        self.excluded = np.full((R, E), -1, np.int64)
-        self.fdi_alarm_s = np.full(R, np.nan)
-        self.fix_excluded = np.zeros((R, E), bool)
-        self.fix_ratio, self.window_ratio = np.full((R, E), np.nan), np.full((R, E), np.nan)
+    def __init__(self, n_runs: int, E: int) -> None:
+        self.lat, self.lon, self.h = (
+            np.empty((n_runs, E)),
+            np.empty((n_runs, E)),
+            np.empty((n_runs, E)),
+        )
+        self.v, self.q, self.sigma = (
+            np.empty((n_runs, E, 3)),
+            np.empty((n_runs, E, 4)),
+            np.empty((n_runs, E, 3)),
+        )
+        self.vpl, self.lpl = np.empty((n_runs, E)), np.empty((n_runs, E))
+        self.vpl_other, self.lpl_other = np.empty((n_runs, E)), np.empty((n_runs, E))
+        self.vpl_alert, self.lpl_alert = np.empty((n_runs, E), bool), np.empty((n_runs, E), bool)
+        self.excluded = np.full((n_runs, E), -1, np.int64)
+        self.fdi_alarm_s = np.full(n_runs, np.nan)
+        self.fix_excluded = np.zeros((n_runs, E), bool)
+        self.fix_ratio, self.window_ratio = (
+            np.full((n_runs, E), np.nan),
+            np.full((n_runs, E), np.nan),
+        )
 
     def put_fdi(self, e: int, fdi: FdiState, t_s: float) -> None:
         """The IMU the FDI isolated by epoch ``e`` and the first alarm times (at ``t_s``)."""
@@ -568,7 +579,7 @@ def _series(
         euler_rad=np.stack(geo.quat_to_euler(rec.q), axis=-1),
         err_ned_m=err_ned,
         err_v_n_mps=rec.v - truth.v_n_mps[idx],
-        err_lat_m=err_ned @ u_right,
+        err_xtrack_m=err_ned @ u_right,
         sigma_ned_m=rec.sigma,
         gbas_available=gbas_avail,
         vpl_m=rec.vpl,
@@ -580,9 +591,9 @@ def _series(
         excluded_imu=rec.excluded,
         fdi_alarm_s=rec.fdi_alarm_s,
         tse_vert_m=np.broadcast_to(dev_true.vert_dev_m, rec.lat.shape).copy(),
-        tse_lat_m=np.broadcast_to(dev_true.lat_dev_m, rec.lat.shape).copy(),
+        tse_xtrack_m=np.broadcast_to(dev_true.xtrack_dev_m, rec.lat.shape).copy(),
         est_dev_vert_m=dev_est.vert_dev_m,
-        est_dev_lat_m=dev_est.lat_dev_m,
+        est_dev_xtrack_m=dev_est.xtrack_dev_m,
         other_method=other_method(sc),
         vpl_other_m=rec.vpl_other,
         lpl_other_m=rec.lpl_other,

@@ -37,9 +37,9 @@ def _first_time(t_s: Array, hit: NDArray[np.bool_]) -> Array:
 def fix_beyond_limits(series: Any) -> NDArray[np.bool_]:
     """``(R, J)`` the GBAS fix's error is beyond VAL (vertical) or LAL (cross-track)."""
     g = series.gbas
-    e_vert, e_lat = approach_errors(g, series.gbas_err_ned_m)
+    e_vert, e_xtrack = approach_errors(g, series.gbas_err_ned_m)
     with np.errstate(invalid="ignore"):
-        return (np.abs(e_vert) > g.val_m) | (np.abs(e_lat) > g.lal_m)
+        return (np.abs(e_vert) > g.val_m) | (np.abs(e_xtrack) > g.lal_m)
 
 
 def threat_statistics(series: Any) -> dict[str, Any]:
@@ -54,13 +54,15 @@ def threat_statistics(series: Any) -> dict[str, Any]:
     ``ins_tests, ins_alarms, ins_window_tests, ins_window_alarms``.
     """
     s = series
-    R = s.runs.size
+    n_runs = s.runs.size
     starts = s.gbas.threats.start_s
     onset = float(starts.min()) if starts.size else np.nan
     detect = np.asarray(s.ins_detect_s, dtype=np.float64)
-    after = np.isfinite(detect) & (detect >= onset) if np.isfinite(onset) else np.zeros(R, bool)
+    after = (
+        np.isfinite(detect) & (detect >= onset) if np.isfinite(onset) else np.zeros(n_runs, bool)
+    )
     out: dict[str, Any] = {
-        "threat_onset_s": np.full(R, onset),
+        "threat_onset_s": np.full(n_runs, onset),
         "ins_detect_s": detect,
         "time_to_detect_s": np.where(after, detect - onset, np.nan),
         "ins_false_alarm": np.isfinite(detect) & ~after,
@@ -71,7 +73,7 @@ def threat_statistics(series: Any) -> dict[str, Any]:
         fix_al = _first_time(t_fix, beyond) - onset
         alert = (s.vpl_alert | s.lpl_alert) & (t_nav >= onset)
         code = scoring.score_epochs(
-            s.err_vert_m, s.err_lat_m, s.vpl_m, s.lpl_m, s.val_m, s.lal_m
+            s.err_vert_m, s.err_xtrack_m, s.vpl_m, s.lpl_m, s.val_m, s.lal_m
         ).code[:, t_nav >= onset]
         mi = (code == scoring.IntegrityClass.MISLEADING) | (
             code == scoring.IntegrityClass.HAZARDOUS
@@ -82,10 +84,10 @@ def threat_statistics(series: Any) -> dict[str, Any]:
         out["threat_alert_s"] = _first_time(t_nav, alert) - onset
         out["threat_mi_epochs"], out["threat_hmi_epochs"] = mi.sum(-1), hmi.sum(-1)
     else:
-        nan = np.full(R, np.nan)
+        nan = np.full(n_runs, np.nan)
         out["fix_beyond_al_s"], out["threat_alert_s"] = nan, nan.copy()
-        out["detected_before_al"] = np.zeros(R, dtype=bool)
-        out["threat_mi_epochs"] = out["threat_hmi_epochs"] = np.zeros(R, dtype=np.int64)
+        out["detected_before_al"] = np.zeros(n_runs, dtype=bool)
+        out["threat_mi_epochs"] = out["threat_hmi_epochs"] = np.zeros(n_runs, dtype=np.int64)
     out["fix_excluded_epochs"] = s.fix_excluded.sum(-1)
     for i, name in enumerate(("ins_tests", "ins_alarms", "ins_window_tests", "ins_window_alarms")):
         out[name] = s.ins_tests[:, i]

@@ -71,7 +71,7 @@ class Autopilot:
     def guide(
         self,
         vert_dev_m: float,
-        lat_dev_m: float,
+        xtrack_dev_m: float,
         h_above_ltp_m: float,
         dist_to_ltp_m: float,
         course_rad: float,
@@ -102,7 +102,7 @@ class Autopilot:
             self._i_gamma += self.gamma_err_rad * self.dt_g
         self.theta_cmd_rad = self.af.theta_trim_rad + _clip(corr, self._pitch_corr_max_rad)
         track = math.atan2(ve_mps, vn_mps)
-        track_c = course_rad - _clip(g.k_y_ps * lat_dev_m / vg, g.track_corr_max_rad)  # eq. F3
+        track_c = course_rad - _clip(g.k_y_ps * xtrack_dev_m / vg, g.track_corr_max_rad)  # eq. F3
         err = (track_c - track + math.pi) % (2.0 * math.pi) - math.pi
         self.phi_cmd_rad = _clip(g.k_track * err, self._bank_max_rad)  # eq. F4
 

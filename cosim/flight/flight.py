@@ -82,7 +82,7 @@ class _PathGeometry:
         self._path_e = [float(x) for x in d_e]  # unit vector down the glide path, ECEF
 
     def deviations(self, lat: float, lon: float, h: float) -> tuple[float, float, float, float]:
-        """``(vert_dev_m, lat_dev_m, h_above_ltp_m, dist_to_ltp_m)`` of a geodetic position."""
+        """``(vert_dev_m, xtrack_dev_m, h_above_ltp_m, dist_to_ltp_m)`` of a geodetic position."""
         sl, cl = math.sin(lat), math.cos(lat)
         rn = geo.A_M / math.sqrt(1.0 - geo.E2 * sl * sl)
         d = (
@@ -426,7 +426,7 @@ def _block(
         dist_to_ltp_m=dev.dist_to_ltp_m,
         h_above_ltp_m=dev.h_above_ltp_m,
         vert_dev_m=dev.vert_dev_m,
-        lat_dev_m=dev.lat_dev_m,
+        xtrack_dev_m=dev.xtrack_dev_m,
         on_ground=a[:, 13] > 0.5,
     )
     return block, (dg_b[-1] if len(rows) else dg_b_prev)

@@ -50,9 +50,9 @@ def plot_profile(truth: TruthBlock, fas: approach.Fas, path: Path) -> Path:
         ),
         (
             ax_l,
-            dev.lat_dev_m,
-            dev.lat_dot_m,
-            f"lateral, right +; 1 dot = {float(at_thr.lat_dot_m):.2f} m at the threshold",
+            dev.xtrack_dev_m,
+            dev.xtrack_dot_m,
+            f"lateral, right +; 1 dot = {float(at_thr.xtrack_dot_m):.2f} m at the threshold",
         ),
     ):
         dots = np.where(before, dev_m / np.where(before, dot_m, 1.0), np.nan)

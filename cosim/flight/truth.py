@@ -62,7 +62,7 @@ _SCALARS = (
     "dist_to_ltp_m",
     "h_above_ltp_m",
     "vert_dev_m",
-    "lat_dev_m",
+    "xtrack_dev_m",
 )
 
 
@@ -91,7 +91,7 @@ class TruthBlock:
     gs_mps : (T,) ground speed [m/s].
     alpha_rad : (T,) angle of attack [rad].
     throttle : (T,) throttle command of engine 0 (0 … 1).
-    dist_to_ltp_m, h_above_ltp_m, vert_dev_m, lat_dev_m : (T,) the truth against the FAS
+    dist_to_ltp_m, h_above_ltp_m, vert_dev_m, xtrack_dev_m : (T,) the truth against the FAS
         (``cosim.approach.deviations``: to go to the LTP, above the LTP, above the glide path,
         right of the course) [m].
     on_ground : (T,) bool, weight on wheels.
@@ -119,7 +119,7 @@ class TruthBlock:
     dist_to_ltp_m: Array
     h_above_ltp_m: Array
     vert_dev_m: Array
-    lat_dev_m: Array
+    xtrack_dev_m: Array
     on_ground: NDArray[np.bool_]
 
     def __len__(self) -> int:

@@ -40,6 +40,7 @@ Y. Bar-Shalom et al., *Estimation with Applications to Tracking and Navigation* 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -52,6 +53,9 @@ from cosim.nav._kernels.ekf import N_STATES as N_STATES
 from cosim.nav._kernels.ekf import SPECIFIC_FORCE_SHRINK as SPECIFIC_FORCE_SHRINK
 from cosim.nav._kernels.ekf import SPECIFIC_FORCE_TAU_S as SPECIFIC_FORCE_TAU_S
 from cosim.nav._kernels.ekf import first_not_positive_definite
+
+if TYPE_CHECKING:
+    from cosim.sensors.imu_model import ImuErrorModel
 
 Array = NDArray[np.float64]
 
@@ -108,13 +112,13 @@ def error_dynamics(
     """
     lat, h = np.asarray(lat_rad, dtype=np.float64), np.asarray(h_m, dtype=np.float64)
     C = np.asarray(C_nb, dtype=np.float64)
-    R = lat.shape[0]
+    n_runs = lat.shape[0]
     w_ie = geo.earth_rate_n(lat)
     w_en = geo.transport_rate_n(lat, h, v_n_mps)
     R_N, R_E = geo.radii_of_curvature(lat)
     g_over_r = geo.normal_gravity(lat, h) / (np.sqrt(R_N * R_E) + h)
     I3 = np.eye(3)
-    F = np.zeros((R, N_NAV_STATES, N_NAV_STATES))
+    F = np.zeros((n_runs, N_NAV_STATES, N_NAV_STATES))
     F[:, POS, POS] = -geo.skew(w_en)  # F_pp = −[ω_en×]
     F[:, POS, VEL] = I3  # F_pv = I
     F[:, 5, 2] = 2.0 * g_over_r  # F_vp: vertical gravity gradient, δg_D = 2γ/r δp_D
@@ -128,7 +132,7 @@ def error_dynamics(
     F[:, ATT, BG] = -C  # F_ψg = −C_nb
     F[:, BA, BA] = -I3 / np.asarray(accel_gm_tau_s, dtype=np.float64)[:, None]  # eq. (2)
     F[:, BG, BG] = -I3 / np.asarray(gyro_gm_tau_s, dtype=np.float64)[:, None]  # eq. (2)
-    G = np.zeros((R, N_NAV_STATES, 12))
+    G = np.zeros((n_runs, N_NAV_STATES, 12))
     G[:, VEL, 0:3] = C
     G[:, ATT, 3:6] = C
     G[:, BA, 6:9] = I3
@@ -136,23 +140,23 @@ def error_dynamics(
     return F, G
 
 
-def process_noise_psd(
-    accel_noise_density_mps2_rthz: ArrayLike,
-    gyro_noise_density_radps_rthz: ArrayLike,
-    accel_gm_sigma_mps2: ArrayLike,
-    accel_gm_tau_s: ArrayLike,
-    gyro_gm_sigma_radps: ArrayLike,
-    gyro_gm_tau_s: ArrayLike,
-) -> Array:
-    """Power spectral density ``Qc (12, 12)`` of ``w`` (DOMAIN.md 4–5).
+def process_noise_psd(imu: ImuErrorModel) -> Array:
+    """The diagonal ``(..., 12)`` of the power spectral density ``Qc`` of ``w`` (paper eq. (2)).
 
-    ``diag(N_a², N_g², 2σ_a²/τ_a, 2σ_g²/τ_g)``: white-noise densities squared, and the driving
-    noise of a Gauss–Markov bias whose *stationary* standard deviation is σ. All arguments (3,).
+    ``Qc = diag(N_a², N_g², 2σ_a²/τ_a, 2σ_g²/τ_g)`` in the order of ``w`` (the state order: the
+    accelerometer drives δv, the gyro ψ): white-noise densities squared, and the driving noise of
+    a Gauss–Markov bias whose *stationary* standard deviation is σ (first-order Gauss–Markov,
+    Groves 2nd ed. ch. 14.2). ``imu`` is the fused model the filter assumes, its parameters per
+    body axis ``(3,)`` or per run ``(R, 3)``.
     """
-    na, ng = np.asarray(accel_noise_density_mps2_rthz), np.asarray(gyro_noise_density_radps_rthz)
-    sa, ta = np.asarray(accel_gm_sigma_mps2), np.asarray(accel_gm_tau_s)
-    sg, tg = np.asarray(gyro_gm_sigma_radps), np.asarray(gyro_gm_tau_s)
-    return np.diag(np.concatenate([na**2, ng**2, 2.0 * sa**2 / ta, 2.0 * sg**2 / tg]))
+    a, g = imu.accel, imu.gyro
+    parts = np.broadcast_arrays(
+        a.white_density_u_rthz**2,
+        g.white_density_u_rthz**2,
+        2.0 * a.gm_sigma_u**2 / a.gm_tau_s,
+        2.0 * g.gm_sigma_u**2 / g.gm_tau_s,
+    )
+    return np.concatenate(parts, axis=-1)
 
 
 def discretize(F: ArrayLike, G: ArrayLike, Qc: ArrayLike, dt_s: float) -> tuple[Array, Array]:
@@ -279,17 +283,20 @@ def correct(
 ) -> tuple[Array, Array, Array]:
     """Kalman measurement update in Joseph form, batched (Groves eq. 3.58).
 
+    Here ``R`` is the measurement noise (the equations' letter); the leading axis ``N`` of every
+    argument is the run axis.
+
     Parameters
     ----------
-    x : (R, n) state.          P : (R, n, n) covariance.
-    z : (R, m) measurement.    H : (m, n) or (R, m, n) measurement matrix.
-    R : (m, m) or (R, m, m) measurement noise covariance.
+    x : (N, n) state.          P : (N, n, n) covariance.
+    z : (N, m) measurement.    H : (m, n) or (N, m, n) measurement matrix.
+    R : (m, m) or (N, m, m) measurement noise covariance.
 
     Returns
     -------
-    x : (R, n) ``x + K (z − H x)``.
-    P : (R, n, n) ``(I − K H) P (I − K H)ᵀ + K R Kᵀ``.
-    nis : (R,) normalized innovation squared ``yᵀ S⁻¹ y``, χ²(m) under the filter's model.
+    x : (N, n) ``x + K (z − H x)``.
+    P : (N, n, n) ``(I − K H) P (I − K H)ᵀ + K R Kᵀ``.
+    nis : (N,) normalized innovation squared ``yᵀ S⁻¹ y``, χ²(m) under the filter's model.
     """
     x0, P0 = np.asarray(x, dtype=np.float64), np.asarray(P, dtype=np.float64)
     Hb = np.broadcast_to(np.asarray(H, dtype=np.float64), (P0.shape[0], *np.shape(H)[-2:]))

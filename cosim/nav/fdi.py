@@ -146,7 +146,7 @@ class ParityFdi:
         exclude: bool = True,
     ) -> None:
         self.H = np.asarray(C_sb, dtype=float).reshape(-1, 3)  # (3K, 3) stacked sensor axes
-        self.C_sb, self.K, self.R = np.asarray(C_sb, float), C_sb.shape[0], int(runs)
+        self.C_sb, self.K, self.n_runs = np.asarray(C_sb, float), C_sb.shape[0], int(runs)
         if not 0.0 < p_false_alarm < 0.5:
             raise InputError(f"fusion.fdi_p_false_alarm = {p_false_alarm!r}: must be in (0, 0.5)")
         self.dt_s = 1.0 / rate_hz
@@ -155,10 +155,10 @@ class ParityFdi:
         self.n_base = self._whole(baseline_s, test_interval_s, "fdi_baseline_s")
         self.thresholds = fdi_thresholds(p_false_alarm, self.K)
         self.model, self.exclude = model, exclude
-        R, n = self.R, 3 * self.K
-        self._part, self._n_part = np.zeros((R, 2, n)), 0
-        self._ring = np.zeros((self.n_short + self.n_base, R, 2, n))
-        self._short, self._base = np.zeros((R, 2, n)), np.zeros((R, 2, n))
+        n_runs, n = self.n_runs, 3 * self.K
+        self._part, self._n_part = np.zeros((n_runs, 2, n)), 0
+        self._ring = np.zeros((self.n_short + self.n_base, n_runs, 2, n))
+        self._short, self._base = np.zeros((n_runs, 2, n)), np.zeros((n_runs, 2, n))
         self._chunks, self._nb = 0, 0
         self._var_cache: dict[int, Array] = {}
         self._q_cache: dict[tuple[int, int], Array] = {}
@@ -172,9 +172,9 @@ class ParityFdi:
             sm.scale_factor_sigma > 0.0 or sm.misalignment_sigma_rad > 0.0
             for sm in (model.gyro, model.accel)
         )
-        self.include = np.ones((R, self.K), dtype=bool)
-        self.isolated_imu = np.full(R, -1, dtype=np.int64)
-        self.detect_time_s = np.full(R, np.nan)
+        self.include = np.ones((n_runs, self.K), dtype=bool)
+        self.isolated_imu = np.full(n_runs, -1, dtype=np.int64)
+        self.detect_time_s = np.full(n_runs, np.nan)
         self._sf2 = np.array([model.gyro.scale_factor_sigma**2, model.accel.scale_factor_sigma**2])
         self._mis2 = np.array(
             [model.gyro.misalignment_sigma_rad**2, model.accel.misalignment_sigma_rad**2]
@@ -203,7 +203,7 @@ class ParityFdi:
         ``lever_arm_b_m (K, 3)`` from the CG [m, body axes] (None: at the CG)."""
         fu = scenario.fusion
         return cls(
-            imu.models,
+            imu.model,
             imu.C_sb,
             runs,
             1.0 / imu.dt_s,
@@ -243,11 +243,11 @@ class ParityFdi:
             inc3 = np.repeat(self.include, 3, axis=1)[:, None, :]  # (R, 1, 3K)
             sig = fdi_kernels.signal_variance(self.include, self.C_sb, d, self._sf2, self._mis2)
             W = inc3 / (var + sig)  # Σ⁻¹, 0 for excluded IMUs
-            return parity_projector(self.H, W), np.arange(self.R)
+            return parity_projector(self.H, W), np.arange(self.n_runs)
         if self._patterns is None:  # recomputed after an exclusion only
             codes = self.include @ (1 << np.arange(self.K))  # include pattern as an integer
             if (codes == codes[0]).all():
-                self._patterns = (codes[:1], np.zeros(self.R, dtype=np.intp))
+                self._patterns = (codes[:1], np.zeros(self.n_runs, dtype=np.intp))
             else:
                 codes_u, which = np.unique(codes, return_inverse=True)
                 self._patterns = (codes_u, which.ravel())
@@ -314,16 +314,16 @@ class ParityFdi:
         """
         t = samples.t_s if t_s is None else np.asarray(t_s, float)
         dth, dv = samples.dtheta_s_rad, samples.dv_s_mps
-        if dth.shape[:2] != (self.R, self.K) or abs(samples.dt_s - self.dt_s) > 1e-12:
+        if dth.shape[:2] != (self.n_runs, self.K) or abs(samples.dt_s - self.dt_s) > 1e-12:
             raise InputError(
                 f"FDI: samples {dth.shape} at dt {samples.dt_s} s; built for R = "
-                f"{self.R}, K = {self.K}, dt = {self.dt_s} s"
+                f"{self.n_runs}, K = {self.K}, dt = {self.dt_s} s"
             )
         if self._has_lever_arm:
             dth_b, _ = fuse(dth, dv, self.C_sb, self.include)
             dv = dv - centripetal_s(dth_b, self.C_sb, self._lever_arm, self.dt_s)
-        alarm = np.zeros(self.R, dtype=bool)
-        stat = np.full(self.R, np.nan)
+        alarm = np.zeros(self.n_runs, dtype=bool)
+        stat = np.full(self.n_runs, np.nan)
         i, T = 0, dth.shape[2]
         while i < T:  # complete the chunks, each sum sample by sample (any block split agrees)
             i, self._n_part = fdi_kernels.accumulate(dth, dv, self._part, i, self._n_part, self.n_c)

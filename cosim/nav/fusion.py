@@ -35,10 +35,10 @@ Method = Literal["auto", "average", "least_squares"]
 # --- fusion ------------------------------------------------------------------------------------
 
 
-def _include(include: NDArray[np.bool_] | None, R: int, K: int) -> NDArray[np.bool_]:
-    inc = np.ones((R, K), dtype=bool) if include is None else np.asarray(include, dtype=bool)
-    if inc.shape != (R, K):
-        raise InputError(f"fusion: include has shape {inc.shape}; need (R, K) = ({R}, {K})")
+def _include(include: NDArray[np.bool_] | None, n_runs: int, K: int) -> NDArray[np.bool_]:
+    inc = np.ones((n_runs, K), dtype=bool) if include is None else np.asarray(include, dtype=bool)
+    if inc.shape != (n_runs, K):
+        raise InputError(f"fusion: include has shape {inc.shape}; need (R, K) = ({n_runs}, {K})")
     return inc
 
 
@@ -92,9 +92,9 @@ def fuse(
     -------
     dtheta_b_rad, dv_b_mps : (R, T, 3) fused increments in the body frame.
     """
-    R, K = dtheta_s_rad.shape[:2]
+    n_runs, K = dtheta_s_rad.shape[:2]
     C = np.asarray(C_sb, dtype=float)
-    inc = _include(include, R, K)
+    inc = _include(include, n_runs, K)
     if method == "auto":
         method = "average" if weights is None else "least_squares"
     if method == "average":  # the paper: the mean of the K outputs rotated to body

@@ -215,7 +215,9 @@ class IntegrityMonitor:
         if self.method is Method.ANALYTIC and accel is None:
             raise InputError("integrity.method = 'analytic' needs the accelerometer model")
         self.k_ffmd, self.k_md = float(k_ffmd), float(k_md)
-        self.u_lat_n = np.array([-np.sin(course_rad), np.cos(course_rad), 0.0])  # right of course
+        self.u_xtrack_n = np.array(
+            [-np.sin(course_rad), np.cos(course_rad), 0.0]
+        )  # right of course
         self.ba_prior_var = None if ba_prior_sigma_mps2 is None else ba_prior_sigma_mps2**2
         self._table_t_s: Array = np.empty(0)
         self._table_bias_m, self._table_var_m2 = self._table_t_s, self._table_t_s
@@ -294,8 +296,8 @@ class IntegrityMonitor:
             _per_run(val_m, r),
             _per_run(lal_m, r),
             self._state,
-            self.u_lat_n[0],
-            self.u_lat_n[1],
+            self.u_xtrack_n[0],
+            self.u_xtrack_n[1],
             self.k_ffmd,
             self.k_md,
             -1.0 if self.ba_prior_var is None else self.ba_prior_var,

@@ -105,31 +105,31 @@ class Navigator:
         t0_s: float,
         runs: ArrayLike | None = None,
     ) -> None:
-        R = initial.runs
+        n_runs = initial.runs
         self._params = params
-        self._tau_a, self._tau_g = np.empty((R, 3)), np.empty((R, 3))
-        self._qc = np.empty((R, 12))
+        self._tau_a, self._tau_g = np.empty((n_runs, 3)), np.empty((n_runs, 3))
+        self._qc = np.empty((n_runs, 12))
         self.set_imu_model(params.imu)
         self._gate = ekf.chi2_gate(params.gate_probability, 3)
         self._lat, self._lon = initial.lat_rad.copy(), initial.lon_rad.copy()
         self._h, self._v, self._q = initial.h_m.copy(), initial.v_n_mps.copy(), initial.q_nb.copy()
-        self._b_a, self._b_g = np.zeros((R, 3)), np.zeros((R, 3))
+        self._b_a, self._b_g = np.zeros((n_runs, 3)), np.zeros((n_runs, 3))
         n, k = ekf.N_STATES, ekf.N_NAV_STATES
-        self._P = np.zeros((R, n, n))
-        self._P[:, :k, :k] = np.broadcast_to(np.asarray(P0, dtype=np.float64), (R, k, k))
+        self._P = np.zeros((n_runs, n, n))
+        self._P[:, :k, :k] = np.broadcast_to(np.asarray(P0, dtype=np.float64), (n_runs, k, k))
         self._P[:, ekf.FIX, ekf.FIX] = np.eye(3)  # placeholder until the first fix (decoupled)
-        self._e = np.zeros((R, 3))  # fix-error estimate, NED m
-        self._C_fix = np.tile(np.eye(3), (R, 1, 1))  # its stationary covariance (GM part)
-        self._has_fix = np.zeros(R, dtype=bool)
-        self._runs = np.arange(R) if runs is None else np.asarray(runs)
+        self._e = np.zeros((n_runs, 3))  # fix-error estimate, NED m
+        self._C_fix = np.tile(np.eye(3), (n_runs, 1, 1))  # its stationary covariance (GM part)
+        self._has_fix = np.zeros(n_runs, dtype=bool)
+        self._runs = np.arange(n_runs) if runs is None else np.asarray(runs)
         self._t_s = float(t0_s)
-        self._dth_prev, self._dv_prev = np.zeros((R, 3)), np.zeros((R, 3))
-        self._f_n_sum = np.zeros((R, 3))  # ∫ f_n dt since the last covariance epoch
-        self._f_lp = np.zeros((R, 3))  # its low-pass (ekf.SPECIFIC_FORCE_TAU_S) for F
+        self._dth_prev, self._dv_prev = np.zeros((n_runs, 3)), np.zeros((n_runs, 3))
+        self._f_n_sum = np.zeros((n_runs, 3))  # ∫ f_n dt since the last covariance epoch
+        self._f_lp = np.zeros((n_runs, 3))  # its low-pass (ekf.SPECIFIC_FORCE_TAU_S) for F
         self._f_lp_started = False
         self._steps = 0  # IMU steps since the last covariance epoch
         self._elapsed_s = 0.0  # their duration
-        self._nis_ratio = np.full(R, np.nan)
+        self._nis_ratio = np.full(n_runs, np.nan)
         self._mark_start()
         ekf.check_divergence(self._P, self._t_s, self._runs, self._nav_arrays())
 
@@ -151,7 +151,7 @@ class Navigator:
         ``Qc`` and the bias correlation times of each run; the covariance already accumulated is
         kept.
         """
-        R = self._qc.shape[0]
+        n_runs = self._qc.shape[0]
         a, g = fused_model.accel, fused_model.gyro
         per_run = {}
         for name, x in (
@@ -162,22 +162,13 @@ class Navigator:
             ("accel gm_tau_s", a.gm_tau_s),
             ("gyro gm_tau_s", g.gm_tau_s),
         ):
-            if x.shape not in ((3,), (R, 3)):
+            if x.shape not in ((3,), (n_runs, 3)):
                 raise ValueError(
-                    f"set_imu_model: {name} has shape {x.shape}; need (3,) or (R={R}, 3)"
+                    f"set_imu_model: {name} has shape {x.shape}; need (3,) or (R={n_runs}, 3)"
                 )
-            per_run[name] = np.broadcast_to(x, (R, 3))
+            per_run[name] = np.broadcast_to(x, (n_runs, 3))
         tau_a, tau_g = per_run["accel gm_tau_s"], per_run["gyro gm_tau_s"]
-        # Qc = diag(N_a², N_g², 2σ_a²/τ_a, 2σ_g²/τ_g) per run (ekf.process_noise_psd)
-        self._qc[:] = np.concatenate(
-            [
-                per_run["accel white_density_u_rthz"] ** 2,
-                per_run["gyro white_density_u_rthz"] ** 2,
-                2.0 * per_run["accel gm_sigma_u"] ** 2 / tau_a,
-                2.0 * per_run["gyro gm_sigma_u"] ** 2 / tau_g,
-            ],
-            axis=1,
-        )
+        self._qc[:] = np.broadcast_to(ekf.process_noise_psd(fused_model), (n_runs, 12))
         self._tau_a[:], self._tau_g[:] = tau_a, tau_g
 
     # --- read-only views ----------------------------------------------------------------------
@@ -246,9 +237,9 @@ class Navigator:
         """
         dth = np.asarray(dtheta_b_rad, dtype=np.float64)
         dv = np.asarray(dv_b_mps, dtype=np.float64)
-        R = self._lat.shape[0]
-        if dth.shape != dv.shape or dth.ndim != 3 or dth.shape[0] != R or dth.shape[2] != 3:
-            raise ValueError(f"increments must both be (R={R}, T, 3): {dth.shape}, {dv.shape}")
+        n_runs = self._lat.shape[0]
+        if dth.shape != dv.shape or dth.ndim != 3 or dth.shape[0] != n_runs or dth.shape[2] != 3:
+            raise ValueError(f"increments must both be (R={n_runs}, T, 3): {dth.shape}, {dv.shape}")
         per_epoch = max(1, round(1.0 / (self._params.covariance_rate_hz * dt_s)))
         k, T = 0, dth.shape[1]
         while k < T:
@@ -346,9 +337,13 @@ class Navigator:
         UpdateResult
         """
         valid, cov, nu, l_n = self._innovation(fix_lat_rad, fix_lon_rad, fix_h_m, cov_ned_m2, valid)
-        R = valid.shape[0]
+        n_runs = valid.shape[0]
         Rm = np.ascontiguousarray(cov * ekf.FIX_WHITE_FRACTION)  # the white part of the fix error
-        x, nis, accepted = np.empty((R, ekf.N_STATES)), np.empty(R), np.empty(R, dtype=bool)
+        x, nis, accepted = (
+            np.empty((n_runs, ekf.N_STATES)),
+            np.empty(n_runs),
+            np.empty(n_runs, dtype=bool),
+        )
         r, i = ekf_kernels.correct_position_kernel(
             self._P, nu, l_n, Rm, valid, self._gate, x, nis, accepted
         )

@@ -147,11 +147,11 @@ def initial_state_from_truth(
     scale = np.concatenate([sigmas.pos_ned_m, sigmas.vel_ned_mps, sigmas.att_rad])
     e = np.stack([generator(seed, int(i), Source.NAV_INIT).standard_normal(9) for i in idx])
     e = e * scale
-    R = idx.shape[0]
+    n_runs = idx.shape[0]
     R_N, R_E = geo.radii_of_curvature(lat_rad)
-    lat = np.full(R, lat_rad) + e[:, 0] / (R_N + h_m)
-    lon = np.full(R, lon_rad) + e[:, 1] / ((R_E + h_m) * np.cos(lat_rad))
-    h = np.full(R, h_m) - e[:, 2]
+    lat = np.full(n_runs, lat_rad) + e[:, 0] / (R_N + h_m)
+    lon = np.full(n_runs, lon_rad) + e[:, 1] / ((R_E + h_m) * np.cos(lat_rad))
+    h = np.full(n_runs, h_m) - e[:, 2]
     v = np.asarray(v_n_mps, dtype=np.float64) + e[:, 3:6]
     q = geo.quat_normalize(geo.quat_multiply(geo.rotvec_to_quat(e[:, 6:9]), np.asarray(q_nb)))
     return NavState.from_arrays(lat, lon, h, v, q), sigmas.covariance()

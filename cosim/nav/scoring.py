@@ -79,7 +79,7 @@ def count_scores(code: ArrayLike) -> ScoreCounts:
 
 def score_epochs(
     err_vert_m: ArrayLike,
-    err_lat_m: ArrayLike,
+    err_xtrack_m: ArrayLike,
     vpl_m: ArrayLike,
     lpl_m: ArrayLike,
     val_m: ArrayLike,
@@ -91,7 +91,7 @@ def score_epochs(
     two axes' classes. Errors are estimate − truth [m] (vertical: down or up, the sign is unused).
     """
     v = classify_epochs(err_vert_m, vpl_m, val_m)
-    lat = classify_epochs(err_lat_m, lpl_m, lal_m)
+    lat = classify_epochs(err_xtrack_m, lpl_m, lal_m)
     unavailable = (v == IntegrityClass.UNAVAILABLE) | (lat == IntegrityClass.UNAVAILABLE)
     code = np.where(unavailable, IntegrityClass.UNAVAILABLE, np.maximum(v, lat)).astype(np.int8)
     return IntegrityScores(code=code, vert_code=v, lat_code=lat, counts=count_scores(code))

@@ -74,13 +74,15 @@ class NavState:
         lat = np.atleast_1d(np.asarray(lat_rad, dtype=np.float64))
         v = np.asarray(v_n_mps, dtype=np.float64).reshape(-1, 3)
         q = np.asarray(q_nb, dtype=np.float64).reshape(-1, 4)
-        R = max(lat.shape[0], v.shape[0], q.shape[0])
+        n_runs = max(lat.shape[0], v.shape[0], q.shape[0])
         return cls(
-            lat_rad=np.ascontiguousarray(np.broadcast_to(lat, (R,))),
-            lon_rad=np.ascontiguousarray(np.broadcast_to(np.atleast_1d(lon_rad), (R,)), np.float64),
-            h_m=np.ascontiguousarray(np.broadcast_to(np.atleast_1d(h_m), (R,)), np.float64),
-            v_n_mps=np.ascontiguousarray(np.broadcast_to(v, (R, 3))),
-            q_nb=np.ascontiguousarray(np.broadcast_to(geo.quat_normalize(q), (R, 4))),
+            lat_rad=np.ascontiguousarray(np.broadcast_to(lat, (n_runs,))),
+            lon_rad=np.ascontiguousarray(
+                np.broadcast_to(np.atleast_1d(lon_rad), (n_runs,)), np.float64
+            ),
+            h_m=np.ascontiguousarray(np.broadcast_to(np.atleast_1d(h_m), (n_runs,)), np.float64),
+            v_n_mps=np.ascontiguousarray(np.broadcast_to(v, (n_runs, 3))),
+            q_nb=np.ascontiguousarray(np.broadcast_to(geo.quat_normalize(q), (n_runs, 4))),
         )
 
     def take(self, runs: ArrayLike) -> NavState:
@@ -91,10 +93,10 @@ class NavState:
         )
 
 
-def _as_increments(x: ArrayLike, R: int, name: str) -> Array:
+def _as_increments(x: ArrayLike, n_runs: int, name: str) -> Array:
     a = np.ascontiguousarray(x, dtype=np.float64)
-    if a.ndim != 3 or a.shape[0] != R or a.shape[2] != 3:
-        raise ValueError(f"{name} must have shape (R={R}, T, 3), got {a.shape}")
+    if a.ndim != 3 or a.shape[0] != n_runs or a.shape[2] != 3:
+        raise ValueError(f"{name} must have shape (R={n_runs}, T, 3), got {a.shape}")
     return a
 
 
@@ -123,14 +125,18 @@ def mechanize(
     NavState
         The state after the ``T`` intervals (a new object; the input is not changed).
     """
-    R = state.runs
-    dth = _as_increments(dtheta_b_rad, R, "dtheta_b_rad")
-    dv = _as_increments(dv_b_mps, R, "dv_b_mps")
+    n_runs = state.runs
+    dth = _as_increments(dtheta_b_rad, n_runs, "dtheta_b_rad")
+    dv = _as_increments(dv_b_mps, n_runs, "dv_b_mps")
     if dth.shape != dv.shape:
         raise ValueError(f"dtheta_b_rad {dth.shape} and dv_b_mps {dv.shape} differ in shape")
-    prev_th = np.zeros((R, 3)) if dtheta_prev_b_rad is None else np.array(dtheta_prev_b_rad, float)
-    prev_v = np.zeros((R, 3)) if dv_prev_b_mps is None else np.array(dv_prev_b_mps, float)
+    prev_th = (
+        np.zeros((n_runs, 3)) if dtheta_prev_b_rad is None else np.array(dtheta_prev_b_rad, float)
+    )
+    prev_v = np.zeros((n_runs, 3)) if dv_prev_b_mps is None else np.array(dv_prev_b_mps, float)
     lat, lon, h = state.lat_rad.copy(), state.lon_rad.copy(), state.h_m.copy()
     v, q = state.v_n_mps.copy(), state.q_nb.copy()
-    mechanize_in_place(lat, lon, h, v, q, dth, dv, prev_th, prev_v, float(dt_s), np.zeros((R, 3)))
+    mechanize_in_place(
+        lat, lon, h, v, q, dth, dv, prev_th, prev_v, float(dt_s), np.zeros((n_runs, 3))
+    )
     return NavState(lat, lon, h, v, q)

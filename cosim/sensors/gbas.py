@@ -450,13 +450,14 @@ def _rising(vis: NDArray[np.bool_]) -> NDArray[np.bool_]:
 
 
 def approach_errors(geometry: GbasGeometry, err_ned_m: ArrayLike) -> tuple[Array, Array]:
-    """Fix errors in the DO-253 sense: ``(err_vert_m, err_lat_m)``, each ``(R, T)``.
+    """Fix errors in the DO-253 sense: ``(err_vert_m, err_xtrack_m)``, each ``(R, T)``.
 
     ``err_vert = e_up + e_x·tan(GPA)`` (the direction s_vert projects on; σ_vert is its σ) and
-    ``err_lat = e_y`` (left of course), from the approach-frame error ``e_a = C_naᵀ e_n``.
+    ``err_xtrack = −e_y`` (right of the course, cosim's cross-track axis; σ_lat is its σ), from
+    the approach-frame error ``e_a = C_naᵀ e_n`` (y left, Annex 10 App. B 3.6.5.5.1).
     """
     e_a = np.asarray(err_ned_m, dtype=np.float64) @ geometry.C_na  # C_an = C_naᵀ on the last axis
-    return e_a[..., 2] + e_a[..., 0] * np.tan(geometry.gpa_rad), e_a[..., 1]
+    return e_a[..., 2] + e_a[..., 0] * np.tan(geometry.gpa_rad), -e_a[..., 1]
 
 
 _TABLE_EPOCH_COLUMNS = (
@@ -475,15 +476,16 @@ def gbas_to_table(geometry: GbasGeometry, err_ned_m: ArrayLike, runs: ArrayLike)
     runs : ``(R,)`` run indices.
 
     The fix is truth antenna + error (NaN while unavailable); ``val_m`` and ``lal_m`` are added,
-    and the threats: ``threat_active`` and their share of the fix error ``fault_vert_m``,
-    ``fault_lat_m`` (``Σ s_vert,i·e_i``, ``Σ s_lat,i·e_i``; left of course positive).
+    and the threats: ``threat_active`` and their share of the fix error ``fault_vert_m``
+    (``Σ s_vert,i·e_i``, up) and ``fault_xtrack_m`` (``−Σ s_lat,i·e_i``: ``s_lat`` projects on the
+    approach frame's y axis, left of the course; cosim's cross-track axis points right).
     """
     g = geometry
     runs = np.atleast_1d(np.asarray(runs, dtype=np.int64))
     lat, lon, h = geo.ned_to_lla(np.asarray(err_ned_m), g.lat_rad, g.lon_rad, g.h_m)
-    R, T = lat.shape
-    per_epoch = {name: np.tile(getattr(g, name), R) for name in _TABLE_EPOCH_COLUMNS}
-    columns = {"run": np.repeat(runs, T), "t_s": np.tile(g.t_s, R)}
+    n_runs, T = lat.shape
+    per_epoch = {name: np.tile(getattr(g, name), n_runs) for name in _TABLE_EPOCH_COLUMNS}
+    columns = {"run": np.repeat(runs, T), "t_s": np.tile(g.t_s, n_runs)}
     columns |= {"available": per_epoch.pop("available"), "n_sats": per_epoch.pop("n_sats")}
     columns |= {
         "lat_deg": np.rad2deg(lat).ravel(),
@@ -491,8 +493,11 @@ def gbas_to_table(geometry: GbasGeometry, err_ned_m: ArrayLike, runs: ArrayLike)
         "h_m": h.ravel(),
     }
     fault_vert = np.sum(g.s_vert * np.where(g.visible, g.fault_pr_m, 0.0), axis=-1)
-    fault_lat = np.sum(g.s_lat * np.where(g.visible, g.fault_pr_m, 0.0), axis=-1)
+    fault_xtrack = -np.sum(g.s_lat * np.where(g.visible, g.fault_pr_m, 0.0), axis=-1)
     columns |= per_epoch
-    columns["threat_active"] = np.tile(g.threats.active_at(g.t_s), R)
-    columns["fault_vert_m"], columns["fault_lat_m"] = np.tile(fault_vert, R), np.tile(fault_lat, R)
+    columns["threat_active"] = np.tile(g.threats.active_at(g.t_s), n_runs)
+    columns["fault_vert_m"], columns["fault_xtrack_m"] = (
+        np.tile(fault_vert, n_runs),
+        np.tile(fault_xtrack, n_runs),
+    )
     return pd.DataFrame(columns)

@@ -105,12 +105,12 @@ def _error_kernel(pcg, gm, A, b0, phi, gm_drive, white_sd, true_s, dt, out):  # 
     b0 (R,K,6) [u], phi/gm_drive/white_sd (6,), true_s (K,T,6) true increments in sensor frames,
     out (2,R,K,T,3) increments of gyro and accel.
     """
-    R, K, T = pcg.shape[0], pcg.shape[1], true_s.shape[1]
+    n_runs, K, T = pcg.shape[0], pcg.shape[1], true_s.shape[1]
     z = np.empty(NORMALS_PER_SAMPLE)
     g = np.empty(6)  # GM state of (r, k), kept local so that it stays in cache and registers
     bias_dt = np.empty(6)
     a = np.empty((2, 3, 3))
-    for r in range(R):
+    for r in range(n_runs):
         for k in range(K):
             hi, lo, inc_hi, inc_lo = pcg[r, k, 0], pcg[r, k, 1], pcg[r, k, 2], pcg[r, k, 3]
             g[:] = gm[r, k]
@@ -141,8 +141,8 @@ def _output_kernel(out, sat_u_s, quantum, rem, stuck, last):  # noqa: ANN001
 
     out (R,K,T,3), sat_u_s/quantum (3,), rem/last (R,K,3) state, stuck (K,T,3) bool.
     """
-    R, K, T = out.shape[0], out.shape[1], out.shape[2]
-    for r in range(R):
+    n_runs, K, T = out.shape[0], out.shape[1], out.shape[2]
+    for r in range(n_runs):
         for k in range(K):
             for t in range(T):
                 for i in range(3):
@@ -233,9 +233,9 @@ class ImuArray:
         self._white_sd = _channels(g.white_density_u_rthz, a.white_density_u_rthz) * math.sqrt(
             self.dt_s
         )  # N √dt
-        R = self.runs.size
-        self._rem = np.zeros((2, R, K, 3))
-        self._last = np.zeros((2, R, K, 3))  # the last output, for stuck faults
+        n_runs = self.runs.size
+        self._rem = np.zeros((2, n_runs, K, 3))
+        self._last = np.zeros((2, n_runs, K, 3))  # the last output, for stuck faults
         self._has_stuck = any(f.kind is FaultKind.STUCK for f in self.faults)
         sms = (model.gyro, model.accel)
         self._sat_u_s = [_axes3(sm.saturation_u * self.dt_s) for sm in sms]
@@ -273,20 +273,15 @@ class ImuArray:
         )
 
     @property
-    def models(self) -> ImuErrorModel:
-        """The error model of every IMU (for ``cosim.nav.fusion``)."""
-        return self.model
-
-    @property
     def count(self) -> int:
         """K."""
         return int(self.C_sb.shape[0])
 
     def _turn_on(self) -> None:
         """Draw b1(0) (stationary), b0, s_f, M for every run and IMU; keep the streams."""
-        R, K, m = self.runs.size, self.count, self.model
-        z = np.empty((R, K, TURN_ON_NORMALS))
-        self._pcg = np.empty((R, K, 4), dtype=np.uint64)
+        n_runs, K, m = self.runs.size, self.count, self.model
+        z = np.empty((n_runs, K, TURN_ON_NORMALS))
+        self._pcg = np.empty((n_runs, K, 4), dtype=np.uint64)
         for i, r in enumerate(self.runs):
             for k in range(K):
                 g = generator(self.seed, int(r), Source.IMU, k)
@@ -304,7 +299,7 @@ class ImuArray:
             ],
             axis=2,
         )
-        scale = (1.0 + sf).reshape(R, K, 2, 1, 3)  # (1 + s_f) on the columns
+        scale = (1.0 + sf).reshape(n_runs, K, 2, 1, 3)  # (1 + s_f) on the columns
         self._A = np.ascontiguousarray((np.eye(3) + _misalignment(mis)) * scale)
 
     def _true_sensor(self, dtheta_b: Array, dv_b: Array) -> Array:
@@ -367,9 +362,9 @@ class ImuArray:
                 f"IMU truth: dtheta {dth.shape}, dv {dv.shape} for {T} times; need (T, 3), and "
                 f"(T, 3) or (K = {self.count}, T, 3)"
             )
-        R, K, dt = self.runs.size, self.count, self.dt_s
+        n_runs, K, dt = self.runs.size, self.count, self.dt_s
         true_s = self._true_sensor(dth, dv)
-        out = np.empty((2, R, K, T, 3))  # gyro, accel
+        out = np.empty((2, n_runs, K, T, 3))  # gyro, accel
         _error_kernel(
             self._pcg,
             self._gm,

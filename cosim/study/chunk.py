@@ -126,7 +126,7 @@ def coast_statistics(series: Any) -> pd.DataFrame:
         out["outage_start_s"] = out["outage_end_s"] = np.full(n_runs, np.nan)
     scores = score_epochs(
         series.err_vert_m[:, coast],
-        series.err_lat_m[:, coast],
+        series.err_xtrack_m[:, coast],
         series.vpl_m[:, coast],
         series.lpl_m[:, coast],
         series.val_m[coast],
@@ -217,7 +217,7 @@ def stanford_counts(series: Any) -> pd.DataFrame:
     rows = []
     for axis, err, pl, al in (
         ("vert", series.err_vert_m, series.vpl_m, series.val_m),
-        ("lat", series.err_lat_m, series.lpl_m, series.lal_m),
+        ("lat", series.err_xtrack_m, series.lpl_m, series.lal_m),
     ):
         pl_all = np.where(np.isfinite(pl), pl, np.inf)  # an infinite PL lands in the last bin
         h = stanford_histogram(err, pl_all, al, bins=STANFORD_BINS, max_value=STANFORD_TOP)

@@ -317,7 +317,7 @@ def draw_run_protection(nav: pd.DataFrame) -> Figure:
     fig = Figure(figsize=(10.0, 6.5))
     axes = fig.subplots(2, 1, sharex=True)
     err_v = np.abs(g["err_d_m"].to_numpy(float))
-    err_l = np.abs(g["err_lat_m"].to_numpy(float)) if "err_lat_m" in g else None
+    err_l = np.abs(g["err_xtrack_m"].to_numpy(float)) if "err_xtrack_m" in g else None
     for ax, pl, al, err, name in (
         (axes[0], "vpl_m", "val_m", err_v, "vertical"),
         (axes[1], "lpl_m", "lal_m", err_l, "lateral"),

@@ -19,7 +19,7 @@ def test_ekf_monitor_gives_no_misleading_information_and_grows_through_the_outag
         res = cosim.run(sc, runs=RUNS, progress=False)
     nav = res.nav
     assert len(nav) >= 100_000  # measured: 120 040
-    s = ig.score_epochs(nav.err_d_m, nav.err_lat_m, nav.vpl_m, nav.lpl_m, nav.val_m, nav.lal_m)
+    s = ig.score_epochs(nav.err_d_m, nav.err_xtrack_m, nav.vpl_m, nav.lpl_m, nav.val_m, nav.lal_m)
     assert s.counts.mi_epochs == 0 and s.counts.hazardous == 0
     assert s.counts.epochs == len(nav)
     # the PL bounds the error with margin: measured max |err|/PL 0.43 vertical, 0.88 lateral

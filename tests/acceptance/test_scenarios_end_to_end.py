@@ -71,7 +71,7 @@ def test_closed_loop_stays_stabilized():
     assert low.any()
     # stabilized below 1000 ft: within one dot vertically and laterally, speed ±10 kt, bank ±15°
     assert np.all(np.abs(dev.vert_dev_m[low]) <= dev.vert_dot_m[low])
-    assert np.all(np.abs(dev.lat_dev_m[low]) <= dev.lat_dot_m[low])
+    assert np.all(np.abs(dev.xtrack_dev_m[low]) <= dev.xtrack_dot_m[low])
     assert np.all(
         np.abs(flown.airspeed_kcas[low] - sc.aircraft.resolved.approach.speed_kcas) <= 10.0
     )

@@ -63,8 +63,8 @@ def test_the_dots_in_metres(fas):
     np.testing.assert_allclose(dev.vert_dot_m, [1.748, 7.106, 35.528], atol=0.002)
     la, lo, hh = approach.path_point(fas, np.array([0.0, 5500.0]))
     dev = approach.deviations(fas, la, lo, hh)
-    np.testing.assert_allclose(dev.lat_dot_m[0], 105.0 / 4.0, rtol=1e-9)
-    np.testing.assert_allclose(dev.lat_dot_m[1], 26.25 * (5500.0 + 2605.0) / 2605.0, rtol=2e-3)
+    np.testing.assert_allclose(dev.xtrack_dot_m[0], 105.0 / 4.0, rtol=1e-9)
+    np.testing.assert_allclose(dev.xtrack_dot_m[1], 26.25 * (5500.0 + 2605.0) / 2605.0, rtol=2e-3)
 
 
 @pytest.mark.parametrize("name", AIRCRAFT_SCENARIOS)
@@ -74,7 +74,7 @@ def test_starts_established_on_the_path_and_reaches_the_threshold(name, flown):
     assert len(tr) == int(sc.scenario.duration_s * sc.imu.rate_hz) + 1
     np.testing.assert_allclose(np.diff(tr.t_s), 1.0 / sc.imu.rate_hz, rtol=1e-9)
     assert abs(tr.dist_to_ltp_m[0] - sc.aircraft.start_distance_m) < 1.0
-    assert abs(tr.vert_dev_m[0]) < 0.5 and abs(tr.lat_dev_m[0]) < 0.5
+    assert abs(tr.vert_dev_m[0]) < 0.5 and abs(tr.xtrack_dev_m[0]) < 0.5
     assert tr.dist_to_ltp_m[-1] < 0.0, "the approach must reach the threshold within 300 s"
     on = np.flatnonzero(tr.on_ground)
     assert on.size == 0 or tr.dist_to_ltp_m[on[0]] < 0.0, "no ground contact before the LTP"
@@ -89,10 +89,10 @@ def test_within_one_dot_speed_and_bank_below_1000_ft(name, turbulence, seed, flo
     assert m.sum() > 5000, "about 75 s below 1,000 ft"
     above_dh = m & (tr.h_above_ltp_m > CAT1_DH_M)
     vert_dots = np.abs(dev.vert_dev_m) / dev.vert_dot_m
-    lat_dots = np.abs(dev.lat_dev_m) / dev.lat_dot_m
+    xtrack_dots = np.abs(dev.xtrack_dev_m) / dev.xtrack_dot_m
     assert vert_dots[above_dh].max() < 1.0, f"vertical {vert_dots[above_dh].max():.2f} dot"
     assert vert_dots[m].max() < 2.5, f"vertical {vert_dots[m].max():.2f} dot below the DH"
-    assert lat_dots[m].max() < 1.0, f"lateral {lat_dots[m].max():.2f} dot"
+    assert xtrack_dots[m].max() < 1.0, f"lateral {xtrack_dots[m].max():.2f} dot"
     assert np.abs(tr.airspeed_kcas[m] - sc.aircraft.resolved.approach.speed_kcas).max() < 10.0
     assert np.degrees(np.abs(tr.euler_rad[m, 0])).max() < 15.0
 
@@ -107,7 +107,7 @@ def test_calm_air_tracks_the_path_tightly(name, flown):
     tr = flown(name)
     m, dev = _final(tr, fas)
     assert (np.abs(dev.vert_dev_m[m]) / dev.vert_dot_m[m]).max() < 0.1
-    assert (np.abs(dev.lat_dev_m[m]) / dev.lat_dot_m[m]).max() < 0.05
+    assert (np.abs(dev.xtrack_dev_m[m]) / dev.xtrack_dot_m[m]).max() < 0.05
     assert np.abs(tr.airspeed_kcas[m] - sc.aircraft.resolved.approach.speed_kcas).max() < 0.1
     assert np.degrees(np.abs(tr.euler_rad[m, 0])).max() < 1.0
 

@@ -171,7 +171,7 @@ def test_sampled_specific_force_at_a_point():
         dist_to_ltp_m=np.zeros(T),
         h_above_ltp_m=np.zeros(T),
         vert_dev_m=np.zeros(T),
-        lat_dev_m=np.zeros(T),
+        xtrack_dev_m=np.zeros(T),
         on_ground=np.zeros(T, dtype=bool),
         **fields,
     )

@@ -74,7 +74,7 @@ def test_the_guidance_flies_on_the_position_source(scenario):
 
     f = Flight(_short(scenario, 60.0), left_by_20_m)
     tr = concat_blocks([f.advance(1000) for _ in range(7)])
-    assert abs(tr.lat_dev_m[-1000:].mean() - 20.0) < 1.5
+    assert abs(tr.xtrack_dev_m[-1000:].mean() - 20.0) < 1.5
     assert np.abs(tr.vert_dev_m).max() < 3.0
 
 
@@ -85,7 +85,7 @@ def test_steady_crosswind_is_flown_with_a_crab_angle(scenario):
     tr = fly(sc)
     fas = approach.Fas.from_config(sc.approach)
     late = slice(-1500, None)
-    assert np.abs(tr.lat_dev_m[late]).max() < 3.0
+    assert np.abs(tr.xtrack_dev_m[late]).max() < 3.0
     wind_n = 20.0 * 1852.0 / 3600.0  # blowing towards the north
     v_air = tr.v_n_mps[late] - np.array([wind_n, 0.0, 0.0])
     tas = np.hypot(v_air[:, 0], v_air[:, 1])
@@ -169,7 +169,7 @@ def test_every_shipped_scenario_flies(path):
         f = Flight(sc)
         block = f.advance(int(3 * sc.imu.rate_hz))
     assert np.all(np.isfinite(block.f_b_mps2)) and not block.on_ground.any()
-    assert abs(block.vert_dev_m).max() < 5.0 and abs(block.lat_dev_m).max() < 5.0
+    assert abs(block.vert_dev_m).max() < 5.0 and abs(block.xtrack_dev_m).max() < 5.0
 
 
 def test_a_failed_flight_leaves_no_cache_entry(scenario, tmp_path):
@@ -210,7 +210,7 @@ def test_guidance_geometry_is_cosim_approach(fas):
     la, lo = la + rng.normal(0, 2e-5, 50), lo + rng.normal(0, 2e-5, 50)
     ref = approach.deviations(fas, la, lo, h)
     fast = np.array([g.deviations(*p) for p in zip(la, lo, h, strict=True)])
-    want = np.stack([ref.vert_dev_m, ref.lat_dev_m, ref.h_above_ltp_m, ref.dist_to_ltp_m], -1)
+    want = np.stack([ref.vert_dev_m, ref.xtrack_dev_m, ref.h_above_ltp_m, ref.dist_to_ltp_m], -1)
     np.testing.assert_allclose(fast, want, atol=1e-6)
     C_an = approach.approach_to_ned_matrix(fas)
     C_ea = geo.ecef_to_ned_matrix(fas.ltp_lat_rad, fas.ltp_lon_rad).T @ C_an
@@ -231,7 +231,7 @@ def test_lands_past_the_threshold_and_stops_on_the_runway(scenario, fas):
     assert tr.on_ground[first] and 0.0 < -tr.dist_to_ltp_m[first] < 900.0
     assert tr.v_n_mps[first, 2] < 2.0, "touchdown sink rate below 2 m/s (flare)"
     assert tr.gs_mps[-1] < 0.5 and 0.0 < -tr.dist_to_ltp_m[-1] < fas.ltp_to_fpap_m
-    assert abs(tr.lat_dev_m[-1]) < 10.0
+    assert abs(tr.xtrack_dev_m[-1]) < 10.0
 
 
 def test_a_gust_at_the_start(scenario):

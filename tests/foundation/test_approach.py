@@ -20,7 +20,7 @@ def test_path_point_lies_on_the_path_with_zero_deviation():
     lat, lon, h = approach.path_point(FAS, d)
     dev = approach.deviations(FAS, lat, lon, h)
     assert np.allclose(dev.dist_to_ltp_m, d, atol=1e-6)
-    assert np.abs(dev.vert_dev_m).max() < 1e-6 and np.abs(dev.lat_dev_m).max() < 1e-6
+    assert np.abs(dev.vert_dev_m).max() < 1e-6 and np.abs(dev.xtrack_dev_m).max() < 1e-6
     assert np.abs(dev.vert_dev_deg).max() < 1e-9
     # at the threshold the path is TCH above the LTP
     _, _, h0 = approach.path_point(FAS, 0.0)
@@ -42,14 +42,14 @@ def test_deviation_signs_and_dots():
         FAS, *geo.ned_to_lla(r_n, FAS.ltp_lat_rad, FAS.ltp_lon_rad, FAS.ltp_h_m)
     )
     assert dev.vert_dev_m == pytest.approx(20.0, abs=1e-3)
-    assert dev.lat_dev_m == pytest.approx(30.0, abs=1e-3)
-    assert dev.vert_dev_deg > 0 and dev.lat_dev_deg > 0
+    assert dev.xtrack_dev_m == pytest.approx(30.0, abs=1e-3)
+    assert dev.vert_dev_deg > 0 and dev.xtrack_dev_deg > 0
     # one vertical dot at 5 km from the GPIP: 0.35° ≈ 31 m; one lateral dot at the LTP: 26.25 m
     assert dev.vert_dot_m == pytest.approx(
         (5000 + FAS.gpip_beyond_ltp_m) * np.tan(np.radians(0.35))
     )
     dev0 = approach.deviations(FAS, *approach.path_point(FAS, 0.0))
-    assert dev0.lat_dot_m == pytest.approx(105.0 / 4)
+    assert dev0.xtrack_dot_m == pytest.approx(105.0 / 4)
 
 
 def test_cat1_alert_limits_follow_annex10_tables():

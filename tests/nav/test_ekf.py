@@ -13,11 +13,14 @@ from cosim.errors import CosimError
 from cosim.nav import ekf
 from cosim.nav._kernels import ekf as ekf_kernels
 from cosim.nav._kernels.strapdown import mechanize_in_place
+from cosim.sensors.imu_model import ImuErrorModel, Sensor, SensorErrorModel
 
 TAU_A, TAU_G = np.full(3, 100.0), np.full(3, 300.0)
-QC = ekf.process_noise_psd(
-    np.full(3, 9.8e-3), np.full(3, 8.7e-4), np.full(3, 1.2e-2), TAU_A, np.full(3, 1.7e-3), TAU_G
+IMU = ImuErrorModel(
+    SensorErrorModel(Sensor.GYRO, np.full(3, 8.7e-4), np.full(3, 1.7e-3), TAU_G),
+    SensorErrorModel(Sensor.ACCEL, np.full(3, 9.8e-3), np.full(3, 1.2e-2), TAU_A),
 )
+QC = np.diag(ekf.process_noise_psd(IMU))  # (12, 12): diag(N_a², N_g², 2σ_a²/τ_a, 2σ_g²/τ_g)
 
 
 def _random_spd(rng, R, n):

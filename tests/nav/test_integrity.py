@@ -200,4 +200,4 @@ def test_constructor_and_scenario() -> None:
     fused = fused_error_model(ImuErrorModel.from_config(sc.imu), mounting_dcms("aligned", 3))
     m = ig.IntegrityMonitor.from_scenario(sc, fused)
     assert m.method is ig.Method(sc.integrity.method) and m.k_ffmd == K_FFMD
-    np.testing.assert_allclose(m.u_lat_n, [-np.sin(COURSE), np.cos(COURSE), 0.0], atol=1e-3)
+    np.testing.assert_allclose(m.u_xtrack_n, [-np.sin(COURSE), np.cos(COURSE), 0.0], atol=1e-3)

@@ -114,10 +114,10 @@ def thousand_runs():
 def test_fix_error_spread_is_the_configured_fraction_of_sigma(thousand_runs):
     em, g, err = thousand_runs
     assert g.available.all() and err.shape == (1000, g.t_s.size, 3)
-    e_vert, e_lat = gbas.approach_errors(g, err)
+    e_vert, e_xtrack = gbas.approach_errors(g, err)
     # 1000 runs × 300 s with τ = 100 s: about 1000·(1 + 300/200) independent samples, so the
     # pooled std is known to ≈ 1.5 %; 5 % is the acceptance tolerance (> 3σ)
-    for e, sigma in ((e_vert, g.sigma_vert_m), (e_lat, g.sigma_lat_m)):
+    for e, sigma in ((e_vert, g.sigma_vert_m), (e_xtrack, g.sigma_lat_m)):
         ratio = np.sqrt(np.mean((e / sigma) ** 2))
         assert ratio == pytest.approx(em.error_fraction, rel=0.05)
     # the overbound: the tails are thinner than the Gaussian of the broadcast σ_vert

@@ -73,15 +73,15 @@ def test_step_on_the_highest_weighted_satellite_moves_the_fix_by_s_times_10_m(fa
     want = np.where(on[:, None], 10.0 * g.s_a[:, :, i], 0.0)  # S column i times 10 m
     np.testing.assert_allclose(d_a[:, ok], np.broadcast_to(want[ok], d_a[:, ok].shape), atol=1e-12)
     assert np.abs(want[on & ok]).max() > 1.0  # a shift of metres: the check has teeth
-    e_vert, e_lat = gbas.approach_errors(g, err - err0)
+    e_vert, e_xtrack = gbas.approach_errors(g, err - err0)
     np.testing.assert_allclose(
         e_vert[:, on & ok],
         np.broadcast_to(10.0 * g.s_vert[on & ok, i], e_vert[:, on & ok].shape),
         atol=1e-12,
     )
-    np.testing.assert_allclose(
-        e_lat[:, on & ok],
-        np.broadcast_to(10.0 * g.s_lat[on & ok, i], e_lat[:, on & ok].shape),
+    np.testing.assert_allclose(  # s_lat projects on the approach y axis (left): xtrack = −y
+        e_xtrack[:, on & ok],
+        np.broadcast_to(-10.0 * g.s_lat[on & ok, i], e_xtrack[:, on & ok].shape),
         atol=1e-12,
     )
 

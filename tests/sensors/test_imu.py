@@ -306,7 +306,7 @@ def test_bad_scenario_imu_section_is_an_input_error(imu: dict) -> None:
 
 def test_from_scenario_converts_units() -> None:
     sc = default_scenario()
-    m = ImuArray.from_scenario(sc, [0]).models
+    m = ImuArray.from_scenario(sc, [0]).model
     assert m.gyro.white_density_u_rthz == pytest.approx(0.05 * math.pi / 180)  # 8.73e-4 rad/s/√Hz
     assert m.gyro.gm_sigma_u == pytest.approx(360 / 3600 * math.pi / 180)  # 0.1 deg/s
     assert m.accel.white_density_u_rthz == pytest.approx(1e-3 * G)

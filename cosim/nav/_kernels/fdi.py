@@ -49,10 +49,10 @@ def projectors(H, W):  # noqa: ANN001, ANN202
 def accumulate(dtheta, dv, part, t0, n_part, n_c):  # noqa: ANN001, ANN202
     """Add samples ``t0 …`` of (R, K, T, 3) increments to the chunk sum ``part (R, 2, 3K)`` (in
     place, one sample after the other) until it holds ``n_c``; return (next t, samples in it)."""
-    R, K, T = dtheta.shape[0], dtheta.shape[1], dtheta.shape[2]
+    n_runs, K, T = dtheta.shape[0], dtheta.shape[1], dtheta.shape[2]
     take = min(n_c - n_part, T - t0)
     acc = np.empty(6)  # the six running sums of (r, k), kept in registers, in sample order
-    for r in range(R):
+    for r in range(n_runs):
         for k in range(K):
             for i in range(3):
                 acc[i], acc[3 + i] = part[r, 0, 3 * k + i], part[r, 1, 3 * k + i]
@@ -97,10 +97,10 @@ def parity_test(Q, which, d, thresholds, t_s, detect_time_s):  # noqa: ANN001, A
     Returns y (R, 2, n), ratio (R, 2), its maximum (R,) and the alarm (R,); the first alarm's
     time ``t_s`` goes to ``detect_time_s (R,)`` (in place).
     """
-    R, S, n = d.shape
+    n_runs, S, n = d.shape
     y = np.empty_like(d)
-    ratio, top, alarm = np.empty((R, S)), np.empty(R), np.zeros(R, np.bool_)
-    for r in range(R):
+    ratio, top, alarm = np.empty((n_runs, S)), np.empty(n_runs), np.zeros(n_runs, np.bool_)
+    for r in range(n_runs):
         q = which[r]
         for c in range(S):
             D = 0.0
@@ -126,11 +126,11 @@ def signal_variance(include, C_sb, d_rate, sf2, mis2):  # noqa: ANN001, ANN202
     the squared scale-factor and misalignment stds of gyro and accel. The signal change is the
     fused (trusted-IMU average) d rotated into each sensor frame.
     """
-    R, S, n = d_rate.shape
+    n_runs, S, n = d_rate.shape
     K = n // 3
-    out = np.empty((R, S, n))
+    out = np.empty((n_runs, S, n))
     ds_b, ds = np.empty(3), np.empty(3)
-    for r in range(R):
+    for r in range(n_runs):
         n_inc = 0
         for k in range(K):
             n_inc += include[r, k]

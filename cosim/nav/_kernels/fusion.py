@@ -18,15 +18,15 @@ def average(m, include, C_sb):  # noqa: ANN001, ANN202
 
     Identical identity mountings (the paper) skip the rotation: Σ_k (1/n) m_k, in IMU order.
     """
-    R, K, T = m.shape[0], m.shape[1], m.shape[2]
-    out = np.empty((R, T, 3))
+    n_runs, K, T = m.shape[0], m.shape[1], m.shape[2]
+    out = np.empty((n_runs, T, 3))
     plain = True
     for k in range(K):
         for i in range(3):
             for j in range(3):
                 plain &= C_sb[k, i, j] == (1.0 if i == j else 0.0)
     w = np.empty(K)
-    for r in range(R):
+    for r in range(n_runs):
         n = 0
         for k in range(K):
             n += include[r, k]
@@ -55,9 +55,9 @@ def average(m, include, C_sb):  # noqa: ANN001, ANN202
 @numba.njit(cache=True)
 def gain_sum(m, G):  # noqa: ANN001, ANN202
     """``Σ_k G_k m_k``: m (R, K, T, 3), G (R, K, 3, 3) -> (R, T, 3), in IMU order."""
-    R, K, T = m.shape[0], m.shape[1], m.shape[2]
-    out = np.zeros((R, T, 3))
-    for r in range(R):
+    n_runs, K, T = m.shape[0], m.shape[1], m.shape[2]
+    out = np.zeros((n_runs, T, 3))
+    for r in range(n_runs):
         for k in range(K):
             for t in range(T):
                 for i in range(3):

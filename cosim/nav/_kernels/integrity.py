@@ -134,15 +134,15 @@ def monitor_step(
 ):  # noqa: ANN001, ANN202
     """One epoch of every run (module docstring, eq. 4–5): update the state (R, N_STATE) in
     place; return vpl, lpl (R,) [m], their alerts, coasting (R,) and the coast time (R,) [s]."""
-    R = P.shape[0]
-    vpl, lpl, coast_s = np.empty(R), np.empty(R), np.empty(R)
+    n_runs = P.shape[0]
+    vpl, lpl, coast_s = np.empty(n_runs), np.empty(n_runs), np.empty(n_runs)
     vpl_alert, lpl_alert, coasting = (
-        np.empty(R, np.bool_),
-        np.empty(R, np.bool_),
-        np.empty(R, np.bool_),
+        np.empty(n_runs, np.bool_),
+        np.empty(n_runs, np.bool_),
+        np.empty(n_runs, np.bool_),
     )
     p, pl_fix, sigma_fix, pl = np.empty(2), np.empty(2), np.empty(2), np.empty(2)
-    for i in range(R):
+    for i in range(n_runs):
         f = fix[min(i, fix.size - 1)]
         st = state[i]
         p[0] = P[i, 2, 2]  # δp_D; the lateral uᵀ P u written out (u has no down part)

@@ -38,8 +38,8 @@ def mechanize_in_place(lat, lon, h, v, q, dth, dv, dth_prev, dv_prev, dt, f_n_su
     ``dth, dv (R, T, 3)`` are the body increments [rad, m/s] over intervals of ``dt`` [s];
     ``f_n_sum (R, 3)`` accumulates the NED specific-force increments ``dv_n`` (for the EKF).
     """
-    R, T = dth.shape[0], dth.shape[1]
-    for r in range(R):
+    n_runs, T = dth.shape[0], dth.shape[1]
+    for r in range(n_runs):
         L, lam, hh = lat[r], lon[r], h[r]
         vN, vE, vD = v[r, 0], v[r, 1], v[r, 2]
         q0, q1, q2, q3 = q[r, 0], q[r, 1], q[r, 2], q[r, 3]
