@@ -271,13 +271,6 @@ def predict(P: ArrayLike, Phi: ArrayLike, Q: ArrayLike) -> Array:
     return 0.5 * (P1 + np.swapaxes(P1, -1, -2))
 
 
-def predict_state(x: ArrayLike, Phi: ArrayLike) -> Array:
-    """State prediction ``x = Φ x``; ``x (R, n)``, ``Phi (R, n, n)``."""
-    return np.einsum(
-        "rij,rj->ri", np.asarray(Phi, dtype=np.float64), np.asarray(x, dtype=np.float64)
-    )
-
-
 def correct(
     x: ArrayLike, P: ArrayLike, z: ArrayLike, H: ArrayLike, R: ArrayLike
 ) -> tuple[Array, Array, Array]:

@@ -196,11 +196,6 @@ class Navigator:
         return np.sqrt(np.diagonal(self._P, axis1=1, axis2=2)[:, ekf.POS])
 
     @property
-    def bias_accel_mps2(self) -> Array:
-        """(R, 3) accelerometer bias estimate, body axes, m/s²."""
-        return self._b_a.copy()
-
-    @property
     def bias_gyro_radps(self) -> Array:
         """(R, 3) gyro bias estimate, body axes, rad/s."""
         return self._b_g.copy()

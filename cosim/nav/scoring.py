@@ -146,23 +146,6 @@ def outage_reports(
     return out
 
 
-def longest_bridged_outage_s(
-    t_s: ArrayLike,
-    gbas_available: ArrayLike,
-    vpl_m: ArrayLike,
-    val_m: ArrayLike,
-    lpl_m: ArrayLike | None = None,
-    lal_m: ArrayLike | None = None,
-) -> Array:
-    """(R,) the longest outage of each run with PL ≤ AL throughout [s] (0 if none)."""
-    avail = np.atleast_2d(np.asarray(gbas_available, dtype=bool))
-    best = np.zeros(avail.shape[0])
-    for rep in outage_reports(t_s, avail, vpl_m, val_m, lpl_m, lal_m):
-        if rep.bridged:
-            best[rep.run] = max(best[rep.run], rep.duration_s)
-    return best
-
-
 # --- Stanford diagram ----------------------------------------------------------------------------
 
 

@@ -18,7 +18,7 @@ the body-to-NED quaternion, for ``R`` runs at once:
 Earth model, gravity and rotations are ``cosim.geo``'s (WGS-84, Somigliana normal gravity with
 the height series). The numba kernel ``cosim.nav._kernels.strapdown.mechanize_in_place``
 implements these steps, with the scalar forms of ``cosim.geo`` in ``cosim.nav._kernels.scalar``
-(the tests check both against ``cosim.geo``); :func:`mechanize` is its plain interface.
+(the tests check both against ``cosim.geo``).
 
 References: Groves, *Principles of GNSS, Inertial and Multisensor Integrated Navigation
 Systems*, 2nd ed. (2013), ch. 5; P. G. Savage, "Strapdown inertial navigation integration
@@ -33,7 +33,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cosim import geo
-from cosim.nav._kernels.strapdown import mechanize_in_place
 
 Array = NDArray[np.float64]
 
@@ -91,52 +90,3 @@ class NavState:
         return NavState(
             self.lat_rad[i], self.lon_rad[i], self.h_m[i], self.v_n_mps[i], self.q_nb[i]
         )
-
-
-def _as_increments(x: ArrayLike, n_runs: int, name: str) -> Array:
-    a = np.ascontiguousarray(x, dtype=np.float64)
-    if a.ndim != 3 or a.shape[0] != n_runs or a.shape[2] != 3:
-        raise ValueError(f"{name} must have shape (R={n_runs}, T, 3), got {a.shape}")
-    return a
-
-
-def mechanize(
-    state: NavState,
-    dtheta_b_rad: ArrayLike,
-    dv_b_mps: ArrayLike,
-    dt_s: float,
-    dtheta_prev_b_rad: ArrayLike | None = None,
-    dv_prev_b_mps: ArrayLike | None = None,
-) -> NavState:
-    """Integrate ``T`` IMU intervals for ``R`` runs (paper eq. (3); Groves ch. 5), the steps of
-    the module docstring (``cosim.nav._kernels.strapdown.mechanize_in_place``).
-
-    Parameters
-    ----------
-    state : navigation state at the start, ``R`` runs.
-    dtheta_b_rad : (R, T, 3) attitude increments ``∫ w_ib^b dt`` per interval, body axes, rad.
-    dv_b_mps : (R, T, 3) velocity increments ``∫ f^b dt`` per interval, body axes, m/s.
-    dt_s : IMU interval, s.
-    dtheta_prev_b_rad, dv_prev_b_mps : (R, 3) the increments of the interval before the first,
-        for the coning and sculling corrections; zero (a start from rest of the algorithm) if None.
-
-    Returns
-    -------
-    NavState
-        The state after the ``T`` intervals (a new object; the input is not changed).
-    """
-    n_runs = state.runs
-    dth = _as_increments(dtheta_b_rad, n_runs, "dtheta_b_rad")
-    dv = _as_increments(dv_b_mps, n_runs, "dv_b_mps")
-    if dth.shape != dv.shape:
-        raise ValueError(f"dtheta_b_rad {dth.shape} and dv_b_mps {dv.shape} differ in shape")
-    prev_th = (
-        np.zeros((n_runs, 3)) if dtheta_prev_b_rad is None else np.array(dtheta_prev_b_rad, float)
-    )
-    prev_v = np.zeros((n_runs, 3)) if dv_prev_b_mps is None else np.array(dv_prev_b_mps, float)
-    lat, lon, h = state.lat_rad.copy(), state.lon_rad.copy(), state.h_m.copy()
-    v, q = state.v_n_mps.copy(), state.q_nb.copy()
-    mechanize_in_place(
-        lat, lon, h, v, q, dth, dv, prev_th, prev_v, float(dt_s), np.zeros((n_runs, 3))
-    )
-    return NavState(lat, lon, h, v, q)

@@ -278,10 +278,6 @@ class GbasEmulator:
         """The H1 (one faulty reference receiver) level exists only with M ≥ 2."""
         return self.m_receivers >= 2
 
-    def epoch_times(self, duration_s: float) -> Array:
-        """GBAS epochs ``k / rate`` from 0 to ``duration_s`` inclusive, s."""
-        return np.arange(int(np.floor(duration_s * self.rate_hz + 1e-9)) + 1) / self.rate_hz
-
     def _sigmas(self, el, lat, lon, h, v_n) -> tuple[Array, Array, Array]:
         """(σ_pr_gnd, σ_tropo² + σ_air² + σ_iono², per-receiver GAD term), all ``(T, N)``."""
         r_ref = geo.lla_to_ecef(self.ref_lat_rad, self.ref_lon_rad, self.ref_h_m)

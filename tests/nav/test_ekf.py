@@ -52,7 +52,7 @@ def test_batched_predict_and_correct_equal_filterpy():
         oracle.append(kf)
     for _ in range(steps):
         z = rng.normal(size=(R, 2)) * 3
-        x = ekf.predict_state(x, np.broadcast_to(Phi, (R, 4, 4)))
+        x = x @ Phi.T  # x = Φ x (the error state of cosim's closed loop is reset, not propagated)
         P = ekf.predict(P, np.broadcast_to(Phi, (R, 4, 4)), Q)
         x, P, nis = ekf.correct(x, P, z, H, Rm)
         for r, kf in enumerate(oracle):

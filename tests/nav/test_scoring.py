@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from support.scoring import longest_bridged_outage_s
 
 from cosim.nav import scoring
 
@@ -54,13 +55,9 @@ def test_outages_bridged_and_time_to_alert() -> None:
     ]
     assert reps[2].time_to_alert_s == 3.0 and reps[5].time_to_alert_s == 4.0
     assert np.isnan(reps[0].time_to_alert_s)
-    np.testing.assert_array_equal(
-        scoring.longest_bridged_outage_s(t, avail, vpl, 10.0), [10.0, 5.0, 10.0]
-    )
+    np.testing.assert_array_equal(longest_bridged_outage_s(t, avail, vpl, 10.0), [10.0, 5.0, 10.0])
     lpl = np.full((3, t.size), 50.0)  # the lateral limit breaks every outage
-    np.testing.assert_array_equal(
-        scoring.longest_bridged_outage_s(t, avail, vpl, 10.0, lpl, 40.0), 0.0
-    )
+    np.testing.assert_array_equal(longest_bridged_outage_s(t, avail, vpl, 10.0, lpl, 40.0), 0.0)
     assert len(scoring.outage_reports(t, avail, vpl, 10.0, min_duration_s=6.0)) == 3
 
 

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from support import nav as sup
+from support.nav import mechanize
 
 from cosim import geo
-from cosim.nav.strapdown import NavState, mechanize
+from cosim.nav.strapdown import NavState
 
 
 @pytest.fixture(scope="module")

@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from scipy.stats import norm
+from support.gbas import epoch_times
 
 from cosim import geo
 from cosim.approach import deviations, path_point
@@ -46,7 +47,7 @@ def _emulator(**changes) -> gbas.GbasEmulator:
 
 def _approach(em: gbas.GbasEmulator, duration_s: float = 300.0, start_m: float = 22000.0):
     """A straight-in descent on the glide path at 70 m/s: epochs, antenna position, velocity."""
-    t = em.epoch_times(duration_s)
+    t = epoch_times(em, duration_s)
     lat, lon, h = path_point(em.fas, start_m - SPEED_MPS * t)
     c, g = em.fas.course_rad, em.fas.gpa_rad
     v_n = np.tile(SPEED_MPS * np.array([math.cos(c), math.sin(c), math.tan(g)]), (t.size, 1))

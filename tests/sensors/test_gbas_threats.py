@@ -11,6 +11,7 @@ import sys
 
 import numpy as np
 import pytest
+from support.gbas import epoch_times
 
 from cosim.approach import path_point
 from cosim.errors import InputError
@@ -32,7 +33,7 @@ def _emulator(*threats) -> gbas.GbasEmulator:
 
 def _approach(em: gbas.GbasEmulator, duration_s: float = 300.0):
     """A straight-in descent on the glide path at 70 m/s from 22 km: epochs, antenna, velocity."""
-    t = em.epoch_times(duration_s)
+    t = epoch_times(em, duration_s)
     lat, lon, h = path_point(em.fas, 22000.0 - SPEED_MPS * t)
     c, g = em.fas.course_rad, em.fas.gpa_rad
     v_n = np.tile(SPEED_MPS * np.array([math.cos(c), math.sin(c), math.tan(g)]), (t.size, 1))

@@ -9,6 +9,7 @@ import sys
 import numpy as np
 import pytest
 from scipy.special import ndtr, ndtri
+from support.density import fit_diffusion_coefficient, simulate_averaged_bias
 
 from cosim.errors import InputError
 from cosim.nav.integrity import gm_chain_moments
@@ -59,7 +60,7 @@ def test_altitude_reduction_matches_monte_carlo_of_the_sde() -> None:
     sd = d.diffusion_sigma(d.PAPER_SIGMA_B1_MPS2, TAU, "diffusion")
     m, n_paths, dt, t_end = 2e-2, 20_000, 0.05, 10.0  # modes at ±0.97 m, σ_h 0.81 m
     rng = generator(11, 0, Source.IMU)
-    b = d.simulate_averaged_bias(rng, 1, TAU, sd, dt, int(t_end / dt), n_paths, b0_sigma_mps2=S0)
+    b = simulate_averaged_bias(rng, 1, TAU, sd, dt, int(t_end / dt), n_paths, b0_sigma_mps2=S0)
     b += np.where(rng.random(n_paths) < 0.5, -m, m)[:, None] * np.exp(
         -np.arange(b.shape[1]) * dt / TAU
     )
@@ -115,8 +116,8 @@ def test_two_averaged_accelerometers_halve_the_fitted_diffusion() -> None:
     fit = {}
     for k in (1, 2):
         rng = generator(7, 0, Source.IMU, k)
-        paths = d.simulate_averaged_bias(rng, k, TAU, sd, dt, n_steps, n_paths, b0_sigma_mps2=S0)
-        fit[k] = d.fit_diffusion_coefficient(paths, dt, TAU)
+        paths = simulate_averaged_bias(rng, k, TAU, sd, dt, n_steps, n_paths, b0_sigma_mps2=S0)
+        fit[k] = fit_diffusion_coefficient(paths, dt, TAU)
     # 1e6 residuals each: relative std of each fit √(2/1e6) = 0.14 %, of the ratio 0.2 %
     assert fit[1] == pytest.approx(0.5 * sd**2, rel=0.007)
     assert fit[2] / fit[1] == pytest.approx(0.5, rel=0.01)  # eq. (15)
@@ -126,8 +127,8 @@ def test_opposite_equal_drifts_cancel_the_bias_term_and_equal_ones_keep_it() -> 
     m = 4e-3
     sd = d.diffusion_sigma(d.PAPER_SIGMA_B1_MPS2, TAU, "diffusion")
     rng = generator(1, 0, Source.IMU)
-    opposite = d.simulate_averaged_bias(rng, 2, TAU, 0.0, 0.1, 100, 1, [m, -m])
-    same = d.simulate_averaged_bias(rng, 2, TAU, 0.0, 0.1, 100, 1, [m, m])
+    opposite = simulate_averaged_bias(rng, 2, TAU, 0.0, 0.1, 100, 1, [m, -m])
+    same = simulate_averaged_bias(rng, 2, TAU, 0.0, 0.1, 100, 1, [m, m])
     assert np.all(opposite == 0.0)
     np.testing.assert_allclose(same[0], m * np.exp(-np.arange(101) * 0.1 / TAU), rtol=1e-12)
     t = 10.0

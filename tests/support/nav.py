@@ -343,3 +343,51 @@ def error_transition(truth, k0, k1, per=10, tau_a_s=100.0, tau_g_s=300.0):
         )
         Phi = ekf.discretize(F, G, np.zeros((12, 12)), per * dt)[0][0] @ Phi
     return Phi
+
+
+# --- the strapdown alone (tests of cosim.nav.strapdown) -------------------------------------
+
+
+def _as_increments(x, n_runs, name):
+    a = np.ascontiguousarray(x, dtype=np.float64)
+    if a.ndim != 3 or a.shape[0] != n_runs or a.shape[2] != 3:
+        raise ValueError(f"{name} must have shape (R={n_runs}, T, 3), got {a.shape}")
+    return a
+
+
+def mechanize(state, dtheta_b_rad, dv_b_mps, dt_s, dtheta_prev_b_rad=None, dv_prev_b_mps=None):
+    """Integrate ``T`` IMU intervals for ``R`` runs with the navigator's strapdown kernel
+    (``cosim.nav._kernels.strapdown.mechanize_in_place``; paper eq. (3), Groves ch. 5).
+
+    Parameters
+    ----------
+    state : navigation state at the start, ``R`` runs.
+    dtheta_b_rad : (R, T, 3) attitude increments ``∫ w_ib^b dt`` per interval, body axes, rad.
+    dv_b_mps : (R, T, 3) velocity increments ``∫ f^b dt`` per interval, body axes, m/s.
+    dt_s : IMU interval, s.
+    dtheta_prev_b_rad, dv_prev_b_mps : (R, 3) the increments of the interval before the first,
+        for the coning and sculling corrections; zero (a start from rest of the algorithm) if None.
+
+    Returns
+    -------
+    NavState
+        The state after the ``T`` intervals (a new object; the input is not changed).
+    """
+    from cosim.nav._kernels.strapdown import mechanize_in_place
+    from cosim.nav.strapdown import NavState
+
+    n_runs = state.runs
+    dth = _as_increments(dtheta_b_rad, n_runs, "dtheta_b_rad")
+    dv = _as_increments(dv_b_mps, n_runs, "dv_b_mps")
+    if dth.shape != dv.shape:
+        raise ValueError(f"dtheta_b_rad {dth.shape} and dv_b_mps {dv.shape} differ in shape")
+    prev_th = (
+        np.zeros((n_runs, 3)) if dtheta_prev_b_rad is None else np.array(dtheta_prev_b_rad, float)
+    )
+    prev_v = np.zeros((n_runs, 3)) if dv_prev_b_mps is None else np.array(dv_prev_b_mps, float)
+    lat, lon, h = state.lat_rad.copy(), state.lon_rad.copy(), state.h_m.copy()
+    v, q = state.v_n_mps.copy(), state.q_nb.copy()
+    mechanize_in_place(
+        lat, lon, h, v, q, dth, dv, prev_th, prev_v, float(dt_s), np.zeros((n_runs, 3))
+    )
+    return NavState(lat, lon, h, v, q)
