@@ -53,7 +53,8 @@ DEFAULT_SCENARIO = "edve-rwy26"
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # every number finite: TOML's inf and nan are refused here, not deep inside a stage
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class ScenarioMeta(_Section):
@@ -555,7 +556,30 @@ class Scenario(_Section):
                 "be a whole multiple of the GBAS interval 1/gbas.update_rate_hz = "
                 f"{1.0 / self.gbas.update_rate_hz:g} s"
             )
+        self._check_clock()
         return self
+
+    def _check_clock(self) -> None:
+        """The loop's grid: IMU samples, output epochs and GBAS epochs nest, and the FDI test
+        interval is whole IMU intervals."""
+        rate, out_hz, gbas_hz = (
+            self.imu.rate_hz,
+            self.navigator.output_rate_hz,
+            self.gbas.update_rate_hz,
+        )
+        for what, n in (
+            (f"imu.rate_hz = {rate:g} / navigator.output_rate_hz = {out_hz:g}", rate / out_hz),
+            (
+                f"navigator.output_rate_hz = {out_hz:g} / gbas.update_rate_hz = {gbas_hz:g}",
+                out_hz / gbas_hz,
+            ),
+            (
+                f"fusion.fdi_test_interval_s = {self.fusion.fdi_test_interval_s!r} × imu.rate_hz",
+                self.fusion.fdi_test_interval_s * rate,
+            ),
+        ):
+            if abs(n - round(n)) > 1e-6 or round(n) < 1:
+                raise ValueError(f"{what} = {n:g}: must be a whole number ≥ 1")
 
     def with_updates(self, updates: dict[str, Any]) -> Scenario:
         """A copy with ``{"section": {"key": value}}`` merged in and validated again."""

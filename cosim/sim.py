@@ -58,7 +58,7 @@ class Clock:
         per_epoch = rate / sc.navigator.output_rate_hz
         per_gbas = sc.navigator.output_rate_hz / sc.gbas.update_rate_hz
         if abs(per_epoch - round(per_epoch)) > 1e-9 or abs(per_gbas - round(per_gbas)) > 1e-9:
-            raise InputError(
+            raise ValueError(  # scenario.py refuses such a scenario; this is API misuse
                 f"{sc.scenario.name}: imu.rate_hz = {rate:g} must be a whole multiple of "
                 f"navigator.output_rate_hz = {sc.navigator.output_rate_hz:g}, and that of "
                 f"gbas.update_rate_hz = {sc.gbas.update_rate_hz:g}"

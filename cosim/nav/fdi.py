@@ -20,7 +20,6 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.special import chdtri
 
-from cosim.errors import InputError
 from cosim.nav._kernels import fdi as fdi_kernels
 from cosim.nav.fusion import centripetal_s, fuse
 
@@ -43,7 +42,7 @@ def parity_matrix(H: Array) -> Array:
     """
     U, s, _ = np.linalg.svd(np.asarray(H, dtype=float), full_matrices=True)
     if s.size < 3 or s[-1] < 1e-9 * s[0]:
-        raise InputError("parity: H must have rank 3 (the sensor axes must span 3-D)")
+        raise ValueError("parity: H must have rank 3 (the sensor axes must span 3-D)")
     return U[:, 3:].T
 
 
@@ -148,7 +147,7 @@ class ParityFdi:
         self.H = np.asarray(C_sb, dtype=float).reshape(-1, 3)  # (3K, 3) stacked sensor axes
         self.C_sb, self.K, self.n_runs = np.asarray(C_sb, float), C_sb.shape[0], int(runs)
         if not 0.0 < p_false_alarm < 0.5:
-            raise InputError(f"fusion.fdi_p_false_alarm = {p_false_alarm!r}: must be in (0, 0.5)")
+            raise ValueError(f"fusion.fdi_p_false_alarm = {p_false_alarm!r}: must be in (0, 0.5)")
         self.dt_s = 1.0 / rate_hz
         self.n_c = self._whole(test_interval_s, self.dt_s, "fdi_test_interval_s")
         self.n_short = self._whole(window_s, test_interval_s, "fdi_window_s")
@@ -187,7 +186,7 @@ class ParityFdi:
     def _whole(a: float, b: float, name: str) -> int:
         n = a / b
         if round(n) < 1 or abs(n - round(n)) > 1e-6:
-            raise InputError(f"fusion.{name} = {a!r}: must be a whole multiple of {b!r} s")
+            raise ValueError(f"fusion.{name} = {a!r}: must be a whole multiple of {b!r} s")
         return int(round(n))
 
     @classmethod
@@ -315,7 +314,7 @@ class ParityFdi:
         t = samples.t_s if t_s is None else np.asarray(t_s, float)
         dth, dv = samples.dtheta_s_rad, samples.dv_s_mps
         if dth.shape[:2] != (self.n_runs, self.K) or abs(samples.dt_s - self.dt_s) > 1e-12:
-            raise InputError(
+            raise ValueError(
                 f"FDI: samples {dth.shape} at dt {samples.dt_s} s; built for R = "
                 f"{self.n_runs}, K = {self.K}, dt = {self.dt_s} s"
             )

@@ -24,7 +24,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from cosim.errors import CosimError, InputError
+from cosim.errors import CosimError
 from cosim.nav._kernels import fusion as fusion_kernels
 from cosim.sensors.imu_model import ImuErrorModel, SensorErrorModel
 
@@ -38,7 +38,7 @@ Method = Literal["auto", "average", "least_squares"]
 def _include(include: NDArray[np.bool_] | None, n_runs: int, K: int) -> NDArray[np.bool_]:
     inc = np.ones((n_runs, K), dtype=bool) if include is None else np.asarray(include, dtype=bool)
     if inc.shape != (n_runs, K):
-        raise InputError(f"fusion: include has shape {inc.shape}; need (R, K) = ({n_runs}, {K})")
+        raise ValueError(f"fusion: include has shape {inc.shape}; need (R, K) = ({n_runs}, {K})")
     return inc
 
 
@@ -54,7 +54,7 @@ def fusion_gains(C_sb: Array, include: NDArray[np.bool_], weights: Array | None 
     K = C_sb.shape[0]
     w = np.ones((K, 3)) if weights is None else np.asarray(weights, dtype=float)
     if w.shape != (K, 3) or not (w > 0).all():
-        raise InputError(f"fusion: weights need shape ({K}, 3) and be > 0, got {w.shape}")
+        raise ValueError(f"fusion: weights need shape ({K}, 3) and be > 0, got {w.shape}")
     W = include[..., None] * w  # (..., K, 3)
     if (include.sum(axis=-1) == 0).any():
         raise CosimError("fusion: a run has every IMU excluded; nothing left to fuse")
@@ -110,11 +110,11 @@ def fuse(
         def combine(m: Array, s: int) -> Array:
             return fusion_kernels.gain_sum(m, gains[s])  # WLS: Σ_k G_k m_k
     else:
-        raise InputError(f"fusion.method = {method!r}: allowed auto, average, least_squares")
+        raise ValueError(f"fusion.method = {method!r}: allowed auto, average, least_squares")
     dtheta_b = combine(dtheta_s_rad, 0)
     if lever_arm_b_m is not None and np.any(lever_arm_b_m):
         if dt_s is None:
-            raise InputError("fusion: the lever-arm correction needs dt_s")
+            raise ValueError("fusion: the lever-arm correction needs dt_s")
         dv_s_mps = dv_s_mps - centripetal_s(dtheta_b, C, np.asarray(lever_arm_b_m, float), dt_s)
     return dtheta_b, combine(dv_s_mps, 1)
 

@@ -49,7 +49,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from cosim.approach import Fas
 from cosim.authorities import K_FFMD, K_MD
-from cosim.errors import InputError
 from cosim.nav._kernels import integrity as integrity_kernels
 
 if TYPE_CHECKING:
@@ -75,7 +74,7 @@ def k_multipliers(
     """``(K_ffmd, K_md)``: the given values, else the CAT I table for M receivers
     (``cosim.authorities``; M = 1 has no H1 multiplier)."""
     if reference_receivers not in K_MD:
-        raise InputError(f"gbas.reference_receivers = {reference_receivers}: allowed 2, 3 or 4")
+        raise ValueError(f"gbas.reference_receivers = {reference_receivers}: allowed 2, 3 or 4")
     ffmd, md = K_FFMD[reference_receivers], K_MD[reference_receivers]
     return (ffmd if k_ffmd is None else float(k_ffmd)), (md if k_md is None else float(k_md))
 
@@ -210,10 +209,10 @@ class IntegrityMonitor:
         ba_prior_sigma_mps2: float | None = None,
     ) -> None:
         if method not in tuple(Method):
-            raise InputError(f"integrity.method = {method!r}: allowed 'ekf' or 'analytic'")
+            raise ValueError(f"integrity.method = {method!r}: allowed 'ekf' or 'analytic'")
         self.method = Method(method)
         if self.method is Method.ANALYTIC and accel is None:
-            raise InputError("integrity.method = 'analytic' needs the accelerometer model")
+            raise ValueError("integrity.method = 'analytic' needs the accelerometer model")
         self.k_ffmd, self.k_md = float(k_ffmd), float(k_md)
         self.u_xtrack_n = np.array(
             [-np.sin(course_rad), np.cos(course_rad), 0.0]
@@ -323,5 +322,5 @@ def _per_run(x: ArrayLike, r: int, dtype: type = np.float64) -> NDArray[Any]:
     """A scalar or (R,) input as a 1-D array of 1 or R values (the kernel reads value 0 of 1)."""
     a: NDArray[Any] = np.asarray(x, dtype=dtype).reshape(-1)
     if a.size not in (1, r):
-        raise InputError(f"integrity monitor: an input has {a.size} values for {r} runs")
+        raise ValueError(f"integrity monitor: an input has {a.size} values for {r} runs")
     return a

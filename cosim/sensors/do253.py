@@ -18,7 +18,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cosim.authorities import K_FFMD, K_MD
-from cosim.errors import InputError
 
 Array = NDArray[np.float64]
 
@@ -43,7 +42,7 @@ MIN_SATS_H1 = 5  # H1 level formed only with a redundant satellite (issue 5 acce
 
 def check_choice(name: str, value: Any, allowed: Any) -> None:
     if value not in allowed:
-        raise InputError(f"gbas.{name} = {value!r}: allowed {', '.join(map(str, allowed))}")
+        raise ValueError(f"gbas.{name} = {value!r}: allowed {', '.join(map(str, allowed))}")
 
 
 # --- error model (σ per satellite) -----------------------------------------------------------

@@ -39,7 +39,6 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cosim.errors import InputError
 from cosim.geo import euler_to_dcm
 from cosim.installation import imu_mounts
 from cosim.rng import Source, generator
@@ -205,19 +204,19 @@ class ImuArray:
         self.C_sb = check_mounting(C_sb)
         K = self.C_sb.shape[0]
         if not (math.isfinite(rate_hz) and rate_hz > 0.0):
-            raise InputError(f"imu.rate_hz = {rate_hz!r}: must be > 0")
+            raise ValueError(f"imu.rate_hz = {rate_hz!r}: must be > 0")
         self.runs = np.atleast_1d(np.asarray(runs, dtype=np.int64))
         if self.runs.ndim != 1 or self.runs.size < 1 or (self.runs < 0).any():
-            raise InputError(
+            raise ValueError(
                 f"IMU runs: need a non-empty 1-D array of run indices >= 0, got {self.runs!r}"
             )
         for i, f in enumerate(faults):
             if not 0 <= f.imu < K:
-                raise InputError(
+                raise ValueError(
                     f"imu.faults[{i}].imu = {f.imu} does not exist: IMUs are 0..{K - 1}"
                 )
             if f.axis not in (0, 1, 2):
-                raise InputError(f"imu.faults[{i}].axis = {f.axis}: must be 0, 1 or 2 (x, y, z)")
+                raise ValueError(f"imu.faults[{i}].axis = {f.axis}: must be 0, 1 or 2 (x, y, z)")
         self.dt_s = 1.0 / rate_hz
         self.seed = int(seed)
         self.faults = tuple(faults)
@@ -358,7 +357,7 @@ class ImuArray:
         t = np.atleast_1d(np.asarray(t_s, float))
         T = t.size
         if dth.shape != (T, 3) or dv.shape not in ((T, 3), (self.count, T, 3)):
-            raise InputError(
+            raise ValueError(
                 f"IMU truth: dtheta {dth.shape}, dv {dv.shape} for {T} times; need (T, 3), and "
                 f"(T, 3) or (K = {self.count}, T, 3)"
             )

@@ -18,7 +18,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cosim.errors import InputError
 from cosim.geo import G0_MPS2, euler_to_dcm
 
 if TYPE_CHECKING:
@@ -106,16 +105,16 @@ class SensorErrorModel:
             ("quantum_u_s", self.quantum_u_s),
         ):
             if not np.all(np.isfinite(value) & (value >= 0.0)):
-                raise InputError(
+                raise ValueError(
                     f"{self.sensor.value} error model: {name} = {value!r}: must be ≥ 0"
                 )
         if not np.all(np.isfinite(self.gm_tau_s) & (self.gm_tau_s > 0.0)):
-            raise InputError(
+            raise ValueError(
                 f"{self.sensor.value} error model: gm_tau_s = {self.gm_tau_s!r}: "
                 "must be a finite time > 0 s"
             )
         if not np.all(self.saturation_u > 0.0):
-            raise InputError(
+            raise ValueError(
                 f"{self.sensor.value} error model: saturation_u = "
                 f"{self.saturation_u!r}: must be > 0 (inf for none)"
             )
@@ -214,13 +213,13 @@ def check_mounting(C_sb: Array, tol: float = 1e-9) -> Array:
     """Validate mounting DCMs ``(K, 3, 3)`` (body -> sensor k): proper rotations, K >= 1."""
     C = np.asarray(C_sb, dtype=float)
     if C.ndim != 3 or C.shape[1:] != (3, 3) or C.shape[0] < 1:
-        raise InputError(f"IMU mounting: C_sb has shape {C.shape}; need (K, 3, 3) with K >= 1")
+        raise ValueError(f"IMU mounting: C_sb has shape {C.shape}; need (K, 3, 3) with K >= 1")
     err = np.abs(C @ np.swapaxes(C, 1, 2) - np.eye(3)).max(axis=(1, 2))
     det = np.linalg.det(C)
     bad = np.flatnonzero((err > tol) | (np.abs(det - 1.0) > tol) | ~np.isfinite(det))
     if bad.size:
         k = int(bad[0])
-        raise InputError(
+        raise ValueError(
             f"IMU mounting: C_sb[{k}] is not a rotation (|C Cᵀ - I| = {err[k]:.3g}, "
             f"det = {det[k]:.6g}); need an orthonormal matrix with det +1"
         )
@@ -249,25 +248,25 @@ def mounting_dcms(
         (``C_bs = euler_to_dcm(...)``, ``C_sb = C_bsᵀ``), for ``custom``.
     """
     if count < 1:
-        raise InputError(f"imu.count = {count}: need at least one IMU")
+        raise ValueError(f"imu.count = {count}: need at least one IMU")
     want = {"single": 1, "orthogonal-3": 3}
     if preset in want and count != want[preset]:
-        raise InputError(
+        raise ValueError(
             f"imu.mounting = '{preset}' has {want[preset]} IMU(s), imu.count = {count}"
         )
     if preset in ("single", "aligned", "orthogonal-3"):
         return np.repeat(np.eye(3)[None], count, axis=0)
     if preset == "tetrahedral":
         if count > 4:
-            raise InputError(
+            raise ValueError(
                 f"imu.mounting = 'tetrahedral' has at most 4 IMUs, imu.count = {count}"
             )
         return np.stack([_axis_frame(a) for a in TETRAHEDRON_AXES[:count]])
     if preset == "custom":
         e = np.asarray([] if euler_deg is None else euler_deg, dtype=float) * DEG
         if e.shape != (count, 3) or not np.isfinite(e).all():
-            raise InputError(f"imu.mounting_euler_deg: need {count} rows of 3 angles [deg]")
+            raise ValueError(f"imu.mounting_euler_deg: need {count} rows of 3 angles [deg]")
         return check_mounting(np.swapaxes(euler_to_dcm(e[:, 0], e[:, 1], e[:, 2]), 1, 2))
-    raise InputError(
+    raise ValueError(
         f"imu.mounting = '{preset}': allowed single, aligned, orthogonal-3, tetrahedral, custom"
     )

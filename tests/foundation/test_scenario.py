@@ -120,6 +120,21 @@ def _write(tmp_path: Path, text: str) -> Path:
             "[[imu.faults]]\nimu = 5\nsensor = 'accel'\naxis = 'z'\nkind = 'step'\nstart_s = 3\nmagnitude_mg = 12\n",
             ["faults[0].imu = 5 does not exist", "0..2"],
         ),
+        # checked here once, so that no stage meets them (they raise ValueError for API misuse)
+        ("[imu.accel]\ngm_sigma_mg = inf\n", ["imu.accel.gm_sigma_mg = inf", "finite number"]),
+        ("[imu.gyro]\nnoise_density_dps_rthz = nan\n", ["imu.gyro.noise_density_dps_rthz"]),
+        (
+            "[imu]\nrate_hz = 105\n",
+            ["imu.rate_hz = 105 / navigator.output_rate_hz = 10", "whole number"],
+        ),
+        (
+            "[navigator]\noutput_rate_hz = 5\n[gbas]\nupdate_rate_hz = 2\n",
+            ["navigator.output_rate_hz = 5 / gbas.update_rate_hz = 2", "whole number"],
+        ),
+        (
+            "[fusion]\nfdi_test_interval_s = 0.015\nfdi_window_s = 0.99\nfdi_baseline_s = 9.99\n",
+            ["fusion.fdi_test_interval_s = 0.015 × imu.rate_hz", "whole number"],
+        ),
     ],
 )
 def test_bad_input_names_file_field_and_allowed(tmp_path, text, expected):

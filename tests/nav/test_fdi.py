@@ -186,16 +186,18 @@ def test_fdi_from_scenario_and_bad_settings() -> None:
     arr = ImuArray.from_scenario(sc, [0, 1])
     fdi = ParityFdi.from_scenario(sc, arr, 2)
     assert (fdi.n_c, fdi.n_short, fdi.n_base) == (10, 10, 100)
-    with pytest.raises(InputError):
+    with pytest.raises(ValueError):
         ParityFdi(MODEL, arr.C_sb, 2, 100.0, p_false_alarm=0.0)
-    with pytest.raises(InputError):
+    with pytest.raises(ValueError):
         ParityFdi(MODEL, arr.C_sb, 2, 100.0, test_interval_s=0.015)
-    with pytest.raises(InputError):
+    with pytest.raises(ValueError):
         ParityFdi(MODEL, arr.C_sb, 2, 100.0, window_s=0.25)
-    with pytest.raises(InputError):
+    with pytest.raises(ValueError):
         fdi.step(ImuArray.from_scenario(sc, [0, 1, 2]).sample(*static_truth(10)))
-    with pytest.raises(InputError, match="fdi_window_s"):
+    with pytest.raises(InputError, match="fdi_window_s"):  # the scenario refuses it first
         sc.with_updates({"fusion": {"fdi_window_s": 0.55}})
+    with pytest.raises(InputError, match="fdi_test_interval_s"):
+        sc.with_updates({"fusion": {"fdi_test_interval_s": 0.015, "fdi_window_s": 0.99}})
 
 
 @pytest.mark.slow

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from support.imu import G, only, static_truth
 
-from cosim.errors import CosimError, InputError
+from cosim.errors import CosimError
 from cosim.nav.fusion import Method, fuse, fused_error_model
 from cosim.scenario import ImuConfig
 from cosim.sensors.imu import ImuArray
@@ -134,11 +134,11 @@ def test_fusion_bad_input() -> None:
     C = mounting_dcms("aligned", 3)
     with pytest.raises(CosimError):
         fuse(x, x, C, np.zeros((2, 3), bool))
-    with pytest.raises(InputError):
+    with pytest.raises(ValueError):
         fuse(x, x, C, np.ones((3, 2), bool))
-    with pytest.raises(InputError):
+    with pytest.raises(ValueError):
         fuse(x, x, C, None, (np.ones((3, 2)), np.ones((3, 3))))
-    with pytest.raises(InputError):
+    with pytest.raises(ValueError):
         fuse(x, x, C, method="median")  # type: ignore[arg-type]
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cosim.errors import InputError
 from cosim.nav import integrity as ig
 from cosim.nav.fusion import fused_error_model
 from cosim.scenario import default_scenario
@@ -189,11 +188,11 @@ def test_run_i_is_bit_identical_whatever_the_batch(method: str) -> None:
 
 
 def test_constructor_and_scenario() -> None:
-    with pytest.raises(InputError, match="method"):
+    with pytest.raises(ValueError, match="method"):
         ig.IntegrityMonitor("kalman", K_FFMD, K_MD, COURSE)
-    with pytest.raises(InputError, match="analytic"):
+    with pytest.raises(ValueError, match="analytic"):
         ig.IntegrityMonitor("analytic", K_FFMD, K_MD, COURSE)
-    with pytest.raises(InputError, match="reference_receivers"):
+    with pytest.raises(ValueError, match="reference_receivers"):
         ig.k_multipliers(5)
     assert ig.k_multipliers(3) == (5.81, 2.898) and ig.k_multipliers(2, 6.0)[0] == 6.0
     sc = default_scenario()

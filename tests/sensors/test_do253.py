@@ -195,15 +195,15 @@ def test_unit_gauss_markov_is_stationary_with_the_right_correlation():
     np.testing.assert_array_equal(z2[:, 200], w[:, 200])
 
 
-# --- bad choices raise InputError --------------------------------------------------------------
+# --- bad choices raise ValueError (the scenario refuses them before; this is API misuse) ------
 
 
 def test_bad_designators_and_receiver_count():
     el = np.deg2rad([10.0])
-    with pytest.raises(InputError, match=r"gbas.gad = 'D'"):
+    with pytest.raises(ValueError, match=r"gbas.gad = 'D'"):
         do253.sigma_pr_gnd_m(el, "D", 3)
-    with pytest.raises(InputError, match=r"gbas.reference_receivers = 5"):
+    with pytest.raises(ValueError, match=r"gbas.reference_receivers = 5"):
         do253.sigma_pr_gnd_m(el, "B", 5)
-    with pytest.raises(InputError, match=r"gbas.aad = 'C'"):
+    with pytest.raises(ValueError, match=r"gbas.aad = 'C'"):
         do253.sigma_pr_air_m(el, "C")
     assert InputError.exit_status == 2

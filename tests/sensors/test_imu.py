@@ -272,8 +272,8 @@ def test_saturation_and_quantisation_carry_the_remainder() -> None:
         lambda: ImuArray(MODEL, mounting_dcms("aligned", 2), 100.0, 0, []),
     ],
 )
-def test_bad_array_input_raises_input_error(bad) -> None:  # noqa: ANN001
-    with pytest.raises(InputError):
+def test_bad_array_input_raises_value_error(bad) -> None:  # noqa: ANN001
+    with pytest.raises(ValueError):
         bad()
 
 

@@ -7,7 +7,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from cosim.errors import InputError
 from cosim.scenario import ImuConfig
 from cosim.sensors.imu_model import (
     TETRAHEDRON_AXES,
@@ -48,6 +47,6 @@ def test_mounting_presets_are_rotations() -> None:
         lambda: replace(MODEL.gyro, white_density_u_rthz=float("nan")),
     ],
 )
-def test_bad_model_or_mounting_raises_input_error(bad) -> None:  # noqa: ANN001
-    with pytest.raises(InputError):
+def test_bad_model_or_mounting_raises_value_error(bad) -> None:  # noqa: ANN001
+    with pytest.raises(ValueError):
         bad()
