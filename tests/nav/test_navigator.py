@@ -494,3 +494,23 @@ def test_set_imu_model_takes_the_fused_model_of_fdi_exclusions_and_checks_shapes
         nav.set_imu_model(fused_error_model(model, C_sb, np.ones((5, 3), dtype=bool)))
     with pytest.raises(InputError, match="gm_tau_s"):  # the model itself refuses τ = 0
         replace(_params().imu.gyro, gm_tau_s=np.zeros(3))
+
+
+@pytest.mark.slow
+def test_consistency_through_the_loop():
+    # The navigator as cosim.sim.simulate runs it: the default scenario's JSBSim approach, IMU
+    # array, FDI, fusion and GBAS emulator, with fix errors exactly as broadcast (error_fraction
+    # = 1; the default 0.7 makes them smaller than σ on purpose). 60 runs × 120 s after a 30 s
+    # settling. Measured RMS(error/σ) N, E, D: 1.02, 1.10, 0.94. The GBAS errors are correlated
+    # over ~100 s, so each run gives one or two independent samples per axis: N_eff ≈ 90 and
+    # the RMS has a relative sd ≈ 1/√(2 N_eff) ≈ 0.075; the band 0.75 … 1.30 is ±3.5 sd.
+    from cosim.sim import prepare_truth, simulate
+
+    sc = default_scenario().with_updates(
+        {"scenario": {"duration_s": 150.0}, "gbas": {"outages": [], "error_fraction": 1.0}}
+    )
+    series, _ = simulate(sc, prepare_truth(sc), np.arange(60))
+    late = series.t_s >= 30.0
+    z = series.err_ned_m[:, late] / series.sigma_ned_m[:, late]
+    rms = np.sqrt(np.mean(z**2, axis=(0, 1)))
+    assert np.all((rms > 0.75) & (rms < 1.30)), rms
