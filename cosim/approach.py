@@ -7,7 +7,7 @@ GPIP at the glide path angle in that frame, so the earth's curvature (≈ 38 m a
 the geometry, as it is for a real GLS receiver.
 
 References: ICAO Annex 10 Vol. I Att. D Table D-1 (FAS data block), App. B Tables B-68/B-69
-(CAT I alert-limit scaling, DOMAIN.md 1.4).
+(CAT I alert-limit scaling, 3.6.5.6).
 """
 
 from __future__ import annotations
@@ -164,7 +164,7 @@ def cat1_alert_limits(
 ) -> tuple[Array, Array]:
     """CAT I (GAST C) ``(val_m, lal_m)`` scaled with height and distance.
 
-    Annex 10 App. B Tables B-68 (LAL vs D) and B-69 (VAL vs H in feet), DOMAIN.md 1.4. Below the
+    Annex 10 App. B Tables B-68 (LAL vs D) and B-69 (VAL vs H in feet), 3.6.5.6. Below the
     tables' first rows (D ≤ 291 m, H ≤ 100 ft) the limits stay at FASLAL / FASVAL.
     """
     d = np.asarray(dist_to_ltp_m, dtype=np.float64)

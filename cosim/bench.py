@@ -1,4 +1,4 @@
-"""``cosim bench``: the performance benchmark of DESIGN.md, measured, never asserted in tests.
+"""``cosim bench``: the performance benchmark (docs/contracts.md), measured, never asserted in tests.
 
 Figures for the default scenario on this machine: truth generation time (JSBSim, uncached),
 single-run real-time factor (K = 3, full navigator and monitor, no telemetry), Monte-Carlo
@@ -24,7 +24,7 @@ def _peak_rss_mib() -> float:
 
 
 def run_bench(runs: int = 1000, duration_s: float | None = None) -> tuple[dict[str, Any], str]:
-    """Measure; return ``(DESIGN.md's bench JSON, human text)``."""
+    """Measure; return ``(the bench JSON of docs/contracts.md, human text)``."""
     from cosim.flight import fly
     from cosim.scenario import default_scenario
     from cosim.sim import simulate

@@ -168,7 +168,7 @@ def _cmd_bench(a: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of every ``cosim`` command (DESIGN.md, command line)."""
+    """The argument parser of every ``cosim`` command (docs/contracts.md, command line)."""
     p = argparse.ArgumentParser(
         prog="cosim",
         description="Flight-dynamics co-simulation for redundant inertial-aided GBAS approaches.",

@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 
 Array = NDArray[np.float64]
 
-# WGS-84 (DOMAIN.md 2)
+# WGS-84 (NIMA TR8350.2)
 A_M = 6378137.0
 F = 1.0 / 298.257223563
 E2 = F * (2.0 - F)
@@ -138,7 +138,7 @@ def normal_gravity(lat_rad: ArrayLike, h_m: ArrayLike) -> Array:
     """Magnitude of WGS-84 normal gravity ``gamma_mps2`` (Somigliana with the height series).
 
     ``γ0 = γ_e (1 + k sin²L) / sqrt(1 − e² sin²L)`` and
-    ``γ = γ0 [1 − 2/a (1 + f (1 − 2 sin²L) + m) h + 3 h²/a²]`` (DOMAIN.md 5; Groves eq. 2.134, 2.139).
+    ``γ = γ0 [1 − 2/a (1 + f (1 − 2 sin²L) + m) h + 3 h²/a²]`` (NIMA TR8350.2 ch. 4; Groves eq. 2.134, 2.139).
     """
     s2 = np.sin(_f(lat_rad)) ** 2
     h = _f(h_m)

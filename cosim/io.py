@@ -1,7 +1,7 @@
 """The run directory: reading and writing its Parquet, JSON and text files — the ground floor.
 
 Every file is written to a temporary name beside its target and renamed into place, so a run
-killed half-way never leaves a file that looks complete (DESIGN.md principle 6).
+killed half-way never leaves a file that looks complete (docs/contracts.md, run directory).
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ def read_table(path: Path) -> pd.DataFrame:
 
 
 def default_run_dir(scenario_name: str, root: Path = Path("runs")) -> Path:
-    """``runs/<scenario>-<UTC timestamp>`` (DESIGN.md, run directory)."""
+    """``runs/<scenario>-<UTC timestamp>`` (docs/contracts.md, run directory)."""
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     return root / f"{scenario_name}-{stamp}"
 

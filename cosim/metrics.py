@@ -98,7 +98,7 @@ def run_statistics(series: Series) -> pd.DataFrame:
 
 
 def summarize_runs(stats: pd.DataFrame) -> dict[str, Any]:
-    """The per-configuration entry of ``summary.json`` (DESIGN.md) from :func:`run_statistics`.
+    """The per-configuration entry of ``summary.json`` (docs/contracts.md) from :func:`run_statistics`.
 
     RMS errors are over all runs' epochs; maxima over all runs; counts summed; availability the
     mean; ``longest_bridged_outage_s`` the smallest over the runs (what every run bridged).
@@ -135,7 +135,7 @@ def _nan_to_none(x: float) -> float | None:
 
 
 def nav_table(series: Series) -> pd.DataFrame:
-    """``nav.parquet``: DESIGN.md's columns first, then ``val_m, lal_m, err_xtrack_m, excluded_imu``
+    """``nav.parquet``: the contract's columns first (docs/contracts.md), then ``val_m, lal_m, err_xtrack_m, excluded_imu``
     and the approach errors ``tse_*`` (truth against the FAS) and ``fte_*`` (estimate against it)."""
     s = series
     n_runs, E = s.lat_rad.shape

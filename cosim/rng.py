@@ -1,4 +1,4 @@
-"""Random streams, one per source and run (STYLE.md rule 9).
+"""Random streams, one per source and run (docs/conventions.md, randomness).
 
 Every stochastic stage draws from its own `numpy.random.Generator`, spawned from the scenario seed
 by a spawn key ``(run, source, index)``. Run ``i`` of a scenario is therefore the same whatever

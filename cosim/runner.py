@@ -2,7 +2,7 @@
 write the run directory.
 
 Open loop: all runs share the cached flight. Closed loop: one JSBSim per run, flown on that run's
-navigator (:func:`cosim.sim.simulate_closed_loop`). The run directory is DESIGN.md's, every file
+navigator (:func:`cosim.sim.simulate_closed_loop`). The run directory is docs/contracts.md's, every file
 written atomically and ``summary.json`` last, so a run killed half-way never looks complete.
 """
 
@@ -230,7 +230,7 @@ def _open_telemetry(
 
 
 def _write_run_dir(result: RunOutcome, tlog_tmp: Path | None) -> None:
-    """The run directory of DESIGN.md, every file written atomically: data only (the figures
+    """The run directory of docs/contracts.md, every file written atomically: data only (the figures
     cost more than the rest of a short run; ``cosim report DIR`` draws them into ``report/``)."""
     from cosim.flight import truth_to_table
     from cosim.io import write_json_atomic, write_parquet_atomic, write_text_atomic

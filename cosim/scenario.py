@@ -77,7 +77,7 @@ class ScenarioMeta(_Section):
 class ApproachConfig(_Section):
     """``[approach]``: the FAS data block (Annex 10 Att. D Table D-1) of the approach flown.
 
-    Defaults: EDVE runway 26 threshold (OurAirports, DOMAIN.md 3) as LTP, the runway 08 end as FPAP;
+    Defaults: EDVE runway 26 threshold (OurAirports runways.csv, docs/references.md) as LTP, the runway 08 end as FPAP;
     heights ellipsoidal = MSL elevation 87.8 m + geoid undulation ≈ 40 m (EGM96, approximate [U]).
     """
 
@@ -336,7 +336,7 @@ class Outage(_Section):
 
 
 class GbasConfig(_Section):
-    """``[gbas]``: ground station, airborne equipment and error model (DOMAIN.md 1)."""
+    """``[gbas]``: ground station, airborne equipment and error model (Annex 10 App. B 3.6.5)."""
 
     gad: Literal["A", "B", "C"] = "B"
     aad: Literal["A", "B"] = "B"
@@ -631,7 +631,7 @@ def _tag_of(model: type[BaseModel]) -> Any:
     return args[0] if len(args) == 1 else None
 
 
-# [aircraft] keys that moved to the aircraft's installation.toml (issue 17)
+# [aircraft] keys that moved to the aircraft's installation.toml
 _MOVED_TO_INSTALLATION = {
     "approach_speed_kcas": "[aircraft.installation.approach] speed_kcas",
     "flaps_norm": "[aircraft.installation.approach] flaps_norm",

@@ -5,8 +5,8 @@ fix) -> integrity monitor -> series (and telemetry)``. Every stage is batched ov
 single run is ``R = 1``. The loop steps over navigator output epochs (``[navigator]
 output_rate_hz``, default 10 Hz); GBAS epochs (2 Hz) are a subset of them.
 
-Open loop (default): the aircraft flies on truth and all runs share one cached flight (DESIGN.md
-principle 3). Closed loop (``[aircraft] guidance = "navigator"``): the autopilot follows the
+Open loop (default): the aircraft flies on truth and all runs share one cached flight
+(docs/contracts.md, determinism). Closed loop (``[aircraft] guidance = "navigator"``): the autopilot follows the
 navigator's estimate of run 0, one JSBSim per run, flown epoch by epoch inside this loop.
 """
 
@@ -608,5 +608,5 @@ def _series(
 
 
 def prepare_truth(sc: Scenario, progress: bool = False) -> Truth:
-    """The scenario's flight on truth, flown once and cached (DESIGN.md principle 3)."""
+    """The scenario's flight on truth, flown once and cached (``cosim.flight.cached_truth``)."""
     return cached_truth(sc, cache_dir(), progress=progress)

@@ -1,4 +1,4 @@
-"""cosim.flight — JSBSim flies the scenario's approach and records the truth (issue 3).
+"""cosim.flight — JSBSim flies the scenario's approach and records the truth (docs/truth.md).
 
 Public API (the sim loop and the command line call these):
 

@@ -1,4 +1,4 @@
-"""Truth cache: a campaign flies each approach once (DESIGN.md principle 3).
+"""Truth cache: a campaign flies each approach once (docs/truth.md).
 
 The key is a SHA-256 of the flight-relevant scenario fields — ``[approach]``, ``[aircraft]``
 with its installation as resolved (without where the GNSS antenna and the IMUs sit and the

@@ -1,7 +1,7 @@
 """The JSBSim adapter: model loading, initial conditions, trim, environment and state reading.
 
 This is the one place where JSBSim's imperial properties become SI (``cosim`` conventions).
-What JSBSim gives and what cosim takes from it (DOMAIN.md 8, checked on the 1.3.3 wheel):
+What JSBSim gives and what cosim takes from it (docs/truth.md, checked on the 1.3.3 wheel):
 
 - specific force at the CG: ``forces/fb{x,y,z}-total-lbs / inertia/mass-slugs`` (ft/s², body
   axes; aerodynamic + propulsive + gear forces, no gravity). ``accelerations/a-pilot-*`` is at the
@@ -220,7 +220,7 @@ def set_initial_conditions(
 
 
 def configure(fdm: Any, flaps_norm: float, gear_down: bool) -> None:
-    """Engines running, flaps and gear commanded (before ``run_ic``, DOMAIN.md 8).
+    """Engines running, flaps and gear commanded (before ``run_ic``, docs/truth.md).
 
     Piston engines also get mixture rich, both magnetos, the starter and propellers at full
     RPM (harmless properties for a jet); :func:`start_engines` after ``run_ic`` runs them.

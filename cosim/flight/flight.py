@@ -5,7 +5,7 @@ the LTP, on the glide path raised by ``start_height_offset_m``), in landing conf
 trimmed at the approach speed, and then flies block by block (``advance``). JSBSim integrates at
 ``jsbsim_steps_per_sample`` times the IMU rate; between two IMU samples the increments are
 integrated from JSBSim's own sub-steps in the body frame, consistently with JSBSim's propagation
-(DOMAIN.md 8): its attitude step uses the rate at the start of the step, so
+(docs/truth.md): its attitude step uses the rate at the start of the step, so
 ``Δθ_k = Σ_j ω_ib^b(t_j) δt`` over the sub-steps ``t_j`` of ``[t_{k-1}, t_k)`` (eq. T1); its
 velocity step is second order, so ``Δv_k = Σ_j ½ (f^b(t_j) + f^b(t_j + δt)) δt`` (eq. T2).
 The specific force is referred to WGS-84 normal gravity (eq. T3, :mod:`cosim.flight.fdm`).

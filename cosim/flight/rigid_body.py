@@ -1,4 +1,4 @@
-"""The truth at any point of the airframe: the rigid-body lever-arm relation (DOMAIN.md 9).
+"""The truth at any point of the airframe: the rigid-body lever-arm relation (Groves 2nd ed. eq. 2.174; docs/truth.md).
 
 An IMU at body position ``r`` from the CG senses, on a rigid airframe, the same inertial rate
 ``ω_ib`` as at the CG and the specific force (Groves, 2nd ed., eq. 2.174-type lever-arm relation)

@@ -8,7 +8,7 @@ zero). ``dw_ib_b_radps`` and ``ww_ib_b_rad2ps`` (the integrals of ω̇ and of ω
 place in the structural frame make the increments of an IMU anywhere on the airframe derivable
 (:func:`cosim.flight.rigid_body.increments_at`).
 
-``truth_to_table`` gives DESIGN.md's ``truth.parquet`` columns first, then extra columns (the
+``truth_to_table`` gives the ``truth.parquet`` columns of docs/contracts.md first, then extra columns (the
 quaternion, the increments, air data, deviations) so that ``truth_from_table`` gives the record
 back; angles in the table are degrees only where the column name says ``_deg``.
 """
@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
 
-# DESIGN.md, run directory, truth.parquet (the contract; never rename)
+# docs/contracts.md, run directory, truth.parquet (the contract; never rename)
 TRUTH_COLUMNS = (
     "t_s",
     "lat_deg",
@@ -153,7 +153,7 @@ def concat_blocks(blocks: Sequence[TruthBlock]) -> Truth:
 
 
 def truth_to_table(truth: TruthBlock) -> pd.DataFrame:
-    """The truth as DESIGN.md's ``truth.parquet`` columns, then the extra columns."""
+    """The truth as the contract's ``truth.parquet`` columns, then the extra columns."""
     cols: dict[str, NDArray] = {
         "t_s": truth.t_s,
         "lat_deg": np.degrees(truth.lat_rad),

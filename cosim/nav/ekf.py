@@ -1,7 +1,7 @@
 """The error-state Kalman filter of the loosely coupled INS/GBAS navigator, batched over runs.
 
 Plain functions over ``R`` runs that read like the equations: the error dynamics ``F, G`` of the
-NED strapdown (DOMAIN.md 5, Gebre-Egziabher's ``gnss_ins`` formulation), their second-order
+NED strapdown (Groves 2nd ed. ch. 14.2, Gebre-Egziabher's ``gnss_ins`` formulation), their second-order
 discretization, the covariance prediction, the Joseph-form correction with the normalized
 innovation squared, the χ² gate and the divergence guard.
 
@@ -11,7 +11,7 @@ then 3 states of the GBAS fix error::
     δp_n (N, E, D; m) | δv_n (m/s) | ψ (rad) | δb_a (body, m/s²) | δb_g (body, rad/s) | δe_n (m)
 
 The GBAS fix error ``e_n`` (fix − true antenna, NED) is correlated over the 100 s carrier
-smoothing (DOMAIN.md 1.1), so fixes at 2 Hz are not independent: it is modelled as a first-order
+smoothing (Annex 10 App. B 3.6.5.1), so fixes at 2 Hz are not independent: it is modelled as a first-order
 Gauss–Markov process with correlation time ``τ_f`` and the broadcast covariance as its stationary
 covariance, decoupled from the INS errors and discretized exactly (``τ_f = 0``: white fixes, the
 classic 15-state filter); a small white part (``FIX_WHITE_FRACTION``) keeps the update regular.
@@ -90,7 +90,7 @@ def error_dynamics(
 ) -> tuple[Array, Array]:
     """Continuous error dynamics ``δẋ = F δx + G w`` of the NED strapdown.
 
-    The blocks of DOMAIN.md 5 in the true-frame ("φ") form of Groves eq. 14.63–14.66, which
+    The blocks of the NED error model in the true-frame ("φ") form of Groves eq. 14.63–14.66, which
     matches this navigator's attitude error (each attitude relative to its own local NED frame)
     and its closed-loop correction: the horizontal ``−g/R`` position terms of the ψ-angle form
     are replaced by ``F_ψv = −∂ω_en/∂v``, which gives the same Schuler dynamics. Terms of order
@@ -190,7 +190,7 @@ def fix_error_discrete(cov_ned_m2: ArrayLike, tau_s: float, dt_s: float) -> tupl
 
     ``e_{k+1} = φ e_k + w_k`` with ``φ = exp(−Δt/τ)`` (0 for ``τ = 0``: white) and
     ``Q = C (1 − φ²)``, so that ``C`` (3, 3) or (R, 3, 3) stays the stationary covariance
-    (DOMAIN.md 4, the same law as the IMU biases). Returns ``(φ, Q)``.
+    (the same law as the IMU biases, paper eq. (2)). Returns ``(φ, Q)``.
     """
     phi = math.exp(-dt_s / tau_s) if tau_s > 0.0 else 0.0
     return phi, np.asarray(cov_ned_m2, dtype=np.float64) * (1.0 - phi * phi)

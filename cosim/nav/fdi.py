@@ -1,4 +1,4 @@
-"""Parity-space fault detection, isolation and exclusion over K IMUs (DOMAIN.md 6).
+"""Parity-space fault detection, isolation and exclusion over K IMUs (Daly, Gai & Harrison 1979).
 
 Measurement model of one sensor type (gyro or accel), stacking the K triads: ``m = H x + ε``,
 ``H = [C_s1b; …; C_sKb]`` (3K × 3), as in ``cosim.nav.fusion``.
@@ -38,7 +38,7 @@ ISOLATION_MARGIN = 1.5  # GLT: best statistic / best of any other IMU before exc
 def parity_matrix(H: Array) -> Array:
     """Parity matrix ``V ((n-3) × n)`` of a measurement matrix ``H (n × 3)``: V H = 0, V Vᵀ = I.
 
-    Its rows are the left singular vectors of H beyond its rank (DOMAIN.md 6).
+    Its rows are the left singular vectors of H beyond its rank.
     """
     U, s, _ = np.linalg.svd(np.asarray(H, dtype=float), full_matrices=True)
     if s.size < 3 or s[-1] < 1e-9 * s[0]:

@@ -1,4 +1,4 @@
-"""Sensor-level fusion of K IMUs and the fused error model (DOMAIN.md 6).
+"""Sensor-level fusion of K IMUs and the fused error model (the paper, section II).
 
 Measurement model of one sensor type (gyro or accel) at one instant, stacking the K triads::
 

@@ -1,7 +1,7 @@
 """Integrity monitor: VPL/LPL with GBAS and while coasting (paper section III).
 
-With a GBAS fix the protection level is GBAS's, ``VPL = max(VPL_H0, VPL_H1)`` (DO-253, DOMAIN.md
-1.3); the monitor also bounds the *filtered* solution it scores, ``VPL >= K_ffmd·sqrt(P_DD)``, so a
+With a GBAS fix the protection level is GBAS's, ``VPL = max(VPL_H0, VPL_H1)`` (DO-253, Annex 10
+App. B 3.6.5.5); the monitor also bounds the *filtered* solution it scores, ``VPL >= K_ffmd·sqrt(P_DD)``, so a
 filter whose own covariance exceeds the fix's never goes unprotected. Without a fix the INS coasts
 and eq. (5) applies, seeded with the GBAS error density at the last fix (section III.B)::
 
@@ -278,7 +278,7 @@ class IntegrityMonitor:
         val_m, lal_m : scalar or (R,) alert limits [m].
 
         Each run's arithmetic is scalar, in one numba kernel, so run i is bit-identical
-        whatever the batch (DESIGN.md principle 4).
+        whatever the batch (docs/conventions.md, determinism).
         """
         P = np.asarray(P, dtype=np.float64)
         r = P.shape[0]

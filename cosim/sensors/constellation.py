@@ -14,7 +14,7 @@ usually modulo 1024; :func:`satellite_positions_ecef` resolves the rollover to t
 the requested time (what a receiver does with a 10-bit almanac week).
 
 References: IS-GPS-200, Table 20-IV (user algorithm for ephemeris/almanac, with
-``GM = 3.986005e14`` and ``Ω̇e = 7.2921151467e-5``); GPS SPS PS (2001) Table 3-1; DOMAIN.md 2.
+``GM = 3.986005e14`` and ``Ω̇e = 7.2921151467e-5``); GPS SPS PS (2001) Table 3-1.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ OMEGA_E_GPS_RADPS = 7.2921151467e-5
 WEEK_ROLLOVER = 1024
 ELEVATION_MASK_MAX_RAD = np.deg2rad(30.0)
 
-# SPS PS 2001 Table 3-1 (DOMAIN.md 2): RAAN per plane, argument of latitude per slot, both at
+# SPS PS 2001 Table 3-1: RAAN per plane, argument of latitude per slot, both at
 # 1993-07-01 00:00Z, when the Greenwich hour angle was 279.06°.
 _SPS_EPOCH_UTC = datetime(1993, 7, 1, tzinfo=UTC)
 _SPS_GHA_DEG = 279.06

@@ -7,7 +7,7 @@ fault-free (H0) and single-reference-receiver-fault (H1) protection levels with 
 Arrays broadcast over leading axes (epochs ``T``, satellites ``N``, receivers ``M``).
 
 References: ICAO Annex 10 Vol. I App. B 3.6.5.5 (error budget, projection, protection levels),
-3.6.7.1.1.1 Table B-74 (GAD); Att. D 7.5 / RTCA DO-253 (AAD, multipath); DOMAIN.md 1.
+3.6.7.1.1.1 Table B-74 (GAD); Att. D 7.5 / RTCA DO-253 (AAD, multipath).
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ _MULTIPATH = (0.13, 0.53, 10.0)
 IONO_EARTH_RADIUS_M = 6378.1363e3
 IONO_SHELL_HEIGHT_M = 350e3
 MIN_SATS_H0 = 4  # a position solution
-MIN_SATS_H1 = 5  # H1 level formed only with a redundant satellite (issue 5 acceptance rule)
+MIN_SATS_H1 = 5  # H1 level formed only with a redundant satellite (a fault of one satellite must be detectable: one more than a position needs)
 
 
 def check_choice(name: str, value: Any, allowed: Any) -> None:

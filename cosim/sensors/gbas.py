@@ -22,7 +22,7 @@ levels VPL / LPL (H0 and H1), and no fix during scheduled outages, with fewer th
   the σ's and the protection levels stay one solution. Common to all runs (deterministic).
 
 References: ICAO Annex 10 Vol. I App. B 3.6.5 (smoothing, tropo, error budget, protection
-levels), 3.6.7.1.1.1 Table B-74 (GAD); Att. D 7.5 / RTCA DO-253 (AAD); DOMAIN.md 1.
+levels), 3.6.7.1.1.1 Table B-74 (GAD); Att. D 7.5 / RTCA DO-253 (AAD).
 """
 
 from __future__ import annotations
@@ -141,7 +141,7 @@ def outage_mask(
 def alert_limits(
     fas: Fas, lat_rad: ArrayLike, lon_rad: ArrayLike, h_m: ArrayLike
 ) -> tuple[Array, Array]:
-    """CAT I ``(val_m, lal_m)`` at the given positions (DOMAIN.md 1.4, ``cat1_alert_limits``)."""
+    """CAT I ``(val_m, lal_m)`` at the given positions (Annex 10 App. B Tables B-68/B-69, ``cat1_alert_limits``)."""
     dev = deviations(fas, lat_rad, lon_rad, h_m)
     return cat1_alert_limits(fas, dev.dist_to_ltp_m, dev.h_above_ltp_m)
 
@@ -373,7 +373,7 @@ class GbasEmulator:
         s_vert, s_lat = vertical_lateral_rows(S, self.fas.gpa_rad)
         lv = self._levels(t, vis, s_vert, s_lat, sigmas, threats.rx_m)
         out = outage_mask(t, self.outages, dev.dist_to_ltp_m, dev.h_above_ltp_m)
-        if self.fixed_limits_m is None:  # CAT I scaled with height and distance (DOMAIN.md 1.4)
+        if self.fixed_limits_m is None:  # CAT I scaled with height and distance (Tables B-68/B-69)
             val, lal = cat1_alert_limits(self.fas, dev.dist_to_ltp_m, dev.h_above_ltp_m)
         else:  # [integrity] alert_limits = "fixed"
             val, lal = (np.full(t.shape, x, dtype=np.float64) for x in self.fixed_limits_m)
@@ -463,7 +463,7 @@ _TABLE_EPOCH_COLUMNS = (
 
 
 def gbas_to_table(geometry: GbasGeometry, err_ned_m: ArrayLike, runs: ArrayLike) -> pd.DataFrame:
-    """The ``gbas.parquet`` rows (DESIGN.md) of the given runs, run-major.
+    """The ``gbas.parquet`` rows (docs/contracts.md) of the given runs, run-major.
 
     Parameters
     ----------

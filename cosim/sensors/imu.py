@@ -1,6 +1,6 @@
 """The MEMS IMU error model and the redundant IMU array (paper eq. (1)–(2)).
 
-Each sensor axis outputs, as a rate (DOMAIN.md 4)::
+Each sensor axis outputs, as a rate (the paper, eq. (1)–(2); Groves 2nd ed. ch. 4.4)::
 
     ŝ = (I + M) (1 + s_f) s + b0 + b1(t) + w                                  # eq. (1)
     db1/dt = -b1/τ + n_b1,   E[b1²] = σ_b1² (stationary),  PSD(n_b1) = 2 σ_b1²/τ   # eq. (2)
@@ -12,11 +12,11 @@ increments over each interval ``dt``: ``Δ = (I + M)(1 + s_f) Δ_true + (b0 + b1
 (``b1_k`` the GM value at the start of the interval), then saturation and quantisation with the
 remainder carried, as real IMUs quantise their integrated output.
 
-The GM bias is discretised exactly for any step (DOMAIN.md 4)::
+The GM bias is discretised exactly for any step (Groves 2nd ed. ch. 14.2)::
 
     b1_{k+1} = φ b1_k + σ_b1 √(1 - φ²) η_k,   φ = exp(-dt/τ)
 
-Random streams (STYLE.md rule 9): IMU ``k`` of run ``r`` draws from
+Random streams (docs/conventions.md, randomness): IMU ``k`` of run ``r`` draws from
 ``cosim.rng.generator(seed, r, Source.IMU, k)`` — 30 turn-on normals (b1(0), b0, s_f, M), then 12
 normals per sample (white gyro xyz, white accel xyz, GM drive gyro xyz, GM drive accel xyz). The
 numba kernel reproduces that PCG64 stream and numpy's ziggurat bit for bit (``cosim.sensors.pcg``),

@@ -1,5 +1,5 @@
 """What an IMU is: the per-axis error parameters of eq. (1)–(2), injected faults, and how the K
-IMUs are mounted on the airframe (DOMAIN.md 4 and 6).
+IMUs are mounted on the airframe.
 
 Units: ``u`` is rad/s for a gyro and m/s² for an accelerometer. The scenario's deg/h, mg, ppm,
 mrad are converted here (``from_config``) and nowhere else. Mounting DCMs ``C_sb (K, 3, 3)`` map
@@ -242,7 +242,7 @@ def mounting_dcms(
     ----------
     preset : ``single`` (K = 1), ``aligned`` (K identical triads), ``orthogonal-3`` (the paper:
         3 aligned triads), ``tetrahedral`` (K <= 4 triads whose x axes point along the four
-        tetrahedron directions of DOMAIN.md 6, pairwise cos -1/3) or ``custom``.
+        tetrahedron directions ``[1,1,1], [1,−1,−1], [−1,1,−1], [−1,−1,1] / √3``, pairwise cos −1/3) or ``custom``.
     count : K.
     euler_deg : (K, 3) roll, pitch, yaw [deg] of sensor frame k relative to the body
         (``C_bs = euler_to_dcm(...)``, ``C_sb = C_bsᵀ``), for ``custom``.

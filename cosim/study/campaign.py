@@ -6,7 +6,7 @@ into chunks and runs them on an executor (a local process pool or a Dask cluster
 :mod:`cosim.study.executors`). Each finished chunk is streamed to its Parquet parts, written
 atomically (the run table last, as the chunk's commit mark), so a campaign killed at any moment
 resumes with ``--resume`` where it stopped and gives the same results: run ``i`` is bit-identical
-whatever its chunk, process or machine (DESIGN.md principles 4 and 6).
+whatever its chunk, process or machine (docs/contracts.md, determinism).
 
 Campaign directory::
 
@@ -293,7 +293,7 @@ def _cell_summary(g: pd.DataFrame) -> dict[str, Any]:
 
 
 def summarize_campaign(sc: Scenario, df: pd.DataFrame, cells: Sequence[Cell]) -> dict[str, Any]:
-    """``summary.json`` (DESIGN.md): per cell, improvement factors, bridged outages, claims."""
+    """``summary.json`` (docs/contracts.md): per cell, improvement factors, bridged outages, claims."""
     ids = _cell_ids(df)
     cell_entries = {c.cell_id: _cell_summary(df[ids == c.cell_id]) for c in cells}
     need, samples = sc.campaign.bridged_min_fraction, sc.campaign.bootstrap_samples

@@ -4,7 +4,7 @@ A cell is one IMU configuration with one GBAS outage schedule: the sweep cells a
 configurations × the outage durations of ``[campaign]`` (paper Fig. 4–7), and each configuration
 also gets one free-inertial cell with one long outage (paper Fig. 3). Every cell's scenario is the
 campaign's scenario with only ``[imu]`` and ``[gbas] outages`` changed, so the flight is the same
-in every cell (flown once, DESIGN.md principle 3) and run ``i`` draws the same random streams in
+in every cell (flown once, ``cosim.flight.cached_truth``) and run ``i`` draws the same random streams in
 every cell (common random numbers: the cell-to-cell differences are not sampling noise).
 """
 

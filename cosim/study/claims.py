@@ -7,7 +7,7 @@ with a fixed seed so that the summary is reproducible. Binomial proportions use 
 Clopper–Pearson interval, which stays meaningful when nothing was observed.
 
 Theory: averaging ``K`` independent, identical IMUs divides every white and Gauss–Markov error
-by √K (DOMAIN.md 6; paper section II.B), so the free-inertial position error of K = 3 against
+by √K (paper section II.B), so the free-inertial position error of K = 3 against
 K = 1 tends to √3 ≈ 1.73 when the IMU errors dominate; the paper measured "about 2".
 """
 

@@ -21,8 +21,8 @@ formula is what the finite-volume KFE must reproduce (a test).
 K averaged accelerometers (eq. 12–15): the averaged bias is again eq. (7) with the diffusion
 coefficient divided by K and the initial density the law of the mean of K initial biases.
 
-Two readings of σ_b1 (DOMAIN.md decision), the ``convention`` flag:
-``"diffusion"`` — eq. (7) as printed (DOMAIN.md's choice for Fig. 1–2): σ_b1 multiplies dB (driving PSD σ²; stationary std σ·√(τ/2));
+Two readings of σ_b1 (the paper is ambiguous; docs/density.md), the ``convention`` flag:
+``"diffusion"`` — eq. (7) as printed (the default for Fig. 1–2): σ_b1 multiplies dB (driving PSD σ²; stationary std σ·√(τ/2));
 ``"stationary"`` — σ_b1 is the stationary std (driving PSD 2σ²/τ, as the IMU model and the
 scenario use it). The diffusion amplitude of the second is that of the first times √(2/τ).
 
@@ -294,7 +294,7 @@ def run_density_study(
     ``sigma_h_m[K]``: the Gaussian overbound σ of the INS altitude error at each T (Fig. 2, no
     GBAS); ``vpl_ins_m[K]``: eq. (5) with the GBAS-convolved density (σ_vert = ``sigma_gbas_vert_m``)
     and K_ffmd, maxima over a ``grid_dt_s`` grid of [0, T]. With ``out_dir`` the figures
-    (Fig. 1, Fig. 2, VPL_INS(T)) and ``density.json`` are written there. Returns the DESIGN.md
+    (Fig. 1, Fig. 2, VPL_INS(T)) and ``density.json`` are written there. Returns the docs/contracts.md
     ``cosim density --json`` object (K keys as strings) plus the parameters used.
     """
     t_req = np.asarray(T_s, dtype=np.float64)

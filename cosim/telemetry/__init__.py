@@ -29,5 +29,5 @@ Conventions on the wire
 - Rates: ``[telemetry] *_hz`` in Hz of simulated time (0 = off); HIGHRES_IMU goes once per IMU
   (extension ``id`` = 0-based IMU index) at ``highres_imu_hz``.
 
-Reference: MAVLink common.xml and the pymavlink tlog format (DOMAIN.md 7).
+Reference: MAVLink common.xml and the pymavlink tlog format (docs/references.md).
 """

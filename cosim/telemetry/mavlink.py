@@ -1,4 +1,4 @@
-"""The navigator and its sensors as MAVLink 2 messages (DOMAIN.md 7).
+"""The navigator and its sensors as MAVLink 2 messages (MAVLink common.xml).
 
 The co-simulation loop fills one `TelemetryEpoch` per navigator output epoch; `MavlinkEncoder`
 turns it into the MAVLink 2 packets an aircraft would send at that instant, each message at its

@@ -1,7 +1,7 @@
 """Reading ``.tlog`` files and pacing them out to ground tools (``cosim replay``).
 
 A ``.tlog`` is a sequence of records: an 8-byte big-endian UNIX µs timestamp, then one raw MAVLink
-packet (DOMAIN.md 7). The reader validates every packet: its length from the header, its
+packet (pymavlink's tlog format, docs/references.md). The reader validates every packet: its length from the header, its
 CRC-16/MCRF4XX with the message's CRC_EXTRA, its incompatibility flags. Packets are decoded with
 pymavlink's ``ardupilotmega`` dialect (a superset of ``common``); a packet of a message outside
 that dialect cannot be CRC-checked and counts as bad. After a bad byte span the reader resyncs

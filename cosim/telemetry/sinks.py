@@ -2,7 +2,7 @@
 
 The ``.tlog`` is written directly, one record per packet: ``struct.pack('>Q', t_usec)`` (8-byte
 big-endian UNIX µs of the *simulated* instant, so a replay shows the flight's own time) followed
-by the raw MAVLink 2 packet (DOMAIN.md 7). Timestamps are rounded down to a multiple of 4 µs, as
+by the raw MAVLink 2 packet (pymavlink's tlog format). Timestamps are rounded down to a multiple of 4 µs, as
 pymavlink writes them, because pymavlink's log reader takes ``t_usec & 3`` as the link id.
 
 The live link is any pymavlink connection URL (``udpout:127.0.0.1:14550``, ``tcp:host:port``,

@@ -1,4 +1,4 @@
-"""No misleading information on seeded default-scenario runs with the ekf method (issue 7)."""
+"""No misleading information on seeded default-scenario runs with the ekf method."""
 
 from __future__ import annotations
 

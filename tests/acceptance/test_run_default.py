@@ -1,4 +1,4 @@
-"""`cosim run` on the default scenario, end to end, as a new user runs it (DESIGN.md contracts)."""
+"""`cosim run` on the default scenario, end to end, as a new user runs it (docs/contracts.md)."""
 
 import json
 import subprocess

@@ -1,4 +1,4 @@
-"""Acceptance tests driven by the shipped scenario files (issue 10)."""
+"""Acceptance tests driven by the shipped scenario files."""
 
 import warnings
 

@@ -1,4 +1,4 @@
-"""Aircraft as data (issue 17; issue 15 item 14): a user's own directory flies, JSBSim's own output
+"""Aircraft as data: a user's own directory flies, JSBSim's own output
 stays off stdout, and an aircraft that cannot fly the approach says so in one line (exit 2)."""
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
-"""Approach quality (issue 3, "Done when") on the default scenario, calm and in moderate
-turbulence, and on each aircraft's scenario (issue 17: the 737, the c310, the DHC-6).
+"""Approach quality on the default scenario, calm and in moderate
+turbulence, and on each aircraft's scenario (the 737, the c310, the DHC-6).
 
 The limits, in metres, come from the FAS: one vertical dot is 0.35° about the GPIP (at the
 threshold ``286 m · tan 0.35° = 1.75 m``, at 200 ft 7.1 m, at 1,000 ft 35.5 m); one lateral

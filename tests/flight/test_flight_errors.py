@@ -1,4 +1,4 @@
-"""Bad input and leaving the flight envelope (issue 3): clear errors, exit status 2."""
+"""Bad input and leaving the flight envelope: clear errors, exit status 2."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ def _fly_out(flight):
 
 
 def test_unknown_model_lists_the_aircraft_cosim_flies(scenario):
-    # The aircraft of aircraft/ (issue 15 item 14), not the ~60 models of the jsbsim wheel, most
+    # The aircraft of aircraft/, not the ~60 models of the jsbsim wheel, most
     # of which do not fly an approach (A320, c172p and ball do not trim).
     with pytest.raises(InputError) as err:
         scenario.with_updates({"aircraft": {"model": "B737-MAX"}})

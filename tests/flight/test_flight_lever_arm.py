@@ -1,4 +1,4 @@
-"""The truth at each IMU's own place (issue 17): the rigid-body lever-arm relation integrated over
+"""The truth at each IMU's own place: the rigid-body lever-arm relation integrated over
 JSBSim's sub-steps, with the lever arm following the CG as fuel burns.
 
 Two checks of different strength. (1) The rigid-body relation itself, ``f_k − f_CG = ω̇ × r_k +

@@ -161,7 +161,7 @@ def test_profile_figure(calm_truth, fas, tmp_path):
 
 @pytest.mark.parametrize("path", shipped_scenarios(), ids=lambda p: p.stem)
 def test_every_shipped_scenario_flies(path):
-    # STYLE.md 12: a few simulated seconds of every shipped scenario under floating-point traps
+    # A few simulated seconds of every shipped scenario under floating-point traps
     # and with warnings as errors.
     sc = load_scenario(path)
     with np.errstate(all="raise"), warnings.catch_warnings():

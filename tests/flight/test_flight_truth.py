@@ -1,5 +1,5 @@
-"""Truth self-consistency (issue 3): the navigation equation holds along the flown truth, and a
-strapdown fed with the recorded increments reproduces the trajectory (issue 6 needs < 1 m
+"""Truth self-consistency: the navigation equation holds along the flown truth, and a
+strapdown fed with the recorded increments reproduces the trajectory (the navigator needs < 1 m
 horizontal / 0.5 m vertical over 300 s free inertial)."""
 
 from __future__ import annotations
@@ -176,7 +176,7 @@ def _strapdown(lat, lon, h, v, C, dth, dv, dt, consts):
 @pytest.mark.parametrize("which", ["calm_truth", "turbulent_truth"])
 def test_strapdown_fed_with_the_increments_reproduces_the_trajectory(which, request):
     # Free inertial from the first sample to 1 s before the first ground contact: ≈ 299 s.
-    # Issue 6 needs < 1 m horizontal and < 0.5 m vertical. Measured with the rate increments
+    # The navigator needs < 1 m horizontal and < 0.5 m vertical. Measured with the rate increments
     # of eq. T1 (left sums, as JSBSim's attitude step): 7e-6 m / 4e-5 m in calm air, 0.03 m /
     # 0.03 m in moderate turbulence (coning beyond the two-sample correction). Trapezoidal rate
     # increments would give 5e-3 m / 0.3 m; JSBSim's J2 gravity without eq. T3, metres.

@@ -10,7 +10,7 @@ FAS = approach.Fas.from_config(Scenario().approach)
 
 
 def test_edve_course_is_runway_26_true_heading():
-    # OurAirports: 264.7° true from the end coordinates (DOMAIN.md 3)
+    # OurAirports: 264.7° true from the end coordinates (docs/references.md, the airport)
     assert abs(np.degrees(FAS.course_rad) - 264.7) < 0.1
     assert abs(FAS.ltp_to_fpap_m - 2299.5) < 2.0
 
@@ -53,7 +53,7 @@ def test_deviation_signs_and_dots():
 
 
 def test_cat1_alert_limits_follow_annex10_tables():
-    # Tables B-68/B-69 with FASVAL 10 m, FASLAL 40 m (DOMAIN.md 1.4), values by hand
+    # Tables B-68/B-69 with FASVAL 10 m, FASLAL 40 m (App. B 3.6.5.6), values by hand
     d = np.array([100.0, 873.0, 2000.0, 7500.0, 20000.0])
     h_ft = np.array([100.0, 200.0, 1000.0, 1340.0, 3000.0])
     val, lal = approach.cat1_alert_limits(FAS, d, h_ft * 0.3048)

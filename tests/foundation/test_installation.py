@@ -1,4 +1,4 @@
-"""aircraft/<name>/installation.toml (issue 17): the schema, the shipped aircraft, scenario
+"""aircraft/<name>/installation.toml: the schema, the shipped aircraft, scenario
 overrides, the structural frame, and one clear line for every bad value."""
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ def test_the_shipped_aircraft_and_their_files():
 
 
 def test_the_approach_configurations():
-    # DOMAIN.md 8: the 737 trims at 140 KCAS flaps full, the DHC-6 at 80 KCAS; the c310 at
+    # docs/truth.md: the 737 trims at 140 KCAS flaps full, the DHC-6 at 80 KCAS; the c310 at
     # 100 KCAS (cosim's frozen-state trim).
     got = {n: load_installation(aircraft_dir(n)).approach for n in shipped_aircraft()}
     assert (got["737"].speed_kcas, got["737"].flaps_norm) == (140.0, 1.0)

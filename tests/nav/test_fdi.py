@@ -1,4 +1,4 @@
-"""The parity space and parity-space FDI over K IMUs (issue 4)."""
+"""The parity space and parity-space FDI over K IMUs (Daly, Gai & Harrison 1979)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Sensor-level fusion and the fused error model (issue 4)."""
+"""Sensor-level fusion and the fused error model."""
 
 from __future__ import annotations
 

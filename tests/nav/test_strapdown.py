@@ -103,7 +103,7 @@ def test_input_state_is_not_changed_and_shapes_are_checked(truth):
 
 @pytest.mark.slow
 def test_jsbsim_truth_increments_through_the_strapdown_alone_stay_on_the_truth():
-    # Issue 6 "truth consistency": the default 300 s approach flown by JSBSim (cosim.flight),
+    # Truth consistency: the default 300 s approach flown by JSBSim (cosim.flight),
     # its error-free increments through mechanize alone, no aiding, must stay within 1 m
     # horizontally and 0.5 m vertically. Measured at 300 s: 0.5 mm horizontal, 3.0 mm vertical
     # (velocity 3e-6 m/s, attitude 6e-9 rad): the flight adapter and the mechanization agree on

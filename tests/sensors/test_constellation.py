@@ -98,7 +98,7 @@ def test_yuma_position_matches_direct_kepler(tk_s):
 
 
 def test_sps_table_matches_circular_orbit_formula():
-    """DOMAIN.md 2: X = a(cos u cos λ − sin u cos i sin λ), …, λ = RAAN − θ_G(t)."""
+    """The circular-orbit positions of the SPS PS (2001): X = a(cos u cos λ − sin u cos i sin λ), …, λ = RAAN − θ_G(t)."""
     alm = cst.sps_nominal_24()
     epoch = datetime(1993, 7, 1, tzinfo=UTC)
     dt = np.array([0.0, 6 * 3600.0])

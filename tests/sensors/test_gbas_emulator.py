@@ -219,7 +219,7 @@ def test_too_few_satellites():
         assert np.isfinite(g.vpl_h0_m).all() == solution
         assert g.available.all() == available and (g.available.any() == available)
         if n == 4:
-            assert np.isnan(g.vpl_h1_m).all()  # H1 needs a redundant satellite (issue 5)
+            assert np.isnan(g.vpl_h1_m).all()  # H1 needs a redundant satellite (do253.MIN_SATS_H1)
 
 
 def test_gbas_parquet_columns_and_fix_position(tmp_path: Path):
@@ -301,7 +301,7 @@ def test_alert_limits_at_each_epoch_are_cat1():
     lat, lon, h = path_point(em.fas, d)
     val, lal = gbas.alert_limits(em.fas, lat, lon, h)
     h_ft = ((d + em.fas.gpip_beyond_ltp_m) * math.tan(em.fas.gpa_rad)) / 0.3048
-    # Annex 10 Tables B-68/B-69 with FASVAL 10 m, FASLAL 40 m (DOMAIN.md 1.4); the path point's
+    # Annex 10 Tables B-68/B-69 with FASVAL 10 m, FASLAL 40 m (App. B 3.6.5.6); the path point's
     # height is above the tangent plane, so the mid value is recomputed from the deviations
     dev = deviations(em.fas, lat, lon, h)
     assert h_ft[0] > 1340 and 200 < h_ft[1] < 1340 and h_ft[2] < 200

@@ -1,4 +1,4 @@
-"""The IMU array (issue 4): draw order, GM statistics, step-size independence, Allan deviation,
+"""The IMU array: draw order, GM statistics, step-size independence, Allan deviation,
 batch invariance, faults, saturation and quantisation, bad input."""
 
 from __future__ import annotations

@@ -3,7 +3,7 @@ kill + resume, a failing worker, another scenario's directory.
 
 The end-to-end tests share one short scenario (40 s of approach, a 5 s outage at 20 s, K = 1 and
 K = 3, 8 runs) and one reference campaign computed once per module; every other campaign is
-compared with it exactly (DESIGN.md principle 4: run i is bit-identical however it is split).
+compared with it exactly (docs/contracts.md, determinism: run i is bit-identical however it is split).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The report (issue 9): a small campaign (K = 1 and 3, outages 5 and 10 s, 20 runs) end to end
+"""The report: a small campaign (K = 1 and 3, outages 5 and 10 s, 20 runs) end to end
 with every figure rendered and its self-contained HTML validated, a run directory's report, and
 the errors of ``cosim report`` on directories that are neither.
 

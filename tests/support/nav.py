@@ -3,7 +3,7 @@
 The synthetic flight is a decelerating descent with S-turns (banked up to ~20°) and a varying flight
 path angle. Velocity and Euler angles are analytic functions of time; position is integrated
 from them to 1e-13 relative, and the specific force and inertial rate follow from the NED
-navigation equations (DOMAIN.md 5), so the IMU increments ``∫ w_ib^b dt`` and ``∫ f^b dt`` are
+navigation equations (Groves 2nd ed. ch. 5), so the IMU increments ``∫ w_ib^b dt`` and ``∫ f^b dt`` are
 computed by 5-point Gauss–Legendre quadrature of smooth functions: exact to ~1e-15. This is an
 independent truth for the mechanization (it shares only the earth model of ``cosim.geo``).
 """
