@@ -6,22 +6,23 @@ single run is ``R = 1``. The loop steps over navigator output epochs (``[navigat
 output_rate_hz``, default 10 Hz); GBAS epochs (2 Hz) are a subset of them.
 
 Open loop (default): the aircraft flies on truth and all runs share one cached flight
-(docs/contracts.md, determinism). Closed loop (``[aircraft] guidance = "navigator"``): the autopilot follows the
-navigator's estimate of run 0, one JSBSim per run, flown epoch by epoch inside this loop.
+(docs/contracts.md, determinism). Closed loop (``[aircraft] guidance = "navigator"``): the
+autopilot follows the navigator's estimate of run 0, one JSBSim per run, flown epoch by epoch
+inside this loop. The loop's clock and records are ``cosim.series``.
 """
 
 from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cosim import approach, geo
+from cosim import geo
 from cosim.errors import InputError
 from cosim.flight import Flight, Truth, TruthBlock, cached_truth, concat_blocks, increments_at
 from cosim.installation import imu_mounts, structural_to_body_m
@@ -32,8 +33,13 @@ from cosim.nav.integrity import IntegrityEpoch, IntegrityMonitor
 from cosim.nav.navigator import Navigator
 from cosim.nav.params import NavigatorParams, initial_state_from_truth
 from cosim.scenario import Scenario
-from cosim.sensors.gbas import GbasEmulator, GbasGeometry
+from cosim.sensors.gbas import GbasEmulator
 from cosim.sensors.imu import ImuArray, ImuSamples
+from cosim.series import PER_RUN as PER_RUN
+from cosim.series import Clock as Clock
+from cosim.series import GbasFixes as GbasFixes
+from cosim.series import Recorder, form_series, other_method
+from cosim.series import Series as Series
 
 Array = NDArray[np.float64]
 
@@ -41,132 +47,6 @@ Array = NDArray[np.float64]
 def cache_dir() -> Path:
     """Where flown truths are cached (``$COSIM_CACHE_DIR``, default ``~/.cache/cosim``)."""
     return Path(os.environ.get("COSIM_CACHE_DIR", Path.home() / ".cache" / "cosim"))
-
-
-@dataclass(frozen=True)
-class Clock:
-    """The loop's time grid: IMU samples, output epochs and GBAS epochs, as sample indices."""
-
-    imu_rate_hz: float
-    n_samples: int  # T = duration · rate + 1
-    epoch_every: int  # IMU intervals per output epoch
-    gbas_every: int  # output epochs per GBAS epoch
-
-    @classmethod
-    def from_scenario(cls, sc: Scenario) -> Clock:
-        rate = sc.imu.rate_hz
-        per_epoch = rate / sc.navigator.output_rate_hz
-        per_gbas = sc.navigator.output_rate_hz / sc.gbas.update_rate_hz
-        if abs(per_epoch - round(per_epoch)) > 1e-9 or abs(per_gbas - round(per_gbas)) > 1e-9:
-            raise ValueError(  # scenario.py refuses such a scenario; this is API misuse
-                f"{sc.scenario.name}: imu.rate_hz = {rate:g} must be a whole multiple of "
-                f"navigator.output_rate_hz = {sc.navigator.output_rate_hz:g}, and that of "
-                f"gbas.update_rate_hz = {sc.gbas.update_rate_hz:g}"
-            )
-        return cls(
-            rate, int(round(sc.scenario.duration_s * rate)) + 1, round(per_epoch), round(per_gbas)
-        )
-
-    @property
-    def dt_s(self) -> float:
-        return 1.0 / self.imu_rate_hz
-
-    @property
-    def epoch_samples(self) -> NDArray[np.int64]:
-        """Sample index of each output epoch, from 0 to the last whole epoch."""
-        return np.arange(0, self.n_samples, self.epoch_every)
-
-    @property
-    def epoch_t_s(self) -> Array:
-        """Time of each output epoch [s]: its sample index times the IMU interval, as the
-        truth's ``t_s`` (so the monitor, the series and the truth share one clock)."""
-        return np.asarray(self.epoch_samples * self.dt_s, dtype=np.float64)
-
-    @property
-    def gbas_samples(self) -> NDArray[np.int64]:
-        return self.epoch_samples[:: self.gbas_every]
-
-
-PER_RUN = {"per_run": True}  # metadata of a Series field whose first axis is the run axis
-
-
-@dataclass(frozen=True)
-class Series:
-    """What the loop records at each output epoch ``E`` for ``R`` runs (errors: estimate − truth).
-
-    Fields with a leading ``(R, …)`` are per run (:meth:`take`, :meth:`concat` select and join
-    runs); the others (``t_s``, the GBAS availability and alert limits, the GBAS geometry, the
-    other method's name) are shared by the runs. ``err_xtrack_m`` is the error right of the FAS
-    course; ``err_vert_m = −err_d``.
-    """
-
-    runs: NDArray[np.int64] = field(metadata=PER_RUN)
-    t_s: Array  # (E,) Clock.epoch_t_s
-    lat_rad: Array = field(metadata=PER_RUN)  # (R, E)
-    lon_rad: Array = field(metadata=PER_RUN)
-    h_m: Array = field(metadata=PER_RUN)
-    v_n_mps: Array = field(metadata=PER_RUN)  # (R, E, 3)
-    euler_rad: Array = field(metadata=PER_RUN)  # (R, E, 3)
-    err_ned_m: Array = field(metadata=PER_RUN)  # (R, E, 3)
-    err_v_n_mps: Array = field(metadata=PER_RUN)  # (R, E, 3)
-    err_xtrack_m: Array = field(metadata=PER_RUN)  # (R, E)
-    sigma_ned_m: Array = field(metadata=PER_RUN)  # (R, E, 3)
-    gbas_available: NDArray[np.bool_]  # (E,) a fix was used at the last GBAS epoch
-    vpl_m: Array = field(metadata=PER_RUN)  # (R, E)
-    lpl_m: Array = field(metadata=PER_RUN)
-    val_m: Array  # (E,)
-    lal_m: Array
-    vpl_alert: NDArray[np.bool_] = field(metadata=PER_RUN)  # (R, E)
-    lpl_alert: NDArray[np.bool_] = field(metadata=PER_RUN)
-    excluded_imu: NDArray[np.int64] = field(metadata=PER_RUN)  # (R, E), −1 none
-    fdi_alarm_s: Array = field(metadata=PER_RUN)  # (R,) first FDI alarm time, NaN none
-    # against the FAS (above the glide path, right of the course): total system error (the truth)
-    # and the deviations the guidance sees from the estimate; FTE = est dev, NSE = TSE − FTE
-    tse_vert_m: Array = field(metadata=PER_RUN)  # (R, E)
-    tse_xtrack_m: Array = field(metadata=PER_RUN)
-    est_dev_vert_m: Array = field(metadata=PER_RUN)  # (R, E)
-    est_dev_xtrack_m: Array = field(metadata=PER_RUN)
-    # the other coasting-PL method ([integrity] method "ekf" <-> "analytic"), for the comparison
-    other_method: str
-    vpl_other_m: Array = field(metadata=PER_RUN)  # (R, E)
-    lpl_other_m: Array = field(metadata=PER_RUN)
-    # the airborne INS monitor of the GBAS fix ([integrity] ins_monitor): per epoch the fix was
-    # there and kept out, the test ratios (statistic / threshold, NaN where not tested); per run
-    # the first alarm [s] and the counts of tests and alarms (per fix, window)
-    fix_excluded: NDArray[np.bool_] = field(metadata=PER_RUN)  # (R, E)
-    fix_test_ratio: Array = field(metadata=PER_RUN)  # (R, E)
-    window_test_ratio: Array = field(metadata=PER_RUN)  # (R, E)
-    ins_detect_s: Array = field(metadata=PER_RUN)  # (R,)
-    ins_tests: NDArray[np.int64] = field(
-        metadata=PER_RUN
-    )  # (R, 4): tests, alarms, window tests, window alarms
-    gbas: GbasGeometry  # at the J GBAS epochs, shared by the runs
-    gbas_err_ned_m: Array = field(
-        metadata=PER_RUN
-    )  # (R, J, 3) fix − truth antenna, NaN where no fix
-
-    @property
-    def err_vert_m(self) -> Array:
-        return -self.err_ned_m[..., 2]
-
-    def take(self, idx: ArrayLike | slice) -> Series:
-        """The runs at positions ``idx`` (an index array or slice over the run axis)."""
-        i = idx if isinstance(idx, slice) else np.asarray(idx)
-        taken: dict[str, Any] = {f.name: getattr(self, f.name)[i] for f in _PER_RUN_FIELDS}
-        return replace(self, **taken)
-
-    @classmethod
-    def concat(cls, parts: list[Series]) -> Series:
-        """The runs of ``parts`` one after the other (the shared fields are the first part's)."""
-        if not parts:
-            raise ValueError("Series.concat: no parts")
-        joined: dict[str, Any] = {
-            f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in _PER_RUN_FIELDS
-        }
-        return replace(parts[0], **joined)
-
-
-_PER_RUN_FIELDS = tuple(f for f in fields(Series) if f.metadata.get("per_run"))
 
 
 def _antenna_positions(
@@ -216,17 +96,6 @@ class Installed:
     def antenna_b_m(self, cg_structural_m: Array) -> Array:
         """(3,) the antenna from the CG, body axes [m]."""
         return structural_to_body_m(self.antenna_structural_m, cg_structural_m)
-
-
-@dataclass(frozen=True)
-class GbasFixes:
-    """The GBAS output of a batch: geometry shared by the runs, fixes per run ``(R, J)``."""
-
-    geometry: GbasGeometry
-    err_ned_m: Array  # (R, J, 3), NaN where unavailable
-    lat_rad: Array  # (R, J)
-    lon_rad: Array
-    h_m: Array
 
 
 def gbas_fixes(sc: Scenario, truth: Truth, clock: Clock, runs: NDArray[np.int64]) -> GbasFixes:
@@ -314,7 +183,7 @@ def _make_stages(sc: Scenario, truth: TruthBlock, runs: NDArray[np.int64]) -> St
 
 
 def _monitor_fixes(
-    stages: Stages, rec: _Recorder, e: int, t_s: float, fix: tuple[Array, Array, Array, Array]
+    stages: Stages, rec: Recorder, e: int, t_s: float, fix: tuple[Array, Array, Array, Array]
 ) -> NDArray[np.bool_]:
     """The INS monitor's tests of this epoch's fixes against the navigator's prediction;
     returns which runs use their fix (and records the tests)."""
@@ -327,52 +196,6 @@ def _monitor_fixes(
     rec.fix_excluded[:, e], rec.fix_ratio[:, e] = out.excluded, out.ratio
     rec.window_ratio[:, e] = out.window_ratio
     return out.use
-
-
-def other_method(sc: Scenario) -> str:
-    """The coasting-PL method the scenario did not choose (recorded beside it)."""
-    return "analytic" if sc.integrity.method == "ekf" else "ekf"
-
-
-class _Recorder:
-    """Preallocated per-epoch records of the batch (errors are formed after the loop)."""
-
-    def __init__(self, n_runs: int, E: int) -> None:
-        self.lat, self.lon, self.h = (
-            np.empty((n_runs, E)),
-            np.empty((n_runs, E)),
-            np.empty((n_runs, E)),
-        )
-        self.v, self.q, self.sigma = (
-            np.empty((n_runs, E, 3)),
-            np.empty((n_runs, E, 4)),
-            np.empty((n_runs, E, 3)),
-        )
-        self.vpl, self.lpl = np.empty((n_runs, E)), np.empty((n_runs, E))
-        self.vpl_other, self.lpl_other = np.empty((n_runs, E)), np.empty((n_runs, E))
-        self.vpl_alert, self.lpl_alert = np.empty((n_runs, E), bool), np.empty((n_runs, E), bool)
-        self.excluded = np.full((n_runs, E), -1, np.int64)
-        self.fdi_alarm_s = np.full(n_runs, np.nan)
-        self.fix_excluded = np.zeros((n_runs, E), bool)
-        self.fix_ratio, self.window_ratio = (
-            np.full((n_runs, E), np.nan),
-            np.full((n_runs, E), np.nan),
-        )
-
-    def put_fdi(self, e: int, fdi: FdiState, t_s: float) -> None:
-        """The IMU the FDI isolated by epoch ``e`` and the first alarm times (at ``t_s``)."""
-        self.excluded[:, e] = fdi.isolated_imu
-        new = np.isnan(self.fdi_alarm_s) & fdi.alarm
-        self.fdi_alarm_s[new] = t_s
-
-    def put(self, e: int, stages: Stages, integ: IntegrityEpoch, other: IntegrityEpoch) -> None:
-        st = stages.nav.state
-        self.lat[:, e], self.lon[:, e], self.h[:, e] = st.lat_rad, st.lon_rad, st.h_m
-        self.v[:, e], self.q[:, e] = st.v_n_mps, st.q_nb
-        self.sigma[:, e] = stages.nav.sigma_ned_m
-        self.vpl[:, e], self.lpl[:, e] = integ.vpl_m, integ.lpl_m
-        self.vpl_alert[:, e], self.lpl_alert[:, e] = integ.vpl_alert, integ.lpl_alert
-        self.vpl_other[:, e], self.lpl_other[:, e] = other.vpl_m, other.lpl_m
 
 
 EpochHook = Callable[
@@ -426,7 +249,7 @@ def simulate(
     if guidance is not None:
         guidance.nav = stages.nav
     epochs, epoch_t = clock.epoch_samples, clock.epoch_t_s
-    rec = _Recorder(runs.size, epochs.size)
+    rec = Recorder(runs.size, epochs.size)
     bar = _progress(progress, sc.scenario.duration_s)
     samples = None
     blk = source.first
@@ -469,7 +292,7 @@ def simulate(
         bar.update(sc.scenario.duration_s - bar.n)
         bar.close()
     flown = source.flown()
-    return _series(sc, flown, clock, runs, rec, fixes, stages.fix_monitor), flown
+    return form_series(sc, flown, clock, runs, rec, fixes, stages.fix_monitor), flown
 
 
 class NavPositionSource:
@@ -543,67 +366,6 @@ def _progress(enabled: bool, total_s: float) -> Any:
         desc="flying",
         leave=False,
         bar_format=("{desc} {bar} {n:.0f}/{total:.0f} s [{elapsed}<{remaining}]"),
-    )
-
-
-def _series(
-    sc: Scenario,
-    truth: TruthBlock,
-    clock: Clock,
-    runs: NDArray[np.int64],
-    rec: _Recorder,
-    fixes: GbasFixes,
-    fm: FixMonitor | None = None,
-) -> Series:
-    """Errors against the truth, formed once for the whole batch."""
-    g = fixes.geometry
-    idx = clock.epoch_samples
-    err_ned = geo.lla_to_ned(
-        rec.lat, rec.lon, rec.h, truth.lat_rad[idx], truth.lon_rad[idx], truth.h_m[idx]
-    )
-    fas = approach.Fas.from_config(sc.approach)
-    dev_true = approach.deviations(fas, truth.lat_rad[idx], truth.lon_rad[idx], truth.h_m[idx])
-    dev_est = approach.deviations(fas, rec.lat, rec.lon, rec.h)
-    course = fas.course_rad
-    u_right = np.array([-np.sin(course), np.cos(course), 0.0])
-    gbas_avail = np.repeat(g.available, clock.gbas_every)[: idx.size]
-    val = np.repeat(g.val_m, clock.gbas_every)[: idx.size]
-    lal = np.repeat(g.lal_m, clock.gbas_every)[: idx.size]
-    return Series(
-        runs=runs,
-        t_s=clock.epoch_t_s,
-        lat_rad=rec.lat,
-        lon_rad=rec.lon,
-        h_m=rec.h,
-        v_n_mps=rec.v,
-        euler_rad=np.stack(geo.quat_to_euler(rec.q), axis=-1),
-        err_ned_m=err_ned,
-        err_v_n_mps=rec.v - truth.v_n_mps[idx],
-        err_xtrack_m=err_ned @ u_right,
-        sigma_ned_m=rec.sigma,
-        gbas_available=gbas_avail,
-        vpl_m=rec.vpl,
-        lpl_m=rec.lpl,
-        val_m=val,
-        lal_m=lal,
-        vpl_alert=rec.vpl_alert,
-        lpl_alert=rec.lpl_alert,
-        excluded_imu=rec.excluded,
-        fdi_alarm_s=rec.fdi_alarm_s,
-        tse_vert_m=np.broadcast_to(dev_true.vert_dev_m, rec.lat.shape).copy(),
-        tse_xtrack_m=np.broadcast_to(dev_true.xtrack_dev_m, rec.lat.shape).copy(),
-        est_dev_vert_m=dev_est.vert_dev_m,
-        est_dev_xtrack_m=dev_est.xtrack_dev_m,
-        other_method=other_method(sc),
-        vpl_other_m=rec.vpl_other,
-        lpl_other_m=rec.lpl_other,
-        fix_excluded=rec.fix_excluded,
-        fix_test_ratio=rec.fix_ratio,
-        window_test_ratio=rec.window_ratio,
-        ins_detect_s=(np.full(runs.size, np.nan) if fm is None else fm.detect_s.copy()),
-        ins_tests=(np.zeros((runs.size, 4), np.int64) if fm is None else fm.counts()),
-        gbas=fixes.geometry,
-        gbas_err_ned_m=fixes.err_ned_m,
     )
 
 

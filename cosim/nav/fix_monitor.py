@@ -44,13 +44,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.stats import chi2, norm
 
 from cosim.approach import Fas
+
+if TYPE_CHECKING:
+    from cosim.scenario import Scenario
 
 Array = NDArray[np.float64]
 
@@ -113,7 +116,7 @@ class FixMonitorParams:
     gpa_rad: float
 
     @classmethod
-    def from_scenario(cls, scenario: Any) -> FixMonitorParams:
+    def from_scenario(cls, scenario: Scenario) -> FixMonitorParams:
         """From ``[integrity] ins_monitor_*``, ``[gbas] update_rate_hz`` and ``[approach]``."""
         g = scenario.integrity
         fas = Fas.from_config(scenario.approach)
