@@ -6,7 +6,10 @@ aligned MEMS IMUs with the paper's Table I errors in corrected units, GBAS GAD B
 reference receivers), so a section or key left out takes the paper's or the standard's value.
 
 Bad input raises :class:`cosim.errors.InputError` with one line naming the file, the field path,
-the value and what is allowed (the command line exits with status 2).
+the value and what is allowed (the command line exits with status 2). The sections' schemas are
+``cosim.scenario_sections`` (importable from here); this module assembles them, checks what
+spans sections (the loop's clock, outages and threats against the duration) and reads and
+writes scenario files.
 """
 
 from __future__ import annotations
@@ -24,7 +27,6 @@ from typing import Any, Literal, get_args
 
 from pydantic import (
     BaseModel,
-    ConfigDict,
     Field,
     ValidationError,
     ValidationInfo,
@@ -32,11 +34,6 @@ from pydantic import (
     model_validator,
 )
 
-from cosim.authorities import (
-    PAPER_FIG1_B1_0_SIGMA_MPS2,
-    PAPER_TABLE_I,
-    PAPER_TEXT_ACCEL_GM_SIGMA_MG,
-)
 from cosim.errors import CosimError, InputError
 from cosim.installation import (
     CO_LOCATED,
@@ -47,14 +44,24 @@ from cosim.installation import (
     looks_like_path,
     resolve_model_dir,
 )
-from cosim.scenario_threats import THREAT_KINDS, Threat, check_threats_fit
+from cosim.scenario_sections import AccelErrors as AccelErrors
+from cosim.scenario_sections import ApproachConfig as ApproachConfig
+from cosim.scenario_sections import CampaignConfig as CampaignConfig
+from cosim.scenario_sections import CampaignConfiguration as CampaignConfiguration
+from cosim.scenario_sections import EnvironmentConfig as EnvironmentConfig
+from cosim.scenario_sections import FusionConfig as FusionConfig
+from cosim.scenario_sections import GbasConfig as GbasConfig
+from cosim.scenario_sections import GyroErrors as GyroErrors
+from cosim.scenario_sections import ImuConfig as ImuConfig
+from cosim.scenario_sections import ImuFault as ImuFault
+from cosim.scenario_sections import IntegrityConfig as IntegrityConfig
+from cosim.scenario_sections import NavigatorConfig as NavigatorConfig
+from cosim.scenario_sections import Outage as Outage
+from cosim.scenario_sections import TelemetryConfig as TelemetryConfig
+from cosim.scenario_sections import _Section
+from cosim.scenario_threats import THREAT_KINDS, check_threats_fit
 
 DEFAULT_SCENARIO = "edve-rwy26"
-
-
-class _Section(BaseModel):
-    # every number finite: TOML's inf and nan are refused here, not deep inside a stage
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class ScenarioMeta(_Section):
@@ -72,28 +79,6 @@ class ScenarioMeta(_Section):
         if v.tzinfo is None:
             raise ValueError("must carry a timezone, e.g. 2009-11-27T10:00:00Z")
         return v.astimezone(UTC)
-
-
-class ApproachConfig(_Section):
-    """``[approach]``: the FAS data block (Annex 10 Att. D Table D-1) of the approach flown.
-
-    Defaults: EDVE runway 26 threshold (OurAirports runways.csv, docs/references.md) as LTP, the runway 08 end as FPAP;
-    heights ellipsoidal = MSL elevation 87.8 m + geoid undulation ≈ 40 m (EGM96, approximate [U]).
-    """
-
-    airport: str = "EDVE"
-    runway: str = "26"
-    ltp_lat_deg: float = Field(52.320297, ge=-90.0, le=90.0)
-    ltp_lon_deg: float = Field(10.575681, ge=-180.0, le=180.0)
-    ltp_h_m: float = Field(127.8, ge=-512.0, le=6041.5)
-    fpap_lat_deg: float = Field(52.318401, ge=-90.0, le=90.0)
-    fpap_lon_deg: float = Field(10.542100, ge=-180.0, le=180.0)
-    glide_path_angle_deg: float = Field(3.0, gt=0.0, le=7.0)
-    tch_m: float = Field(15.0, ge=0.0, le=1638.35)
-    course_width_m: float = Field(105.0, ge=80.0, le=143.75)
-    fasval_m: float = Field(10.0, gt=0.0, le=25.4)
-    faslal_m: float = Field(40.0, gt=0.0, le=50.8)
-    geoid_undulation_m: float = Field(40.0, ge=-120.0, le=120.0)
 
 
 class AircraftConfig(_Section):
@@ -173,338 +158,6 @@ def resolved_installation(model: str, overrides: dict[str, Any]) -> Installation
 @lru_cache(maxsize=64)
 def _resolved(directory: str, overrides_json: str) -> Installation:
     return load_installation(Path(directory), json.loads(overrides_json))
-
-
-class EnvironmentConfig(_Section):
-    """``[environment]``: steady wind, turbulence and a discrete gust."""
-
-    wind_from_deg: float = Field(0.0, ge=0.0, lt=360.0)
-    wind_speed_kt: float = Field(0.0, ge=0.0, le=60.0)
-    turbulence: Literal["none", "light", "moderate", "severe"] = "none"
-    turbulence_model: Literal["milspec", "tustin"] = "milspec"
-    gust_speed_kt: float = Field(0.0, ge=0.0, le=40.0)
-    gust_start_s: float = Field(0.0, ge=0.0)
-    gust_duration_s: float = Field(0.0, ge=0.0)
-    turbulence_seed: int = Field(0, ge=0, le=2**31 - 1)  # JSBSim's turbulence random stream
-
-    @model_validator(mode="after")
-    def _gust_has_a_duration(self) -> EnvironmentConfig:
-        if self.gust_speed_kt > 0.0 and self.gust_duration_s <= 0.0:
-            raise ValueError("a gust (gust_speed_kt > 0) needs gust_duration_s > 0")
-        return self
-
-
-class GyroErrors(_Section):
-    """``[imu.gyro]``: eq. (1)–(2) per axis; defaults the paper's Table I (``cosim.authorities``).
-    The GM sigma is the stationary std."""
-
-    noise_density_dps_rthz: float = Field(PAPER_TABLE_I.gyro_noise_density_dps_rthz, ge=0.0)
-    gm_sigma_dph: float = Field(PAPER_TABLE_I.gyro_gm_sigma_dph, ge=0.0)
-    gm_tau_s: float = Field(PAPER_TABLE_I.gyro_gm_tau_s, gt=0.0)
-    bias_sigma_dph: float = Field(0.0, ge=0.0)
-    scale_factor_sigma_ppm: float = Field(0.0, ge=0.0)
-    misalignment_sigma_mrad: float = Field(0.0, ge=0.0)
-    quantum_rad: float = Field(0.0, ge=0.0)
-    saturation_dps: float | None = Field(None, gt=0.0)
-
-
-class AccelErrors(_Section):
-    """``[imu.accel]``: eq. (1)–(2) per axis; defaults the paper's Table I, the GM sigma its
-    text's 1.2 mg (2.4 mg in the table; ``cosim.authorities``)."""
-
-    noise_density_mg_rthz: float = Field(PAPER_TABLE_I.accel_noise_density_mg_rthz, ge=0.0)
-    gm_sigma_mg: float = Field(PAPER_TEXT_ACCEL_GM_SIGMA_MG, ge=0.0)
-    gm_tau_s: float = Field(PAPER_TABLE_I.accel_gm_tau_s, gt=0.0)
-    bias_sigma_mg: float = Field(0.0, ge=0.0)
-    scale_factor_sigma_ppm: float = Field(0.0, ge=0.0)
-    misalignment_sigma_mrad: float = Field(0.0, ge=0.0)
-    quantum_mps: float = Field(0.0, ge=0.0)
-    saturation_g: float | None = Field(None, gt=0.0)
-
-
-class ImuFault(_Section):
-    """``[[imu.faults]]``: a fault injected on one axis of one sensor of one IMU.
-
-    ``step``: constant offset ``magnitude``; ``ramp``: grows by ``magnitude`` per second;
-    ``noise``: extra white noise of std ``magnitude`` per sample; ``stuck``: output frozen.
-    The magnitude is ``magnitude_dph`` for a gyro, ``magnitude_mg`` for an accelerometer.
-    """
-
-    imu: int = Field(ge=0)
-    sensor: Literal["gyro", "accel"]
-    axis: Literal["x", "y", "z"]
-    kind: Literal["step", "ramp", "stuck", "noise"]
-    start_s: float = Field(ge=0.0)
-    duration_s: float | None = Field(None, gt=0.0)
-    magnitude_dph: float | None = None
-    magnitude_mg: float | None = None
-
-    @model_validator(mode="after")
-    def _magnitude_matches_sensor(self) -> ImuFault:
-        want = "magnitude_dph" if self.sensor == "gyro" else "magnitude_mg"
-        other = "magnitude_mg" if self.sensor == "gyro" else "magnitude_dph"
-        if getattr(self, other) is not None:
-            raise ValueError(f"a {self.sensor} fault takes {want}, not {other}")
-        if self.kind != "stuck" and getattr(self, want) is None:
-            raise ValueError(f"a {self.kind} fault on a {self.sensor} needs {want}")
-        return self
-
-
-class ImuConfig(_Section):
-    """``[imu]``: the IMU array — how many, how mounted, how fast, how bad."""
-
-    count: int = Field(3, ge=1, le=12)
-    mounting: str = "aligned"
-    mounting_euler_deg: list[tuple[float, float, float]] | None = None
-    rate_hz: float = Field(100.0, ge=10.0, le=2000.0)
-    gyro: GyroErrors = GyroErrors()
-    accel: AccelErrors = AccelErrors()
-    faults: list[ImuFault] = []
-
-    @field_validator("mounting")
-    @classmethod
-    def _known_mounting(cls, v: str) -> str:
-        allowed = ("single", "aligned", "orthogonal-3", "tetrahedral", "custom")
-        if v not in allowed:
-            raise ValueError(f"must be one of {', '.join(allowed)}")
-        return v
-
-    @model_validator(mode="after")
-    def _consistent(self) -> ImuConfig:
-        rows = self.mounting_euler_deg
-        if rows is not None and len(rows) != self.count:
-            raise ValueError(
-                f"mounting_euler_deg has {len(rows)} rows for count = {self.count} IMUs"
-            )
-        if self.mounting == "custom" and self.mounting_euler_deg is None:
-            raise ValueError("mounting = 'custom' needs mounting_euler_deg (one row per IMU)")
-        preset_count = {"single": 1, "orthogonal-3": 3}.get(self.mounting)
-        if preset_count is not None and self.count != preset_count:
-            raise ValueError(
-                f"mounting = '{self.mounting}' has {preset_count} IMU(s), count = {self.count}"
-            )
-        if self.mounting == "tetrahedral" and self.count > 4:
-            raise ValueError(f"mounting = 'tetrahedral' has at most 4 IMUs, count = {self.count}")
-        for i, f in enumerate(self.faults):
-            if f.imu >= self.count:
-                raise ValueError(
-                    f"faults[{i}].imu = {f.imu} does not exist: IMUs are 0..{self.count - 1}"
-                )
-        return self
-
-
-class FusionConfig(_Section):
-    """``[fusion]``: how the K IMUs are combined, and redundancy-based fault detection."""
-
-    method: Literal["auto", "average", "least_squares"] = "auto"
-    fdi: bool = True
-    fdi_p_false_alarm: float = Field(1e-6, gt=0.0, lt=0.5)
-    # 1 s: a 10 sigma_GM accelerometer step is caught within 1 s in >= 99 % (tests/nav)
-    fdi_window_s: float = Field(1.0, gt=0.0, le=10.0)
-    # parity test every interval on the window mean minus the mean of the baseline before it
-    fdi_test_interval_s: float = Field(0.1, gt=0.0, le=10.0)
-    fdi_baseline_s: float = Field(10.0, gt=0.0, le=600.0)
-
-    @model_validator(mode="after")
-    def _fdi_windows(self) -> FusionConfig:
-        for name in ("fdi_window_s", "fdi_baseline_s"):
-            n = getattr(self, name) / self.fdi_test_interval_s
-            if abs(n - round(n)) > 1e-6 or round(n) < 1:
-                raise ValueError(
-                    f"{name} = {getattr(self, name)!r} must be a whole multiple of "
-                    f"fdi_test_interval_s = {self.fdi_test_interval_s!r}"
-                )
-        return self
-
-
-class Outage(_Section):
-    """``[[gbas.outages]]``: no GBAS fix for ``duration_s`` from a time, a height or a distance."""
-
-    start_s: float | None = Field(None, ge=0.0)
-    at_height_m: float | None = Field(None, ge=0.0)
-    at_distance_m: float | None = Field(None, ge=0.0)
-    duration_s: float = Field(gt=0.0)
-
-    @model_validator(mode="after")
-    def _one_start(self) -> Outage:
-        given = [
-            k for k in ("start_s", "at_height_m", "at_distance_m") if getattr(self, k) is not None
-        ]
-        if len(given) != 1:
-            raise ValueError("give exactly one of start_s, at_height_m, at_distance_m")
-        return self
-
-
-class GbasConfig(_Section):
-    """``[gbas]``: ground station, airborne equipment and error model (Annex 10 App. B 3.6.5)."""
-
-    gad: Literal["A", "B", "C"] = "B"
-    aad: Literal["A", "B"] = "B"
-    reference_receivers: int = Field(3, ge=2, le=4)
-    k_ffmd: float | None = Field(None, gt=0.0)
-    k_md: float | None = Field(None, gt=0.0)
-    mask_deg: float = Field(5.0, ge=0.0, le=30.0)
-    update_rate_hz: float = Field(2.0, gt=0.0, le=10.0)
-    sigma_vig_mm_per_km: float = Field(4.0, ge=0.0, le=25.5)
-    smoothing_time_s: float = Field(100.0, gt=0.0)
-    tropo_refractivity: float = Field(379.0, ge=16.0, le=781.0)
-    tropo_scale_height_m: float = Field(8300.0, ge=0.0, le=25500.0)
-    tropo_sigma_refractivity: float = Field(10.0, ge=0.0, le=255.0)
-    constellation: str = "mops-24"
-    error_fraction: float = Field(0.7, gt=0.0, le=1.0)
-    # correlation time of the true smoothed pseudorange errors (first-order Gauss-Markov); the
-    # default is the 100 s carrier-smoothing constant that makes them correlated (App. B 3.6.5.1)
-    error_tau_s: float = Field(100.0, gt=0.0, le=3600.0)
-    reference_lat_deg: float = Field(52.319167, ge=-90.0, le=90.0)
-    reference_lon_deg: float = Field(10.558889, ge=-180.0, le=180.0)
-    reference_h_m: float = Field(132.0, ge=-512.0, le=6041.5)
-    # the default scenario's one 10 s outage; a scenario's own [[gbas.outages]] replace it (all of
-    # them: the list is not merged), and ``outages = []`` flies without one
-    outages: list[Outage] = [Outage(start_s=200.0, duration_s=10.0)]
-    # GBAS faults flown (ranging, ionospheric front, reference receiver): cosim.scenario_threats
-    threats: list[Threat] = []
-
-
-class NavigatorConfig(_Section):
-    """``[navigator]``: the loosely coupled error-state EKF and its initialisation."""
-
-    covariance_rate_hz: float = Field(10.0, gt=0.0, le=1000.0)
-    output_rate_hz: float = Field(10.0, gt=0.0, le=100.0)
-    gate_probability: float = Field(0.9999, gt=0.5, lt=1.0)
-    init_pos_sigma_m: float = Field(1.0, ge=0.0)
-    init_vel_sigma_mps: float = Field(0.1, ge=0.0)
-    init_att_sigma_deg: tuple[float, float, float] = (0.05, 0.05, 0.2)
-    # GBAS fix errors as the filter models them: Gauss–Markov with the 100 s carrier-smoothing
-    # time (Annex 10 App. B 3.6.5.1); 0 treats the 2 Hz fixes as white (the 15-state filter)
-    fix_error_tau_s: float = Field(100.0, ge=0.0, le=3600.0)
-
-
-class IntegrityConfig(_Section):
-    """``[integrity]``: protection-level method while coasting and the alert limits."""
-
-    method: Literal["ekf", "analytic"] = "ekf"
-    alert_limits: Literal["cat1", "fixed"] = "cat1"
-    val_m: float = Field(10.0, gt=0.0)
-    lal_m: float = Field(40.0, gt=0.0)
-    # analytic method: one accelerometer's b1 at the start of a coast, N(0, σ²) (paper Fig. 1),
-    # and the velocity error then (the paper assumes 0)
-    analytic_b1_0_sigma_mps2: float = Field(PAPER_FIG1_B1_0_SIGMA_MPS2, ge=0.0, le=1.0)
-    analytic_v0_sigma_mps: float = Field(0.0, ge=0.0, le=10.0)
-    # the airborne INS monitor of the GBAS fix (cosim.nav.fix_monitor): each fix's innovation
-    # against the INS prediction, and the sum over the last window_s (0: no window test), tested
-    # at this false-alarm probability per test; a detection excludes GBAS for the rest of the
-    # approach (exclude = false: observe only)
-    ins_monitor: bool = False
-    ins_monitor_test: Literal["vertical", "vertical-lateral", "chi2"] = "vertical"
-    ins_monitor_p_false_alarm: float = Field(1e-7, gt=0.0, lt=0.5)
-    ins_monitor_window_s: float = Field(5.0, ge=0.0, le=120.0)
-    ins_monitor_exclude: bool = True
-
-
-class CampaignConfiguration(_Section):
-    """One IMU configuration of a campaign (``[[campaign.configurations]]``)."""
-
-    name: str
-    imu_count: int = Field(ge=1, le=12)
-    mounting: str = "aligned"
-    mounting_euler_deg: list[tuple[float, float, float]] | None = None  # mounting = "custom"
-
-    @field_validator("name")
-    @classmethod
-    def _plain_name(cls, v: str) -> str:
-        if not v or not all(c.isalnum() or c in "-_." for c in v):
-            raise ValueError("must be a non-empty name of letters, digits, '-', '_' or '.'")
-        return v
-
-    @model_validator(mode="after")
-    def _rows_match(self) -> CampaignConfiguration:
-        rows = self.mounting_euler_deg
-        if rows is not None and len(rows) != self.imu_count:
-            raise ValueError(f"mounting_euler_deg has {len(rows)} rows for {self.imu_count} IMUs")
-        return self
-
-
-class CampaignConfig(_Section):
-    """``[campaign]``: the Monte-Carlo sweep (paper section IV).
-
-    Cells are configurations × outage durations, plus one free-inertial cell per configuration
-    (one ``free_inertial_s`` outage, paper Fig. 3). The outage starts at ``outage_start_s``,
-    ``outage_at_height_m`` (above the LTP), ``outage_at_distance_m`` (to go to the LTP) or at each
-    of ``outage_starts_s`` (one outage per start in every run); none given: where the scenario's
-    first ``[[gbas.outages]]`` starts. ``seed`` (default: ``[scenario] seed``) makes run ``i`` use
-    the same random streams in every cell (common random numbers).
-    """
-
-    configurations: list[CampaignConfiguration] = [
-        CampaignConfiguration(name="single", imu_count=1),
-        CampaignConfiguration(name="orthogonal-3", imu_count=3),
-    ]
-    outage_durations_s: list[float] = [1.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]
-    outage_start_s: float | None = Field(None, ge=0.0)
-    outage_at_height_m: float | None = Field(None, ge=0.0)
-    outage_at_distance_m: float | None = Field(None, ge=0.0)
-    outage_starts_s: list[float] | None = None
-    free_inertial_s: float = Field(60.0, ge=0.0, le=600.0)  # 0: no free-inertial cell
-    runs: int = Field(100, ge=1)
-    chunk_runs: int = Field(250, ge=1)
-    seed: int | None = Field(None, ge=0)
-    # a duration counts as bridged when at least this fraction of runs keep PL ≤ AL throughout
-    bridged_min_fraction: float = Field(0.95, gt=0.0, le=1.0)
-    # "vertical": VPL ≤ VAL (the paper, section III and Fig. 6-7); "both": and LPL ≤ LAL
-    bridged_criterion: Literal["vertical", "both"] = "vertical"
-    bootstrap_samples: int = Field(2000, ge=100, le=100000)  # for the claims' 95 % intervals
-
-    @field_validator("outage_durations_s")
-    @classmethod
-    def _positive(cls, v: list[float]) -> list[float]:
-        if not v or min(v) <= 0:
-            raise ValueError("must be a non-empty list of positive durations")
-        if len(set(v)) != len(v):
-            raise ValueError("must not repeat a duration")
-        return v
-
-    @field_validator("outage_starts_s")
-    @classmethod
-    def _starts(cls, v: list[float] | None) -> list[float] | None:
-        if v is not None and (not v or min(v) < 0 or sorted(v) != v or len(set(v)) != len(v)):
-            raise ValueError("must be a non-empty, increasing list of start times ≥ 0 s")
-        return v
-
-    @model_validator(mode="after")
-    def _one_start_and_unique_names(self) -> CampaignConfig:
-        starts = ("outage_start_s", "outage_at_height_m", "outage_at_distance_m", "outage_starts_s")
-        given = [k for k in starts if getattr(self, k) is not None]
-        if len(given) > 1:
-            raise ValueError(f"give at most one of {', '.join(starts)} (got {', '.join(given)})")
-        names = [c.name for c in self.configurations]
-        if not names or len(set(names)) != len(names):
-            raise ValueError(f"configurations need distinct names, got {names}")
-        return self
-
-
-class TelemetryConfig(_Section):
-    """``[telemetry]``: MAVLink identity, message rates [Hz] and signing."""
-
-    system_id: int = Field(1, ge=1, le=255)
-    component_id: int = Field(1, ge=1, le=255)
-    heartbeat_hz: float = Field(1.0, ge=0.0)
-    system_time_hz: float = Field(1.0, ge=0.0)
-    global_position_hz: float = Field(10.0, ge=0.0)
-    attitude_hz: float = Field(10.0, ge=0.0)
-    attitude_quaternion_hz: float = Field(10.0, ge=0.0)
-    gps_raw_hz: float = Field(2.0, ge=0.0)
-    highres_imu_hz: float = Field(10.0, ge=0.0)
-    estimator_status_hz: float = Field(2.0, ge=0.0)
-    integrity_hz: float = Field(2.0, ge=0.0)
-    signing_key_file: str | None = None
-    run: int = Field(0, ge=0)
-
-    @field_validator("*")
-    @classmethod
-    def _finite_rate(cls, v: Any, info: Any) -> Any:
-        if info.field_name.endswith("_hz") and not (math.isfinite(v) and v <= 1000.0):
-            raise ValueError("must be a rate in Hz from 0 (off) to 1000")
-        return v
 
 
 class Scenario(_Section):
