@@ -153,23 +153,15 @@ class Navigator:
         """
         n_runs = self._qc.shape[0]
         a, g = fused_model.accel, fused_model.gyro
-        per_run = {}
-        for name, x in (
-            ("accel white_density_u_rthz", a.white_density_u_rthz),
-            ("gyro white_density_u_rthz", g.white_density_u_rthz),
-            ("accel gm_sigma_u", a.gm_sigma_u),
-            ("gyro gm_sigma_u", g.gm_sigma_u),
-            ("accel gm_tau_s", a.gm_tau_s),
-            ("gyro gm_tau_s", g.gm_tau_s),
-        ):
-            if x.shape not in ((3,), (n_runs, 3)):
-                raise ValueError(
-                    f"set_imu_model: {name} has shape {x.shape}; need (3,) or (R={n_runs}, 3)"
-                )
-            per_run[name] = np.broadcast_to(x, (n_runs, 3))
-        tau_a, tau_g = per_run["accel gm_tau_s"], per_run["gyro gm_tau_s"]
+        shapes = {
+            x.shape for t in (g, a) for x in (t.white_density_u_rthz, t.gm_sigma_u, t.gm_tau_s)
+        }
+        if not shapes <= {(3,), (n_runs, 3)}:
+            raise ValueError(
+                f"set_imu_model: parameters {sorted(shapes)}; need (3,) or (R={n_runs}, 3)"
+            )
         self._qc[:] = np.broadcast_to(ekf.process_noise_psd(fused_model), (n_runs, 12))
-        self._tau_a[:], self._tau_g[:] = tau_a, tau_g
+        self._tau_a[:], self._tau_g[:] = a.gm_tau_s, g.gm_tau_s
 
     # --- read-only views ----------------------------------------------------------------------
 

@@ -11,7 +11,7 @@ from support import nav as sup
 
 from cosim import geo
 from cosim.bench import bench_navigator
-from cosim.errors import CosimError, InputError
+from cosim.errors import CosimError
 from cosim.nav._kernels.navigator import feedback as _feedback_kernel
 from cosim.nav._kernels.navigator import innovation as _innovation_kernel
 from cosim.nav.navigator import Navigator
@@ -492,7 +492,7 @@ def test_set_imu_model_takes_the_fused_model_of_fdi_exclusions_and_checks_shapes
     assert P[1][8, 8] > P[0][8, 8]  # K = 2: more heading noise
     with pytest.raises(ValueError, match=r"\(R=2, 3\)"):
         nav.set_imu_model(fused_error_model(model, C_sb, np.ones((5, 3), dtype=bool)))
-    with pytest.raises(InputError, match="gm_tau_s"):  # the model itself refuses τ = 0
+    with pytest.raises(ValueError, match="gm_tau_s"):  # the model itself refuses τ = 0
         replace(_params().imu.gyro, gm_tau_s=np.zeros(3))
 
 
