@@ -363,7 +363,10 @@ def draw_run_path_errors(nav: pd.DataFrame) -> Figure:
     g = nav[nav["run"] == nav["run"].min()]
     fig = Figure(figsize=(10.0, 6.5))
     axes = fig.subplots(2, 1, sharex=True)
-    for ax, axis, name in ((axes[0], "vert", "vertical (up)"), (axes[1], "lat", "lateral (right)")):
+    for ax, axis, name in (
+        (axes[0], "vert", "vertical (up)"),
+        (axes[1], "xtrack", "cross track (right)"),
+    ):
         tse, fte = g[f"tse_{axis}_m"].to_numpy(float), g[f"fte_{axis}_m"].to_numpy(float)
         for t0, t1 in run_spans(nav):
             ax.axvspan(t0, t1, color="0.9", zorder=0)
