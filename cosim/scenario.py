@@ -33,10 +33,10 @@ from pydantic import (
 )
 
 from cosim.authorities import (
-    PAPER_FIG1_B1_0_SIGMA_MPS2,
     PAPER_TABLE_I,
     PAPER_TEXT_ACCEL_GM_SIGMA_MG,
 )
+from cosim.conventions import COUNTERFACTUAL_NAMES, apply_paper_conventions
 from cosim.errors import CosimError, InputError
 from cosim.installation import (
     CO_LOCATED,
@@ -350,7 +350,9 @@ class GbasConfig(_Section):
     tropo_scale_height_m: float = Field(8300.0, ge=0.0, le=25500.0)
     tropo_sigma_refractivity: float = Field(10.0, ge=0.0, le=255.0)
     constellation: str = "mops-24"
-    error_fraction: float = Field(0.7, gt=0.0, le=1.0)
+    # true error spread / broadcast σ (the broadcast σ overbounds); 0: perfect fixes (a
+    # counterfactual: recorded GBAS data used as the truth)
+    error_fraction: float = Field(0.7, ge=0.0, le=1.0)
     # correlation time of the true smoothed pseudorange errors (first-order Gauss-Markov); the
     # default is the 100 s carrier-smoothing constant that makes them correlated (App. B 3.6.5.1)
     error_tau_s: float = Field(100.0, gt=0.0, le=3600.0)
@@ -376,19 +378,33 @@ class NavigatorConfig(_Section):
     # GBAS fix errors as the filter models them: Gauss–Markov with the 100 s carrier-smoothing
     # time (Annex 10 App. B 3.6.5.1); 0 treats the 2 Hz fixes as white (the 15-state filter)
     fix_error_tau_s: float = Field(100.0, ge=0.0, le=3600.0)
+    # false: start every run at the truth (no initial errors drawn), with the same covariance
+    init_errors: bool = True
+    # heading aid (AHRS / magnetic heading): white errors of this σ, one measurement every
+    # 1 / rate s; rate 0 = off (the paper's scenarios), must divide [imu] rate_hz
+    heading_aid_rate_hz: float = Field(0.0, ge=0.0, le=100.0)
+    heading_aid_sigma_deg: float = Field(2.0, gt=0.0, le=90.0)
 
 
 class IntegrityConfig(_Section):
-    """``[integrity]``: protection-level method while coasting and the alert limits."""
+    """``[integrity]``: the protected point, the coasting protection-level method and the alert
+    limits (``docs/integrity.md``)."""
 
     method: Literal["ekf", "analytic"] = "ekf"
+    # the point whose position is protected and scored: the navigator's reference point (the
+    # IMU, at the CG) or the GBAS antenna
+    protected_point: Literal["cg", "antenna"] = "cg"
+    # analytic method's initial conditions at the last fix: the paper's (Fig. 1: b1 ~ N(0,
+    # (1e-3 m/s²)²) per accelerometer, v = 0), or the navigator's covariance at that fix
+    analytic_seed: Literal["paper-literal", "ekf"] = "ekf"
+    # how the analytic PL reads the IMU's σ_b1: the stationary std (cosim's IMU model) or the
+    # diffusion coefficient of the paper's eq. (7) as printed
+    sigma_b1_reading: Literal["stationary", "diffusion"] = "stationary"
     alert_limits: Literal["cat1", "fixed"] = "cat1"
     val_m: float = Field(10.0, gt=0.0)
     lal_m: float = Field(40.0, gt=0.0)
-    # analytic method: one accelerometer's b1 at the start of a coast, N(0, σ²) (paper Fig. 1),
-    # and the velocity error then (the paper assumes 0)
-    analytic_b1_0_sigma_mps2: float = Field(PAPER_FIG1_B1_0_SIGMA_MPS2, ge=0.0, le=1.0)
-    analytic_v0_sigma_mps: float = Field(0.0, ge=0.0, le=10.0)
+    # true: the paper's conventions (cosim.conventions); a key left out takes the paper's value
+    paper_conventions: bool = False
     # the airborne INS monitor of the GBAS fix (cosim.nav.fix_monitor): each fix's innovation
     # against the INS prediction, and the sum over the last window_s (0: no window test), tested
     # at this false-alarm probability per test; a detection excludes GBAS for the rest of the
@@ -452,6 +468,21 @@ class CampaignConfig(_Section):
     # "vertical": VPL ≤ VAL (the paper, section III and Fig. 6-7); "both": and LPL ≤ LAL
     bridged_criterion: Literal["vertical", "both"] = "vertical"
     bootstrap_samples: int = Field(2000, ge=100, le=100000)  # for the claims' 95 % intervals
+    # named scenario changes run beside the baseline (cosim.conventions.COUNTERFACTUALS)
+    counterfactuals: list[str] = []
+
+    @field_validator("counterfactuals")
+    @classmethod
+    def _known_counterfactuals(cls, v: list[str]) -> list[str]:
+        for i, name in enumerate(v):
+            if name not in COUNTERFACTUAL_NAMES:
+                raise ValueError(
+                    f"counterfactuals[{i}] = {name!r} is not a counterfactual; allowed: "
+                    f"{', '.join(COUNTERFACTUAL_NAMES)}"
+                )
+        if len(set(v)) != len(v):
+            raise ValueError("must not repeat a counterfactual")
+        return v
 
     @field_validator("outage_durations_s")
     @classmethod
@@ -521,6 +552,24 @@ class Scenario(_Section):
     campaign: CampaignConfig = CampaignConfig()
     telemetry: TelemetryConfig = TelemetryConfig()
 
+    @model_validator(mode="before")
+    @classmethod
+    def _paper_conventions(cls, data: Any) -> Any:
+        integ = data.get("integrity") if isinstance(data, dict) else None
+        if isinstance(integ, dict) and integ.get("paper_conventions") is True:
+            return apply_paper_conventions(data)
+        return data
+
+    @model_validator(mode="after")
+    def _heading_aid_rate(self) -> Scenario:
+        rate, imu = self.navigator.heading_aid_rate_hz, self.imu.rate_hz
+        if rate > 0.0 and abs(imu / rate - round(imu / rate)) > 1e-9:
+            raise ValueError(
+                f"navigator.heading_aid_rate_hz = {rate:g}: must divide imu.rate_hz = {imu:g} "
+                f"(one aid measurement every whole number of IMU samples), or be 0 (off)"
+            )
+        return self
+
     @model_validator(mode="after")
     def _imus_fit_the_installation(self) -> Scenario:
         try:
@@ -558,11 +607,22 @@ class Scenario(_Section):
         return self
 
     def with_updates(self, updates: dict[str, Any]) -> Scenario:
-        """A copy with ``{"section": {"key": value}}`` merged in and validated again."""
-        data = self.model_dump()
-        for section, values in updates.items():
-            data[section] = {**data[section], **values}
-        return validate_scenario(data, f"{self.scenario.name} (updated)")
+        """A copy with ``{"section": {"key": value}}`` merged in (nested tables such as
+        ``{"imu": {"accel": {...}}}`` merge key by key) and validated again."""
+        return validate_scenario(
+            _merged(self.model_dump(), updates), f"{self.scenario.name} (updated)"
+        )
+
+
+def _merged(data: dict[str, Any], updates: dict[str, Any]) -> dict[str, Any]:
+    """``data`` with ``updates`` merged in: tables recursively, every other value replaced."""
+    out = dict(data)
+    for key, value in updates.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merged(out[key], value)
+        else:
+            out[key] = value
+    return out
 
 
 # --- loading and reporting errors ---------------------------------------------------------------

@@ -50,7 +50,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from cosim.approach import Fas
-from cosim.authorities import K_FFMD, K_MD
+from cosim.authorities import K_FFMD, K_MD, PAPER_FIG1_B1_0_SIGMA_MPS2
 from cosim.errors import InputError
 
 if TYPE_CHECKING:
@@ -282,8 +282,8 @@ class IntegrityMonitor:
             gm_sigma_mps2=sigma,
             gm_tau_s=float(np.min(fused_accel.gm_tau_s)),
             noise_density_mps2_rthz=float(np.max(fused_accel.white_density_u_rthz)),
-            b0_sigma_mps2=scenario.integrity.analytic_b1_0_sigma_mps2 / np.sqrt(scenario.imu.count),
-            v0_sigma_mps=scenario.integrity.analytic_v0_sigma_mps,
+            b0_sigma_mps2=PAPER_FIG1_B1_0_SIGMA_MPS2 / np.sqrt(scenario.imu.count),
+            v0_sigma_mps=0.0,
         )
         course = Fas.from_config(scenario.approach).course_rad
         return cls(scenario.integrity.method, k_ffmd, k_md, course, accel, sigma)
