@@ -40,6 +40,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from cosim import __version__
+from cosim.conventions import BASELINE, COUNTERFACTUALS
 from cosim.errors import CosimError, InputError
 from cosim.io import (
     read_table,
@@ -57,6 +58,7 @@ from cosim.study.cells import (
     plan_cells,
     plan_tasks,
     scenario_hash,
+    variants,
 )
 from cosim.study.chunk import ChunkFailure, ChunkFn, ChunkResult, compute_chunk
 from cosim.study.executors import run_dask, run_local
@@ -232,7 +234,16 @@ def _cell_order(cells: Sequence[Cell]) -> dict[str, int]:
 
 
 def _cell_ids(df: pd.DataFrame) -> pd.Series:
-    return df["configuration"] + "." + df["kind"] + "-" + df["outage_s"].map("{:g}".format) + "s"
+    """:attr:`Cell.cell_id` of every row (tables written before variants existed: baseline)."""
+    base = df["configuration"] + "." + df["kind"] + "-" + df["outage_s"].map("{:g}".format) + "s"
+    if "variant" not in df.columns:
+        return base
+    return base.where(df["variant"] == BASELINE, df["variant"] + "." + base)
+
+
+def baseline_rows(df: pd.DataFrame) -> pd.DataFrame:
+    """The rows of the campaign's own scenario (not of a counterfactual)."""
+    return df if "variant" not in df.columns else df[df["variant"] == BASELINE]
 
 
 def merge_parts(
@@ -255,7 +266,9 @@ def merge_parts(
     curves = curves.assign(_o=_cell_ids(curves).map(order)).sort_values(["_o", "offset"])
     stanford = (
         tables["stanford"]
-        .groupby(["configuration", "imu_count", "axis", "i_pl", "i_err"], sort=True)["count"]
+        .groupby(["variant", "configuration", "imu_count", "axis", "i_pl", "i_err"], sort=True)[
+            "count"
+        ]
         .sum()
         .reset_index()
     )
@@ -271,6 +284,7 @@ def _cell_summary(g: pd.DataFrame) -> dict[str, Any]:
 
     first = g.iloc[0]
     entry = {
+        "variant": first.get("variant", BASELINE),
         "configuration": first["configuration"],
         "imu_count": int(first["imu_count"]),
         "kind": first["kind"],
@@ -298,13 +312,23 @@ def summarize_campaign(sc: Scenario, df: pd.DataFrame, cells: Sequence[Cell]) ->
     cell_entries = {c.cell_id: _cell_summary(df[ids == c.cell_id]) for c in cells}
     need, samples = sc.campaign.bridged_min_fraction, sc.campaign.bootstrap_samples
     criterion = sc.campaign.bridged_criterion
-    claims, details = claims_mod.build_claims(df, need, samples, criterion)
+    base = baseline_rows(df)
+    claims, details = claims_mod.build_claims(base, need, samples, criterion)
+    names = variants(sc)
+    explanations = (
+        claims_mod.explain_claims(
+            {v: df[df["variant"] == v] for v in names}, need, samples, criterion, BASELINE
+        )
+        if len(names) > 1
+        else []
+    )
     by_count: dict[str, float] = {}
     for conf in sc.campaign.configurations:  # keyed by IMU count: the first configuration of it
         if conf.name in details["max_bridged"][criterion]:
             value = details["max_bridged"][criterion][conf.name]["value"]
             by_count.setdefault(str(conf.imu_count), value)
     factor = details["improvement_factor"]
+    ratios = details["improvement_factor_mean_of_ratios"]
     agree = sum(bool(c["agrees"]) for c in claims)
     return {
         "scenario": sc.scenario.name,
@@ -315,13 +339,31 @@ def summarize_campaign(sc: Scenario, df: pd.DataFrame, cells: Sequence[Cell]) ->
         "cells": cell_entries,
         "improvement_factor": {k: v["value"] for k, v in factor.get("by_duration", {}).items()},
         "improvement_factor_ci95": {k: v["ci95"] for k, v in factor.get("by_duration", {}).items()},
+        "improvement_factor_mean_of_ratios": {
+            k: v["value"] for k, v in ratios.get("by_duration", {}).items()
+        },
+        "improvement_factor_mean_of_ratios_ci95": {
+            k: v["ci95"] for k, v in ratios.get("by_duration", {}).items()
+        },
+        "improvement_factor_mean": {
+            "ratio_of_means": factor.get("mean"),
+            "mean_of_ratios": ratios.get("mean"),
+        },
         "max_bridged_outage_s": by_count,
         "bridged_criterion": criterion,
         "max_bridged": details["max_bridged"],
         "free_inertial": details["free_inertial"],
+        "free_inertial_mean_of_ratios": details["free_inertial_mean_of_ratios"],
         "integrity_during_outages": details["integrity"],
+        "integrity_by_method": details["integrity_by_method"],
         "claims": claims,
+        "variants": {v: _variant_text(v) for v in names},
+        "explanations": explanations,
     }
+
+
+def _variant_text(name: str) -> str:
+    return "the campaign's scenario" if name == BASELINE else COUNTERFACTUALS[name].description
 
 
 # --- the campaign ---------------------------------------------------------------------------------------
@@ -418,9 +460,13 @@ def format_summary(summary: dict[str, Any], out_dir: Path) -> str:
             f"  {cid:<40} {c['err_h_rms_m']:9.2f} {c['err_v_rms_m']:9.2f} "
             f"{c['vpl_max_m']:8.2f} {c['bridged_fraction']:8.0%}"
         )
-    if summary["improvement_factor"]:
-        f = ", ".join(f"{k} s: {v:.2f}" for k, v in summary["improvement_factor"].items())
-        lines.append(f"  improvement factor K=1/K=3: {f}")
+    for key, name in (
+        ("improvement_factor", "ratio of mean errors"),
+        ("improvement_factor_mean_of_ratios", "mean of per-run ratios"),
+    ):
+        if summary.get(key):
+            f = ", ".join(f"{k} s: {v:.2f}" for k, v in summary[key].items())
+            lines.append(f"  improvement factor K=1/K=3 ({name}): {f}")
     b = ", ".join(f"K={k}: {v:g} s" for k, v in summary["max_bridged_outage_s"].items())
     lines.append(f"  longest bridged outage: {b}")
     for c in summary["claims"]:
@@ -429,6 +475,13 @@ def format_summary(summary: dict[str, Any], out_dir: Path) -> str:
             f"  [{'agrees' if c['agrees'] else 'differs'}] {c['claim']}: paper "
             f"{c['paper']}, cosim {c['measured']:.3g} (95 % CI {ci})"
         )
+    for row in summary.get("explanations", []):
+        vals = ", ".join(
+            f"{v} {x['measured']:.3g}"
+            for v, x in row["values"].items()
+            if x["measured"] is not None
+        )
+        lines.append(f"  why ({row['id']}): paper {row['paper']}; {vals}")
     lines.append(f"  verdict: {summary['verdict']}")
     return "\n".join(lines)
 

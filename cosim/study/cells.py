@@ -6,6 +6,11 @@ also gets one free-inertial cell with one long outage (paper Fig. 3). Every cell
 campaign's scenario with only ``[imu]`` and ``[gbas] outages`` changed, so the flight is the same
 in every cell (flown once, DESIGN.md principle 3) and run ``i`` draws the same random streams in
 every cell (common random numbers: the cell-to-cell differences are not sampling noise).
+
+Each counterfactual of ``[campaign] counterfactuals`` (:mod:`cosim.conventions`) repeats every
+cell with its change applied: the cell's ``variant`` names it (``"baseline"``: the scenario as
+written). A counterfactual may not change the flight (it would need its own truth) and must
+change something.
 """
 
 from __future__ import annotations
@@ -18,10 +23,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from cosim.conventions import BASELINE, COUNTERFACTUALS
 from cosim.errors import InputError
 from cosim.scenario import Scenario, scenario_to_toml
 
-CELL_KEYS = ("configuration", "imu_count", "kind", "outage_s")  # the key columns of a cell
+# the key columns of a cell
+CELL_KEYS = ("variant", "configuration", "imu_count", "kind", "outage_s")
 
 
 class CellKind(StrEnum):
@@ -41,15 +48,19 @@ class Cell:
     kind: CellKind
     outage_s: float
     mounting_euler_deg: tuple[tuple[float, float, float], ...] | None = None
+    variant: str = BASELINE
 
     @property
     def cell_id(self) -> str:
-        """A stable, file-name-safe name: ``<configuration>.<kind>-<duration>s``."""
-        return f"{self.configuration}.{self.kind.value}-{self.outage_s:g}s"
+        """A stable, file-name-safe name: ``<configuration>.<kind>-<duration>s``, prefixed by
+        ``<variant>.`` for a counterfactual."""
+        base = f"{self.configuration}.{self.kind.value}-{self.outage_s:g}s"
+        return base if self.variant == BASELINE else f"{self.variant}.{base}"
 
     def keys(self) -> dict[str, Any]:
         """The cell's key columns (:data:`CELL_KEYS`) as a row."""
         return {
+            "variant": self.variant,
             "configuration": self.configuration,
             "imu_count": self.imu_count,
             "kind": self.kind.value,
@@ -117,22 +128,79 @@ def outage_starts(sc: Scenario) -> list[dict[str, float]]:
     )
 
 
+def variants(sc: Scenario) -> list[str]:
+    """The campaign's variants: the baseline, then its counterfactuals as listed."""
+    return [BASELINE, *sc.campaign.counterfactuals]
+
+
+def variant_scenario(sc: Scenario, variant: str) -> Scenario:
+    """The campaign's scenario under one counterfactual (the baseline: itself).
+
+    Raises
+    ------
+    InputError : the counterfactual changes nothing here, or changes the flight.
+    """
+    if variant == BASELINE:
+        return sc
+    cf = COUNTERFACTUALS[variant]
+    try:
+        out = sc.with_updates(cf.updates)
+    except InputError as exc:
+        raise InputError(f"campaign.counterfactuals: {variant!r}: {exc}") from None
+    if out.model_dump(exclude={"integrity": {"paper_conventions"}}) == sc.model_dump(
+        exclude={"integrity": {"paper_conventions"}}
+    ):
+        raise InputError(
+            f"{sc.scenario.name}: campaign.counterfactuals: {variant!r} ({cf.description}) "
+            f"changes nothing in this scenario; remove it or choose another"
+        )
+    if _flight(out) != _flight(sc):
+        raise InputError(
+            f"{sc.scenario.name}: campaign.counterfactuals: {variant!r} changes the flight; "
+            "a counterfactual may change the sensors, the navigator and the monitor only"
+        )
+    return out
+
+
+def _flight(sc: Scenario) -> tuple[Any, ...]:
+    """What the flight depends on (the GNSS antenna lever arm is the navigator's, not JSBSim's)."""
+    return (
+        sc.approach,
+        sc.environment,
+        sc.aircraft.model_dump(exclude={"gnss_antenna_b_m"}),
+        sc.scenario.duration_s,
+        sc.imu.rate_hz,
+    )
+
+
 def plan_cells(sc: Scenario) -> list[Cell]:
-    """The cells of the campaign, in their deterministic order (configurations as listed; the
-    sweep durations ascending, then the free-inertial cell)."""
+    """The cells of the campaign, in their deterministic order: variant by variant (the
+    baseline first), configurations as listed, the sweep durations ascending, then the
+    free-inertial cell."""
     cells = []
-    for conf in sc.campaign.configurations:
-        euler = tuple(conf.mounting_euler_deg) if conf.mounting_euler_deg is not None else None
-        common = (conf.name, conf.imu_count, conf.mounting)
-        for d in sorted(sc.campaign.outage_durations_s):
-            cells.append(Cell(*common, CellKind.SWEEP, float(d), euler))
-        if sc.campaign.free_inertial_s > 0:
-            cells.append(Cell(*common, CellKind.FREE_INERTIAL, sc.campaign.free_inertial_s, euler))
+    for variant in variants(sc):
+        for conf in sc.campaign.configurations:
+            euler = tuple(conf.mounting_euler_deg) if conf.mounting_euler_deg is not None else None
+            common = (conf.name, conf.imu_count, conf.mounting)
+            for d in sorted(sc.campaign.outage_durations_s):
+                cells.append(Cell(*common, CellKind.SWEEP, float(d), euler, variant))
+            if sc.campaign.free_inertial_s > 0:
+                cells.append(
+                    Cell(
+                        *common,
+                        CellKind.FREE_INERTIAL,
+                        sc.campaign.free_inertial_s,
+                        euler,
+                        variant,
+                    )
+                )
     return cells
 
 
 def cell_scenario(sc: Scenario, cell: Cell) -> Scenario:
-    """The scenario of one cell: ``[imu] count, mounting`` and ``[gbas] outages`` replaced."""
+    """The scenario of one cell: its variant's changes, then ``[imu] count, mounting`` and
+    ``[gbas] outages`` replaced."""
+    sc = variant_scenario(sc, cell.variant)
     euler = [list(r) for r in cell.mounting_euler_deg] if cell.mounting_euler_deg else None
     outages = [{**start, "duration_s": cell.outage_s} for start in outage_starts(sc)]
     try:
@@ -158,6 +226,8 @@ def chunk_runs(n_runs: int, per_chunk: int) -> list[NDArray[np.int64]]:
 
 def plan_tasks(sc: Scenario) -> list[ChunkTask]:
     """Every chunk of every cell, cell by cell (cell scenarios validated here, up front)."""
+    for v in variants(sc):
+        variant_scenario(sc, v)  # a counterfactual that changes nothing is refused before any run
     tasks = []
     for cell in plan_cells(sc):
         cell_sc = cell_scenario(sc, cell)

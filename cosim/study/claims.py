@@ -70,19 +70,44 @@ def _paired(df: pd.DataFrame, kind: CellKind, metric: str, a: str, b: str) -> di
     return out
 
 
+def _ratio_of_means(x1: NDArray[np.float64], x3: NDArray[np.float64]) -> float:
+    return float(x1.mean() / x3.mean())
+
+
+def _mean_of_ratios(x1: NDArray[np.float64], x3: NDArray[np.float64]) -> float:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return float(np.mean(x1 / x3))
+
+
+STATISTICS = {
+    # mean error K = 1 over mean error K = 3 (the abstract's "reduced by a factor of two")
+    "ratio_of_means": "ratio of the mean errors",
+    # run by run K = 1 over K = 3, then averaged: ≈ 2 for a true √3 scaling of a 3-D error
+    # (Jensen: E[X/Y] > E[X]/E[Y]); possibly what the paper's Fig. 3 and 5 plotted
+    "mean_of_ratios": "mean of the per-run ratios",
+}
+
+
 def improvement_factors(
     df: pd.DataFrame,
     samples: int,
     kind: CellKind = CellKind.SWEEP,
     metric: str = IMPROVEMENT_METRIC,
+    statistic: str = "ratio_of_means",
 ) -> dict[str, Any]:
-    """Mean position error K = 1 over K = 3, per outage duration, with paired-bootstrap 95 %
+    """K = 1 over K = 3 position error per outage duration, with paired-bootstrap 95 %
     intervals; ``"mean"``: the average over durations (paper: "an average factor of two").
+
+    ``statistic`` is ``"ratio_of_means"`` (mean error K = 1 / mean error K = 3) or
+    ``"mean_of_ratios"`` (the mean over runs of each run's K = 1 / K = 3 ratio; the runs are
+    paired, common random numbers). Both are bootstrapped over the same resampled runs.
 
     Returns ``{"by_duration": {"5": {"value", "ci95"}}, "mean": {"value", "ci95"},
     "short_minus_long": {"value", "ci95"}}`` (the last with two durations or more), or ``{}``
     when the campaign lacks K = 1 or K = 3.
     """
+    if statistic not in STATISTICS:
+        raise ValueError(f"statistic {statistic!r}: allowed {', '.join(STATISTICS)}")
     single, triple = first_configuration(df, 1), first_configuration(df, 3)
     if single is None or triple is None:
         return {}
@@ -94,13 +119,19 @@ def improvement_factors(
         if x1.size == 0:
             continue
         idx = bootstrap_indices(x1.size, samples)
-        boot = x1[idx].mean(axis=1) / x3[idx].mean(axis=1)
-        values.append(float(x1.mean() / x3.mean()))
+        if statistic == "ratio_of_means":
+            values.append(_ratio_of_means(x1, x3))
+            boot = x1[idx].mean(axis=1) / x3[idx].mean(axis=1)
+        else:
+            values.append(_mean_of_ratios(x1, x3))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                boot = (x1 / x3)[idx].mean(axis=1)
         by[f"{d:g}"] = {"value": values[-1], "ci95": _ci(boot)}
         boots.append(boot)
     if not by:
         return {}
     out: dict[str, Any] = {
+        "statistic": statistic,
         "by_duration": by,
         "mean": {"value": float(np.mean(values)), "ci95": _ci(np.mean(boots, axis=0))},
     }
@@ -148,18 +179,36 @@ def bridged_by_configuration(df: pd.DataFrame, need: float, samples: int) -> dic
     }
 
 
-def integrity_during_outages(df: pd.DataFrame) -> dict[str, Any]:
-    """Runs × sweep cells with a misleading coasting epoch (|err| > PL ≤ AL), Clopper–Pearson."""
+# the protection-level methods every chunk records (``cosim.nav.integrity.PL_METHODS``), with
+# the labels of the claims table; a campaign's chosen one is also the plain ``coast_mi_epochs``
+PL_METHOD_LABELS = {
+    "ekf": "the navigator's covariance (method ekf)",
+    "analytic_paper": "the paper's eq. (5) PL with its literal seed (Fig. 1: b1 σ 1e-3 m/s², v0 = 0)",
+    "analytic_ekf": "the paper's eq. (5) PL seeded from the navigator's covariance at the last fix",
+}
+
+
+def integrity_during_outages(df: pd.DataFrame, method: str | None = None) -> dict[str, Any]:
+    """Runs × sweep cells with a misleading coasting epoch (|err| > PL ≤ AL), Clopper–Pearson;
+    ``method`` one of :data:`PL_METHOD_LABELS` (None: the campaign's chosen method). Also the
+    misleading epochs of the whole approach (``mi_epochs_all``). Returns ``{}`` when the table
+    lacks that method's columns."""
+    sfx = "" if method is None else f"_{method}"
+    cols = [f"coast_mi_epochs{sfx}", f"coast_hmi_epochs{sfx}"]
+    if not set(cols) <= set(df.columns):
+        return {}
     g = df[(df["kind"] == CellKind.SWEEP.value) & (df["coast_epochs"] > 0)]
-    k, n = int((g["coast_mi_epochs"] > 0).sum()), len(g)
+    k, n = int((g[cols[0]] > 0).sum()), len(g)
+    every = f"mi_epochs{sfx}"
     return {
         "value": k / n if n else float("nan"),
         "ci95": list(clopper_pearson(k, n)) if n else [float("nan")] * 2,
         "runs": n,
         "runs_with_mi": k,
-        "mi_epochs": int(g["coast_mi_epochs"].sum()),
-        "hmi_epochs": int(g["coast_hmi_epochs"].sum()),
+        "mi_epochs": int(g[cols[0]].sum()),
+        "hmi_epochs": int(g[cols[1]].sum()),
         "coast_epochs": int(g["coast_epochs"].sum()),
+        "mi_epochs_all": int(df[every].sum()) if every in df.columns else None,
     }
 
 
@@ -167,25 +216,42 @@ def _within(value: float, ci: list[float]) -> bool:
     return bool(ci[0] <= value <= ci[1])
 
 
-def _factor_claims(sweep: dict[str, Any], free: dict[str, Any]) -> list[dict[str, Any]]:
+def _claim(cid: str, text: str, paper: Any, m: dict[str, Any], unit: str, agrees: bool,
+           theory: float | None = None, **extra: Any) -> dict[str, Any]:  # fmt: skip
+    return {
+        "id": cid,
+        "claim": text,
+        "paper": paper,
+        "measured": m["value"],
+        "ci95": m["ci95"],
+        "theory": theory,
+        "unit": unit,
+        "agrees": bool(agrees),
+        **extra,
+    }
+
+
+def _factor_claims(factors: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     out = []
-    for label, f in (
-        ("averaged over the outage durations (Fig. 5)", sweep),
-        ("free-inertial, time mean of one long outage (Fig. 3)", free),
+    for where, label in (
+        ("sweep", "averaged over the outage durations (Fig. 5)"),
+        ("free", "free-inertial, time mean of one long outage (Fig. 3)"),
     ):
-        if f:
-            m = f["mean"]
-            out.append(
-                {
-                    "claim": f"three IMUs reduce the INS/GBAS position error by about a factor of 2, {label}",
-                    "paper": PAPER_FACTOR,
-                    "measured": m["value"],
-                    "ci95": m["ci95"],
-                    "theory": math.sqrt(3.0),
-                    "unit": "ratio K=1/K=3",
-                    "agrees": _within(PAPER_FACTOR, m["ci95"]),
-                }
-            )
+        for stat, name in STATISTICS.items():
+            f = factors.get(f"{where}_{stat}", {})
+            if f:
+                out.append(
+                    _claim(
+                        f"factor-{where}-{stat.replace('_', '-')}",
+                        f"three IMUs reduce the INS/GBAS position error by about a factor of 2, "
+                        f"{label}, {name}",
+                        PAPER_FACTOR,
+                        f["mean"],
+                        "ratio K=1/K=3",
+                        _within(PAPER_FACTOR, f["mean"]["ci95"]),
+                        math.sqrt(3.0) if stat == "ratio_of_means" else None,
+                    )
+                )
     return out
 
 
@@ -195,16 +261,16 @@ def _trend_claim(sweep: dict[str, Any]) -> list[dict[str, Any]]:
         return []
     m, d = sweep["short_minus_long"], list(sweep["by_duration"])
     return [
-        {
-            "claim": f"the improvement is largest for short outages: factor at {d[0]} s minus factor "
+        _claim(
+            "trend",
+            f"the improvement is largest for short outages: factor at {d[0]} s minus factor "
             f"at {d[-1]} s is positive (Fig. 3, 5)",
-            "paper": "> 0",
-            "measured": m["value"],
-            "ci95": m["ci95"],
-            "theory": 0.0,  # √K at every duration for independent identical IMUs
-            "unit": "ratio difference",
-            "agrees": m["ci95"][0] > 0,
-        }
+            "> 0",
+            m,
+            "ratio difference",
+            m["ci95"][0] > 0,
+            0.0,  # √K at every duration for independent identical IMUs
+        )
     ]
 
 
@@ -220,52 +286,130 @@ def _bridged_claims(
             m = bridged[crit][conf]
             who = "three IMUs bridge" if k == 3 else "one IMU bridges"
             out.append(
-                {
-                    "claim": f"{who} GBAS outages up to {paper_s:g} s with {BRIDGED_LABELS[crit]} "
+                _claim(
+                    f"bridged-{crit}-k{k}",
+                    f"{who} GBAS outages up to {paper_s:g} s with {BRIDGED_LABELS[crit]} "
                     f"throughout (in ≥ {need:.0%} of the runs)",
-                    "paper": paper_s,
-                    "measured": m["value"],
-                    "ci95": m["ci95"],
-                    "theory": None,
-                    "unit": "s",
-                    "agrees": m["value"] == paper_s,
-                }
+                    paper_s,
+                    m,
+                    "s",
+                    m["value"] == paper_s,
+                )
             )
+    return out
+
+
+def _integrity_claims(integrity: dict[str, Any]) -> list[dict[str, Any]]:
+    out = []
+    for key, m in integrity.items():
+        if not m or not m["runs"]:
+            continue
+        how = "" if key == "chosen" else f", PL from {PL_METHOD_LABELS[key]}"
+        out.append(
+            _claim(
+                "integrity" if key == "chosen" else f"integrity-{key.replace('_', '-')}",
+                f"integrity is kept during outages: no misleading information (|err| > PL ≤ AL)"
+                f"{how}",
+                0.0,
+                m,
+                "fraction of runs × outages with MI",
+                m["runs_with_mi"] == 0,
+                mi_epochs=m["mi_epochs"],
+                hmi_epochs=m["hmi_epochs"],
+                mi_epochs_all=m["mi_epochs_all"],
+            )
+        )
     return out
 
 
 def build_claims(
     df: pd.DataFrame, need: float, samples: int, criterion: str = "vertical"
 ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    """The claims table and the numbers behind it (``improvement_factor``, ``free_inertial``,
-    ``max_bridged`` by criterion and configuration, ``integrity``). The bridged claims of
-    ``criterion`` come first, then those of the other criterion."""
-    sweep = improvement_factors(df, samples)
-    free = improvement_factors(df, samples, CellKind.FREE_INERTIAL, FREE_INERTIAL_METRIC)
+    """The claims table and the numbers behind it (``improvement_factor`` and
+    ``improvement_factor_mean_of_ratios``, ``free_inertial`` (+ ``_mean_of_ratios``),
+    ``max_bridged`` by criterion and configuration, ``integrity`` by PL method). The bridged
+    claims of ``criterion`` come first, then those of the other criterion. Every claim has a
+    stable ``id`` (the rows of :func:`explain_claims`)."""
+    factors = {
+        f"{where}_{stat}": improvement_factors(df, samples, kind, metric, stat)
+        for where, kind, metric in (
+            ("sweep", CellKind.SWEEP, IMPROVEMENT_METRIC),
+            ("free", CellKind.FREE_INERTIAL, FREE_INERTIAL_METRIC),
+        )
+        for stat in STATISTICS
+    }
     bridged = bridged_by_configuration(df, need, samples)
-    integrity = integrity_during_outages(df)
+    integrity = {"chosen": integrity_during_outages(df)} | {
+        m: integrity_during_outages(df, m) for m in PL_METHOD_LABELS
+    }
     order = [criterion, *(c for c in BRIDGED_COLUMNS if c != criterion)]
     claims = (
-        _factor_claims(sweep, free)
-        + _trend_claim(sweep)
+        _factor_claims(factors)
+        + _trend_claim(factors["sweep_ratio_of_means"])
         + _bridged_claims(df, bridged, need, order)
+        + _integrity_claims(integrity)
     )
-    if integrity["runs"]:
-        claims.append(
-            {
-                "claim": "integrity is kept during outages: no misleading information (|err| > PL ≤ AL)",
-                "paper": 0.0,
-                "measured": integrity["value"],
-                "ci95": integrity["ci95"],
-                "theory": None,
-                "unit": "fraction of runs × outages with MI",
-                "agrees": integrity["runs_with_mi"] == 0,
-            }
-        )
     details = {
-        "improvement_factor": sweep,
-        "free_inertial": free,
+        "improvement_factor": factors["sweep_ratio_of_means"],
+        "improvement_factor_mean_of_ratios": factors["sweep_mean_of_ratios"],
+        "free_inertial": factors["free_ratio_of_means"],
+        "free_inertial_mean_of_ratios": factors["free_mean_of_ratios"],
         "max_bridged": bridged,
-        "integrity": integrity,
+        "integrity": integrity["chosen"],
+        "integrity_by_method": {k: v for k, v in integrity.items() if k != "chosen"},
     }
     return claims, details
+
+
+def explain_claims(
+    tables: dict[str, pd.DataFrame],
+    need: float,
+    samples: int,
+    criterion: str = "vertical",
+    baseline: str = "baseline",
+) -> list[dict[str, Any]]:
+    """ "Why the paper's number differs": one row per claim of the baseline, with the value and
+    95 % interval of the same claim under every variant of the campaign (its counterfactuals,
+    measured in the same campaign run with common random numbers).
+
+    ``tables`` maps a variant name to its rows of ``campaign.parquet``. Each row: ``id, claim,
+    paper, unit, values: {variant: {"measured", "ci95", "agrees"}}`` and ``closest``: the variant
+    whose value is nearest the paper's (numeric claims; None when no variant agrees better than
+    the baseline).
+    """
+    per = {v: build_claims(t, need, samples, criterion)[0] for v, t in tables.items()}
+    rows = []
+    for c in per[baseline]:
+        values = {}
+        for v, cl in per.items():
+            hit = next((x for x in cl if x["id"] == c["id"]), None)
+            if hit is not None:
+                values[v] = {k: hit[k] for k in ("measured", "ci95", "agrees")}
+        rows.append(
+            {
+                "id": c["id"],
+                "claim": c["claim"],
+                "paper": c["paper"],
+                "unit": c["unit"],
+                "values": values,
+                "closest": _closest(c["paper"], values, baseline),
+            }
+        )
+    return rows
+
+
+def _closest(paper: Any, values: dict[str, dict[str, Any]], baseline: str) -> str | None:
+    """The variant that agrees with the paper, else the one nearest its number (None: the
+    baseline itself, or a claim without a number)."""
+    agree = [v for v, x in values.items() if x["agrees"] and v != baseline]
+    if agree and not values[baseline]["agrees"]:
+        return agree[0]
+    if not isinstance(paper, int | float):
+        return None
+    dist = {
+        v: abs(float(x["measured"]) - float(paper))
+        for v, x in values.items()
+        if x["measured"] is not None and np.isfinite(x["measured"])
+    }
+    best = min(dist, key=lambda v: dist[v]) if dist else None
+    return None if best in (None, baseline) else best

@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from cosim import approach
+from cosim.conventions import BASELINE
 from cosim.errors import InputError
 from cosim.io import read_table, write_text_atomic
 from cosim.nav.scoring import plot_stanford, stanford_histogram
@@ -89,12 +90,84 @@ def write_html(path: Path, title: str, sections: Sequence[str], figs: Sequence[F
 
 def _claims_html(claims: Sequence[dict[str, Any]]) -> str:
     rows = [
-        [c["claim"], c["paper"], c["measured"], c["ci95"], c["theory"], c["unit"], c["agrees"]]
+        [
+            c["claim"],
+            c["paper"],
+            c["measured"],
+            c["ci95"],
+            c["theory"],
+            c["unit"],
+            c.get("mi_epochs"),
+            c["agrees"],
+        ]
         for c in claims
     ]
     cls = ["yes" if c["agrees"] else "no" for c in claims]
     return "<h2>Claims of the paper against cosim</h2>" + _table(
-        ["claim", "paper", "cosim", "95 % CI", "theory", "unit", "agrees"], rows, cls
+        ["claim", "paper", "cosim", "95 % CI", "theory", "unit", "MI epochs (coasting)", "agrees"],
+        rows,
+        cls,
+    )
+
+
+def _explanations_html(summary: dict[str, Any]) -> str:
+    """The table "why the paper's number differs": one row per claim, one column per variant
+    (measured value and 95 % interval), and the variant closest to the paper."""
+    rows_in = summary.get("explanations") or []
+    if not rows_in:
+        return ""
+    names = list(summary["variants"])
+    header = ["claim", "paper", *names, "closest to the paper"]
+    rows = []
+    for r in rows_in:
+        cells = []
+        for v in names:
+            x = r["values"].get(v)
+            cells.append(
+                "—"
+                if x is None
+                else f"{_fmt(x['measured'])} [{_fmt(x['ci95'])}]" + (" ✓" if x["agrees"] else "")
+            )
+        rows.append([r["claim"], r["paper"], *cells, r["closest"] or "—"])
+    legend = "".join(
+        f"<li><b>{html.escape(v)}</b>: {html.escape(t)}</li>"
+        for v, t in summary["variants"].items()
+    )
+    return (
+        "<h2>Why the paper's number differs</h2><p>Every claim measured under each variant of "
+        "this campaign (the same runs, common random numbers; ✓: agrees with the paper). "
+        f"Variants:</p><ul>{legend}</ul>" + _table(header, rows)
+    )
+
+
+def _heading_aid_html(df: pd.DataFrame) -> str:
+    """Heading σ and the lateral PL with and without the heading aid, when the campaign ran the
+    ``heading-aid`` counterfactual (or its baseline has the aid)."""
+    need = {"variant", "sigma_heading_max_deg", "lpl_mean_m"}
+    if not need <= set(df.columns) or df["variant"].nunique() < 2:
+        return ""
+    aid = df[df["heading_aid"]]["variant"].unique() if "heading_aid" in df.columns else []
+    if len(aid) == 0:
+        return ""
+    g = df.groupby(["variant", "configuration", "kind", "outage_s"], sort=False).agg(
+        sigma_heading_max_deg=("sigma_heading_max_deg", "mean"),
+        lpl_mean_m=("lpl_mean_m", "mean"),
+        lpl_max_m=("lpl_max_m", "mean"),
+        heading_aid=("heading_aid", "first"),
+    )
+    rows = [[*k, *v] for k, v in zip(g.index, g.to_numpy().tolist(), strict=True)]
+    return "<h2>Heading σ and lateral PL with and without the heading aid</h2>" + _table(
+        [
+            "variant",
+            "configuration",
+            "kind",
+            "outage [s]",
+            "max heading σ [deg] (run mean)",
+            "mean LPL [m]",
+            "max LPL [m] (run mean)",
+            "heading aid",
+        ],
+        rows,
     )
 
 
@@ -118,14 +191,23 @@ def _cells_html(summary: dict[str, Any]) -> str:
     rows = [[cid, *(c.get(k) for k in keys)] for cid, c in summary["cells"].items()]
     f = summary.get("improvement_factor", {})
     ci = summary.get("improvement_factor_ci95", {})
+    fr = summary.get("improvement_factor_mean_of_ratios", {})
+    cir = summary.get("improvement_factor_mean_of_ratios_ci95", {})
     factor = _table(
-        ["outage duration [s]", "K=1 / K=3", "95 % CI"], [[k, v, ci.get(k)] for k, v in f.items()]
+        [
+            "outage duration [s]",
+            "ratio of mean errors K=1 / K=3",
+            "95 % CI",
+            "mean of per-run ratios",
+            "95 % CI",
+        ],
+        [[k, v, ci.get(k), fr.get(k), cir.get(k)] for k, v in f.items()],
     )
     bridged = _table(
         ["IMUs", "longest bridged outage [s]"], list(summary["max_bridged_outage_s"].items())
     )
     return (
-        "<h2>Improvement factor (mean maximum position error of an outage)</h2>"
+        "<h2>Improvement factor (maximum 3-D position error of an outage; paired bootstrap)</h2>"
         + factor
         + "<h2>Longest outage bridged with PL ≤ AL</h2>"
         + bridged
@@ -154,6 +236,8 @@ def campaign_figures(directory: Path) -> list[Figure]:
     d, out = Path(directory), Path(directory) / "report"
     df, curves = read_table(d / "campaign.parquet"), read_table(d / "curves.parquet")
     stanford = read_table(d / "stanford.parquet")
+    # the figures are the campaign's own scenario; counterfactuals are in the tables
+    df, curves, stanford = (_baseline(t) for t in (df, curves, stanford))
     summary = json.loads((d / "summary.json").read_text(encoding="utf-8"))
     figs: list[Figure] = []
     if (p := figures.fig3_free_inertial(df, curves, out / "fig3-free-inertial.png")) is not None:
@@ -201,18 +285,29 @@ def campaign_figures(directory: Path) -> list[Figure]:
     return figs
 
 
+def _baseline(t: pd.DataFrame) -> pd.DataFrame:
+    return t if "variant" not in t.columns else t[t["variant"] == BASELINE]
+
+
 def build_campaign_report(directory: Path) -> Path:
     """Draw a campaign's figures and write its ``report/report.html``; returns the HTML path."""
     d = Path(directory)
     summary = json.loads((d / "summary.json").read_text(encoding="utf-8"))
     figs = campaign_figures(d)
+    df = read_table(d / "campaign.parquet")
     intro = (
         f"<p>Scenario <b>{html.escape(summary['scenario'])}</b> (hash "
         f"{html.escape(summary['scenario_hash'][:16])}…), {summary['runs']} runs per cell, "
         f"seed {summary['seed']}. Paper: Grosch, Belabbas &amp; Meurer, NAVITEC 2010.</p>"
         f"<p><b>{html.escape(summary.get('verdict', ''))}</b>.</p>"
     )
-    sections = [intro, _claims_html(summary["claims"]), _cells_html(summary)]
+    sections = [
+        intro,
+        _claims_html(summary["claims"]),
+        _explanations_html(summary),
+        _cells_html(summary),
+        _heading_aid_html(df),
+    ]
     return write_html(
         d / "report" / "report.html", f"cosim campaign — {summary['scenario']}", sections, figs
     )
