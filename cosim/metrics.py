@@ -29,16 +29,50 @@ def _finite_max(x: Array, axis: int = -1) -> Array:
     return np.max(np.where(np.isfinite(x), x, -np.inf), axis=axis, initial=-np.inf)
 
 
+def _mi(code: NDArray[np.int8]) -> NDArray[np.int64]:
+    """Misleading epochs (MI + HMI) per run."""
+    return (
+        (code == scoring.IntegrityClass.MISLEADING) | (code == scoring.IntegrityClass.HAZARDOUS)
+    ).sum(-1)
+
+
+def _protected_and_other(s: Series) -> tuple[Array, Array]:
+    """(R, E, 3) errors of the protected point and of the other one."""
+    if s.protected_point == "cg":
+        return s.err_ned_m, s.err_ant_ned_m
+    return s.err_ant_ned_m, s.err_ned_m
+
+
+def min_pl_ratio(err_m: Array, pl_m: Array, al_m: Array) -> Array:
+    """Per run, the smallest ``PL / |error|`` over the epochs with ``PL ≤ AL`` (where MI is
+    possible; > 1 means the PL bounded the error everywhere; inf without such an epoch)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(pl_m <= al_m, pl_m / np.abs(err_m), np.inf)
+    return np.min(np.where(np.isnan(ratio), np.inf, ratio), axis=-1)
+
+
 def run_statistics(series: Series) -> pd.DataFrame:
-    """One row per run: errors, protection levels, integrity scores and outages bridged."""
+    """One row per run: errors, protection levels, integrity scores and outages bridged.
+
+    Errors and scores are those of the protected point (``series.protected_point``); the
+    ``other_point_*`` columns give the other point's errors beside them. ``mi_epochs_<method>``
+    and ``min_ratio_<axis>_<method>`` score every PL method (``cosim.nav.integrity.PL_METHODS``).
+    """
     s = series
-    err_h = np.hypot(s.err_ned_m[..., 0], s.err_ned_m[..., 1])
+    err_p, err_o = _protected_and_other(s)
+    err_h = np.hypot(err_p[..., 0], err_p[..., 1])
     err_v = np.abs(s.err_vert_m)
     scores = scoring.score_epochs(s.err_vert_m, s.err_lat_m, s.vpl_m, s.lpl_m, s.val_m, s.lal_m)
     code = scores.code
-    other = scoring.score_epochs(
-        s.err_vert_m, s.err_lat_m, s.vpl_other_m, s.lpl_other_m, s.val_m, s.lal_m
-    ).code
+    per_method: dict[str, Any] = {}
+    for m, (vpl, lpl) in s.levels_m.items():
+        sc_m = scoring.score_epochs(s.err_vert_m, s.err_lat_m, vpl, lpl, s.val_m, s.lal_m)
+        per_method[f"mi_epochs_{m}"] = _mi(sc_m.code)
+        per_method[f"hmi_epochs_{m}"] = (sc_m.code == scoring.IntegrityClass.HAZARDOUS).sum(-1)
+        per_method[f"alert_epochs_{m}"] = (~(vpl <= s.val_m) | ~(lpl <= s.lal_m)).sum(-1)
+        per_method[f"vpl_max_m_{m}"] = _finite_max(vpl)
+        per_method[f"min_ratio_vert_{m}"] = min_pl_ratio(s.err_vert_m, vpl, s.val_m)
+        per_method[f"min_ratio_lat_{m}"] = min_pl_ratio(s.err_lat_m, lpl, s.lal_m)
     coast = ~s.gbas_available
     reports = scoring.outage_reports(
         s.t_s, np.broadcast_to(s.gbas_available, code.shape), s.vpl_m, s.val_m, s.lpl_m, s.lal_m
@@ -63,8 +97,9 @@ def run_statistics(series: Series) -> pd.DataFrame:
             "vpl_max_m": _finite_max(s.vpl_m),
             "lpl_max_m": _finite_max(s.lpl_m),
             "epochs": np.full(s.runs.size, s.t_s.size),
-            "mi_epochs": (code == scoring.IntegrityClass.MISLEADING).sum(-1)
-            + (code == scoring.IntegrityClass.HAZARDOUS).sum(-1),
+            "mi_epochs": _mi(code),
+            "mi_vert_epochs": _mi(scores.vert_code),
+            "mi_lat_epochs": _mi(scores.lat_code),
             "hmi_epochs": (code == scoring.IntegrityClass.HAZARDOUS).sum(-1),
             "alert_epochs": (s.vpl_alert | s.lpl_alert).sum(-1),
             "unavailable_epochs": (code == scoring.IntegrityClass.UNAVAILABLE).sum(-1),
@@ -82,12 +117,19 @@ def run_statistics(series: Series) -> pd.DataFrame:
             "tse_lat_rms_m": _rms(s.tse_lat_m),
             "fte_vert_rms_m": _rms(s.est_dev_vert_m),
             "fte_lat_rms_m": _rms(s.est_dev_lat_m),
-            "other_mi_epochs": (other == scoring.IntegrityClass.MISLEADING).sum(-1)
-            + (other == scoring.IntegrityClass.HAZARDOUS).sum(-1),
-            "other_alert_epochs": (~(s.vpl_other_m <= s.val_m) | ~(s.lpl_other_m <= s.lal_m)).sum(
-                -1
-            ),
-            "other_vpl_max_m": _finite_max(s.vpl_other_m),
+            "min_ratio_vert": min_pl_ratio(s.err_vert_m, s.vpl_m, s.val_m),
+            "min_ratio_lat": min_pl_ratio(s.err_lat_m, s.lpl_m, s.lal_m),
+            **per_method,
+            "other_point_err_h_rms_m": _rms(np.hypot(err_o[..., 0], err_o[..., 1])),
+            "other_point_err_h_max_m": np.hypot(err_o[..., 0], err_o[..., 1]).max(axis=-1),
+            "other_point_err_v_max_m": np.abs(err_o[..., 2]).max(axis=-1),
+            "sigma_heading_max_deg": np.degrees(s.sigma_heading_rad).max(axis=-1),
+            "sigma_heading_end_deg": np.degrees(s.sigma_heading_rad[:, -1]),
+            "lpl_mean_m": np.mean(np.where(np.isfinite(s.lpl_m), s.lpl_m, np.nan), axis=-1),
+            "heading_aid": np.full(s.runs.size, s.heading_aid),
+            "fixes_rejected": (
+                np.broadcast_to(_fix_epochs(s), s.fix_accepted.shape) & ~s.fix_accepted
+            ).sum(-1),
             "fdi_alarm_s": s.fdi_alarm_s,
             "excluded_imu": s.excluded_imu[:, -1],
             **threat_statistics(s),  # the GBAS threats and the INS monitor of the fix
@@ -95,6 +137,11 @@ def run_statistics(series: Series) -> pd.DataFrame:
     df = pd.DataFrame(table)
     df["availability"] = 1.0 - df["unavailable_epochs"] / df["epochs"]
     return df
+
+
+def _fix_epochs(s: Series) -> NDArray[np.bool_]:
+    """(E,) epochs at which a GBAS fix was available and offered to the navigator."""
+    return np.isin(s.t_s, s.gbas.t_s[s.gbas.available])  # the same truth sample times
 
 
 def summarize_runs(stats: pd.DataFrame) -> dict[str, Any]:
@@ -119,12 +166,32 @@ def summarize_runs(stats: pd.DataFrame) -> dict[str, Any]:
         # flight technical error (estimate vs FAS), total system error (truth vs FAS); the
         # navigation system error is err_*: TSE = FTE − NSE (estimate − truth)
         **{k: float(np.sqrt(np.mean(stats[k] ** 2))) for k in _PATH_ERRORS},
-        # the other coasting-PL method on the same runs ([integrity] method, the comparison)
-        "other_method_mi_epochs": int(stats["other_mi_epochs"].sum()),
-        "other_method_alert_epochs": int(stats["other_alert_epochs"].sum()),
-        "other_method_vpl_max_m": float(stats["other_vpl_max_m"].max()),
+        "mi_vert_epochs": int(stats["mi_vert_epochs"].sum()),
+        "mi_lat_epochs": int(stats["mi_lat_epochs"].sum()),
+        "min_pl_error_ratio_vert": float(stats["min_ratio_vert"].min()),
+        "min_pl_error_ratio_lat": float(stats["min_ratio_lat"].min()),
+        "fixes_rejected": int(stats["fixes_rejected"].sum()),
+        "other_point_err_h_rms_m": float(np.sqrt(np.mean(stats["other_point_err_h_rms_m"] ** 2))),
+        "other_point_err_h_max_m": float(stats["other_point_err_h_max_m"].max()),
+        "sigma_heading_max_deg": float(stats["sigma_heading_max_deg"].max()),
+        # every coasting-PL method on the same runs (the chosen one raised the alerts)
+        "by_method": {
+            m: {
+                "mi_epochs": int(stats[f"mi_epochs_{m}"].sum()),
+                "hmi_epochs": int(stats[f"hmi_epochs_{m}"].sum()),
+                "alert_epochs": int(stats[f"alert_epochs_{m}"].sum()),
+                "vpl_max_m": float(stats[f"vpl_max_m_{m}"].max()),
+                "min_pl_error_ratio_vert": float(stats[f"min_ratio_vert_{m}"].min()),
+                "min_pl_error_ratio_lat": float(stats[f"min_ratio_lat_{m}"].min()),
+            }
+            for m in _methods(stats)
+        },
         **summarize_threats(stats),  # the GBAS threats and the INS monitor of the fix
     }
+
+
+def _methods(stats: pd.DataFrame) -> list[str]:
+    return [c.removeprefix("mi_epochs_") for c in stats.columns if c.startswith("mi_epochs_")]
 
 
 _PATH_ERRORS = ("tse_vert_rms_m", "tse_lat_rms_m", "fte_vert_rms_m", "fte_lat_rms_m")
@@ -135,8 +202,11 @@ def _nan_to_none(x: float) -> float | None:
 
 
 def nav_table(series: Series) -> pd.DataFrame:
-    """``nav.parquet``: DESIGN.md's columns first, then ``val_m, lal_m, err_lat_m, excluded_imu``
-    and the approach errors ``tse_*`` (truth against the FAS) and ``fte_*`` (estimate against it)."""
+    """``nav.parquet``: DESIGN.md's columns first (``err_*`` of the IMU/CG), then ``val_m, lal_m``
+    (at the protected point's estimate), the protected point's ``err_lat_m, err_vert_m``, the
+    antenna's ``err_ant_*``, the heading σ, the fixes applied, ``excluded_imu``, the other PL
+    methods' ``vpl_<method>_m``, and the approach errors ``tse_*`` (truth against the FAS) and
+    ``fte_*`` (estimate against it)."""
     s = series
     R, E = s.lat_rad.shape
     deg = np.degrees
@@ -158,11 +228,17 @@ def nav_table(series: Series) -> pd.DataFrame:
     cols["gbas_available"] = np.tile(s.gbas_available, R)
     cols["vpl_m"], cols["lpl_m"] = s.vpl_m.ravel(), s.lpl_m.ravel()
     cols["vpl_alert"], cols["lpl_alert"] = s.vpl_alert.ravel(), s.lpl_alert.ravel()
-    cols["val_m"], cols["lal_m"] = np.tile(s.val_m, R), np.tile(s.lal_m, R)
-    cols["err_lat_m"] = s.err_lat_m.ravel()
+    cols["val_m"], cols["lal_m"] = s.val_m.ravel(), s.lal_m.ravel()
+    # the protected point's errors (DO-253 vertical, right of course) and the antenna's
+    cols["err_lat_m"], cols["err_vert_m"] = s.err_lat_m.ravel(), s.err_vert_m.ravel()
+    for i, axis in enumerate("ned"):
+        cols[f"err_ant_{axis}_m"] = s.err_ant_ned_m[..., i].ravel()
+    cols["sigma_heading_deg"] = np.degrees(s.sigma_heading_rad).ravel()
+    cols["fix_accepted"] = s.fix_accepted.ravel()
     cols["excluded_imu"] = s.excluded_imu.ravel()
-    cols[f"vpl_{s.other_method}_m"] = s.vpl_other_m.ravel()  # the other coasting-PL method
-    cols[f"lpl_{s.other_method}_m"] = s.lpl_other_m.ravel()
+    for m, (vpl, lpl) in s.levels_m.items():  # every coasting-PL method
+        if m != s.method:
+            cols[f"vpl_{m}_m"], cols[f"lpl_{m}_m"] = vpl.ravel(), lpl.ravel()
     cols["tse_vert_m"], cols["tse_lat_m"] = s.tse_vert_m.ravel(), s.tse_lat_m.ravel()
     cols["fte_vert_m"], cols["fte_lat_m"] = s.est_dev_vert_m.ravel(), s.est_dev_lat_m.ravel()
     # the INS monitor of the GBAS fix: the fix kept out, the tests' statistic / threshold

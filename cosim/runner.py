@@ -164,8 +164,8 @@ def run_scenario(
     stats = run_statistics(series)
     cfg = {
         "imu_count": sc.imu.count,
-        "integrity_method": sc.integrity.method,
-        "other_method": series.other_method,
+        "integrity_method": series.method,
+        "protected_point": series.protected_point,
         **summarize_runs(stats),
     }
     ok, line = verdict(cfg)
@@ -204,21 +204,23 @@ def _fly_runs(
 
 def _reorder(s: Series, idx: NDArray[np.int64]) -> Series:
     per_run = {f: getattr(s, f)[idx] for f in _PER_RUN_FIELDS}
-    return Series(**{**{f: getattr(s, f) for f in _ALL_FIELDS}, **per_run})
+    levels = {m: (v[idx], l_[idx]) for m, (v, l_) in s.levels_m.items()}
+    return Series(**{**{f: getattr(s, f) for f in _ALL_FIELDS}, **per_run, "levels_m": levels})
 
 
 def _concat_series(parts: list[Series]) -> Series:
     first = parts[0]
     per_run = {f: np.concatenate([getattr(p, f) for p in parts]) for f in _PER_RUN_FIELDS}
-    return Series(**{**{f: getattr(first, f) for f in _ALL_FIELDS}, **per_run})
+    levels = {
+        m: tuple(np.concatenate([p.levels_m[m][a] for p in parts]) for a in (0, 1))
+        for m in first.levels_m
+    }
+    return Series(**{**{f: getattr(first, f) for f in _ALL_FIELDS}, **per_run, "levels_m": levels})
 
 
 _ALL_FIELDS = tuple(Series.__dataclass_fields__)
-_PER_RUN_FIELDS = tuple(
-    f
-    for f in _ALL_FIELDS
-    if f not in ("t_s", "gbas_available", "val_m", "lal_m", "gbas", "other_method")
-)
+_SHARED_FIELDS = ("t_s", "gbas_available", "gbas", "method", "protected_point", "heading_aid")
+_PER_RUN_FIELDS = tuple(f for f in _ALL_FIELDS if f not in (*_SHARED_FIELDS, "levels_m"))
 
 
 def _open_telemetry(

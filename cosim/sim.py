@@ -28,7 +28,7 @@ from cosim.installation import imu_mounts, structural_to_body_m
 from cosim.nav.fdi import ParityFdi
 from cosim.nav.fix_monitor import FixMonitor, FixMonitorParams, MonitorEpoch, fix_statistics
 from cosim.nav.fusion import fuse, fused_error_model
-from cosim.nav.integrity import IntegrityMonitor
+from cosim.nav.integrity import PL_METHODS, IntegrityMonitor, pl_method
 from cosim.nav.navigator import Navigator, NavigatorParams, initial_state_from_truth
 from cosim.scenario import Scenario
 from cosim.sensors.gbas import GbasEmulator, GbasGeometry
@@ -84,7 +84,11 @@ class Clock:
 class Series:
     """What the loop records at each output epoch ``E`` for ``R`` runs (errors: estimate − truth).
 
-    ``err_lat_m`` is the error right of the FAS course; ``err_vert_m = −err_d``.
+    ``err_ned_m`` is the error of the navigator's reference point (the IMU, at the CG) and
+    ``err_ant_ned_m`` that of the GBAS antenna (estimated ``p̂ + Ĉ l_b`` against the true one).
+    ``err_vert_m`` and ``err_lat_m`` are those of the *protected point* (``protected_point``,
+    ``[integrity]``), the ones the protection levels bound and MI is scored on: DO-253's vertical
+    ``e_up + e_along·tan(GPA)`` and the error right of the FAS course.
     """
 
     runs: NDArray[np.int64]
@@ -96,12 +100,17 @@ class Series:
     euler_rad: Array  # (R, E, 3)
     err_ned_m: Array  # (R, E, 3)
     err_v_n_mps: Array  # (R, E, 3)
-    err_lat_m: Array  # (R, E)
+    err_lat_m: Array  # (R, E) protected point, right of the course
+    err_vert_m: Array  # (R, E) protected point, DO-253 vertical
+    err_ant_ned_m: Array  # (R, E, 3) the GBAS antenna
+    protected_point: str  # "cg" or "antenna"
     sigma_ned_m: Array  # (R, E, 3)
-    gbas_available: NDArray[np.bool_]  # (E,) a fix was used at the last GBAS epoch
+    sigma_heading_rad: Array  # (R, E) the navigator's heading σ (√P_ψD)
+    gbas_available: NDArray[np.bool_]  # (E,) a fix was available at the last GBAS epoch
+    fix_accepted: NDArray[np.bool_]  # (R, E) the navigator applied a fix at this epoch
     vpl_m: Array  # (R, E)
     lpl_m: Array
-    val_m: Array  # (E,)
+    val_m: Array  # (R, E) at the protected point's estimated position
     lal_m: Array
     vpl_alert: NDArray[np.bool_]  # (R, E)
     lpl_alert: NDArray[np.bool_]
@@ -113,10 +122,9 @@ class Series:
     tse_lat_m: Array
     est_dev_vert_m: Array  # (R, E)
     est_dev_lat_m: Array
-    # the other coasting-PL method ([integrity] method "ekf" <-> "analytic"), for the comparison
-    other_method: str
-    vpl_other_m: Array  # (R, E)
-    lpl_other_m: Array
+    # every coasting-PL method (cosim.nav.integrity.PL_METHODS), the chosen one included
+    method: str
+    levels_m: dict[str, tuple[Array, Array]]  # method -> (vpl (R, E), lpl (R, E))
     # the airborne INS monitor of the GBAS fix ([integrity] ins_monitor): per epoch the fix was
     # there and kept out, the test ratios (statistic / threshold, NaN where not tested); per run
     # the first alarm [s] and the counts of tests and alarms (per fix, window)
@@ -127,10 +135,7 @@ class Series:
     ins_tests: NDArray[np.int64]  # (R, 4): tests, alarms, window tests, window alarms
     gbas: GbasGeometry  # at the J GBAS epochs, shared by the runs
     gbas_err_ned_m: Array  # (R, J, 3) fix − truth antenna, NaN where no fix
-
-    @property
-    def err_vert_m(self) -> Array:
-        return -self.err_ned_m[..., 2]
+    heading_aid: bool = False  # the navigator had a heading aid
 
 
 def _antenna_positions(
@@ -212,8 +217,8 @@ class Stages:
     installed: Installed
     fdi: ParityFdi | None
     nav: Navigator
-    monitor: IntegrityMonitor
-    monitor_other: IntegrityMonitor  # the other method, recorded beside for the comparison
+    monitor: IntegrityMonitor  # every PL method; the chosen one raises the alerts
+    alert_limits: AlertLimits
     fix_monitor: FixMonitor | None = None  # the INS monitor of the GBAS fix
     fix_state: MonitorEpoch | None = None  # its latest output
     fdi_state: Any = None  # the FDI's latest output
@@ -239,11 +244,11 @@ def _make_stages(sc: Scenario, truth: TruthBlock, runs: NDArray[np.int64]) -> St
         runs,
         sc.scenario.seed,
         params.initial,
+        draw=sc.navigator.init_errors,
     )
     nav = Navigator(params, state0, P0, float(truth.t_s[0]), runs=runs)
     monitor = IntegrityMonitor.from_scenario(sc, fused)
-    other = sc.with_updates({"integrity": {"method": other_method(sc)}})
-    stages = Stages(imu, installed, fdi, nav, monitor, IntegrityMonitor.from_scenario(other, fused))
+    stages = Stages(imu, installed, fdi, nav, monitor, AlertLimits.from_scenario(sc))
     if sc.integrity.ins_monitor:
         stages.fix_monitor = FixMonitor(FixMonitorParams.from_scenario(sc), runs.size)
     return stages
@@ -265,9 +270,35 @@ def _monitor_fixes(
     return out.use
 
 
-def other_method(sc: Scenario) -> str:
-    """The coasting-PL method the scenario did not choose (recorded beside it)."""
-    return "analytic" if sc.integrity.method == "ekf" else "ekf"
+@dataclass(frozen=True)
+class AlertLimits:
+    """VAL and LAL at the protected point's *estimated* position (what the aircraft knows):
+    CAT I scaled with height and distance (Annex 10 App. B Tables B-68/B-69), or fixed."""
+
+    fas: approach.Fas
+    fixed_m: tuple[float, float] | None
+    antenna: bool  # the protected point is the GBAS antenna (else the IMU / CG)
+
+    @classmethod
+    def from_scenario(cls, sc: Scenario) -> AlertLimits:
+        i = sc.integrity
+        return cls(
+            approach.Fas.from_config(sc.approach),
+            (i.val_m, i.lal_m) if i.alert_limits == "fixed" else None,
+            i.protected_point == "antenna",
+        )
+
+    def at(self, nav: Navigator) -> tuple[Array, Array]:
+        """``(val_m, lal_m)`` (R,) at the navigator's estimate of the protected point."""
+        st = nav.state
+        R = st.lat_rad.shape[0]
+        if self.fixed_m is not None:
+            return np.full(R, self.fixed_m[0]), np.full(R, self.fixed_m[1])
+        lat, lon, h = st.lat_rad, st.lon_rad, st.h_m
+        if self.antenna:  # the navigator's estimate of the antenna: p̂ + Ĉ l_b
+            lat, lon, h = geo.ned_to_lla(nav.lever_arm_n_m, lat, lon, h)
+        dev = approach.deviations(self.fas, lat, lon, h)
+        return approach.cat1_alert_limits(self.fas, dev.dist_to_ltp_m, dev.h_above_ltp_m)
 
 
 class _Recorder:
@@ -276,22 +307,27 @@ class _Recorder:
     def __init__(self, R: int, E: int) -> None:
         self.lat, self.lon, self.h = np.empty((R, E)), np.empty((R, E)), np.empty((R, E))
         self.v, self.q, self.sigma = np.empty((R, E, 3)), np.empty((R, E, 4)), np.empty((R, E, 3))
+        self.sigma_heading = np.empty((R, E))
         self.vpl, self.lpl = np.empty((R, E)), np.empty((R, E))
-        self.vpl_other, self.lpl_other = np.empty((R, E)), np.empty((R, E))
+        self.levels = np.empty((R, E, len(PL_METHODS), 2))
         self.vpl_alert, self.lpl_alert = np.empty((R, E), bool), np.empty((R, E), bool)
+        self.val, self.lal = np.empty((R, E)), np.empty((R, E))
+        self.accepted = np.zeros((R, E), bool)
         self.excluded = np.full((R, E), -1, np.int64)
         self.fdi_alarm_s = np.full(R, np.nan)
         self.fix_excluded = np.zeros((R, E), bool)
         self.fix_ratio, self.window_ratio = np.full((R, E), np.nan), np.full((R, E), np.nan)
 
-    def put(self, e: int, stages: Stages, integ: Any, other: Any) -> None:
+    def put(self, e: int, stages: Stages, integ: Any, val: Array, lal: Array) -> None:
         st = stages.nav.state
         self.lat[:, e], self.lon[:, e], self.h[:, e] = st.lat_rad, st.lon_rad, st.h_m
         self.v[:, e], self.q[:, e] = st.v_n_mps, st.q_nb
         self.sigma[:, e] = stages.nav.sigma_ned_m
+        self.sigma_heading[:, e] = stages.nav.sigma_heading_rad
         self.vpl[:, e], self.lpl[:, e] = integ.vpl_m, integ.lpl_m
+        self.levels[:, e] = integ.levels
         self.vpl_alert[:, e], self.lpl_alert[:, e] = integ.vpl_alert, integ.lpl_alert
-        self.vpl_other[:, e], self.lpl_other[:, e] = other.vpl_m, other.lpl_m
+        self.val[:, e], self.lal[:, e] = val, lal
 
 
 EpochHook = Callable[[int, float, "Stages", Any, Any, GbasFixes, int], None]
@@ -374,6 +410,7 @@ def simulate(
         j = e // clock.gbas_every  # the latest GBAS epoch
         fix_now = e % clock.gbas_every == 0 and bool(g.available[j])
         use = np.full(runs.size, fix_now)
+        accepted = np.zeros(runs.size, dtype=bool)
         if fix_now:
             lat, lon, h = source.fix(fixes, j)
             # the weight-and-balance CG at the fix (the CG moves as fuel burns)
@@ -381,20 +418,23 @@ def simulate(
             stages.nav.set_antenna_lever_arm(stages.installed.antenna_b_m(cg))
             if stages.fix_monitor is not None:
                 use = _monitor_fixes(stages, rec, e, t, (lat, lon, h, g.cov_ned_m2[j]))
-            stages.nav.update(lat, lon, h, g.cov_ned_m2[j], use)
-        args = (
+            res = stages.nav.update(lat, lon, h, g.cov_ned_m2[j], use)
+            accepted = res.accepted
+        rec.accepted[:, e] = accepted
+        val, lal = stages.alert_limits.at(stages.nav)
+        integ = stages.monitor.step(
             t,
-            use,
+            accepted,  # the monitor re-seeds only on a fix the EKF applied (after its χ² gate)
             g.vpl_m[j],
             g.lpl_m[j],
             g.sigma_vert_m[j],
             g.sigma_lat_m[j],
             stages.nav.P,
-            g.val_m[j],
-            g.lal_m[j],
+            stages.nav.lever_arm_n_m,
+            val,
+            lal,
         )
-        integ = stages.monitor.step(*args)
-        rec.put(e, stages, integ, stages.monitor_other.step(*args))
+        rec.put(e, stages, integ, val, lal)
         if on_epoch is not None:
             on_epoch(e, t, stages, samples, integ, fixes, j if e % clock.gbas_every == 0 else -1)
         if bar is not None and e % 50 == 0:
@@ -506,9 +546,19 @@ def _series(
     dev_est = approach.deviations(fas, rec.lat, rec.lon, rec.h)
     course = fas.course_rad
     u_right = np.array([-np.sin(course), np.cos(course), 0.0])
+    u_along = np.array([np.cos(course), np.sin(course), 0.0])
+    w_vert = np.array([0.0, 0.0, -1.0]) + np.tan(fas.gpa_rad) * u_along  # DO-253 s_vert
+    # the antenna's lever arm at each epoch (the CG moves as fuel burns), and (Ĉ − C) l_b
+    lever = structural_to_body_m(
+        Installed.from_scenario(sc).antenna_structural_m, truth.cg_structural_m[idx]
+    )
+    dl = ((geo.quat_to_dcm(rec.q) - geo.quat_to_dcm(truth.q_nb[idx])) @ lever[..., None])[..., 0]
+    err_ant = err_ned + dl
+    point = sc.integrity.protected_point
+    err_p = err_ned if point == "cg" else err_ant
     gbas_avail = np.repeat(g.available, clock.gbas_every)[: idx.size]
-    val = np.repeat(g.val_m, clock.gbas_every)[: idx.size]
-    lal = np.repeat(g.lal_m, clock.gbas_every)[: idx.size]
+    chosen = pl_method(sc.integrity.method, sc.integrity.analytic_seed)
+    levels = {m: (rec.levels[:, :, i, 0], rec.levels[:, :, i, 1]) for i, m in enumerate(PL_METHODS)}
     return Series(
         runs=runs,
         t_s=truth.t_s[idx].copy(),
@@ -519,13 +569,18 @@ def _series(
         euler_rad=np.stack(geo.quat_to_euler(rec.q), axis=-1),
         err_ned_m=err_ned,
         err_v_n_mps=rec.v - truth.v_n_mps[idx],
-        err_lat_m=err_ned @ u_right,
+        err_lat_m=err_p @ u_right,
+        err_vert_m=err_p @ w_vert,
+        err_ant_ned_m=err_ant,
+        protected_point=point,
         sigma_ned_m=rec.sigma,
+        sigma_heading_rad=rec.sigma_heading,
         gbas_available=gbas_avail,
+        fix_accepted=rec.accepted,
         vpl_m=rec.vpl,
         lpl_m=rec.lpl,
-        val_m=val,
-        lal_m=lal,
+        val_m=rec.val,
+        lal_m=rec.lal,
         vpl_alert=rec.vpl_alert,
         lpl_alert=rec.lpl_alert,
         excluded_imu=rec.excluded,
@@ -534,9 +589,8 @@ def _series(
         tse_lat_m=np.broadcast_to(dev_true.lat_dev_m, rec.lat.shape).copy(),
         est_dev_vert_m=dev_est.vert_dev_m,
         est_dev_lat_m=dev_est.lat_dev_m,
-        other_method=other_method(sc),
-        vpl_other_m=rec.vpl_other,
-        lpl_other_m=rec.lpl_other,
+        method=chosen,
+        levels_m=levels,
         fix_excluded=rec.fix_excluded,
         fix_test_ratio=rec.fix_ratio,
         window_test_ratio=rec.window_ratio,
@@ -544,6 +598,7 @@ def _series(
         ins_tests=(np.zeros((runs.size, 4), np.int64) if fm is None else fm.counts()),
         gbas=fixes.geometry,
         gbas_err_ned_m=fixes.err_ned_m,
+        heading_aid=sc.navigator.heading_aid_rate_hz > 0.0,
     )
 
 

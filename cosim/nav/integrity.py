@@ -1,40 +1,62 @@
-"""Integrity monitor: VPL/LPL with GBAS and while coasting (paper section III).
+"""Integrity monitor: VPL/LPL of the protected point with GBAS and while coasting (paper III).
 
-With a GBAS fix the protection level is GBAS's, ``VPL = max(VPL_H0, VPL_H1)`` (DO-253, DOMAIN.md
-1.3); the monitor also bounds the *filtered* solution it scores, ``VPL >= K_ffmd·sqrt(P_DD)``, so a
-filter whose own covariance exceeds the fix's never goes unprotected. Without a fix the INS coasts
-and eq. (5) applies, seeded with the GBAS error density at the last fix (section III.B)::
+**The protected point** (``[integrity] protected_point``) is the navigator's reference point,
+the IMU at the CG (``"cg"``, the default: the position the navigator outputs and the guidance
+flies), or the GBAS antenna (``"antenna"``). Its errors are what MI/HMI are scored on; the other
+point's errors are reported beside them. ``docs/integrity.md`` explains the choices below.
 
-    VPL_INS(t) = max|b_V| + max( K_ffmd·max σ_V ,  VPL_fix + K_md·(max σ_V − σ_V,fix) )   (eq. 5)
+**At the antenna** — the point the GBAS fixes measure — with an accepted fix (after the EKF's χ²
+gate) the protection level is GBAS's, ``PL = max(PL_H0, PL_H1)`` (DO-253, Annex 10 App. B
+3.6.5.5), raised to ``K_ffmd·σ_ant`` where the navigator's own antenna σ is larger. Without an
+accepted fix the INS coasts and eq. (5) applies, seeded with the GBAS density of the last fix
+(section III.B)::
 
-with the maxima over the coast so far, hence monotone non-decreasing through an outage. The
-second branch carries the H1 (faulty reference receiver) bound of the last fix through the coast:
-its bias stays, its σ_H1 ≥ σ_V,fix grows by at most σ_V − σ_V,fix. σ_V combines the GBAS σ_vert of
-the last fix with the inertial growth, by one of two methods:
+    PL_INS(t) = max|b| + max( K_ffmd·max σ ,  PL_fix + K_md·(max σ − σ_fix) )      (eq. 5)
+
+the maxima over the coast so far (monotone through an outage); the second branch carries the
+fix's H1 bound. The vertical axis is DO-253's: ``s_vert = s_v + s_x·tan(GPA)``, i.e. the error
+``e_up + e_along·tan(GPA)`` (Annex 10 App. B 3.6.5.5.1), the lateral one is right of the course.
+σ of the coast comes from one of three methods (all three are computed; ``[integrity] method``
+and ``analytic_seed`` choose the one that raises the alerts):
 
 ``ekf``
-    ``σ_V²(t) = P_DD(t) + max(0, σ_vert,fix² − P_DD(t_fix))``: the navigator's covariance with
-    the position variance at the fix inflated to the GBAS overbound (an additive, uncorrelated
-    inflation of δp, which the coast carries unchanged). Bias term (the "unobservable part of the
-    bias states"): ``b_V(t) = ½ Δt² · ρ · sqrt(λ_max(P_ba))`` with ``ρ = min(1, λ_max(P_ba) /
-    σ_ba,prior²)`` at the fix, Δt the coast time. λ_max bounds the accelerometer-bias variance in
-    any direction (so no attitude is needed); ρ is the fraction of the prior bias variance the
-    updates have not removed (1 = unobserved). That unobserved part is carried, at one σ and with
-    no Gauss–Markov decay, as a deterministic offset on top of its Gaussian share in P: the EKF
-    takes the time-correlated (100 s smoothed) GBAS errors as white and cannot tell a slow fix
-    error from a bias on short windows, so its Gaussian alone is not trusted for that part.
-``analytic``
-    The paper's diffusion model (eq. 7–10, 12–15): the fused accelerometer bias of K averaged
-    IMUs is a Gauss–Markov process with driving PSD ``2σ²/(τK)`` (σ the stationary std, the
-    scenario's convention) plus white noise ``N²/K``, integrated twice; the altitude variance
-    from the exact Gaussian moments (matrix exponential, Van Loan), convolved with the GBAS
-    density: ``σ_V² = σ_vert,fix² + σ_h²(Δt)``; bias ``|E h(Δt)|`` from a non-centred initial b1.
-    Lateral: the same model for the horizontal accelerometer (no tilt coupling, as the paper).
+    ``σ²(t) = σ_ant²(t) + max(0, σ_fix² − σ_ant²(t_fix))``: the navigator's covariance of the
+    antenna, with the position variance at the fix inflated to the GBAS overbound. Bias term
+    ``b(t) = ½ Δt² ρ √λmax(P_ba)`` (``ρ = min(1, λmax(P_ba)/σ_ba,prior²)``): the part of the
+    accelerometer bias the updates have not removed, carried without Gauss–Markov decay as a
+    deterministic offset (the EKF takes the 100 s-correlated GBAS errors as partly white and
+    cannot tell a slow fix error from a bias on short windows).
+``analytic_paper`` (``method = "analytic"``, ``analytic_seed = "paper-literal"``)
+    The paper's diffusion model (eq. 7–15) as the paper seeds it (Fig. 1–2): the averaged
+    accelerometer bias of K IMUs, ``b1(0) ~ N(0, (1e-3 m/s²)²/K)``, ``v(0) = 0``, integrated
+    twice; ``σ² = σ_fix² + Var h(Δt)`` (the GBAS density convolved, section III.B); the same
+    model for both axes, no tilt coupling, as the paper.
+``analytic_ekf`` (``analytic_seed = "ekf"``)
+    The same diffusion model seeded from the navigator's covariance at the last fix
+    (λmax(P_ba), P_vv, |cov(p, v)|); for the horizontal channels it adds the tilt–gyro chain the
+    paper leaves out (its section III treats the VPL only): ``θ̇ = b_g + w_g``, ``v̇ = g θ + b_a
+    + w_a``, seeded with the tilt and gyro-bias variances. The vertical adds ``tan²(GPA)`` times
+    the along-track chain. Seeds are taken uncorrelated (the filter's negative tilt/bias
+    correlations would only reduce the sum).
 
-LPL is the same with the lateral direction (right of the FAS course) and σ_lat.
+``[integrity] sigma_b1_reading`` says how the analytic chains read the IMU's σ_b1: the
+stationary standard deviation (driving PSD ``2σ²/τ``, cosim's IMU model) or eq. (7) as printed
+(``db1 = −b1/τ dt + σ_b1 dB``: driving PSD σ², stationary σ·√(τ/2)).
 
-References: Grosch, Belabbas & Meurer (NAVITEC 2010) eq. (4)–(15); RTCA DO-253 / Annex 10
-App. B 3.6.5.5 (protection levels). Scoring against the truth: ``cosim.nav.scoring``.
+**At the CG**: the CG error is the antenna error minus the lever-arm error ``Δl = (Ĉ − C) l_b``.
+Heading is all but unobservable on a straight approach (σ_ψ reaches tens of degrees with a MEMS
+gyro), so the heading part is bounded without the small-angle assumption: with ``|ψ| ≤ ψ_max =
+K_ffmd σ_ψ`` (σ_ψ the navigator's, at most π), ``|wᵀ Δl| ≤ max_{|ψ|≤ψ_max} |wᵀ (I − R_D(−ψ))
+l̂|`` (a rotation about the down axis of the estimated lever arm ``l̂ = Ĉ l_b``), plus ``K_ffmd``
+times the (small, linear) tilt part. By the triangle inequality and a union bound,
+``PL_cg = PL_ant + B`` bounds the CG error with at most the integrity risk of both terms. While
+coasting ``B`` also covers the lever arm's rotation since the fix (``2 sin(ψ_max/2) |l̂ − l̂_fix|``,
+attitude changes in turbulence or turns), for either protected point, and ``B`` is a running
+maximum, so the PL stays monotone.
+
+References: Grosch, Belabbas & Meurer (NAVITEC 2010) eq. (4)–(15); RTCA DO-253 / Annex 10 App. B
+3.6.5.5 (protection levels, s_vert); Groves 2nd ed. eq. 2.174-type lever-arm relations. Scoring
+against the truth: ``cosim.nav.scoring``.
 """
 
 from __future__ import annotations
@@ -44,7 +66,6 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import TYPE_CHECKING, Any
 
-import numba
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
@@ -52,15 +73,14 @@ from numpy.typing import ArrayLike, NDArray
 from cosim.approach import Fas
 from cosim.authorities import K_FFMD, K_MD, PAPER_FIG1_B1_0_SIGMA_MPS2
 from cosim.errors import InputError
+from cosim.geo import G0_MPS2
+from cosim.nav import _integrity_kernels as _k
 
 if TYPE_CHECKING:
     from cosim.scenario import Scenario
     from cosim.sensors.imu_model import ImuErrorModel
 
 Array = NDArray[np.float64]
-
-ANALYTIC_TABLE_DT_S = 0.05  # σ_h² tabulated every 50 ms; linear in σ² over-bounds (σ² is convex)
-ANALYTIC_TABLE_MAX_S = 900.0  # beyond it the analytic PL is +inf (alert)
 
 
 class Method(StrEnum):
@@ -87,10 +107,6 @@ def k_multipliers(
 @dataclass(frozen=True)
 class AccelDiffusion:
     """The fused accelerometer error of ``count`` averaged IMUs, one axis (eq. 12–15).
-
-    The analytic method's own reduction of the IMU noise model (``ImuErrorModel``) to the
-    paper's scalar diffusion, with the initial conditions of a coast; the monitor builds it from
-    the fused model in :meth:`IntegrityMonitor.from_scenario`.
 
     ``gm_sigma_mps2`` is the stationary std of one IMU's Gauss–Markov bias (driving PSD
     ``2σ²/τ``); ``noise_density_mps2_rthz`` its white noise; ``b0_sigma_mps2`` / ``b0_mean_mps2``
@@ -150,51 +166,73 @@ def gm_chain_moments(
     return mean, cov
 
 
-def coast_error_table(model: AccelDiffusion, dt_s: float, n: int) -> tuple[Array, Array]:
-    """``(|E h|, Var h)`` of one axis at coast times ``k·dt_s``, k = 0 … n−1, averaged model.
+# --- the analytic chains, discretized once per monitor ---------------------------------------
 
-    The K accelerometers start independent: the mean of their initial b1 is ``b0_mean``, its
-    variance ``b0_sigma²/K``; the velocity error starts at ``N(0, v0_sigma²)``. Exact
-    recursion ``m ← Φ m``, ``P ← Φ P Φᵀ + Q_d`` with the one-step Φ, Q_d of
-    :func:`gm_chain_moments` (one matrix exponential instead of n).
+
+def chain_matrices(
+    accel: AccelDiffusion,
+    gyro_gm_sigma_radps: float,
+    gyro_gm_tau_s: float,
+    gyro_noise_density_radps_rthz: float,
+    reading: str,
+    dt_s: float,
+    gravity_mps2: float = G0_MPS2,
+) -> tuple[Array, Array, Array, Array]:
+    """Exact one-epoch ``(Φ, Q_d)`` of the vertical chain ``[b_a, v, h]`` (3 × 3) and of the
+    horizontal chain ``[b_g, θ, b_a, v, p]`` (5 × 5), both of the averaged (fused) IMU.
+
+    ``θ̇ = b_g + w_g``, ``v̇ = g θ + b_a + w_a``, ``ṗ = v``; the biases first-order Gauss–Markov
+    (eq. 2), their driving PSD ``2σ²/τ`` (``reading = "stationary"``) or σ² (``"diffusion"``,
+    eq. (7) as printed). Van Loan (1978) with ``scipy.linalg.expm``.
     """
-    cov = np.diag([model.b0_sigma_mps2**2 / model.count, model.v0_sigma_mps**2, 0.0])
-    mean = np.array([model.b0_mean_mps2, 0.0, 0.0])
-    phi_m, qd = gm_chain_moments(
-        [dt_s], model.gm_tau_s, model.q_b_m2ps5, model.q_v_m2ps3, np.eye(3), np.zeros((3, 3))
-    )
-    return _moment_recursion(phi_m[0], qd[0], mean, cov, n)  # mean0 = I gives Φ itself
+    if reading not in READINGS:
+        raise ValueError(f"sigma_b1 reading {reading!r}: allowed {', '.join(READINGS)}")
+
+    def q(sigma: float, tau: float) -> float:
+        return 2.0 * sigma**2 / tau if reading == "stationary" else sigma**2
+
+    q_ba, q_bg = q(accel.gm_sigma_mps2, accel.gm_tau_s), q(gyro_gm_sigma_radps, gyro_gm_tau_s)
+    a3 = np.array([[-1.0 / accel.gm_tau_s, 0, 0], [1.0, 0, 0], [0, 1.0, 0]])
+    q3 = np.diag([q_ba, accel.q_v_m2ps3, 0.0])
+    a5 = np.zeros((5, 5))
+    a5[0, 0], a5[1, 0] = -1.0 / gyro_gm_tau_s, 1.0
+    a5[2, 2], a5[3, 1], a5[3, 2], a5[4, 3] = -1.0 / accel.gm_tau_s, gravity_mps2, 1.0, 1.0
+    q5 = np.diag([q_bg, gyro_noise_density_radps_rthz**2, q_ba, accel.q_v_m2ps3, 0.0])
+    out = []
+    for a, qc in ((a3, q3), (a5, q5)):
+        n = a.shape[0]
+        m = np.zeros((2 * n, 2 * n))
+        m[:n, :n], m[:n, n:], m[n:, n:] = -a * dt_s, qc * dt_s, a.T * dt_s
+        e = scipy.linalg.expm(m)
+        phi = e[n:, n:].T
+        qd = phi @ e[:n, n:]
+        out += [np.ascontiguousarray(phi), np.ascontiguousarray(0.5 * (qd + qd.T))]
+    return out[0], out[1], out[2], out[3]
 
 
-@numba.njit(cache=True)
-def _moment_recursion(phi, qd, mean, cov, n):  # noqa: ANN001, ANN202
-    """``(|m_h|, P_hh)`` of ``m ← Φ m``, ``P ← (Φ P) Φᵀ + Q_d`` for n steps (3-state chain)."""
-    bias, var = np.empty(n), np.empty(n)
-    m, P, FP = mean.copy(), cov.copy(), np.empty((3, 3))
-    for k in range(n):
-        bias[k], var[k] = abs(m[2]), P[2, 2]
-        m = phi @ m
-        for i in range(3):
-            for j in range(3):
-                FP[i, j] = phi[i, 0] * P[0, j] + phi[i, 1] * P[1, j] + phi[i, 2] * P[2, j]
-        for i in range(3):
-            for j in range(3):
-                P[i, j] = (
-                    FP[i, 0] * phi[j, 0] + FP[i, 1] * phi[j, 1] + FP[i, 2] * phi[j, 2] + qd[i, j]
-                )
-    return bias, var
+READINGS = ("stationary", "diffusion")
 
 
 # --- the monitor -------------------------------------------------------------------------------
 
+PL_METHODS = ("ekf", "analytic_paper", "analytic_ekf")  # the columns of IntegrityEpoch.levels
+
+
+def pl_method(method: str, analytic_seed: str) -> str:
+    """The :data:`PL_METHODS` name of ``[integrity] method`` and ``analytic_seed``."""
+    if method == Method.EKF:
+        return "ekf"
+    return "analytic_paper" if analytic_seed == "paper-literal" else "analytic_ekf"
+
 
 @dataclass(frozen=True)
 class IntegrityEpoch:
-    """The monitor's output at one epoch, per run (all shape (R,)).
+    """The monitor's output at one epoch, per run (all shape (R,) unless said).
 
-    ``vpl_m``/``lpl_m`` protection levels [m] (+inf before the first fix); ``vpl_alert`` /
-    ``lpl_alert`` PL > AL; ``coasting`` no GBAS fix this epoch; ``coast_s`` time since the last
-    fix [s] (0 with a fix, +inf before the first).
+    ``vpl_m``/``lpl_m`` protection levels of the chosen method at the protected point [m]
+    (+inf before the first fix); ``vpl_alert`` / ``lpl_alert`` PL > AL; ``coasting`` no
+    accepted fix this epoch; ``coast_s`` time since the last accepted fix [s] (0 with one, +inf
+    before the first); ``levels (R, 3, 2)`` every method's (:data:`PL_METHODS`) VPL and LPL.
     """
 
     vpl_m: Array
@@ -203,37 +241,25 @@ class IntegrityEpoch:
     lpl_alert: NDArray[np.bool_]
     coasting: NDArray[np.bool_]
     coast_s: Array
-
-
-@numba.njit(cache=True)
-def coast_protection_level(
-    max_bias_m: Array,
-    max_sigma_m: Array,
-    pl_fix_m: Array,
-    sigma_fix_m: Array,
-    k_ffmd: float,
-    k_md: float,
-) -> Array:
-    """eq. (5) with the last fix's H1 bound carried through the coast (module docstring).
-
-    Scalars or arrays of one shape: the maxima of |b| and σ over the coast so far [m], the PL and
-    σ of the last fix [m].
-    """
-    h1 = pl_fix_m + k_md * (max_sigma_m - sigma_fix_m)
-    return max_bias_m + np.maximum(k_ffmd * max_sigma_m, h1)  # eq. (5)
+    levels: Array
 
 
 class IntegrityMonitor:
-    """VPL/LPL of R runs, epoch by epoch (eq. 4–5); holds the last fix and the coast maxima.
+    """VPL/LPL of R runs at the protected point, epoch by epoch (module docstring).
 
     Parameters
     ----------
-    method : "ekf" or "analytic" (module docstring).
+    method : :data:`PL_METHODS` name of the method that raises the alerts.
     k_ffmd, k_md : GBAS fault-free and H1 multipliers (:func:`k_multipliers`).
-    course_rad : true course of the FAS [rad]; the lateral direction is its right normal in NED.
-    accel : the fused accelerometer model; required for "analytic" (vertical and lateral axes).
-    ba_prior_sigma_mps2 : prior std of the navigator's fused accelerometer-bias states [m/s²] for
-        the ekf bias term's ρ; None takes ρ = 1 (no credit for observed bias).
+    course_rad : true course of the FAS [rad]; gpa_rad : its glide path angle [rad].
+    accel : the fused accelerometer model (of the K-IMU average, count 1) of the analytic chains.
+    gyro : ``(gm_sigma_radps, gm_tau_s, noise_density_radps_rthz)`` of the fused gyro.
+    imu_count : K (the paper's seed is ``(1e-3 m/s²)² / K``).
+    dt_epoch_s : the interval the monitor is stepped at [s] (the chains advance by it).
+    protected_point : "cg" (the navigator's reference point) or "antenna".
+    reading : how the analytic chains read σ_b1 (:data:`READINGS`).
+    ba_prior_sigma_mps2 : prior std of the navigator's accelerometer-bias states [m/s²] for the
+        ekf bias term's ρ; None takes ρ = 1 (no credit for observed bias).
     """
 
     def __init__(
@@ -242,61 +268,82 @@ class IntegrityMonitor:
         k_ffmd: float,
         k_md: float,
         course_rad: float,
-        accel: AccelDiffusion | None = None,
+        gpa_rad: float,
+        accel: AccelDiffusion,
+        gyro: tuple[float, float, float],
+        imu_count: int,
+        dt_epoch_s: float,
+        protected_point: str = "cg",
+        reading: str = "stationary",
         ba_prior_sigma_mps2: float | None = None,
     ) -> None:
-        if method not in tuple(Method):
-            raise InputError(f"integrity.method = {method!r}: allowed 'ekf' or 'analytic'")
-        self.method = Method(method)
-        if self.method is Method.ANALYTIC and accel is None:
-            raise InputError("integrity.method = 'analytic' needs the accelerometer model")
+        if method not in PL_METHODS:
+            raise ValueError(f"integrity method {method!r}: allowed {', '.join(PL_METHODS)}")
+        if protected_point not in ("cg", "antenna"):
+            raise ValueError(f"protected point {protected_point!r}: allowed 'cg' or 'antenna'")
+        if not dt_epoch_s > 0.0:
+            raise ValueError(f"dt_epoch_s = {dt_epoch_s!r} must be > 0")
+        self.method, self.protected_point = method, protected_point
         self.k_ffmd, self.k_md = float(k_ffmd), float(k_md)
-        self.u_lat_n = np.array([-np.sin(course_rad), np.cos(course_rad), 0.0])  # right of course
+        self.dt_epoch_s = float(dt_epoch_s)
+        c, self.tan_gpa = course_rad, math.tan(gpa_rad)
+        u_x = np.array([np.cos(c), np.sin(c), 0.0])  # along the course (forward)
+        u_y = np.array([-np.sin(c), np.cos(c), 0.0])  # right of the course
+        w_v = np.array([0.0, 0.0, -1.0]) + self.tan_gpa * u_x  # e_up + e_along · tan(GPA)
+        self.directions = np.ascontiguousarray(np.stack([w_v, u_y, u_x]))
         self.ba_prior_var = None if ba_prior_sigma_mps2 is None else ba_prior_sigma_mps2**2
-        self._table_t_s: Array = np.empty(0)
-        self._table_bias_m, self._table_var_m2 = self._table_t_s, self._table_t_s
-        if self.method is Method.ANALYTIC and accel is not None:
-            n = int(round(ANALYTIC_TABLE_MAX_S / ANALYTIC_TABLE_DT_S)) + 1
-            self._table_t_s = ANALYTIC_TABLE_DT_S * np.arange(n, dtype=np.float64)
-            self._table_bias_m, self._table_var_m2 = coast_error_table(
-                accel, ANALYTIC_TABLE_DT_S, n
-            )
-        self._state = _initial_state(0)  # (R, N_STATE): the last fix and the coast maxima
+        self.b1_0_var = PAPER_FIG1_B1_0_SIGMA_MPS2**2 / imu_count  # paper Fig. 1, ÷ K
+        self._chains = chain_matrices(accel, *gyro, reading, self.dt_epoch_s)
+        self._state = _k.initial_state(0)
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, fused_model: ImuErrorModel) -> IntegrityMonitor:
-        """From the scenario (``[integrity]``, ``[gbas]``, ``[approach]``, ``[imu] count``) and
-        the fused IMU model the navigator assumes (``cosim.nav.fusion.fused_error_model``: per
-        body axis, already of the K-IMU average).
-
-        The analytic model takes the worst axis of the fused model (largest σ and noise, shortest
-        τ) for both directions, with count 1 (the fused σ is already ÷√K) and the initial b1
-        σ ``integrity.analytic_b1_0_sigma_mps2`` of one accelerometer ÷ √K.
-        """
+        """From the scenario (``[integrity]``, ``[gbas]``, ``[approach]``, ``[imu] count``,
+        ``[navigator] output_rate_hz``) and the fused IMU model the navigator assumes
+        (``cosim.nav.fusion.fused_error_model``: per body axis, already of the K-IMU average).
+        The chains take the worst axis (largest σ and noise, shortest τ)."""
         k_ffmd, k_md = k_multipliers(
             scenario.gbas.reference_receivers, scenario.gbas.k_ffmd, scenario.gbas.k_md
         )
-        fused_accel = fused_model.accel
-        sigma = float(np.max(fused_accel.gm_sigma_u))
+        fa, fg = fused_model.accel, fused_model.gyro
+        sigma = float(np.max(fa.gm_sigma_u))
         accel = AccelDiffusion(
             gm_sigma_mps2=sigma,
-            gm_tau_s=float(np.min(fused_accel.gm_tau_s)),
-            noise_density_mps2_rthz=float(np.max(fused_accel.white_density_u_rthz)),
-            b0_sigma_mps2=PAPER_FIG1_B1_0_SIGMA_MPS2 / np.sqrt(scenario.imu.count),
-            v0_sigma_mps=0.0,
+            gm_tau_s=float(np.min(fa.gm_tau_s)),
+            noise_density_mps2_rthz=float(np.max(fa.white_density_u_rthz)),
         )
-        course = Fas.from_config(scenario.approach).course_rad
-        return cls(scenario.integrity.method, k_ffmd, k_md, course, accel, sigma)
+        gyro = (
+            float(np.max(fg.gm_sigma_u)),
+            float(np.min(fg.gm_tau_s)),
+            float(np.max(fg.white_density_u_rthz)),
+        )
+        fas = Fas.from_config(scenario.approach)
+        integ = scenario.integrity
+        return cls(
+            pl_method(integ.method, integ.analytic_seed),
+            k_ffmd,
+            k_md,
+            fas.course_rad,
+            fas.gpa_rad,
+            accel,
+            gyro,
+            scenario.imu.count,
+            1.0 / scenario.navigator.output_rate_hz,
+            integ.protected_point,
+            integ.sigma_b1_reading,
+            sigma,
+        )
 
     def step(
         self,
         t_s: float,
-        gbas_available: ArrayLike,
+        fix_accepted: ArrayLike,
         gbas_vpl_m: ArrayLike,
         gbas_lpl_m: ArrayLike,
         gbas_sigma_vert_m: ArrayLike,
         gbas_sigma_lat_m: ArrayLike,
         P: ArrayLike,
+        lever_n_m: ArrayLike,
         val_m: ArrayLike,
         lal_m: ArrayLike,
     ) -> IntegrityEpoch:
@@ -304,192 +351,64 @@ class IntegrityMonitor:
 
         Parameters
         ----------
-        t_s : simulation time [s].
-        gbas_available : bool, scalar or (R,): a GBAS fix at this epoch.
-        gbas_vpl_m, gbas_lpl_m : (R,) max(H0, H1) protection levels of the fix [m] (ignored
-            without a fix; NaN allowed there).
-        gbas_sigma_vert_m, gbas_sigma_lat_m : (R,) overbounding σ of the fix [m].
+        t_s : simulation time [s] (a whole number of ``dt_epoch_s`` after the last fix).
+        fix_accepted : bool, scalar or (R,): the navigator applied a GBAS fix at this epoch
+            (available *and* through the EKF's χ² gate).
+        gbas_vpl_m, gbas_lpl_m : scalar or (R,) max(H0, H1) protection levels of the fix [m]
+            (ignored without a fix; NaN allowed there).
+        gbas_sigma_vert_m, gbas_sigma_lat_m : scalar or (R,) overbounding σ of the fix [m].
         P : (R, 15, 15) navigator covariance after this epoch's update (15-state order).
-        val_m, lal_m : scalar or (R,) alert limits [m].
-
-        Each run's arithmetic is scalar, in one numba kernel, so run i is bit-identical
-        whatever the batch (DESIGN.md principle 4).
+        lever_n_m : (3,) or (R, 3) estimated lever arm ``Ĉ_nb l_b`` from the IMU to the GBAS
+            antenna, NED [m].
+        val_m, lal_m : scalar or (R,) alert limits at the protected point's estimated position.
         """
-        P = np.asarray(P, dtype=np.float64)
+        P = np.ascontiguousarray(P, dtype=np.float64)
         r = P.shape[0]
         if self._state.shape[0] != r:
-            self._state = _initial_state(r)
-        vpl, lpl, vpl_alert, lpl_alert, coasting, coast_s = _monitor_step(
+            self._state = _k.initial_state(r)
+        lever = np.ascontiguousarray(np.broadcast_to(np.asarray(lever_n_m, np.float64), (r, 3)))
+        pl, alert, coast_s = _k.monitor_step(
             float(t_s),
-            _per_run(gbas_available, r, np.bool_),
-            _per_run(gbas_vpl_m, r),
-            _per_run(gbas_lpl_m, r),
-            _per_run(gbas_sigma_vert_m, r),
-            _per_run(gbas_sigma_lat_m, r),
+            _per_run(fix_accepted, r, np.bool_),
+            _pair(gbas_vpl_m, gbas_lpl_m, r),
+            _pair(gbas_sigma_vert_m, gbas_sigma_lat_m, r),
             P,
-            _per_run(val_m, r),
-            _per_run(lal_m, r),
+            lever,
+            _pair(val_m, lal_m, r),
             self._state,
-            self.u_lat_n[0],
-            self.u_lat_n[1],
+            self.directions,
             self.k_ffmd,
             self.k_md,
             -1.0 if self.ba_prior_var is None else self.ba_prior_var,
-            self.method is Method.ANALYTIC,
-            self._table_t_s,
-            self._table_bias_m,
-            self._table_var_m2,
+            self.protected_point == "cg",
+            self.b1_0_var,
+            self.dt_epoch_s,
+            *self._chains,
+            self.tan_gpa,
+            PL_METHODS.index(self.method),
         )
-        return IntegrityEpoch(vpl, lpl, vpl_alert, lpl_alert, coasting, coast_s)
-
-
-# --- the per-epoch kernel ----------------------------------------------------------------------
-
-# columns of the monitor state (R, N_STATE), per run: the last fix (time, ekf bias rate ρ·√λmax,
-# PL, σ and navigator variance of each axis) and the coast maxima of σ and |b| of each axis
-T_FIX, BU, PL, SIGMA, P_FIX, MAX_SIGMA, MAX_BIAS = 0, 1, 2, 4, 6, 8, 10
-N_STATE = 12
-
-
-def _initial_state(r: int) -> Array:
-    """No fix yet: ``t_fix = -inf`` (every other column 0)."""
-    state = np.zeros((r, N_STATE))
-    state[:, T_FIX] = -np.inf
-    return state
+        m = PL_METHODS.index(self.method)
+        return IntegrityEpoch(
+            pl[:, m, 0].copy(),
+            pl[:, m, 1].copy(),
+            alert[:, 0].copy(),
+            alert[:, 1].copy(),
+            coast_s != 0.0,
+            coast_s,
+            pl,
+        )
 
 
 def _per_run(x: ArrayLike, r: int, dtype: type = np.float64) -> NDArray[Any]:
     """A scalar or (R,) input as a 1-D array of 1 or R values (the kernel reads value 0 of 1)."""
-    a: NDArray[Any] = np.asarray(x, dtype=dtype).reshape(-1)
+    a: NDArray[Any] = np.ascontiguousarray(np.asarray(x, dtype=dtype).reshape(-1))
     if a.size not in (1, r):
-        raise InputError(f"integrity monitor: an input has {a.size} values for {r} runs")
+        raise ValueError(f"integrity monitor: an input has {a.size} values for {r} runs")
     return a
 
 
-@numba.njit(cache=True, inline="always")
-def _max(a: float, b: float) -> float:
-    """``np.maximum`` of two scalars (NaN if either is NaN)."""
-    return a if (a >= b or a != a) else b
-
-
-@numba.njit(cache=True)
-def _lambda_max_sym3(P: Array, i: int, o: int) -> float:
-    """λmax of the symmetric part of the 3 × 3 block ``P[i, o:o+3, o:o+3]`` (Smith 1961, closed
-    form: the trigonometric solution of the characteristic cubic)."""
-    a00, a11, a22 = P[i, o, o], P[i, o + 1, o + 1], P[i, o + 2, o + 2]
-    a01 = 0.5 * (P[i, o, o + 1] + P[i, o + 1, o])
-    a02 = 0.5 * (P[i, o, o + 2] + P[i, o + 2, o])
-    a12 = 0.5 * (P[i, o + 1, o + 2] + P[i, o + 2, o + 1])
-    off = a01 * a01 + a02 * a02 + a12 * a12
-    if off == 0.0:
-        return max(a00, a11, a22)
-    q = (a00 + a11 + a22) / 3.0
-    b00, b11, b22 = a00 - q, a11 - q, a22 - q
-    s = math.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * off) / 6.0)
-    det = (
-        b00 * (b11 * b22 - a12 * a12)
-        - a01 * (a01 * b22 - a12 * a02)
-        + a02 * (a01 * a12 - b11 * a02)
-    )
-    c = min(1.0, max(-1.0, det / (2.0 * s * s * s)))
-    return q + 2.0 * s * math.cos(math.acos(c) / 3.0)
-
-
-@numba.njit(cache=True)
-def _interp_right_inf(x: float, xp: Array, fp: Array) -> float:
-    """``np.interp(x, xp, fp, right=inf)`` for one x >= xp[0], the same arithmetic as numpy's."""
-    n = xp.size
-    if x > xp[n - 1]:
-        return math.inf
-    if x == xp[n - 1]:
-        return fp[n - 1]
-    lo, hi = 0, n - 1  # xp[lo] <= x < xp[hi]
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if xp[mid] <= x:
-            lo = mid
-        else:
-            hi = mid
-    if xp[lo] == x:
-        return fp[lo]
-    slope = (fp[lo + 1] - fp[lo]) / (xp[lo + 1] - xp[lo])
-    return slope * (x - xp[lo]) + fp[lo]
-
-
-@numba.njit(cache=True)
-def _monitor_step(
-    t_s,
-    fix,
-    g_vpl,
-    g_lpl,
-    g_sv,
-    g_sl,
-    P,
-    val,
-    lal,
-    state,
-    u0,
-    u1,
-    k_ffmd,
-    k_md,
-    ba_prior_var,
-    analytic,
-    tab_t,
-    tab_bias,
-    tab_var,
-):  # noqa: ANN001, ANN202
-    """One epoch of every run (module docstring, eq. 4–5): update the state (R, N_STATE) in
-    place; return vpl, lpl (R,) [m], their alerts, coasting (R,) and the coast time (R,) [s]."""
-    R = P.shape[0]
-    vpl, lpl, coast_s = np.empty(R), np.empty(R), np.empty(R)
-    vpl_alert, lpl_alert, coasting = (
-        np.empty(R, np.bool_),
-        np.empty(R, np.bool_),
-        np.empty(R, np.bool_),
-    )
-    p, pl_fix, sigma_fix, pl = np.empty(2), np.empty(2), np.empty(2), np.empty(2)
-    for i in range(R):
-        f = fix[min(i, fix.size - 1)]
-        st = state[i]
-        p[0] = P[i, 2, 2]  # δp_D; the lateral uᵀ P u written out (u has no down part)
-        p[1] = u0 * u0 * P[i, 0, 0] + 2.0 * u0 * u1 * P[i, 0, 1] + u1 * u1 * P[i, 1, 1]
-        g_pl = (g_vpl[min(i, g_vpl.size - 1)], g_lpl[min(i, g_lpl.size - 1)])
-        g_sigma = (g_sv[min(i, g_sv.size - 1)], g_sl[min(i, g_sl.size - 1)])
-        for a in range(2):
-            pl_fix[a] = _max(g_pl[a], k_ffmd * math.sqrt(p[a]))
-            sigma_fix[a] = _max(g_sigma[a], math.sqrt(p[a]))
-        if f:  # store the fix; restart the coast maxima (eq. 5's max over [0, T] includes it)
-            lam = max(_lambda_max_sym3(P, i, 9), 0.0)  # λmax(P_ba): any direction
-            rho = 1.0 if ba_prior_var < 0.0 else min(1.0, lam / ba_prior_var)
-            st[T_FIX], st[BU] = t_s, rho * math.sqrt(lam)
-            for a in range(2):
-                st[PL + a], st[SIGMA + a], st[P_FIX + a] = pl_fix[a], sigma_fix[a], p[a]
-                st[MAX_SIGMA + a], st[MAX_BIAS + a] = sigma_fix[a], 0.0
-        dt = 0.0 if f else t_s - st[T_FIX]
-        seeded = math.isfinite(dt)
-        dtc = dt if seeded else 0.0
-        if analytic:
-            bias = _interp_right_inf(dtc, tab_t, tab_bias)
-            var = _interp_right_inf(dtc, tab_t, tab_var)
-        else:
-            bias = 0.5 * (dtc * dtc) * st[BU]
-        for a in range(2):
-            if analytic:
-                sigma = math.sqrt(st[SIGMA + a] * st[SIGMA + a] + var)
-            else:
-                sigma = math.sqrt(p[a] + _max(0.0, st[SIGMA + a] * st[SIGMA + a] - st[P_FIX + a]))
-            if seeded and not f:
-                st[MAX_SIGMA + a] = _max(st[MAX_SIGMA + a], sigma)
-                st[MAX_BIAS + a] = _max(st[MAX_BIAS + a], bias)
-            if not seeded:
-                pl[a] = math.inf
-            elif f:
-                pl[a] = pl_fix[a]
-            else:
-                pl[a] = coast_protection_level(
-                    st[MAX_BIAS + a], st[MAX_SIGMA + a], st[PL + a], st[SIGMA + a], k_ffmd, k_md
-                )
-        vpl[i], lpl[i], coasting[i], coast_s[i] = pl[0], pl[1], not f, dt
-        vpl_alert[i] = not pl[0] <= val[min(i, val.size - 1)]
-        lpl_alert[i] = not pl[1] <= lal[min(i, lal.size - 1)]
-    return vpl, lpl, vpl_alert, lpl_alert, coasting, coast_s
+def _pair(x: ArrayLike, y: ArrayLike, r: int) -> Array:
+    """Two scalar-or-(R,) inputs as ``(R', 2)`` (R' = 1 when both are scalars)."""
+    a, b = _per_run(x, r), _per_run(y, r)
+    n = max(a.size, b.size)
+    return np.ascontiguousarray(np.stack([np.broadcast_to(a, n), np.broadcast_to(b, n)], axis=1))

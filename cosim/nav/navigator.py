@@ -325,6 +325,17 @@ class Navigator:
         return np.sqrt(np.diagonal(self._P, axis1=1, axis2=2)[:, ekf.POS])
 
     @property
+    def sigma_heading_rad(self) -> Array:
+        """(R,) one-sigma heading uncertainty (attitude error about the down axis), rad."""
+        return np.sqrt(self._P[:, 8, 8])
+
+    @property
+    def lever_arm_n_m(self) -> Array:
+        """(R, 3) the estimated lever arm ``Ĉ_nb l_b`` from the IMU to the GNSS antenna, NED, m."""
+        out: Array = geo.quat_to_dcm(self._q) @ self._params.lever_arm_b_m
+        return out
+
+    @property
     def bias_accel_mps2(self) -> Array:
         """(R, 3) accelerometer bias estimate, body axes, m/s²."""
         return self._b_a.copy()
@@ -643,6 +654,7 @@ def initial_state_from_truth(
     runs: int | ArrayLike,
     seed: int,
     sigmas: InitialSigmas,
+    draw: bool = True,
 ) -> tuple[NavState, Array]:
     """Initial estimate = truth + seeded Gaussian errors, and its covariance.
 
@@ -656,6 +668,8 @@ def initial_state_from_truth(
     v_n_mps : (3,) true NED velocity, m/s.     q_nb : (4,) true attitude.
     runs : number of runs R (runs 0 … R−1) or (R,) global run indices.
     seed : scenario seed.                       sigmas : the one-sigma initial errors.
+    draw : False starts every run at the truth (the counterfactual without initial errors);
+        the covariance is the same.
 
     Returns
     -------
@@ -664,7 +678,7 @@ def initial_state_from_truth(
     idx = np.arange(int(runs)) if isinstance(runs, int | np.integer) else np.asarray(runs)
     scale = np.concatenate([sigmas.pos_ned_m, sigmas.vel_ned_mps, sigmas.att_rad])
     e = np.stack([generator(seed, int(i), Source.NAV_INIT).standard_normal(9) for i in idx])
-    e = e * scale
+    e = e * scale if draw else np.zeros_like(e)
     R = idx.shape[0]
     R_N, R_E = geo.radii_of_curvature(lat_rad)
     lat = np.full(R, lat_rad) + e[:, 0] / (R_N + h_m)

@@ -124,30 +124,42 @@ def coast_statistics(series: Any) -> pd.DataFrame:
         out["outage_end_s"] = np.full(n_runs, end_s)
     else:
         out["outage_start_s"] = out["outage_end_s"] = np.full(n_runs, np.nan)
-    scores = score_epochs(
-        series.err_vert_m[:, coast],
-        series.err_lat_m[:, coast],
-        series.vpl_m[:, coast],
-        series.lpl_m[:, coast],
-        series.val_m[coast],
-        series.lal_m[coast],
-    )
+
+    def coast_scores(vpl: Array, lpl: Array) -> Any:
+        return score_epochs(
+            series.err_vert_m[:, coast],
+            series.err_lat_m[:, coast],
+            vpl[:, coast],
+            lpl[:, coast],
+            series.val_m[:, coast],
+            series.lal_m[:, coast],
+        )
+
+    def mi(code: Any) -> Any:
+        hit = (code == IntegrityClass.MISLEADING) | (code == IntegrityClass.HAZARDOUS)
+        return np.sum(hit, axis=1).astype(np.int64)
+
+    scores = coast_scores(series.vpl_m, series.lpl_m)
     code = scores.code
     out["coast_epochs"] = np.full(n_runs, int(coast.sum()), dtype=np.int64)
-    out["coast_mi_epochs"] = np.sum(
-        (code == IntegrityClass.MISLEADING) | (code == IntegrityClass.HAZARDOUS), axis=1
-    ).astype(np.int64)
+    out["coast_mi_epochs"] = mi(code)
     out["coast_hmi_epochs"] = np.sum(code == IntegrityClass.HAZARDOUS, axis=1).astype(np.int64)
     out["coast_alert_epochs"] = np.sum(code == IntegrityClass.UNAVAILABLE, axis=1).astype(np.int64)
     out["bridged_vert"] = ~np.any(scores.vert_code == IntegrityClass.UNAVAILABLE, axis=1)
+    for m, (vpl, lpl) in series.levels_m.items():  # every PL method, for the claims table
+        sm = coast_scores(vpl, lpl)
+        out[f"coast_mi_epochs_{m}"] = mi(sm.code)
+        out[f"coast_hmi_epochs_{m}"] = np.sum(sm.code == IntegrityClass.HAZARDOUS, axis=1)
+        out[f"bridged_vert_{m}"] = ~np.any(sm.vert_code == IntegrityClass.UNAVAILABLE, axis=1)
+        out[f"bridged_{m}"] = ~np.any(sm.code == IntegrityClass.UNAVAILABLE, axis=1)
     has = coast.any()
     ep = err_pos[:, coast]
     out["coast_err_pos_max_m"] = ep.max(axis=1) if has else np.full(n_runs, np.nan)
     out["coast_err_pos_mean_m"] = _row_means(ep)
     out["coast_err_pos_end_m"] = ep[:, -1] if has else np.full(n_runs, np.nan)
     out["coast_lpl_max_m"] = series.lpl_m[:, coast].max(axis=1) if has else np.full(n_runs, np.nan)
-    out["coast_val_min_m"] = np.full(n_runs, series.val_m[coast].min() if has else np.nan)
-    out["coast_lal_min_m"] = np.full(n_runs, series.lal_m[coast].min() if has else np.nan)
+    out["coast_val_min_m"] = series.val_m[:, coast].min(axis=1) if has else np.full(n_runs, np.nan)
+    out["coast_lal_min_m"] = series.lal_m[:, coast].min(axis=1) if has else np.full(n_runs, np.nan)
     return pd.DataFrame(out)
 
 

@@ -399,15 +399,26 @@ def write_run_report(
         "alert_epochs",
         "availability",
         "longest_bridged_outage_s",
-        "other_method",
-        "other_method_mi_epochs",
-        "other_method_vpl_max_m",
+        "protected_point",
+        "min_pl_error_ratio_vert",
+        "min_pl_error_ratio_lat",
+        "other_point_err_h_rms_m",
+        "sigma_heading_max_deg",
     ]
-    rows = [[name, *(c.get(k) for k in keys)] for name, c in summary.get("configs", {}).items()]
+    configs = summary.get("configs", {})
+    rows = [[name, *(c.get(k) for k in keys)] for name, c in configs.items()]
+    mkeys = ["mi_epochs", "hmi_epochs", "alert_epochs", "vpl_max_m"]
+    mrows = [
+        [name, m, *(v.get(k) for k in mkeys)]
+        for name, c in configs.items()
+        for m, v in c.get("by_method", {}).items()
+    ]
     sections = [
         f"<p>Scenario <b>{html.escape(str(summary.get('scenario')))}</b>, "
         f"{summary.get('runs')} run(s). {html.escape(str(summary.get('verdict', '')))}</p>",
         "<h2>Summary</h2>" + _table(["configuration", *keys], rows),
+        "<h2>Every protection-level method on the same runs</h2>"
+        + _table(["configuration", "method", *mkeys], mrows),
     ]
     title = f"cosim run — {summary.get('scenario')}"
     return write_html(Path(out) / "report.html", title, sections, figs), figs

@@ -1,85 +1,170 @@
-"""The integrity monitor (eq. 4–5) and its analytic model (eq. 7–15)."""
+"""The integrity monitor (eq. 4–5, DO-253 vertical, the lever-arm bound) and its analytic chains
+(eq. 7–15), each against hand-derived closed forms or brute force."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
+import scipy.linalg
 
-from cosim.errors import InputError
+from cosim.nav import _integrity_kernels as k
 from cosim.nav import integrity as ig
-from cosim.nav.fusion import fused_error_model
 from cosim.scenario import default_scenario
-from cosim.sensors.imu_model import G0_MPS2, ImuErrorModel, mounting_dcms
+from cosim.sensors.imu_model import G0_MPS2
 
-K_FFMD, K_MD = ig.k_multipliers(3)
+K_FFMD, K_MD = 5.81, 2.898  # CAT I, M = 3
 COURSE = np.radians(264.7)  # EDVE runway 26
+GPA = np.radians(3.0)
 G = G0_MPS2
-ACCEL = ig.AccelDiffusion(1.2e-3 * G, 100.0, 3, 1e-3 * G, b0_sigma_mps2=1e-3, v0_sigma_mps=0.05)
+ACCEL = ig.AccelDiffusion(1.2e-3 * G / np.sqrt(3), 100.0, 1, 1e-3 * G / np.sqrt(3))
+GYRO = (np.radians(0.1) / np.sqrt(3), 300.0, np.radians(0.05) / np.sqrt(3))
+DT = 0.1
+NAN = np.nan
+ZERO_LEVER = np.zeros(3)
 
 
-def _P(r: int, pos_var: float = 0.25, ba_var: float = 1e-6, growth: float = 0.0) -> np.ndarray:
-    """A (r, 15, 15) covariance: position variance + growth, accel-bias variance."""
-    d = np.array(
-        [pos_var, pos_var, pos_var + growth, *[1e-3] * 3, *[1e-6] * 3, *[ba_var] * 3, *[1e-9] * 3]
-    )
+def _P(r: int, pos_var: float = 0.25, ba_var: float = 1e-6, psi_d_var: float = 1e-6) -> np.ndarray:
+    """A (r, 15, 15) diagonal covariance."""
+    d = np.array([pos_var] * 3 + [1e-3] * 3 + [1e-6, 1e-6, psi_d_var] + [ba_var] * 3 + [1e-9] * 3)
     return np.tile(np.diag(d), (r, 1, 1))
 
 
-def _monitor(method: str = "ekf", prior: float | None = None) -> ig.IntegrityMonitor:
-    return ig.IntegrityMonitor(method, K_FFMD, K_MD, COURSE, ACCEL, prior)
+def _monitor(method: str = "ekf", point: str = "cg", reading: str = "stationary", prior=None):
+    return ig.IntegrityMonitor(
+        method, K_FFMD, K_MD, COURSE, GPA, ACCEL, GYRO, 3, DT, point, reading, prior
+    )
 
 
-# --- protection levels -------------------------------------------------------------------------
+def _w_vert() -> np.ndarray:
+    return np.array([np.tan(GPA) * np.cos(COURSE), np.tan(GPA) * np.sin(COURSE), -1.0])
 
 
-def test_with_a_fix_the_pl_is_the_gbas_pl_or_the_filtered_bound() -> None:
+def _step(m, t, fix, P, lever=ZERO_LEVER, g=(4.0, 6.0, 0.6, 0.9), al=(10.0, 40.0)):
+    return m.step(t, fix, *g, P, lever, *al)
+
+
+# --- with a fix ----------------------------------------------------------------------------------
+
+
+def test_with_a_fix_the_pl_is_the_gbas_pl_or_the_filtered_do253_bound() -> None:
     m = _monitor()
     P = _P(2)
-    P[1, 2, 2] = 1.0  # run 1: the filter's own σ_D = 1 m exceeds the fix's VPL / K_ffmd
-    e = m.step(0.0, True, [4.0, 4.0], [6.0, 6.0], [0.6, 0.6], [0.9, 0.9], P, 10.0, 40.0)
-    np.testing.assert_allclose(e.vpl_m, [4.0, K_FFMD * 1.0])
+    P[1, 2, 2] = 1.0  # run 1: σ_D = 1 m; the DO-253 vertical adds tan²(GPA) · σ_along²
+    e = _step(m, 0.0, True, P, g=([4.0, 4.0], [6.0, 6.0], [0.6, 0.6], [0.9, 0.9]))
+    w = _w_vert()
+    sv1 = math.sqrt(w @ P[1, :3, :3] @ w)
+    np.testing.assert_allclose(e.vpl_m, [4.0, K_FFMD * sv1], rtol=1e-12)
+    assert sv1 > 1.0  # DO-253's vertical is not P_DD alone
     np.testing.assert_allclose(e.lpl_m, [6.0, 6.0])
     assert not e.coasting.any() and np.all(e.coast_s == 0.0)
     assert not (e.vpl_alert.any() or e.lpl_alert.any())
+    np.testing.assert_allclose(e.levels[:, 0], e.levels[:, 1])  # every method: the fix's PL
 
 
-def test_before_any_fix_the_pl_is_infinite_and_alerts() -> None:
-    e = _monitor().step(0.0, False, np.nan, np.nan, np.nan, np.nan, _P(1), 10.0, 40.0)
-    assert np.isinf(e.vpl_m).all() and np.isinf(e.coast_s).all() and e.vpl_alert.all()
+def test_before_any_accepted_fix_the_pl_is_infinite_and_alerts() -> None:
+    e = _step(_monitor(), 0.0, False, _P(1), g=(NAN,) * 4)
+    assert np.isinf(e.levels).all() and np.isinf(e.coast_s).all() and e.vpl_alert.all()
 
 
-def test_ekf_coast_follows_eq5_with_the_gbas_seed() -> None:
-    """σ_V² = P_DD(t) + σ_vert,fix² − P_DD(fix); bias ½Δt²·ρ·√λmax(P_ba); eq. (5) H0/H1 max."""
+def test_the_antenna_variance_is_h_p_ht() -> None:
+    rng = np.random.default_rng(1)
+    A = rng.standard_normal((15, 15))
+    P = A @ A.T
+    lever, w = np.array([5.0, 1.0, -2.5]), rng.standard_normal(3)
+    skew = np.array([[0, -lever[2], lever[1]], [lever[2], 0, -lever[0]], [-lever[1], lever[0], 0]])
+    H = np.zeros((3, 15))
+    H[:, :3], H[:, 6:9] = np.eye(3), -skew  # δp_ant = δp + ψ × l
+    want = w @ H @ P @ H.T @ w
+    assert k.antenna_var(P, *w, *lever) == pytest.approx(want, rel=1e-12)
+    Hv = np.zeros((3, 15))
+    Hv[:, 3:6] = np.eye(3)
+    assert k.antenna_cov_pv(P, *w, *lever) == pytest.approx(w @ H @ P @ Hv.T @ w, rel=1e-12)
+
+
+# --- the lever-arm term ----------------------------------------------------------------------------
+
+
+def _brute(w: np.ndarray, l_h: np.ndarray, psi_max: float) -> float:
+    psi = np.linspace(-min(psi_max, np.pi), min(psi_max, np.pi), 200001)
+    rot = np.stack([np.cos(-psi) * l_h[0] - np.sin(-psi) * l_h[1],
+                    np.sin(-psi) * l_h[0] + np.cos(-psi) * l_h[1]], -1)  # fmt: skip
+    return float(np.max(np.abs((l_h - rot) @ w[:2])))
+
+
+@pytest.mark.parametrize("psi_max", [0.0, 0.05, 0.3, 1.0, 1.7, 3.0, 4.0])
+def test_heading_lever_bound_is_the_exact_maximum_over_the_heading_interval(psi_max) -> None:
+    rng = np.random.default_rng(int(psi_max * 10))
+    for _ in range(20):
+        w, l_h = rng.standard_normal(2), rng.standard_normal(2) * 4.0
+        got = k.heading_lever_bound(w[0], w[1], l_h[0], l_h[1], psi_max)
+        assert got == pytest.approx(_brute(w, l_h, psi_max), abs=1e-6 * (1 + np.abs(l_h).sum()))
+
+
+def test_heading_lever_bound_small_and_large_angles() -> None:
+    # lever along the course, lateral direction: small ψ gives |l| ψ (the linear term);
+    # 90° gives |l|; beyond it the bound stays |l| sin(90°) = |l| (no growth past the maximum)
+    u_x = np.array([np.cos(COURSE), np.sin(COURSE)])
+    u_y = np.array([-np.sin(COURSE), np.cos(COURSE)])
+    lever = 5.0 * u_x
+    assert k.heading_lever_bound(*u_y, *lever, 0.01) == pytest.approx(5.0 * np.sin(0.01))
+    assert k.heading_lever_bound(*u_y, *lever, np.pi / 2) == pytest.approx(5.0)
+    assert k.heading_lever_bound(*u_y, *lever, 2.5) == pytest.approx(5.0)
+    # along the lever: 1 − cos ψ (zero to first order, what the linear model misses)
+    assert k.heading_lever_bound(*u_x, *lever, 1.0) == pytest.approx(5.0 * (1 - np.cos(1.0)))
+
+
+def test_the_cg_pl_adds_the_lever_arm_bound_the_antenna_pl_does_not() -> None:
+    """Heading σ 17° (unobservable heading): CG LPL = antenna LPL + the bound at 5.81 σ_ψ."""
+    lever = np.array([5.0 * np.cos(COURSE), 5.0 * np.sin(COURSE), -2.5])
+    P = _P(1, psi_d_var=np.radians(17.0) ** 2)
+    cg = _step(_monitor(point="cg"), 0.0, True, P, lever)
+    ant = _step(_monitor(point="antenna"), 0.0, True, P, lever)
+    u_y = np.array([-np.sin(COURSE), np.cos(COURSE)])
+    b = k.heading_lever_bound(*u_y, *lever[:2], K_FFMD * np.radians(17.0))
+    tilt = K_FFMD * np.sqrt(1e-6 * (lever[2] ** 2 * (u_y**2).sum()))  # ψ_t · (l × w)
+    assert b == pytest.approx(5.0, rel=1e-9)  # 5.81·17° = 99° > 90°: the whole lever arm
+    assert cg.lpl_m[0] - ant.lpl_m[0] == pytest.approx(b + tilt, rel=1e-6)
+
+
+# --- coasting --------------------------------------------------------------------------------------
+
+
+def test_ekf_coast_follows_eq5_with_the_gbas_seed_and_the_bias_term() -> None:
     prior = 2e-3
-    m = _monitor("ekf", prior)
+    m = _monitor("ekf", prior=prior)
     ba_var = 1e-6  # ρ = 1e-6 / 4e-6 = 0.25
-    m.step(10.0, True, 5.0, 8.0, 0.6, 1.0, _P(1, 0.25, ba_var), 10.0, 40.0)
-    e = m.step(14.0, False, np.nan, np.nan, np.nan, np.nan, _P(1, 0.25, ba_var, 0.75), 10.0, 40.0)
-    sigma = np.sqrt(0.25 + 0.75 + 0.6**2 - 0.25)
-    bias = 0.5 * 4.0**2 * 0.25 * 1e-3
-    expect = bias + max(K_FFMD * sigma, 5.0 + K_MD * (sigma - 0.6))
-    assert e.vpl_m[0] == pytest.approx(expect, rel=1e-12)
-    sig_l = np.sqrt(0.25 + 1.0**2 - 0.25)  # the lateral variance did not grow
-    assert e.lpl_m[0] == pytest.approx(bias + max(K_FFMD * sig_l, 8.0 + K_MD * (sig_l - 1.0)))
+    _step(m, 10.0, True, _P(1, 0.25, ba_var), g=(5.0, 8.0, 0.6, 1.0))
+    P1 = _P(1, 0.25, ba_var)
+    P1[0, 2, 2] += 0.75  # the down variance grew by 0.75 m² in 4 s
+    e = _step(m, 14.0, False, P1, g=(NAN,) * 4)
+    w = _w_vert()
+    s_fix = math.sqrt(w @ _P(1)[0, :3, :3] @ w)
+    sigma = math.sqrt(w @ P1[0, :3, :3] @ w + 0.6**2 - s_fix**2)
+    bias = 0.5 * 4.0**2 * 0.25 * 1e-3 * np.linalg.norm(w)
+    assert e.vpl_m[0] == pytest.approx(
+        bias + max(K_FFMD * sigma, 5.0 + K_MD * (sigma - 0.6)), rel=1e-12
+    )
+    sig_l = math.sqrt(1.0**2)  # the lateral variance did not grow
+    bias_l = 0.5 * 4.0**2 * 0.25 * 1e-3
+    assert e.lpl_m[0] == pytest.approx(bias_l + max(K_FFMD * sig_l, 8.0 + K_MD * (sig_l - 1.0)))
     assert e.coasting[0] and e.coast_s[0] == 4.0
 
 
-def test_ekf_bias_term_vanishes_when_the_bias_is_observed() -> None:
-    m = _monitor("ekf", 2e-3)
-    m.step(0.0, True, 3.0, 5.0, 0.5, 0.8, _P(1, ba_var=0.0), 10.0, 40.0)
-    e = m.step(5.0, False, np.nan, np.nan, np.nan, np.nan, _P(1, ba_var=0.0), 10.0, 40.0)
-    assert e.vpl_m[0] == pytest.approx(max(K_FFMD * 0.5, 3.0), rel=1e-12)
+def test_a_rejected_fix_does_not_reseed_the_coast() -> None:
+    """The monitor re-seeds on the fixes the EKF applied, not on GBAS availability."""
+    m = _monitor()
+    _step(m, 0.0, True, _P(1))
+    for t in np.arange(1, 51) * DT:
+        e = _step(m, t, False, _P(1, 1.0 + t), g=(3.0, 5.0, 0.5, 0.8))  # GBAS there, rejected
+    assert e.coast_s[0] == pytest.approx(5.0) and e.vpl_m[0] > 5.81 * 2.0
 
 
-def test_analytic_coast_is_the_gbas_density_convolved_with_the_diffusion() -> None:
-    """σ_V² = σ_vert² + Var h(Δt), Var h from the averaged model, checked in closed form."""
-    m = _monitor("analytic")
-    m.step(0.0, True, 3.0, 5.0, 0.5, 0.8, _P(1), 10.0, 40.0)
-    dt = 12.0
-    e = m.step(dt, False, np.nan, np.nan, np.nan, np.nan, _P(1), 10.0, 40.0)
-    a, k = 1.0 / ACCEL.gm_tau_s, ACCEL.count
-    q_b = 2 * ACCEL.gm_sigma_mps2**2 * a / k  # eq. (15): ÷ K
-    g = dt / a - (1 - np.exp(-a * dt)) / a**2  # h response to a unit b1(0)
+def _closed_form_var_h(dt: float, b0_var: float, v0_var: float, q_b: float, q_v: float) -> float:
+    """Var h(Δt) of db = −b/τ dt + √q_b dB, dv = b dt + √q_v dW, dh = v dt (τ = 100 s)."""
+    a = 1.0 / ACCEL.gm_tau_s
+    g = dt / a - (1 - np.exp(-a * dt)) / a**2  # h response to a unit b(0)
     int_g2 = (
         dt**3 / (3 * a**2)
         + dt / a**4
@@ -88,28 +173,62 @@ def test_analytic_coast_is_the_gbas_density_convolved_with_the_diffusion() -> No
         + 2 * (1 - np.exp(-a * dt) * (1 + a * dt)) / a**5
         - 2 * (1 - np.exp(-a * dt)) / a**5
     )
-    var_h = (
-        ACCEL.b0_sigma_mps2**2 / k * g**2
-        + ACCEL.v0_sigma_mps**2 * dt**2
-        + q_b * int_g2
-        + ACCEL.noise_density_mps2_rthz**2 / k * dt**3 / 3
-    )
+    return b0_var * g**2 + v0_var * dt**2 + q_b * int_g2 + q_v * dt**3 / 3
+
+
+@pytest.mark.parametrize("reading", ["stationary", "diffusion"])
+def test_paper_seeded_analytic_coast_is_the_gbas_density_convolved_with_the_diffusion(reading):
+    """σ² = σ_fix² + Var h(Δt) with b1(0) ~ N(0, (1e-3)²/K), v(0) = 0 (paper Fig. 1–2), in
+    closed form; the two readings of σ_b1 differ by the factor 2/τ in the driving PSD."""
+    m = _monitor("analytic_paper", reading=reading)
+    P = _P(1, pos_var=0.04)  # the navigator's σ below GBAS's: σ_fix is GBAS's 0.5 m
+    _step(m, 0.0, True, P, g=(3.0, 5.0, 0.5, 0.8))
+    n = 120
+    for i in range(1, n + 1):
+        e = _step(m, i * DT, False, P, g=(NAN,) * 4)
+    s = ACCEL.gm_sigma_mps2
+    q_b = 2 * s**2 / ACCEL.gm_tau_s if reading == "stationary" else s**2
+    var_h = _closed_form_var_h(n * DT, 1e-6 / 3, 0.0, q_b, ACCEL.q_v_m2ps3)
     sigma = np.sqrt(0.5**2 + var_h)
-    # tabulated every 50 ms and interpolated linearly in σ²: exact at a table point
     assert e.vpl_m[0] == pytest.approx(max(K_FFMD * sigma, 3.0 + K_MD * (sigma - 0.5)), rel=1e-9)
 
 
-def test_coast_table_recursion_equals_the_direct_matrix_exponential() -> None:
-    model = ig.AccelDiffusion(
-        1.2e-3 * G, 100.0, 3, 1e-3 * G, 1e-3, b0_mean_mps2=1e-3, v0_sigma_mps=0.1
+def test_navigator_seeded_vertical_chain_takes_p_at_the_fix() -> None:
+    """analytic_ekf vertical: σ² = σ_fix² + Var h (b0 = λmax P_ba, v0 = P_vD) + tan²(GPA)·Var
+    of the along-track chain + 2Δt|cov(p, v)| (here 0), the chains against Van Loan."""
+    m = _monitor("analytic_ekf")
+    P0 = _P(1, pos_var=0.04, ba_var=4e-6)
+    _step(m, 0.0, True, P0, g=(3.0, 5.0, 0.5, 0.8))
+    n = 150
+    for i in range(1, n + 1):
+        e = _step(m, i * DT, False, P0, g=(NAN,) * 4)
+    t = n * DT
+    var_v = _closed_form_var_h(t, 4e-6, 1e-3, 2 * ACCEL.gm_sigma_mps2**2 / 100.0, ACCEL.q_v_m2ps3)
+    phi3, qd3, phi5, qd5 = ig.chain_matrices(ACCEL, *GYRO, "stationary", DT)
+    C = np.diag([1e-9, 1e-6, 4e-6, 1e-3, 0.0])  # b_g, tilt, b_a, v, p seeds of P0
+    for _ in range(n):
+        C = phi5 @ C @ phi5.T + qd5
+    sigma = np.sqrt(0.5**2 + var_v + np.tan(GPA) ** 2 * C[4, 4])
+    assert e.levels[0, 2, 0] == pytest.approx(
+        max(K_FFMD * sigma, 3.0 + K_MD * (sigma - 0.5)), rel=1e-9
     )
-    bias, var = ig.coast_error_table(model, 0.05, 6001)
-    cov0 = np.diag([1e-6 / 3, 0.01, 0.0])
-    m, c = ig.gm_chain_moments(
-        [10.0, 300.0], 100.0, model.q_b_m2ps5, model.q_v_m2ps3, [1e-3, 0, 0], cov0
+
+
+def test_chain_matrices_against_the_matrix_exponential() -> None:
+    phi3, qd3, phi5, qd5 = ig.chain_matrices(ACCEL, *GYRO, "stationary", 0.5)
+    a = np.array([[-0.01, 0, 0], [1.0, 0, 0], [0, 1.0, 0]])
+    np.testing.assert_allclose(phi3, scipy.linalg.expm(a * 0.5), rtol=1e-12)
+    _, c = ig.gm_chain_moments(
+        [0.5],
+        100.0,
+        2 * ACCEL.gm_sigma_mps2**2 / 100.0,
+        ACCEL.q_v_m2ps3,
+        [0, 0, 0],
+        np.zeros((3, 3)),
     )
-    np.testing.assert_allclose(bias[[200, 6000]], np.abs(m[:, 2]), rtol=1e-10)
-    np.testing.assert_allclose(var[[200, 6000]], c[:, 2, 2], rtol=1e-10)
+    np.testing.assert_allclose(qd3, c[0], rtol=1e-10, atol=1e-18)
+    # the 5-state chain: θ̇ = b_g, v̇ = g θ + b_a (the tilt turns gravity into acceleration)
+    assert phi5[3, 1] == pytest.approx(G * 0.5, rel=1e-6) and phi5[4, 3] == pytest.approx(0.5)
 
 
 def test_gm_chain_moments_small_time_limits() -> None:
@@ -119,85 +238,59 @@ def test_gm_chain_moments_small_time_limits() -> None:
     assert c[0, 2, 2] == pytest.approx(t[0] ** 5 / 20, rel=1e-6)
     _, c = ig.gm_chain_moments(t, 1e9, 0.0, 1.0, [0, 0, 0], np.zeros((3, 3)))
     assert c[0, 2, 2] == pytest.approx(t[0] ** 3 / 3, rel=1e-6)
-    m, c = ig.gm_chain_moments(t, 1e9, 0.0, 0.0, [2.0, 0, 0], np.diag([1.0, 0, 0]))
+    _, c = ig.gm_chain_moments(t, 1e9, 0.0, 0.0, [0, 0, 0], np.diag([1.0, 0, 0]))
     assert c[0, 2, 2] == pytest.approx(t[0] ** 4 / 4, rel=1e-6)
-    assert m[0, 2] == pytest.approx(2.0 * t[0] ** 2 / 2, rel=1e-6)
 
 
-@pytest.mark.parametrize("method", ["ekf", "analytic"])
+@pytest.mark.parametrize("method", ig.PL_METHODS)
 def test_coasting_pl_never_decreases_through_an_outage(method: str) -> None:
-    """Even when the navigator's covariance shrinks mid-coast (eq. 5 takes the max)."""
-    m = _monitor(method, 2e-3)
-    rng = np.random.default_rng(3)
-    vpl, lpl = [], []
-    with np.errstate(all="raise"):
-        for i in range(200):
-            t = 0.1 * i
-            fix = t < 2.0 or t >= 17.0
-            growth = abs(np.sin(t)) * 3.0  # up and down
-            P = _P(4, 0.2 + 0.05 * rng.random(), 1e-6, growth)
-            e = m.step(t, fix, 4.0, 7.0, 0.6, 0.9, P, 10.0, 40.0)
-            if 2.0 <= t < 17.0:
-                vpl.append(e.vpl_m)
-                lpl.append(e.lpl_m)
-            elif t < 2.0:
-                last_fix_vpl = e.vpl_m
-    v, lat = np.array(vpl), np.array(lpl)
-    assert np.all(np.diff(v, axis=0) >= 0) and np.all(np.diff(lat, axis=0) >= 0)
-    assert np.all(v[0] >= last_fix_vpl)  # no drop at the transition
-    assert np.all(vpl[-1] > vpl[0])
+    m = _monitor(method)
+    lever = np.array([5.0, 0.0, -2.5])
+    rng = np.random.default_rng(2)
+    P = _P(3, psi_d_var=0.04)
+    _step(m, 0.0, True, P, np.tile(lever, (3, 1)))
+    prev = None
+    for i in range(1, 200):
+        Pi = _P(3, 0.25 + 0.01 * i, psi_d_var=0.04 + 1e-4 * i)
+        li = lever + rng.normal(0, 0.05, (3, 3))  # turbulence rotates the lever arm
+        e = _step(m, i * DT, False, Pi, li, g=(NAN,) * 4)
+        if prev is not None:
+            assert np.all(e.levels >= prev)
+        prev = e.levels
+    assert np.all(e.levels[:, :, 0] > 4.0)
 
 
-def test_runs_are_independent_and_scalar_inputs_broadcast() -> None:
-    m = _monitor("ekf", 2e-3)
-    m.step(0.0, [True, True], 4.0, 6.0, 0.6, 0.9, _P(2), 10.0, 40.0)
-    e = m.step(
-        1.0,
-        [False, True],
-        [np.nan, 3.0],
-        [np.nan, 5.0],
-        [np.nan, 0.5],
-        [np.nan, 0.8],
-        _P(2, growth=1.0),
-        np.array([10.0, 10.0]),
-        40.0,
-    )
-    assert e.coasting.tolist() == [True, False] and e.coast_s.tolist() == [1.0, 0.0]
-    assert e.vpl_m[1] == pytest.approx(max(3.0, K_FFMD * np.sqrt(1.25)))
-    assert e.vpl_m[0] > 4.0
-
-
-@pytest.mark.parametrize("method", ["ekf", "analytic"])
-def test_run_i_is_bit_identical_whatever_the_batch(method: str) -> None:
+def test_run_i_is_bit_identical_whatever_the_batch() -> None:
     rng = np.random.default_rng(5)
-    A = rng.normal(size=(50, 15, 15))
-    P = np.einsum("rij,rkj->rik", A, A) * 0.1  # (50, 15, 15) positive definite, all different
-    fix = rng.random((300, 50)) < 0.5
-    fix[100:200] = False  # an outage
-
-    def series(r: slice) -> np.ndarray:
-        m = _monitor(method, 2e-3)
-        out = [
-            m.step(0.1 * e, fix[e, r], 4.0, 6.0, 0.6, 0.9, P[r] * (1.0 + 0.01 * e), 20.0, 40.0)
-            for e in range(300)
-        ]
-        return np.array([[o.vpl_m, o.lpl_m, o.coast_s] for o in out])
-
-    batch = series(slice(0, 50))
-    for i in range(5):
-        assert np.array_equal(series(slice(i, i + 1))[..., 0], batch[..., i])
+    R = 7
+    A = rng.standard_normal((R, 15, 15)) * 0.1
+    P = A @ np.swapaxes(A, 1, 2) + _P(R)
+    lever = rng.standard_normal((R, 3))
+    out_all, out_one = [], []
+    for runs, out in ((np.arange(R), out_all), (np.array([4]), out_one)):
+        m = _monitor("analytic_ekf")
+        for i in range(30):
+            fix = (i % 5 == 0) & (i < 12)
+            g = (np.full(runs.size, 3.0), np.full(runs.size, 5.0), 0.5, 0.8)
+            out.append(_step(m, i * DT, fix, P[runs] * (1 + 0.01 * i), lever[runs], g).levels)
+    for a, b in zip(out_all, out_one, strict=True):
+        assert np.array_equal(a[4], b[0], equal_nan=True)
 
 
-def test_constructor_and_scenario() -> None:
-    with pytest.raises(InputError, match="method"):
-        ig.IntegrityMonitor("kalman", K_FFMD, K_MD, COURSE)
-    with pytest.raises(InputError, match="analytic"):
-        ig.IntegrityMonitor("analytic", K_FFMD, K_MD, COURSE)
-    with pytest.raises(InputError, match="reference_receivers"):
-        ig.k_multipliers(5)
-    assert ig.k_multipliers(3) == (5.81, 2.898) and ig.k_multipliers(2, 6.0)[0] == 6.0
+def test_from_scenario_and_bad_arguments() -> None:
+    from cosim.nav.fusion import fused_error_model
+    from cosim.sensors.imu import ImuArray
+
     sc = default_scenario()
-    fused = fused_error_model(ImuErrorModel.from_config(sc.imu), mounting_dcms("aligned", 3))
+    imu = ImuArray.from_scenario(sc, np.arange(1))
+    fused = fused_error_model(imu.models, imu.C_sb, np.ones(imu.count, dtype=bool))
     m = ig.IntegrityMonitor.from_scenario(sc, fused)
-    assert m.method is ig.Method(sc.integrity.method) and m.k_ffmd == K_FFMD
-    np.testing.assert_allclose(m.u_lat_n, [-np.sin(COURSE), np.cos(COURSE), 0.0], atol=1e-3)
+    assert m.method == "ekf" and m.protected_point == "cg" and m.dt_epoch_s == 0.1
+    from cosim.conventions import paper_overrides
+
+    paper = sc.with_updates(paper_overrides())
+    assert ig.IntegrityMonitor.from_scenario(paper, fused).method == "analytic_paper"
+    with pytest.raises(ValueError, match="allowed ekf, analytic_paper, analytic_ekf"):
+        _monitor("kalman")
+    with pytest.raises(ValueError, match="protected point"):
+        _monitor(point="wheel")

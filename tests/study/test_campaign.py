@@ -181,8 +181,9 @@ def synthetic_series(runs: np.ndarray, seed: int = 0) -> SimpleNamespace:
         gbas_available=avail,
         vpl_m=vpl,
         lpl_m=2 * vpl,
-        val_m=np.full(t.size, 10.0),
-        lal_m=np.full(t.size, 40.0),
+        val_m=np.full((R, t.size), 10.0),
+        lal_m=np.full((R, t.size), 40.0),
+        levels_m={"ekf": (vpl, 2 * vpl), "analytic_paper": (0.5 * vpl, vpl)},
     )
 
 
@@ -199,11 +200,17 @@ def test_coast_statistics_against_the_errors():
     # VPL = 3 + 0.5 t² passes VAL = 10 m at t = √14 ≈ 3.74 s: epochs 3.8 … 4.9 s alert
     assert (c["coast_alert_epochs"] == 12).all()
     assert (c["coast_val_min_m"] == 10.0).all()
+    # every PL method scored: VPL/2 = 1.5 + 0.25 t² passes 10 m at t = √34 ≈ 5.8 s (after
+    # the 5 s outage): bridged; its lower PL is below the t² error (MI) from t ≈ 4 s on
+    assert c["bridged_vert_analytic_paper"].all() and not c["bridged_vert_ekf"].any()
+    assert (c["coast_mi_epochs_ekf"] <= c["coast_mi_epochs_analytic_paper"]).all()
 
 
 def _runs_of(s: SimpleNamespace, idx: slice) -> SimpleNamespace:
-    shared = ("t_s", "gbas_available", "val_m", "lal_m")
-    return SimpleNamespace(**{k: (v if k in shared else v[idx]) for k, v in vars(s).items()})
+    shared = ("t_s", "gbas_available")
+    out = {k: (v if k in shared else v[idx]) for k, v in vars(s).items() if k != "levels_m"}
+    out["levels_m"] = {m: (v[idx], l_[idx]) for m, (v, l_) in s.levels_m.items()}
+    return SimpleNamespace(**out)
 
 
 def test_run_rows_do_not_depend_on_the_batch():
@@ -281,10 +288,53 @@ def test_improvement_factor_and_bridged_outages_of_a_known_table():
     assert claims.max_bridged(df, "orthogonal-3", 0.95, 500)["value"] == 10.0
     assert claims.max_bridged(df, "single", 0.95, 500)["value"] == 5.0
     table, _ = claims.build_claims(df, 0.95, 500)
-    # factor; trend (equal factors: the difference is 0, not > 0); 10 s and 5 s twice; integrity
-    assert [c["agrees"] for c in table] == [True, False, True, True, True, True, True]
-    assert table[1]["measured"] == pytest.approx(0.0, abs=1e-12)
+    ids = [c["id"] for c in table]
+    assert ids == [
+        "factor-sweep-ratio-of-means",
+        "factor-sweep-mean-of-ratios",
+        "trend",
+        "bridged-vertical-k3",
+        "bridged-vertical-k1",
+        "bridged-both-k3",
+        "bridged-both-k1",
+        "integrity",
+    ]
+    # both factor statistics are 2 run by run; trend (equal factors: the difference is 0, not
+    # > 0); 10 s and 5 s for both criteria; integrity (no per-method columns: one row)
+    assert [c["agrees"] for c in table] == [True, True, False, True, True, True, True, True]
+    assert table[2]["measured"] == pytest.approx(0.0, abs=1e-12)
     assert table[0]["theory"] == pytest.approx(np.sqrt(3.0))
+
+
+def test_mean_of_ratios_is_the_mean_of_each_runs_ratio():
+    """The two statistics differ (Jensen): errors K = 1 = 2 · K = 3 · u with u = 0.5 or 1.5 in
+    alternate runs: ratio of means 2 · mean(u e) / mean(e), mean of ratios 2 · mean(u) = 2."""
+    df = claims_table(2.0, 40)
+    one = df["imu_count"] == 1
+    u = np.where(df.loc[one, "run"] % 2 == 0, 0.5, 1.5)
+    df.loc[one, "coast_err_pos_max_m"] *= u
+    mor = claims.improvement_factors(df, 300, statistic="mean_of_ratios")["by_duration"]
+    rom = claims.improvement_factors(df, 300, statistic="ratio_of_means")["by_duration"]
+    for d in mor:
+        assert mor[d]["value"] == pytest.approx(2.0, rel=1e-12)
+        g = df[(df["outage_s"] == float(d))]
+        e1 = g[g["imu_count"] == 1]["coast_err_pos_max_m"].to_numpy()
+        e3 = g[g["imu_count"] == 3]["coast_err_pos_max_m"].to_numpy()
+        assert rom[d]["value"] == pytest.approx(e1.mean() / e3.mean(), rel=1e-12)
+        assert mor[d]["ci95"][0] <= 2.0 <= mor[d]["ci95"][1]
+    with pytest.raises(ValueError, match="statistic"):
+        claims.improvement_factors(df, 300, statistic="median")
+
+
+def test_explanations_have_one_row_per_claim_and_every_variant():
+    base = claims_table(1.4)
+    better = claims_table(2.0)
+    rows = claims.explain_claims({"baseline": base, "perfect-gbas": better}, 0.95, 300)
+    assert [r["id"] for r in rows] == [c["id"] for c in claims.build_claims(base, 0.95, 300)[0]]
+    first = rows[0]
+    assert set(first["values"]) == {"baseline", "perfect-gbas"}
+    assert first["values"]["perfect-gbas"]["measured"] == pytest.approx(2.0)
+    assert not first["values"]["baseline"]["agrees"] and first["closest"] == "perfect-gbas"
 
 
 def test_bootstrap_interval_covers_the_true_ratio():
