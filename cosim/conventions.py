@@ -20,6 +20,8 @@ import copy
 from dataclasses import dataclass
 from typing import Any
 
+from cosim.authorities import PAPER_TABLE_I, PAPER_TEXT_ACCEL_GM_SIGMA_MG
+
 
 @dataclass(frozen=True)
 class Convention:
@@ -37,7 +39,7 @@ class Convention:
 
 PAPER_CONVENTIONS: tuple[Convention, ...] = (
     Convention(("imu", "mounting"), "aligned", "section II.B: three identical, orthogonally mounted IMUs"),
-    Convention(("imu", "accel", "gm_sigma_mg"), 2.4, "Table I: σ_b1 = 2.4e-3 g (its text says 1.2 mg)"),
+    Convention(("imu", "accel", "gm_sigma_mg"), PAPER_TABLE_I.accel_gm_sigma_mg, "Table I: σ_b1 = 2.4e-3 g (its text says 1.2 mg)"),
     Convention(("integrity", "method"), "analytic", "eq. (5): the INS protection level of the diffusion model"),
     Convention(("integrity", "analytic_seed"), "paper-literal", "Fig. 1–2: b1(0) ~ N(0, (1e-3 m/s²)²), v(0) = 0"),
     Convention(("integrity", "sigma_b1_reading"), "diffusion", "eq. (7) as printed: σ_b1 multiplies dB"),
@@ -157,12 +159,12 @@ COUNTERFACTUALS: dict[str, Counterfactual] = {
         _cf(
             "table-i-accel",
             "the accelerometer Gauss–Markov σ of the paper's Table I (2.4 mg)",
-            {"imu": {"accel": {"gm_sigma_mg": 2.4}}},
+            {"imu": {"accel": {"gm_sigma_mg": PAPER_TABLE_I.accel_gm_sigma_mg}}},
         ),
         _cf(
             "text-accel",
             "the accelerometer Gauss–Markov σ of the paper's text (1.2 mg)",
-            {"imu": {"accel": {"gm_sigma_mg": 1.2}}},
+            {"imu": {"accel": {"gm_sigma_mg": PAPER_TEXT_ACCEL_GM_SIGMA_MG}}},
         ),
         _cf(
             "paper-pl",
@@ -178,6 +180,11 @@ COUNTERFACTUALS: dict[str, Counterfactual] = {
             "paper-gbas",
             "first-generation GBAS accuracy (GAD A, AAD A: σ_vert ≈ 0.75 m)",
             {"gbas": {"gad": "A", "aad": "A"}},
+        ),
+        _cf(
+            "nominal-gbas",
+            "today's GBAS accuracy (GAD B, AAD B: σ_vert ≈ 0.50 m)",
+            {"gbas": {"gad": "B", "aad": "B"}},
         ),
         _cf(
             "heading-aid",

@@ -19,6 +19,7 @@ class Source(IntEnum):
     GBAS = 2
     NAV_INIT = 3
     FLIGHT = 4
+    HEADING_AID = 5  # the heading aid's measurement errors
 
 
 def generator(seed: int, run: int, source: Source, index: int = 0) -> np.random.Generator:

@@ -30,6 +30,7 @@ from cosim.nav.fix_monitor import FixMonitor, FixMonitorParams, MonitorEpoch, fi
 from cosim.nav.fusion import fuse, fused_error_model
 from cosim.nav.integrity import PL_METHODS, IntegrityMonitor, pl_method
 from cosim.nav.navigator import Navigator, NavigatorParams, initial_state_from_truth
+from cosim.rng import Source, generator
 from cosim.scenario import Scenario
 from cosim.sensors.gbas import GbasEmulator, GbasGeometry
 from cosim.sensors.imu import ImuArray
@@ -378,6 +379,7 @@ def simulate(
     epochs = clock.epoch_samples
     rec = _Recorder(runs.size, epochs.size)
     include = np.ones((runs.size, stages.imu.count), dtype=bool)
+    heading_aid = HeadingAid.from_scenario(sc, runs, clock)
     bar = _progress(progress, sc.scenario.duration_s)
     samples = None
     for e, k1 in enumerate(epochs):
@@ -405,7 +407,8 @@ def simulate(
                 dt_s=clock.dt_s,
                 method=sc.fusion.method,
             )
-            stages.nav.propagate(dth, dv, clock.dt_s)
+            hdg = None if heading_aid is None else heading_aid.block(blk, int(epochs[e - 1]) + 1)
+            stages.nav.propagate(dth, dv, clock.dt_s, hdg)
         t = e / sc.navigator.output_rate_hz
         j = e // clock.gbas_every  # the latest GBAS epoch
         fix_now = e % clock.gbas_every == 0 and bool(g.available[j])
@@ -446,6 +449,48 @@ def simulate(
     if flown_out is not None:
         flown_out["flown"] = flown
     return _series(sc, flown, clock, runs, rec, fixes, stages.fix_monitor)
+
+
+@dataclass(frozen=True)
+class HeadingAid:
+    """The heading aid's measurements (``[navigator] heading_aid_*``): the true heading (yaw of
+    the body w.r.t. local NED) plus white errors of σ ``heading_aid_sigma_deg``, one every
+    ``every`` IMU samples (sample 0 excluded: the navigator starts aligned). Run r draws its
+    errors from ``generator(seed, r, Source.HEADING_AID)`` up front: the same whatever the batch.
+    A civil AHRS / magnetic heading is of order 1–2° (1σ) in straight flight; its slowly varying
+    part (deviation, anomalies) is not modelled."""
+
+    every: int
+    sigma_rad: float
+    errors_rad: Array  # (R, n) the error of aid measurement i (at sample i · every)
+
+    @classmethod
+    def from_scenario(
+        cls, sc: Scenario, runs: NDArray[np.int64], clock: Clock
+    ) -> HeadingAid | None:
+        rate = sc.navigator.heading_aid_rate_hz
+        if rate <= 0.0:
+            return None
+        every = int(round(clock.imu_rate_hz / rate))
+        n = clock.n_samples // every + 1
+        z = np.stack(
+            [
+                generator(sc.scenario.seed, int(r), Source.HEADING_AID).standard_normal(n)
+                for r in runs
+            ]
+        )
+        sigma = float(np.radians(sc.navigator.heading_aid_sigma_deg))
+        return cls(every, sigma, sigma * z)
+
+    def block(self, blk: TruthBlock, k0: int) -> Array:
+        """(R, T) measurements at the block's samples ``k0 … k0 + T − 1`` (NaN where none)."""
+        k = k0 + np.arange(len(blk))
+        out = np.full((self.errors_rad.shape[0], k.size), np.nan)
+        hit = (k % self.every == 0) & (k > 0)
+        if hit.any():
+            yaw = blk.euler_rad[hit, 2]
+            out[:, hit] = yaw[None, :] + self.errors_rad[:, k[hit] // self.every]
+        return out
 
 
 class NavPositionSource:

@@ -570,6 +570,73 @@ def correct_position_kernel(P, nu, l_n, Rm, valid, gate, x, nis, accepted):
     return bad_run, (bad_state if bad_run >= 0 else -1)
 
 
+def heading_row(C_nb: ArrayLike) -> Array:
+    """``H_ψ (…, 3)``: the yaw error of ``Ĉ = (I + [ψ×]) C`` per unit ψ (first order),
+    ``δyaw = ψ_D − C20 (ψ_N C00 + ψ_E C10) / (C00² + C10²)`` (yaw = atan2(C10, C00))."""
+    C = np.asarray(C_nb, dtype=np.float64)
+    d = C[..., 0, 0] ** 2 + C[..., 1, 0] ** 2
+    return np.stack(
+        [-C[..., 2, 0] * C[..., 0, 0] / d, -C[..., 2, 0] * C[..., 1, 0] / d, np.ones_like(d)], -1
+    )
+
+
+@numba.njit(cache=True)
+def correct_heading_kernel(P, q, hdg, r_var, gate, x, nu, nis, accepted):
+    """χ²-gated Joseph-form update with a heading (yaw) measurement, in place, for ``R`` runs.
+
+    ``z = yaw(q̂) − hdg`` (wrapped to ±π) ``= H x + v``, ``H`` nonzero on ψ only
+    (:func:`heading_row`), ``var v = r_var``; ``S = H P Hᵀ + r``, ``K = P Hᵀ / S``,
+    ``P = P − (P Hᵀ)(P Hᵀ)ᵀ / S`` (the Joseph form ``(I − K H) P (I − K H)ᵀ + K r Kᵀ`` at the
+    optimal gain, written symmetric).
+    ``hdg`` NaN: no measurement for that run. Outputs ``x (R, n)`` (zero where not accepted),
+    ``nu (R,)`` the innovation ``hdg − yaw(q̂)`` (NaN without a measurement), ``nis (R,)``,
+    ``accepted (R,)``. Returns ``(run, state)`` of the first updated covariance whose Cholesky
+    factorization fails, else ``(−1, −1)``.
+    """
+    n = P.shape[1]
+    PHt = np.zeros(n)
+    L = np.zeros((n, n))
+    bad_run, bad_state = -1, -1
+    for r in range(P.shape[0]):
+        x[r, :] = 0.0
+        accepted[r] = False
+        nis[r] = np.nan
+        nu[r] = np.nan
+        if not math.isfinite(hdg[r]):
+            continue
+        q0, q1, q2, q3 = q[r, 0], q[r, 1], q[r, 2], q[r, 3]
+        c00 = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
+        c10 = 2.0 * (q1 * q2 + q0 * q3)
+        c20 = 2.0 * (q1 * q3 - q0 * q2)
+        d = c00 * c00 + c10 * c10
+        h0, h1, h2 = -c20 * c00 / d, -c20 * c10 / d, 1.0
+        yaw = math.atan2(c10, c00)
+        z = yaw - hdg[r]
+        z = math.atan2(math.sin(z), math.cos(z))  # wrapped to ±π
+        nu[r] = -z
+        for i in range(n):
+            PHt[i] = P[r, i, 6] * h0 + P[r, i, 7] * h1 + P[r, i, 8] * h2
+        S = PHt[6] * h0 + PHt[7] * h1 + PHt[8] * h2 + r_var
+        if not S > 0.0:
+            continue
+        nis[r] = z * z / S
+        if not nis[r] <= gate:
+            continue
+        accepted[r] = True
+        for i in range(n):
+            x[r, i] = PHt[i] / S * z
+        for i in range(n):
+            for k in range(i, n):
+                v = P[r, i, k] - PHt[i] * PHt[k] / S
+                P[r, i, k] = v
+                P[r, k, i] = v
+        if bad_run < 0:
+            bad_state = _cholesky_fails(P[r], L)
+            if bad_state >= 0:
+                bad_run = r
+    return bad_run, (bad_state if bad_run >= 0 else -1)
+
+
 @numba.njit(cache=True)
 def _joseph_run(P, PHt, K, l, Rm, M, MHt):
     """``P = (I − K H) P (I − K H)ᵀ + K R Kᵀ`` in place for one run, as

@@ -102,6 +102,7 @@ class NavigatorParams:
         which the fused IMU output is referred), body axes, m.
     initial : initial one-sigma errors.
     fix_error_tau_s : correlation time of the GBAS fix errors the filter models, s (0: white).
+    heading_aid_sigma_rad : σ of the heading aid's (white) measurement errors, rad.
     """
 
     imu: ImuErrorModel
@@ -110,6 +111,7 @@ class NavigatorParams:
     lever_arm_b_m: Array
     initial: InitialSigmas
     fix_error_tau_s: float = 0.0
+    heading_aid_sigma_rad: float = math.radians(2.0)
 
     @classmethod
     def from_scenario(
@@ -138,6 +140,7 @@ class NavigatorParams:
                 gyro_bias_radps=_axes(np.hypot(g.gm_sigma_u, g.bias_sigma_u)),
             ),
             fix_error_tau_s=float(nav.fix_error_tau_s),
+            heading_aid_sigma_rad=math.radians(nav.heading_aid_sigma_deg),
         )
 
 
@@ -231,6 +234,7 @@ class Navigator:
         self._qc = np.empty((R, 12))
         self.set_imu_model(params.imu)
         self._gate = ekf.chi2_gate(params.gate_probability, 3)
+        self._gate_heading = ekf.chi2_gate(params.gate_probability, 1)
         self._lat, self._lon = initial.lat_rad.copy(), initial.lon_rad.copy()
         self._h, self._v, self._q = initial.h_m.copy(), initial.v_n_mps.copy(), initial.q_nb.copy()
         self._b_a, self._b_g = np.zeros((R, 3)), np.zeros((R, 3))
@@ -366,7 +370,13 @@ class Navigator:
 
     # --- time update --------------------------------------------------------------------------
 
-    def propagate(self, dtheta_b_rad: ArrayLike, dv_b_mps: ArrayLike, dt_s: float) -> None:
+    def propagate(
+        self,
+        dtheta_b_rad: ArrayLike,
+        dv_b_mps: ArrayLike,
+        dt_s: float,
+        heading_rad: ArrayLike | None = None,
+    ) -> None:
         """Integrate ``T`` fused IMU intervals and propagate the covariance at its own rate.
 
         Parameters
@@ -374,16 +384,27 @@ class Navigator:
         dtheta_b_rad : (R, T, 3) attitude increments, body axes, rad.
         dv_b_mps : (R, T, 3) velocity increments, body axes, m/s.
         dt_s : IMU interval, s.
+        heading_rad : (R, T) heading-aid measurements (true heading + error) at the end of
+            each interval, NaN where there is none (the same samples in every run); each is
+            applied by :meth:`update_heading` right after its sample.
         """
         dth = np.asarray(dtheta_b_rad, dtype=np.float64)
         dv = np.asarray(dv_b_mps, dtype=np.float64)
         R = self._lat.shape[0]
         if dth.shape != dv.shape or dth.ndim != 3 or dth.shape[0] != R or dth.shape[2] != 3:
             raise ValueError(f"increments must both be (R={R}, T, 3): {dth.shape}, {dv.shape}")
+        aids: list[int] = []
+        if heading_rad is not None:
+            hdg = np.asarray(heading_rad, dtype=np.float64)
+            if hdg.shape != dth.shape[:2]:
+                raise ValueError(f"heading_rad must be (R, T) = {dth.shape[:2]}: {hdg.shape}")
+            aids = np.flatnonzero(np.isfinite(hdg).any(axis=0)).tolist()
         per_epoch = max(1, round(1.0 / (self._params.covariance_rate_hz * dt_s)))
         k, T = 0, dth.shape[1]
         while k < T:
             n = min(T - k, per_epoch - self._steps)
+            if aids and aids[0] < k + n:  # stop right after the next aid sample
+                n = aids[0] - k + 1
             # the bias estimates, held over the segment, are removed from the raw increments
             th = np.ascontiguousarray(dth[:, k : k + n] - self._b_g[:, None, :] * dt_s)
             u = np.ascontiguousarray(dv[:, k : k + n] - self._b_a[:, None, :] * dt_s)
@@ -406,6 +427,8 @@ class Navigator:
             k += n
             if self._steps >= per_epoch:
                 self._propagate_covariance()
+            if aids and aids[0] == k - 1:
+                self.update_heading(hdg[:, aids.pop(0)])
 
     def _propagate_covariance(self) -> None:
         """``P = Φ P Φᵀ + Q`` over the steps since the last epoch; decay the bias and fix-error
@@ -568,6 +591,59 @@ class Navigator:
         S = innovation_covariance(self._P, l_n, cov * ekf.FIX_WHITE_FRACTION)
         nu[~ok], S[~ok] = np.nan, np.nan
         return FixPrediction(nu, S)
+
+    def update_heading(self, heading_rad: ArrayLike) -> UpdateResult:
+        """Heading-aid update (AHRS / magnetic heading), χ²-gated, closed loop.
+
+        The measurement is the yaw angle of ``C_nb``: with ``Ĉ = (I + [ψ×]) C`` its error is
+        ``δψ_yaw = ψ_D − C20 (ψ_N C00 + ψ_E C10) / (C00² + C10²)`` (first order), so ``H`` has
+        that row on ψ; the errors are white with ``σ = heading_aid_sigma_rad``.
+
+        Parameters
+        ----------
+        heading_rad : (R,) measured heading [rad]; NaN: none for that run.
+
+        Returns
+        -------
+        UpdateResult : ``innovation_ned_m`` holds the wrapped innovation (measured − predicted)
+            in its first column [rad].
+        """
+        self._propagate_covariance()  # bring P to the measurement time
+        R = self._lat.shape[0]
+        hdg = np.ascontiguousarray(np.broadcast_to(np.asarray(heading_rad, np.float64), (R,)))
+        x, nis, accepted = np.empty((R, ekf.N_STATES)), np.empty(R), np.empty(R, dtype=bool)
+        nu = np.empty(R)
+        r, i = ekf.correct_heading_kernel(
+            self._P,
+            self._q,
+            hdg,
+            self._params.heading_aid_sigma_rad**2,
+            self._gate_heading,
+            x,
+            nu,
+            nis,
+            accepted,
+        )
+        if r >= 0:
+            raise ekf.divergence_error(self._runs, r, self._t_s, i, self._P)
+        _feedback_kernel(
+            x,
+            accepted,
+            self._lat,
+            self._lon,
+            self._h,
+            self._v,
+            self._q,
+            self._b_a,
+            self._b_g,
+            self._e,
+            self._P,
+            self._params.lever_arm_b_m,
+        )
+        self._mark_start()
+        out = np.full((R, 3), np.nan)
+        out[:, 0] = nu
+        return UpdateResult(innovation_ned_m=out, nis=nis, accepted=accepted)
 
     def _start_fix_errors(self, valid: NDArray[np.bool_], cov: Array) -> None:
         """The fix-error model follows the latest fix covariance; at a run's first fix its

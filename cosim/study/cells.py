@@ -143,8 +143,14 @@ def variant_scenario(sc: Scenario, variant: str) -> Scenario:
     if variant == BASELINE:
         return sc
     cf = COUNTERFACTUALS[variant]
+    # a counterfactual may flip one of the paper's conventions: the flag that guards them is
+    # off in the variant (the paper-conventions counterfactual sets it again)
+    updates = {
+        **cf.updates,
+        "integrity": {"paper_conventions": False, **cf.updates.get("integrity", {})},
+    }
     try:
-        out = sc.with_updates(cf.updates)
+        out = sc.with_updates(updates)
     except InputError as exc:
         raise InputError(f"campaign.counterfactuals: {variant!r}: {exc}") from None
     if out.model_dump(exclude={"integrity": {"paper_conventions"}}) == sc.model_dump(
