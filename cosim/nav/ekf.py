@@ -235,6 +235,56 @@ def jacobian_specific_force(
     return f
 
 
+def heading_moments(sigma_rad: ArrayLike) -> tuple[Array, Array, Array]:
+    """``(E[(1 − cos ψ)²], E[sin² ψ], E[ψ sin ψ])`` of ``ψ ~ N(0, σ²)`` (closed forms:
+    ``E cos ψ = e^{−σ²/2}``, ``E cos² ψ = (1 + e^{−2σ²})/2``, ``E ψ sin ψ = σ² e^{−σ²/2}``)."""
+    v = np.asarray(sigma_rad, dtype=np.float64) ** 2
+    c1, c2 = np.exp(-0.5 * v), np.exp(-2.0 * v)
+    return 1.0 - 2.0 * c1 + 0.5 * (1.0 + c2), 0.5 * (1.0 - c2), v * c1
+
+
+def position_mse_cg(P: ArrayLike, lever_n_m: ArrayLike) -> Array:
+    """``E[e eᵀ] (R, 3, 3)`` of the CG position error, the heading error taken at its true
+    (nonlinear) effect on the lever arm instead of the small-angle ``ψ × l``.
+
+    The fixes measure the antenna; the CG is the antenna minus the lever arm ``C l_b``. With a
+    heading error ψ (about the down axis) the lever arm's error is ``Δl = (1 − cos ψ) l_h +
+    sin ψ m`` (``l_h`` the horizontal part of ``l̂ = Ĉ l_b``, ``m = e_D × l_h``), of which the
+    filter's linear model keeps ``ψ m``. From its covariance, ``y = δp + ψ_D m`` (the CG error
+    plus the linear heading term: the antenna error without its tilt part) and ψ_D are jointly
+    Gaussian; with ``β = cov(y, ψ_D) / σ²`` and the moments of :func:`heading_moments`::
+
+        E[e eᵀ] = Σ_y + E(1 − cos ψ)² l_h l_hᵀ + E sin²ψ m mᵀ − E ψ sin ψ (β mᵀ + m βᵀ)
+
+    (second moments, so the heading's non-zero mean effect ``−(1 − e^{−σ²/2}) l_h`` is
+    included). For σ → 0 it is the filter's ``P_pp``. ``P (R, n, n)``, ``lever_n_m (R, 3)``.
+    """
+    P = np.asarray(P, dtype=np.float64)
+    lh = np.array(lever_n_m, dtype=np.float64)
+    lh[..., 2] = 0.0
+    m = np.stack([-lh[..., 1], lh[..., 0], np.zeros_like(lh[..., 0])], -1)  # e_D × l_h
+    var = P[:, 8, 8]
+    p8 = P[:, 0:3, 8]
+    cov_y = p8 + var[:, None] * m  # cov(y, ψ_D)
+    Sy = (
+        P[:, 0:3, 0:3]
+        + p8[:, :, None] * m[:, None, :]
+        + m[:, :, None] * p8[:, None, :]
+        + var[:, None, None] * m[:, :, None] * m[:, None, :]
+    )
+    a_u, a_s, a_ps = heading_moments(np.sqrt(np.maximum(var, 0.0)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        beta = np.where(var[:, None] > 0.0, cov_y / var[:, None], 0.0)
+    bm = beta[:, :, None] * m[:, None, :]
+    out: Array = (
+        Sy
+        + a_u[:, None, None] * lh[:, :, None] * lh[:, None, :]
+        + a_s[:, None, None] * m[:, :, None] * m[:, None, :]
+        - a_ps[:, None, None] * (bm + np.swapaxes(bm, 1, 2))
+    )
+    return out
+
+
 def antenna_reset(P: ArrayLike, dl_n_m: ArrayLike) -> Array:
     """Covariance after a closed-loop correction that rotated the lever arm by ``δl = l⁺ − l⁻``.
 

@@ -325,8 +325,16 @@ class Navigator:
 
     @property
     def sigma_ned_m(self) -> Array:
-        """(R, 3) one-sigma position uncertainty N, E, D, m."""
-        return np.sqrt(np.diagonal(self._P, axis1=1, axis2=2)[:, ekf.POS])
+        """(R, 3) one-sigma position uncertainty N, E, D of the IMU (CG), m: the square root of
+        the diagonal of :attr:`position_mse_ned_m2`."""
+        return np.sqrt(np.diagonal(self.position_mse_ned_m2, axis1=1, axis2=2))
+
+    @property
+    def position_mse_ned_m2(self) -> Array:
+        """(R, 3, 3) mean square CG position error the filter implies, with the heading error's
+        true (not small-angle) effect on the lever arm to the antenna the fixes measure
+        (:func:`cosim.nav.ekf.position_mse_cg`); ``P_pp`` while the heading is well known."""
+        return ekf.position_mse_cg(self._P, self.lever_arm_n_m)
 
     @property
     def sigma_heading_rad(self) -> Array:

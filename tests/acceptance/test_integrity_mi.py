@@ -19,11 +19,12 @@ def test_ekf_monitor_gives_no_misleading_information_and_grows_through_the_outag
         res = cosim.run(sc, runs=RUNS, progress=False)
     nav = res.nav
     assert len(nav) >= 100_000  # measured: 120 040
-    s = ig.score_epochs(nav.err_d_m, nav.err_lat_m, nav.vpl_m, nav.lpl_m, nav.val_m, nav.lal_m)
+    # scored at the protected point (the CG), DO-253 vertical, alert limits at its estimate
+    s = ig.score_epochs(nav.err_vert_m, nav.err_lat_m, nav.vpl_m, nav.lpl_m, nav.val_m, nav.lal_m)
     assert s.counts.mi_epochs == 0 and s.counts.hazardous == 0
     assert s.counts.epochs == len(nav)
     # the PL bounds the error with margin: measured max |err|/PL 0.43 vertical, 0.88 lateral
-    assert np.max(np.abs(nav.err_d_m) / nav.vpl_m) < 1.0
+    assert np.max(np.abs(nav.err_vert_m) / nav.vpl_m) < 1.0
     t = nav.t_s.to_numpy().reshape(RUNS, -1)[0]
     avail = nav.gbas_available.to_numpy().reshape(RUNS, -1)
     vpl = nav.vpl_m.to_numpy().reshape(RUNS, -1)

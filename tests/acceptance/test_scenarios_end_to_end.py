@@ -38,7 +38,7 @@ def test_30s_outage_alerts_before_the_vertical_error_reaches_val():
     for r in range(series.runs.size):
         alert = np.flatnonzero(series.vpl_alert[r] & coast)
         assert alert.size, f"run {r}: no VPL alert in a 30 s outage"
-        over = np.flatnonzero((np.abs(series.err_vert_m[r]) > series.val_m) & coast)
+        over = np.flatnonzero((np.abs(series.err_vert_m[r]) > series.val_m[r]) & coast)
         t_alert = t[alert[0]]
         if over.size:
             assert t_alert < t[over[0]], f"run {r}: alert at {t_alert} s after error > VAL"
