@@ -128,8 +128,9 @@ COUNTERFACTUALS: dict[str, Counterfactual] = {
         ),
         _cf(
             "no-lever-arm",
-            "the GBAS antenna at the IMU (no lever arm to rotate with the heading error)",
-            {"aircraft": {"gnss_antenna_b_m": (0.0, 0.0, 0.0)}},
+            "the GBAS antenna at the CG, where the IMUs are (no lever arm to rotate with the "
+            "heading error)",
+            {"aircraft": {"antenna_at_cg": True}},
         ),
         _cf(
             "no-alignment-error",

@@ -116,6 +116,9 @@ class AircraftConfig(_Section):
     guidance_rate_hz: float = Field(20.0, gt=0.0, le=100.0)  # GLS guidance (deviations) rate
     installation: dict[str, Any] = {}  # overrides of the aircraft's installation.toml
     imu_set: str = CO_LOCATED
+    # the GNSS antenna at the CG instead of where the installation puts it (no lever arm: the
+    # counterfactual no-lever-arm)
+    antenna_at_cg: bool = False
 
     @field_validator("model")
     @classmethod

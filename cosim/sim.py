@@ -140,11 +140,11 @@ class Series:
 
 
 def _antenna_positions(
-    truth: TruthBlock, idx: NDArray[np.int64], antenna_structural_m: Array
+    truth: TruthBlock, idx: NDArray[np.int64], antenna_structural_m: Array | None
 ) -> tuple[Array, Array, Array]:
     """Truth GNSS antenna position at the sample indices: CG + C_nb · lever arm, the lever arm
     from the CG of each sample (it moves as fuel burns)."""
-    lever_b = structural_to_body_m(antenna_structural_m, truth.cg_structural_m[idx])
+    lever_b = antenna_lever_b_m(antenna_structural_m, truth.cg_structural_m[idx])
     r_n = np.einsum("tij,tj->ti", geo.quat_to_dcm(truth.q_nb[idx]), lever_b)
     return geo.ned_to_lla(r_n, truth.lat_rad[idx], truth.lon_rad[idx], truth.h_m[idx])
 
@@ -159,7 +159,7 @@ class Installed:
     imu_structural_m : (K, 3) the IMUs, structural frame [m]; None: every IMU at the CG.
     """
 
-    antenna_structural_m: Array
+    antenna_structural_m: Array | None  # None: at the CG ([aircraft] antenna_at_cg)
     imu_structural_m: Array | None
 
     @classmethod
@@ -167,7 +167,8 @@ class Installed:
         inst = sc.aircraft.resolved
         mounts = imu_mounts(inst, sc.aircraft.imu_set, sc.imu.count)
         imus = None if mounts is None else np.stack([m.structural_m for m in mounts])
-        return cls(inst.gnss_antenna.structural_m, imus)
+        antenna = None if sc.aircraft.antenna_at_cg else inst.gnss_antenna.structural_m
+        return cls(antenna, imus)
 
     def imu_increments(self, blk: TruthBlock) -> Array:
         """The true velocity increments at each IMU: (T, 3) at the CG, or (K, T, 3)."""
@@ -185,7 +186,15 @@ class Installed:
 
     def antenna_b_m(self, cg_structural_m: Array) -> Array:
         """(3,) the antenna from the CG, body axes [m]."""
-        return structural_to_body_m(self.antenna_structural_m, cg_structural_m)
+        return antenna_lever_b_m(self.antenna_structural_m, cg_structural_m)
+
+
+def antenna_lever_b_m(antenna_structural_m: Array | None, cg_structural_m: Array) -> Array:
+    """(..., 3) the GNSS antenna from the CG, body axes [m] (zero when it is at the CG)."""
+    if antenna_structural_m is None:
+        return np.zeros(np.shape(cg_structural_m))
+    out: Array = structural_to_body_m(antenna_structural_m, cg_structural_m)
+    return out
 
 
 @dataclass(frozen=True)
@@ -594,7 +603,7 @@ def _series(
     u_along = np.array([np.cos(course), np.sin(course), 0.0])
     w_vert = np.array([0.0, 0.0, -1.0]) + np.tan(fas.gpa_rad) * u_along  # DO-253 s_vert
     # the antenna's lever arm at each epoch (the CG moves as fuel burns), and (Ĉ − C) l_b
-    lever = structural_to_body_m(
+    lever = antenna_lever_b_m(
         Installed.from_scenario(sc).antenna_structural_m, truth.cg_structural_m[idx]
     )
     dl = ((geo.quat_to_dcm(rec.q) - geo.quat_to_dcm(truth.q_nb[idx])) @ lever[..., None])[..., 0]

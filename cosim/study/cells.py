@@ -169,11 +169,13 @@ def variant_scenario(sc: Scenario, variant: str) -> Scenario:
 
 
 def _flight(sc: Scenario) -> tuple[Any, ...]:
-    """What the flight depends on (the GNSS antenna lever arm is the navigator's, not JSBSim's)."""
+    """What the flight depends on (where the GNSS antenna sits is the navigator's and the GBAS
+    receiver's, not JSBSim's)."""
     return (
         sc.approach,
         sc.environment,
-        sc.aircraft.model_dump(exclude={"gnss_antenna_b_m"}),
+        sc.aircraft.model_dump(exclude={"antenna_at_cg", "installation"}),
+        sc.aircraft.resolved.model_dump(exclude={"gnss_antenna", "imu_sets", "description"}),
         sc.scenario.duration_s,
         sc.imu.rate_hz,
     )
