@@ -172,8 +172,8 @@ def run_scenario(
     stats = run_statistics(series)
     cfg = {
         "imu_count": sc.imu.count,
-        "integrity_method": sc.integrity.method,
-        "other_method": series.other_method,
+        "integrity_method": series.method,
+        "protected_point": series.protected_point,
         **summarize_runs(stats),
     }
     ok, line = verdict(cfg)

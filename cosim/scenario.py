@@ -34,6 +34,7 @@ from pydantic import (
     model_validator,
 )
 
+from cosim.conventions import apply_paper_conventions
 from cosim.errors import CosimError, InputError
 from cosim.installation import (
     CO_LOCATED,
@@ -102,6 +103,9 @@ class AircraftConfig(_Section):
     guidance_rate_hz: float = Field(20.0, gt=0.0, le=100.0)  # GLS guidance (deviations) rate
     installation: dict[str, Any] = {}  # overrides of the aircraft's installation.toml
     imu_set: str = CO_LOCATED
+    # the GNSS antenna at the CG instead of where the installation puts it (no lever arm: the
+    # counterfactual no-lever-arm)
+    antenna_at_cg: bool = False
 
     @field_validator("model")
     @classmethod
@@ -175,6 +179,24 @@ class Scenario(_Section):
     campaign: CampaignConfig = CampaignConfig()
     telemetry: TelemetryConfig = TelemetryConfig()
 
+    @model_validator(mode="before")
+    @classmethod
+    def _paper_conventions(cls, data: Any) -> Any:
+        integ = data.get("integrity") if isinstance(data, dict) else None
+        if isinstance(integ, dict) and integ.get("paper_conventions") is True:
+            return apply_paper_conventions(data)
+        return data
+
+    @model_validator(mode="after")
+    def _heading_aid_rate(self) -> Scenario:
+        rate, imu = self.navigator.heading_aid_rate_hz, self.imu.rate_hz
+        if rate > 0.0 and abs(imu / rate - round(imu / rate)) > 1e-9:
+            raise ValueError(
+                f"navigator.heading_aid_rate_hz = {rate:g}: must divide imu.rate_hz = {imu:g} "
+                f"(one aid measurement every whole number of IMU samples), or be 0 (off)"
+            )
+        return self
+
     @model_validator(mode="after")
     def _imus_fit_the_installation(self) -> Scenario:
         try:
@@ -235,11 +257,22 @@ class Scenario(_Section):
                 raise ValueError(f"{what} = {n:g}: must be a whole number ≥ 1")
 
     def with_updates(self, updates: dict[str, Any]) -> Scenario:
-        """A copy with ``{"section": {"key": value}}`` merged in and validated again."""
-        data = self.model_dump()
-        for section, values in updates.items():
-            data[section] = {**data[section], **values}
-        return validate_scenario(data, f"{self.scenario.name} (updated)")
+        """A copy with ``{"section": {"key": value}}`` merged in (nested tables such as
+        ``{"imu": {"accel": {...}}}`` merge key by key) and validated again."""
+        return validate_scenario(
+            _merged(self.model_dump(), updates), f"{self.scenario.name} (updated)"
+        )
+
+
+def _merged(data: dict[str, Any], updates: dict[str, Any]) -> dict[str, Any]:
+    """``data`` with ``updates`` merged in: tables recursively, every other value replaced."""
+    out = dict(data)
+    for key, value in updates.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merged(out[key], value)
+        else:
+            out[key] = value
+    return out
 
 
 # --- loading and reporting errors ---------------------------------------------------------------

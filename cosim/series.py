@@ -17,8 +17,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from cosim import approach, geo
 from cosim.flight import TruthBlock
+from cosim.installed import Installed, antenna_lever_b_m
 from cosim.nav.fdi import FdiState
-from cosim.nav.integrity import IntegrityEpoch
+from cosim.nav.integrity import PL_METHODS, IntegrityEpoch, pl_method
 from cosim.scenario import Scenario
 from cosim.sensors.gbas import GbasGeometry
 
@@ -27,6 +28,9 @@ if TYPE_CHECKING:
     from cosim.sim import Stages
 
 Array = NDArray[np.float64]
+
+PER_RUN = {"per_run": True}  # metadata of a Series field whose first axis is the run axis
+PER_RUN_MAP = {"per_run": "map"}  # ... a dict of such arrays (levels_m)
 
 
 @dataclass(frozen=True)
@@ -73,17 +77,18 @@ class Clock:
         return self.epoch_samples[:: self.gbas_every]
 
 
-PER_RUN = {"per_run": True}  # metadata of a Series field whose first axis is the run axis
-
-
 @dataclass(frozen=True)
 class Series:
     """What the loop records at each output epoch ``E`` for ``R`` runs (errors: estimate − truth).
 
-    Fields with a leading ``(R, …)`` are per run (:meth:`take`, :meth:`concat` select and join
-    runs); the others (``t_s``, the GBAS availability and alert limits, the GBAS geometry, the
-    other method's name) are shared by the runs. ``err_xtrack_m`` is the error right of the FAS
-    course; ``err_vert_m = −err_d``.
+    ``err_ned_m`` is the error of the navigator's reference point (the IMU, at the CG) and
+    ``err_ant_ned_m`` that of the GBAS antenna (estimated ``p̂ + Ĉ l_b`` against the true one).
+    ``err_vert_m`` and ``err_xtrack_m`` are those of the *protected point* (``protected_point``,
+    ``[integrity]``), the ones the protection levels bound and MI is scored on: DO-253's vertical
+    ``e_up + e_along·tan(GPA)`` and the error right of the FAS course.
+
+    Fields with a leading ``(R, …)`` are per run, and so are the arrays of ``levels_m``
+    (:meth:`take`, :meth:`concat` select and join runs); the others are shared by the runs.
     """
 
     runs: NDArray[np.int64] = field(metadata=PER_RUN)
@@ -95,13 +100,20 @@ class Series:
     euler_rad: Array = field(metadata=PER_RUN)  # (R, E, 3)
     err_ned_m: Array = field(metadata=PER_RUN)  # (R, E, 3)
     err_v_n_mps: Array = field(metadata=PER_RUN)  # (R, E, 3)
-    err_xtrack_m: Array = field(metadata=PER_RUN)  # (R, E)
+    err_xtrack_m: Array = field(metadata=PER_RUN)  # (R, E) protected point, right of the course
+    err_vert_m: Array = field(metadata=PER_RUN)  # (R, E) protected point, DO-253 vertical
+    err_ant_ned_m: Array = field(metadata=PER_RUN)  # (R, E, 3) the GBAS antenna
+    protected_point: str  # "cg" or "antenna"
     sigma_ned_m: Array = field(metadata=PER_RUN)  # (R, E, 3)
-    gbas_available: NDArray[np.bool_]  # (E,) a fix was used at the last GBAS epoch
+    sigma_heading_rad: Array = field(metadata=PER_RUN)  # (R, E) the navigator's heading σ (√P_ψD)
+    gbas_available: NDArray[np.bool_]  # (E,) a fix was available at the last GBAS epoch
+    fix_accepted: NDArray[np.bool_] = field(
+        metadata=PER_RUN
+    )  # (R, E) the navigator applied a fix at this epoch
     vpl_m: Array = field(metadata=PER_RUN)  # (R, E)
     lpl_m: Array = field(metadata=PER_RUN)
-    val_m: Array  # (E,)
-    lal_m: Array
+    val_m: Array = field(metadata=PER_RUN)  # (R, E) at the protected point's estimated position
+    lal_m: Array = field(metadata=PER_RUN)
     vpl_alert: NDArray[np.bool_] = field(metadata=PER_RUN)  # (R, E)
     lpl_alert: NDArray[np.bool_] = field(metadata=PER_RUN)
     excluded_imu: NDArray[np.int64] = field(metadata=PER_RUN)  # (R, E), −1 none
@@ -112,10 +124,11 @@ class Series:
     tse_xtrack_m: Array = field(metadata=PER_RUN)
     est_dev_vert_m: Array = field(metadata=PER_RUN)  # (R, E)
     est_dev_xtrack_m: Array = field(metadata=PER_RUN)
-    # the other coasting-PL method ([integrity] method "ekf" <-> "analytic"), for the comparison
-    other_method: str
-    vpl_other_m: Array = field(metadata=PER_RUN)  # (R, E)
-    lpl_other_m: Array = field(metadata=PER_RUN)
+    # every coasting-PL method (cosim.nav.integrity.PL_METHODS), the chosen one included
+    method: str
+    levels_m: dict[str, tuple[Array, Array]] = field(
+        metadata=PER_RUN_MAP
+    )  # method -> (vpl (R, E), lpl (R, E))
     # the airborne INS monitor of the GBAS fix ([integrity] ins_monitor): per epoch the fix was
     # there and kept out, the test ratios (statistic / threshold, NaN where not tested); per run
     # the first alarm [s] and the counts of tests and alarms (per fix, window)
@@ -130,15 +143,13 @@ class Series:
     gbas_err_ned_m: Array = field(
         metadata=PER_RUN
     )  # (R, J, 3) fix − truth antenna, NaN where no fix
-
-    @property
-    def err_vert_m(self) -> Array:
-        return -self.err_ned_m[..., 2]
+    heading_aid: bool = False  # the navigator had a heading aid
 
     def take(self, idx: ArrayLike | slice) -> Series:
         """The runs at positions ``idx`` (an index array or slice over the run axis)."""
         i = idx if isinstance(idx, slice) else np.asarray(idx)
         taken: dict[str, Any] = {f.name: getattr(self, f.name)[i] for f in _PER_RUN_FIELDS}
+        taken["levels_m"] = {m: (v[i], l_[i]) for m, (v, l_) in self.levels_m.items()}
         return replace(self, **taken)
 
     @classmethod
@@ -149,10 +160,17 @@ class Series:
         joined: dict[str, Any] = {
             f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in _PER_RUN_FIELDS
         }
+        joined["levels_m"] = {
+            m: (
+                np.concatenate([p.levels_m[m][0] for p in parts]),
+                np.concatenate([p.levels_m[m][1] for p in parts]),
+            )
+            for m in parts[0].levels_m
+        }
         return replace(parts[0], **joined)
 
 
-_PER_RUN_FIELDS = tuple(f for f in fields(Series) if f.metadata.get("per_run"))
+_PER_RUN_FIELDS = tuple(f for f in fields(Series) if f.metadata.get("per_run") is True)
 
 
 @dataclass(frozen=True)
@@ -170,16 +188,29 @@ class Recorder:
     """Preallocated per-epoch records of the batch (errors are formed after the loop)."""
 
     def __init__(self, n_runs: int, E: int) -> None:
-        per_epoch, vec = (n_runs, E), (n_runs, E, 3)
-        self.lat, self.lon, self.h = np.empty(per_epoch), np.empty(per_epoch), np.empty(per_epoch)
-        self.v, self.q, self.sigma = np.empty(vec), np.empty((n_runs, E, 4)), np.empty(vec)
-        self.vpl, self.lpl = np.empty(per_epoch), np.empty(per_epoch)
-        self.vpl_other, self.lpl_other = np.empty(per_epoch), np.empty(per_epoch)
-        self.vpl_alert, self.lpl_alert = np.empty(per_epoch, bool), np.empty(per_epoch, bool)
-        self.excluded = np.full(per_epoch, -1, np.int64)
+        self.lat, self.lon, self.h = (
+            np.empty((n_runs, E)),
+            np.empty((n_runs, E)),
+            np.empty((n_runs, E)),
+        )
+        self.v, self.q, self.sigma = (
+            np.empty((n_runs, E, 3)),
+            np.empty((n_runs, E, 4)),
+            np.empty((n_runs, E, 3)),
+        )
+        self.sigma_heading = np.empty((n_runs, E))
+        self.vpl, self.lpl = np.empty((n_runs, E)), np.empty((n_runs, E))
+        self.levels = np.empty((n_runs, E, len(PL_METHODS), 2))
+        self.vpl_alert, self.lpl_alert = np.empty((n_runs, E), bool), np.empty((n_runs, E), bool)
+        self.val, self.lal = np.empty((n_runs, E)), np.empty((n_runs, E))
+        self.accepted = np.zeros((n_runs, E), bool)
+        self.excluded = np.full((n_runs, E), -1, np.int64)
         self.fdi_alarm_s = np.full(n_runs, np.nan)
-        self.fix_excluded = np.zeros(per_epoch, bool)
-        self.fix_ratio, self.window_ratio = np.full(per_epoch, np.nan), np.full(per_epoch, np.nan)
+        self.fix_excluded = np.zeros((n_runs, E), bool)
+        self.fix_ratio, self.window_ratio = (
+            np.full((n_runs, E), np.nan),
+            np.full((n_runs, E), np.nan),
+        )
 
     def put_fdi(self, e: int, fdi: FdiState, t_s: float) -> None:
         """The IMU the FDI isolated by epoch ``e`` and the first alarm times (at ``t_s``)."""
@@ -187,19 +218,16 @@ class Recorder:
         new = np.isnan(self.fdi_alarm_s) & fdi.alarm
         self.fdi_alarm_s[new] = t_s
 
-    def put(self, e: int, stages: Stages, integ: IntegrityEpoch, other: IntegrityEpoch) -> None:
+    def put(self, e: int, stages: Stages, integ: IntegrityEpoch, val: Array, lal: Array) -> None:
         st = stages.nav.state
         self.lat[:, e], self.lon[:, e], self.h[:, e] = st.lat_rad, st.lon_rad, st.h_m
         self.v[:, e], self.q[:, e] = st.v_n_mps, st.q_nb
         self.sigma[:, e] = stages.nav.sigma_ned_m
+        self.sigma_heading[:, e] = stages.nav.sigma_heading_rad
         self.vpl[:, e], self.lpl[:, e] = integ.vpl_m, integ.lpl_m
+        self.levels[:, e] = integ.levels
         self.vpl_alert[:, e], self.lpl_alert[:, e] = integ.vpl_alert, integ.lpl_alert
-        self.vpl_other[:, e], self.lpl_other[:, e] = other.vpl_m, other.lpl_m
-
-
-def other_method(sc: Scenario) -> str:
-    """The coasting-PL method the scenario did not choose (recorded beside it)."""
-    return "analytic" if sc.integrity.method == "ekf" else "ekf"
+        self.val[:, e], self.lal[:, e] = val, lal
 
 
 def form_series(
@@ -222,9 +250,19 @@ def form_series(
     dev_est = approach.deviations(fas, rec.lat, rec.lon, rec.h)
     course = fas.course_rad
     u_right = np.array([-np.sin(course), np.cos(course), 0.0])
+    u_along = np.array([np.cos(course), np.sin(course), 0.0])
+    w_vert = np.array([0.0, 0.0, -1.0]) + np.tan(fas.gpa_rad) * u_along  # DO-253 s_vert
+    # the antenna's lever arm at each epoch (the CG moves as fuel burns), and (Ĉ − C) l_b
+    lever = antenna_lever_b_m(
+        Installed.from_scenario(sc).antenna_structural_m, truth.cg_structural_m[idx]
+    )
+    dl = ((geo.quat_to_dcm(rec.q) - geo.quat_to_dcm(truth.q_nb[idx])) @ lever[..., None])[..., 0]
+    err_ant = err_ned + dl
+    point = sc.integrity.protected_point
+    err_p = err_ned if point == "cg" else err_ant
     gbas_avail = np.repeat(g.available, clock.gbas_every)[: idx.size]
-    val = np.repeat(g.val_m, clock.gbas_every)[: idx.size]
-    lal = np.repeat(g.lal_m, clock.gbas_every)[: idx.size]
+    chosen = pl_method(sc.integrity.method, sc.integrity.analytic_seed)
+    levels = {m: (rec.levels[:, :, i, 0], rec.levels[:, :, i, 1]) for i, m in enumerate(PL_METHODS)}
     return Series(
         runs=runs,
         t_s=clock.epoch_t_s,
@@ -235,13 +273,18 @@ def form_series(
         euler_rad=np.stack(geo.quat_to_euler(rec.q), axis=-1),
         err_ned_m=err_ned,
         err_v_n_mps=rec.v - truth.v_n_mps[idx],
-        err_xtrack_m=err_ned @ u_right,
+        err_xtrack_m=err_p @ u_right,
+        err_vert_m=err_p @ w_vert,
+        err_ant_ned_m=err_ant,
+        protected_point=point,
         sigma_ned_m=rec.sigma,
+        sigma_heading_rad=rec.sigma_heading,
         gbas_available=gbas_avail,
+        fix_accepted=rec.accepted,
         vpl_m=rec.vpl,
         lpl_m=rec.lpl,
-        val_m=val,
-        lal_m=lal,
+        val_m=rec.val,
+        lal_m=rec.lal,
         vpl_alert=rec.vpl_alert,
         lpl_alert=rec.lpl_alert,
         excluded_imu=rec.excluded,
@@ -250,9 +293,8 @@ def form_series(
         tse_xtrack_m=np.broadcast_to(dev_true.xtrack_dev_m, rec.lat.shape).copy(),
         est_dev_vert_m=dev_est.vert_dev_m,
         est_dev_xtrack_m=dev_est.xtrack_dev_m,
-        other_method=other_method(sc),
-        vpl_other_m=rec.vpl_other,
-        lpl_other_m=rec.lpl_other,
+        method=chosen,
+        levels_m=levels,
         fix_excluded=rec.fix_excluded,
         fix_test_ratio=rec.fix_ratio,
         window_test_ratio=rec.window_ratio,
@@ -260,4 +302,5 @@ def form_series(
         ins_tests=(np.zeros((runs.size, 4), np.int64) if fm is None else fm.counts()),
         gbas=fixes.geometry,
         gbas_err_ned_m=fixes.err_ned_m,
+        heading_aid=sc.navigator.heading_aid_rate_hz > 0.0,
     )

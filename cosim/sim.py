@@ -5,10 +5,9 @@ fix) -> integrity monitor -> series (and telemetry)``. Every stage is batched ov
 single run is ``R = 1``. The loop steps over navigator output epochs (``[navigator]
 output_rate_hz``, default 10 Hz); GBAS epochs (2 Hz) are a subset of them.
 
-Open loop (default): the aircraft flies on truth and all runs share one cached flight
-(docs/contracts.md, determinism). Closed loop (``[aircraft] guidance = "navigator"``): the
-autopilot follows the navigator's estimate of run 0, one JSBSim per run, flown epoch by epoch
-inside this loop. The loop's clock and records are ``cosim.series``.
+Open loop (default): the aircraft flies on truth and all runs share one cached flight (docs/contracts.md,
+determinism). Closed loop (``[aircraft] guidance = "navigator"``): the autopilot follows the
+navigator's estimate of run 0, one JSBSim per run, flown epoch by epoch inside this loop.
 """
 
 from __future__ import annotations
@@ -22,23 +21,24 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cosim import geo
+from cosim import approach, geo
 from cosim.errors import InputError
-from cosim.flight import Flight, Truth, TruthBlock, cached_truth, concat_blocks, increments_at
-from cosim.installation import imu_mounts, structural_to_body_m
+from cosim.flight import Flight, Truth, TruthBlock, cached_truth, concat_blocks
+from cosim.installed import Installed, antenna_positions
 from cosim.nav.fdi import FdiState, ParityFdi
 from cosim.nav.fix_monitor import FixMonitor, FixMonitorParams, MonitorEpoch, fix_statistics
 from cosim.nav.fusion import fuse, fused_error_model
 from cosim.nav.integrity import IntegrityEpoch, IntegrityMonitor
 from cosim.nav.navigator import Navigator
 from cosim.nav.params import NavigatorParams, initial_state_from_truth
+from cosim.rng import Source, generator
 from cosim.scenario import Scenario
 from cosim.sensors.gbas import GbasEmulator
 from cosim.sensors.imu import ImuArray, ImuSamples
 from cosim.series import PER_RUN as PER_RUN
 from cosim.series import Clock as Clock
 from cosim.series import GbasFixes as GbasFixes
-from cosim.series import Recorder, form_series, other_method
+from cosim.series import Recorder, form_series
 from cosim.series import Series as Series
 
 Array = NDArray[np.float64]
@@ -49,59 +49,10 @@ def cache_dir() -> Path:
     return Path(os.environ.get("COSIM_CACHE_DIR", Path.home() / ".cache" / "cosim"))
 
 
-def _antenna_positions(
-    truth: TruthBlock, idx: NDArray[np.int64], antenna_structural_m: Array
-) -> tuple[Array, Array, Array]:
-    """Truth GNSS antenna position at the sample indices: CG + C_nb · lever arm, the lever arm
-    from the CG of each sample (it moves as fuel burns)."""
-    lever_b = structural_to_body_m(antenna_structural_m, truth.cg_structural_m[idx])
-    r_n = np.einsum("tij,tj->ti", geo.quat_to_dcm(truth.q_nb[idx]), lever_b)
-    return geo.ned_to_lla(r_n, truth.lat_rad[idx], truth.lon_rad[idx], truth.h_m[idx])
-
-
-@dataclass(frozen=True)
-class Installed:
-    """Where the scenario's sensors sit (``[aircraft]`` model and imu_set, :mod:`cosim.installation`).
-
-    Attributes
-    ----------
-    antenna_structural_m : (3,) the GNSS antenna, structural frame (x aft, y right, z up) [m].
-    imu_structural_m : (K, 3) the IMUs, structural frame [m]; None: every IMU at the CG.
-    """
-
-    antenna_structural_m: Array
-    imu_structural_m: Array | None
-
-    @classmethod
-    def from_scenario(cls, sc: Scenario) -> Installed:
-        inst = sc.aircraft.resolved
-        mounts = imu_mounts(inst, sc.aircraft.imu_set, sc.imu.count)
-        imus = None if mounts is None else np.stack([m.structural_m for m in mounts])
-        return cls(inst.gnss_antenna.structural_m, imus)
-
-    def imu_increments(self, blk: TruthBlock) -> Array:
-        """The true velocity increments at each IMU: (T, 3) at the CG, or (K, T, 3)."""
-        return (
-            blk.dv_b_mps
-            if self.imu_structural_m is None
-            else increments_at(blk, self.imu_structural_m)
-        )
-
-    def imu_lever_arms_b_m(self, cg_structural_m: Array) -> Array | None:
-        """(K, 3) IMU positions from the CG, body axes [m] (None: at the CG)."""
-        if self.imu_structural_m is None:
-            return None
-        return structural_to_body_m(self.imu_structural_m, cg_structural_m)
-
-    def antenna_b_m(self, cg_structural_m: Array) -> Array:
-        """(3,) the antenna from the CG, body axes [m]."""
-        return structural_to_body_m(self.antenna_structural_m, cg_structural_m)
-
-
 def gbas_fixes(sc: Scenario, truth: Truth, clock: Clock, runs: NDArray[np.int64]) -> GbasFixes:
     """GBAS geometry at its epochs (once for all runs) and each run's fixes."""
     idx = clock.gbas_samples
-    lat, lon, h = _antenna_positions(truth, idx, Installed.from_scenario(sc).antenna_structural_m)
+    lat, lon, h = antenna_positions(truth, idx, Installed.from_scenario(sc).antenna_structural_m)
     gbas = GbasEmulator.from_scenario(sc)
     geometry = gbas.geometry(truth.t_s[idx], lat, lon, h, truth.v_n_mps[idx])
     err = gbas.fix_errors(geometry, runs)
@@ -117,19 +68,22 @@ class Stages:
     installed: Installed
     fdi: ParityFdi | None
     nav: Navigator
-    monitor: IntegrityMonitor
-    monitor_other: IntegrityMonitor  # the other method, recorded beside for the comparison
+    monitor: IntegrityMonitor  # every PL method; the chosen one raises the alerts
+    alert_limits: AlertLimits
     include: NDArray[np.bool_]  # (R, K) the IMUs fused (all until the FDI excludes one)
     fix_monitor: FixMonitor | None = None  # the INS monitor of the GBAS fix
     fix_state: MonitorEpoch | None = None  # its latest output
     fdi_state: FdiState | None = None  # the FDI's latest output
 
 
-def sense_and_propagate(stages: Stages, block: TruthBlock, sc: Scenario) -> ImuSamples:
+def sense_and_propagate(
+    stages: Stages, block: TruthBlock, sc: Scenario, heading: Array | None = None
+) -> ImuSamples:
     """One block of truth through the inertial chain: the IMU array samples it (each IMU at its
     installed place), the FDI tests the K outputs (an exclusion switches the navigator to the
     fused model of the IMUs left), fusion combines the trusted IMUs and the navigator
-    propagates. Returns the IMU samples."""
+    propagates (with the heading aid's measurements of the block, if any). Returns the IMU
+    samples."""
     imu = stages.imu
     samples = imu.sample(block.dtheta_b_rad, stages.installed.imu_increments(block), block.t_s)
     if stages.fdi is not None:
@@ -146,7 +100,7 @@ def sense_and_propagate(stages: Stages, block: TruthBlock, sc: Scenario) -> ImuS
         dt_s=imu.dt_s,
         method=sc.fusion.method,
     )
-    stages.nav.propagate(dth, dv, imu.dt_s)
+    stages.nav.propagate(dth, dv, imu.dt_s, heading)
     return samples
 
 
@@ -170,13 +124,12 @@ def _make_stages(sc: Scenario, truth: TruthBlock, runs: NDArray[np.int64]) -> St
         runs,
         sc.scenario.seed,
         params.initial,
+        draw=sc.navigator.init_errors,
     )
     nav = Navigator(params, state0, P0, float(truth.t_s[0]), runs=runs)
     monitor = IntegrityMonitor.from_scenario(sc, fused)
-    other = sc.with_updates({"integrity": {"method": other_method(sc)}})
     include = np.ones((runs.size, imu.count), dtype=bool)
-    other_monitor = IntegrityMonitor.from_scenario(other, fused)
-    stages = Stages(imu, installed, fdi, nav, monitor, other_monitor, include)
+    stages = Stages(imu, installed, fdi, nav, monitor, AlertLimits.from_scenario(sc), include)
     if sc.integrity.ins_monitor:
         stages.fix_monitor = FixMonitor(FixMonitorParams.from_scenario(sc), runs.size)
     return stages
@@ -196,6 +149,37 @@ def _monitor_fixes(
     rec.fix_excluded[:, e], rec.fix_ratio[:, e] = out.excluded, out.ratio
     rec.window_ratio[:, e] = out.window_ratio
     return out.use
+
+
+@dataclass(frozen=True)
+class AlertLimits:
+    """VAL and LAL at the protected point's *estimated* position (what the aircraft knows):
+    CAT I scaled with height and distance (Annex 10 App. B Tables B-68/B-69), or fixed."""
+
+    fas: approach.Fas
+    fixed_m: tuple[float, float] | None
+    antenna: bool  # the protected point is the GBAS antenna (else the IMU / CG)
+
+    @classmethod
+    def from_scenario(cls, sc: Scenario) -> AlertLimits:
+        i = sc.integrity
+        return cls(
+            approach.Fas.from_config(sc.approach),
+            (i.val_m, i.lal_m) if i.alert_limits == "fixed" else None,
+            i.protected_point == "antenna",
+        )
+
+    def at(self, nav: Navigator) -> tuple[Array, Array]:
+        """``(val_m, lal_m)`` (R,) at the navigator's estimate of the protected point."""
+        st = nav.state
+        n_runs = st.lat_rad.shape[0]
+        if self.fixed_m is not None:
+            return np.full(n_runs, self.fixed_m[0]), np.full(n_runs, self.fixed_m[1])
+        lat, lon, h = st.lat_rad, st.lon_rad, st.h_m
+        if self.antenna:  # the navigator's estimate of the antenna: p̂ + Ĉ l_b
+            lat, lon, h = geo.ned_to_lla(nav.lever_arm_n_m, lat, lon, h)
+        dev = approach.deviations(self.fas, lat, lon, h)
+        return approach.cat1_alert_limits(self.fas, dev.dist_to_ltp_m, dev.h_above_ltp_m)
 
 
 EpochHook = Callable[
@@ -250,6 +234,7 @@ def simulate(
         guidance.nav = stages.nav
     epochs, epoch_t = clock.epoch_samples, clock.epoch_t_s
     rec = Recorder(runs.size, epochs.size)
+    heading_aid = HeadingAid.from_scenario(sc, runs, clock)
     bar = _progress(progress, sc.scenario.duration_s)
     samples = None
     blk = source.first
@@ -257,12 +242,14 @@ def simulate(
         t = float(epoch_t[e])
         if e > 0:
             blk = source.block(int(epochs[e - 1]) + 1, int(k1) + 1)
-            samples = sense_and_propagate(stages, blk, sc)
+            hdg = None if heading_aid is None else heading_aid.block(blk, int(epochs[e - 1]) + 1)
+            samples = sense_and_propagate(stages, blk, sc, hdg)
             if stages.fdi_state is not None:
                 rec.put_fdi(e, stages.fdi_state, t)
         j = e // clock.gbas_every  # the latest GBAS epoch
         fix_now = e % clock.gbas_every == 0 and bool(g.available[j])
         use = np.full(runs.size, fix_now)
+        accepted = np.zeros(runs.size, dtype=bool)
         if fix_now:
             lat, lon, h = source.fix(fixes, j)
             # the weight-and-balance CG at the fix (the CG moves as fuel burns)
@@ -270,20 +257,23 @@ def simulate(
             stages.nav.set_antenna_lever_arm(stages.installed.antenna_b_m(cg))
             if stages.fix_monitor is not None:
                 use = _monitor_fixes(stages, rec, e, t, (lat, lon, h, g.cov_ned_m2[j]))
-            stages.nav.update(lat, lon, h, g.cov_ned_m2[j], use)
-        args = (
+            res = stages.nav.update(lat, lon, h, g.cov_ned_m2[j], use)
+            accepted = res.accepted
+        rec.accepted[:, e] = accepted
+        val, lal = stages.alert_limits.at(stages.nav)
+        integ = stages.monitor.step(
             t,
-            use,
+            accepted,  # the monitor re-seeds only on a fix the EKF applied (after its χ² gate)
             g.vpl_m[j],
             g.lpl_m[j],
             g.sigma_vert_m[j],
             g.sigma_lat_m[j],
             stages.nav.P,
-            g.val_m[j],
-            g.lal_m[j],
+            stages.nav.lever_arm_n_m,
+            val,
+            lal,
         )
-        integ = stages.monitor.step(*args)
-        rec.put(e, stages, integ, stages.monitor_other.step(*args))
+        rec.put(e, stages, integ, val, lal)
         if on_epoch is not None:
             on_epoch(e, t, stages, samples, integ, fixes, j if e % clock.gbas_every == 0 else -1)
         if bar is not None and e % 50 == 0:
@@ -293,6 +283,48 @@ def simulate(
         bar.close()
     flown = source.flown()
     return form_series(sc, flown, clock, runs, rec, fixes, stages.fix_monitor), flown
+
+
+@dataclass(frozen=True)
+class HeadingAid:
+    """The heading aid's measurements (``[navigator] heading_aid_*``): the true heading (yaw of
+    the body w.r.t. local NED) plus white errors of σ ``heading_aid_sigma_deg``, one every
+    ``every`` IMU samples (sample 0 excluded: the navigator starts aligned). Run r draws its
+    errors from ``generator(seed, r, Source.HEADING_AID)`` up front: the same whatever the batch.
+    A civil AHRS / magnetic heading is of order 1–2° (1σ) in straight flight; its slowly varying
+    part (deviation, anomalies) is not modelled."""
+
+    every: int
+    sigma_rad: float
+    errors_rad: Array  # (R, n) the error of aid measurement i (at sample i · every)
+
+    @classmethod
+    def from_scenario(
+        cls, sc: Scenario, runs: NDArray[np.int64], clock: Clock
+    ) -> HeadingAid | None:
+        rate = sc.navigator.heading_aid_rate_hz
+        if rate <= 0.0:
+            return None
+        every = int(round(clock.imu_rate_hz / rate))
+        n = clock.n_samples // every + 1
+        z = np.stack(
+            [
+                generator(sc.scenario.seed, int(r), Source.HEADING_AID).standard_normal(n)
+                for r in runs
+            ]
+        )
+        sigma = float(np.radians(sc.navigator.heading_aid_sigma_deg))
+        return cls(every, sigma, sigma * z)
+
+    def block(self, blk: TruthBlock, k0: int) -> Array:
+        """(R, T) measurements at the block's samples ``k0 … k0 + T − 1`` (NaN where none)."""
+        k = k0 + np.arange(len(blk))
+        out = np.full((self.errors_rad.shape[0], k.size), np.nan)
+        hit = (k % self.every == 0) & (k > 0)
+        if hit.any():
+            yaw = blk.euler_rad[hit, 2]
+            out[:, hit] = yaw[None, :] + self.errors_rad[:, k[hit] // self.every]
+        return out
 
 
 class NavPositionSource:
@@ -347,7 +379,7 @@ class _TruthSource:
         if self._flight is None:
             return fixes.lat_rad[:, j], fixes.lon_rad[:, j], fixes.h_m[:, j]
         b = self._blocks[-1]
-        lat, lon, h = _antenna_positions(b, np.array([len(b) - 1]), self._antenna)
+        lat, lon, h = antenna_positions(b, np.array([len(b) - 1]), self._antenna)
         return geo.ned_to_lla(fixes.err_ned_m[:, j], lat[0], lon[0], h[0])
 
     def flown(self) -> TruthBlock:

@@ -42,6 +42,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from cosim import geo
 from cosim.nav import ekf
 from cosim.nav._kernels import ekf as ekf_kernels
 from cosim.nav._kernels import navigator as update_kernels
@@ -111,6 +112,7 @@ class Navigator:
         self._qc = np.empty((n_runs, 12))
         self.set_imu_model(params.imu)
         self._gate = ekf.chi2_gate(params.gate_probability, 3)
+        self._gate_heading = ekf.chi2_gate(params.gate_probability, 1)
         self._lat, self._lon = initial.lat_rad.copy(), initial.lon_rad.copy()
         self._h, self._v, self._q = initial.h_m.copy(), initial.v_n_mps.copy(), initial.q_nb.copy()
         self._b_a, self._b_g = np.zeros((n_runs, 3)), np.zeros((n_runs, 3))
@@ -184,8 +186,27 @@ class Navigator:
 
     @property
     def sigma_ned_m(self) -> Array:
-        """(R, 3) one-sigma position uncertainty N, E, D, m."""
-        return np.sqrt(np.diagonal(self._P, axis1=1, axis2=2)[:, ekf.POS])
+        """(R, 3) one-sigma position uncertainty N, E, D of the IMU (CG), m: the square root of
+        the diagonal of :attr:`position_mse_ned_m2`."""
+        return np.sqrt(np.diagonal(self.position_mse_ned_m2, axis1=1, axis2=2))
+
+    @property
+    def position_mse_ned_m2(self) -> Array:
+        """(R, 3, 3) mean square CG position error the filter implies, with the heading error's
+        true (not small-angle) effect on the lever arm to the antenna the fixes measure
+        (:func:`cosim.nav.ekf.position_mse_cg`); ``P_pp`` while the heading is well known."""
+        return ekf.position_mse_cg(self._P, self.lever_arm_n_m)
+
+    @property
+    def sigma_heading_rad(self) -> Array:
+        """(R,) one-sigma heading uncertainty (attitude error about the down axis), rad."""
+        return np.sqrt(self._P[:, 8, 8])
+
+    @property
+    def lever_arm_n_m(self) -> Array:
+        """(R, 3) the estimated lever arm ``Ĉ_nb l_b`` from the IMU to the GNSS antenna, NED, m."""
+        out: Array = geo.quat_to_dcm(self._q) @ self._params.lever_arm_b_m
+        return out
 
     @property
     def bias_gyro_radps(self) -> Array:
@@ -213,7 +234,13 @@ class Navigator:
 
     # --- time update --------------------------------------------------------------------------
 
-    def propagate(self, dtheta_b_rad: ArrayLike, dv_b_mps: ArrayLike, dt_s: float) -> None:
+    def propagate(
+        self,
+        dtheta_b_rad: ArrayLike,
+        dv_b_mps: ArrayLike,
+        dt_s: float,
+        heading_rad: ArrayLike | None = None,
+    ) -> None:
         """Integrate ``T`` fused IMU intervals and propagate the covariance at its own rate.
 
         Parameters
@@ -221,16 +248,27 @@ class Navigator:
         dtheta_b_rad : (R, T, 3) attitude increments, body axes, rad.
         dv_b_mps : (R, T, 3) velocity increments, body axes, m/s.
         dt_s : IMU interval, s.
+        heading_rad : (R, T) heading-aid measurements (true heading + error) at the end of
+            each interval, NaN where there is none (the same samples in every run); each is
+            applied by :meth:`update_heading` right after its sample.
         """
         dth = np.asarray(dtheta_b_rad, dtype=np.float64)
         dv = np.asarray(dv_b_mps, dtype=np.float64)
         n_runs = self._lat.shape[0]
         if dth.shape != dv.shape or dth.ndim != 3 or dth.shape[0] != n_runs or dth.shape[2] != 3:
             raise ValueError(f"increments must both be (R={n_runs}, T, 3): {dth.shape}, {dv.shape}")
+        aids: list[int] = []
+        if heading_rad is not None:
+            hdg = np.asarray(heading_rad, dtype=np.float64)
+            if hdg.shape != dth.shape[:2]:
+                raise ValueError(f"heading_rad must be (R, T) = {dth.shape[:2]}: {hdg.shape}")
+            aids = np.flatnonzero(np.isfinite(hdg).any(axis=0)).tolist()
         per_epoch = max(1, round(1.0 / (self._params.covariance_rate_hz * dt_s)))
         k, T = 0, dth.shape[1]
         while k < T:
             n = min(T - k, per_epoch - self._steps)
+            if aids and aids[0] < k + n:  # stop right after the next aid sample
+                n = aids[0] - k + 1
             # the bias estimates, held over the segment, are removed from the raw increments
             th = np.ascontiguousarray(dth[:, k : k + n] - self._b_g[:, None, :] * dt_s)
             u = np.ascontiguousarray(dv[:, k : k + n] - self._b_a[:, None, :] * dt_s)
@@ -253,6 +291,8 @@ class Navigator:
             k += n
             if self._steps >= per_epoch:
                 self._propagate_covariance()
+            if aids and aids[0] == k - 1:
+                self.update_heading(hdg[:, aids.pop(0)])
 
     def _propagate_covariance(self) -> None:
         """``P = Φ P Φᵀ + Q`` over the steps since the last epoch; decay the bias and fix-error
@@ -336,21 +376,7 @@ class Navigator:
         )
         if r >= 0:
             raise ekf.divergence_error(self._runs, r, self._t_s, i, self._P)
-        update_kernels.feedback(
-            x,
-            accepted,
-            self._lat,
-            self._lon,
-            self._h,
-            self._v,
-            self._q,
-            self._b_a,
-            self._b_g,
-            self._e,
-            self._P,
-            self._params.lever_arm_b_m,
-        )
-        self._mark_start()
+        self._feedback(x, accepted)
         nu[~valid] = np.nan
         self._nis_ratio = nis / self._gate
         return UpdateResult(innovation_ned_m=nu, nis=nis, accepted=accepted)
@@ -374,6 +400,45 @@ class Navigator:
         S = ekf.innovation_covariance(self._P, l_n, cov * ekf.FIX_WHITE_FRACTION)
         nu[~ok], S[~ok] = np.nan, np.nan
         return FixPrediction(nu, S)
+
+    def update_heading(self, heading_rad: ArrayLike) -> UpdateResult:
+        """Heading-aid update (AHRS / magnetic heading), χ²-gated, closed loop.
+
+        The measurement is the yaw angle of ``C_nb``: with ``Ĉ = (I + [ψ×]) C`` its error is
+        ``δψ_yaw = ψ_D − C20 (ψ_N C00 + ψ_E C10) / (C00² + C10²)`` (first order,
+        :func:`cosim.nav.ekf.heading_row`; kernel ``_kernels.ekf.correct_heading_kernel``), so
+        ``H`` has that row on ψ; the errors are white with ``σ = heading_aid_sigma_rad``.
+
+        Parameters
+        ----------
+        heading_rad : (R,) measured heading [rad]; NaN: none for that run.
+
+        Returns
+        -------
+        UpdateResult : ``innovation_ned_m`` holds the wrapped innovation (measured − predicted)
+            in its first column [rad].
+        """
+        self._propagate_covariance()  # bring P to the measurement time
+        n_runs = self._lat.shape[0]
+        hdg = np.ascontiguousarray(np.broadcast_to(np.asarray(heading_rad, np.float64), (n_runs,)))
+        x, nis = np.empty((n_runs, ekf.N_STATES)), np.empty(n_runs)
+        accepted, nu = np.empty(n_runs, dtype=bool), np.empty(n_runs)
+        r_var, gate = self._params.heading_aid_sigma_rad**2, self._gate_heading
+        r, i = ekf_kernels.correct_heading_kernel(
+            self._P, self._q, hdg, r_var, gate, x, nu, nis, accepted
+        )
+        if r >= 0:
+            raise ekf.divergence_error(self._runs, r, self._t_s, i, self._P)
+        self._feedback(x, accepted)
+        out = np.full((n_runs, 3), np.nan)
+        out[:, 0] = nu
+        return UpdateResult(innovation_ned_m=out, nis=nis, accepted=accepted)
+
+    def _feedback(self, x: Array, accepted: NDArray[np.bool_]) -> None:
+        """Closed-loop correction of the accepted runs (``_kernels.navigator.feedback``)."""
+        state = (self._lat, self._lon, self._h, self._v, self._q, self._b_a, self._b_g, self._e)
+        update_kernels.feedback(x, accepted, *state, self._P, self._params.lever_arm_b_m)
+        self._mark_start()
 
     def _innovation(
         self, lat: ArrayLike, lon: ArrayLike, h: ArrayLike, cov_ned_m2: ArrayLike, valid: ArrayLike

@@ -13,6 +13,7 @@ as uncertainty.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -77,6 +78,7 @@ class NavigatorParams:
         which the fused IMU output is referred), body axes, m.
     initial : initial one-sigma errors.
     fix_error_tau_s : correlation time of the GBAS fix errors the filter models, s (0: white).
+    heading_aid_sigma_rad : σ of the heading aid's (white) measurement errors, rad.
     """
 
     imu: ImuErrorModel
@@ -85,6 +87,7 @@ class NavigatorParams:
     lever_arm_b_m: Array
     initial: InitialSigmas
     fix_error_tau_s: float = 0.0
+    heading_aid_sigma_rad: float = math.radians(2.0)
 
     @classmethod
     def from_scenario(
@@ -113,6 +116,7 @@ class NavigatorParams:
                 gyro_bias_radps=_axes(np.hypot(g.gm_sigma_u, g.bias_sigma_u)),
             ),
             fix_error_tau_s=float(nav.fix_error_tau_s),
+            heading_aid_sigma_rad=math.radians(nav.heading_aid_sigma_deg),
         )
 
 
@@ -125,6 +129,7 @@ def initial_state_from_truth(
     runs: int | ArrayLike,
     seed: int,
     sigmas: InitialSigmas,
+    draw: bool = True,
 ) -> tuple[NavState, Array]:
     """Initial estimate = truth + seeded Gaussian errors, and its covariance.
 
@@ -138,6 +143,8 @@ def initial_state_from_truth(
     v_n_mps : (3,) true NED velocity, m/s.     q_nb : (4,) true attitude.
     runs : number of runs R (runs 0 … R−1) or (R,) global run indices.
     seed : scenario seed.                       sigmas : the one-sigma initial errors.
+    draw : False starts every run at the truth (the counterfactual without initial errors);
+        the covariance is the same.
 
     Returns
     -------
@@ -146,7 +153,7 @@ def initial_state_from_truth(
     idx = np.arange(int(runs)) if isinstance(runs, int | np.integer) else np.asarray(runs)
     scale = np.concatenate([sigmas.pos_ned_m, sigmas.vel_ned_mps, sigmas.att_rad])
     e = np.stack([generator(seed, int(i), Source.NAV_INIT).standard_normal(9) for i in idx])
-    e = e * scale
+    e = e * scale if draw else np.zeros_like(e)
     n_runs = idx.shape[0]
     R_N, R_E = geo.radii_of_curvature(lat_rad)
     lat = np.full(n_runs, lat_rad) + e[:, 0] / (R_N + h_m)

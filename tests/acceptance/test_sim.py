@@ -25,6 +25,12 @@ def _equal(a: Series, b: Series) -> None:
             assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), f.name
         elif f.name == "gbas":  # shared by the runs: the same geometry
             assert np.array_equal(x.sigma_vert_m, y.sigma_vert_m), f.name
+        elif isinstance(x, dict):  # levels_m: method -> (vpl, lpl), per run
+            assert x.keys() == y.keys(), f.name
+            for m in x:
+                assert all(
+                    np.array_equal(a, b, equal_nan=True) for a, b in zip(x[m], y[m], strict=True)
+                ), m
         else:
             assert x == y, f.name
 
@@ -41,6 +47,8 @@ def test_take_and_concat_select_and_join_runs(short):
         value = getattr(series, f.name)
         if f.metadata == PER_RUN:
             assert value.shape[0] == 3, f.name
+        elif f.name == "levels_m":
+            assert all(a.shape[0] == 3 for pair in value.values() for a in pair)
         elif isinstance(value, np.ndarray):
             assert value.shape[0] == series.t_s.size, f.name
     with pytest.raises(ValueError, match="no parts"):

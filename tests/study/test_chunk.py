@@ -33,8 +33,9 @@ def synthetic_series(runs: np.ndarray, seed: int = 0) -> SimpleNamespace:
         gbas_available=avail,
         vpl_m=vpl,
         lpl_m=2 * vpl,
-        val_m=np.full(t.size, 10.0),
-        lal_m=np.full(t.size, 40.0),
+        val_m=np.full((R, t.size), 10.0),
+        lal_m=np.full((R, t.size), 40.0),
+        levels_m={"ekf": (vpl, 2 * vpl), "analytic_paper": (0.5 * vpl, vpl)},
     )
 
 
@@ -51,11 +52,17 @@ def test_coast_statistics_against_the_errors():
     # VPL = 3 + 0.5 t² passes VAL = 10 m at t = √14 ≈ 3.74 s: epochs 3.8 … 4.9 s alert
     assert (c["coast_alert_epochs"] == 12).all()
     assert (c["coast_val_min_m"] == 10.0).all()
+    # every PL method scored: VPL/2 = 1.5 + 0.25 t² passes 10 m at t = √34 ≈ 5.8 s (after
+    # the 5 s outage): bridged; its lower PL is below the t² error (MI) from t ≈ 4 s on
+    assert c["bridged_vert_analytic_paper"].all() and not c["bridged_vert_ekf"].any()
+    assert (c["coast_mi_epochs_ekf"] <= c["coast_mi_epochs_analytic_paper"]).all()
 
 
 def _runs_of(s: SimpleNamespace, idx: slice) -> SimpleNamespace:
-    shared = ("t_s", "gbas_available", "val_m", "lal_m")
-    return SimpleNamespace(**{k: (v if k in shared else v[idx]) for k, v in vars(s).items()})
+    shared = ("t_s", "gbas_available")
+    out = {k: (v if k in shared else v[idx]) for k, v in vars(s).items() if k != "levels_m"}
+    out["levels_m"] = {m: (v[idx], l_[idx]) for m, (v, l_) in s.levels_m.items()}
+    return SimpleNamespace(**out)
 
 
 def test_run_rows_do_not_depend_on_the_batch():

@@ -1,10 +1,8 @@
-"""The integrity monitor kernels of ``cosim.nav.integrity`` (the paper's eq. (4)–(5), (7)–(15)).
+"""The integrity monitor's per-epoch kernel (numba), behind ``cosim.nav.integrity``.
 
-``monitor_step`` is one epoch of the monitor for every run (its state: the last fix and the
-coast maxima, columns below), with the coasting protection level of eq. (5)
-(``coast_protection_level``); ``moment_recursion`` the exact moment recursion of the analytic
-model's coast table (``integrity.coast_error_table``). Each run's arithmetic is scalar and alone,
-so run i is bit-identical whatever the batch.
+Scalar arithmetic run by run, in the same order whatever the batch: run ``i`` is bit-identical
+for any ``R`` (the batch-invariance tests). The readable equations, and the numpy reference
+functions the tests compare with, are in ``cosim.nav.integrity``.
 """
 
 from __future__ import annotations
@@ -13,51 +11,36 @@ import math
 
 import numba
 import numpy as np
-from numpy.typing import NDArray
 
-Array = NDArray[np.float64]
+# protection-level methods (columns of the outputs)
+M_EKF, M_PAPER, M_AEKF = 0, 1, 2
+N_METHODS = 3
+AXES = 2  # 0 vertical (DO-253: up + along-track · tan GPA), 1 lateral (right of the course)
 
-# columns of the monitor state (R, N_STATE), per run: the last fix (time, ekf bias rate ρ·√λmax,
-# PL, σ and navigator variance of each axis) and the coast maxima of σ and |b| of each axis
-T_FIX, BU, PL, SIGMA, P_FIX, MAX_SIGMA, MAX_BIAS = 0, 1, 2, 4, 6, 8, 10
-N_STATE = 12
-
-
-@numba.njit(cache=True)
-def moment_recursion(phi, qd, mean, cov, n):  # noqa: ANN001, ANN202
-    """``(|m_h|, P_hh)`` of ``m ← Φ m``, ``P ← (Φ P) Φᵀ + Q_d`` for n steps (3-state chain)."""
-    bias, var = np.empty(n), np.empty(n)
-    m, P, FP = mean.copy(), cov.copy(), np.empty((3, 3))
-    for k in range(n):
-        bias[k], var[k] = abs(m[2]), P[2, 2]
-        m = phi @ m
-        for i in range(3):
-            for j in range(3):
-                FP[i, j] = phi[i, 0] * P[0, j] + phi[i, 1] * P[1, j] + phi[i, 2] * P[2, j]
-        for i in range(3):
-            for j in range(3):
-                P[i, j] = (
-                    FP[i, 0] * phi[j, 0] + FP[i, 1] * phi[j, 1] + FP[i, 2] * phi[j, 2] + qd[i, j]
-                )
-    return bias, var
+# columns of the monitor state (R, N_STATE), per run
+T_FIX = 0  # time of the last accepted fix (−inf: none yet)
+BU = 1  # ekf bias rate ρ·√λmax(P_ba) at the fix [m/s²]
+PL_FIX = 2  # (2,) PL of the fix at the antenna: max(GBAS PL, K σ_ant)
+SIG_FIX = 4  # (2,) σ of the fix at the antenna: max(GBAS σ, σ_ant)
+SANT_FIX = 6  # (2,) the navigator's antenna variance at the fix [m²]
+CPV = 8  # (2,) |cov(p_ant, v)| at the fix along each axis (analytic_ekf) [m²/s]
+MAX_SIG = 10  # (3 methods, 2 axes) coast maxima of σ
+MAX_BIAS = 16  # (2,) coast maxima of the ekf bias term
+MAX_B = 18  # (2,) coast maxima of the lever-arm terms
+L_FIX = 20  # (3,) estimated lever arm (protected point → antenna) in NED at the fix
+CH_PAPER = 23  # (3, 3) the paper-seeded vertical chain [b, v, h]
+CH_V = 32  # (3, 3) the navigator-seeded vertical chain
+CH_X = 41  # (5, 5) the navigator-seeded along-track chain [b_g, θ, b_a, v, p]
+CH_Y = 66  # (5, 5) the navigator-seeded lateral chain
+STEP = 91  # coast epochs propagated so far
+N_STATE = 92
 
 
-@numba.njit(cache=True)
-def coast_protection_level(
-    max_bias_m: Array,
-    max_sigma_m: Array,
-    pl_fix_m: Array,
-    sigma_fix_m: Array,
-    k_ffmd: float,
-    k_md: float,
-) -> Array:
-    """eq. (5) with the last fix's H1 bound carried through the coast (module docstring).
-
-    Scalars or arrays of one shape: the maxima of |b| and σ over the coast so far [m], the PL and
-    σ of the last fix [m].
-    """
-    h1 = pl_fix_m + k_md * (max_sigma_m - sigma_fix_m)
-    return max_bias_m + np.maximum(k_ffmd * max_sigma_m, h1)  # eq. (5)
+def initial_state(r: int) -> np.ndarray:
+    """No fix yet: ``t_fix = -inf`` (every other column 0)."""
+    state = np.zeros((r, N_STATE))
+    state[:, T_FIX] = -np.inf
+    return state
 
 
 @numba.njit(cache=True, inline="always")
@@ -67,13 +50,13 @@ def _max(a: float, b: float) -> float:
 
 
 @numba.njit(cache=True)
-def _lambda_max_sym3(P: Array, i: int, o: int) -> float:
-    """λmax of the symmetric part of the 3 × 3 block ``P[i, o:o+3, o:o+3]`` (Smith 1961, closed
+def lambda_max_sym3(P, o):  # noqa: ANN001, ANN201
+    """λmax of the symmetric part of the 3 × 3 block ``P[o:o+3, o:o+3]`` (Smith 1961, closed
     form: the trigonometric solution of the characteristic cubic)."""
-    a00, a11, a22 = P[i, o, o], P[i, o + 1, o + 1], P[i, o + 2, o + 2]
-    a01 = 0.5 * (P[i, o, o + 1] + P[i, o + 1, o])
-    a02 = 0.5 * (P[i, o, o + 2] + P[i, o + 2, o])
-    a12 = 0.5 * (P[i, o + 1, o + 2] + P[i, o + 2, o + 1])
+    a00, a11, a22 = P[o, o], P[o + 1, o + 1], P[o + 2, o + 2]
+    a01 = 0.5 * (P[o, o + 1] + P[o + 1, o])
+    a02 = 0.5 * (P[o, o + 2] + P[o + 2, o])
+    a12 = 0.5 * (P[o + 1, o + 2] + P[o + 2, o + 1])
     off = a01 * a01 + a02 * a02 + a12 * a12
     if off == 0.0:
         return max(a00, a11, a22)
@@ -89,101 +72,223 @@ def _lambda_max_sym3(P: Array, i: int, o: int) -> float:
     return q + 2.0 * s * math.cos(math.acos(c) / 3.0)
 
 
+@numba.njit(cache=True, inline="always")
+def _quad3(P, i, j, a0, a1, a2, b0, b1, b2):  # noqa: ANN001, ANN202
+    """``aᵀ P[i:i+3, j:j+3] b``."""
+    s = 0.0
+    a = (a0, a1, a2)
+    b = (b0, b1, b2)
+    for m in range(3):
+        for n in range(3):
+            s += a[m] * P[i + m, j + n] * b[n]
+    return s
+
+
 @numba.njit(cache=True)
-def _interp_right_inf(x: float, xp: Array, fp: Array) -> float:
-    """``np.interp(x, xp, fp, right=inf)`` for one x >= xp[0], the same arithmetic as numpy's."""
-    n = xp.size
-    if x > xp[n - 1]:
-        return math.inf
-    if x == xp[n - 1]:
-        return fp[n - 1]
-    lo, hi = 0, n - 1  # xp[lo] <= x < xp[hi]
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if xp[mid] <= x:
-            lo = mid
-        else:
-            hi = mid
-    if xp[lo] == x:
-        return fp[lo]
-    slope = (fp[lo + 1] - fp[lo]) / (xp[lo + 1] - xp[lo])
-    return slope * (x - xp[lo]) + fp[lo]
+def antenna_var(P, w0, w1, w2, l0, l1, l2):  # noqa: ANN001, ANN201
+    """Variance of ``wᵀ δp_ant`` with ``δp_ant = δp + ψ × l`` (the position the fixes measure):
+    ``aᵀ P a`` over (δp, ψ) with ``a_p = w``, ``a_ψ = l × w`` (linear in ψ)."""
+    c0, c1, c2 = l1 * w2 - l2 * w1, l2 * w0 - l0 * w2, l0 * w1 - l1 * w0
+    return (
+        _quad3(P, 0, 0, w0, w1, w2, w0, w1, w2)
+        + 2.0 * _quad3(P, 0, 6, w0, w1, w2, c0, c1, c2)
+        + _quad3(P, 6, 6, c0, c1, c2, c0, c1, c2)
+    )
+
+
+@numba.njit(cache=True)
+def antenna_cov_pv(P, w0, w1, w2, l0, l1, l2):  # noqa: ANN001, ANN201
+    """``cov(wᵀ δp_ant, wᵀ δv)``."""
+    c0, c1, c2 = l1 * w2 - l2 * w1, l2 * w0 - l0 * w2, l0 * w1 - l1 * w0
+    return _quad3(P, 0, 3, w0, w1, w2, w0, w1, w2) + _quad3(P, 6, 3, c0, c1, c2, w0, w1, w2)
+
+
+@numba.njit(cache=True)
+def heading_lever_bound(w0, w1, l0, l1, psi_max):  # noqa: ANN001, ANN201
+    """``max |w_hᵀ (I − R(−ψ)) l_h|`` over ``|ψ| ≤ psi_max`` (rotation about the down axis;
+    no small-angle assumption): the error the heading error puts on a point ``l`` away.
+
+    With ``w_h·l_h = |w||l| cos α`` the term is ``|w||l| |cos α − cos(α + ψ)|``; its maximum
+    over the interval is reached where ``cos(α + ψ)`` is extreme (an end, or 0 / π inside).
+    """
+    wn, ln = math.hypot(w0, w1), math.hypot(l0, l1)
+    if wn == 0.0 or ln == 0.0 or psi_max <= 0.0:
+        return 0.0
+    pm = min(psi_max, math.pi)
+    alpha = math.atan2(w0 * l1 - w1 * l0, w0 * l0 + w1 * l1)
+    ca = math.cos(alpha)
+    lo, hi = alpha - pm, alpha + pm
+    cmax = max(math.cos(lo), math.cos(hi))
+    cmin = min(math.cos(lo), math.cos(hi))
+    k0 = math.ceil(lo / (2.0 * math.pi))  # a multiple of 2π inside [lo, hi]: cos = 1
+    if k0 * 2.0 * math.pi <= hi:
+        cmax = 1.0
+    k1 = math.ceil((lo - math.pi) / (2.0 * math.pi))  # π + 2kπ inside: cos = −1
+    if math.pi + k1 * 2.0 * math.pi <= hi:
+        cmin = -1.0
+    return wn * ln * max(ca - cmin, cmax - ca)
+
+
+@numba.njit(cache=True)
+def _chain_step(C, o, n, phi, qd, tmp):  # noqa: ANN001, ANN202
+    """``C ← Φ C Φᵀ + Q_d`` for the ``n × n`` chain stored row-major at ``C[o:o+n²]``."""
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += phi[i, k] * C[o + k * n + j]
+            tmp[i, j] = s
+    for i in range(n):
+        for j in range(n):
+            s = qd[i, j]
+            for k in range(n):
+                s += tmp[i, k] * phi[j, k]
+            C[o + i * n + j] = s
 
 
 @numba.njit(cache=True)
 def monitor_step(
     t_s,
     fix,
-    g_vpl,
-    g_lpl,
-    g_sv,
-    g_sl,
+    g_pl,
+    g_sig,
     P,
-    val,
-    lal,
+    lever,
+    al,
     state,
-    u0,
-    u1,
+    dirs,
     k_ffmd,
     k_md,
     ba_prior_var,
-    analytic,
-    tab_t,
-    tab_bias,
-    tab_var,
-):  # noqa: ANN001, ANN202
-    """One epoch of every run (module docstring, eq. 4–5): update the state (R, N_STATE) in
-    place; return vpl, lpl (R,) [m], their alerts, coasting (R,) and the coast time (R,) [s]."""
+    protect_cg,
+    b1_0_var,
+    dt_epoch,
+    phi3,
+    qd3,
+    phi5,
+    qd5,
+    tan_gpa,
+    chosen,
+):  # noqa: ANN001, ANN201
+    """One epoch of every run: update ``state (R, N_STATE)`` in place; return the protection
+    levels ``pl (R, 3, 2)`` of every method and axis [m], the alerts ``(R, 2)`` of the ``chosen``
+    method, and the coast time ``(R,)`` [s] (0 with an accepted fix, +inf before the first).
+
+    ``fix (R',)`` an accepted fix now; ``g_pl, g_sig (R', 2)`` GBAS PL and σ (vertical,
+    lateral); ``P (R, 15, 15)``; ``lever (R, 3)`` NED vector from the protected point to the
+    antenna (0 when the antenna is protected: then only the coast rotation term applies);
+    ``al (R', 2)`` VAL, LAL; ``dirs (3, 3)`` rows: vertical DO-253 direction on the NED error,
+    the lateral unit vector, the along-track unit vector; R' is 1 (broadcast) or R.
+    """
     n_runs = P.shape[0]
-    vpl, lpl, coast_s = np.empty(n_runs), np.empty(n_runs), np.empty(n_runs)
-    vpl_alert, lpl_alert, coasting = (
-        np.empty(n_runs, np.bool_),
-        np.empty(n_runs, np.bool_),
-        np.empty(n_runs, np.bool_),
-    )
-    p, pl_fix, sigma_fix, pl = np.empty(2), np.empty(2), np.empty(2), np.empty(2)
+    pl = np.empty((n_runs, N_METHODS, AXES))
+    alert = np.empty((n_runs, AXES), np.bool_)
+    coast = np.empty(n_runs)
+    tmp = np.empty((5, 5))
+    sant, b_now, sig = np.empty(AXES), np.empty(AXES), np.empty(N_METHODS)
+    wv0, wv1, wv2 = dirs[0, 0], dirs[0, 1], dirs[0, 2]
+    wnorm_v = math.sqrt(wv0 * wv0 + wv1 * wv1 + wv2 * wv2)
     for i in range(n_runs):
-        f = fix[min(i, fix.size - 1)]
         st = state[i]
-        p[0] = P[i, 2, 2]  # δp_D; the lateral uᵀ P u written out (u has no down part)
-        p[1] = u0 * u0 * P[i, 0, 0] + 2.0 * u0 * u1 * P[i, 0, 1] + u1 * u1 * P[i, 1, 1]
-        g_pl = (g_vpl[min(i, g_vpl.size - 1)], g_lpl[min(i, g_lpl.size - 1)])
-        g_sigma = (g_sv[min(i, g_sv.size - 1)], g_sl[min(i, g_sl.size - 1)])
-        for a in range(2):
-            pl_fix[a] = _max(g_pl[a], k_ffmd * math.sqrt(p[a]))
-            sigma_fix[a] = _max(g_sigma[a], math.sqrt(p[a]))
+        f = fix[min(i, fix.size - 1)]
+        l0, l1, l2 = lever[i, 0], lever[i, 1], lever[i, 2]
+        for a in range(AXES):
+            sant[a] = max(antenna_var(P[i], dirs[a, 0], dirs[a, 1], dirs[a, 2], l0, l1, l2), 0.0)
+        # the lever-arm term: heading error bounded by K σ_ψ, no small-angle assumption
+        psi_max = k_ffmd * math.sqrt(max(P[i, 8, 8], 0.0))
+        b_now[0], b_now[1] = 0.0, 0.0
+        if protect_cg:
+            for a in range(AXES):
+                b_now[a] = heading_lever_bound(dirs[a, 0], dirs[a, 1], l0, l1, psi_max)
+                # tilt part, linear: wᵀ (ψ_t × l) = ψ_tᵀ (l × w)
+                c0 = l1 * dirs[a, 2] - l2 * dirs[a, 1]
+                c1 = l2 * dirs[a, 0] - l0 * dirs[a, 2]
+                tv = c0 * c0 * P[i, 6, 6] + 2.0 * c0 * c1 * P[i, 6, 7] + c1 * c1 * P[i, 7, 7]
+                b_now[a] += k_ffmd * math.sqrt(max(tv, 0.0))
         if f:  # store the fix; restart the coast maxima (eq. 5's max over [0, T] includes it)
-            lam = max(_lambda_max_sym3(P, i, 9), 0.0)  # λmax(P_ba): any direction
+            gp = g_pl[min(i, g_pl.shape[0] - 1)]
+            gs = g_sig[min(i, g_sig.shape[0] - 1)]
+            lam = max(lambda_max_sym3(P[i], 9), 0.0)  # λmax(P_ba): any direction
             rho = 1.0 if ba_prior_var < 0.0 else min(1.0, lam / ba_prior_var)
-            st[T_FIX], st[BU] = t_s, rho * math.sqrt(lam)
-            for a in range(2):
-                st[PL + a], st[SIGMA + a], st[P_FIX + a] = pl_fix[a], sigma_fix[a], p[a]
-                st[MAX_SIGMA + a], st[MAX_BIAS + a] = sigma_fix[a], 0.0
+            st[T_FIX], st[BU], st[STEP] = t_s, rho * math.sqrt(lam), 0.0
+            st[L_FIX], st[L_FIX + 1], st[L_FIX + 2] = l0, l1, l2
+            for a in range(AXES):
+                st[PL_FIX + a] = _max(gp[a], k_ffmd * math.sqrt(sant[a]))
+                st[SIG_FIX + a] = _max(gs[a], math.sqrt(sant[a]))
+                st[SANT_FIX + a] = sant[a]
+                st[MAX_BIAS + a], st[MAX_B + a] = 0.0, 0.0
+                for m in range(N_METHODS):
+                    st[MAX_SIG + 2 * m + a] = st[SIG_FIX + a]
+            _seed_chains(st, P[i], dirs, l0, l1, l2, b1_0_var, lam)
         dt = 0.0 if f else t_s - st[T_FIX]
         seeded = math.isfinite(dt)
-        dtc = dt if seeded else 0.0
-        if analytic:
-            bias = _interp_right_inf(dtc, tab_t, tab_bias)
-            var = _interp_right_inf(dtc, tab_t, tab_var)
+        coast[i] = dt
+        if not seeded:
+            for m in range(N_METHODS):
+                for a in range(AXES):
+                    pl[i, m, a] = math.inf
+            for a in range(AXES):
+                alert[i, a] = True
+            continue
+        if f:
+            for m in range(N_METHODS):
+                for a in range(AXES):
+                    pl[i, m, a] = st[PL_FIX + a] + b_now[a]
         else:
-            bias = 0.5 * (dtc * dtc) * st[BU]
-        for a in range(2):
-            if analytic:
-                sigma = math.sqrt(st[SIGMA + a] * st[SIGMA + a] + var)
-            else:
-                sigma = math.sqrt(p[a] + _max(0.0, st[SIGMA + a] * st[SIGMA + a] - st[P_FIX + a]))
-            if seeded and not f:
-                st[MAX_SIGMA + a] = _max(st[MAX_SIGMA + a], sigma)
-                st[MAX_BIAS + a] = _max(st[MAX_BIAS + a], bias)
-            if not seeded:
-                pl[a] = math.inf
-            elif f:
-                pl[a] = pl_fix[a]
-            else:
-                pl[a] = coast_protection_level(
-                    st[MAX_BIAS + a], st[MAX_SIGMA + a], st[PL + a], st[SIGMA + a], k_ffmd, k_md
+            n_target = int(round(dt / dt_epoch))  # chains advance one epoch at a time
+            while st[STEP] < n_target:
+                _chain_step(st, CH_PAPER, 3, phi3, qd3, tmp)
+                _chain_step(st, CH_V, 3, phi3, qd3, tmp)
+                _chain_step(st, CH_X, 5, phi5, qd5, tmp)
+                _chain_step(st, CH_Y, 5, phi5, qd5, tmp)
+                st[STEP] += 1.0
+            # the lever arm rotated since the fix (attitude changes) under the heading error
+            dlx, dly = l0 - st[L_FIX], l1 - st[L_FIX + 1]
+            b_rot = 2.0 * math.sin(0.5 * min(psi_max, math.pi)) * math.hypot(dlx, dly)
+            bias = 0.5 * dt * dt * st[BU]
+            for a in range(AXES):
+                st[MAX_B + a] = _max(st[MAX_B + a], b_now[a] + b_rot)
+                st[MAX_BIAS + a] = _max(st[MAX_BIAS + a], bias * (wnorm_v if a == 0 else 1.0))
+                sig[M_EKF] = math.sqrt(sant[a] + max(0.0, st[SIG_FIX + a] ** 2 - st[SANT_FIX + a]))
+                sig[M_PAPER] = math.sqrt(st[SIG_FIX + a] ** 2 + max(st[CH_PAPER + 8], 0.0))
+                if a == 0:
+                    var = st[CH_V + 8] + tan_gpa * tan_gpa * st[CH_X + 24]
+                else:
+                    var = st[CH_Y + 24]
+                sig[M_AEKF] = math.sqrt(
+                    st[SIG_FIX + a] ** 2 + max(var, 0.0) + 2.0 * dt * st[CPV + a]
                 )
-        vpl[i], lpl[i], coasting[i], coast_s[i] = pl[0], pl[1], not f, dt
-        vpl_alert[i] = not pl[0] <= val[min(i, val.size - 1)]
-        lpl_alert[i] = not pl[1] <= lal[min(i, lal.size - 1)]
-    return vpl, lpl, vpl_alert, lpl_alert, coasting, coast_s
+                for m in range(N_METHODS):
+                    k = MAX_SIG + 2 * m + a
+                    st[k] = _max(st[k], sig[m])
+                    pl_ant = _max(
+                        k_ffmd * st[k], st[PL_FIX + a] + k_md * (st[k] - st[SIG_FIX + a])
+                    )  # eq. (5): H0, or the last fix's H1 bound carried through the coast
+                    if m == M_EKF:
+                        pl_ant += st[MAX_BIAS + a]
+                    pl[i, m, a] = pl_ant + st[MAX_B + a]
+        for a in range(AXES):
+            alert[i, a] = not pl[i, chosen, a] <= al[min(i, al.shape[0] - 1), a]
+    return pl, alert, coast
+
+
+@numba.njit(cache=True)
+def _seed_chains(st, P, dirs, l0, l1, l2, b1_0_var, lam_ba):  # noqa: ANN001, ANN202
+    """The analytic chains at a fix: the paper's seed, and the navigator's covariance seed."""
+    for k in range(CH_PAPER, STEP):
+        st[k] = 0.0
+    st[CH_PAPER + 0] = b1_0_var  # b1(0) ~ N(0, σ0²/K), v(0) = 0, h(0) = 0 (paper Fig. 1–2)
+    lam_bg = max(lambda_max_sym3(P, 12), 0.0)
+    # vertical: b_a, v_up; the position enters as σ_fix (the GBAS density, section III.B)
+    st[CH_V + 0] = lam_ba
+    st[CH_V + 4] = max(P[5, 5], 0.0)
+    st[CPV + 0] = abs(antenna_cov_pv(P, dirs[0, 0], dirs[0, 1], dirs[0, 2], l0, l1, l2))
+    st[CPV + 1] = abs(antenna_cov_pv(P, dirs[1, 0], dirs[1, 1], dirs[1, 2], l0, l1, l2))
+    for c, row in ((CH_X, 2), (CH_Y, 1)):
+        w0, w1 = dirs[row, 0], dirs[row, 1]
+        # the tilt that turns gravity into an acceleration along w: about e_D × w = (−w1, w0, 0)
+        e0, e1 = -w1, w0
+        st[c + 0] = lam_bg
+        st[c + 6] = max(e0 * e0 * P[6, 6] + 2.0 * e0 * e1 * P[6, 7] + e1 * e1 * P[7, 7], 0.0)
+        st[c + 12] = lam_ba
+        st[c + 18] = max(w0 * w0 * P[3, 3] + 2.0 * w0 * w1 * P[3, 4] + w1 * w1 * P[4, 4], 0.0)

@@ -23,7 +23,7 @@ from cosim.nav._kernels.scalar import (
 
 NUMBA_DEPENDS = {
     "cosim.nav._kernels.scalar": "dc8bea94ca4fe140",
-    "cosim.nav._kernels.ekf": "c409c4cde68cec61",
+    "cosim.nav._kernels.ekf": "780f1d862e80d5bf",
 }
 
 
