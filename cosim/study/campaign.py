@@ -25,13 +25,10 @@ from __future__ import annotations
 
 import contextlib
 import json
-import shutil
 import signal
 import threading
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +36,6 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from cosim import __version__
 from cosim.conventions import BASELINE, COUNTERFACTUALS
 from cosim.errors import CosimError, InputError
 from cosim.io import (
@@ -50,6 +46,15 @@ from cosim.io import (
 )
 from cosim.scenario import Scenario, scenario_to_toml
 from cosim.study import claims as claims_mod
+from cosim.study.campaign_dir import (
+    PART_KINDS,
+    CampaignDir,
+    claim_directory,
+    clean_temporaries,
+    part_complete,
+    read_manifest,
+    write_chunk,
+)
 from cosim.study.cells import (
     CELL_KEYS,
     Cell,
@@ -62,118 +67,6 @@ from cosim.study.cells import (
 )
 from cosim.study.chunk import ChunkFailure, ChunkFn, ChunkResult, compute_chunk
 from cosim.study.executors import run_dask, run_local
-
-MANIFEST = "manifest.json"
-KIND = "cosim-campaign"
-PART_KINDS = ("curves", "stanford", "runs")  # written in this order: "runs" commits the chunk
-OUTPUTS = (
-    "campaign.parquet",
-    "curves.parquet",
-    "stanford.parquet",
-    "summary.json",
-    "truth.parquet",
-    "scenario.toml",
-    MANIFEST,
-)
-
-
-@dataclass(frozen=True)
-class CampaignDir:
-    """The files of one campaign directory."""
-
-    root: Path
-
-    def part(self, task: ChunkTask, kind: str) -> Path:
-        return self.root / "parts" / task.cell.cell_id / f"{task.part_name}.{kind}.parquet"
-
-    @property
-    def manifest(self) -> Path:
-        return self.root / MANIFEST
-
-
-# --- the directory: ownership, resume ------------------------------------------------------------
-
-
-def _read_manifest(d: CampaignDir) -> dict[str, Any] | None:
-    if not d.manifest.is_file():
-        return None
-    try:
-        m = json.loads(d.manifest.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return {}
-    return m if isinstance(m, dict) else {}
-
-
-def claim_directory(d: CampaignDir, sc: Scenario, digest: str, resume: bool, force: bool) -> None:
-    """Make ``d`` this campaign's directory, or refuse (:class:`InputError`) when it holds
-    another scenario's campaign or other files, unless ``force``. Without ``resume`` the
-    previous parts of this campaign are removed (a fresh start)."""
-    m = _read_manifest(d)
-    others = d.root.is_dir() and any(d.root.iterdir())
-    mine = m is not None and m.get("kind") == KIND and m.get("scenario_hash") == digest
-    if others and not mine and not force:
-        what = (
-            f"the campaign of another scenario ({m.get('scenario', '?')}, hash "
-            f"{str(m.get('scenario_hash', '?'))[:12]}…, this one {digest[:12]}…)"
-            if m
-            else "files that are not a cosim campaign"
-        )
-        raise InputError(
-            f"{d.root}: the directory holds {what}; choose another --out or pass --force"
-        )
-    if (others and not mine) or not resume:
-        _remove_outputs(d)
-    d.root.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(
-        d.manifest,
-        {
-            "kind": KIND,
-            "scenario": sc.scenario.name,
-            "scenario_hash": digest,
-            "cosim_version": __version__,
-            "started_utc": datetime.now(UTC).isoformat(),
-            "runs": sc.campaign.runs,
-            "chunk_runs": sc.campaign.chunk_runs,
-            "cells": [c.cell_id for c in plan_cells(sc)],
-            "status": "running",
-        },
-    )
-
-
-def _remove_outputs(d: CampaignDir) -> None:
-    """Remove what a campaign writes (and nothing else) from ``d``."""
-    for name in OUTPUTS:
-        (d.root / name).unlink(missing_ok=True)
-    for sub in ("parts", "report"):
-        if (d.root / sub).is_dir():
-            shutil.rmtree(d.root / sub)
-
-
-def _part_complete(d: CampaignDir, task: ChunkTask) -> bool:
-    """A chunk is finished when all its parts exist and its run table holds exactly its runs."""
-    if not all(d.part(task, k).is_file() for k in PART_KINDS):
-        return False
-    try:
-        runs = pd.read_parquet(d.part(task, "runs"), columns=["run"])["run"].to_numpy()
-    except (OSError, ValueError):  # unreadable: compute it again
-        return False
-    return bool(np.array_equal(runs, task.runs))
-
-
-def _clean_temporaries(d: CampaignDir) -> None:
-    """Remove the half-written temporaries of a killed campaign (never read as parts)."""
-    parts = d.root / "parts"
-    if parts.is_dir():
-        for tmp in parts.glob("*/.*.tmp-*"):
-            tmp.unlink(missing_ok=True)
-
-
-def write_chunk(d: CampaignDir, result: ChunkResult) -> None:
-    """Stream a finished chunk to its parts (atomic files; the run table last)."""
-    tables = {"curves": result.curves, "stanford": result.stanford, "runs": result.runs}
-    for kind in PART_KINDS:
-        write_parquet_atomic(d.part(result.task, kind), tables[kind])
-
 
 # --- execution ------------------------------------------------------------------------------------
 
@@ -205,7 +98,7 @@ def _run_chunks(
     d: CampaignDir, tasks: Sequence[ChunkTask], truth: Any, options: dict[str, Any], progress: bool
 ) -> list[ChunkFailure]:
     """Run the unfinished chunks, writing each as it finishes; return the failures."""
-    todo = [t for t in tasks if not _part_complete(d, t)]
+    todo = [t for t in tasks if not part_complete(d, t)]
     total = sum(len(t.runs) for t in tasks)
     failures: list[ChunkFailure] = []
     with tqdm(
@@ -415,7 +308,7 @@ def run_campaign(
     d = CampaignDir(Path(out_dir))
     cells, tasks, digest = plan_cells(sc), plan_tasks(sc), scenario_hash(sc)
     claim_directory(d, sc, digest, resume, force)
-    _clean_temporaries(d)
+    clean_temporaries(d)
     write_text_atomic(d.root / "scenario.toml", scenario_to_toml(sc))
     truth = prepare_truth(sc)  # one flight for every cell
     if not (d.root / "truth.parquet").is_file():
@@ -443,7 +336,7 @@ def run_campaign(
         from cosim.study.report import build_campaign_report
 
         summary["report"] = str(build_campaign_report(d.root))
-    manifest = _read_manifest(d) or {}
+    manifest = read_manifest(d) or {}
     write_json_atomic(d.manifest, {**manifest, "status": "complete"})
     return summary
 

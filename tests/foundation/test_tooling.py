@@ -1,5 +1,5 @@
 """Boring tooling in CI: the tree is ruff-clean (lint and format) and mypy-clean, and it stands
-alone (no citation of a document outside the repository)."""
+alone (no citation of a document outside the repository), and no module grows past 500 lines."""
 
 import re
 import subprocess
@@ -77,3 +77,14 @@ def test_the_repository_stands_alone():
         ]
     assert not hits, "\n".join(hits)
     assert not missing, "\n".join(missing)
+
+
+def test_no_module_is_over_500_lines():
+    # a module longer than this holds more than one idea: split it along the idea (as sim.py
+    # into series.py, scenario.py into scenario_sections.py, campaign.py into campaign_dir.py)
+    long = {
+        str(p.relative_to(ROOT)): n
+        for p in sorted((ROOT / "cosim").rglob("*.py"))
+        if (n := len(p.read_text(encoding="utf-8").splitlines())) > 500
+    }
+    assert not long, long
