@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -130,10 +131,29 @@ class RunResult:
     scenario: Scenario
     summary: dict[str, Any]
     truth: pd.DataFrame = field(repr=False)
-    gbas: pd.DataFrame = field(repr=False)
-    nav: pd.DataFrame = field(repr=False)
+    _gbas: pd.DataFrame | None = field(repr=False)  # None: in out/gbas.parquet
+    _nav: pd.DataFrame | None = field(repr=False)
     runs: pd.DataFrame = field(repr=False)
     out: Path | None = None
+
+    @cached_property
+    def gbas(self) -> pd.DataFrame:
+        """``gbas.parquet`` (read from the run directory on first use, if the run wrote one)."""
+        return self._table(self._gbas, "gbas")
+
+    @cached_property
+    def nav(self) -> pd.DataFrame:
+        """``nav.parquet`` (read from the run directory on first use, if the run wrote one:
+        the run streamed it there chunk by chunk and did not keep it in memory)."""
+        return self._table(self._nav, "nav")
+
+    def _table(self, kept: pd.DataFrame | None, name: str) -> pd.DataFrame:
+        if kept is not None:
+            return kept
+        from cosim.io import read_table
+
+        assert self.out is not None  # a run without a directory keeps its tables
+        return read_table(self.out / f"{name}.parquet")
 
     @property
     def verdict(self) -> str:

@@ -45,6 +45,50 @@ def write_parquet_atomic(path: Path, df: pd.DataFrame) -> None:
     os.replace(tmp, path)
 
 
+class ParquetParts:
+    """A Parquet table written part by part (one row group each) to a temporary name beside
+    ``path`` and renamed into place by :meth:`commit`: a table of any length with one part in
+    memory. :meth:`abort` (or leaving a ``with`` block by an exception) removes the partial file.
+    Every part must have the first part's columns and types."""
+
+    def __init__(self, path: Path) -> None:
+        self.path, self._tmp = path, _tmp(path)
+        self._writer: Any = None
+
+    def write(self, df: pd.DataFrame) -> None:
+        """Append the rows of ``df``."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        table = pa.Table.from_pandas(df, preserve_index=False)
+        if self._writer is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._writer = pq.ParquetWriter(self._tmp, table.schema)
+        self._writer.write_table(table)
+
+    def commit(self) -> None:
+        """Close the file and rename it into place."""
+        if self._writer is None:
+            raise ValueError(f"{self.path}: no part was written")
+        self._writer.close()
+        self._writer = None
+        os.replace(self._tmp, self.path)
+
+    def abort(self) -> None:
+        """Close and remove the partial file (what was at ``path`` before stays)."""
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+        self._tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> ParquetParts:
+        return self
+
+    def __exit__(self, exc_type: Any, *_: Any) -> None:
+        if exc_type is not None:
+            self.abort()
+
+
 def read_table(path: Path) -> pd.DataFrame:
     """Read a Parquet table of a run or campaign directory."""
     return pd.read_parquet(path)

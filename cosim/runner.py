@@ -34,6 +34,7 @@ from cosim.sim import (
     simulate,
     simulate_closed_loop,
 )
+from cosim.study.cells import chunk_runs
 
 Array = NDArray[np.float64]
 
@@ -124,13 +125,15 @@ class _TelemetryHook:
 
 @dataclass(frozen=True)
 class RunOutcome:
-    """What ``cosim run`` produced: tables, per-run statistics, the summary and the verdict."""
+    """What ``cosim run`` produced: tables, per-run statistics, the summary and the verdict.
+
+    ``nav`` and ``gbas`` are None when the run wrote a directory: their rows went to
+    ``nav.parquet`` and ``gbas.parquet`` chunk by chunk and are not held in memory."""
 
     scenario: Scenario
     truth: TruthBlock
-    series: Series
-    nav: pd.DataFrame
-    gbas: pd.DataFrame
+    nav: pd.DataFrame | None
+    gbas: pd.DataFrame | None
     stats: pd.DataFrame
     summary: dict[str, Any]
     out_dir: Path | None
@@ -150,55 +153,125 @@ def run_scenario(
     speed: float | None = None,
     telemetry_run: int | None = None,
     progress: bool = False,
+    per_chunk: int | None = None,
 ) -> RunOutcome:
     """Fly, sense, navigate and monitor ``runs`` Monte-Carlo runs; write the run directory.
 
     Open loop: all runs share the cached flight. Closed loop (``guidance = "navigator"``): each
     run flies its own JSBSim on its own navigator. Telemetry (``telemetry.tlog``, and the live
     link if ``mavlink``) carries run ``telemetry_run`` (default ``[telemetry] run``).
+
+    The runs are flown in chunks of ``per_chunk`` runs (default ``[campaign] chunk_runs``), as a
+    campaign's are, and each chunk is reduced before the next: its ``nav`` and ``gbas`` rows
+    are appended to the run directory's files (or kept, without one) and its per-run statistics
+    kept, so with a run directory the memory is one chunk's whatever ``runs``. Run ``i`` is
+    bit-identical in any chunk, so the files are those of one batch of all the runs.
     """
     t0 = time.perf_counter()
     t_run = sc.telemetry.run if telemetry_run is None else telemetry_run
     if t_run >= runs:
         raise InputError(f"--telemetry-run {t_run}: only runs 0..{runs - 1} exist (--runs {runs})")
     truth = prepare_truth(sc, progress=progress)
+    chunks = chunk_runs(runs, per_chunk or sc.campaign.chunk_runs)
+    bar = _runs_progress(progress and len(chunks) > 1, runs)
     stream, tlog_tmp = _open_telemetry(sc, out_dir, mavlink, speed)
+    tables = _Tables(out_dir)
+    parts: list[pd.DataFrame] = []
+    flown: TruthBlock = truth
     try:
-        series, flown = _fly_runs(sc, truth, np.arange(runs), t_run, stream, progress)
+        with tables:
+            for chunk in chunks:
+                series, flown_c = _fly_runs(
+                    sc, truth, chunk, t_run, stream, progress and len(chunks) == 1
+                )
+                flown = flown_c if t_run in chunk else flown
+                method, point = series.method, series.protected_point
+                parts.append(run_statistics(series))
+                tables.add(
+                    nav_table(series),
+                    gbas_to_table(series.gbas, series.gbas_err_ned_m, series.runs),
+                )
+                del series  # before the next chunk is flown
+                if bar is not None:
+                    bar.update(chunk.size)
+            stats = pd.concat(parts, ignore_index=True)
+            cfg = {
+                "imu_count": sc.imu.count,
+                "integrity_method": method,
+                "protected_point": point,
+                **summarize_runs(stats),
+            }
+            ok, line = verdict(cfg)
+            summary = {
+                "scenario": sc.scenario.name,
+                "runs": runs,
+                "wall_s": time.perf_counter() - t0,
+                "verdict": line,
+                "integrity_kept": ok,
+                "configs": {config_name(sc): cfg},
+            }
+            result = RunOutcome(
+                sc, flown, tables.kept("nav"), tables.kept("gbas"), stats, summary, out_dir
+            )
+            if out_dir is not None:
+                _write_run_dir(result, tables, tlog_tmp)
     finally:
         if stream is not None:
             stream.close()
-    gbas = gbas_to_table(series.gbas, series.gbas_err_ned_m, series.runs)
-    stats = run_statistics(series)
-    cfg = {
-        "imu_count": sc.imu.count,
-        "integrity_method": series.method,
-        "protected_point": series.protected_point,
-        **summarize_runs(stats),
-    }
-    ok, line = verdict(cfg)
-    summary = {
-        "scenario": sc.scenario.name,
-        "runs": runs,
-        "wall_s": time.perf_counter() - t0,
-        "verdict": line,
-        "integrity_kept": ok,
-        "configs": {config_name(sc): cfg},
-    }
-    result = RunOutcome(sc, flown, series, nav_table(series), gbas, stats, summary, out_dir)
-    if out_dir is not None:
-        _write_run_dir(result, tlog_tmp)
+        if bar is not None:
+            bar.close()
     return result
+
+
+class _Tables:
+    """The ``nav`` and ``gbas`` rows of the chunks: appended to the run directory's files (renamed
+    into place by :meth:`commit`; removed if the run fails), or kept in memory without one."""
+
+    NAMES = ("nav", "gbas")
+
+    def __init__(self, out_dir: Path | None) -> None:
+        from cosim.io import ParquetParts
+
+        self._files = (
+            None
+            if out_dir is None
+            else {n: ParquetParts(out_dir / f"{n}.parquet") for n in self.NAMES}
+        )
+        self._kept: dict[str, list[pd.DataFrame]] = {n: [] for n in self.NAMES}
+
+    def add(self, nav: pd.DataFrame, gbas: pd.DataFrame) -> None:
+        for name, df in zip(self.NAMES, (nav, gbas), strict=True):
+            if self._files is None:
+                self._kept[name].append(df)
+            else:
+                self._files[name].write(df)
+
+    def kept(self, name: str) -> pd.DataFrame | None:
+        parts = self._kept[name]
+        return None if self._files is not None else pd.concat(parts, ignore_index=True)
+
+    def commit(self) -> None:
+        for f in (self._files or {}).values():
+            f.commit()
+
+    def __enter__(self) -> _Tables:
+        return self
+
+    def __exit__(self, exc_type: Any, *_: Any) -> None:
+        if exc_type is not None:
+            for f in (self._files or {}).values():
+                f.abort()
 
 
 def _fly_runs(
     sc: Scenario, truth: Truth, runs: NDArray[np.int64], t_run: int, stream: Any, progress: bool
 ) -> tuple[Series, TruthBlock]:
     """Open loop: one batch over the shared flight. Closed loop: one flight per run. Telemetry
-    (if ``stream``) carries run ``t_run``, selected by its position in the batch."""
+    (if ``stream`` and ``t_run`` is among ``runs``) carries run ``t_run``, selected by its
+    position in the batch."""
     if sc.aircraft.guidance == "truth":
-        position = int(np.flatnonzero(runs == t_run)[0])
-        hook = None if stream is None else _TelemetryHook(sc, stream, position)
+        at = np.flatnonzero(runs == t_run)
+        hook = None if stream is None or at.size == 0 else _TelemetryHook(sc, stream, int(at[0]))
         return simulate(sc, truth, runs, on_epoch=hook, progress=progress)
     parts: list[Series] = []
     flown_t: TruthBlock = truth
@@ -208,6 +281,14 @@ def _fly_runs(
         parts.append(s)
         flown_t = flown if r == t_run else flown_t
     return Series.concat(parts), flown_t
+
+
+def _runs_progress(enabled: bool, runs: int) -> Any:
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=runs, unit="run", desc="runs", leave=False)
 
 
 def _open_telemetry(
@@ -229,9 +310,10 @@ def _open_telemetry(
     return stream, (tmp if out_dir is not None else None)
 
 
-def _write_run_dir(result: RunOutcome, tlog_tmp: Path | None) -> None:
+def _write_run_dir(result: RunOutcome, tables: _Tables, tlog_tmp: Path | None) -> None:
     """The run directory of docs/contracts.md, every file written atomically: data only (the figures
-    cost more than the rest of a short run; ``cosim report DIR`` draws them into ``report/``)."""
+    cost more than the rest of a short run; ``cosim report DIR`` draws them into ``report/``);
+    ``nav.parquet`` and ``gbas.parquet``, written chunk by chunk, renamed into place."""
     from cosim.flight import truth_to_table
     from cosim.io import write_json_atomic, write_parquet_atomic, write_text_atomic
     from cosim.scenario import scenario_to_toml
@@ -241,8 +323,7 @@ def _write_run_dir(result: RunOutcome, tlog_tmp: Path | None) -> None:
     d.mkdir(parents=True, exist_ok=True)
     write_text_atomic(d / "scenario.toml", scenario_to_toml(result.scenario))
     write_parquet_atomic(d / "truth.parquet", truth_to_table(result.truth))
-    write_parquet_atomic(d / "gbas.parquet", result.gbas)
-    write_parquet_atomic(d / "nav.parquet", result.nav)
+    tables.commit()
     write_parquet_atomic(d / "runs.parquet", result.stats)
     if tlog_tmp is not None:
         os.replace(tlog_tmp, d / "telemetry.tlog")
