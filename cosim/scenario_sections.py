@@ -180,6 +180,9 @@ class FusionConfig(_Section):
     # parity test every interval on the window mean minus the mean of the baseline before it
     fdi_test_interval_s: float = Field(0.1, gt=0.0, le=10.0)
     fdi_baseline_s: float = Field(10.0, gt=0.0, le=600.0)
+    # IMUs away from the CG: their increments referred to it with the fused gyros' rate and
+    # angular acceleration; "centripetal" leaves the ω̇ × r term out (a counterfactual)
+    lever_arm: Literal["full", "centripetal"] = "full"
 
     @model_validator(mode="after")
     def _fdi_windows(self) -> FusionConfig:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +27,7 @@ from cosim.flight import Flight, Truth, TruthBlock, cached_truth, concat_blocks
 from cosim.installed import Installed, antenna_positions
 from cosim.nav.fdi import FdiState, ParityFdi
 from cosim.nav.fix_monitor import FixMonitor, FixMonitorParams, MonitorEpoch, fix_statistics
-from cosim.nav.fusion import fuse, fused_error_model
+from cosim.nav.fusion import LeverArmReferral, fuse_sensor, fused_error_model
 from cosim.nav.integrity import IntegrityEpoch, IntegrityMonitor
 from cosim.nav.navigator import Navigator
 from cosim.nav.params import NavigatorParams, initial_state_from_truth
@@ -71,6 +71,7 @@ class Stages:
     monitor: IntegrityMonitor  # every PL method; the chosen one raises the alerts
     alert_limits: AlertLimits
     include: NDArray[np.bool_]  # (R, K) the IMUs fused (all until the FDI excludes one)
+    referral: LeverArmReferral | None  # IMUs away from the CG: their Δv referred to it
     fix_monitor: FixMonitor | None = None  # the INS monitor of the GBAS fix
     fix_state: MonitorEpoch | None = None  # its latest output
     fdi_state: FdiState | None = None  # the FDI's latest output
@@ -80,26 +81,24 @@ def sense_and_propagate(
     stages: Stages, block: TruthBlock, sc: Scenario, heading: Array | None = None
 ) -> ImuSamples:
     """One block of truth through the inertial chain: the IMU array samples it (each IMU at its
-    installed place), the FDI tests the K outputs (an exclusion switches the navigator to the
-    fused model of the IMUs left), fusion combines the trusted IMUs and the navigator
-    propagates (with the heading aid's measurements of the block, if any). Returns the IMU
-    samples."""
-    imu = stages.imu
+    installed place), the velocity increments are referred to the CG (IMUs away from it), the
+    FDI tests the referred outputs (an exclusion switches the navigator to the fused model of the
+    IMUs left), fusion combines the trusted IMUs and the navigator propagates (with the heading
+    aid's measurements of the block, if any). Returns the IMU samples as sampled."""
+    imu, method = stages.imu, sc.fusion.method
     samples = imu.sample(block.dtheta_b_rad, stages.installed.imu_increments(block), block.t_s)
+    dth = fuse_sensor(samples.dtheta_s_rad, imu.C_sb, stages.include, method=method)
+    referred = samples
+    r_b = stages.installed.imu_lever_arms_b_m(block.cg_structural_m[-1])
+    if stages.referral is not None and r_b is not None:
+        referred = replace(samples, dv_s_mps=stages.referral.refer(dth, samples.dv_s_mps, r_b))
     if stages.fdi is not None:
-        fdi = stages.fdi_state = stages.fdi.step(samples, block.t_s)
+        fdi = stages.fdi_state = stages.fdi.step(referred, block.t_s)
         if not np.array_equal(fdi.include, stages.include):  # an IMU excluded: K-1 noise
             stages.nav.set_imu_model(fused_error_model(imu.model, imu.C_sb, fdi.include))
-        stages.include = fdi.include
-    dth, dv = fuse(
-        samples.dtheta_s_rad,
-        samples.dv_s_mps,
-        imu.C_sb,
-        stages.include,
-        lever_arm_b_m=stages.installed.imu_lever_arms_b_m(block.cg_structural_m[-1]),
-        dt_s=imu.dt_s,
-        method=sc.fusion.method,
-    )
+            stages.include = fdi.include
+            dth = fuse_sensor(samples.dtheta_s_rad, imu.C_sb, stages.include, method=method)
+    dv = fuse_sensor(referred.dv_s_mps, imu.C_sb, stages.include, method=method)
     stages.nav.propagate(dth, dv, imu.dt_s, heading)
     return samples
 
@@ -129,7 +128,14 @@ def _make_stages(sc: Scenario, truth: TruthBlock, runs: NDArray[np.int64]) -> St
     nav = Navigator(params, state0, P0, float(truth.t_s[0]), runs=runs)
     monitor = IntegrityMonitor.from_scenario(sc, fused)
     include = np.ones((runs.size, imu.count), dtype=bool)
-    stages = Stages(imu, installed, fdi, nav, monitor, AlertLimits.from_scenario(sc), include)
+    referral = (
+        None
+        if installed.imu_structural_m is None
+        else LeverArmReferral(imu.C_sb, runs.size, imu.dt_s, sc.fusion.lever_arm == "full")
+    )
+    stages = Stages(
+        imu, installed, fdi, nav, monitor, AlertLimits.from_scenario(sc), include, referral
+    )
     if sc.integrity.ins_monitor:
         stages.fix_monitor = FixMonitor(FixMonitorParams.from_scenario(sc), runs.size)
     return stages

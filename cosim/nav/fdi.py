@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from scipy.special import chdtri
 
 from cosim.nav._kernels import fdi as fdi_kernels
-from cosim.nav.fusion import centripetal_s, fuse
+from cosim.nav.fusion import fusion_gains
 
 if TYPE_CHECKING:
     from cosim.scenario import Scenario
@@ -56,6 +56,19 @@ def parity_projector(H: Array, W: Array) -> Array:
     Wc = np.ascontiguousarray(W, dtype=np.float64)
     n = Hc.shape[0]
     return fdi_kernels.projectors(Hc, Wc.reshape(-1, n)).reshape(Wc.shape + (n,))
+
+
+def parity_projector_full(H: Array, Sigma: Array, include: NDArray[np.bool_]) -> Array:
+    """``Q = Vᵀ(VΣVᵀ)⁻¹V = Σ⁻¹ − Σ⁻¹H(HᵀΣ⁻¹H)⁻¹HᵀΣ⁻¹`` over the included measurements, for a full
+    covariance ``Sigma (..., n, n)`` and ``include (..., n)``; excluded rows and columns are 0.
+    Each ``(n, n)`` is formed on its own (stacked LAPACK calls), whatever the leading entries."""
+    inc = np.asarray(include, dtype=bool)
+    both = inc[..., :, None] & inc[..., None, :]
+    S = np.where(both, Sigma, 0.0) + np.eye(H.shape[0]) * ~inc[..., None, :]
+    W = np.where(both, np.linalg.inv(S), 0.0)
+    WH = W @ H
+    Q: Array = W - WH @ np.linalg.solve(H.T @ WH, np.swapaxes(WH, -1, -2))
+    return Q
 
 
 def gm_window_variance(phi: float, n_short: int, n_base: int) -> float:
@@ -127,7 +140,10 @@ class ParityFdi:
     p_false_alarm : probability that a fault-free test alarms (gyro or accel).
     window_s, test_interval_s, baseline_s : test window, test period, baseline length [s]
         (whole multiples of the test interval and of the IMU interval).
-    lever_arm_b_m : (K, 3) lever arms [m] (centripetal term removed before the test).
+    lever_arm_b_m : (K, 3) the IMUs' places from the reference point [m, body] (None: there).
+        The samples tested are referred to it (``fusion.LeverArmReferral``); the gyro noise the
+        referral's ω̇ × r term carries enters the accelerometer test's covariance.
+    tangential : the referral includes the ω̇ × r term (False: the centripetal term only).
     exclude : isolate and exclude (True) or only detect (False).
     """
 
@@ -143,6 +159,7 @@ class ParityFdi:
         baseline_s: float = 10.0,
         lever_arm_b_m: Array | None = None,
         exclude: bool = True,
+        tangential: bool = True,
     ) -> None:
         self.H = np.asarray(C_sb, dtype=float).reshape(-1, 3)  # (3K, 3) stacked sensor axes
         self.C_sb, self.K, self.n_runs = np.asarray(C_sb, float), C_sb.shape[0], int(runs)
@@ -166,7 +183,8 @@ class ParityFdi:
             if lever_arm_b_m is None
             else np.asarray(lever_arm_b_m, dtype=float)
         )
-        self._has_lever_arm = bool(np.any(self._lever_arm))
+        self._referral_noise = tangential and bool(np.any(self._lever_arm))
+        self._referral_cache: dict[tuple[int, int], Array] = {}
         self._signal_terms = any(
             sm.scale_factor_sigma > 0.0 or sm.misalignment_sigma_rad > 0.0
             for sm in (model.gyro, model.accel)
@@ -212,6 +230,7 @@ class ParityFdi:
             fu.fdi_baseline_s,
             lever_arm_b_m,
             exclude,
+            fu.lever_arm == "full",
         )
 
     def _variance(self, n_base_chunks: int) -> Array:
@@ -228,6 +247,30 @@ class ParityFdi:
             self._var_cache[n_base_chunks] = np.repeat(np.array(var)[:, None], 3 * self.K, axis=1)
         return self._var_cache[n_base_chunks]
 
+    def _referral_covariance(self, code: int) -> Array:
+        """(3K, 3K) covariance of the accelerometers' d from the gyro noise the referral's ω̇ × r_k
+        term carries, for the include pattern ``code`` (bit k: IMU k fused). The term's sums
+        telescope: d carries ``[(ω̂_e − ω̂_s)/T_s − (ω̂_s − ω̂_b)/T_b] × r_k`` with ω̂ the fused
+        rate at the window's end, its start and the baseline's start — samples a window or more
+        apart, so independent, each with the fused per-sample rate noise (white, and the carried
+        quantisation remainders: q²/6 per Δt²)."""
+        key = (self._nb, code)
+        if key not in self._referral_cache:
+            inc = ((code >> np.arange(self.K)) & 1).astype(bool)
+            G = fusion_gains(self.C_sb, inc)  # (K, 3, 3), ω̂ = Σ_k G_k ω_k
+            gy, dt = self.model.gyro, self.dt_s
+            var_s = gy.white_density_u_rthz**2 / dt + gy.quantum_u_s**2 / (6.0 * dt**2)
+            P_w = sum(G[k] @ np.diag(np.broadcast_to(var_s, (3,))) @ G[k].T for k in range(self.K))
+            T_s, T_b = self.n_short * self.n_c * dt, self._nb * self.n_c * dt
+            coef = 1.0 / T_s**2 + (1.0 / T_s + 1.0 / T_b) ** 2 + 1.0 / T_b**2
+            r = self._lever_arm
+            skew = np.zeros((self.K, 3, 3))  # [r_k ×]: δω × r_k = −[r_k ×] δω
+            skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -r[:, 2], r[:, 1], -r[:, 0]
+            skew -= np.swapaxes(skew, 1, 2)
+            B = (self.C_sb @ skew).reshape(-1, 3)  # (3K, 3)
+            self._referral_cache[key] = coef * B @ P_w @ B.T
+        return self._referral_cache[key]
+
     def _push(self) -> None:
         """The completed chunk sum ``_part`` joins the short window / baseline running sums."""
         j = self._chunks
@@ -242,7 +285,11 @@ class ParityFdi:
             inc3 = np.repeat(self.include, 3, axis=1)[:, None, :]  # (R, 1, 3K)
             sig = fdi_kernels.signal_variance(self.include, self.C_sb, d, self._sf2, self._mis2)
             W = inc3 / (var + sig)  # Σ⁻¹, 0 for excluded IMUs
-            return parity_projector(self.H, W), np.arange(self.n_runs)
+            q_runs = parity_projector(self.H, W)
+            if self._referral_noise:
+                codes = self.include @ (1 << np.arange(self.K))
+                q_runs[:, 1] = self._accel_projector((var + sig)[:, 1], codes, inc3[:, 0] > 0)
+            return q_runs, np.arange(self.n_runs)
         if self._patterns is None:  # recomputed after an exclusion only
             codes = self.include @ (1 << np.arange(self.K))  # include pattern as an integer
             if (codes == codes[0]).all():
@@ -257,10 +304,24 @@ class ParityFdi:
                 key = (self._nb, int(code))
                 if key not in self._q_cache:
                     row = np.repeat((int(code) >> np.arange(self.K)) & 1, 3).astype(float)
-                    self._q_cache[key] = parity_projector(self.H, row[None] / var)
+                    q = parity_projector(self.H, row[None] / var)
+                    if self._referral_noise:
+                        q[1] = self._accel_projector(var[1], np.array(code), row > 0)
+                    self._q_cache[key] = q
                 Q.append(self._q_cache[key])
             self._q_now = (self._nb, np.stack(Q))
         return self._q_now[1], which
+
+    def _accel_projector(
+        self, var: Array, codes: NDArray[np.int64], include3: NDArray[np.bool_]
+    ) -> Array:
+        """The accelerometer test's Q for the diagonal variance ``var (..., 3K)`` plus the
+        referral's covariance of each include pattern ``codes (...)``: ``(..., 3K, 3K)``."""
+        ref = np.stack([self._referral_covariance(int(c)) for c in np.ravel(codes)])
+        Sigma = ref.reshape(np.shape(codes) + ref.shape[1:]) + var[..., None] * np.eye(
+            var.shape[-1]
+        )
+        return parity_projector_full(self.H, Sigma, include3)
 
     def _test(self, t_s: float) -> Array:
         """Test the current window; isolate and exclude. Returns the test ratio (R,)."""
@@ -318,9 +379,6 @@ class ParityFdi:
                 f"FDI: samples {dth.shape} at dt {samples.dt_s} s; built for R = "
                 f"{self.n_runs}, K = {self.K}, dt = {self.dt_s} s"
             )
-        if self._has_lever_arm:
-            dth_b, _ = fuse(dth, dv, self.C_sb, self.include)
-            dv = dv - centripetal_s(dth_b, self.C_sb, self._lever_arm, self.dt_s)
         alarm = np.zeros(self.n_runs, dtype=bool)
         stat = np.full(self.n_runs, np.nan)
         i, T = 0, dth.shape[2]

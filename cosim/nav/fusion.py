@@ -12,9 +12,17 @@ For triads (every C_skb orthonormal) with equal weights this *is* the average of
 measurements, and for aligned IMUs the paper's plain average; white noise and independent GM
 biases then fall by √K (the paper: √3). Fault detection over the same H is ``cosim.nav.fdi``.
 
-Lever arms: the fusion removes the centripetal term ω × (ω × r_k) of each IMU with the fused
-rate before combining. The tangential term ω̇ × r_k is not compensated (differencing noisy gyro
-rates would amplify their noise); co-located IMUs (the default, the paper) need neither.
+Lever arms: an IMU at r_k from the reference point (the CG) senses f_k = f + ω̇ × r_k +
+ω × (ω × r_k) (Groves eq. (2.174) differentiated once more). :class:`LeverArmReferral` refers
+each IMU's increments to the reference point before the FDI tests and the fusion combines them::
+
+    Δv_ref,k = Δv_k − C_s_kb (Δω̂ × r_k + ω̂ × (ω̂ × r_k) Δt),   ω̂ = Δθ̂ / Δt,   Δω̂ = ω̂_t − ω̂_t−1
+
+with ω̂ the fused gyros' mean rate over each interval; the backward difference Δω̂ is the
+angular-acceleration estimate ω̇ Δt. Its gyro noise does not accumulate: over any span the
+tangential terms sum to (ω̂_end − ω̂_start) × r_k, so the referral adds one sample's rate noise
+times r_k to a velocity, never a random walk (the FDI's covariance carries it, ``cosim.nav.fdi``).
+Co-located IMUs (the default, the paper) need no referral.
 """
 
 from __future__ import annotations
@@ -83,8 +91,9 @@ def fuse(
     C_sb : (K, 3, 3) mounting DCMs, body -> sensor k.
     include : (R, K) bool, IMUs used per run (all if None).
     weights : (gyro (K, 3), accel (K, 3)) inverse variances per sensor axis; None: equal.
-    lever_arm_b_m : (K, 3) IMU positions from the reference point, body [m]; needs ``dt_s``.
-    dt_s : IMU interval [s] (for the lever-arm correction).
+    lever_arm_b_m : (K, 3) IMU positions from the reference point, body [m]: the velocity
+        increments are referred to it first (the block alone; a flight flown in blocks keeps
+        one :class:`LeverArmReferral`, as the loop does). Needs ``dt_s``, the IMU interval [s].
     method : ``average`` (equal weights), ``least_squares`` (WLS with ``weights``) or
         ``auto`` (average unless weights are given). Both agree for equal weights.
 
@@ -92,40 +101,73 @@ def fuse(
     -------
     dtheta_b_rad, dv_b_mps : (R, T, 3) fused increments in the body frame.
     """
-    n_runs, K = dtheta_s_rad.shape[:2]
+    w_gyro, w_accel = (None, None) if weights is None else weights
+    dtheta_b = fuse_sensor(dtheta_s_rad, C_sb, include, w_gyro, method)
+    if lever_arm_b_m is not None:
+        if dt_s is None:
+            raise ValueError("fusion: the lever-arm referral needs dt_s")
+        referral = LeverArmReferral(C_sb, dtheta_s_rad.shape[0], dt_s)
+        dv_s_mps = referral.refer(dtheta_b, dv_s_mps, lever_arm_b_m)
+    return dtheta_b, fuse_sensor(dv_s_mps, C_sb, include, w_accel, method)
+
+
+def fuse_sensor(
+    m_s: Array,
+    C_sb: Array,
+    include: NDArray[np.bool_] | None = None,
+    weights: Array | None = None,
+    method: Method = "auto",
+) -> Array:
+    """Fuse one sensor type, ``m_s (R, K, T, 3)`` in each sensor frame, into ``(R, T, 3)`` body;
+    ``weights (K, 3)`` of that sensor type, the rest as :func:`fuse`."""
+    n_runs, K = m_s.shape[:2]
     C = np.asarray(C_sb, dtype=float)
     inc = _include(include, n_runs, K)
     if method == "auto":
         method = "average" if weights is None else "least_squares"
     if method == "average":  # the paper: the mean of the K outputs rotated to body
-
-        def combine(m: Array, s: int) -> Array:
-            out, ok = fusion_kernels.average(m, inc, C)
-            if not ok:
-                raise CosimError("fusion: a run has every IMU excluded; nothing left to fuse")
-            return out
-    elif method == "least_squares":
-        gains = [fusion_gains(C, inc, None if weights is None else weights[s]) for s in (0, 1)]
-
-        def combine(m: Array, s: int) -> Array:
-            return fusion_kernels.gain_sum(m, gains[s])  # WLS: Σ_k G_k m_k
-    else:
-        raise ValueError(f"fusion.method = {method!r}: allowed auto, average, least_squares")
-    dtheta_b = combine(dtheta_s_rad, 0)
-    if lever_arm_b_m is not None and np.any(lever_arm_b_m):
-        if dt_s is None:
-            raise ValueError("fusion: the lever-arm correction needs dt_s")
-        dv_s_mps = dv_s_mps - centripetal_s(dtheta_b, C, np.asarray(lever_arm_b_m, float), dt_s)
-    return dtheta_b, combine(dv_s_mps, 1)
+        out, ok = fusion_kernels.average(m_s, inc, C)
+        if not ok:
+            raise CosimError("fusion: a run has every IMU excluded; nothing left to fuse")
+        return out
+    if method == "least_squares":
+        return fusion_kernels.gain_sum(m_s, fusion_gains(C, inc, weights))  # WLS: Σ_k G_k m_k
+    raise ValueError(f"fusion.method = {method!r}: allowed auto, average, least_squares")
 
 
-def centripetal_s(dtheta_b_rad: Array, C_sb: Array, lever_arm_b_m: Array, dt_s: float) -> Array:
-    """(R, K, T, 3) centripetal increment ω × (ω × r_k) dt of each IMU, in its sensor frame."""
-    w = dtheta_b_rad / dt_s  # (R, T, 3)
-    r = lever_arm_b_m[None, :, None, :]  # (1, K, 1, 3)
-    wk = w[:, None]
-    a_b = np.cross(wk, np.cross(wk, r))  # (R, K, T, 3), Groves eq. (2.174)
-    return np.einsum("kij,rktj->rkti", C_sb, a_b) * dt_s
+class LeverArmReferral:
+    """Refers each IMU's velocity increments to the reference point, block after block.
+
+    It keeps each run's last fused rate, so the backward difference Δω̂ spans block edges and
+    any block split gives the same increments (the first sample of a flight has Δω̂ = 0).
+
+    Parameters
+    ----------
+    C_sb : (K, 3, 3) mounting DCMs, body -> sensor k.
+    runs : R.
+    dt_s : IMU interval [s].
+    tangential : refer the ω̇ × r term too (False: the centripetal term only, a counterfactual).
+    """
+
+    def __init__(self, C_sb: Array, runs: int, dt_s: float, tangential: bool = True) -> None:
+        self.C_sb, self.dt_s, self.tangential = np.asarray(C_sb, dtype=float), dt_s, tangential
+        self._w_last = np.full((runs, 3), np.nan)  # (R, 3) the last fused rate [rad/s]
+
+    def refer(self, dtheta_b_rad: Array, dv_s_mps: Array, lever_arm_b_m: Array) -> Array:
+        """``dv_s_mps (R, K, T, 3)`` referred to the reference point, from the fused gyros'
+        ``dtheta_b_rad (R, T, 3)`` and the IMUs' places ``lever_arm_b_m (K, 3)`` [m, body]."""
+        w = dtheta_b_rad / self.dt_s  # (R, T, 3)
+        r = np.asarray(lever_arm_b_m, dtype=float)[None, :, None, :]  # (1, K, 1, 3)
+        wk = w[:, None]
+        a_b = np.cross(wk, np.cross(wk, r)) * self.dt_s  # centripetal ω × (ω × r) Δt
+        if self.tangential:
+            prev = np.where(np.isnan(self._w_last), w[:, 0], self._w_last)[:, None]
+            dw = np.diff(w, axis=1, prepend=prev)  # (R, T, 3) Δω̂ = ω̇ Δt, backward difference
+            a_b = a_b + np.cross(dw[:, None], r)
+        self._w_last = w[:, -1].copy()
+        C = self.C_sb[None, :, None]  # (1, K, 1, 3, 3); the sum in a fixed order (batch invariance)
+        a_s = C[..., 0] * a_b[..., :1] + C[..., 1] * a_b[..., 1:2] + C[..., 2] * a_b[..., 2:]
+        return dv_s_mps - a_s
 
 
 # --- the fused error model (the navigator's process noise) ---------------------------------------

@@ -9,7 +9,7 @@ import pytest
 from support.imu import G, only, static_truth
 
 from cosim.errors import CosimError
-from cosim.nav.fusion import Method, fuse, fused_error_model
+from cosim.nav.fusion import LeverArmReferral, Method, fuse, fused_error_model
 from cosim.scenario import ImuConfig
 from cosim.sensors.imu import ImuArray
 from cosim.sensors.imu_model import ImuErrorModel, Sensor, mounting_dcms
@@ -52,18 +52,64 @@ def test_fusion_recovers_the_body_truth_for_any_geometry() -> None:
             np.testing.assert_allclose(v[0], truth_v, atol=1e-14)
 
 
-def test_fusion_removes_the_centripetal_lever_arm_term() -> None:
+def _spinning_up(alpha: np.ndarray, arm: np.ndarray, T: int):
+    """A rigid body with ω(t) = ω0 + α t: the fused gyros' and each IMU's exact increments
+    over T intervals (f_k = f + α × r_k + ω × (ω × r_k), the centripetal term integrated
+    exactly for the linear ω: ω̄ × (ω̄ × r) Δt + Δt³/12 α × (α × r))."""
+    w0 = np.array([0.05, -0.1, 0.3])
+    t0 = DT * np.arange(T)
+    w_mid = w0 + alpha * (t0 + DT / 2)[:, None]  # (T, 3) mean rate of each interval
+    dv_b = np.tile([1.0 * DT, 0.2 * DT, -G * DT], (T, 1))
+    cross = np.cross
+    centripetal = cross(w_mid[:, None], cross(w_mid[:, None], arm[None])) * DT + DT**3 / 12 * cross(
+        alpha, cross(alpha, arm)
+    )
+    dv_k = dv_b[:, None] + cross(alpha, arm)[None] * DT + centripetal  # (T, K, 3)
+    return w_mid * DT, dv_b, np.swapaxes(dv_k, 0, 1)
+
+
+def test_the_referral_removes_both_lever_arm_terms() -> None:
+    # Constant angular acceleration 0.5 rad/s² and lever arms of 1-3 m: the tangential term
+    # α × r Δt is ~1e-2 m/s per interval, the centripetal ~1e-3. With both referred, each IMU
+    # gives the reference point's increments to second order (the first interval has no backward
+    # difference: its tangential term stays); centripetal only leaves α × r Δt in every one.
     arm = np.array([[2.0, 0.0, 0.0], [-1.0, 0.5, 0.0], [0.0, -3.0, 1.0]])
-    w = np.array([0.05, -0.1, 0.3])  # steady rate: ω̇ = 0, only ω × (ω × r)
-    perfect = only()
-    arr = ImuArray(perfect, mounting_dcms("tetrahedral", 3), 1 / DT, 0, [0])
-    dv_b = np.tile([1.0 * DT, 0.2 * DT, -G * DT], (20, 1))
-    dv_k = dv_b + np.cross(w, np.cross(w, arm))[:, None, :] * DT  # each IMU's truth
-    s = arr.sample(np.tile(w * DT, (20, 1)), dv_k, DT * np.arange(1, 21))
-    _, dv_plain = fuse(s.dtheta_s_rad, s.dv_s_mps, arr.C_sb)
-    _, dv = fuse(s.dtheta_s_rad, s.dv_s_mps, arr.C_sb, lever_arm_b_m=arm, dt_s=DT)
-    assert np.abs(dv_plain[0] - dv_b).max() > 1e-4  # the lever arms matter uncompensated
-    np.testing.assert_allclose(dv[0], dv_b, atol=1e-15)
+    alpha = np.array([0.2, -0.5, 0.3])
+    dth_b, dv_b, dv_k = _spinning_up(alpha, arm, 20)
+    C = mounting_dcms("tetrahedral", 3)
+    dv_s = np.einsum("kij,ktj->kti", C, dv_k)[None]
+    dth_s = np.einsum("kij,tj->kti", C, dth_b)[None]
+    fused_th = fuse(dth_s, dv_s, C)[0]
+    ref = LeverArmReferral(C, 1, DT).refer(fused_th, dv_s, arm)
+    _, dv = fuse(dth_s, ref, C)
+    # what the mean rate of an interval cannot know: Δt³/12 α × (α × r), 4e-9 m/s here
+    second_order = DT**3 / 12 * np.cross(alpha, np.cross(alpha, arm)).mean(0)
+    tangential = np.cross(alpha, arm).mean(0) * DT
+    np.testing.assert_allclose(dv[0, 1:] - dv_b[1:], np.tile(second_order, (19, 1)), atol=1e-15)
+    np.testing.assert_allclose(dv[0, 0] - dv_b[0], tangential + second_order, atol=1e-15)
+    centripetal = LeverArmReferral(C, 1, DT, tangential=False).refer(fused_th, dv_s, arm)
+    _, dv_c = fuse(dth_s, centripetal, C)
+    np.testing.assert_allclose(
+        dv_c[0] - dv_b, np.tile(tangential + second_order, (20, 1)), atol=1e-15
+    )
+    assert np.abs(fuse(dth_s, dv_s, C)[1][0] - dv_b).max() > 1e-3  # unreferred: the arms matter
+
+
+def test_the_referral_is_the_same_however_the_flight_is_split_into_blocks() -> None:
+    arm = np.array([[2.0, 0.0, 0.0], [-1.0, 0.5, 0.0], [0.0, -3.0, 1.0]])
+    rng = np.random.default_rng(7)
+    dth = rng.normal(0.0, 1e-3, (2, 20, 3))  # (R, T, 3) a noisy fused rate
+    dv_s = rng.normal(0.0, 1e-1, (2, 3, 20, 3))
+    C = mounting_dcms("aligned", 3)
+    whole = LeverArmReferral(C, 2, DT).refer(dth, dv_s, arm)
+    split = LeverArmReferral(C, 2, DT)
+    parts = [split.refer(dth[:, a:b], dv_s[:, :, a:b], arm) for a, b in ((0, 7), (7, 8), (8, 20))]
+    np.testing.assert_array_equal(np.concatenate(parts, axis=2), whole)
+    # the tangential terms telescope: summed over the flight they are (ω̂_end − ω̂_start) × r
+    w = dth / DT
+    centripetal_only = LeverArmReferral(C, 2, DT, tangential=False).refer(dth, dv_s, arm)
+    want = np.cross((w[:, -1] - w[:, 0])[:, None], arm[None])  # (R, K, 3); C = I
+    np.testing.assert_allclose((centripetal_only - whole).sum(axis=2), want, atol=1e-14)
 
 
 @pytest.mark.slow
