@@ -16,6 +16,13 @@ def test_version_and_scenarios():
     assert cosim("--version").stdout.startswith("cosim ")
     out = cosim("scenarios")
     assert out.returncode == 0 and "edve-rwy26" in out.stdout
+    rows = {line.split()[0]: line.split()[1] for line in out.stdout.splitlines() if line.strip()}
+    for name, aircraft in (
+        ("edve-rwy26", "737"),
+        ("edve-rwy26-dhc6", "DHC6"),
+        ("edve-rwy26-c310", "c310"),
+    ):
+        assert rows[name] == aircraft  # each aircraft's scenario, and the aircraft it flies
 
 
 @pytest.mark.parametrize(
