@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 import shutil
+import subprocess
+import sys
 import tomllib
 
 import numpy as np
@@ -164,6 +166,19 @@ def test_a_bad_installation_value_is_one_clear_line(tmp_path, old, new, words):
     assert words in msg and "\n" not in msg, msg
     assert str(d / INSTALLATION_FILE) in msg or "jsbsim" in msg, msg
     assert err.value.exit_status == 2
+
+
+def test_cosim_run_with_a_bad_installation_value_exits_2_in_one_line(tmp_path):
+    _, sc = _user_aircraft(tmp_path, _C310.replace("flaps_norm = 1.0", "flaps_norm = 1.5", 1))
+    out = subprocess.run(
+        [sys.executable, "-m", "cosim", "run", str(sc), "--out", str(tmp_path / "run")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and "approach.flaps_norm = 1.5" in out.stderr
+    assert not (tmp_path / "run").exists()
 
 
 def test_a_bad_imu_set_is_one_clear_line(tmp_path):
