@@ -12,7 +12,58 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
+from numpy.typing import NDArray
+
+# nav.parquet's stored precision (docs/performance.md): the positions float64 on a fine binary
+# grid, every other real column float32 on a 2^-20 grid; rounding onto a binary grid zeroes the
+# low significand bits, which the Parquet writer's byte-stream split and zstd then store in
+# almost nothing.
+POSITION_DEG_STEP = 2.0**-32  # lat_deg, lon_deg: within 2^-33 deg (1.3e-5 m) of the value
+POSITION_M_STEP = 2.0**-20  # h_m: within 2^-21 m (0.5 µm)
+REAL_STEP = 2.0**-20  # the float32 columns below 16 (m, m/s, deg, ratios); float32's 24 bits above
+EXACT = frozenset({"t_s"})  # the truth's clock, float64 as computed
+NAV_DICTIONARY = frozenset({"run", "t_s", "tse_vert_m", "tse_xtrack_m"})  # the same in every run
+
+
+def on_grid(x: NDArray[np.float64], step: float) -> NDArray[np.float64]:
+    """``x`` rounded to the nearest multiple of the binary ``step`` (NaN and inf kept)."""
+    return np.round(x / step) * step
+
+
+def stored_nav(df: pd.DataFrame) -> pd.DataFrame:
+    """The ``nav`` table as ``nav.parquet`` stores it (and ``RunResult.nav`` holds it)."""
+    out: dict[str, Any] = {}
+    for name, col in df.items():
+        x = col.to_numpy()
+        if name in ("lat_deg", "lon_deg"):
+            x = on_grid(x, POSITION_DEG_STEP)
+        elif name == "h_m":
+            x = on_grid(x, POSITION_M_STEP)
+        elif name == "run":
+            x = x.astype(np.int32)
+        elif name == "excluded_imu":
+            x = x.astype(np.int8)
+        elif x.dtype == np.float64 and name not in EXACT:
+            x = on_grid(x, REAL_STEP).astype(np.float32)
+        out[name] = x
+    return pd.DataFrame(out)
+
+
+def parquet_options(
+    schema: Any, dictionary: frozenset[str] = frozenset({"run", "t_s"})
+) -> dict[str, Any]:
+    """The writer's options: zstd; dictionary encoding for the integer, boolean and ``dictionary``
+    columns (values repeated across runs), byte-stream split for the other real columns."""
+    import pyarrow as pa
+
+    real = [f.name for f in schema if pa.types.is_floating(f.type) and f.name not in dictionary]
+    return {
+        "compression": "zstd",
+        "use_dictionary": [f.name for f in schema if f.name not in real],
+        "use_byte_stream_split": real,
+    }
 
 
 def _tmp(path: Path) -> Path:
@@ -51,8 +102,9 @@ class ParquetParts:
     memory. :meth:`abort` (or leaving a ``with`` block by an exception) removes the partial file.
     Every part must have the first part's columns and types."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, dictionary: frozenset[str] = frozenset({"run", "t_s"})) -> None:
         self.path, self._tmp = path, _tmp(path)
+        self._dictionary = dictionary
         self._writer: Any = None
 
     def write(self, df: pd.DataFrame) -> None:
@@ -63,7 +115,8 @@ class ParquetParts:
         table = pa.Table.from_pandas(df, preserve_index=False)
         if self._writer is None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._writer = pq.ParquetWriter(self._tmp, table.schema)
+            options = parquet_options(table.schema, self._dictionary)
+            self._writer = pq.ParquetWriter(self._tmp, table.schema, **options)
         self._writer.write_table(table)
 
     def commit(self) -> None:

@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from cosim import geo
 from cosim.errors import InputError
 from cosim.flight import Truth, TruthBlock
+from cosim.io import stored_nav
 from cosim.metrics import nav_table, run_statistics, summarize_runs, verdict
 from cosim.nav.integrity import IntegrityEpoch
 from cosim.scenario import Scenario
@@ -188,7 +189,7 @@ def run_scenario(
                 method, point = series.method, series.protected_point
                 parts.append(run_statistics(series))
                 tables.add(
-                    nav_table(series),
+                    stored_nav(nav_table(series)),
                     gbas_to_table(series.gbas, series.gbas_err_ned_m, series.runs),
                 )
                 del series  # before the next chunk is flown
@@ -230,12 +231,15 @@ class _Tables:
     NAMES = ("nav", "gbas")
 
     def __init__(self, out_dir: Path | None) -> None:
-        from cosim.io import ParquetParts
+        from cosim.io import NAV_DICTIONARY, ParquetParts
 
         self._files = (
             None
             if out_dir is None
-            else {n: ParquetParts(out_dir / f"{n}.parquet") for n in self.NAMES}
+            else {
+                "nav": ParquetParts(out_dir / "nav.parquet", NAV_DICTIONARY),
+                "gbas": ParquetParts(out_dir / "gbas.parquet"),
+            }
         )
         self._kept: dict[str, list[pd.DataFrame]] = {n: [] for n in self.NAMES}
 
