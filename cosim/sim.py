@@ -160,32 +160,54 @@ def _monitor_fixes(
 @dataclass(frozen=True)
 class AlertLimits:
     """VAL and LAL at the protected point's *estimated* position (what the aircraft knows):
-    CAT I scaled with height and distance (Annex 10 App. B Tables B-68/B-69), or fixed."""
+    CAT I scaled with height and distance (Annex 10 App. B Tables B-68/B-69), or fixed.
+
+    Only the distance to the LTP and the height above it enter the tables: the approach frame's
+    along-track and up components of ``r_e − r_e,LTP`` (ECEF), two fixed rows of ``C_an C_ne,LTP``
+    (``cosim.approach.deviations`` in a few element-wise operations per epoch)."""
 
     fas: approach.Fas
     fixed_m: tuple[float, float] | None
     antenna: bool  # the protected point is the GBAS antenna (else the IMU / CG)
+    ltp_e_m: Array  # (3,) the LTP, ECEF
+    along_up_e: Array  # (2, 3) the approach frame's x (LTP -> FPAP) and up axes, in ECEF
 
     @classmethod
     def from_scenario(cls, sc: Scenario) -> AlertLimits:
         i = sc.integrity
+        fas = approach.Fas.from_config(sc.approach)
+        C_ae = approach.approach_to_ned_matrix(fas).T @ geo.ecef_to_ned_matrix(
+            fas.ltp_lat_rad, fas.ltp_lon_rad
+        )
         return cls(
-            approach.Fas.from_config(sc.approach),
+            fas,
             (i.val_m, i.lal_m) if i.alert_limits == "fixed" else None,
             i.protected_point == "antenna",
+            geo.lla_to_ecef(fas.ltp_lat_rad, fas.ltp_lon_rad, fas.ltp_h_m),
+            C_ae[[0, 2]],
         )
 
     def at(self, nav: Navigator) -> tuple[Array, Array]:
         """``(val_m, lal_m)`` (R,) at the navigator's estimate of the protected point."""
         st = nav.state
-        n_runs = st.lat_rad.shape[0]
         if self.fixed_m is not None:
+            n_runs = st.lat_rad.shape[0]
             return np.full(n_runs, self.fixed_m[0]), np.full(n_runs, self.fixed_m[1])
         lat, lon, h = st.lat_rad, st.lon_rad, st.h_m
-        if self.antenna:  # the navigator's estimate of the antenna: p̂ + Ĉ l_b
-            lat, lon, h = geo.ned_to_lla(nav.lever_arm_n_m, lat, lon, h)
-        dev = approach.deviations(self.fas, lat, lon, h)
-        return approach.cat1_alert_limits(self.fas, dev.dist_to_ltp_m, dev.h_above_ltp_m)
+        sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
+        r_e = geo.A_M / np.sqrt(1.0 - geo.E2 * sl * sl)
+        x, y, z = (r_e + h) * cl * co, (r_e + h) * cl * so, (r_e * (1.0 - geo.E2) + h) * sl
+        if self.antenna:  # the navigator's estimate of the antenna: p̂ + Ĉ l_b, l_n to ECEF
+            l_n = nav.lever_arm_n_m
+            ln, le, ld = l_n[:, 0], l_n[:, 1], l_n[:, 2]
+            x = x - sl * co * ln - so * le - cl * co * ld
+            y = y - sl * so * ln + co * le - cl * so * ld
+            z = z + cl * ln - sl * ld
+        dx, dy, dz = x - self.ltp_e_m[0], y - self.ltp_e_m[1], z - self.ltp_e_m[2]
+        (ax, ay, az), (ux, uy, uz) = self.along_up_e
+        dist = -(ax * dx + ay * dy + az * dz)  # to go to the LTP along the course
+        up = ux * dx + uy * dy + uz * dz
+        return approach.cat1_alert_limits(self.fas, dist, up)
 
 
 EpochHook = Callable[

@@ -80,3 +80,35 @@ def test_telemetry_carries_the_chosen_run_of_the_batch_in_place(short):
     lat = np.array([ep.lat_rad for ep in rec.epochs])
     assert np.array_equal(lat, series.lat_rad[2])  # run 2, and the batch is not reordered
     assert np.array_equal(series.runs, np.arange(3))
+
+
+@pytest.mark.parametrize("point", ["cg", "antenna"])
+def test_alert_limits_at_the_estimate_are_those_of_the_deviations(point):
+    # AlertLimits.at forms the distance to the LTP and the height above it from two rows of the
+    # ECEF -> approach rotation; the reference: the estimated protected point (the antenna through
+    # ned_to_lla) -> cosim.approach.deviations -> Annex 10 Tables B-68/B-69
+    from types import SimpleNamespace
+
+    from cosim import approach, geo
+    from cosim.sim import AlertLimits
+
+    sc = default_scenario().with_updates({"integrity": {"protected_point": point}})
+    limits = AlertLimits.from_scenario(sc)
+    fas = limits.fas
+    d = np.array([30000.0, 9000.0, 5000.0, 2000.0, 800.0, 100.0, -300.0])  # far .. past the LTP
+    rng = np.random.default_rng(5)
+    lat, lon, h = approach.path_point(fas, d, rng.normal(0.0, 30.0, d.size))
+    lat, lon, h = geo.ned_to_lla(rng.normal(0.0, 50.0, (d.size, 3)), lat, lon, h)  # off the path
+    lever = rng.normal(0.0, 20.0, (d.size, 3))
+    nav = SimpleNamespace(
+        state=SimpleNamespace(lat_rad=lat, lon_rad=lon, h_m=h), lever_arm_n_m=lever
+    )
+    if point == "antenna":
+        lat, lon, h = geo.ned_to_lla(lever, lat, lon, h)
+    dev = approach.deviations(fas, lat, lon, h)
+    val, lal = approach.cat1_alert_limits(fas, dev.dist_to_ltp_m, dev.h_above_ltp_m)
+    got_val, got_lal = limits.at(nav)
+    # the tables' slopes are < 0.1 m per m, the two routes agree to well below a micrometre
+    np.testing.assert_allclose(got_val, val, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(got_lal, lal, rtol=0, atol=1e-7)
+    assert np.ptp(val) > 10.0 and np.ptp(lal) > 10.0  # the points span the scaled parts
