@@ -240,14 +240,23 @@ def quat_to_dcm(q_nb: ArrayLike) -> Array:
     """Unit quaternion ``q_nb (..., 4)`` -> ``C_nb (..., 3, 3)``."""
     q = _f(q_nb)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack(
-        [
-            np.stack([w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z], -1),
-        ],
-        axis=-2,
+    C = np.empty((*q.shape[:-1], 3, 3))  # filled element by element: no stacked temporaries
+    C[..., 0, 0], C[..., 0, 1], C[..., 0, 2] = (
+        w * w + x * x - y * y - z * z,
+        2 * (x * y - w * z),
+        2 * (x * z + w * y),
     )
+    C[..., 1, 0], C[..., 1, 1], C[..., 1, 2] = (
+        2 * (x * y + w * z),
+        w * w - x * x + y * y - z * z,
+        2 * (y * z - w * x),
+    )
+    C[..., 2, 0], C[..., 2, 1], C[..., 2, 2] = (
+        2 * (x * z - w * y),
+        2 * (y * z + w * x),
+        w * w - x * x - y * y + z * z,
+    )
+    return C
 
 
 def dcm_to_quat(C_nb: ArrayLike) -> Array:

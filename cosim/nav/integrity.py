@@ -409,5 +409,6 @@ def _per_run(x: ArrayLike, r: int, dtype: type = np.float64) -> NDArray[Any]:
 def _pair(x: ArrayLike, y: ArrayLike, r: int) -> Array:
     """Two scalar-or-(R,) inputs as ``(R', 2)`` (R' = 1 when both are scalars)."""
     a, b = _per_run(x, r), _per_run(y, r)
-    n = max(a.size, b.size)
-    return np.ascontiguousarray(np.stack([np.broadcast_to(a, n), np.broadcast_to(b, n)], axis=1))
+    out = np.empty((max(a.size, b.size), 2))
+    out[:, 0], out[:, 1] = a, b
+    return out
