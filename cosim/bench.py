@@ -1,19 +1,31 @@
 """``cosim bench``: the performance benchmark (docs/contracts.md), measured, never asserted in tests.
 
-Figures for the default scenario on this machine: truth generation time (JSBSim, uncached),
-single-run real-time factor (K = 3, full navigator and monitor, no telemetry), Monte-Carlo
-throughput (run·simulated-seconds per wall second, truth flown once, all cores), peak memory;
-plus the IMU array's and the navigator's own throughput.
+Figures for the default scenario on this machine (docs/performance.md says what each measures):
+``cosim run`` as whole processes (the first on empty caches, then warm, and its peak memory at
+R = 1000 and 10,000), truth generation time (JSBSim, uncached), the single-run real-time factor
+(K = 3, full navigator and monitor, no telemetry), Monte-Carlo throughput (run·simulated-seconds
+per wall second, truth flown once, all cores) with its CPU cost per run·IMU step, each stage's
+CPU cost per run·step at R = 1000, peak memory; plus the IMU array's and the navigator's own
+throughput.
 """
 
 from __future__ import annotations
 
+import cProfile
 import os
+import pstats
 import resource
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+MEMORY_RUNS = (1000, 10_000)  # `cosim run --runs N` whose peak memory is measured
+STAGE_RUNS, STAGE_DURATION_S = 1000, 30.0  # the profiled batch of the stage costs
 
 
 def _peak_rss_mib() -> float:
@@ -23,12 +35,20 @@ def _peak_rss_mib() -> float:
     return max(own, children) / 1024.0
 
 
+def _children_cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
 def run_bench(runs: int = 1000, duration_s: float | None = None) -> tuple[dict[str, Any], str]:
     """Measure; return ``(the bench JSON of docs/contracts.md, human text)``."""
     from cosim.flight import fly
     from cosim.scenario import default_scenario
     from cosim.sim import simulate
     from cosim.study.campaign import campaign_throughput
+
+    with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
+        start = bench_start(Path(tmp))  # first, while this process has no child yet
 
     sc = default_scenario()
     if duration_s is not None:
@@ -44,31 +64,151 @@ def run_bench(runs: int = 1000, duration_s: float | None = None) -> tuple[dict[s
     single_s = time.perf_counter() - t0
 
     workers = os.cpu_count() or 1
-    t0 = time.perf_counter()
+    cpu0, t0 = _children_cpu_s(), time.perf_counter()
     throughput = campaign_throughput(sc, truth, runs, workers)
-    campaign_s = time.perf_counter() - t0
+    campaign_s, campaign_cpu_s = time.perf_counter() - t0, _children_cpu_s() - cpu0
+    steps = runs * round(sc.scenario.duration_s * sc.imu.rate_hz)
     out: dict[str, Any] = {
         "cpu_count": os.cpu_count(),
+        **start,
         "truth_s": truth_s,
         "single_run_rtf": sc.scenario.duration_s / single_s,
         "campaign_runs": runs,
         "campaign_run_sim_s_per_s": throughput,
         "campaign_wall_s": campaign_s,
+        "campaign_cpu_ns_per_run_step": campaign_cpu_s / steps * 1e9,
         "peak_rss_mib": _peak_rss_mib(),
         "duration_s": sc.scenario.duration_s,
+        "stages_ns_per_run_step": stage_costs(sc, truth),
     }
+    with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
+        out["run_peak_rss_mib"] = bench_run_memory(Path(tmp))
     out.update(_stage_benches())
+    stages = ", ".join(f"{k} {v:.0f}" for k, v in out["stages_ns_per_run_step"].items())
+    memory = ", ".join(f"R = {k}: {v:.0f} MiB" for k, v in out["run_peak_rss_mib"].items())
     text = "\n".join(
         [
             f"cosim bench on {out['cpu_count']} cores, default scenario ({sc.scenario.duration_s:g} s, "
             f"K = {sc.imu.count}, IMU {sc.imu.rate_hz:g} Hz)",
+            f"  cosim run, empty caches       {out['cold_run_s']:8.2f} s wall",
+            f"  cosim run, warm               {out['warm_run_s']:8.2f} s wall",
             f"  truth (JSBSim, uncached)      {truth_s:8.2f} s",
             f"  single run                    {out['single_run_rtf']:8.0f} x real time",
-            f"  campaign, {runs} runs       {throughput:8.0f} run·sim-s per wall s ({campaign_s:.1f} s)",
+            f"  campaign, {runs} runs       {throughput:8.0f} run·sim-s per wall s ({campaign_s:.1f} s, "
+            f"{out['campaign_cpu_ns_per_run_step']:.0f} ns CPU per run·step)",
             f"  peak memory                   {out['peak_rss_mib']:8.0f} MiB",
+            f"  cosim run peak memory         {memory}",
+            f"  stages at R = {STAGE_RUNS} [ns CPU per run·step]: {stages}",
         ]
     )
     return out, text
+
+
+# --- cosim run as whole processes ----------------------------------------------------------------
+
+
+def whole_run(args: list[str], env: dict[str, str], workdir: Path) -> dict[str, float]:
+    """``python -m cosim run ARGS`` as a whole process: wall [s], CPU (user + sys) [s] and its
+    peak resident memory [MiB], from the operating system's accounting of that child alone."""
+    from cosim.errors import CosimError
+
+    err = workdir / "stderr.txt"
+    cmd = [sys.executable, "-m", "cosim", "run", "--no-progress", *args]
+    with err.open("wb") as stderr:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=stderr)
+        _, status, ru = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        last = (err.read_text(errors="replace").strip().splitlines() or ["?"])[-1]
+        raise CosimError(f"benchmark: cosim run {' '.join(args)} failed: {last}")
+    return {"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime, "rss_mib": ru.ru_maxrss / 1024.0}
+
+
+def _env(tmp: Path) -> dict[str, str]:
+    """This environment with numba's and cosim's caches in ``tmp`` (empty until a run fills them)."""
+    return {
+        **os.environ,
+        "NUMBA_CACHE_DIR": str(tmp / "numba"),
+        "COSIM_CACHE_DIR": str(tmp / "cosim"),
+    }
+
+
+def bench_start(tmp: Path) -> dict[str, float]:
+    """The default ``cosim run`` as a new user first runs it (numba's and the truth's caches
+    empty: the kernels compiled, JSBSim flown), then again (both caches warm)."""
+    env = _env(tmp)
+    cold = whole_run(["--out", str(tmp / "cold")], env, tmp)
+    warm = whole_run(["--out", str(tmp / "warm")], env, tmp)
+    return {
+        "cold_run_s": cold["wall_s"],
+        "cold_run_cpu_s": cold["cpu_s"],
+        "warm_run_s": warm["wall_s"],
+        "warm_run_cpu_s": warm["cpu_s"],
+    }
+
+
+def bench_run_memory(tmp: Path, runs: tuple[int, ...] = MEMORY_RUNS) -> dict[str, float]:
+    """Peak resident memory [MiB] of ``cosim run --runs N`` (default scenario, warm caches)."""
+    env = _env(tmp)
+    whole_run(["--out", str(tmp / "warm-up")], env, tmp)
+    out = {}
+    for n in runs:
+        d = tmp / f"runs-{n}"
+        out[str(n)] = whole_run(["--runs", str(n), "--out", str(d)], env, tmp)["rss_mib"]
+        for f in d.iterdir():  # the run's files (GBs at 10,000 runs) go before the next
+            f.unlink()
+    return out
+
+
+# --- where a batch's time goes ---------------------------------------------------------------------
+
+# stage: (file suffix, function) whose cumulative CPU time is the stage's
+_STAGES = {
+    "imu": ("sensors/imu.py", "sample"),
+    "fdi": ("nav/fdi.py", "step"),
+    "fusion": ("nav/fusion.py", "fuse"),
+    "propagate": ("nav/navigator.py", "propagate"),  # strapdown + covariance
+    "covariance": ("nav/navigator.py", "_propagate_covariance"),
+    "update": ("nav/navigator.py", "update"),
+    "fix_monitor": ("cosim/sim.py", "_monitor_fixes"),
+    "alert_limits": ("cosim/sim.py", "at"),
+    "integrity": ("nav/integrity.py", "step"),
+    "record": ("cosim/series.py", "put"),
+    "errors": ("cosim/series.py", "form_series"),
+}
+
+
+def stage_costs(
+    sc: Any, truth: Any, runs: int = STAGE_RUNS, duration_s: float = STAGE_DURATION_S
+) -> dict[str, float]:
+    """CPU time per run·IMU step [ns] of each stage of the loop for ``runs`` runs of ``sc``
+    shortened to ``duration_s`` (a stage's cost per run·step does not depend on the duration):
+    the cumulative CPU time of the stage's function under a profiler (whose overhead is per
+    call, negligible at R = 1000). ``strapdown`` is ``propagate`` less ``covariance``; ``other``
+    the rest of the loop (the heading aid, the GBAS fixes, the per-epoch glue)."""
+    from cosim.sim import simulate
+
+    short = sc.with_updates({"scenario": {"duration_s": duration_s}, "gbas": {"outages": []}})
+    simulate(short.with_updates({"scenario": {"duration_s": 1.0}}), truth, np.arange(runs))
+    prof = cProfile.Profile(time.process_time)
+    prof.runcall(simulate, short, truth, np.arange(runs))
+    stats = pstats.Stats(prof).stats  # type: ignore[attr-defined]
+    steps = runs * round(duration_s * sc.imu.rate_hz)
+    cum: dict[str, float] = dict.fromkeys(_STAGES, 0.0)
+    total = 0.0
+    for (path, _, name), (_, _, _, ct, _) in stats.items():
+        for stage, (suffix, fn) in _STAGES.items():
+            if name == fn and path.endswith(suffix):
+                cum[stage] += ct
+        if name == "simulate" and path.endswith("cosim/sim.py"):
+            total = ct
+    cum["strapdown"] = cum["propagate"] - cum["covariance"]
+    del cum["propagate"]
+    cum["other"] = total - sum(cum.values())
+    cum["total"] = total
+    return {k: v / steps * 1e9 for k, v in cum.items()}
 
 
 def _stage_benches() -> dict[str, Any]:
