@@ -164,19 +164,19 @@ def bench_run_memory(tmp: Path, runs: tuple[int, ...] = MEMORY_RUNS) -> dict[str
 
 # --- where a batch's time goes ---------------------------------------------------------------------
 
-# stage: (file suffix, function) whose cumulative CPU time is the stage's
+# stage: the (file suffix, function) pairs whose cumulative CPU times add up to the stage's
 _STAGES = {
-    "imu": ("sensors/imu.py", "sample"),
-    "fdi": ("nav/fdi.py", "step"),
-    "fusion": ("nav/fusion.py", "fuse"),
-    "propagate": ("nav/navigator.py", "propagate"),  # strapdown + covariance
-    "covariance": ("nav/navigator.py", "_propagate_covariance"),
-    "update": ("nav/navigator.py", "update"),
-    "fix_monitor": ("cosim/sim.py", "_monitor_fixes"),
-    "alert_limits": ("cosim/sim.py", "at"),
-    "integrity": ("nav/integrity.py", "step"),
-    "record": ("cosim/series.py", "put"),
-    "errors": ("cosim/series.py", "form_series"),
+    "imu": [("sensors/imu.py", "sample")],
+    "fdi": [("nav/fdi.py", "step")],
+    "fusion": [("nav/fusion.py", "fuse_sensor"), ("nav/fusion.py", "refer")],  # + lever arms
+    "propagate": [("nav/navigator.py", "propagate")],  # strapdown + covariance
+    "covariance": [("nav/navigator.py", "_propagate_covariance")],
+    "update": [("nav/navigator.py", "update")],
+    "fix_monitor": [("cosim/sim.py", "_monitor_fixes")],
+    "alert_limits": [("cosim/sim.py", "at")],
+    "integrity": [("nav/integrity.py", "step")],
+    "record": [("cosim/series.py", "put")],
+    "errors": [("cosim/series.py", "form_series")],
 }
 
 
@@ -199,8 +199,8 @@ def stage_costs(
     cum: dict[str, float] = dict.fromkeys(_STAGES, 0.0)
     total = 0.0
     for (path, _, name), (_, _, _, ct, _) in stats.items():
-        for stage, (suffix, fn) in _STAGES.items():
-            if name == fn and path.endswith(suffix):
+        for stage, functions in _STAGES.items():
+            if any(name == fn and path.endswith(suffix) for suffix, fn in functions):
                 cum[stage] += ct
         if name == "simulate" and path.endswith("cosim/sim.py"):
             total = ct
