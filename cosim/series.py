@@ -104,7 +104,8 @@ class Series:
     err_vert_m: Array = field(metadata=PER_RUN)  # (R, E) protected point, DO-253 vertical
     err_ant_ned_m: Array = field(metadata=PER_RUN)  # (R, E, 3) the GBAS antenna
     protected_point: str  # "cg" or "antenna"
-    sigma_ned_m: Array = field(metadata=PER_RUN)  # (R, E, 3)
+    sigma_ned_m: Array = field(metadata=PER_RUN)  # (R, E, 3) the CG (Navigator.sigma_ned_m)
+    cov_ant_ned_m2: Array = field(metadata=PER_RUN)  # (R, E, 3, 3) the antenna (H P Hᵀ)
     sigma_heading_rad: Array = field(metadata=PER_RUN)  # (R, E) the navigator's heading σ (√P_ψD)
     gbas_available: NDArray[np.bool_]  # (E,) a fix was available at the last GBAS epoch
     fix_accepted: NDArray[np.bool_] = field(
@@ -199,6 +200,7 @@ class Recorder:
             np.empty((n_runs, E, 3)),
         )
         self.sigma_heading = np.empty((n_runs, E))
+        self.cov_ant = np.empty((n_runs, E, 3, 3))
         self.vpl, self.lpl = np.empty((n_runs, E)), np.empty((n_runs, E))
         self.levels = np.empty((n_runs, E, len(PL_METHODS), 2))
         self.vpl_alert, self.lpl_alert = np.empty((n_runs, E), bool), np.empty((n_runs, E), bool)
@@ -224,6 +226,7 @@ class Recorder:
         self.v[:, e], self.q[:, e] = st.v_n_mps, st.q_nb
         self.sigma[:, e] = stages.nav.sigma_ned_m
         self.sigma_heading[:, e] = stages.nav.sigma_heading_rad
+        self.cov_ant[:, e] = stages.nav.antenna_covariance_ned_m2
         self.vpl[:, e], self.lpl[:, e] = integ.vpl_m, integ.lpl_m
         self.levels[:, e] = integ.levels
         self.vpl_alert[:, e], self.lpl_alert[:, e] = integ.vpl_alert, integ.lpl_alert
@@ -278,6 +281,7 @@ def form_series(
         err_ant_ned_m=err_ant,
         protected_point=point,
         sigma_ned_m=rec.sigma,
+        cov_ant_ned_m2=rec.cov_ant,
         sigma_heading_rad=rec.sigma_heading,
         gbas_available=gbas_avail,
         fix_accepted=rec.accepted,

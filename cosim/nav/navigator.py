@@ -198,6 +198,18 @@ class Navigator:
         return ekf.position_mse_cg(self._P, self.lever_arm_n_m)
 
     @property
+    def antenna_covariance_ned_m2(self) -> Array:
+        """(R, 3, 3) covariance of the GBAS antenna's position error, NED, m²: ``H P Hᵀ`` with
+        the fix's measurement row ``H = [I₃, 0, −[l_n×]]`` (the lever-arm position measurement of
+        Groves 2nd ed. ch. 14), linear in the attitude error. The fixes measure this point."""
+        H = np.zeros((self._P.shape[0], 3, 9))
+        H[:, :, 0:3] = np.eye(3)
+        H[:, :, 6:9] = -geo.skew(self.lever_arm_n_m)
+        P9 = self._P[:, :9, :9]
+        out: Array = H @ P9 @ np.swapaxes(H, 1, 2)
+        return out
+
+    @property
     def sigma_heading_rad(self) -> Array:
         """(R,) one-sigma heading uncertainty (attitude error about the down axis), rad."""
         return np.sqrt(self._P[:, 8, 8])

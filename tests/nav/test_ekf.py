@@ -375,3 +375,60 @@ def test_jacobian_specific_force_drops_its_own_error_and_keeps_manoeuvres():
     turn = np.array([[3.6 * np.cos(1.0), 3.6 * np.sin(1.0), -10.4]])
     got = ekf.jacobian_specific_force(turn, P[:1], gamma[:1], q_a[:1])
     np.testing.assert_allclose(got, turn, rtol=2e-4)
+
+
+def test_cg_position_mse_is_the_second_moment_of_the_turned_lever_arm():
+    # Given the estimate (l̂ and P), draw [δp, ψ_D] from P and form the true CG error
+    # e = y − Δl, y = δp + ψ m (the antenna error the fixes see), Δl = (I − R_D(−ψ)) l̂ =
+    # (1 − cos ψ) l̂ + sin ψ m, m = e_D × l̂. 4·10⁵ draws: an element of the MSE has an sd
+    # ≤ 0.3 % of its trace (at σ_ψ = 60°), the tolerance is 1 % (dropping the E ψ sin ψ term
+    # alone moves it by 9 % of the trace at 2°, by 170-320 % at 15-60°).
+    rng = np.random.default_rng(5)
+    lever = np.array([-0.68, -5.56, 0.0])  # 5.6 m ahead of the CG, heading 263° (RWY 26)
+    m = np.array([-lever[1], lever[0], 0.0])
+    for sigma_psi in (np.radians(2.0), np.radians(15.0), np.radians(60.0)):
+        A = rng.normal(size=(4, 4)) * [0.3, 0.3, 0.3, 0.1]
+        C = A @ A.T
+        d = np.array([1.0, 1.0, 1.0, sigma_psi / np.sqrt(C[3, 3])])
+        C = d[:, None] * C * d[None, :]  # ψ_D of σ_ψ, correlated with δp
+        P = np.zeros((1, 9, 9))
+        idx = [0, 1, 2, 8]
+        P[0][np.ix_(idx, idx)] = C
+        x = rng.multivariate_normal(np.zeros(4), C, size=400_000)
+        psi = x[:, 3]
+        y = x[:, :3] + psi[:, None] * m
+        e = y - (1 - np.cos(psi))[:, None] * lever - np.sin(psi)[:, None] * m
+        mc = e.T @ e / len(e)
+        got = ekf.position_mse_cg(P, lever[None])[0]
+        np.testing.assert_allclose(got, mc, atol=1e-2 * np.trace(mc))
+    # σ → 0: the filter's P_pp
+    P[0, 8, :] = P[0, :, 8] = 0.0
+    P[0, 8, 8] = 1e-14
+    np.testing.assert_allclose(ekf.position_mse_cg(P, lever[None])[0], P[0, :3, :3], atol=1e-12)
+
+
+def test_cg_mse_at_a_fixed_true_heading_keeps_its_trace_but_not_its_axis_split():
+    # Why the CG σ per axis is not a frequentist check (docs/integrity.md, "Consistency"): the
+    # MSE is conditional on the estimated lever arm l̂ = R_D(ψ) l, which the heading error turns.
+    # Over runs with one true heading the trace is right (the problem is rotation invariant),
+    # while the along/cross split is off by O(σ_ψ⁴ |l|²): at σ_ψ = 12° the predicted along-track
+    # MSE of Δl is 1.8x the true one and the cross-track 4 % short (measured in the default
+    # approach: CG RMS err/σ along 0.65-0.77, cross 1.04-1.19 over the last third).
+    rng = np.random.default_rng(6)
+    sigma_psi = np.radians(12.0)
+    lever = np.array([-0.68, -5.56, 0.0])
+    psi = rng.normal(0.0, sigma_psi, 200_000)
+    c, s = np.cos(psi), np.sin(psi)
+    lhat = np.stack([c * lever[0] - s * lever[1], s * lever[0] + c * lever[1], 0 * c], -1)
+    dl = lhat - lever  # (Ĉ − C) l_b at the true heading
+    mhat = np.stack([-lhat[:, 1], lhat[:, 0], 0 * c], -1)
+    P = np.zeros((psi.size, 9, 9))  # GBAS pins the antenna: y = δp + ψ m̂ known, δp = −ψ m̂
+    P[:, 8, 8] = sigma_psi**2
+    P[:, :3, :3] = sigma_psi**2 * mhat[:, :, None] * mhat[:, None, :]
+    P[:, :3, 8] = P[:, 8, :3] = -(sigma_psi**2) * mhat
+    pred = np.diagonal(ekf.position_mse_cg(P, lhat), axis1=1, axis2=2).mean(axis=0)
+    true = np.mean(dl**2, axis=0)
+    assert pred.sum() == pytest.approx(true.sum(), rel=0.01)
+    along, cross = 1, 0  # the course is ≈ west: E is along, N across
+    assert 1.6 < pred[along] / true[along] < 2.0
+    assert 0.94 < pred[cross] / true[cross] < 0.98
