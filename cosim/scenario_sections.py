@@ -12,6 +12,8 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    TypeAdapter,
+    ValidationError,
     field_validator,
     model_validator,
 )
@@ -319,6 +321,50 @@ class CampaignConfiguration(_Section):
         return self
 
 
+class ThreatSweep(_Section):
+    """``[[campaign.threat_sweeps]]``: one GBAS threat of ``[[gbas.threats]]``'s form, its keys
+    beside ``name``, ``parameter`` and ``values`` (:attr:`threat`), with ``parameter`` swept
+    over ``values`` (each value checked as a threat)."""
+
+    model_config = ConfigDict(extra="allow", frozen=True, allow_inf_nan=False)
+
+    name: str
+    parameter: Literal["ramp_mps", "step_m", "bias_m", "gradient_mm_per_km"]
+    values: list[float]
+
+    @property
+    def threat(self) -> dict[str, Any]:
+        """The threat's own keys (without the swept one)."""
+        return dict(self.model_extra or {})
+
+    @field_validator("name")
+    @classmethod
+    def _plain_name(cls, v: str) -> str:
+        return CampaignConfiguration._plain_name(v)
+
+    @field_validator("values")
+    @classmethod
+    def _ascending(cls, v: list[float]) -> list[float]:
+        if not v or min(v) <= 0 or sorted(v) != v or len(set(v)) != len(v):
+            raise ValueError("must be a non-empty, increasing list of values > 0")
+        return v
+
+    @model_validator(mode="after")
+    def _each_value_a_threat(self) -> ThreatSweep:
+        if self.parameter in self.threat:
+            raise ValueError(f"{self.parameter}: the swept key goes in values only")
+        for i, v in enumerate(self.values):
+            try:
+                TypeAdapter(Threat).validate_python({**self.threat, self.parameter: v})
+            except ValidationError as exc:
+                err = exc.errors()[0]
+                where = ".".join(str(x) for x in err["loc"][1:])
+                raise ValueError(
+                    f"values[{i}] = {v:g}: {where + ': ' if where else ''}{err['msg']}"
+                ) from None
+        return self
+
+
 class CampaignConfig(_Section):
     """``[campaign]``: the Monte-Carlo sweep (paper section IV).
 
@@ -350,6 +396,10 @@ class CampaignConfig(_Section):
     bootstrap_samples: int = Field(2000, ge=100, le=100000)  # for the claims' 95 % intervals
     # named scenario changes run beside the baseline (cosim.conventions.COUNTERFACTUALS)
     counterfactuals: list[str] = []
+    # "outages": the paper's sweep above; "threats": each of threat_sweeps against the INS
+    # monitor of the fix, off and on (cosim.study.threats; the outage keys are not used)
+    study: Literal["outages", "threats"] = "outages"
+    threat_sweeps: list[ThreatSweep] = []
 
     @field_validator("counterfactuals")
     @classmethod
@@ -389,6 +439,15 @@ class CampaignConfig(_Section):
         names = [c.name for c in self.configurations]
         if not names or len(set(names)) != len(names):
             raise ValueError(f"configurations need distinct names, got {names}")
+        if (self.study == "threats") != bool(self.threat_sweeps):
+            raise ValueError(
+                "study = 'threats' needs [[campaign.threat_sweeps]]"
+                if self.study == "threats"
+                else "threat_sweeps are flown with study = 'threats'"
+            )
+        sweeps = [s.name for s in self.threat_sweeps]
+        if len(set(sweeps)) != len(sweeps):
+            raise ValueError(f"threat_sweeps need distinct names, got {sweeps}")
         return self
 
 

@@ -305,6 +305,11 @@ def run_campaign(
 
     t0 = time.perf_counter()
     check_executor(executor, scheduler)
+    if sc.campaign.study == "threats":  # GBAS threats against the INS monitor
+        from cosim.study.threats import run_threat_campaign
+
+        where = {"executor": executor, "scheduler": scheduler, "workers": workers}
+        return run_threat_campaign(sc, out_dir, where, resume, force, progress, report)
     d = CampaignDir(Path(out_dir))
     cells, tasks, digest = plan_cells(sc), plan_tasks(sc), scenario_hash(sc)
     claim_directory(d, sc, digest, resume, force)
@@ -343,6 +348,10 @@ def run_campaign(
 
 def format_summary(summary: dict[str, Any], out_dir: Path) -> str:
     """The human summary of a campaign: one line per cell, the factors, the claims."""
+    if summary.get("study") == "threats":
+        from cosim.study.threats import format_threat_summary
+
+        return format_threat_summary(summary, out_dir)
     lines = [
         f"campaign {summary['scenario']}: {summary['runs']} runs per cell, "
         f"{len(summary['cells'])} cells, {summary.get('wall_s', 0.0):.1f} s → {out_dir}"

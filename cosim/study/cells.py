@@ -36,6 +36,7 @@ class CellKind(StrEnum):
 
     SWEEP = "sweep"  # one outage duration of the sweep (Fig. 4–7)
     FREE_INERTIAL = "free-inertial"  # one long outage: the INS alone (Fig. 3)
+    THREAT = "threat"  # one GBAS threat against the INS monitor (cosim.study.threats)
 
 
 @dataclass(frozen=True)

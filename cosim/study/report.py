@@ -293,6 +293,10 @@ def build_campaign_report(directory: Path) -> Path:
     """Draw a campaign's figures and write its ``report/report.html``; returns the HTML path."""
     d = Path(directory)
     summary = json.loads((d / "summary.json").read_text(encoding="utf-8"))
+    if summary.get("study") == "threats":  # GBAS threats against the INS monitor
+        from cosim.study.threat_report import threat_report
+
+        return threat_report(d)
     figs = campaign_figures(d)
     df = read_table(d / "campaign.parquet")
     intro = (
