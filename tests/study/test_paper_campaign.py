@@ -18,11 +18,11 @@ from types import SimpleNamespace
 import pytest
 
 import cosim
-from cosim.study.campaign import run_campaign
+from cosim.study.campaign import read_campaign, run_campaign
 
 RUNS = 10
 PAPER = Path(__file__).parents[2] / "scenarios" / "edve-rwy26-paper.toml"
-COUNTERFACTUALS = ["stationary-sigma-b1", "perfect-gbas"]
+COUNTERFACTUALS = ["stationary-sigma-b1", "heading-aid"]
 
 
 @pytest.fixture(scope="module")
@@ -105,3 +105,20 @@ def test_every_claim_has_its_explanation_row_with_measured_values_and_intervals(
     # the summary on disk is what the run returned
     on_disk = json.loads((paper.out / "summary.json").read_text())
     assert on_disk["explanations"] == s["explanations"]
+
+
+@pytest.mark.slow
+def test_the_report_shows_the_heading_sigma_and_lateral_pl_with_and_without_the_aid(paper):
+    assert "Heading σ and lateral PL with and without the heading aid" in paper.html
+    df = read_campaign(paper.out)["campaign"]
+    g = df.groupby("variant")[["sigma_heading_max_deg", "lpl_mean_m"]].mean()
+    # the AHRS heading (2° at 1 Hz) holds σ_ψ below 1° (stress set: 0.6-0.8°); without it the
+    # heading drifts on the gyro bias, and the CG's LPL carries the larger lever-arm term
+    # (measured, K = 3 / K = 1: σ_ψ max 0.66 / 0.80° with the aid, 8.4 / 14.0° without; mean
+    # LPL 3.8 / 4.0 m against 5.7 / 7.1 m)
+    assert g.loc["heading-aid", "sigma_heading_max_deg"] < 1.0
+    assert (
+        g.loc["baseline", "sigma_heading_max_deg"]
+        > 3.0 * g.loc["heading-aid", "sigma_heading_max_deg"]
+    )
+    assert g.loc["heading-aid", "lpl_mean_m"] < g.loc["baseline", "lpl_mean_m"]
