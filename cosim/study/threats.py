@@ -207,7 +207,9 @@ def _crossing(values: Array, curve: Array, need: float) -> float | None:
     return float(math.exp(x0 + (need - f0) / (f1 - f0) * (x1 - x0)))
 
 
-def smallest_detected(cells: Sequence[dict[str, Any]], need: float = DETECT_FRACTION) -> dict:
+def smallest_detected(
+    cells: Sequence[dict[str, Any]], need: float = DETECT_FRACTION
+) -> dict[str, Any]:
     """The smallest swept value the monitor detects in time in ``need`` of the runs, from the
     monitor-on cells of one configuration and sweep (ascending values); its 95 % interval from
     the Clopper–Pearson bounds' crossings (``None``: beyond the swept range)."""
@@ -227,10 +229,11 @@ def summarize_threat_campaign(sc: Scenario, df: pd.DataFrame) -> dict[str, Any]:
     """``summary.json`` of a threat campaign: per cell, the smallest fault detected in time per
     configuration and sweep, the HMI runs with and without the monitor, the claims beyond the
     paper."""
-    cells = {}
-    for cell in plan_threat_cells(sc):
-        g = df[_ids(df) == cell.cell_id]
-        cells[cell.cell_id] = threat_cell_summary(g)
+    groups = df.groupby(list(THREAT_KEYS), sort=False)
+    cells = {
+        cell.cell_id: threat_cell_summary(groups.get_group(tuple(cell.keys().values())))
+        for cell in plan_threat_cells(sc)
+    }
     smallest: dict[str, dict[str, Any]] = {}
     hmi: dict[str, dict[str, Any]] = {}
     for conf in sc.campaign.configurations:
@@ -270,11 +273,6 @@ def _pooled(cells: Sequence[dict[str, Any]]) -> dict[str, Any]:
     k = sum(c["hmi_runs"]["k"] for c in cells)
     n = sum(c["hmi_runs"]["n"] for c in cells)
     return {"k": k, "n": n, "rate": k / n if n else None, "ci95": list(clopper_pearson(k, n))}
-
-
-def _ids(df: pd.DataFrame) -> pd.Series:
-    on = np.where(df["monitor"].astype(bool), "monitor", "no-monitor")
-    return df["configuration"] + "." + df["sweep"] + "-" + df["value"].map("{:g}".format) + "." + on
 
 
 def _claim(claim: str, measured: Any, ci95: Any, unit: str, agrees: bool) -> dict[str, Any]:
