@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from cosim import geo
 from cosim.errors import CosimError
@@ -398,8 +398,11 @@ def innovation_covariance(P: Array, l_n: Array, Rm: Array) -> Array:
 
 
 def chi2_gate(probability: float, dof: int) -> float:
-    """Innovation gate: the ``probability`` quantile of χ²(dof); reject when ``nis`` exceeds it."""
-    return float(chi2.ppf(probability, dof))
+    """Innovation gate: the ``probability`` quantile of χ²(dof); reject when ``nis`` exceeds it.
+
+    ``2 P⁻¹(dof/2, p)`` (the regularized lower incomplete gamma function inverted), as
+    ``scipy.stats.chi2.ppf`` computes it, without importing scipy.stats (~0.5 s per process)."""
+    return float(2.0 * gammaincinv(dof / 2.0, probability))
 
 
 # --- divergence guard ------------------------------------------------------------------------

@@ -48,7 +48,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.stats import chi2, norm
+from scipy.special import chdtri, ndtri
 
 from cosim.approach import Fas
 
@@ -79,9 +79,9 @@ def approach_directions(course_rad: float, gpa_rad: float) -> tuple[Array, Array
 def threshold_for(test: FixTest, p_false_alarm: float) -> float:
     """The threshold of one test at ``p_false_alarm``: ``|z|`` for the axis tests, NIS for χ²."""
     if test is FixTest.CHI2:
-        return float(chi2.isf(p_false_alarm, 3))
+        return float(chdtri(3, p_false_alarm))  # χ²₃ survival inverted (chi2.isf)
     per_axis = p_false_alarm if test is FixTest.VERTICAL else p_false_alarm / 2.0
-    return float(norm.isf(per_axis / 2.0))  # two-sided
+    return float(-ndtri(per_axis / 2.0))  # two-sided (norm.isf)
 
 
 def axis_statistic(nu_ned_m: ArrayLike, S_ned_m2: ArrayLike, a_n: ArrayLike) -> Array:
@@ -138,7 +138,7 @@ class FixMonitorParams:
     def window_threshold(self) -> float:
         """Of the window test: as the per-fix one on ``Σz/√N``; ``χ²₃ₙ`` for ``Σ NIS``."""
         if self.test is FixTest.CHI2:
-            return float(chi2.isf(self.p_false_alarm, 3 * self.window_epochs))
+            return float(chdtri(3 * self.window_epochs, self.p_false_alarm))
         return self.threshold
 
 
