@@ -78,6 +78,8 @@ class _TelemetryHook:
         if mon is not None and j >= 0 and stages.fix_state is not None:
             self._fix_ratio = float(stages.fix_state.ratio[r])
         roll, pitch, yaw = (float(a[r]) for a in geo.quat_to_euler(st.q_nb))
+        sigma = stages.sigma_ned_m
+        assert sigma is not None  # formed before the hook is called
         if samples is None:
             k = stages.imu.count
             acc, gyr = np.zeros((k, 3)), np.zeros((k, 3))
@@ -97,7 +99,7 @@ class _TelemetryHook:
             pitch_rad=pitch,
             yaw_rad=yaw,
             w_b_radps=gyr.mean(axis=0),
-            sigma_ned_m=nav.sigma_ned_m[r],
+            sigma_ned_m=sigma[r],
             gbas_available=available,
             gbas_lat_rad=float(self._fix[0]),
             gbas_lon_rad=float(self._fix[1]),

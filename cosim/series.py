@@ -224,7 +224,7 @@ class Recorder:
         st = stages.nav.state
         self.lat[:, e], self.lon[:, e], self.h[:, e] = st.lat_rad, st.lon_rad, st.h_m
         self.v[:, e], self.q[:, e] = st.v_n_mps, st.q_nb
-        self.sigma[:, e] = stages.nav.sigma_ned_m
+        self.sigma[:, e] = stages.sigma_ned_m
         self.sigma_heading[:, e] = stages.nav.sigma_heading_rad
         self.cov_ant[:, e] = stages.nav.antenna_covariance_ned_m2
         self.vpl[:, e], self.lpl[:, e] = integ.vpl_m, integ.lpl_m

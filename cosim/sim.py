@@ -75,6 +75,7 @@ class Stages:
     fix_monitor: FixMonitor | None = None  # the INS monitor of the GBAS fix
     fix_state: MonitorEpoch | None = None  # its latest output
     fdi_state: FdiState | None = None  # the FDI's latest output
+    sigma_ned_m: Array | None = None  # (R, 3) the CG position σ of this epoch, formed once
 
 
 def sense_and_propagate(
@@ -301,6 +302,7 @@ def simulate(
             val,
             lal,
         )
+        stages.sigma_ned_m = stages.nav.sigma_ned_m  # the recorder and telemetry read it
         rec.put(e, stages, integ, val, lal)
         if on_epoch is not None:
             on_epoch(e, t, stages, samples, integ, fixes, j if e % clock.gbas_every == 0 else -1)
