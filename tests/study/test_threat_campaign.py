@@ -50,6 +50,17 @@ def test_the_cells_are_configurations_by_values_by_monitor(reduced):
     assert manifest["status"] == "complete" and manifest["cells"] == [c.cell_id for c in cells]
 
 
+def test_resume_keeps_every_finished_chunk_and_gives_the_same_summary(reduced):
+    sc, out, result = reduced
+    parts = sorted((out / "parts").glob("*/*.runs.parquet"))
+    assert len(parts) == len(plan_threat_cells(sc))  # one chunk of 10 runs per cell
+    stamps = [p.stat().st_mtime_ns for p in parts]
+    again = cosim.campaign(sc, out=out, resume=True, progress=False)
+    assert [p.stat().st_mtime_ns for p in parts] == stamps  # nothing simulated again
+    assert again.summary["cells"] == result.summary["cells"]
+    assert again.summary["claims"] == result.summary["claims"]
+
+
 def test_a_fast_ramp_is_caught_and_a_slow_one_is_not(reduced):
     # 1 m/s on the highest satellite: the fix passes the VAL 32 s after the onset. With the
     # monitor every run detects it 0.5 s after the onset, long before, and no epoch is HMI;
