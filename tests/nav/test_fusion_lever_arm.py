@@ -107,15 +107,29 @@ def _fdi_ratios(sc: cosim.Scenario, spacing_s: float = 12.0, end_s: float = 280.
     return np.stack(ratios[1:], axis=1)  # the first block's baseline is still short
 
 
-@pytest.mark.parametrize("lever_arm", ["full", "centripetal"])
-def test_the_fdi_false_alarm_rate_on_the_referred_signals(lever_arm: str) -> None:
+_SIGNAL_TERMS = {  # 1000 ppm scale factor, 1 mrad misalignment: Σ per run (fdi._projectors)
+    f"imu.{s}.{k}": v
+    for s in ("gyro", "accel")
+    for k, v in (("scale_factor_sigma_ppm", 1000.0), ("misalignment_sigma_mrad", 1.0))
+}
+
+
+@pytest.mark.parametrize(
+    "lever_arm, errors",
+    [("full", {}), ("full", _SIGNAL_TERMS), ("centripetal", {})],
+    ids=["full", "full-signal-terms", "centripetal"],
+)
+def test_the_fdi_false_alarm_rate_on_the_referred_signals(
+    lever_arm: str, errors: dict[str, float]
+) -> None:
     # P_FA = 1e-2 per test (gyro or accel) so the alarms are countable: 100 runs x 22
     # independent tests, expected 22 alarms; the band [9, 38] is the binomial's central 99.8 %.
-    # Measured: 24 alarms. The referral's ω̇ × r term carries the fused gyros' rate noise
-    # (7e-3 rad/s² on the 1 s window) times the IMUs' separations into the accelerometer test;
-    # its covariance is in the test's Σ (left out: 90 alarms). Without ω̇ × r (centripetal
-    # only) the turbulence's angular acceleration is left in the parity: 1527 alarms.
-    sc = _scenario("e-e-bay", lever_arm, **{"fusion.fdi_p_false_alarm": 1e-2})
+    # Measured: 24 alarms (22 with scale-factor and misalignment errors, whose Σ is formed per
+    # run). The referral's ω̇ × r term carries the fused gyros' rate noise (7e-3 rad/s² on the
+    # 1 s window) times the IMUs' separations into the accelerometer test; its covariance is in
+    # the test's Σ (left out: 90 alarms). Without ω̇ × r (centripetal only) the turbulence's
+    # angular acceleration is left in the parity: 1527 alarms.
+    sc = _scenario("e-e-bay", lever_arm, **{"fusion.fdi_p_false_alarm": 1e-2, **errors})
     ratios = _fdi_ratios(sc)
     n, alarms = ratios.size, int((ratios > 1.0).sum())
     lo, hi = binom.ppf(0.001, n, 1e-2), binom.isf(0.001, n, 1e-2)
