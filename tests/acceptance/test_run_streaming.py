@@ -64,6 +64,10 @@ def _peak_mib(sc, runs, per_chunk, out):
 
 def test_memory_of_a_run_is_one_chunks_whatever_the_runs(short, tmp_path):
     sc = short.with_updates({"scenario": {"duration_s": 10.0}, "gbas": {"outages": []}})
+    # a first run outside the measurement: the first run of a process allocates once what every
+    # later run reuses (caches, compiled kernels' buffers; 9 MiB measured when this test ran first
+    # in its worker), which would be charged to `small` alone
+    run_scenario(sc, 4, tmp_path / "warm", per_chunk=4)
     small = _peak_mib(sc, 4, 4, tmp_path / "a")
     streamed = _peak_mib(sc, 16, 4, tmp_path / "b")  # four chunks of the same size
     one_batch = _peak_mib(sc, 16, 16, tmp_path / "c")
