@@ -175,8 +175,10 @@ _STAGES = {
     "fix_monitor": [("cosim/sim.py", "_monitor_fixes")],
     "alert_limits": [("cosim/sim.py", "at")],
     "integrity": [("nav/integrity.py", "step")],
-    "record": [("cosim/series.py", "put")],
+    "record": [("cosim/series.py", "put"), ("nav/navigator.py", "sigma_ned_m")],
     "errors": [("cosim/series.py", "form_series")],
+    # once per run, not per step: amortized over the profiled duration
+    "setup": [("cosim/sim.py", "_make_stages"), ("cosim/sim.py", "gbas_fixes")],
 }
 
 
@@ -187,7 +189,8 @@ def stage_costs(
     shortened to ``duration_s`` (a stage's cost per run·step does not depend on the duration):
     the cumulative CPU time of the stage's function under a profiler (whose overhead is per
     call, negligible at R = 1000). ``strapdown`` is ``propagate`` less ``covariance``; ``other``
-    the rest of the loop (the heading aid, the GBAS fixes, the per-epoch glue)."""
+    the rest of the loop (the truth blocks, the heading aid, the per-epoch glue); ``setup`` (the
+    stages and the GBAS fixes of each run) is per run, amortized over ``duration_s``."""
     from cosim.sim import simulate
 
     short = sc.with_updates({"scenario": {"duration_s": duration_s}, "gbas": {"outages": []}})
