@@ -195,7 +195,9 @@ class Navigator:
         """(R, 3, 3) mean square CG position error the filter implies, with the heading error's
         true (not small-angle) effect on the lever arm to the antenna the fixes measure
         (:func:`cosim.nav.ekf.position_mse_cg`); ``P_pp`` while the heading is well known."""
-        return ekf.position_mse_cg(self._P, self.lever_arm_n_m)
+        out = np.empty((self._P.shape[0], 3, 3))  # the kernel of ekf.position_mse_cg
+        update_kernels.position_mse_cg_kernel(self._P, self.lever_arm_n_m, out)
+        return out
 
     @property
     def antenna_covariance_ned_m2(self) -> Array:

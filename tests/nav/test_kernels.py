@@ -68,3 +68,24 @@ def test_numba_dependencies_are_declared_with_current_digests(module):
     assert set(declared) == compiled_in(module), module
     current = {dep: kernel_digest(dep) for dep in declared}
     assert declared == current, f"{module}: set NUMBA_DEPENDS = {current}"
+
+
+def test_position_mse_kernel_is_ekf_position_mse_cg():
+    from cosim.nav import ekf
+    from cosim.nav._kernels.navigator import position_mse_cg_kernel
+
+    rng = np.random.default_rng(11)
+    n_runs = 50
+    A = rng.normal(size=(n_runs, 18, 18))
+    P = A @ np.swapaxes(A, 1, 2) * 0.1  # positive definite covariances
+    P[:, 8, 8] *= np.logspace(-16, 0, n_runs)  # heading σ from 1e-8 to ~1 rad (both regimes)
+    P[0, 8, :] = P[0, :, 8] = 0.0  # and one with no heading variance at all
+    lever = rng.normal(0.0, 20.0, (n_runs, 3))
+    out = np.empty((n_runs, 3, 3))
+    position_mse_cg_kernel(P, lever, out)
+    want = ekf.position_mse_cg(P, lever)
+    # the same operations in the same order; numpy's exp may differ from libm's by an ulp
+    np.testing.assert_allclose(out, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+    one = np.empty((1, 3, 3))
+    position_mse_cg_kernel(P[7:8], lever[7:8], one)
+    assert np.array_equal(one[0], out[7])  # run by run: the same alone as in the batch

@@ -1,4 +1,5 @@
-"""The measurement-update kernels of ``cosim.nav.navigator``: innovation and closed-loop feedback.
+"""The measurement-update kernels of ``cosim.nav.navigator``: innovation and closed-loop feedback,
+and the CG position's mean square error its σ is reported from.
 
 ``innovation`` forms the GBAS position innovation of the antenna, ``feedback`` applies the
 accepted corrections to the strapdown and the bias and fix-error estimates (Groves 2nd ed.
@@ -11,6 +12,7 @@ from __future__ import annotations
 import math
 
 import numba
+import numpy as np
 
 from cosim.nav._kernels.ekf import antenna_reset_run
 from cosim.nav._kernels.scalar import (
@@ -76,3 +78,35 @@ def feedback(x, accepted, lat, lon, h, v, q, b_a, b_g, e, P, lever_b):  # noqa: 
         q[r, 0], q[r, 1], q[r, 2], q[r, 3] = quat_normalize(q0, q1, q2, q3)
         m0, m1, m2 = quat_rotate(q[r, 0], q[r, 1], q[r, 2], q[r, 3], b0, b1, b2)
         antenna_reset_run(P[r], m0 - l0, m1 - l1, m2 - l2)
+
+
+@numba.njit(cache=True)
+def position_mse_cg_kernel(P, lever, out):  # noqa: ANN001, ANN201
+    """``ekf.position_mse_cg`` into ``out (R, 3, 3)``: the CG position's mean square error with
+    the heading error's true effect on the lever arm, from ``P (R, n, n)`` (n ≥ 9) and the
+    estimated lever arm ``lever (R, 3)`` (NED). The same operations in the same order as the
+    numpy function, run by run (batch invariance)."""
+    m = np.zeros(3)
+    lh = np.zeros(3)
+    p8 = np.zeros(3)
+    beta = np.zeros(3)
+    for r in range(P.shape[0]):
+        lh[0], lh[1] = lever[r, 0], lever[r, 1]  # the horizontal lever arm, m = e_D × l_h
+        m[0], m[1] = -lever[r, 1], lever[r, 0]
+        var = P[r, 8, 8]
+        sd = math.sqrt(max(var, 0.0))
+        v = sd * sd
+        c1, c2 = math.exp(-0.5 * v), math.exp(-2.0 * v)
+        a_u, a_s, a_ps = 1.0 - 2.0 * c1 + 0.5 * (1.0 + c2), 0.5 * (1.0 - c2), v * c1
+        for i in range(3):
+            p8[i] = P[r, i, 8]
+            beta[i] = (p8[i] + var * m[i]) / var if var > 0.0 else 0.0
+        for i in range(3):
+            for j in range(3):
+                sy = P[r, i, j] + p8[i] * m[j] + m[i] * p8[j] + var * m[i] * m[j]
+                out[r, i, j] = (
+                    sy
+                    + a_u * lh[i] * lh[j]
+                    + a_s * m[i] * m[j]
+                    - a_ps * (beta[i] * m[j] + beta[j] * m[i])
+                )
