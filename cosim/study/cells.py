@@ -25,7 +25,8 @@ from numpy.typing import NDArray
 
 from cosim.conventions import BASELINE, COUNTERFACTUALS
 from cosim.errors import InputError
-from cosim.scenario import Scenario, scenario_to_toml
+from cosim.scenario import Outage, Scenario, scenario_to_toml
+from cosim.sensors.threats import start_time_s
 
 # the key columns of a cell
 CELL_KEYS = ("variant", "configuration", "imu_count", "kind", "outage_s")
@@ -206,12 +207,19 @@ def plan_cells(sc: Scenario) -> list[Cell]:
     return cells
 
 
-def cell_scenario(sc: Scenario, cell: Cell) -> Scenario:
+def cell_scenario(sc: Scenario, cell: Cell, truth: Any = None) -> Scenario:
     """The scenario of one cell: its variant's changes, then ``[imu] count, mounting`` and
-    ``[gbas] outages`` replaced."""
+    ``[gbas] outages`` replaced, and only the ``[[imu.faults]]`` on IMUs the cell has.
+
+    The sweep cells' outages must end within the flight; a free-inertial outage that would not
+    starts earlier, so that it ends with the flight (:func:`fitted_starts`). With ``truth`` (the
+    flight, ``cosim.sim.prepare_truth``) starts by height or distance are checked too.
+    """
     sc = variant_scenario(sc, cell.variant)
     euler = [list(r) for r in cell.mounting_euler_deg] if cell.mounting_euler_deg else None
-    outages = [{**start, "duration_s": cell.outage_s} for start in outage_starts(sc)]
+    starts = fitted_starts(sc, cell, truth)
+    outages = [{**start, "duration_s": cell.outage_s} for start in starts]
+    faults = [f.model_dump() for f in sc.imu.faults if f.imu < cell.imu_count]
     try:
         return sc.with_updates(
             {
@@ -219,6 +227,7 @@ def cell_scenario(sc: Scenario, cell: Cell) -> Scenario:
                     "count": cell.imu_count,
                     "mounting": cell.mounting,
                     "mounting_euler_deg": euler,
+                    "faults": faults,
                 },
                 "gbas": {"outages": outages},
             }
@@ -227,19 +236,90 @@ def cell_scenario(sc: Scenario, cell: Cell) -> Scenario:
         raise InputError(f"campaign cell {cell.cell_id}: {exc}") from None
 
 
+def _start_s(sc: Scenario, start: dict[str, float], truth: Any) -> float | None:
+    """When an outage given by ``start`` begins [s]; None for a height or distance without the
+    flight to find it on."""
+    if "start_s" in start:
+        return start["start_s"]
+    if truth is None:
+        return None
+    spec = Outage(**start, duration_s=1.0)
+    where = f"campaign (outage start {', '.join(f'{k} = {v:g}' for k, v in start.items())})"
+    return start_time_s(spec, where, truth.t_s, truth.dist_to_ltp_m, truth.h_above_ltp_m)
+
+
+def fitted_starts(sc: Scenario, cell: Cell, truth: Any = None) -> list[dict[str, float]]:
+    """The outage starts of ``cell``, each checked to end within ``scenario.duration_s``.
+
+    A sweep cell that runs past the end is refused; the one outage of a free-inertial cell
+    (paper Fig. 3: the INS alone, wherever it is) is moved to end with the flight.
+
+    Raises
+    ------
+    InputError : a sweep outage past the end, or a free-inertial outage that cannot fit.
+    """
+    starts, end_s = outage_starts(sc), sc.scenario.duration_s
+    late = [
+        (s, t)
+        for s in starts
+        if (t := _start_s(sc, s, truth)) is not None and t + cell.outage_s > end_s
+    ]
+    if not late:
+        return starts
+    (start, t0), *_ = late
+    what = (
+        f"campaign cell {cell.cell_id}: the {cell.outage_s:g} s outage from {t0:g} s ends after "
+        f"scenario.duration_s = {end_s:g} s"
+    )
+    if cell.kind is CellKind.SWEEP:
+        raise InputError(
+            f"{what}; give campaign.outage_durations_s ≤ {end_s - t0:g} s or an earlier start"
+        )
+    if len(starts) > 1 or cell.outage_s > end_s:
+        raise InputError(
+            f"{what}; give campaign.free_inertial_s ≤ {end_s - t0:g} s (or 0: no such cell)"
+        )
+    return [{"start_s": end_s - cell.outage_s}]
+
+
+def plan_notes(sc: Scenario, tasks: list[ChunkTask]) -> list[str]:
+    """What the cells change beyond their IMUs and outages, one line each (for the summary and
+    the report): IMU faults left out of a configuration without that IMU, a free-inertial
+    outage moved to fit the flight."""
+    notes: dict[tuple[str, str], str] = {}
+    planned = outage_starts(sc)[0].get("start_s")
+    for task in tasks:
+        cell, csc = task.cell, task.scenario
+        dropped = sorted({f.imu for f in sc.imu.faults} - {f.imu for f in csc.imu.faults})
+        if dropped:
+            notes[("faults", cell.configuration)] = (
+                f"configuration {cell.configuration} flies without the [[imu.faults]] on IMU "
+                f"{', '.join(map(str, dropped))}: it has IMU(s) 0..{cell.imu_count - 1} only"
+            )
+        flown = csc.gbas.outages[0].start_s
+        if cell.kind is CellKind.FREE_INERTIAL and flown != planned:
+            notes[("free-inertial", "")] = (
+                f"free-inertial cells: the {cell.outage_s:g} s outage starts at {flown:g} s, "
+                f"to end with the {sc.scenario.duration_s:g} s flight (from the campaign's "
+                "outage start it would run past the end)"
+            )
+    return list(notes.values())
+
+
 def chunk_runs(n_runs: int, per_chunk: int) -> list[NDArray[np.int64]]:
     """Runs ``0 … n_runs − 1`` in consecutive chunks of ``per_chunk`` (the last one shorter)."""
     runs = np.arange(n_runs, dtype=np.int64)
     return [runs[i : i + per_chunk] for i in range(0, n_runs, per_chunk)]
 
 
-def plan_tasks(sc: Scenario) -> list[ChunkTask]:
-    """Every chunk of every cell, cell by cell (cell scenarios validated here, up front)."""
+def plan_tasks(sc: Scenario, truth: Any = None) -> list[ChunkTask]:
+    """Every chunk of every cell, cell by cell (cell scenarios validated here, up front; with
+    ``truth``, the outages by height or distance checked on the flight)."""
     for v in variants(sc):
         variant_scenario(sc, v)  # a counterfactual that changes nothing is refused before any run
     tasks = []
     for cell in plan_cells(sc):
-        cell_sc = cell_scenario(sc, cell)
+        cell_sc = cell_scenario(sc, cell, truth)
         for runs in chunk_runs(sc.campaign.runs, sc.campaign.chunk_runs):
             tasks.append(ChunkTask(cell, cell_sc, runs))
     return tasks

@@ -254,12 +254,18 @@ def with_keys(df: pd.DataFrame, task: ChunkTask) -> pd.DataFrame:
 
 
 def compute_chunk(task: ChunkTask, truth: Any) -> ChunkResult:
-    """Simulate the chunk's runs (``cosim.sim.simulate``) and reduce them."""
+    """Simulate the chunk's runs and reduce them: open loop one batch over the shared flight
+    (``cosim.sim.simulate``), closed loop one JSBSim per run flown on its own navigator
+    (``cosim.sim.simulate_closed_loop``, as ``cosim run`` does)."""
     from cosim.metrics import run_statistics
-    from cosim.sim import simulate
+    from cosim.sim import Series, simulate, simulate_closed_loop
 
     t0 = time.perf_counter()
-    series, _ = simulate(task.scenario, truth, task.runs)
+    sc = task.scenario
+    if sc.aircraft.guidance == "truth":
+        series, _ = simulate(sc, truth, task.runs)
+    else:
+        series = Series.concat([simulate_closed_loop(sc, truth, int(r))[0] for r in task.runs])
     stats = run_statistics(series)
     coast = coast_statistics(series)
     extra = [c for c in coast.columns if c not in stats.columns or c == "run"]

@@ -52,9 +52,20 @@ def test_outage_start_from_the_campaign_and_bad_starts(env):
     ] == [10.0, 25.0]
     with pytest.raises(InputError, match="at most one of"):
         sc.with_updates({"campaign": {"outage_start_s": 5.0, "outage_at_height_m": 300.0}})
-    too_long = sc.with_updates({"campaign": {"free_inertial_s": 30.0}})  # 20 + 30 s > 40 s
-    with pytest.raises(InputError, match="campaign cell single.free-inertial-30s"):
-        cells.plan_tasks(too_long)
+    # a free-inertial outage that would run past the flight ends with it (20 + 30 s > 40 s) …
+    late = sc.with_updates({"campaign": {"free_inertial_s": 30.0}})
+    tasks = cells.plan_tasks(late)
+    fi = [t.scenario.gbas.outages for t in tasks if t.cell.kind is cells.CellKind.FREE_INERTIAL]
+    assert {(o.start_s, o.duration_s) for (o,) in fi} == {(10.0, 30.0)}
+    assert cells.plan_notes(late, tasks) == [
+        "free-inertial cells: the 30 s outage starts at 10 s, to end with the 40 s flight "
+        "(from the campaign's outage start it would run past the end)"
+    ]
+    # … but a sweep outage past the end, or a free-inertial one longer than the flight, is refused
+    with pytest.raises(InputError, match="single.sweep-25s: the 25 s outage from 20 s ends after"):
+        cells.plan_tasks(sc.with_updates({"campaign": {"outage_durations_s": [25.0]}}))
+    with pytest.raises(InputError, match=r"free_inertial_s ≤ 20 s \(or 0"):
+        cells.plan_tasks(sc.with_updates({"campaign": {"free_inertial_s": 45.0}}))
     with pytest.raises(InputError, match="no outage start"):
         cells.outage_starts(sc.with_updates({"gbas": {"outages": []}}))
 
