@@ -11,6 +11,7 @@ functions, so ``import cosim`` costs only this file.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -236,23 +237,23 @@ def run(
     InputError : a bad scenario, option or output directory (nothing already there is lost).
     """
     from cosim.flight import truth_to_table
-    from cosim.runner import check_run_dir, run_scenario
+    from cosim.runner import check_telemetry_run, run_directory, run_scenario
 
     sc = load_scenario(scenario)
     if seed is not None:
         sc = with_overrides(sc, {"scenario.seed": seed})
+    check_telemetry_run(sc, runs, telemetry_run)
     out_dir = None if out is None else Path(out)
-    if out_dir is not None:
-        check_run_dir(out_dir)
-    r = run_scenario(
-        sc,
-        runs,
-        out_dir,
-        mavlink=mavlink,
-        speed=speed,
-        telemetry_run=telemetry_run,
-        progress=progress,
-    )
+    with contextlib.nullcontext() if out_dir is None else run_directory(out_dir):
+        r = run_scenario(
+            sc,
+            runs,
+            out_dir,
+            mavlink=mavlink,
+            speed=speed,
+            telemetry_run=telemetry_run,
+            progress=progress,
+        )
     return RunResult(sc, r.summary, truth_to_table(r.truth), r.gbas, r.nav, r.stats, out_dir)
 
 
@@ -351,14 +352,23 @@ def campaign(
     -------
     CampaignResult : the cell table, the claims, the figures of the report.
     """
-    from cosim.io import default_run_dir
+    from cosim.errors import InputError
+    from cosim.io import default_run_dir, make_dirs
     from cosim.study.campaign import run_campaign, sigterm_as_interrupt
     from cosim.study.cells import campaign_base
 
+    if resume and out is None:
+        raise InputError("--resume needs --out DIR: the directory of the campaign to resume")
     sc = campaign_base(load_scenario(scenario), runs, chunk_runs)
     d = Path(out) if out is not None else default_run_dir(f"{sc.scenario.name}-campaign")
-    with sigterm_as_interrupt():
-        summary = run_campaign(sc, d, executor, scheduler, workers, resume, force, progress)
+    created = out is None or not d.exists()
+    make_dirs(d, "--out")
+    try:
+        with sigterm_as_interrupt():
+            summary = run_campaign(sc, d, executor, scheduler, workers, resume, force, progress)
+    finally:
+        if created and d.is_dir() and not any(d.iterdir()):
+            d.rmdir()  # refused before it wrote anything: no empty directory left
     return CampaignResult.from_directory(d, {**summary, "out_dir": str(d)})
 
 

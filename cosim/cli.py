@@ -8,6 +8,7 @@ so), 2 bad input (scenario, file, option) with one clear message and never a tra
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -57,18 +58,23 @@ _positive_int, _non_negative_int = _int_at_least(1), _int_at_least(0)
 def _cmd_run(a: argparse.Namespace) -> int:
     import cosim
     from cosim.io import default_run_dir
+    from cosim.study.campaign import sigterm_as_interrupt
 
+    paced = "--realtime" if a.realtime else "--speed" if a.speed is not None else None
+    if paced and a.mavlink is None:
+        raise InputError(f"{paced} paces the live MAVLink stream: give --mavlink URL too")
     sc = cosim.load_scenario(a.scenario)
-    result = cosim.run(
-        sc,
-        runs=a.runs,
-        seed=a.seed,
-        out=a.out or default_run_dir(sc.scenario.name),
-        progress=not (a.json or a.no_progress),
-        mavlink=a.mavlink,
-        speed=1.0 if a.realtime else a.speed,
-        telemetry_run=a.telemetry_run,
-    )
+    with sigterm_as_interrupt():  # a run stopped by SIGTERM cleans up as after Ctrl-C
+        result = cosim.run(
+            sc,
+            runs=a.runs,
+            seed=a.seed,
+            out=a.out or default_run_dir(sc.scenario.name),
+            progress=not (a.json or a.no_progress),
+            mavlink=a.mavlink,
+            speed=1.0 if a.realtime else a.speed,
+            telemetry_run=a.telemetry_run,
+        )
     _emit(result.summary, str(result), a.json)
     return 0 if result.integrity_kept or not a.strict else 1
 
@@ -336,3 +342,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"cosim {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader went away (cosim scenarios | head -3): not an error
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # nothing more to flush at exit
+        return 141  # 128 + SIGPIPE, as a shell reports it

@@ -6,8 +6,13 @@ killed half-way never leaves a file that looks complete (docs/contracts.md, run 
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import fcntl
+import hashlib
 import json
 import os
+from collections.abc import Iterator
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -65,6 +70,10 @@ def parquet_options(
         "use_byte_stream_split": real,
     }
 
+from cosim.errors import InputError
+
+LOCK_FILE = ".cosim.lock"
+
 
 def _tmp(path: Path) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
@@ -72,10 +81,14 @@ def _tmp(path: Path) -> Path:
 
 def write_bytes_atomic(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically (temporary file + rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    make_dirs(path.parent)
     tmp = _tmp(path)
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def write_text_atomic(path: Path, text: str) -> None:
@@ -90,10 +103,14 @@ def write_json_atomic(path: Path, obj: Any) -> None:
 
 def write_parquet_atomic(path: Path, df: pd.DataFrame) -> None:
     """Write a table as Parquet atomically."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    make_dirs(path.parent)
     tmp = _tmp(path)
-    df.to_parquet(tmp, index=False)
-    os.replace(tmp, path)
+    try:
+        df.to_parquet(tmp, index=False)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 class ParquetParts:
@@ -147,10 +164,93 @@ def read_table(path: Path) -> pd.DataFrame:
     return pd.read_parquet(path)
 
 
+def sha256_file(path: Path) -> str:
+    """The SHA-256 of a file's bytes (hex)."""
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
 def default_run_dir(scenario_name: str, root: Path = Path("runs")) -> Path:
-    """``runs/<scenario>-<UTC timestamp>`` (docs/contracts.md, run directory)."""
+    """A new directory ``runs/<scenario>-<UTC timestamp>`` (docs/contracts.md, run directory),
+    created here: a second command started in the same second gets ``…-2`` (``mkdir`` is atomic,
+    so two commands never share one)."""
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-    return root / f"{scenario_name}-{stamp}"
+    base = root / f"{scenario_name}-{stamp}"
+    for i in range(1, 10_000):
+        path = base if i == 1 else base.with_name(f"{base.name}-{i}")
+        try:
+            make_dirs(path, "--out", exist_ok=False)
+            return path
+        except FileExistsError:
+            continue
+    raise InputError(f"{root}: no free run directory name {base.name}-N; give --out")
+
+
+def make_dirs(path: Path, flag: str = "", exist_ok: bool = True) -> None:
+    """``mkdir -p`` whose failure is bad input: one line naming the path (and the option that
+    gave it, ``flag``): a file in the way, no permission, a read-only or virtual file system."""
+    name = f"{flag} {path}".strip()
+    try:
+        path.mkdir(parents=True, exist_ok=exist_ok)
+    except FileExistsError:
+        if not exist_ok:
+            raise
+        if not path.is_dir():
+            raise InputError(f"{name}: exists and is not a directory") from None
+    except NotADirectoryError:
+        raise InputError(f"{name}: a file is in the way (not a directory)") from None
+    except OSError as exc:
+        raise InputError(f"{name}: cannot create the directory ({exc.strerror})") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise InputError(f"{name}: not writable")
+
+
+@contextlib.contextmanager
+def directory_lock(directory: Path, what: str) -> Iterator[None]:
+    """Hold ``directory``'s lock while a command writes into it; refuse (:class:`InputError`) a
+    directory another cosim process holds.
+
+    The lock is ``flock`` on ``.cosim.lock``: the kernel releases it when the holder dies, even by
+    SIGKILL, so a killed command never leaves a stale lock. The file is removed on release.
+    """
+    make_dirs(directory)
+    path = directory / LOCK_FILE
+    while True:
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise InputError(f"{directory}: cannot write here ({exc.strerror})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            os.close(fd)
+            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN):
+                raise
+            try:
+                holder = path.read_text(encoding="utf-8").strip() or "?"
+            except OSError:
+                holder = "?"
+            raise InputError(
+                f"{directory}: another {what} (pid {holder}) is writing into it; wait for it "
+                "or choose another directory"
+            ) from None
+        try:  # the holder before us may have removed the file we opened: lock the one there
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        yield
+    finally:
+        path.unlink(missing_ok=True)
+        os.close(fd)
 
 
 def _jsonable(obj: Any) -> Any:

@@ -8,8 +8,11 @@ written atomically and ``summary.json`` last, so a run killed half-way never loo
 
 from __future__ import annotations
 
+import contextlib
 import os
+import shutil
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -171,9 +174,7 @@ def run_scenario(
     bit-identical in any chunk, so the files are those of one batch of all the runs.
     """
     t0 = time.perf_counter()
-    t_run = sc.telemetry.run if telemetry_run is None else telemetry_run
-    if t_run >= runs:
-        raise InputError(f"--telemetry-run {t_run}: only runs 0..{runs - 1} exist (--runs {runs})")
+    t_run = check_telemetry_run(sc, runs, telemetry_run)
     truth = prepare_truth(sc, progress=progress)
     chunks = chunk_runs(runs, per_chunk or sc.campaign.chunk_runs)
     bar = _runs_progress(progress and len(chunks) > 1, runs)
@@ -370,6 +371,18 @@ _RUN_FILES = {
 }
 
 
+def check_telemetry_run(sc: Scenario, runs: int, telemetry_run: int | None) -> int:
+    """The run that telemetry carries (``--telemetry-run``, else ``[telemetry] run``), checked
+    against the runs flown; the error names where the number came from."""
+    if telemetry_run is None:
+        where, t_run = f"{sc.scenario.name}: telemetry.run = {sc.telemetry.run}", sc.telemetry.run
+    else:
+        where, t_run = f"--telemetry-run {telemetry_run}", telemetry_run
+    if t_run >= runs:
+        raise InputError(f"{where}: only runs 0..{runs - 1} exist (--runs {runs})")
+    return t_run
+
+
 def check_run_dir(out: Path) -> None:
     """Refuse a directory that holds anything but an earlier run's files (nothing is lost)."""
     if out.exists() and not out.is_dir():
@@ -383,3 +396,34 @@ def check_run_dir(out: Path) -> None:
                 f"--out {out}: holds files that are not a cosim run's ({', '.join(foreign[:5])}); "
                 "choose another directory"
             )
+
+
+@contextlib.contextmanager
+def run_directory(out: Path) -> Iterator[None]:
+    """``out`` held for one run (:func:`cosim.io.directory_lock`; a second run into it is
+    refused) and cleared of an earlier run's files, ``summary.json`` first, so the directory is
+    never a mix of two runs. A run that fails or is interrupted leaves no hidden part file, and
+    no directory if it created it and wrote nothing."""
+    from cosim.io import LOCK_FILE, directory_lock, make_dirs
+
+    check_run_dir(out)
+    created = not out.exists() or not any(out.iterdir())  # nothing to lose in it
+    make_dirs(out, "--out")
+    try:
+        with directory_lock(out, "cosim run"):
+            for name in ("summary.json", *sorted(_RUN_FILES)):
+                p = out / name
+                if p.is_dir():
+                    shutil.rmtree(p)
+                else:
+                    p.unlink(missing_ok=True)
+            try:
+                yield
+            except BaseException:
+                for p in out.glob(".*"):
+                    if p.name != LOCK_FILE and (p.name.endswith(".part") or ".tmp-" in p.name):
+                        p.unlink(missing_ok=True)
+                raise
+    finally:
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()

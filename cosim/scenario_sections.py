@@ -14,6 +14,7 @@ from pydantic import (
     Field,
     TypeAdapter,
     ValidationError,
+    ValidationInfo,
     field_validator,
     model_validator,
 )
@@ -23,12 +24,19 @@ from cosim.authorities import (
     PAPER_TEXT_ACCEL_GM_SIGMA_MG,
 )
 from cosim.conventions import COUNTERFACTUAL_NAMES
+from cosim.scenario_strict import check_scalar
 from cosim.scenario_threats import Threat
 
 
 class _Section(BaseModel):
     # every number finite: TOML's inf and nan are refused here, not deep inside a stage
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _strict_scalars(cls, v: Any, info: ValidationInfo) -> Any:
+        assert info.field_name is not None
+        return check_scalar(cls.model_fields[info.field_name].annotation, v)
 
 
 class ApproachConfig(_Section):

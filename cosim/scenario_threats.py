@@ -20,9 +20,17 @@ not modelled: a threat is flown exactly as the scenario states it. The physics i
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PlainValidator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PlainValidator,
+    model_validator,
+)
+
+from cosim.scenario_strict import check_scalar
 
 SATELLITE_SELECTORS = ("lowest-elevation", "highest-elevation")
 PRN_MAX = 63  # the largest ranging-source ID of a GPS satellite (Annex 10 App. B Table B-72)
@@ -41,7 +49,20 @@ SatelliteChoice = Annotated[int | str, PlainValidator(_satellite)]
 
 
 class _ThreatBase(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _strict_scalars(cls, data: Any) -> Any:
+        # per key, not a field validator: one on every field would take the union's tag too
+        if isinstance(data, dict):
+            for name, v in data.items():
+                if name in cls.model_fields:
+                    try:
+                        check_scalar(cls.model_fields[name].annotation, v)
+                    except ValueError as exc:
+                        raise ValueError(f"{name} = {v!r}: {exc}") from None
+        return data
 
     start_s: float | None = Field(None, ge=0.0)
     at_height_m: float | None = Field(None, ge=0.0)

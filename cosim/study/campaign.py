@@ -24,7 +24,9 @@ Campaign directory::
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import json
+import re
 import signal
 import threading
 import time
@@ -39,6 +41,7 @@ from tqdm import tqdm
 from cosim.conventions import BASELINE, COUNTERFACTUALS
 from cosim.errors import CosimError, InputError
 from cosim.io import (
+    directory_lock,
     read_table,
     write_json_atomic,
     write_parquet_atomic,
@@ -53,6 +56,8 @@ from cosim.study.campaign_dir import (
     clean_temporaries,
     part_complete,
     read_manifest,
+    read_part,
+    set_status,
     write_chunk,
 )
 from cosim.study.cells import (
@@ -61,6 +66,7 @@ from cosim.study.cells import (
     CellKind,
     ChunkTask,
     plan_cells,
+    plan_notes,
     plan_tasks,
     scenario_hash,
     variants,
@@ -92,13 +98,23 @@ def check_executor(executor: str, scheduler: str | None) -> None:
         raise InputError(f"--executor {executor!r}: allowed local, dask")
     if executor == "local" and scheduler is not None:
         raise InputError(f"--scheduler {scheduler}: needs --executor dask")
+    if executor == "dask" and importlib.util.find_spec("distributed") is None:
+        raise InputError("--executor dask needs dask.distributed: pip install 'cosim[dist]'")
+    if scheduler is not None and not re.fullmatch(
+        r"(tcp|tls|ucx|ws|wss)://[^\s/:]+:\d+", scheduler
+    ):
+        raise InputError(
+            f"--scheduler {scheduler}: not a scheduler address; give PROTOCOL://HOST:PORT, "
+            "e.g. tcp://10.0.0.5:8786"
+        )
 
 
 def _run_chunks(
     d: CampaignDir, tasks: Sequence[ChunkTask], truth: Any, options: dict[str, Any], progress: bool
 ) -> list[ChunkFailure]:
     """Run the unfinished chunks, writing each as it finishes; return the failures."""
-    todo = [t for t in tasks if not part_complete(d, t)]
+    sums = (read_manifest(d) or {}).get("parts", {})
+    todo = [t for t in tasks if not part_complete(d, t, sums)]
     total = sum(len(t.runs) for t in tasks)
     failures: list[ChunkFailure] = []
     with tqdm(
@@ -145,10 +161,16 @@ def merge_parts(
     """Combine every chunk's parts: the run rows sorted by (cell order, run); the curves and the
     Stanford counts summed exactly (integers) per cell and offset / bin."""
     order = _cell_order(cells)
-    tables = {
-        k: pd.concat([pd.read_parquet(d.part(t, k)) for t in tasks], ignore_index=True)
-        for k in PART_KINDS
-    }
+    sums = (read_manifest(d) or {}).get("parts", {})
+    try:
+        tables = {
+            k: pd.concat([read_part(d, t, k, sums) for t in tasks], ignore_index=True)
+            for k in PART_KINDS
+        }
+    except ValueError as exc:
+        raise CosimError(
+            f"a part changed while the campaign ran ({exc}); run again with --resume"
+        ) from None
     runs = tables["runs"]
     runs = runs.assign(_o=_cell_ids(runs).map(order)).sort_values(["_o", "run"], kind="stable")
     runs = runs.drop(columns="_o").reset_index(drop=True)
@@ -199,8 +221,11 @@ def _cell_summary(g: pd.DataFrame) -> dict[str, Any]:
     return entry
 
 
-def summarize_campaign(sc: Scenario, df: pd.DataFrame, cells: Sequence[Cell]) -> dict[str, Any]:
-    """``summary.json`` (docs/contracts.md): per cell, improvement factors, bridged outages, claims."""
+def summarize_campaign(
+    sc: Scenario, df: pd.DataFrame, cells: Sequence[Cell], notes: Sequence[str] = ()
+) -> dict[str, Any]:
+    """``summary.json`` (docs/contracts.md): per cell, improvement factors, bridged outages,
+    claims, and the ``notes`` on what the cells changed beyond their IMUs and outages."""
     ids = _cell_ids(df)
     cell_entries = {c.cell_id: _cell_summary(df[ids == c.cell_id]) for c in cells}
     need, samples = sc.campaign.bridged_min_fraction, sc.campaign.bootstrap_samples
@@ -252,6 +277,7 @@ def summarize_campaign(sc: Scenario, df: pd.DataFrame, cells: Sequence[Cell]) ->
         "claims": claims,
         "variants": {v: _variant_text(v) for v in names},
         "explanations": explanations,
+        "notes": list(notes),
     }
 
 
@@ -300,30 +326,56 @@ def run_campaign(
     CosimError : some chunks failed (the message names each cell, run and error; the finished
         chunks are kept, so ``resume`` finishes the campaign once the cause is fixed).
     """
-    from cosim.flight.truth import truth_to_table
     from cosim.sim import prepare_truth
 
-    t0 = time.perf_counter()
-    check_executor(executor, scheduler)
-    if sc.campaign.study == "threats":  # GBAS threats against the INS monitor
-        from cosim.study.threats import run_threat_campaign
-
-        where = {"executor": executor, "scheduler": scheduler, "workers": workers}
-        return run_threat_campaign(sc, out_dir, where, resume, force, progress, report)
-    d = CampaignDir(Path(out_dir))
-    cells, tasks, digest = plan_cells(sc), plan_tasks(sc), scenario_hash(sc)
-    claim_directory(d, sc, digest, resume, force)
-    clean_temporaries(d)
-    write_text_atomic(d.root / "scenario.toml", scenario_to_toml(sc))
-    truth = prepare_truth(sc)  # one flight for every cell
-    if not (d.root / "truth.parquet").is_file():
-        write_parquet_atomic(d.root / "truth.parquet", truth_to_table(truth))
     options = {
         "executor": executor,
         "scheduler": scheduler,
         "workers": workers,
         "chunk_fn": chunk_fn,
     }
+    t0 = time.perf_counter()
+    check_executor(executor, scheduler)
+    if sc.campaign.study == "threats":  # GBAS threats against the INS monitor
+        from cosim.study.threats import run_threat_campaign
+
+        where = {"executor": executor, "scheduler": scheduler, "workers": workers}
+        with directory_lock(Path(out_dir), "cosim campaign"):
+            return run_threat_campaign(sc, out_dir, where, resume, force, progress, report)
+    d = CampaignDir(Path(out_dir))
+    cells, digest = plan_cells(sc), scenario_hash(sc)
+    plan_tasks(sc)  # a bad cell is refused before the flight
+    truth = prepare_truth(sc)  # one flight for every cell
+    tasks = plan_tasks(sc, truth)  # and an outage by height or distance checked on it
+    with directory_lock(d.root, "cosim campaign"):
+        claim_directory(d, sc, digest, resume, force)
+        try:
+            summary = _campaign_in(d, sc, truth, cells, tasks, options, progress, report, t0)
+        except BaseException as exc:  # never left "running": it is not
+            set_status(d, "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed")
+            raise
+    return summary
+
+
+def _campaign_in(
+    d: CampaignDir,
+    sc: Scenario,
+    truth: Any,
+    cells: Sequence[Cell],
+    tasks: Sequence[ChunkTask],
+    options: dict[str, Any],
+    progress: bool,
+    report: bool,
+    t0: float,
+) -> dict[str, Any]:
+    """The campaign in its claimed directory: the chunks still to do, then the merged tables,
+    the summary, the report and the manifest's "complete"."""
+    from cosim.flight.truth import truth_to_table
+
+    clean_temporaries(d)
+    write_text_atomic(d.root / "scenario.toml", scenario_to_toml(sc))
+    if not (d.root / "truth.parquet").is_file():
+        write_parquet_atomic(d.root / "truth.parquet", truth_to_table(truth))
     failures = _run_chunks(d, tasks, truth, options, progress)
     if failures:
         lines = "\n".join(f"  {f.describe()}" for f in failures)
@@ -334,15 +386,14 @@ def run_campaign(
     tables = merge_parts(d, tasks, cells)
     for name, df in tables.items():
         write_parquet_atomic(d.root / f"{name}.parquet", df)
-    summary = summarize_campaign(sc, tables["campaign"], cells)
+    summary = summarize_campaign(sc, tables["campaign"], cells, plan_notes(sc, list(tasks)))
     summary["wall_s"] = time.perf_counter() - t0
     write_json_atomic(d.root / "summary.json", summary)
     if report:
         from cosim.study.report import build_campaign_report
 
         summary["report"] = str(build_campaign_report(d.root))
-    manifest = read_manifest(d) or {}
-    write_json_atomic(d.manifest, {**manifest, "status": "complete"})
+    set_status(d, "complete")
     return summary
 
 
@@ -384,6 +435,7 @@ def format_summary(summary: dict[str, Any], out_dir: Path) -> str:
             if x["measured"] is not None
         )
         lines.append(f"  why ({row['id']}): paper {row['paper']}; {vals}")
+    lines.extend(f"  note: {n}" for n in summary.get("notes", []))
     lines.append(f"  verdict: {summary['verdict']}")
     return "\n".join(lines)
 

@@ -2,11 +2,14 @@
 
 The layout is the one :mod:`cosim.study.campaign` documents; the manifest names the scenario
 (by hash) whose campaign the directory holds, so another scenario's campaign is never mixed in,
-and a chunk's run table is written last, as its commit mark (docs/contracts.md).
+and records the SHA-256 of every part written, as the chunk's commit mark: a resume trusts a
+part only if it has those bytes, reads, and holds its cell and runs (docs/contracts.md).
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 import shutil
 from dataclasses import dataclass
@@ -19,7 +22,7 @@ import pandas as pd
 
 from cosim import __version__
 from cosim.errors import InputError
-from cosim.io import write_json_atomic, write_parquet_atomic
+from cosim.io import LOCK_FILE, make_dirs, sha256_file, write_json_atomic, write_parquet_atomic
 from cosim.scenario import Scenario
 from cosim.study.cells import ChunkTask, plan_cells
 from cosim.study.chunk import ChunkResult
@@ -63,11 +66,13 @@ def read_manifest(d: CampaignDir) -> dict[str, Any] | None:
 
 
 def claim_directory(d: CampaignDir, sc: Scenario, digest: str, resume: bool, force: bool) -> None:
-    """Make ``d`` this campaign's directory, or refuse (:class:`InputError`) when it holds
-    another scenario's campaign or other files, unless ``force``. Without ``resume`` the
-    previous parts of this campaign are removed (a fresh start)."""
+    """Make ``d`` this campaign's directory (its lock held, :func:`cosim.io.directory_lock`), or
+    refuse (:class:`InputError`) when it holds another scenario's campaign or other files, or
+    this campaign with more runs per cell than asked (shrinking it would delete them), unless
+    ``force``. Without ``resume`` the previous parts are removed (a fresh start); with it they are
+    kept and the merged tables and the summary are removed until rebuilt from a checked set."""
     m = read_manifest(d)
-    others = d.root.is_dir() and any(d.root.iterdir())
+    others = d.root.is_dir() and any(p.name != LOCK_FILE for p in d.root.iterdir())
     mine = m is not None and m.get("kind") == KIND and m.get("scenario_hash") == digest
     if others and not mine and not force:
         what = (
@@ -79,9 +84,22 @@ def claim_directory(d: CampaignDir, sc: Scenario, digest: str, resume: bool, for
         raise InputError(
             f"{d.root}: the directory holds {what}; choose another --out or pass --force"
         )
-    if (others and not mine) or not resume:
+    had = int(m.get("runs", 0)) if mine and m else 0
+    if had > sc.campaign.runs and not force:
+        raise InputError(
+            f"{d.root}: holds this campaign with {had} runs per cell; --runs {sc.campaign.runs} "
+            f"would delete runs {sc.campaign.runs}–{had - 1}: pass --force to shrink it, or "
+            f"--runs {had} --resume"
+        )
+    keep = mine and resume and not force
+    if keep:
+        for name in OUTPUTS[:4]:  # the merged tables and the summary: rebuilt at the end
+            (d.root / name).unlink(missing_ok=True)
+        if (d.root / "report").is_dir():
+            shutil.rmtree(d.root / "report")
+    else:
         _remove_outputs(d)
-    d.root.mkdir(parents=True, exist_ok=True)
+    make_dirs(d.root)
     write_json_atomic(
         d.manifest,
         {
@@ -90,12 +108,17 @@ def claim_directory(d: CampaignDir, sc: Scenario, digest: str, resume: bool, for
             "scenario_hash": digest,
             "cosim_version": __version__,
             "started_utc": datetime.now(UTC).isoformat(),
-            "runs": sc.campaign.runs,
+            "runs": max(had, sc.campaign.runs) if keep else sc.campaign.runs,
             "chunk_runs": sc.campaign.chunk_runs,
             "cells": [c.cell_id for c in plan_cells(sc)],
             "status": "running",
+            "parts": (m or {}).get("parts", {}) if keep else {},
         },
     )
+
+
+def set_status(d: CampaignDir, status: str) -> None:
+    write_json_atomic(d.manifest, {**(read_manifest(d) or {}), "status": status})
 
 
 def _remove_outputs(d: CampaignDir) -> None:
@@ -107,27 +130,57 @@ def _remove_outputs(d: CampaignDir) -> None:
             shutil.rmtree(d.root / sub)
 
 
-def part_complete(d: CampaignDir, task: ChunkTask) -> bool:
-    """A chunk is finished when all its parts exist and its run table holds exactly its runs."""
-    if not all(d.part(task, k).is_file() for k in PART_KINDS):
-        return False
+def read_part(d: CampaignDir, task: ChunkTask, kind: str, sums: dict[str, str]) -> pd.DataFrame:
+    """One part of a chunk, checked: the bytes the manifest recorded (SHA-256), readable, and
+    holding the chunk's cell (every key column) and, for the run table, exactly its runs.
+
+    Raises
+    ------
+    ValueError : the part is missing, changed, unreadable or of another cell or runs.
+    """
+    path = d.part(task, kind)
     try:
-        runs = pd.read_parquet(d.part(task, "runs"), columns=["run"])["run"].to_numpy()
-    except (OSError, ValueError):  # unreadable: compute it again
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ValueError(f"{path}: {exc.strerror}") from None
+    if hashlib.sha256(data).hexdigest() != sums.get(str(path.relative_to(d.root))):
+        raise ValueError(f"{path}: not the part this campaign wrote (checksum)")
+    try:
+        df = pd.read_parquet(io.BytesIO(data))
+    except Exception as exc:  # noqa: BLE001 — pyarrow raises many kinds for a damaged file
+        raise ValueError(f"{path}: unreadable ({type(exc).__name__})") from None
+    for key, value in task.cell.keys().items():
+        if key not in df.columns or not (df[key] == value).all():
+            raise ValueError(f"{path}: holds rows of another cell ({key})")
+    if kind == "runs" and not np.array_equal(df["run"].to_numpy(), task.runs):
+        raise ValueError(f"{path}: holds other runs than {task.part_name}")
+    return df
+
+
+def part_complete(d: CampaignDir, task: ChunkTask, sums: dict[str, str]) -> bool:
+    """A chunk is finished when each of its parts passes :func:`_read_part`."""
+    try:
+        for kind in PART_KINDS:
+            read_part(d, task, kind, sums)
+    except ValueError:  # missing, damaged or foreign: compute it again
         return False
-    return bool(np.array_equal(runs, task.runs))
+    return True
 
 
 def clean_temporaries(d: CampaignDir) -> None:
     """Remove the half-written temporaries of a killed campaign (never read as parts)."""
-    parts = d.root / "parts"
-    if parts.is_dir():
-        for tmp in parts.glob("*/.*.tmp-*"):
-            tmp.unlink(missing_ok=True)
+    for tmp in [*d.root.glob(".*.tmp-*"), *d.root.glob("parts/*/.*.tmp-*")]:
+        tmp.unlink(missing_ok=True)
 
 
 def write_chunk(d: CampaignDir, result: ChunkResult) -> None:
-    """Stream a finished chunk to its parts (atomic files; the run table last)."""
+    """Stream a finished chunk to its parts (atomic files), then record their SHA-256 in the
+    manifest: a part the manifest does not vouch for is computed again on resume."""
     tables = {"curves": result.curves, "stanford": result.stanford, "runs": result.runs}
+    sums = {}
     for kind in PART_KINDS:
-        write_parquet_atomic(d.part(result.task, kind), tables[kind])
+        path = d.part(result.task, kind)
+        write_parquet_atomic(path, tables[kind])
+        sums[str(path.relative_to(d.root))] = sha256_file(path)
+    m = read_manifest(d) or {}
+    write_json_atomic(d.manifest, {**m, "parts": {**m.get("parts", {}), **sums}})

@@ -57,6 +57,10 @@ from cosim.sensors.imu_model import G0_MPS2
 Array = NDArray[np.float64]
 
 CONVENTIONS = ("diffusion", "stationary")
+# longest coast [s]: 10 min, the longest free-inertial outage of a campaign. The Van Loan moments
+# of the bias-velocity-height chain cancel catastrophically for t ≫ τ (measured with τ = 100 s:
+# σ_h smooth up to 1000 s, a negative variance (NaN σ_h) at 2000 s, VPL 4e12 m at 3600 s)
+MAX_T_S = 600.0
 PAPER_SIGMA_B1_MPS2 = PAPER_TEXT_ACCEL_GM_SIGMA_MG * 1e-3 * G0_MPS2  # 1.2 mg (Fig. 1-2)
 PAPER_TAU_S = PAPER_TABLE_I.accel_gm_tau_s
 PAPER_B1_0_SIGMA_MPS2 = PAPER_FIG1_B1_0_SIGMA_MPS2  # initial b1 ~ N(0, (1e-3 m/s²)²)
@@ -300,6 +304,15 @@ def run_density_study(
     t_req = np.asarray(T_s, dtype=np.float64)
     if t_req.size == 0 or not np.all(np.isfinite(t_req)) or t_req.min() <= 0:
         raise InputError(f"density T_s = {list(T_s)}: need positive times in seconds")
+    if t_req.max() > MAX_T_S:
+        raise InputError(
+            f"--T-s {t_req.max():g}: allowed 0 < T ≤ {MAX_T_S:g} s (coasting through an outage; "
+            f"the free-inertial moments lose their precision beyond ≈ 15 τ = {15 * tau_s:g} s)"
+        )
+    if out_dir is not None:
+        from cosim.io import make_dirs
+
+        make_dirs(Path(out_dir), "--out")  # before the work: a bad directory costs nothing
     if not imu_counts or min(imu_counts) < 1:
         raise InputError(f"density imu_counts = {list(imu_counts)}: need counts >= 1")
     sigma_d = diffusion_sigma(sigma_b1_mps2, tau_s, convention)

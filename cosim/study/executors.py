@@ -9,7 +9,12 @@ processes through the pool's initializer, to Dask workers by one broadcast ``sca
 
 from __future__ import annotations
 
+import ctypes
 import os
+import signal
+import sys
+import threading
+import time
 from collections.abc import Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -20,6 +25,7 @@ from cosim.study.cells import ChunkTask
 from cosim.study.chunk import ChunkFailure, ChunkFn, ChunkResult, compute_chunk, execute_chunk
 
 Outcome = ChunkResult | ChunkFailure
+SCHEDULER_TIMEOUT_S = 30  # how long to try to reach a Dask scheduler
 IN_FLIGHT_PER_WORKER = 2  # one chunk computing, one queued: workers never wait for the client
 
 _worker: dict[str, Any] = {}  # the truth and chunk function of a local worker process
@@ -33,7 +39,31 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
-def _init_local(truth: Any, chunk_fn: ChunkFn) -> None:
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """End this worker process when the campaign that started it dies, even by SIGKILL (which it
+    cannot pass on): Linux's parent-death signal, else a thread watching the parent."""
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    else:
+
+        def watch() -> None:
+            while os.getppid() == parent_pid:
+                time.sleep(1.0)
+            os._exit(1)
+
+        threading.Thread(target=watch, daemon=True).start()
+    if os.getppid() != parent_pid:  # it died before the signal was set
+        os._exit(1)
+
+
+def _init_local(truth: Any, chunk_fn: ChunkFn, parent_pid: int) -> None:
+    # Ctrl-C reaches the whole process group: the campaign ends its workers itself (and says
+    # "interrupted" once), so a worker ignores it rather than print its own traceback
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent(parent_pid)
     _worker["truth"] = truth
     _worker["chunk_fn"] = chunk_fn
 
@@ -64,7 +94,7 @@ def run_local(
     n = workers or default_workers()
     pending = iter(tasks)
     running: dict[Future[Outcome], ChunkTask] = {}
-    pool = ProcessPoolExecutor(n, initializer=_init_local, initargs=(truth, chunk_fn))
+    pool = ProcessPoolExecutor(n, initializer=_init_local, initargs=(truth, chunk_fn, os.getpid()))
     finished = False
     try:
         while True:
@@ -103,7 +133,7 @@ def _dask_client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
         ) from None
     if scheduler is not None:
         try:
-            return Client(scheduler, timeout="30s"), None
+            return Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT_S}s"), None
         except (OSError, TimeoutError) as exc:
             raise InputError(
                 f"--scheduler {scheduler}: cannot reach the scheduler ({exc})"

@@ -305,6 +305,8 @@ def build_campaign_report(directory: Path) -> Path:
         f"seed {summary['seed']}. Paper: Grosch, Belabbas &amp; Meurer, NAVITEC 2010.</p>"
         f"<p><b>{html.escape(summary.get('verdict', ''))}</b>.</p>"
     )
+    if notes := summary.get("notes"):
+        intro += "<ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in notes) + "</ul>"
     sections = [
         intro,
         _claims_html(summary["claims"]),
@@ -431,6 +433,16 @@ def write_run_report(
 def report_command(directory: Path) -> tuple[dict[str, Any], str]:
     """``cosim report DIR``: the report of a campaign or a run directory; (summary, text)."""
     d = Path(directory)
+    if (d / "manifest.json").is_file():
+        try:
+            status = json.loads((d / "manifest.json").read_text(encoding="utf-8")).get("status")
+        except (OSError, ValueError, AttributeError):
+            status = None
+        if status != "complete":
+            raise InputError(
+                f"{d}: the campaign has not finished (manifest status {status!r}); run it again "
+                "with --resume"
+            )
     if (d / "campaign.parquet").is_file() and (d / "summary.json").is_file():
         html_path = build_campaign_report(d)
         summary = json.loads((d / "summary.json").read_text(encoding="utf-8"))

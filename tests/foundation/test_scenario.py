@@ -90,7 +90,16 @@ def _write(tmp_path: Path, text: str) -> Path:
         ("[scenario]\nduration_s = 300\nseed = \n", ["bad.toml", "TOML syntax error", "line 3"]),
         ("[scenario]\nduraton_s = 30\n", ["scenario.duraton_s", "did you mean 'duration_s'"]),
         ("[gbas]\nmask_dg = 5\n", ["gbas.mask_dg", "did you mean 'mask_deg'"]),
-        ("[scenario]\nduration_s = 'long'\n", ["scenario.duration_s", "'long'", "valid number"]),
+        (
+            "[scenario]\nduration_s = 'long'\n",
+            ["scenario.duration_s", "'long'", "must be a number"],
+        ),
+        # strict types: no number from text, no count from a flag, no flag from a number
+        ("[imu]\ncount = '3'\n", ["imu.count = '3'", "must be a whole number"]),
+        ("[imu]\ncount = true\n", ["imu.count = True", "must be a whole number"]),
+        ("[fusion]\nfdi = 1\n", ["fusion.fdi = 1", "must be true or false"]),
+        ("[scenario]\nduration_s = nan\n", ["scenario.duration_s = nan", "finite number"]),
+        ("[imu.accel]\ngm_sigma_mg = inf\n", ["bad.toml", "imu.accel.gm_sigma_mg = inf"]),
         ("[scenario]\nduration_s = -5\n", ["scenario.duration_s = -5", "greater than 0"]),
         ("[gbas]\nmask_deg = 45\n", ["gbas.mask_deg = 45", "less than or equal to 30"]),
         ("[gbas]\nmask_deg = -1\n", ["gbas.mask_deg = -1", "greater than or equal to 0"]),

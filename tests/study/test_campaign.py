@@ -91,8 +91,10 @@ def _group_gone(pgid: int, timeout_s: float = 20.0) -> bool:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("how", ["SIGKILL", "SIGTERM"])
+@pytest.mark.parametrize("how", ["SIGKILL", "SIGTERM", "SIGINT"])
 def test_killed_campaign_resumes_to_identical_results(env, reference, how):
+    """SIGKILL and SIGTERM of the campaign's main process alone (its workers must follow), and
+    SIGINT to the whole process group as a terminal's Ctrl-C sends it (one line, no traceback)."""
     out = env.root / f"killed-{how}"
     args = [
         sys.executable,
@@ -112,21 +114,27 @@ def test_killed_campaign_resumes_to_identical_results(env, reference, how):
         args,
         stderr=subprocess.PIPE,
         stdout=subprocess.DEVNULL,
+        text=True,
         start_new_session=True,
         env=os.environ.copy(),
     )
     try:
         _wait_for_parts(out / "parts", 2, proc)
-        if how == "SIGKILL":
-            os.killpg(proc.pid, signal.SIGKILL)  # the campaign and its worker process at once
+        if how == "SIGINT":
+            os.killpg(proc.pid, signal.SIGINT)
         else:
-            os.kill(proc.pid, signal.SIGTERM)  # the campaign alone: it must stop its workers
+            os.kill(proc.pid, getattr(signal, how))
         status = proc.wait(60)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     assert status == (-9 if how == "SIGKILL" else 130)
     assert _group_gone(proc.pid), "worker processes outlived the campaign"
+    if how != "SIGKILL":
+        err = proc.stderr.read()
+        assert err.strip() == "cosim campaign: interrupted", err
+        manifest = json.loads((out / "manifest.json").read_text())
+        assert manifest["status"] == "interrupted"
     done = sorted((out / "parts").glob("*/*.runs.parquet"))
     assert 2 <= len(done) < 8 and not (out / "campaign.parquet").exists()
     # what a kill can leave: a temporary of a part being written; and a damaged part file
