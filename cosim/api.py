@@ -118,7 +118,7 @@ class RunResult:
     ----------
     scenario : the fully resolved scenario that ran.
     summary : what ``summary.json`` holds (``{"scenario", "runs", "wall_s", "verdict",
-        "integrity_kept", "configs": {NAME: {...}}}``).
+        "verdict_class", "integrity_kept", "available", "configs": {NAME: {...}}}``).
     truth : ``truth.parquet``: ``t_s, lat_deg, lon_deg, h_m, vn_mps, ve_mps, vd_mps, roll_deg,
         pitch_deg, yaw_deg, fx_mps2, fy_mps2, fz_mps2, wx_radps, wy_radps, wz_radps`` (the flight
         of run 0 or of the telemetry run in closed loop).
@@ -163,8 +163,14 @@ class RunResult:
 
     @property
     def integrity_kept(self) -> bool:
-        """True when no epoch of any run had PL > AL, misleading or hazardous information."""
+        """True when no epoch of any run had misleading or hazardously misleading information
+        (epochs with PL > AL make the approach unavailable, not unsafe: :attr:`available`)."""
         return bool(self.summary["integrity_kept"])
+
+    @property
+    def available(self) -> bool:
+        """True when, besides, PL ≤ AL at every epoch of every run."""
+        return bool(self.summary["available"])
 
     def __str__(self) -> str:
         from cosim.runner import format_summary
@@ -383,6 +389,7 @@ def replay(
     from_s: float | None = None,
     to_s: float | None = None,
     progress: bool = False,
+    resign: str | Path | None = None,
 ) -> ReplayStats:
     """Pace a telemetry log out to a ground tool by its own timestamps.
 
@@ -392,11 +399,18 @@ def replay(
     to : pymavlink URL (QGroundControl and MAVProxy listen on ``udpout:127.0.0.1:14550``).
     speed : log seconds per wall second (``math.inf``: no pacing).
     from_s, to_s : only this window (s since the first packet).
+    resign : a signing key file (as ``[telemetry] signing_key_file``): sign every packet again
+        with fresh timestamps, for receivers that check MAVLink 2 signatures (a signed log is
+        rejected by them more than a minute after it was written).
 
     Returns
     -------
     ReplayStats : packets sent, bad packets skipped, log and wall durations (``.as_dict()``).
     """
     from cosim.telemetry.replay import replay_log
+    from cosim.telemetry.sinks import load_signing_key
 
-    return replay_log(Path(tlog), to, speed=speed, from_s=from_s, to_s=to_s, progress=progress)
+    key = None if resign is None else load_signing_key(resign)
+    return replay_log(
+        Path(tlog), to, speed=speed, from_s=from_s, to_s=to_s, progress=progress, resign_key=key
+    )

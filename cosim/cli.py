@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -52,12 +53,24 @@ def _int_at_least(minimum: int) -> Callable[[str], int]:
 _positive_int, _non_negative_int = _int_at_least(1), _int_at_least(0)
 
 
+def _since_start_s(main_started: float) -> float:
+    """Wall seconds since this process started (Linux: its start time in ``/proc``), else since
+    :func:`main` was entered (``main_started``, a ``time.perf_counter``)."""
+    try:
+        fields = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
+        uptime_s = float(Path("/proc/uptime").read_text().split()[0])
+        return uptime_s - int(fields[19]) / os.sysconf("SC_CLK_TCK")  # field 22: starttime
+    except (OSError, ValueError, IndexError):
+        return time.perf_counter() - main_started
+
+
 # --- commands ---------------------------------------------------------------------------------
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
     import cosim
     from cosim.io import default_run_dir
+    from cosim.runner import format_summary
     from cosim.study.campaign import sigterm_as_interrupt
 
     paced = "--realtime" if a.realtime else "--speed" if a.speed is not None else None
@@ -75,7 +88,10 @@ def _cmd_run(a: argparse.Namespace) -> int:
             speed=1.0 if a.realtime else a.speed,
             telemetry_run=a.telemetry_run,
         )
-    _emit(result.summary, str(result), a.json)
+    # the wall time a user waited: interpreter, imports, the flight, the runs and the files (the
+    # summary's wall_s starts when the runs do)
+    waited = {**result.summary, "wall_s": _since_start_s(a.started)}
+    _emit(result.summary, format_summary(waited, result.out), a.json)
     return 0 if result.integrity_kept or not a.strict else 1
 
 
@@ -108,6 +124,7 @@ def _cmd_replay(a: argparse.Namespace) -> int:
         from_s=a.from_s,
         to_s=a.to_s,
         progress=not (a.json or a.no_progress),
+        resign=a.resign,
     )
     summary = stats.as_dict()
     text = (
@@ -231,7 +248,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="which run to stream and log (default: the scenario's, run 0)",
     )
     r.add_argument(
-        "--strict", action="store_true", help="exit 1 when integrity is not kept (for scripts)"
+        "--strict",
+        action="store_true",
+        help="exit 1 when integrity is not kept: misleading information at some epoch (for scripts)",
     )
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -276,6 +295,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rp.add_argument("--from-s", type=float, default=None, help="start of the window [s of log]")
     rp.add_argument("--to-s", type=float, default=None, help="end of the window [s of log]")
+    rp.add_argument(
+        "--resign",
+        metavar="KEY",
+        help="sign every packet again with this key file and fresh timestamps (a signed log is "
+        "rejected by receivers more than a minute after it was written)",
+    )
     rp.add_argument("--no-progress", action="store_true", help="no progress output")
 
     rep = add("report", _cmd_report, "figures and claims table from a run or campaign directory")
@@ -329,8 +354,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``cosim`` console script; returns the exit status."""
+    started = time.perf_counter()
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.started = started
     try:
         return int(args.func(args))
     except InputError as exc:

@@ -330,6 +330,13 @@ def euler_to_quat(roll_rad: ArrayLike, pitch_rad: ArrayLike, yaw_rad: ArrayLike)
     )
 
 
+def heading_deg(yaw_rad: ArrayLike) -> Array:
+    """Yaw (true heading) ``[rad]`` as degrees on ``0 ≤ ψ < 360`` (every table's convention,
+    docs/conventions.md)."""
+    d = np.mod(np.degrees(np.asarray(yaw_rad, dtype=np.float64)), 360.0)
+    return np.where(d >= 360.0, 0.0, d)  # mod of a tiny negative angle rounds up to 360
+
+
 def quat_to_euler(q_nb: ArrayLike) -> tuple[Array, Array, Array]:
     """``q_nb (..., 4)`` -> ``(roll_rad, pitch_rad, yaw_rad)``."""
     return dcm_to_euler(quat_to_dcm(q_nb))

@@ -8,12 +8,14 @@ the truth it already holds: errors, protection levels, the Stanford scores of
 
 from __future__ import annotations
 
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
+from cosim import geo
 from cosim.nav import scoring
 from cosim.sim import Series
 from cosim.threat_metrics import summarize_threats, threat_statistics
@@ -171,6 +173,14 @@ def summarize_runs(stats: pd.DataFrame) -> dict[str, Any]:
         "min_pl_error_ratio_vert": float(stats["min_ratio_vert"].min()),
         "min_pl_error_ratio_lat": float(stats["min_ratio_lat"].min()),
         "fixes_rejected": int(stats["fixes_rejected"].sum()),
+        # the IMU fault detector: runs that alarmed, the first alarm, runs per IMU excluded
+        "fdi_alarm_runs": int(stats["fdi_alarm_s"].notna().sum()),
+        "fdi_first_alarm_s": _nan_to_none(float(stats["fdi_alarm_s"].min())),
+        "excluded_imu_runs": {
+            str(k): int(n)
+            for k, n in stats["excluded_imu"].value_counts().sort_index().items()
+            if k >= 0
+        },
         "other_point_err_h_rms_m": float(np.sqrt(np.mean(stats["other_point_err_h_rms_m"] ** 2))),
         "other_point_err_h_max_m": float(stats["other_point_err_h_max_m"].max()),
         "sigma_heading_max_deg": float(stats["sigma_heading_max_deg"].max()),
@@ -219,8 +229,9 @@ def nav_table(series: Series) -> pd.DataFrame:
     }
     for i, name in enumerate(("vn_mps", "ve_mps", "vd_mps")):
         cols[name] = s.v_n_mps[..., i].ravel()
-    for i, name in enumerate(("roll_deg", "pitch_deg", "yaw_deg")):
-        cols[name] = deg(s.euler_rad[..., i]).ravel()
+    cols["roll_deg"] = deg(s.euler_rad[..., 0]).ravel()
+    cols["pitch_deg"] = deg(s.euler_rad[..., 1]).ravel()
+    cols["yaw_deg"] = geo.heading_deg(s.euler_rad[..., 2]).ravel()
     for i, axis in enumerate("ned"):
         cols[f"err_{axis}_m"] = s.err_ned_m[..., i].ravel()
     for i, axis in enumerate("ned"):
@@ -248,19 +259,36 @@ def nav_table(series: Series) -> pd.DataFrame:
     return pd.DataFrame(cols)
 
 
-def verdict(summary_cfg: dict[str, Any]) -> tuple[bool, str]:
-    """``(integrity kept and approach available, one-line verdict)``."""
+class Verdict(StrEnum):
+    """The outcome of a run directory, from the worst epoch of any run (Annex 10 App. B
+    3.6.5.5: an alert (PL > AL) makes the approach unavailable; misleading information (error >
+    PL, PL ≤ AL) is the integrity failure)."""
+
+    KEPT = "kept"  # integrity kept and the approach available throughout
+    UNAVAILABLE = "unavailable"  # integrity kept, but PL > AL at some epochs
+    MISLEADING = "misleading"  # error > PL while PL ≤ AL
+    HAZARDOUS = "hazardous"  # error > AL while PL ≤ AL
+
+    @property
+    def integrity_kept(self) -> bool:
+        """No misleading or hazardously misleading information at any epoch."""
+        return self in (Verdict.KEPT, Verdict.UNAVAILABLE)
+
+
+def verdict(summary_cfg: dict[str, Any]) -> tuple[Verdict, str]:
+    """The verdict of a configuration's summary and its one line (the one source of
+    ``summary.json``'s ``verdict``, ``integrity_kept`` and ``available``)."""
     s = summary_cfg
     if s["hmi_epochs"]:
         return (
-            False,
+            Verdict.HAZARDOUS,
             f"HAZARDOUSLY MISLEADING: error > AL while PL ≤ AL at {s['hmi_epochs']} epochs",
         )
     if s["mi_epochs"]:
-        return False, f"MISLEADING: error > PL ≤ AL at {s['mi_epochs']} epochs"
+        return Verdict.MISLEADING, f"MISLEADING: error > PL ≤ AL at {s['mi_epochs']} epochs"
     if s["alert_epochs"]:
-        return False, (
+        return Verdict.UNAVAILABLE, (
             f"integrity kept (no misleading information), but PL > AL at {s['alert_epochs']} "
             f"epochs: the approach was not available throughout"
         )
-    return True, "approach flown, integrity kept: VPL ≤ VAL and LPL ≤ LAL at every epoch"
+    return Verdict.KEPT, "approach flown, integrity kept: VPL ≤ VAL and LPL ≤ LAL at every epoch"

@@ -25,7 +25,7 @@ from cosim import geo
 from cosim.errors import InputError
 from cosim.flight import Truth, TruthBlock
 from cosim.io import stored_nav
-from cosim.metrics import nav_table, run_statistics, summarize_runs, verdict
+from cosim.metrics import Verdict, nav_table, run_statistics, summarize_runs, verdict
 from cosim.nav.integrity import IntegrityEpoch
 from cosim.scenario import Scenario
 from cosim.sensors.gbas import gbas_to_table
@@ -83,9 +83,11 @@ class _TelemetryHook:
         roll, pitch, yaw = (float(a[r]) for a in geo.quat_to_euler(st.q_nb))
         sigma = stages.sigma_ned_m
         assert sigma is not None  # formed before the hook is called
-        if samples is None:
+        nav.keep_axis_ratios = True  # from the first epoch, before any fix
+        ratios = nav.last_axis_ratios
+        if samples is None:  # before the first IMU interval: no reading yet (no HIGHRES_IMU)
             k = stages.imu.count
-            acc, gyr = np.zeros((k, 3)), np.zeros((k, 3))
+            acc, gyr = np.full((k, 3), np.nan), np.full((k, 3), np.nan)
         else:
             acc = samples.dv_s_mps[r, :, -1] / self._dt_s
             gyr = samples.dtheta_s_rad[r, :, -1] / self._dt_s
@@ -101,7 +103,7 @@ class _TelemetryHook:
             roll_rad=roll,
             pitch_rad=pitch,
             yaw_rad=yaw,
-            w_b_radps=gyr.mean(axis=0),
+            w_b_radps=np.nan_to_num(gyr.mean(axis=0)),
             sigma_ned_m=sigma[r],
             gbas_available=available,
             gbas_lat_rad=float(self._fix[0]),
@@ -120,7 +122,8 @@ class _TelemetryHook:
             lpl_alert=bool(integ.lpl_alert[r]),
             imu_accel_mps2=acc,
             imu_gyro_radps=gyr,
-            innovation_ratio=float(nav.last_innovation_ratio[r]),
+            pos_horiz_ratio=float(ratios[r, 0]),
+            pos_vert_ratio=float(ratios[r, 1]),
             fdi_alarm=fdi is not None and bool(fdi.alarm[r]),
             excluded_imu=-1 if fdi is None else int(fdi.isolated_imu[r]),
             fix_excluded=mon is not None and available and bool(mon.latched[r]),
@@ -205,13 +208,15 @@ def run_scenario(
                 "protected_point": point,
                 **summarize_runs(stats),
             }
-            ok, line = verdict(cfg)
+            outcome, line = verdict(cfg)
             summary = {
                 "scenario": sc.scenario.name,
                 "runs": runs,
                 "wall_s": time.perf_counter() - t0,
                 "verdict": line,
-                "integrity_kept": ok,
+                "verdict_class": outcome.value,
+                "integrity_kept": outcome.integrity_kept,
+                "available": outcome is Verdict.KEPT,
                 "configs": {config_name(sc): cfg},
             }
             result = RunOutcome(
@@ -327,7 +332,7 @@ def _write_run_dir(result: RunOutcome, tables: _Tables, tlog_tmp: Path | None) -
 
     d = result.out_dir
     assert d is not None
-    d.mkdir(parents=True, exist_ok=True)
+    clear_earlier_run(d)  # kept until now: a run that fails loses nothing
     write_text_atomic(d / "scenario.toml", scenario_to_toml(result.scenario))
     write_parquet_atomic(d / "truth.parquet", truth_to_table(result.truth))
     tables.commit()
@@ -338,17 +343,39 @@ def _write_run_dir(result: RunOutcome, tables: _Tables, tlog_tmp: Path | None) -
 
 
 def format_summary(summary: dict[str, Any], out_dir: Path | None) -> str:
-    """The short human summary ``cosim run`` prints, from ``summary.json``'s content."""
+    """The short human summary ``cosim run`` prints, from ``summary.json``'s content: a table
+    whose columns fit their widest value, the IMU fault detector's events, the verdict."""
     s = summary
     lines = [f"cosim run: {s['scenario']}, {s['runs']} run(s), {s['wall_s']:.1f} s wall"]
-    head = f"{'config':<14}{'err_h rms':>10}{'err_v rms':>10}{'err_v max':>10}{'VPL max':>9}{'LPL max':>9}{'alerts':>8}{'MI':>5}{'HMI':>5}{'bridged':>9}"
-    lines.append(head)
+    columns = {  # header: (key, format)
+        "config": (None, "{}"),
+        "err_h rms": ("err_h_rms_m", "{:.2f}m"),
+        "err_v rms": ("err_v_rms_m", "{:.2f}m"),
+        "err_v max": ("err_v_max_m", "{:.2f}m"),
+        "VPL max": ("vpl_max_m", "{:.1f}m"),
+        "LPL max": ("lpl_max_m", "{:.1f}m"),
+        "alerts": ("alert_epochs", "{:d}"),
+        "MI": ("mi_epochs", "{:d}"),
+        "HMI": ("hmi_epochs", "{:d}"),
+        "bridged": ("longest_bridged_outage_s", "{:.1f}s"),
+    }
+    rows = [
+        [fmt.format(name if key is None else c[key]) for key, fmt in columns.values()]
+        for name, c in s["configs"].items()
+    ]
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(columns)]
+    align = ["<"] + [">"] * (len(columns) - 1)
+    for cells in (list(columns), *rows):
+        lines.append("  ".join(f"{v:{a}{w}}" for v, a, w in zip(cells, align, widths, strict=True)))
     for name, c in s["configs"].items():
-        lines.append(
-            f"{name:<14}{c['err_h_rms_m']:>9.2f}m{c['err_v_rms_m']:>9.2f}m{c['err_v_max_m']:>9.2f}m"
-            f"{c['vpl_max_m']:>8.1f}m{c['lpl_max_m']:>8.1f}m{c['alert_epochs']:>8d}{c['mi_epochs']:>5d}"
-            f"{c['hmi_epochs']:>5d}{c['longest_bridged_outage_s']:>8.1f}s"
-        )
+        if c.get("fdi_alarm_runs"):
+            excluded = ", ".join(
+                f"IMU {k} in {n} run(s)" for k, n in c.get("excluded_imu_runs", {}).items()
+            )
+            lines.append(
+                f"FDI ({name}): alarm in {c['fdi_alarm_runs']} of {s['runs']} run(s), first at "
+                f"{c['fdi_first_alarm_s']:.1f} s; excluded: {excluded or 'none'}"
+            )
     lines.append(("verdict: " if s["integrity_kept"] else "VERDICT: ") + s["verdict"])
     if out_dir is not None:
         lines.append(
@@ -398,12 +425,24 @@ def check_run_dir(out: Path) -> None:
             )
 
 
+def clear_earlier_run(out: Path) -> None:
+    """Remove an earlier run's files from ``out``, ``summary.json`` first: from then on the
+    directory does not look complete until the new run's ``summary.json``, so it never mixes
+    two runs."""
+    for name in ("summary.json", *sorted(_RUN_FILES)):
+        p = out / name
+        if p.is_dir():
+            shutil.rmtree(p)
+        else:
+            p.unlink(missing_ok=True)
+
+
 @contextlib.contextmanager
 def run_directory(out: Path) -> Iterator[None]:
     """``out`` held for one run (:func:`cosim.io.directory_lock`; a second run into it is
-    refused) and cleared of an earlier run's files, ``summary.json`` first, so the directory is
-    never a mix of two runs. A run that fails or is interrupted leaves no hidden part file, and
-    no directory if it created it and wrote nothing."""
+    refused). The earlier run's files stay until the new run writes its own
+    (:func:`clear_earlier_run`); a run that fails or is interrupted leaves no hidden part file,
+    and no directory if it created it and wrote nothing."""
     from cosim.io import LOCK_FILE, directory_lock, make_dirs
 
     check_run_dir(out)
@@ -411,12 +450,6 @@ def run_directory(out: Path) -> Iterator[None]:
     make_dirs(out, "--out")
     try:
         with directory_lock(out, "cosim run"):
-            for name in ("summary.json", *sorted(_RUN_FILES)):
-                p = out / name
-                if p.is_dir():
-                    shutil.rmtree(p)
-                else:
-                    p.unlink(missing_ok=True)
             try:
                 yield
             except BaseException:

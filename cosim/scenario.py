@@ -224,6 +224,17 @@ class Scenario(_Section):
         check_threats_fit(
             self.gbas.threats, self.scenario.duration_s, self.gbas.reference_receivers
         )
+        for i, f in enumerate(self.imu.faults):
+            if f.start_s >= self.scenario.duration_s:
+                raise ValueError(
+                    f"imu.faults[{i}].start_s = {f.start_s:g}: the flight ends first; allowed "
+                    f"0 ≤ start_s < scenario.duration_s = {self.scenario.duration_s:g} s"
+                )
+        if self.telemetry.highres_imu_hz > self.imu.rate_hz:
+            raise ValueError(
+                f"telemetry.highres_imu_hz = {self.telemetry.highres_imu_hz:g}: above the IMU "
+                f"rate; allowed 0 … imu.rate_hz = {self.imu.rate_hz:g} Hz"
+            )
         window = self.integrity.ins_monitor_window_s * self.gbas.update_rate_hz
         if abs(window - round(window)) > 1e-6:
             raise ValueError(
@@ -416,6 +427,11 @@ def load_scenario(path: str | Path) -> Scenario:
         raise InputError(f"{p}: TOML syntax error: {exc}") from None
     except UnicodeDecodeError as exc:
         raise InputError(f"{p}: not a UTF-8 text file ({exc.reason})") from None
+    telemetry = data.get("telemetry")
+    if isinstance(telemetry, dict) and isinstance(telemetry.get("signing_key_file"), str):
+        key = Path(telemetry["signing_key_file"]).expanduser()
+        if not key.is_absolute():  # found next to the scenario file, as an aircraft directory
+            data["telemetry"] = {**telemetry, "signing_key_file": str(p.resolve().parent / key)}
     aircraft = data.get("aircraft")
     if isinstance(aircraft, dict) and isinstance(aircraft.get("model"), str):
         model = aircraft["model"]

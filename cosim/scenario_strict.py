@@ -13,9 +13,10 @@ from typing import Any, Union, get_args, get_origin
 
 def _kinds(annotation: Any) -> set[type]:
     """The scalar types among ``int``, ``float``, ``bool`` an annotation admits (through
-    ``X | None``)."""
+    ``X | None``); none if it admits text too (``int | str``: a PRN or a name)."""
     if get_origin(annotation) in (Union, types.UnionType):
-        return {k for a in get_args(annotation) for k in _kinds(a)}
+        args = get_args(annotation)
+        return set() if str in args else {k for a in args for k in _kinds(a)}
     return {annotation} & {int, float, bool}
 
 

@@ -22,6 +22,8 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
+from cosim import geo
+
 Array = NDArray[np.float64]
 
 # docs/contracts.md, run directory, truth.parquet (the contract; never rename)
@@ -162,8 +164,9 @@ def truth_to_table(truth: TruthBlock) -> pd.DataFrame:
     }
     for i, c in enumerate(("vn_mps", "ve_mps", "vd_mps")):
         cols[c] = truth.v_n_mps[:, i]
-    for i, c in enumerate(("roll_deg", "pitch_deg", "yaw_deg")):
-        cols[c] = np.degrees(truth.euler_rad[:, i])
+    cols["roll_deg"] = np.degrees(truth.euler_rad[:, 0])
+    cols["pitch_deg"] = np.degrees(truth.euler_rad[:, 1])
+    cols["yaw_deg"] = geo.heading_deg(truth.euler_rad[:, 2])
     for i, c in enumerate(("fx_mps2", "fy_mps2", "fz_mps2")):
         cols[c] = truth.f_b_mps2[:, i]
     for i, c in enumerate(("wx_radps", "wy_radps", "wz_radps")):

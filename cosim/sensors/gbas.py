@@ -70,7 +70,7 @@ from cosim.sensors.do253 import (
     vertical_lateral_rows,
     weighted_projection,
 )
-from cosim.sensors.threats import Receiver, ThreatErrors, threat_errors
+from cosim.sensors.threats import Receiver, ThreatErrors, start_time_s, threat_errors
 
 if TYPE_CHECKING:
     from cosim.scenario import Scenario
@@ -114,26 +114,19 @@ def outage_mask(
     Raises
     ------
     InputError
-        A height or distance the flight never reaches.
+        A height or distance the flight never reaches, or is already below where it starts (the
+        outage would silently start at t = 0), or an outage found there that ends after the flight.
     """
     t = np.asarray(t_s, dtype=np.float64)
     out = np.zeros(t.shape, dtype=bool)
     for i, o in enumerate(outages):
-        if o.start_s is not None:
-            start = float(o.start_s)
-        else:
-            key, value, series = (
-                ("at_height_m", o.at_height_m, np.asarray(h_above_ltp_m))
-                if o.at_height_m is not None
-                else ("at_distance_m", o.at_distance_m, np.asarray(dist_to_ltp_m))
+        where = f"gbas.outages[{i}]"
+        start = start_time_s(o, where, t, dist_to_ltp_m, h_above_ltp_m)
+        if o.start_s is None and t.size and start + o.duration_s > t[-1] + 1e-9:
+            raise InputError(
+                f"{where}: the {o.duration_s:g} s outage from {start:g} s (where the flight reaches "
+                f"it) ends after the flight ({t[-1]:g} s)"
             )
-            hit = np.flatnonzero(series <= value)
-            if hit.size == 0:
-                raise InputError(
-                    f"gbas.outages[{i}].{key} = {value:g}: never reached; the flight spans "
-                    f"{series.min():.1f}–{series.max():.1f} m"
-                )
-            start = float(t[hit[0]])
         out |= (t >= start) & (t < start + o.duration_s)
     return out
 

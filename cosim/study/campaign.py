@@ -407,11 +407,16 @@ def format_summary(summary: dict[str, Any], out_dir: Path) -> str:
         f"campaign {summary['scenario']}: {summary['runs']} runs per cell, "
         f"{len(summary['cells'])} cells, {summary.get('wall_s', 0.0):.1f} s → {out_dir}"
     ]
-    lines.append(f"  {'cell':<40} {'err_h_rms':>9} {'err_v_rms':>9} {'VPL max':>8} {'bridged':>8}")
+    # one criterion for the column and the line below it: the campaign's (the paper's VPL ≤ VAL)
+    vertical = summary.get("bridged_criterion", "both") == "vertical"
+    column, label = (
+        ("bridged_vert_fraction", "bridged V") if vertical else ("bridged_fraction", "bridged V+L")
+    )
+    lines.append(f"  {'cell':<40} {'err_h_rms':>9} {'err_v_rms':>9} {'VPL max':>8} {label:>12}")
     for cid, c in summary["cells"].items():
         lines.append(
             f"  {cid:<40} {c['err_h_rms_m']:9.2f} {c['err_v_rms_m']:9.2f} "
-            f"{c['vpl_max_m']:8.2f} {c['bridged_fraction']:8.0%}"
+            f"{c['vpl_max_m']:8.2f} {c[column]:12.0%}"
         )
     for key, name in (
         ("improvement_factor", "ratio of mean errors"),
@@ -421,7 +426,8 @@ def format_summary(summary: dict[str, Any], out_dir: Path) -> str:
             f = ", ".join(f"{k} s: {v:.2f}" for k, v in summary[key].items())
             lines.append(f"  improvement factor K=1/K=3 ({name}): {f}")
     b = ", ".join(f"K={k}: {v:g} s" for k, v in summary["max_bridged_outage_s"].items())
-    lines.append(f"  longest bridged outage: {b}")
+    what = "VPL ≤ VAL" if vertical else "VPL ≤ VAL and LPL ≤ LAL"
+    lines.append(f"  longest bridged outage ({what} throughout): {b}")
     for c in summary["claims"]:
         ci = "–".join(f"{x:.3g}" for x in c["ci95"])
         lines.append(

@@ -287,7 +287,8 @@ def draw_run_errors(nav: pd.DataFrame, max_runs: int = 20) -> Figure:
     """Errors N, E, D (estimate − truth) of the first runs with the first run's ±σ band."""
     fig = Figure(figsize=(10.0, 7.5))
     axes = fig.subplots(3, 1, sharex=True)
-    runs = sorted(nav["run"].unique())[:max_runs]
+    every = sorted(nav["run"].unique())
+    runs = every[:max_runs]
     spans = run_spans(nav)
     for ax, axis in zip(axes, "ned", strict=True):
         for t0, t1 in spans:
@@ -301,7 +302,12 @@ def draw_run_errors(nav: pd.DataFrame, max_runs: int = 20) -> Figure:
         ax.plot(g["t_s"], g[f"err_{axis}_m"], color="tab:blue", lw=1, label=f"run {runs[0]}")
         ax.set(ylabel=f"error {axis.upper()} [m]")
     axes[0].legend(loc="upper left", fontsize=8)
-    axes[0].set_title(f"navigation error, {len(runs)} run(s) (grey: outages)")
+    shown = (
+        f"{len(runs)} run(s)"
+        if len(runs) == len(every)
+        else f"first {len(runs)} of {len(every)} runs"
+    )
+    axes[0].set_title(f"navigation error, {shown} (grey: outages)")
     axes[-1].set(xlabel="t [s]")
     return fig
 

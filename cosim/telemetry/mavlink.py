@@ -29,9 +29,12 @@ HIGHRES_IMU (105)
     one per IMU, extension ``id`` = 0-based IMU index; specific force (m/s²) and angular rate
     (rad/s) in the IMU's axes; ``fields_updated`` = 0x3F (acc + gyro only).
 ESTIMATOR_STATUS (230)
-    flags: attitude, velocity and relative position always; absolute horizontal / vertical
-    position while LPL ≤ LAL / VPL ≤ VAL; ACCEL_ERROR while the IMU fault detector alarms.
-    pos_horiz_ratio = pos_vert_ratio = the EKF's normalised innovation test ratio;
+    flags: attitude and velocity always; horizontal position relative, and absolute while
+    LPL ≤ LAL, as POS_HORIZ_* while GBAS aids it and PRED_POS_HORIZ_* while the navigator coasts
+    through an outage (predicted, not aided; MAVLink has no predicted vertical flag, so
+    POS_VERT_ABS follows VPL ≤ VAL alone); ACCEL_ERROR while the IMU fault detector alarms.
+    pos_horiz_ratio, pos_vert_ratio = the last GBAS fix's horizontal and vertical innovation
+    test ratios (ν_hᵀ S_hh⁻¹ ν_h over the χ²(2) gate, ν_D²/S_DD over the χ²(1) gate);
     pos_horiz_accuracy = sqrt(σ_N² + σ_E²), pos_vert_accuracy = σ_D (1-σ, m).
 NAMED_VALUE_FLOAT (251)
     no standard MAVLink message carries protection levels, so cosim sends four named values
@@ -92,8 +95,9 @@ class TelemetryEpoch:
     (broadcast 1-σ); ``n_sats`` used; ``gbas_fresh`` (a new fix at this epoch).
     Integrity: ``vpl_m, lpl_m, val_m, lal_m``; ``vpl_alert, lpl_alert`` (PL > AL).
     IMUs: ``imu_accel_mps2 (K, 3)`` specific force, ``imu_gyro_radps (K, 3)`` angular rate,
-    each in its IMU's axes. Estimator: ``innovation_ratio`` (normalised innovation test ratio,
-    1 = at the gate), ``fdi_alarm`` (IMU fault detected), ``excluded_imu`` (index, −1 none).
+    each in its IMU's axes (NaN before the first reading). Estimator: ``pos_horiz_ratio``,
+    ``pos_vert_ratio`` (the last fix's horizontal and vertical innovation test ratios, 1 = at
+    the gate), ``fdi_alarm`` (IMU fault detected), ``excluded_imu`` (index, −1 none).
     INS monitor of the GBAS fix: ``fix_excluded`` (a fix is there and the monitor keeps it out),
     ``fix_test_ratio`` (its test statistic / threshold at the latest fix; NaN: not tested).
     """
@@ -128,7 +132,8 @@ class TelemetryEpoch:
     lpl_alert: bool
     imu_accel_mps2: NDArray[np.float64]
     imu_gyro_radps: NDArray[np.float64]
-    innovation_ratio: float
+    pos_horiz_ratio: float
+    pos_vert_ratio: float
     fdi_alarm: bool
     excluded_imu: int
     fix_excluded: bool = False
@@ -288,10 +293,13 @@ def gps_raw_int(ep: TelemetryEpoch, fix_unix_usec: int) -> mavlink2.MAVLink_mess
 
 
 def highres_imu(ep: TelemetryEpoch, epoch_utc: datetime) -> list[mavlink2.MAVLink_message]:
-    """One HIGHRES_IMU per IMU k (``id`` = k): m/s² and rad/s, mag/pressure/temperature unset."""
+    """One HIGHRES_IMU per IMU k (``id`` = k): m/s² and rad/s, mag/pressure/temperature unset;
+    none before the IMUs' first reading (NaN)."""
     usec = unix_usec(epoch_utc, ep.t_s)
     acc = np.asarray(ep.imu_accel_mps2, dtype=np.float64).reshape(-1, 3)
     gyro = np.asarray(ep.imu_gyro_radps, dtype=np.float64).reshape(-1, 3)
+    if not (np.isfinite(acc).all() and np.isfinite(gyro).all()):
+        return []
     return [
         mavlink2.MAVLink_highres_imu_message(
             usec,
@@ -317,10 +325,15 @@ def estimator_status(ep: TelemetryEpoch, epoch_utc: datetime) -> mavlink2.MAVLin
         mavlink2.ESTIMATOR_ATTITUDE
         | mavlink2.ESTIMATOR_VELOCITY_HORIZ
         | mavlink2.ESTIMATOR_VELOCITY_VERT
-        | mavlink2.ESTIMATOR_POS_HORIZ_REL
     )
-    if not ep.lpl_alert:
-        flags |= mavlink2.ESTIMATOR_POS_HORIZ_ABS
+    if not ep.gbas_available:  # coasting: the horizontal position is predicted, not aided
+        flags |= mavlink2.ESTIMATOR_PRED_POS_HORIZ_REL
+        if not ep.lpl_alert:
+            flags |= mavlink2.ESTIMATOR_PRED_POS_HORIZ_ABS
+    else:
+        flags |= mavlink2.ESTIMATOR_POS_HORIZ_REL
+        if not ep.lpl_alert:
+            flags |= mavlink2.ESTIMATOR_POS_HORIZ_ABS
     if not ep.vpl_alert:
         flags |= mavlink2.ESTIMATOR_POS_VERT_ABS
     if ep.fdi_alarm:
@@ -328,13 +341,12 @@ def estimator_status(ep: TelemetryEpoch, epoch_utc: datetime) -> mavlink2.MAVLin
     if ep.fix_excluded:  # the INS monitor keeps the GBAS fix out: a GNSS glitch
         flags |= mavlink2.ESTIMATOR_GPS_GLITCH
     s_n, s_e, s_d = (float(s) for s in ep.sigma_ned_m)
-    ratio = float(ep.innovation_ratio)
     return mavlink2.MAVLink_estimator_status_message(
         unix_usec(epoch_utc, ep.t_s),
         flags,
         0.0,
-        ratio,
-        ratio,
+        float(ep.pos_horiz_ratio),
+        float(ep.pos_vert_ratio),
         0.0,
         0.0,
         0.0,

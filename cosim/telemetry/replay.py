@@ -24,7 +24,7 @@ from pymavlink.dialects.v20 import ardupilotmega as dialect
 from tqdm import tqdm
 
 from cosim.errors import InputError
-from cosim.telemetry.sinks import Pacer, check_speed, open_link
+from cosim.telemetry.sinks import Pacer, check_speed, open_link, wall_signing_timestamp
 
 TIMESTAMP_LEN = 8
 MARKER_V1, MARKER_V2 = 0xFE, 0xFD
@@ -185,11 +185,34 @@ def _check_window(from_s: float | None, to_s: float | None) -> None:
         raise InputError(f"to_s = {to_s:g} s is before from_s = {from_s:g} s")
 
 
+class _Resigner:
+    """Signs packets again with a key and fresh wall-clock signing timestamps (MAVLink 2
+    signing: a receiver rejects a timestamp more than a minute behind its own clock, so a signed
+    log replayed later is rejected unless signed again). Source system, component and sequence
+    number are the packet's own."""
+
+    def __init__(self, key: bytes) -> None:
+        self.mav = dialect.MAVLink(None)
+        self.mav.signing.secret_key = key
+        self.mav.signing.sign_outgoing = True
+        self.mav.signing.link_id = 0
+
+    def __call__(self, rec: TlogRecord) -> bytes:
+        m, mav = rec.msg, self.mav
+        mav.srcSystem, mav.srcComponent, mav.seq = (
+            m.get_srcSystem(),
+            m.get_srcComponent(),
+            m.get_seq(),
+        )
+        mav.signing.timestamp = max(mav.signing.timestamp + 1, wall_signing_timestamp())
+        return bytes(m.pack(mav))
+
+
 class _Sender:
     """Paces records out to a link by their timestamps and keeps the replay statistics."""
 
-    def __init__(self, link: Any, speed: float) -> None:
-        self.link, self.pacer = link, Pacer(speed)
+    def __init__(self, link: Any, speed: float, resign: _Resigner | None = None) -> None:
+        self.link, self.pacer, self.resign = link, Pacer(speed), resign
         self.packets, self.jumps, self.wall0 = 0, 0, time.monotonic()
         self.first_usec: int | None = None
         self.prev_usec: int | None = None
@@ -200,7 +223,7 @@ class _Sender:
             self.pacer.reanchor(t_s)  # a step back or a long gap: go on without waiting
             self.jumps += 1
         self.pacer.wait(t_s)
-        self.link.write(rec.packet)
+        self.link.write(rec.packet if self.resign is None else self.resign(rec))
         self.first_usec = rec.t_usec if self.first_usec is None else self.first_usec
         self.prev_usec = rec.t_usec
         self.packets += 1
@@ -221,6 +244,7 @@ def replay_log(
     from_s: float | None = None,
     to_s: float | None = None,
     progress: bool = True,
+    resign_key: bytes | None = None,
 ) -> ReplayStats:
     """Pace a ``.tlog`` out to a MAVLink URL by its own timestamps (``cosim replay``).
 
@@ -232,6 +256,8 @@ def replay_log(
     speed : log seconds per wall second (1.0 = as recorded, ``math.inf`` = no pacing).
     from_s, to_s : replay only the window of these times (s since the first packet).
     progress : show a progress bar on stderr.
+    resign_key : sign every packet again with this 32-byte key and fresh timestamps (a signed
+        log replayed more than a minute after it was written is otherwise rejected).
 
     Returns
     -------
@@ -247,7 +273,9 @@ def replay_log(
     data = _read_bytes(tlog)
     lo = -math.inf if from_s is None else from_s
     hi = math.inf if to_s is None else to_s
-    sender = _Sender(open_link(to_url), speed)
+    sender = _Sender(
+        open_link(to_url), speed, None if resign_key is None else _Resigner(resign_key)
+    )
     bar = tqdm(
         total=len(data),
         desc=f"replay {Path(tlog).name}",

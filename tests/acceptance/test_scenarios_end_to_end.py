@@ -4,6 +4,7 @@ import warnings
 
 import numpy as np
 import pytest
+from support.scenarios import squeezed
 
 import cosim
 from cosim import approach
@@ -15,44 +16,11 @@ from cosim.sim import prepare_truth, simulate
 SMOKE_S = 4.0  # simulated seconds of each shipped scenario in the smoke test
 
 
-def _squeezed(sc):
-    """The scenario's first ``SMOKE_S`` seconds with its events kept, moved inside them: each
-    GBAS outage 0.5 s long from 1 s on (0.6 s apart), each IMU fault and GBAS threat from 1.5 s
-    (at most 2 s long)."""
-    outages = [{"start_s": 1.0 + 0.6 * i, "duration_s": 0.5} for i in range(len(sc.gbas.outages))]
-    faults = [
-        {
-            **f.model_dump(),
-            "start_s": 1.5,
-            "duration_s": None if f.duration_s is None else min(f.duration_s, 2.0),
-        }
-        for f in sc.imu.faults
-    ]
-    threats = [
-        {
-            **{
-                k: v for k, v in t.model_dump().items() if k not in ("at_height_m", "at_distance_m")
-            },
-            "start_s": 1.5,
-            "end_s": None,
-            "duration_s": 2.0,
-        }
-        for t in sc.gbas.threats
-    ]
-    return sc.with_updates(
-        {
-            "scenario": {"duration_s": SMOKE_S},
-            "gbas": {"outages": outages, "threats": threats},
-            "imu": {"faults": faults},
-        }
-    )
-
-
 @pytest.mark.parametrize("path", shipped_scenarios(), ids=lambda p: p.stem)
 def test_every_shipped_scenario_runs_a_few_seconds_cleanly(path):
     """A few simulated seconds of each scenario, its outages and faults inside them, with
     floating-point traps on and warnings as errors."""
-    short = _squeezed(load_scenario(path))
+    short = squeezed(load_scenario(path), SMOKE_S)
     with np.errstate(all="raise"), warnings.catch_warnings():
         warnings.simplefilter("error")
         result = cosim.run(short, runs=2, progress=False)

@@ -85,6 +85,19 @@ def test_inputs_that_mean_nothing_are_refused(short, capsys):
     _fails(capsys, ["density", "--T-s", "3600"], "allowed 0 < T ≤ 600 s")
 
 
+def test_an_outage_by_height_above_the_start_is_refused(short, tmp_path, capsys):
+    high = tmp_path / "high.toml"
+    high.write_text(
+        SHORT.replace("start_s = 10.0\nduration_s = 2.0", "at_height_m = 5000.0\nduration_s = 2.0")
+    )
+    _fails(
+        capsys,
+        ["run", str(high), "--no-progress", "--out", str(tmp_path / "h")],
+        "at_height_m = 5000: beyond",
+    )
+    assert not (tmp_path / "h").exists()
+
+
 def test_telemetry_run_out_of_range_names_its_source(short, tmp_path, capsys):
     bad = tmp_path / "tel.toml"
     bad.write_text(SHORT + "\n[telemetry]\nrun = 99\n", encoding="utf-8")
@@ -138,22 +151,38 @@ def test_a_run_directory_in_use_is_refused(short, tmp_path, capsys):
 
 @pytest.mark.slow
 def test_a_rerun_never_mixes_two_runs(short, tmp_path, monkeypatch):
-    """A second run into the directory of a first: the first's files go (summary.json first)
-    before the second writes; if the second fails, no summary.json claims a complete run."""
+    """A second run into the directory of a first: if it fails while flying, the first run is
+    kept whole; once it writes, the first's files go (summary.json first), so a failure while
+    writing leaves no summary.json claiming a complete run."""
     import cosim
     from cosim import runner
 
     out = tmp_path / "again"
     cosim.run(short, out=out, progress=False)
-    (out / "profile.png").write_bytes(b"the first run's figure")
+    first = {p.name: p.read_bytes() for p in out.iterdir()}
 
     def dies(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(runner, "_fly_runs", dies)
-    with pytest.raises(KeyboardInterrupt):
+    with monkeypatch.context() as mp:
+        mp.setattr(runner, "_fly_runs", dies)
+        with pytest.raises(KeyboardInterrupt):
+            cosim.run(short, out=out, progress=False, seed=7)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == first
+    import cosim.io
+
+    written = cosim.io.write_parquet_atomic
+
+    def fails_on_runs(path, df):
+        if path.name == "runs.parquet":
+            raise OSError("disk full")
+        written(path, df)
+
+    monkeypatch.setattr(cosim.io, "write_parquet_atomic", fails_on_runs)
+    with pytest.raises(OSError, match="disk full"):
         cosim.run(short, out=out, progress=False, seed=7)
-    assert sorted(p.name for p in out.iterdir()) == []
+    names = {p.name for p in out.iterdir()}
+    assert "summary.json" not in names and not any(n.startswith(".") for n in names)
 
 
 @pytest.mark.slow
@@ -175,3 +204,32 @@ def test_an_interrupted_run_leaves_no_part_file(short, tmp_path, sig):
     assert proc.wait(60) == 130
     assert proc.stderr.read().strip().endswith("cosim run: interrupted")
     assert not out.exists() or list(out.iterdir()) == []
+
+
+def test_aircraft_are_those_cosim_flies_and_jsbsim_stays_off_stdout(tmp_path, capsys):
+    from cosim.installation import shipped_aircraft
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[aircraft]\nmodel = "A320"\n')
+    listed = ", ".join(shipped_aircraft())
+    assert listed == "737, DHC6, c310"  # the aircraft/ directory, not JSBSim's ~60 models
+    _fails(capsys, ["run", str(bad)], f"not an aircraft of cosim; shipped: {listed}")
+    # a JSBSim model that cannot fly the approach (the ball): one line, nothing on stdout
+    ball = tmp_path / "ball"
+    ball.mkdir()
+    c310 = (Path(__file__).parents[2] / "aircraft" / "c310" / "installation.toml").read_text()
+    (ball / "installation.toml").write_text(c310.replace('model = "c310"', 'model = "ball"'))
+    sc = tmp_path / "ball.toml"
+    sc.write_text(
+        '[scenario]\nduration_s = 5.0\n[gbas]\noutages = []\n[aircraft]\nmodel = "./ball"\n'
+    )
+    res = subprocess.run(
+        [sys.executable, "-m", "cosim", "run", str(sc), "--json", "--out", str(tmp_path / "r")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 2 and res.stdout == ""
+    assert (
+        res.stderr.startswith("cosim run: error: trim failed") and len(res.stderr.splitlines()) == 1
+    )

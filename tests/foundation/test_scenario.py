@@ -100,6 +100,15 @@ def _write(tmp_path: Path, text: str) -> Path:
         ("[fusion]\nfdi = 1\n", ["fusion.fdi = 1", "must be true or false"]),
         ("[scenario]\nduration_s = nan\n", ["scenario.duration_s = nan", "finite number"]),
         ("[imu.accel]\ngm_sigma_mg = inf\n", ["bad.toml", "imu.accel.gm_sigma_mg = inf"]),
+        # inputs that mean nothing: a fault after the flight, IMU telemetry faster than the IMU
+        (
+            "[[imu.faults]]\nimu = 0\nsensor = 'gyro'\naxis = 'x'\nkind = 'stuck'\nstart_s = 400.0\n",
+            ["imu.faults[0].start_s = 400: the flight ends first", "< scenario.duration_s = 300 s"],
+        ),
+        (
+            "[telemetry]\nhighres_imu_hz = 200.0\n",
+            ["highres_imu_hz = 200", "0 … imu.rate_hz = 100"],
+        ),
         ("[scenario]\nduration_s = -5\n", ["scenario.duration_s = -5", "greater than 0"]),
         ("[gbas]\nmask_deg = 45\n", ["gbas.mask_deg = 45", "less than or equal to 30"]),
         ("[gbas]\nmask_deg = -1\n", ["gbas.mask_deg = -1", "greater than or equal to 0"]),
@@ -168,3 +177,13 @@ def test_with_updates_validates():
     assert sc.imu.count == 1
     with pytest.raises(InputError, match="gbas.mask_deg = 99"):
         Scenario().with_updates({"gbas": {"mask_deg": 99}})
+
+
+def test_signing_key_file_is_found_next_to_the_scenario(tmp_path, monkeypatch):
+    d = tmp_path / "mine"
+    d.mkdir()
+    (d / "mavlink.key").write_text("a passphrase\n")
+    (d / "signed.toml").write_text('[telemetry]\nsigning_key_file = "mavlink.key"\n')
+    monkeypatch.chdir(tmp_path)  # not the scenario's directory
+    sc = load_scenario(d / "signed.toml")
+    assert Path(sc.telemetry.signing_key_file) == (d / "mavlink.key").resolve()

@@ -78,7 +78,8 @@ def _epoch(t_s: float, rng: np.random.Generator) -> TelemetryEpoch:
         imu_gyro_radps=np.array([0.02, -0.001, 0.01])
         + 1e-4 * k
         + rng.normal(0.0, 1e-3, (K_IMU, 3)),
-        innovation_ratio=float(abs(noise[0])) if fresh else 0.0,
+        pos_horiz_ratio=float(abs(noise[0])) if fresh else 0.0,
+        pos_vert_ratio=float(abs(noise[1])) if fresh else 0.0,
         fdi_alarm=t_s >= 8.0 - 1e-9,
         excluded_imu=2 if t_s >= 8.5 - 1e-9 else -1,
     )

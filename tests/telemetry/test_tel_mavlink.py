@@ -104,7 +104,11 @@ def test_navigator_values_within_encoding_resolution(epochs) -> None:
         elif kind == "ESTIMATOR_STATUS":
             assert m.pos_horiz_accuracy == pytest.approx(math.hypot(*ep.sigma_ned_m[:2]), 6e-8)
             assert m.pos_vert_accuracy == pytest.approx(ep.sigma_ned_m[2], rel=6e-8)
-            assert m.pos_horiz_ratio == pytest.approx(ep.innovation_ratio, rel=6e-8)
+            assert m.pos_horiz_ratio == pytest.approx(ep.pos_horiz_ratio, rel=6e-8)
+            assert m.pos_vert_ratio == pytest.approx(ep.pos_vert_ratio, rel=6e-8)
+            aided = bool(m.flags & mavlink2.ESTIMATOR_POS_HORIZ_REL)
+            predicted = bool(m.flags & mavlink2.ESTIMATOR_PRED_POS_HORIZ_REL)
+            assert aided == ep.gbas_available and predicted == (not ep.gbas_available)
             assert bool(m.flags & mavlink2.ESTIMATOR_POS_VERT_ABS) == (not ep.vpl_alert)
             assert bool(m.flags & mavlink2.ESTIMATOR_ACCEL_ERROR) == ep.fdi_alarm
             assert m.time_usec == unix_usec(EPOCH_UTC, ep.t_s)

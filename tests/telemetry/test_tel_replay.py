@@ -335,3 +335,43 @@ def test_mavproxy_logs_what_replay_sent(tmp_path, tlog, free_udp_port) -> None:
     theirs = _ours_in(mp_log)
     assert stats.packets == len(ours)
     assert theirs == ours  # every packet, byte for byte, in order
+
+
+def _replay_to_receiver(tmp_path, tlog, port, receiver_cmd, key: bytes, **kw) -> dict:
+    out = tmp_path / f"rx-{port}.json"
+    proc = subprocess.Popen(
+        [*receiver_cmd, f"udpin:127.0.0.1:{port}", str(out), "--idle-s", "1.5", "--key", key.hex()],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "READY"
+        replay_log(tlog, f"udpout:127.0.0.1:{port}", speed=math.inf, progress=False, **kw)
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    return json.loads(out.read_text())
+
+
+def test_a_signed_log_replayed_late_needs_resigning(
+    tmp_path, epochs, epoch_utc, free_udp_port, receiver_cmd, monkeypatch
+) -> None:
+    """A log signed two minutes ago is rejected by a receiver checking signatures (its timestamps
+    are more than a minute old); ``resign_key`` signs it again with fresh timestamps."""
+    key = bytes(range(32))
+    late = sinks.wall_signing_timestamp() - 120 * 100_000  # 10 µs units
+    monkeypatch.setattr(sinks, "wall_signing_timestamp", lambda: late)
+    path = tmp_path / "signed.tlog"
+    with TelemetryStream(TelemetryConfig(), epoch_utc, path, signing_key=key) as stream:
+        for ep in epochs[:20]:
+            stream.emit(ep)
+    monkeypatch.undo()
+    sent = len(read_tlog(path))
+    stale = _replay_to_receiver(tmp_path, path, free_udp_port, receiver_cmd, key)
+    assert stale["msgs"] == [] and stale["goodsig"] == 0
+    fresh = _replay_to_receiver(tmp_path, path, free_udp_port, receiver_cmd, key, resign_key=key)
+    assert len(fresh["msgs"]) == sent and fresh["goodsig"] == sent
+    assert [m["seq"] for m in fresh["msgs"]] == [msg.get_seq() for _, msg in read_tlog(path)]
