@@ -21,6 +21,8 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
+from cosim.errors import InputError
+
 # nav.parquet's stored precision (docs/performance.md): the positions float64 on a fine binary
 # grid, every other real column float32 on a 2^-20 grid; rounding onto a binary grid zeroes the
 # low significand bits, which the Parquet writer's byte-stream split and zstd then store in
@@ -70,7 +72,6 @@ def parquet_options(
         "use_byte_stream_split": real,
     }
 
-from cosim.errors import InputError
 
 LOCK_FILE = ".cosim.lock"
 
