@@ -236,7 +236,7 @@ def cell_scenario(sc: Scenario, cell: Cell, truth: Any = None) -> Scenario:
         raise InputError(f"campaign cell {cell.cell_id}: {exc}") from None
 
 
-def _start_s(sc: Scenario, start: dict[str, float], truth: Any) -> float | None:
+def _start_s(start: dict[str, float], truth: Any) -> float | None:
     """When an outage given by ``start`` begins [s]; None for a height or distance without the
     flight to find it on."""
     if "start_s" in start:
@@ -259,14 +259,10 @@ def fitted_starts(sc: Scenario, cell: Cell, truth: Any = None) -> list[dict[str,
     InputError : a sweep outage past the end, or a free-inertial outage that cannot fit.
     """
     starts, end_s = outage_starts(sc), sc.scenario.duration_s
-    late = [
-        (s, t)
-        for s in starts
-        if (t := _start_s(sc, s, truth)) is not None and t + cell.outage_s > end_s
-    ]
-    if not late:
+    times = [_start_s(s, truth) for s in starts]
+    t0 = next((t for t in times if t is not None and t + cell.outage_s > end_s), None)
+    if t0 is None:
         return starts
-    (start, t0), *_ = late
     what = (
         f"campaign cell {cell.cell_id}: the {cell.outage_s:g} s outage from {t0:g} s ends after "
         f"scenario.duration_s = {end_s:g} s"
