@@ -7,14 +7,14 @@ reference receivers), so a section or key left out takes the paper's or the stan
 
 Bad input raises :class:`cosim.errors.InputError` with one line naming the file, the field path,
 the value and what is allowed (the command line exits with status 2). The sections' schemas are
-``cosim.scenario_sections`` (importable from here); this module assembles them, checks what
+``cosim.scenario_sections`` (importable from here), how its errors read
+``cosim.scenario_errors``; this module assembles them, checks what
 spans sections (the loop's clock, outages and threats against the duration) and reads and
 writes scenario files.
 """
 
 from __future__ import annotations
 
-import difflib
 import hashlib
 import importlib.resources
 import json
@@ -23,10 +23,9 @@ import tomllib
 from datetime import UTC, datetime
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Any, Literal
 
 from pydantic import (
-    BaseModel,
     Field,
     ValidationError,
     ValidationInfo,
@@ -45,6 +44,7 @@ from cosim.installation import (
     looks_like_path,
     resolve_model_dir,
 )
+from cosim.scenario_errors import error_lines
 from cosim.scenario_sections import AccelErrors as AccelErrors
 from cosim.scenario_sections import ApproachConfig as ApproachConfig
 from cosim.scenario_sections import CampaignConfig as CampaignConfig
@@ -60,7 +60,7 @@ from cosim.scenario_sections import NavigatorConfig as NavigatorConfig
 from cosim.scenario_sections import Outage as Outage
 from cosim.scenario_sections import TelemetryConfig as TelemetryConfig
 from cosim.scenario_sections import _Section
-from cosim.scenario_threats import THREAT_KINDS, check_threats_fit
+from cosim.scenario_threats import check_threats_fit
 
 DEFAULT_SCENARIO = "edve-rwy26"
 
@@ -286,96 +286,7 @@ def _merged(data: dict[str, Any], updates: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-# --- loading and reporting errors ---------------------------------------------------------------
-
-
-def _union_models(ann: Any) -> list[type[BaseModel]]:
-    """The pydantic models an annotation holds (``X``, ``list[X]``, ``X | None``, a tagged union)."""
-    if isinstance(ann, type) and issubclass(ann, BaseModel):
-        return [ann]
-    return [m for a in get_args(ann) for m in _union_models(a)]
-
-
-def _locate(loc: tuple[Any, ...]) -> tuple[type[BaseModel] | None, str]:
-    """The model that holds the field at ``loc`` and the field's path as a user writes it.
-
-    A tagged union (``[[gbas.threats]]`` by ``kind``) puts its tag in ``loc``; the tag picks the
-    model and is left out of the path.
-    """
-    model: Any = Scenario
-    parts: list[str] = []
-    candidates: list[type[BaseModel]] = []
-    for i, part in enumerate(loc):
-        if isinstance(part, int):
-            parts.append(f"[{part}]")
-            continue
-        tagged = [m for m in candidates if _tag_of(m) == part]
-        if tagged:
-            model, candidates = tagged[0], []
-            continue
-        parts.append(f".{part}" if parts else str(part))
-        if i == len(loc) - 1:
-            break
-        field = model.model_fields.get(part) if model is not None else None
-        candidates = _union_models(field.annotation) if field is not None else []
-        model = candidates[0] if len(candidates) == 1 else None
-    return model, "".join(parts)
-
-
-def _tag_of(model: type[BaseModel]) -> Any:
-    field = model.model_fields.get("kind")
-    args = get_args(field.annotation) if field is not None else ()
-    return args[0] if len(args) == 1 else None
-
-
-# [aircraft] keys that moved to the aircraft's installation.toml
-_MOVED_TO_INSTALLATION = {
-    "approach_speed_kcas": "[aircraft.installation.approach] speed_kcas",
-    "flaps_norm": "[aircraft.installation.approach] flaps_norm",
-    "gear_down": "[aircraft.installation.approach] gear_down",
-    "stall_alpha_deg": "[aircraft.installation.approach] stall_alpha_deg",
-    "flare_height_m": "[aircraft.installation.approach] flare_height_m",
-    "gnss_antenna_b_m": "[aircraft.installation.gnss_antenna] location_in (structural frame)",
-}
-
-
-def _format_error(source: str, err: dict[str, Any]) -> str:
-    loc = tuple(err["loc"])
-    model, path = _locate(loc)
-    msg = err["msg"].removeprefix("Value error, ")
-    if err["type"] == "extra_forbidden" and loc[:1] == ("aircraft",) and len(loc) == 2:
-        moved = _MOVED_TO_INSTALLATION.get(str(loc[-1]))
-        if moved is not None:
-            return (
-                f"{source}: '{path}' is the aircraft's now (aircraft/<model>/installation.toml); "
-                f"a scenario overrides it as {moved}"
-            )
-    if err["type"] == "extra_forbidden":
-        valid = sorted(model.model_fields) if model is not None else []
-        near = difflib.get_close_matches(str(loc[-1]), valid, n=1)
-        hint = f"; did you mean '{near[0]}'?" if near else ""
-        return f"{source}: unknown key '{path}'{hint} Valid keys here: {', '.join(valid)}"
-    if err["type"] in ("union_tag_invalid", "union_tag_not_found"):
-        kind = err.get("input", {}).get("kind") if isinstance(err.get("input"), dict) else None
-        shown = "missing" if kind is None else f"= {kind!r}"
-        return f"{source}: {path}.kind {shown}: allowed {', '.join(map(repr, THREAT_KINDS))}"
-    value = err.get("input")
-    shown = "" if isinstance(value, dict) else f" = {value!r}"
-    return f"{source}: {path}{shown}: {msg}" if path else f"{source}: {msg}"
-
-
-def _misspelt_required(errors: list[dict[str, Any]]) -> set[tuple[Any, ...]]:
-    """Locations of 'field required' errors whose key is present under a misspelt name."""
-    out = set()
-    for e in errors:
-        if e["type"] != "extra_forbidden":
-            continue
-        loc = tuple(e["loc"])
-        model, _ = _locate(loc)
-        valid = sorted(model.model_fields) if model is not None else []
-        for near in difflib.get_close_matches(str(loc[-1]), valid, n=1):
-            out.add((*loc[:-1], near))
-    return out
+# --- loading ---------------------------------------------------------------
 
 
 def validate_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
@@ -384,13 +295,7 @@ def validate_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scena
         return Scenario.model_validate(data)
     except ValidationError as exc:
         errors: list[dict[str, Any]] = [dict(e) for e in exc.errors()]
-        implied = _misspelt_required(errors)  # "did you mean" already names the missing key
-        lines = [
-            _format_error(source, e)
-            for e in errors
-            if not (e["type"] == "missing" and tuple(e["loc"]) in implied)
-        ]
-        raise InputError("\n".join(lines)) from None
+        raise InputError("\n".join(error_lines(Scenario, source, errors))) from None
 
 
 def scenario_dir() -> Path:

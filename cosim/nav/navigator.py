@@ -132,9 +132,7 @@ class Navigator:
         self._steps = 0  # IMU steps since the last covariance epoch
         self._elapsed_s = 0.0  # their duration
         self._nis_ratio = np.full(n_runs, np.nan)
-        # the horizontal and vertical test ratios of the fix (telemetry's ESTIMATOR_STATUS) cost
-        # one S = H P Hᵀ + R per update: formed only when asked for
-        self.keep_axis_ratios = False
+        self.keep_axis_ratios = False  # ESTIMATOR_STATUS's ratios cost one S per update
         self._axis_ratios = np.full((n_runs, 2), np.nan)
         self._mark_start()
         ekf.check_divergence(self._P, self._t_s, self._runs, self._nav_arrays())
@@ -238,9 +236,7 @@ class Navigator:
 
     @property
     def last_axis_ratios(self) -> Array:
-        """(R, 2) the last fix's horizontal and vertical test ratios: ``ν_hᵀ S_hh⁻¹ ν_h`` over
-        the χ²(2) gate and ``ν_D² / S_DD`` over the χ²(1) gate, with S the innovation covariance
-        before the update (≤ 1 passed; NaN before a fix, or unless ``keep_axis_ratios``)."""
+        """(R, 2) the last fix's :func:`ekf.axis_test_ratios` (NaN unless ``keep_axis_ratios``)."""
         return self._axis_ratios.copy()
 
     @property
@@ -397,8 +393,8 @@ class Navigator:
             np.empty(n_runs, dtype=bool),
         )
         if self.keep_axis_ratios:
-            S = ekf.innovation_covariance(self._P, l_n, Rm)
-            self._axis_ratios = np.where(valid[:, None], self._test_ratios_hv(nu, S), np.nan)
+            S, p = ekf.innovation_covariance(self._P, l_n, Rm), self._params.gate_probability
+            self._axis_ratios = np.where(valid[:, None], ekf.axis_test_ratios(nu, S, p), np.nan)
         r, i = ekf_kernels.correct_position_kernel(
             self._P, nu, l_n, Rm, valid, self._gate, x, nis, accepted
         )
@@ -490,14 +486,6 @@ class Navigator:
             *state, lat_f, lon_f, h_f, ok, self._params.lever_arm_b_m, nu, l_n
         )
         return ok, cov, nu, l_n
-
-    def _test_ratios_hv(self, nu: Array, S: Array) -> Array:
-        """(R, 2) horizontal and vertical innovation test ratios of ``ν (R, 3)``, ``S (R, 3, 3)``."""
-        p = self._params.gate_probability
-        nu_h = nu[:, :2, None]
-        q_h = (np.swapaxes(nu_h, 1, 2) @ np.linalg.solve(S[:, :2, :2], nu_h))[:, 0, 0]
-        q_v = nu[:, 2] ** 2 / S[:, 2, 2]
-        return np.stack([q_h / ekf.chi2_gate(p, 2), q_v / ekf.chi2_gate(p, 1)], axis=-1)
 
     def _start_fix_errors(self, valid: NDArray[np.bool_], cov: Array) -> None:
         """The fix-error model follows the latest fix covariance; at a run's first fix its
