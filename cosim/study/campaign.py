@@ -24,9 +24,7 @@ Campaign directory::
 from __future__ import annotations
 
 import contextlib
-import importlib.util
 import json
-import re
 import signal
 import threading
 import time
@@ -39,7 +37,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from cosim.conventions import BASELINE, COUNTERFACTUALS
-from cosim.errors import CosimError, InputError
+from cosim.errors import CosimError
 from cosim.io import (
     directory_lock,
     read_table,
@@ -72,7 +70,7 @@ from cosim.study.cells import (
     variants,
 )
 from cosim.study.chunk import ChunkFailure, ChunkFn, ChunkResult, compute_chunk
-from cosim.study.executors import run_dask, run_local
+from cosim.study.executors import check_executor, run_dask, run_local
 
 # --- execution ------------------------------------------------------------------------------------
 
@@ -90,23 +88,6 @@ def execute(
     if executor == "local":
         return run_local(tasks, truth, workers, chunk_fn)
     return run_dask(tasks, truth, scheduler, workers, chunk_fn)
-
-
-def check_executor(executor: str, scheduler: str | None) -> None:
-    """Refuse an unknown executor, or a scheduler address without the dask executor."""
-    if executor not in ("local", "dask"):
-        raise InputError(f"--executor {executor!r}: allowed local, dask")
-    if executor == "local" and scheduler is not None:
-        raise InputError(f"--scheduler {scheduler}: needs --executor dask")
-    if executor == "dask" and importlib.util.find_spec("distributed") is None:
-        raise InputError("--executor dask needs dask.distributed: pip install 'cosim[dist]'")
-    if scheduler is not None and not re.fullmatch(
-        r"(tcp|tls|ucx|ws|wss)://[^\s/:]+:\d+", scheduler
-    ):
-        raise InputError(
-            f"--scheduler {scheduler}: not a scheduler address; give PROTOCOL://HOST:PORT, "
-            "e.g. tcp://10.0.0.5:8786"
-        )
 
 
 def _run_chunks(

@@ -10,7 +10,9 @@ processes through the pool's initializer, to Dask workers by one broadcast ``sca
 from __future__ import annotations
 
 import ctypes
+import importlib.util
 import os
+import re
 import signal
 import sys
 import threading
@@ -120,6 +122,23 @@ def run_local(
             pool.shutdown(wait=True)
         else:
             _stop(pool)
+
+
+def check_executor(executor: str, scheduler: str | None) -> None:
+    """Refuse an unknown executor, or a scheduler address without the dask executor."""
+    if executor not in ("local", "dask"):
+        raise InputError(f"--executor {executor!r}: allowed local, dask")
+    if executor == "local" and scheduler is not None:
+        raise InputError(f"--scheduler {scheduler}: needs --executor dask")
+    if executor == "dask" and importlib.util.find_spec("distributed") is None:
+        raise InputError("--executor dask needs dask.distributed: pip install 'cosim[dist]'")
+    if scheduler is not None and not re.fullmatch(
+        r"(tcp|tls|ucx|ws|wss)://[^\s/:]+:\d+", scheduler
+    ):
+        raise InputError(
+            f"--scheduler {scheduler}: not a scheduler address; give PROTOCOL://HOST:PORT, "
+            "e.g. tcp://10.0.0.5:8786"
+        )
 
 
 def _dask_client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
