@@ -51,9 +51,11 @@ def threat_figure(summary: dict[str, Any], configuration: str, sweep: str, path:
     )
     ax1.plot(x, _series(on, ("time_to_alert_s", "median")), "^:", label="alert, PL > AL (median)")
     ax1.axhline(CAT1_TIME_TO_ALERT_S, color="k", lw=0.8, ls="--", label="CAT I time to alert, 6 s")
+    times = np.concatenate([np.ravel(line.get_ydata()) for line in ax1.get_lines()[:-1]])
+    timed = bool(np.any(np.isfinite(times) & (times > 0)))  # nothing detected: no log axes
     ax1.set(
-        xscale="log",
-        yscale="log",
+        xscale="log" if timed else "linear",
+        yscale="log" if timed else "linear",
         xlabel=f"{parameter} [{UNITS.get(parameter, '')}]",
         ylabel="time from the onset [s]",
         title=f"{sweep}, K = {k}: time to detect",

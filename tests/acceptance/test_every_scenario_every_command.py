@@ -63,6 +63,10 @@ def test_every_command_takes_the_scenario(path, tmp_path, capsys):
 
     argv = ["campaign", str(toml), "--out", str(campaign_dir), "--workers", "2", "--no-progress"]
     summary = _json(capsys, argv)
+    if sc.campaign.study == "threats":  # its own cells: the sweeps' values × configurations
+        assert summary["cells"] and summary["claims"]
+        assert _json(capsys, ["report", str(campaign_dir)])["kind"] == "campaign"
+        return
     cells = summary["cells"]
     n_variants = 1 + len(sc.campaign.counterfactuals)
     assert len(cells) == 2 * len(sc.campaign.configurations) * n_variants

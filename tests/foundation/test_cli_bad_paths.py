@@ -190,7 +190,7 @@ def test_a_rerun_never_mixes_two_runs(short, tmp_path, monkeypatch):
 def test_an_interrupted_run_leaves_no_part_file(short, tmp_path, sig):
     out = tmp_path / f"stopped-{sig.name}"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cosim", "run", str(short), "--runs", "200", "--out", str(out)],
+        [sys.executable, "-m", "cosim", "run", str(short), "--runs", "5000", "--out", str(out)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,

@@ -37,5 +37,19 @@ def squeezed(sc: Scenario, duration_s: float, campaign: dict[str, Any] | None = 
         "imu": {"faults": faults},
     }
     if campaign is not None:
-        updates["campaign"] = campaign
+        # a threat campaign's sweeps: from 1.5 s, two values each
+        sweeps = [
+            {
+                "name": w.name,
+                "parameter": w.parameter,
+                "values": w.values[:2],
+                **{k: v for k, v in w.threat.items() if k not in _WHEN},
+                "start_s": 1.5,
+            }
+            for w in sc.campaign.threat_sweeps
+        ]
+        updates["campaign"] = {**campaign, **({"threat_sweeps": sweeps} if sweeps else {})}
     return sc.with_updates(updates)
+
+
+_WHEN = ("start_s", "at_height_m", "at_distance_m", "end_s", "duration_s")
