@@ -405,14 +405,15 @@ def chi2_gate(probability: float, dof: int) -> float:
     return float(2.0 * gammaincinv(dof / 2.0, probability))
 
 
-def axis_test_ratios(nu: Array, S: Array, probability: float) -> Array:
+def axis_test_ratios(nu: Array, S: Array, probability: float, valid: ArrayLike) -> Array:
     """``(R, 2)`` horizontal and vertical test ratios of a fix's innovation ``ν (R, 3)`` NED with
     covariance ``S (R, 3, 3)`` (before the update): ``ν_hᵀ S_hh⁻¹ ν_h`` over the χ²(2) gate and
-    ``ν_D² / S_DD`` over the χ²(1) gate at ``probability`` (≤ 1 passed)."""
+    ``ν_D² / S_DD`` over the χ²(1) gate at ``probability`` (≤ 1 passed; NaN where not ``valid``)."""
     nu_h = nu[:, :2, None]
     q_h = (np.swapaxes(nu_h, 1, 2) @ np.linalg.solve(S[:, :2, :2], nu_h))[:, 0, 0]
     q_v = nu[:, 2] ** 2 / S[:, 2, 2]
-    return np.stack([q_h / chi2_gate(probability, 2), q_v / chi2_gate(probability, 1)], axis=-1)
+    q = np.stack([q_h / chi2_gate(probability, 2), q_v / chi2_gate(probability, 1)], axis=-1)
+    return np.where(np.asarray(valid, dtype=bool)[:, None], q, np.nan)
 
 
 # --- divergence guard ------------------------------------------------------------------------

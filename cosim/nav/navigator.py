@@ -132,8 +132,7 @@ class Navigator:
         self._steps = 0  # IMU steps since the last covariance epoch
         self._elapsed_s = 0.0  # their duration
         self._nis_ratio = np.full(n_runs, np.nan)
-        self.keep_axis_ratios = False  # ESTIMATOR_STATUS's ratios cost one S per update
-        self._axis_ratios = np.full((n_runs, 2), np.nan)
+        self.keep_axis_ratios, self._axis_ratios = False, np.full((n_runs, 2), np.nan)
         self._mark_start()
         ekf.check_divergence(self._P, self._t_s, self._runs, self._nav_arrays())
 
@@ -393,8 +392,8 @@ class Navigator:
             np.empty(n_runs, dtype=bool),
         )
         if self.keep_axis_ratios:
-            S, p = ekf.innovation_covariance(self._P, l_n, Rm), self._params.gate_probability
-            self._axis_ratios = np.where(valid[:, None], ekf.axis_test_ratios(nu, S, p), np.nan)
+            S = ekf.innovation_covariance(self._P, l_n, Rm)
+            self._axis_ratios = ekf.axis_test_ratios(nu, S, self._params.gate_probability, valid)
         r, i = ekf_kernels.correct_position_kernel(
             self._P, nu, l_n, Rm, valid, self._gate, x, nis, accepted
         )
