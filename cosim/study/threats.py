@@ -32,13 +32,15 @@ from numpy.typing import NDArray
 from scipy.stats import beta
 
 from cosim.errors import CosimError, InputError
-from cosim.io import read_table, write_json_atomic, write_parquet_atomic, write_text_atomic
+from cosim.io import write_json_atomic, write_parquet_atomic, write_text_atomic
 from cosim.scenario import Scenario, scenario_to_toml
 from cosim.study.campaign_dir import (
     CampaignDir,
     claim_directory,
     clean_temporaries,
     read_manifest,
+    read_part,
+    set_status,
 )
 from cosim.study.cells import Cell, CellKind, ChunkTask, chunk_runs, scenario_hash
 from cosim.study.chunk import ChunkResult, with_keys
@@ -355,15 +357,33 @@ def run_threat_campaign(
 ) -> dict[str, Any]:
     """Run (or resume) a threat campaign into ``out_dir`` and return its summary
     (``options``: executor, scheduler, workers of :func:`cosim.study.campaign.execute`)."""
-    from cosim.flight.truth import truth_to_table
-    from cosim.sim import prepare_truth
-    from cosim.study.campaign import _run_chunks
-
     t0 = time.perf_counter()
     d = CampaignDir(Path(out_dir))
     cells, tasks, digest = plan_threat_cells(sc), plan_threat_tasks(sc), scenario_hash(sc)
     claim_directory(d, sc, digest, resume, force)
     write_json_atomic(d.manifest, {**(read_manifest(d) or {}), "cells": [c.cell_id for c in cells]})
+    try:
+        return _threat_campaign_in(d, sc, tasks, options, progress, report, t0)
+    except BaseException as exc:  # never left "running": it is not
+        set_status(d, "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed")
+        raise
+
+
+def _threat_campaign_in(
+    d: CampaignDir,
+    sc: Scenario,
+    tasks: Sequence[ChunkTask],
+    options: dict[str, Any],
+    progress: bool,
+    report: bool,
+    t0: float,
+) -> dict[str, Any]:
+    """The threat campaign in its claimed directory: the chunks still to do, the merged run
+    table, the summary, the report and the manifest's "complete"."""
+    from cosim.flight.truth import truth_to_table
+    from cosim.sim import prepare_truth
+    from cosim.study.campaign import _run_chunks
+
     clean_temporaries(d)
     write_text_atomic(d.root / "scenario.toml", scenario_to_toml(sc))
     truth = prepare_truth(sc)
@@ -376,7 +396,11 @@ def run_threat_campaign(
             f"{len(failures)} of {len(tasks)} chunks failed; the other chunks are kept in "
             f"{d.root / 'parts'} (fix the cause, then run again with --resume):\n{lines}"
         )
-    runs = pd.concat([read_table(d.part(t, "runs")) for t in tasks], ignore_index=True)
+    sums = (read_manifest(d) or {}).get("parts", {})
+    try:  # the parts as the manifest vouches for them (the outage campaign's merge_parts check)
+        runs = pd.concat([read_part(d, t, "runs", sums) for t in tasks], ignore_index=True)
+    except ValueError as exc:
+        raise CosimError(f"{exc}; run again with --resume to compute it again") from None
     write_parquet_atomic(d.root / "campaign.parquet", runs)
     for name in ("curves", "stanford"):  # a threat campaign has neither: empty, with the keys
         write_parquet_atomic(d.root / f"{name}.parquet", runs.iloc[:0][list(THREAT_KEYS)])
@@ -387,7 +411,7 @@ def run_threat_campaign(
         from cosim.study.report import build_campaign_report
 
         summary["report"] = str(build_campaign_report(d.root))
-    write_json_atomic(d.manifest, {**(read_manifest(d) or {}), "status": "complete"})
+    set_status(d, "complete")
     return summary
 
 

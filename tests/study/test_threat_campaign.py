@@ -61,6 +61,23 @@ def test_resume_keeps_every_finished_chunk_and_gives_the_same_summary(reduced):
     assert again.summary["claims"] == result.summary["claims"]
 
 
+def test_resume_recomputes_a_damaged_part_and_gives_the_same_summary(reduced):
+    # the outage campaign's trust rule (tests/study/test_campaign_directory.py) holds here too:
+    # a part whose bytes differ from the manifest's checksum is computed again, the rest is kept
+    sc, out, result = reduced
+    parts = sorted((out / "parts").glob("*/*.runs.parquet"))
+    damaged, kept = parts[0], parts[1:]
+    data = bytearray(damaged.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    damaged.write_bytes(bytes(data))
+    stamps = [p.stat().st_mtime_ns for p in kept]
+    again = cosim.campaign(sc, out=out, resume=True, progress=False)
+    assert [p.stat().st_mtime_ns for p in kept] == stamps
+    assert damaged.read_bytes() != bytes(data)  # written again
+    assert again.summary["cells"] == result.summary["cells"]
+    assert json.loads((out / "manifest.json").read_text())["status"] == "complete"
+
+
 def test_a_fast_ramp_is_caught_and_a_slow_one_is_not(reduced):
     # 1 m/s on the highest satellite: the fix passes the VAL 32 s after the onset. With the
     # monitor every run detects it 0.5 s after the onset, long before, and no epoch is HMI;
