@@ -66,10 +66,34 @@ def test_bad_output_paths_exit_2(short, tmp_path, capsys):
     assert afile.read_text() == "mine"
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into any directory")
-def test_an_unwritable_directory_exits_2(short, tmp_path, capsys):
-    locked = tmp_path / "locked"
-    locked.mkdir(mode=0o500)
+@pytest.fixture
+def locked(tmp_path):
+    """A directory this process cannot write into. Root writes through permission bits, so for
+    root (CI's containers) the directory is made immutable (chattr +i, ext4/xfs/btrfs); where
+    even that does not stop a write the test is skipped, naming why."""
+    d = tmp_path / "locked"
+    d.mkdir(mode=0o500)
+    immutable = os.geteuid() == 0 and _chattr("+i", d)
+    try:
+        try:
+            (d / "probe").touch()
+        except OSError:
+            yield d
+        else:
+            pytest.skip("no way to make a directory unwritable for root on this filesystem")
+    finally:
+        if immutable:
+            _chattr("-i", d)
+
+
+def _chattr(flag: str, path) -> bool:
+    try:
+        return subprocess.run(["chattr", flag, str(path)], capture_output=True).returncode == 0
+    except OSError:  # no chattr
+        return False
+
+
+def test_an_unwritable_directory_exits_2(short, locked, capsys):
     for argv in (
         ["run", str(short), "--no-progress", "--out", str(locked / "r")],
         ["campaign", str(short), "--no-progress", "--out", str(locked)],
