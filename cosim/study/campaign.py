@@ -69,25 +69,10 @@ from cosim.study.cells import (
     scenario_hash,
     variants,
 )
-from cosim.study.chunk import ChunkFailure, ChunkFn, ChunkResult, compute_chunk
-from cosim.study.executors import check_executor, run_dask, run_local
+from cosim.study.chunk import ChunkFailure, ChunkFn, compute_chunk
+from cosim.study.executors import check_executor, execute, run_local
 
 # --- execution ------------------------------------------------------------------------------------
-
-
-def execute(
-    tasks: Sequence[ChunkTask],
-    truth: Any,
-    executor: str,
-    scheduler: str | None,
-    workers: int | None,
-    chunk_fn: ChunkFn,
-) -> Iterator[ChunkResult | ChunkFailure]:
-    """The outcomes of ``tasks`` on the chosen executor (checked by :func:`check_executor`),
-    as they finish."""
-    if executor == "local":
-        return run_local(tasks, truth, workers, chunk_fn)
-    return run_dask(tasks, truth, scheduler, workers, chunk_fn)
 
 
 def _run_chunks(
@@ -351,6 +336,24 @@ def _campaign_in(
 ) -> dict[str, Any]:
     """The campaign in its claimed directory: the chunks still to do, then the merged tables,
     the summary, the report and the manifest's "complete"."""
+    compute_chunks(d, sc, truth, tasks, options, progress)
+    tables = merge_parts(d, tasks, cells)
+    for name, df in tables.items():
+        write_parquet_atomic(d.root / f"{name}.parquet", df)
+    summary = summarize_campaign(sc, tables["campaign"], cells, plan_notes(sc, list(tasks)))
+    return finish(d, summary, t0, report)
+
+
+def compute_chunks(
+    d: CampaignDir,
+    sc: Scenario,
+    truth: Any,
+    tasks: Sequence[ChunkTask],
+    options: dict[str, Any],
+    progress: bool,
+) -> None:
+    """A study's start in its directory: a killed run's temporaries out, ``scenario.toml`` and
+    ``truth.parquet`` in, the chunks to do computed (CosimError names each that failed)."""
     from cosim.flight.truth import truth_to_table
 
     clean_temporaries(d)
@@ -364,10 +367,10 @@ def _campaign_in(
             f"{len(failures)} of {len(tasks)} chunks failed; the other chunks are kept in "
             f"{d.root / 'parts'} (fix the cause, then run again with --resume):\n{lines}"
         )
-    tables = merge_parts(d, tasks, cells)
-    for name, df in tables.items():
-        write_parquet_atomic(d.root / f"{name}.parquet", df)
-    summary = summarize_campaign(sc, tables["campaign"], cells, plan_notes(sc, list(tasks)))
+
+
+def finish(d: CampaignDir, summary: dict[str, Any], t0: float, report: bool) -> dict[str, Any]:
+    """A study's end: ``summary.json`` (wall time since ``t0``), the report, "complete"."""
     summary["wall_s"] = time.perf_counter() - t0
     write_json_atomic(d.root / "summary.json", summary)
     if report:

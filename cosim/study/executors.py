@@ -17,7 +17,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
@@ -209,3 +209,18 @@ def run_dask(
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def execute(
+    tasks: Sequence[ChunkTask],
+    truth: Any,
+    executor: str,
+    scheduler: str | None,
+    workers: int | None,
+    chunk_fn: ChunkFn,
+) -> Iterator[ChunkResult | ChunkFailure]:
+    """The outcomes of ``tasks`` on the chosen executor (checked by :func:`check_executor`),
+    as they finish."""
+    if executor == "local":
+        return run_local(tasks, truth, workers, chunk_fn)
+    return run_dask(tasks, truth, scheduler, workers, chunk_fn)

@@ -32,12 +32,11 @@ from numpy.typing import NDArray
 from scipy.stats import beta
 
 from cosim.errors import CosimError, InputError
-from cosim.io import write_json_atomic, write_parquet_atomic, write_text_atomic
-from cosim.scenario import Scenario, scenario_to_toml
+from cosim.io import write_json_atomic, write_parquet_atomic
+from cosim.scenario import Scenario
 from cosim.study.campaign_dir import (
     CampaignDir,
     claim_directory,
-    clean_temporaries,
     read_manifest,
     read_part,
     set_status,
@@ -356,7 +355,7 @@ def run_threat_campaign(
     report: bool = True,
 ) -> dict[str, Any]:
     """Run (or resume) a threat campaign into ``out_dir`` and return its summary
-    (``options``: executor, scheduler, workers of :func:`cosim.study.campaign.execute`)."""
+    (``options``: executor, scheduler, workers of :func:`cosim.study.executors.execute`)."""
     t0 = time.perf_counter()
     d = CampaignDir(Path(out_dir))
     cells, tasks, digest = plan_threat_cells(sc), plan_threat_tasks(sc), scenario_hash(sc)
@@ -380,22 +379,11 @@ def _threat_campaign_in(
 ) -> dict[str, Any]:
     """The threat campaign in its claimed directory: the chunks still to do, the merged run
     table, the summary, the report and the manifest's "complete"."""
-    from cosim.flight.truth import truth_to_table
     from cosim.sim import prepare_truth
-    from cosim.study.campaign import _run_chunks
+    from cosim.study.campaign import compute_chunks, finish
 
-    clean_temporaries(d)
-    write_text_atomic(d.root / "scenario.toml", scenario_to_toml(sc))
-    truth = prepare_truth(sc)
-    if not (d.root / "truth.parquet").is_file():
-        write_parquet_atomic(d.root / "truth.parquet", truth_to_table(truth))
-    failures = _run_chunks(d, tasks, truth, {**options, "chunk_fn": compute_threat_chunk}, progress)
-    if failures:
-        lines = "\n".join(f"  {f.describe()}" for f in failures)
-        raise CosimError(
-            f"{len(failures)} of {len(tasks)} chunks failed; the other chunks are kept in "
-            f"{d.root / 'parts'} (fix the cause, then run again with --resume):\n{lines}"
-        )
+    options = {**options, "chunk_fn": compute_threat_chunk}
+    compute_chunks(d, sc, prepare_truth(sc), tasks, options, progress)
     sums = (read_manifest(d) or {}).get("parts", {})
     try:  # the parts as the manifest vouches for them (the outage campaign's merge_parts check)
         runs = pd.concat([read_part(d, t, "runs", sums) for t in tasks], ignore_index=True)
@@ -404,15 +392,7 @@ def _threat_campaign_in(
     write_parquet_atomic(d.root / "campaign.parquet", runs)
     for name in ("curves", "stanford"):  # a threat campaign has neither: empty, with the keys
         write_parquet_atomic(d.root / f"{name}.parquet", runs.iloc[:0][list(THREAT_KEYS)])
-    summary = summarize_threat_campaign(sc, runs)
-    summary["wall_s"] = time.perf_counter() - t0
-    write_json_atomic(d.root / "summary.json", summary)
-    if report:
-        from cosim.study.report import build_campaign_report
-
-        summary["report"] = str(build_campaign_report(d.root))
-    set_status(d, "complete")
-    return summary
+    return finish(d, summarize_threat_campaign(sc, runs), t0, report)
 
 
 def format_threat_summary(summary: dict[str, Any], out_dir: Path) -> str:
