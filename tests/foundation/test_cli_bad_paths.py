@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -213,8 +214,26 @@ def test_a_rerun_never_mixes_two_runs(short, tmp_path, monkeypatch):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_an_interrupted_run_leaves_no_part_file(short, tmp_path, sig):
     out = tmp_path / f"stopped-{sig.name}"
+    # the telemetry is paced at real time to a UDP port nobody reads, so the hidden tlog part
+    # lives for the flight's 20 s: unpaced it lives well under a second at the run's end, and a
+    # signal sent when it was seen could land after the run had finished (exit 0, seen under load)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    live = ["--mavlink", f"udpout:127.0.0.1:{port}", "--speed", "1"]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cosim", "run", str(short), "--runs", "5000", "--out", str(out)],
+        [
+            sys.executable,
+            "-m",
+            "cosim",
+            "run",
+            str(short),
+            "--runs",
+            "50",
+            *live,
+            "--out",
+            str(out),
+        ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
