@@ -216,22 +216,24 @@ def cell_scenario(sc: Scenario, cell: Cell, truth: Any = None) -> Scenario:
     flight, ``cosim.sim.prepare_truth``) starts by height or distance are checked too.
     """
     sc = variant_scenario(sc, cell.variant)
-    euler = [list(r) for r in cell.mounting_euler_deg] if cell.mounting_euler_deg else None
     starts = fitted_starts(sc, cell, truth)
     outages = [{**start, "duration_s": cell.outage_s} for start in starts]
-    faults = [f.model_dump() for f in sc.imu.faults if f.imu < cell.imu_count]
+    return with_cell_updates(sc, cell, {"gbas": {"outages": outages}})
+
+
+def with_cell_updates(sc: Scenario, cell: Any, updates: dict[str, Any]) -> Scenario:
+    """``sc`` flown in ``cell``'s IMU configuration (its ``imu_count``, ``mounting`` and
+    ``mounting_euler_deg``; only the ``[[imu.faults]]`` on IMUs it has) with ``updates``; a bad
+    result is refused naming the cell (``cell.cell_id``)."""
+    euler = [list(r) for r in cell.mounting_euler_deg] if cell.mounting_euler_deg else None
+    imu = {
+        "count": cell.imu_count,
+        "mounting": cell.mounting,
+        "mounting_euler_deg": euler,
+        "faults": [f.model_dump() for f in sc.imu.faults if f.imu < cell.imu_count],
+    }
     try:
-        return sc.with_updates(
-            {
-                "imu": {
-                    "count": cell.imu_count,
-                    "mounting": cell.mounting,
-                    "mounting_euler_deg": euler,
-                    "faults": faults,
-                },
-                "gbas": {"outages": outages},
-            }
-        )
+        return sc.with_updates({"imu": imu, **updates})
     except InputError as exc:
         raise InputError(f"campaign cell {cell.cell_id}: {exc}") from None
 

@@ -31,7 +31,7 @@ import pandas as pd
 from numpy.typing import NDArray
 from scipy.stats import beta
 
-from cosim.errors import CosimError, InputError
+from cosim.errors import CosimError
 from cosim.io import write_json_atomic, write_parquet_atomic
 from cosim.scenario import Scenario
 from cosim.study.campaign_dir import (
@@ -41,7 +41,14 @@ from cosim.study.campaign_dir import (
     read_part,
     set_status,
 )
-from cosim.study.cells import Cell, CellKind, ChunkTask, chunk_runs, scenario_hash
+from cosim.study.cells import (
+    Cell,
+    CellKind,
+    ChunkTask,
+    chunk_runs,
+    scenario_hash,
+    with_cell_updates,
+)
 from cosim.study.chunk import ChunkResult, with_keys
 from cosim.threat_metrics import CAT1_TIME_TO_ALERT_S
 
@@ -107,21 +114,9 @@ def threat_cell_scenario(sc: Scenario, cell: ThreatCell) -> Scenario:
     """The scenario of a cell: ``[imu]`` of its configuration, ``[[gbas.threats]]`` its sweep's
     threat at its value (alone), ``[integrity] ins_monitor`` on or off."""
     sweep = next(s for s in sc.campaign.threat_sweeps if s.name == cell.sweep)
-    euler = [list(r) for r in cell.mounting_euler_deg] if cell.mounting_euler_deg else None
-    try:
-        return sc.with_updates(
-            {
-                "imu": {
-                    "count": cell.imu_count,
-                    "mounting": cell.mounting,
-                    "mounting_euler_deg": euler,
-                },
-                "gbas": {"threats": [{**sweep.threat, cell.parameter: cell.value}]},
-                "integrity": {"ins_monitor": cell.monitor},
-            }
-        )
-    except InputError as exc:
-        raise InputError(f"campaign cell {cell.cell_id}: {exc}") from None
+    threat = {**sweep.threat, cell.parameter: cell.value}
+    updates = {"gbas": {"threats": [threat]}, "integrity": {"ins_monitor": cell.monitor}}
+    return with_cell_updates(sc, cell, updates)
 
 
 def plan_threat_tasks(sc: Scenario) -> list[ChunkTask]:
