@@ -293,25 +293,27 @@ def test_kernel_flags_a_non_finite_state():
     assert bad[0] == 1
 
 
-def test_position_update_kernel_equals_correct_with_the_lever_arm_h():
+@pytest.mark.parametrize("n", [18, 24])
+def test_position_update_kernel_equals_correct_with_the_lever_arm_h(n):
     # z = estimate − fix = −ν and H = [I, 0, −[l_n×], 0, 0, I]: the kernel's x, P and NIS equal the
     # readable Joseph-form correct(); a run beyond the gate and an invalid run are left alone.
+    # n = 24: six turn-on bias states after the 18, which H does not touch (P couples them).
     rng = np.random.default_rng(6)
     R = 40
-    P = _random_spd(rng, R, 18) * 0.05
+    P = _random_spd(rng, R, n) * 0.05
     nu = rng.normal(0, 1.0, (R, 3))
     nu[7] = [300.0, 0.0, 0.0]  # far beyond the gate
     l_n = rng.normal(0, 4.0, (R, 3))
     Rm = _random_spd(rng, R, 3) * 0.3
     valid = np.ones(R, dtype=bool)
     valid[11] = False
-    H = np.zeros((R, 3, 18))
+    H = np.zeros((R, 3, n))
     H[:, :, 0:3] = np.eye(3)
     H[:, :, 6:9] = -geo.skew(l_n)
     H[:, :, 15:18] = np.eye(3)
-    x_ref, P_ref, nis_ref = ekf.correct(np.zeros((R, 18)), P, -nu, H, Rm)
+    x_ref, P_ref, nis_ref = ekf.correct(np.zeros((R, n)), P, -nu, H, Rm)
     gate = ekf.chi2_gate(0.9999, 3)
-    Pk, x, nis, acc = P.copy(), np.empty((R, 18)), np.empty(R), np.empty(R, dtype=bool)
+    Pk, x, nis, acc = P.copy(), np.empty((R, n)), np.empty(R), np.empty(R, dtype=bool)
     assert ekf_kernels.correct_position_kernel(Pk, nu, l_n, Rm, valid, gate, x, nis, acc) == (
         -1,
         -1,

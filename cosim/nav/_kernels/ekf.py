@@ -221,13 +221,14 @@ def correct_position_kernel(P, nu, l_n, Rm, valid, gate, x, nis, accepted):
     ``S = H P Hᵀ + R``, ``K = P Hᵀ S⁻¹``, ``x = K z``,
     ``P = (I − K H) P (I − K H)ᵀ + K R Kᵀ`` (the tests check that both agree with ``cosim.nav.ekf.correct``).
 
-    Parameters (R runs): ``P (R, 18, 18)`` updated where accepted; ``nu (R, 3)`` innovation fix −
+    Parameters (R runs): ``P (R, n, n)`` (the 18 states and any turn-on bias states after them,
+    which ``H`` does not touch) updated where accepted; ``nu (R, 3)`` innovation fix −
     predicted fix, NED m; ``l_n (R, 3)`` lever arm in NED, m; ``Rm (R, 3, 3)`` white fix covariance;
-    ``valid (R,)``; ``gate`` χ² threshold. Outputs: ``x (R, 15)`` (zero where not accepted),
+    ``valid (R,)``; ``gate`` χ² threshold. Outputs: ``x (R, n)`` (zero where not accepted),
     ``nis (R,)`` (NaN without a fix), ``accepted (R,)``. Returns ``(run, state)`` of the first
     updated covariance whose Cholesky factorization fails, else ``(−1, −1)``.
     """
-    n = N_STATES
+    n = P.shape[1]
     PHt, K, MHt = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
     S, Si = np.zeros((3, 3)), np.zeros((3, 3))
     M, L = np.zeros((n, n)), np.zeros((n, n))

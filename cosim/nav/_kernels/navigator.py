@@ -25,7 +25,7 @@ from cosim.nav._kernels.scalar import (
 
 NUMBA_DEPENDS = {
     "cosim.nav._kernels.scalar": "dc8bea94ca4fe140",
-    "cosim.nav._kernels.ekf": "780f1d862e80d5bf",
+    "cosim.nav._kernels.ekf": "d0e6e17ed6ad20c2",
 }
 
 
