@@ -20,9 +20,14 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from cosim.errors import CosimError
+
+if TYPE_CHECKING:
+    from cosim.scenario import Scenario
 
 MEMORY_RUNS = (1000, 10_000)  # `cosim run --runs N` whose peak memory is measured
 STAGE_RUNS, STAGE_DURATION_S = 1000, 30.0  # the profiled batch of the stage costs
@@ -40,12 +45,29 @@ def _children_cpu_s() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
+def campaign_throughput(sc: Scenario, truth: Any, runs: int, workers: int) -> float:
+    """Monte-Carlo throughput of ``sc`` as it stands: ``runs × duration_s / wall time``
+    [run · simulated s per wall s] of its runs on a local pool of ``workers`` processes, in the
+    chunks a one-cell campaign would plan, pool start included; nothing is written."""
+    from cosim.study.cells import Cell, CellKind, ChunkTask, plan_chunks
+    from cosim.study.chunk import ChunkFailure
+    from cosim.study.executors import run_local
+
+    outage_s = sc.gbas.outages[0].duration_s if sc.gbas.outages else 0.0
+    cell = Cell("bench", sc.imu.count, sc.imu.mounting, CellKind.SWEEP, outage_s)
+    chunks = plan_chunks(runs, sc.campaign.chunk_runs, 1, workers)
+    t0 = time.perf_counter()
+    for outcome in run_local([ChunkTask(cell, sc, c) for c in chunks], truth, workers):
+        if isinstance(outcome, ChunkFailure):
+            raise CosimError(f"benchmark: {outcome.describe()}")
+    return runs * sc.scenario.duration_s / (time.perf_counter() - t0)
+
+
 def run_bench(runs: int = 1000, duration_s: float | None = None) -> tuple[dict[str, Any], str]:
     """Measure; return ``(the bench JSON of docs/contracts.md, human text)``."""
     from cosim.flight import fly
     from cosim.scenario import default_scenario
     from cosim.sim import simulate
-    from cosim.study.campaign import campaign_throughput
 
     with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
         start = bench_start(Path(tmp))  # first, while this process has no child yet
@@ -110,7 +132,6 @@ def run_bench(runs: int = 1000, duration_s: float | None = None) -> tuple[dict[s
 def whole_run(args: list[str], env: dict[str, str], workdir: Path) -> dict[str, float]:
     """``python -m cosim run ARGS`` as a whole process: wall [s], CPU (user + sys) [s] and its
     peak resident memory [MiB], from the operating system's accounting of that child alone."""
-    from cosim.errors import CosimError
 
     err = workdir / "stderr.txt"
     cmd = [sys.executable, "-m", "cosim", "run", "--no-progress", *args]

@@ -33,7 +33,6 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
@@ -62,7 +61,6 @@ from cosim.study.campaign_dir import (
 from cosim.study.cells import (
     CELL_KEYS,
     Cell,
-    CellKind,
     ChunkTask,
     plan_cells,
     plan_notes,
@@ -71,7 +69,7 @@ from cosim.study.cells import (
     variants,
 )
 from cosim.study.chunk import ChunkFailure, ChunkFn, compute_chunk
-from cosim.study.executors import check_executor, execute, run_local
+from cosim.study.executors import check_executor, execute, plan_workers
 
 # --- execution ------------------------------------------------------------------------------------
 
@@ -313,9 +311,11 @@ def run_campaign(
     cells, digest = plan_cells(sc), scenario_hash(sc)
     plan_tasks(sc)  # a bad cell is refused before the flight
     truth = prepare_truth(sc)  # one flight for every cell
-    tasks = plan_tasks(sc, truth)  # and an outage by height or distance checked on it
+    plan_tasks(sc, truth)  # and an outage by height or distance checked on it, before any change
     with directory_lock(d.root, "cosim campaign"):
-        claim_directory(d, sc, digest, resume, force)
+        ids = [c.cell_id for c in cells]
+        chunks = claim_directory(d, sc, digest, resume, force, ids, plan_workers(options))
+        tasks = plan_tasks(sc, truth, chunks)
         try:
             summary = _campaign_in(d, sc, truth, cells, tasks, options, progress, report, t0)
         except BaseException as exc:  # never left "running": it is not
@@ -459,34 +459,6 @@ def sigterm_as_interrupt() -> Iterator[None]:
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
-
-
-def campaign_throughput(sc: Scenario, truth: Any, runs: int, workers: int | None = None) -> float:
-    """Monte-Carlo throughput of ``sc`` as it stands, for ``cosim bench``.
-
-    Parameters
-    ----------
-    sc : the scenario (its own ``[imu]`` and ``[gbas] outages``; chunks of ``[campaign]
-        chunk_runs``); truth : its flight (``cosim.sim.prepare_truth``); runs : how many runs;
-    workers : local processes (None: all cores).
-
-    Returns
-    -------
-    ``runs × duration_s / wall time`` [run · simulated s per wall s], pool start included;
-    nothing is written.
-    """
-    outage_s = sc.gbas.outages[0].duration_s if sc.gbas.outages else 0.0
-    cell = Cell("bench", sc.imu.count, sc.imu.mounting, CellKind.SWEEP, outage_s)
-    per = sc.campaign.chunk_runs
-    tasks = [
-        ChunkTask(cell, sc, np.arange(i, min(i + per, runs), dtype=np.int64))
-        for i in range(0, runs, per)
-    ]
-    t0 = time.perf_counter()
-    for outcome in run_local(tasks, truth, workers):
-        if isinstance(outcome, ChunkFailure):
-            raise CosimError(f"benchmark: {outcome.describe()}")
-    return runs * sc.scenario.duration_s / (time.perf_counter() - t0)
 
 
 def read_campaign(directory: Path) -> dict[str, Any]:

@@ -12,6 +12,7 @@ import hashlib
 import io
 import json
 import shutil
+from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -19,12 +20,13 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from numpy.typing import NDArray
 
 from cosim import __version__
 from cosim.errors import InputError
 from cosim.io import LOCK_FILE, make_dirs, sha256_file, write_json_atomic, write_parquet_atomic
 from cosim.scenario import Scenario
-from cosim.study.cells import ChunkTask, plan_cells
+from cosim.study.cells import ChunkTask, plan_cells, plan_chunks
 from cosim.study.chunk import ChunkResult
 
 MANIFEST = "manifest.json"
@@ -65,12 +67,26 @@ def read_manifest(d: CampaignDir) -> dict[str, Any] | None:
     return m if isinstance(m, dict) else {}
 
 
-def claim_directory(d: CampaignDir, sc: Scenario, digest: str, resume: bool, force: bool) -> None:
+def claim_directory(
+    d: CampaignDir,
+    sc: Scenario,
+    digest: str,
+    resume: bool,
+    force: bool,
+    cell_ids: Sequence[str] | None = None,
+    workers: int | None = None,
+) -> list[NDArray[np.int64]]:
     """Make ``d`` this campaign's directory (its lock held, :func:`cosim.io.directory_lock`), or
     refuse (:class:`InputError`) when it holds another scenario's campaign or other files, or
     this campaign with more runs per cell than asked (shrinking it would delete them), unless
     ``force``. Without ``resume`` the previous parts are removed (a fresh start); with it they are
-    kept and the merged tables and the summary are removed until rebuilt from a checked set."""
+    kept and the merged tables and the summary are removed until rebuilt from a checked set.
+
+    Returns the chunks of every cell (:func:`cosim.study.cells.plan_chunks` for the cells
+    ``cell_ids``, default the outage campaign's, on ``workers``; a resume keeps the chunks the
+    manifest recorded), recorded in the manifest."""
+    if cell_ids is None:
+        cell_ids = [c.cell_id for c in plan_cells(sc)]
     m = read_manifest(d)
     others = d.root.is_dir() and any(p.name != LOCK_FILE for p in d.root.iterdir())
     mine = m is not None and m.get("kind") == KIND and m.get("scenario_hash") == digest
@@ -99,6 +115,9 @@ def claim_directory(d: CampaignDir, sc: Scenario, digest: str, resume: bool, for
             shutil.rmtree(d.root / "report")
     else:
         _remove_outputs(d)
+    starts = (m or {}).get("chunk_starts")
+    kept = ([int(x) for x in starts if isinstance(x, int)], had) if keep and starts else None
+    chunks = plan_chunks(sc.campaign.runs, sc.campaign.chunk_runs, len(cell_ids), workers, kept)
     make_dirs(d.root)
     write_json_atomic(
         d.manifest,
@@ -109,12 +128,13 @@ def claim_directory(d: CampaignDir, sc: Scenario, digest: str, resume: bool, for
             "cosim_version": __version__,
             "started_utc": datetime.now(UTC).isoformat(),
             "runs": max(had, sc.campaign.runs) if keep else sc.campaign.runs,
-            "chunk_runs": sc.campaign.chunk_runs,
-            "cells": [c.cell_id for c in plan_cells(sc)],
+            "chunk_starts": [int(c[0]) for c in chunks],
+            "cells": list(cell_ids),
             "status": "running",
             "parts": (m or {}).get("parts", {}) if keep else {},
         },
     )
+    return chunks
 
 
 def set_status(d: CampaignDir, status: str) -> None:

@@ -16,8 +16,10 @@ change something.
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
+from itertools import pairwise
 from typing import Any
 
 import numpy as np
@@ -304,20 +306,55 @@ def plan_notes(sc: Scenario, tasks: list[ChunkTask]) -> list[str]:
     return list(notes.values())
 
 
-def chunk_runs(n_runs: int, per_chunk: int) -> list[NDArray[np.int64]]:
-    """Runs ``0 … n_runs − 1`` in consecutive chunks of ``per_chunk`` (the last one shorter)."""
-    runs = np.arange(n_runs, dtype=np.int64)
-    return [runs[i : i + per_chunk] for i in range(0, n_runs, per_chunk)]
+def chunk_runs(n_runs: int, per_chunk: int, first: int = 0) -> list[NDArray[np.int64]]:
+    """Runs ``first … n_runs − 1`` in consecutive chunks of ``per_chunk`` (the last one shorter)."""
+    runs = np.arange(first, n_runs, dtype=np.int64)
+    return [runs[i : i + per_chunk] for i in range(0, len(runs), per_chunk)]
 
 
-def plan_tasks(sc: Scenario, truth: Any = None) -> list[ChunkTask]:
+CHUNKS_PER_WORKER = 2  # as many chunks in flight per worker as the executors keep
+
+
+def plan_chunks(
+    n_runs: int,
+    per_chunk: int,
+    cells: int,
+    workers: int | None,
+    kept: tuple[Sequence[int], int] | None = None,
+) -> list[NDArray[np.int64]]:
+    """The chunks every cell's runs ``0 … n_runs − 1`` are split into.
+
+    Chunks hold ``per_chunk`` runs (``[campaign] chunk_runs``), fewer when ``cells`` × the chunks
+    would give any of the ``workers`` less than two (a small campaign uses every core; None: no
+    such split, e.g. a Dask scheduler of unknown size). ``kept`` is ``(chunk starts, runs)`` of the
+    campaign being resumed, as its manifest recorded them: its chunks are kept as they were, so no
+    finished chunk is computed again, and only the runs after them are planned afresh. The plan
+    changes no result: run ``i`` is bit-identical whatever its chunk.
+    """
+    starts, had = kept if kept is not None else ((), 0)
+    had = min(had, n_runs)
+    bounds = [*starts, had]
+    if not starts or starts[0] != 0 or any(b <= a for a, b in pairwise(bounds)):
+        bounds, had = [], 0  # nothing kept (or a plan this campaign could not have written)
+    old = [np.arange(a, b, dtype=np.int64) for a, b in pairwise(bounds)]
+    fresh, need = n_runs - had, CHUNKS_PER_WORKER * (workers or 0)
+    if cells * -(-fresh // per_chunk) < need:  # split to CHUNKS_PER_WORKER × workers in all
+        per_chunk = max(1, -(-fresh // -(-need // cells)))
+    return old + chunk_runs(n_runs, per_chunk, first=had)
+
+
+def plan_tasks(
+    sc: Scenario, truth: Any = None, chunks: Sequence[NDArray[np.int64]] | None = None
+) -> list[ChunkTask]:
     """Every chunk of every cell, cell by cell (cell scenarios validated here, up front; with
-    ``truth``, the outages by height or distance checked on the flight)."""
+    ``truth``, the outages by height or distance checked on the flight); ``chunks`` (default:
+    ``[campaign] chunk_runs`` each) from :func:`plan_chunks`."""
+    if chunks is None:
+        chunks = chunk_runs(sc.campaign.runs, sc.campaign.chunk_runs)
     for v in variants(sc):
         variant_scenario(sc, v)  # a counterfactual that changes nothing is refused before any run
-    tasks = []
+    tasks: list[ChunkTask] = []
     for cell in plan_cells(sc):
         cell_sc = cell_scenario(sc, cell, truth)
-        for runs in chunk_runs(sc.campaign.runs, sc.campaign.chunk_runs):
-            tasks.append(ChunkTask(cell, cell_sc, runs))
+        tasks.extend(ChunkTask(cell, cell_sc, runs) for runs in chunks)
     return tasks

@@ -41,6 +41,14 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
+def plan_workers(options: dict[str, Any]) -> int | None:
+    """The workers a campaign's chunks are planned for (``options`` of :func:`execute`): the
+    local pool's or the LocalCluster's processes; None for a Dask scheduler of unknown size."""
+    if options.get("scheduler") is not None:
+        return options.get("workers")
+    return options.get("workers") or default_workers()
+
+
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 

@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 from scipy.stats import beta
 
 from cosim.errors import CosimError
-from cosim.io import write_json_atomic, write_parquet_atomic
+from cosim.io import write_parquet_atomic
 from cosim.scenario import Scenario
 from cosim.study.campaign_dir import (
     CampaignDir,
@@ -50,6 +50,7 @@ from cosim.study.cells import (
     with_cell_updates,
 )
 from cosim.study.chunk import ChunkResult, with_keys
+from cosim.study.executors import plan_workers
 from cosim.threat_metrics import CAT1_TIME_TO_ALERT_S
 
 Array = NDArray[np.float64]
@@ -119,13 +120,17 @@ def threat_cell_scenario(sc: Scenario, cell: ThreatCell) -> Scenario:
     return with_cell_updates(sc, cell, updates)
 
 
-def plan_threat_tasks(sc: Scenario) -> list[ChunkTask]:
-    """Every chunk of every cell (each cell's scenario validated here, before any run)."""
-    tasks = []
+def plan_threat_tasks(
+    sc: Scenario, chunks: Sequence[NDArray[np.int64]] | None = None
+) -> list[ChunkTask]:
+    """Every chunk of every cell (each cell's scenario validated here, before any run);
+    ``chunks`` (default: ``[campaign] chunk_runs`` each) from :func:`cells.plan_chunks`."""
+    if chunks is None:
+        chunks = chunk_runs(sc.campaign.runs, sc.campaign.chunk_runs)
+    tasks: list[ChunkTask] = []
     for cell in plan_threat_cells(sc):
         cell_sc = threat_cell_scenario(sc, cell)
-        for runs in chunk_runs(sc.campaign.runs, sc.campaign.chunk_runs):
-            tasks.append(ChunkTask(cell, cell_sc, runs))
+        tasks.extend(ChunkTask(cell, cell_sc, runs) for runs in chunks)
     return tasks
 
 
@@ -353,9 +358,11 @@ def run_threat_campaign(
     (``options``: executor, scheduler, workers of :func:`cosim.study.executors.execute`)."""
     t0 = time.perf_counter()
     d = CampaignDir(Path(out_dir))
-    cells, tasks, digest = plan_threat_cells(sc), plan_threat_tasks(sc), scenario_hash(sc)
-    claim_directory(d, sc, digest, resume, force)
-    write_json_atomic(d.manifest, {**(read_manifest(d) or {}), "cells": [c.cell_id for c in cells]})
+    cells, digest = plan_threat_cells(sc), scenario_hash(sc)
+    plan_threat_tasks(sc)  # a bad cell is refused before the directory is touched
+    ids = [c.cell_id for c in cells]
+    chunks = claim_directory(d, sc, digest, resume, force, ids, plan_workers(options))
+    tasks = plan_threat_tasks(sc, chunks)
     try:
         return _threat_campaign_in(d, sc, tasks, options, progress, report, t0)
     except BaseException as exc:  # never left "running": it is not

@@ -202,10 +202,11 @@ def test_another_scenarios_directory_is_refused_unless_forced(env, reference, ca
 
 @pytest.mark.slow
 def test_throughput_is_positive_and_counts_simulated_time(env):
+    from cosim.bench import campaign_throughput
     from cosim.sim import prepare_truth
 
     sc = load_scenario(env.scenario).with_updates({"campaign": {"chunk_runs": 2}})
-    rate = cmp.campaign_throughput(sc, prepare_truth(sc), runs=4, workers=2)
+    rate = campaign_throughput(sc, prepare_truth(sc), runs=4, workers=2)
     assert np.isfinite(rate) and rate > 0
 
 

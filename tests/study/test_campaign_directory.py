@@ -128,3 +128,26 @@ def test_report_refuses_an_unfinished_campaign(copy_of, capsys):
     (copy_of / "manifest.json").write_text(json.dumps({**manifest, "status": "running"}))
     assert cli.main(["report", str(copy_of)]) == 2
     assert "has not finished" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_small_campaign_is_chunked_for_both_workers_and_resumes_into_the_same_results(
+    env, reference, tmp_path
+):
+    """One cell of 4 runs, chunks of 7: planned as 4 chunks for 2 workers, the plan recorded;
+    grown to 8 runs on 1 worker, its 4 finished chunks are kept (not computed again) and the
+    cell's rows equal the reference campaign's, however chunked."""
+    single = {"campaign": {"configurations": [{"name": "single", "imu_count": 1}]}}
+    sc = cells.campaign_base(load_scenario(env.scenario).with_updates(single), runs=4)
+    out = tmp_path / "small"
+    cmp.run_campaign(sc, out, workers=2, report=False)
+    assert json.loads((out / "manifest.json").read_text())["chunk_starts"] == [0, 1, 2, 3]
+    kept = {p: p.stat().st_mtime_ns for p in (out / "parts").glob("*/*.parquet")}
+    assert len(kept) == 4 * 3
+    cmp.run_campaign(cells.campaign_base(sc, runs=8), out, workers=1, resume=True, report=False)
+    assert json.loads((out / "manifest.json").read_text())["chunk_starts"] == [0, 1, 2, 3, 4, 6]
+    assert {p: p.stat().st_mtime_ns for p in kept} == kept
+    ours = pd.read_parquet(out / "campaign.parquet")
+    theirs = reference.tables["campaign"]
+    theirs = theirs[theirs["configuration"] == "single"].reset_index(drop=True)
+    pd.testing.assert_frame_equal(ours.reset_index(drop=True), theirs, check_exact=True)

@@ -80,3 +80,24 @@ def test_chunks_cover_the_runs_once_and_hash_ignores_the_split(env):
     assert cells.scenario_hash(cells.campaign_base(sc, runs=50, chunk_runs=3)) == h
     assert cells.scenario_hash(sc.with_updates({"scenario": {"seed": 12}})) != h
     assert cells.campaign_base(sc.with_updates({"campaign": {"seed": 99}})).scenario.seed == 99
+
+
+def test_a_small_campaign_is_split_for_every_worker_and_a_resume_keeps_its_chunks():
+    def covers(chunks, lo, hi):
+        return np.array_equal(np.concatenate(chunks), np.arange(lo, hi))
+
+    # one cell of 10 runs in chunks of 250 would leave one of two workers idle: 4 chunks
+    small = cells.plan_chunks(10, 250, cells=1, workers=2)
+    assert len(small) == cells.CHUNKS_PER_WORKER * 2 and covers(small, 0, 10)
+    # enough chunks already (2 cells × 2 chunks for 2 workers), or no worker count: as configured
+    assert [len(c) for c in cells.plan_chunks(8, 7, cells=2, workers=2)] == [7, 1]
+    assert [len(c) for c in cells.plan_chunks(10, 250, cells=1, workers=None)] == [10]
+    assert [len(c) for c in cells.plan_chunks(1000, 250, cells=1, workers=2)] == [250] * 4
+    # a resume keeps the chunks its manifest recorded and plans only the runs after them
+    grown = cells.plan_chunks(500, 250, cells=1, workers=2, kept=([0, 3, 6, 9], 10))
+    assert all(np.array_equal(a, b) for a, b in zip(grown[:4], small, strict=True))
+    assert covers(grown, 0, 500) and len(grown) == 4 + 4
+    # … and ignores a record no plan could have written (not from 0, not ascending, past the runs)
+    for starts in ([1, 3], [0, 3, 3], [0, 12]):
+        fresh = cells.plan_chunks(500, 250, cells=1, workers=2, kept=(starts, 10))
+        assert [len(c) for c in fresh] == [125] * 4, starts
