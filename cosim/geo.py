@@ -10,6 +10,8 @@ eq. 2.134–2.142), ch. 5 (rotation vectors).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -175,11 +177,11 @@ def transport_rate_n(lat_rad: ArrayLike, h_m: ArrayLike, v_n_mps: ArrayLike) -> 
 def skew(v: ArrayLike) -> Array:
     """Skew-symmetric cross-product matrix ``[v×] (..., 3, 3)``, so that ``[v×] u = v × u``."""
     v = _f(v)
-    z = np.zeros_like(v[..., 0])
-    x, y, w = v[..., 0], v[..., 1], v[..., 2]
-    return np.stack(
-        [np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], axis=-2
-    )
+    K = np.zeros((*v.shape[:-1], 3, 3))  # filled element by element: no stacked temporaries
+    K[..., 0, 1], K[..., 0, 2] = -v[..., 2], v[..., 1]
+    K[..., 1, 0], K[..., 1, 2] = v[..., 2], -v[..., 0]
+    K[..., 2, 0], K[..., 2, 1] = -v[..., 1], v[..., 0]
+    return K
 
 
 def euler_to_dcm(roll_rad: ArrayLike, pitch_rad: ArrayLike, yaw_rad: ArrayLike) -> Array:
@@ -239,24 +241,24 @@ def quat_conjugate(q: ArrayLike) -> Array:
 def quat_to_dcm(q_nb: ArrayLike) -> Array:
     """Unit quaternion ``q_nb (..., 4)`` -> ``C_nb (..., 3, 3)``."""
     q = _f(q_nb)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    if q.size == 4:  # one quaternion (a single run): Python floats, ~5× faster than 1-element
+        return np.array(_dcm_rows(*q.ravel().tolist())).reshape(*q.shape[:-1], 3, 3)
+    rows = _dcm_rows(q[..., 0], q[..., 1], q[..., 2], q[..., 3])
     C = np.empty((*q.shape[:-1], 3, 3))  # filled element by element: no stacked temporaries
-    C[..., 0, 0], C[..., 0, 1], C[..., 0, 2] = (
-        w * w + x * x - y * y - z * z,
-        2 * (x * y - w * z),
-        2 * (x * z + w * y),
-    )
-    C[..., 1, 0], C[..., 1, 1], C[..., 1, 2] = (
-        2 * (x * y + w * z),
-        w * w - x * x + y * y - z * z,
-        2 * (y * z - w * x),
-    )
-    C[..., 2, 0], C[..., 2, 1], C[..., 2, 2] = (
-        2 * (x * z - w * y),
-        2 * (y * z + w * x),
-        w * w - x * x - y * y + z * z,
-    )
+    for i in range(3):
+        for j in range(3):
+            C[..., i, j] = rows[i][j]
     return C
+
+
+def _dcm_rows(w: Any, x: Any, y: Any, z: Any) -> list[list[Any]]:
+    """The rows of ``C_nb`` of ``q_nb = [w, x, y, z]``: floats or arrays alike, the same
+    operations in the same order (a single run is bit-identical to its row of a batch)."""
+    return [
+        [w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z],
+    ]
 
 
 def dcm_to_quat(C_nb: ArrayLike) -> Array:

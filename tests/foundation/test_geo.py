@@ -99,3 +99,24 @@ def test_rotation_vector_and_quaternion_algebra():
 def test_skew_is_the_cross_product():
     a, b = np.array([1.0, 2.0, 3.0]), np.array([-0.5, 0.1, 4.0])
     assert np.allclose(geo.skew(a) @ b, np.cross(a, b))
+
+
+def test_one_quaternion_gives_the_batch_rows_bit_for_bit():
+    # a single run takes quat_to_dcm's Python-float path, a batch the array path: run i must get
+    # the same DCM either way (batch invariance), and both must be the rotation of the quaternion
+    rng = np.random.default_rng(4)
+    q = rng.normal(size=(2000, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    C = geo.quat_to_dcm(q)
+    for i in range(len(q)):
+        assert np.array_equal(geo.quat_to_dcm(q[i : i + 1])[0], C[i])
+        assert np.array_equal(geo.quat_to_dcm(q[i]), C[i])
+    assert geo.quat_to_dcm(q[0]).shape == (3, 3) and geo.quat_to_dcm(q[:1]).shape == (1, 3, 3)
+    np.testing.assert_allclose(
+        C @ np.swapaxes(C, -1, -2), np.broadcast_to(np.eye(3), C.shape), atol=1e-15
+    )
+    # the rotation of v by q is q ⊗ [0, v] ⊗ q*
+    v = rng.normal(size=(2000, 3))
+    pure = np.concatenate([np.zeros((2000, 1)), v], axis=1)
+    turned = geo.quat_multiply(geo.quat_multiply(q, pure), geo.quat_conjugate(q))[:, 1:]
+    np.testing.assert_allclose((C @ v[..., None])[..., 0], turned, atol=1e-14)
