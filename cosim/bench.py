@@ -1,8 +1,8 @@
 """``cosim bench``: the performance benchmark (docs/contracts.md), measured, never asserted in tests.
 
 Figures for the default scenario on this machine (docs/performance.md says what each measures):
-``cosim run`` as whole processes (the first on empty caches, then warm, and its peak memory at
-R = 1000 and 10,000), truth generation time (JSBSim, uncached), the single-run real-time factor
+``cosim warmup`` and ``cosim run`` as whole processes (the install's warm-up, the first run after
+it, a warm run, a first run without the warm-up, and the peak memory at R = 1000 and 10,000), truth generation time (JSBSim, uncached), the single-run real-time factor
 (K = 3, full navigator and monitor, no telemetry), Monte-Carlo throughput (run·simulated-seconds
 per wall second, truth flown once, all cores) with its CPU cost per run·IMU step, each stage's
 CPU cost per run·step at R = 1000, peak memory; plus the IMU array's and the navigator's own
@@ -112,8 +112,10 @@ def run_bench(runs: int = 1000, duration_s: float | None = None) -> tuple[dict[s
         [
             f"cosim bench on {out['cpu_count']} cores, default scenario ({sc.scenario.duration_s:g} s, "
             f"K = {sc.imu.count}, IMU {sc.imu.rate_hz:g} Hz)",
-            f"  cosim run, empty caches       {out['cold_run_s']:8.2f} s wall",
+            f"  cosim warmup (install)        {out['warmup_s']:8.2f} s wall",
+            f"  cosim run, first after it     {out['cold_run_s']:8.2f} s wall",
             f"  cosim run, warm               {out['warm_run_s']:8.2f} s wall",
+            f"  cosim run, no warmup          {out['uncached_run_s']:8.2f} s wall",
             f"  truth (JSBSim, uncached)      {truth_s:8.2f} s",
             f"  single run                    {out['single_run_rtf']:8.0f} x real time",
             f"  campaign, {runs} runs       {throughput:8.0f} run·sim-s per wall s ({campaign_s:.1f} s, "
@@ -130,11 +132,16 @@ def run_bench(runs: int = 1000, duration_s: float | None = None) -> tuple[dict[s
 
 
 def whole_run(args: list[str], env: dict[str, str], workdir: Path) -> dict[str, float]:
-    """``python -m cosim run ARGS`` as a whole process: wall [s], CPU (user + sys) [s] and its
-    peak resident memory [MiB], from the operating system's accounting of that child alone."""
+    """``python -m cosim run ARGS`` as a whole process: :func:`whole_command`."""
+    return whole_command(["run", "--no-progress", *args], env, workdir)
+
+
+def whole_command(args: list[str], env: dict[str, str], workdir: Path) -> dict[str, float]:
+    """``python -m cosim ARGS`` as a whole process: wall [s], CPU (user + sys) [s] and its peak
+    resident memory [MiB], from the operating system's accounting of that child alone."""
 
     err = workdir / "stderr.txt"
-    cmd = [sys.executable, "-m", "cosim", "run", "--no-progress", *args]
+    cmd = [sys.executable, "-m", "cosim", *args]
     with err.open("wb") as stderr:
         t0 = time.perf_counter()
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=stderr)
@@ -143,7 +150,7 @@ def whole_run(args: list[str], env: dict[str, str], workdir: Path) -> dict[str, 
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode != 0:
         last = (err.read_text(errors="replace").strip().splitlines() or ["?"])[-1]
-        raise CosimError(f"benchmark: cosim run {' '.join(args)} failed: {last}")
+        raise CosimError(f"benchmark: cosim {' '.join(args)} failed: {last}")
     return {"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime, "rss_mib": ru.ru_maxrss / 1024.0}
 
 
@@ -157,17 +164,21 @@ def _env(tmp: Path) -> dict[str, str]:
 
 
 def bench_start(tmp: Path) -> dict[str, float]:
-    """The default ``cosim run`` as a new user first runs it (numba's and the truth's caches
-    empty: the kernels compiled, JSBSim flown), then again (both caches warm)."""
-    env = _env(tmp)
-    cold = whole_run(["--out", str(tmp / "cold")], env, tmp)
-    warm = whole_run(["--out", str(tmp / "warm")], env, tmp)
-    return {
-        "cold_run_s": cold["wall_s"],
-        "cold_run_cpu_s": cold["cpu_s"],
-        "warm_run_s": warm["wall_s"],
-        "warm_run_cpu_s": warm["cpu_s"],
+    """The start as a new user sees it (docs/performance.md): an install ends with ``cosim
+    warmup`` (README), here on an empty kernel cache; then the first default ``cosim run``
+    (the truth cache empty: JSBSim flown) and the same again (both caches warm); and, apart, a
+    first ``cosim run`` without the warm-up (both caches empty: every kernel compiled in it)."""
+    installed, bare = _env(tmp / "installed"), _env(tmp / "bare")
+    figures = {
+        "warmup": whole_command(["warmup"], installed, tmp),
+        "cold_run": whole_run(["--out", str(tmp / "cold")], installed, tmp),
+        "warm_run": whole_run(["--out", str(tmp / "warm")], installed, tmp),
+        "uncached_run": whole_run(["--out", str(tmp / "uncached")], bare, tmp),
     }
+    out = {}
+    for name, f in figures.items():
+        out[f"{name}_s"], out[f"{name}_cpu_s"] = f["wall_s"], f["cpu_s"]
+    return out
 
 
 def bench_run_memory(tmp: Path, runs: tuple[int, ...] = MEMORY_RUNS) -> dict[str, float]:

@@ -179,6 +179,14 @@ def _cmd_scenarios(a: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_warmup(a: argparse.Namespace) -> int:
+    from cosim.warmup import format_warmup, warm_kernels
+
+    summary = warm_kernels()
+    _emit(summary, format_warmup(summary), a.json)
+    return 0
+
+
 def _cmd_bench(a: argparse.Namespace) -> int:
     from cosim.bench import run_bench
 
@@ -334,6 +342,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", metavar="DIR", help="write figures and JSON here")
 
     add("scenarios", _cmd_scenarios, "list the shipped scenarios")
+
+    add("warmup", _cmd_warmup, "compile the numba kernels into their cache (the end of an install)")
 
     b = add("bench", _cmd_bench, "the performance benchmark")
     b.add_argument(

@@ -1,5 +1,7 @@
 """What a `cosim run` process pays for before and after its runs (docs/performance.md)."""
 
+import json
+import os
 import subprocess
 import sys
 
@@ -19,3 +21,27 @@ def test_a_run_imports_no_scipy_stats(tmp_path):
     )
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip() == "False" and (tmp_path / "run" / "summary.json").is_file()
+
+
+def _cosim(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
+    out = subprocess.run(
+        [sys.executable, "-m", "cosim", *args], capture_output=True, text=True, env=env
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    return out
+
+
+def test_warmup_fills_the_kernel_cache_that_a_first_run_then_only_loads(tmp_path):
+    # `cosim warmup`, the end of an install, compiles every kernel a run uses into numba's cache
+    # (an empty one here): a `cosim run` after it compiles nothing, for the default scenario and
+    # for the one with the heading aid's update (numba's NUMBA_DEBUG_CACHE prints one "data saved"
+    # per compiled signature, "data loaded" per cached one)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    first = json.loads(_cosim("warmup", "--json", env=env).stdout)
+    assert first["compiled"] > 10 and first["loaded"] == 0
+    debug = {**env, "NUMBA_DEBUG_CACHE": "1"}
+    for scenario in ("edve-rwy26", "edve-rwy26-heading-aid"):
+        out = _cosim("run", scenario, "--no-progress", "--out", str(tmp_path / scenario), env=debug)
+        assert "data loaded" in out.stdout and "data saved" not in out.stdout, scenario
+    again = json.loads(_cosim("warmup", "--json", env=env).stdout)
+    assert again["compiled"] == 0 and again["loaded"] > 0

@@ -26,7 +26,7 @@ def test_version_and_scenarios():
 
 
 @pytest.mark.parametrize(
-    "command", ["run", "campaign", "replay", "report", "density", "scenarios", "bench"]
+    "command", ["run", "campaign", "replay", "report", "density", "scenarios", "warmup", "bench"]
 )
 def test_every_command_documents_its_options(command):
     out = cosim(command, "--help")
