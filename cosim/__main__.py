@@ -1,5 +1,5 @@
 """``python -m cosim`` is the ``cosim`` command."""
 
-from cosim.cli import main
+from cosim.cli import console
 
-raise SystemExit(main())
+console()

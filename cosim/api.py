@@ -359,8 +359,9 @@ def campaign(
     CampaignResult : the cell table, the claims, the figures of the report.
     """
     from cosim.errors import InputError
+    from cosim.interrupts import sigterm_as_interrupt
     from cosim.io import default_run_dir, make_dirs
-    from cosim.study.campaign import run_campaign, sigterm_as_interrupt
+    from cosim.study.campaign import run_campaign
     from cosim.study.cells import campaign_base
 
     if resume and out is None:

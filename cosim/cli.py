@@ -8,12 +8,14 @@ so), 2 bad input (scenario, file, option) with one clear message and never a tra
 from __future__ import annotations
 
 import argparse
+import atexit
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from cosim import __version__
 from cosim.errors import CosimError, InputError
@@ -69,9 +71,9 @@ def _since_start_s(main_started: float) -> float:
 
 def _cmd_run(a: argparse.Namespace) -> int:
     import cosim
+    from cosim.interrupts import sigterm_as_interrupt
     from cosim.io import default_run_dir
     from cosim.runner import format_summary
-    from cosim.study.campaign import sigterm_as_interrupt
 
     paced = "--realtime" if a.realtime else "--speed" if a.speed is not None else None
     if paced and a.mavlink is None:
@@ -363,7 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``cosim`` console script; returns the exit status."""
+    """The ``cosim`` command (:func:`console` runs it as the process); returns the exit status."""
     started = time.perf_counter()
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -383,3 +385,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # nothing more to flush at exit
         return 141  # 128 + SIGPIPE, as a shell reports it
+
+
+def console() -> NoReturn:
+    """The ``cosim`` console script and ``python -m cosim``: :func:`main`, and the process ends
+    there. The interpreter's own teardown (freeing every module, numba's compiled code, pandas
+    and pyarrow) costs about 0.5 s of CPU after a run (a warm ``cosim run``: 3.5 → 3.0 s,
+    measured) and does nothing a finished command needs, so it is skipped: the exit handlers
+    run and the output is flushed first, and a process with another thread still alive ends
+    the ordinary way."""
+    status = main()
+    if threading.active_count() > 1:
+        raise SystemExit(status)
+    atexit._run_exitfuncs()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except BrokenPipeError:  # the reader went away before the last output: as in main
+        status = 141
+    os._exit(status)

@@ -23,13 +23,9 @@ Campaign directory::
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
-import signal
-import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -429,36 +425,6 @@ def format_summary(summary: dict[str, Any], out_dir: Path) -> str:
     lines.extend(f"  note: {n}" for n in summary.get("notes", []))
     lines.append(f"  verdict: {summary['verdict']}")
     return "\n".join(lines)
-
-
-@contextlib.contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
-    """In the main thread, SIGTERM and SIGINT raise KeyboardInterrupt (the campaign stops its
-    workers and the command exits 130; every finished chunk is kept for --resume).
-
-    A signal that lands while numba loads or compiles a kernel is handled inside llvmlite's
-    ctypes callback, and ctypes swallows an exception raised there ("Exception ignored on
-    calling ctypes callback function"): the run went on to its end (exit 0, measured in 1 of 3
-    SIGTERMs). Such a signal is sent again 50 ms later, once the callback has returned."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def interrupt(signum: int, frame: Any) -> None:
-        f = frame
-        while f is not None:
-            if "llvmlite" in f.f_code.co_filename:
-                threading.Timer(0.05, os.kill, (os.getpid(), signum)).start()
-                return
-            f = f.f_back
-        raise KeyboardInterrupt(f"signal {signum}")
-
-    previous = {s: signal.signal(s, interrupt) for s in (signal.SIGTERM, signal.SIGINT)}
-    try:
-        yield
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
 
 
 def read_campaign(directory: Path) -> dict[str, Any]:

@@ -23,6 +23,22 @@ def test_a_run_imports_no_scipy_stats(tmp_path):
     assert out.stdout.strip() == "False" and (tmp_path / "run" / "summary.json").is_file()
 
 
+def test_the_run_command_imports_no_scipy_stats(tmp_path):
+    # the command line's run (its SIGTERM handling lived beside the campaign, whose claims use
+    # scipy.stats) imports what cosim.run does: python's import log names no scipy.stats module
+    # (the package itself, loaded through scipy's __getattr__, is not in the log; its modules are)
+    sc = tmp_path / "short.toml"
+    sc.write_text("[scenario]\nduration_s = 4.0\n\n[gbas]\noutages = []\n")
+    cmd = ["-X", "importtime", "-m", "cosim", "run", str(sc), "--no-progress"]
+    out = subprocess.run(
+        [sys.executable, *cmd, "--out", str(tmp_path / "run")], capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    imported = {line.rsplit("|", 1)[-1].strip() for line in out.stderr.splitlines()}
+    assert "cosim.sim" in imported and "scipy.special" in imported
+    assert not any(name.startswith("scipy.stats") for name in imported)
+
+
 def _cosim(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
     out = subprocess.run(
         [sys.executable, "-m", "cosim", *args], capture_output=True, text=True, env=env

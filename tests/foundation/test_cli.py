@@ -1,5 +1,6 @@
 """The command line: exit statuses and messages, as a user sees them (subprocess)."""
 
+import json
 import subprocess
 import sys
 
@@ -53,3 +54,44 @@ def test_bad_scenario_exits_2_without_traceback(tmp_path):
 def test_bad_option_exits_2():
     out = cosim("run", "--runs", "0")
     assert out.returncode == 2 and "must be ≥ 1" in out.stderr
+
+
+def _console(tmp_path, body: str, *argv: str) -> subprocess.CompletedProcess:
+    """``cosim.cli.console`` as the process, after ``body`` ran in it."""
+    code = "\n".join(
+        ["import atexit, sys, threading, time", body, f"sys.argv = ['cosim', *{list(argv)!r}]"]
+        + ["from cosim.cli import console", "console()"]
+    )
+    return subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=120
+    )
+
+
+def test_the_console_skips_the_teardown_but_not_the_exit_handlers_or_the_output(tmp_path):
+    # console() ends the process with os._exit after the command: the exit handlers have run,
+    # the whole JSON is on stdout, and the status is the command's
+    at_exit = "atexit.register(lambda: open('handler-ran', 'w').close())"
+    ok = _console(tmp_path, at_exit, "scenarios", "--json")
+    assert ok.returncode == 0 and (tmp_path / "handler-ran").is_file()
+    assert "edve-rwy26" in {r["name"] for r in json.loads(ok.stdout)["scenarios"]}
+    bad = _console(tmp_path, "", "run", str(tmp_path / "missing.toml"))
+    assert bad.returncode == 2 and "no such scenario file" in bad.stderr
+
+
+def test_the_console_lets_a_live_thread_finish(tmp_path):
+    # another thread still alive (not a daemon) when the command returns: the process ends the
+    # ordinary way, after the thread
+    late = "\n".join(
+        [
+            "import cosim.cli",
+            "command = cosim.cli.main",
+            "def main():",
+            "    status = command()",
+            "    done = lambda: (time.sleep(0.3), open('thread-done', 'w').close())",
+            "    threading.Thread(target=done).start()",
+            "    return status",
+            "cosim.cli.main = main",
+        ]
+    )
+    out = _console(tmp_path, late, "scenarios")
+    assert out.returncode == 0 and (tmp_path / "thread-done").is_file(), out.stderr
