@@ -207,7 +207,7 @@ _STAGES = {
     "fix_monitor": [("cosim/sim.py", "_monitor_fixes")],
     "alert_limits": [("cosim/sim.py", "at")],
     "integrity": [("nav/integrity.py", "step")],
-    "record": [("cosim/series.py", "put"), ("nav/navigator.py", "sigma_ned_m")],
+    "record": [("cosim/series.py", "put"), ("nav/navigator.py", "position_mse_ned_m2")],
     "errors": [("cosim/series.py", "form_series")],
     # once per run, not per step: amortized over the profiled duration
     "setup": [("cosim/sim.py", "_make_stages"), ("cosim/sim.py", "gbas_fixes")],
@@ -307,7 +307,7 @@ def _bench_once(n_runs: int, seconds: float) -> tuple[float, int]:
     for _ in range(n_blocks):
         nav.propagate(dth, dv, dt)
         s = nav.state  # fix = the estimated antenna position (an accepted update, closed loop)
-        l_n = np.einsum("rij,j->ri", geo.quat_to_dcm(s.q_nb), params.lever_arm_b_m)
+        l_n = nav.antenna_lever_arm_n_m
         nav.update(
             s.lat_rad + l_n[:, 0] / (R_N + h),
             s.lon_rad + l_n[:, 1] / ((R_E + h) * np.cos(lat)),

@@ -18,6 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from cosim import approach, geo
 from cosim.flight import TruthBlock
 from cosim.installed import Installed, antenna_lever_b_m
+from cosim.nav.ekf import heading_lever_moments
 from cosim.nav.fdi import FdiState
 from cosim.nav.integrity import PL_METHODS, IntegrityEpoch, pl_method
 from cosim.scenario import Scenario
@@ -82,7 +83,8 @@ class Series:
     """What the loop records at each output epoch ``E`` for ``R`` runs (errors: estimate − truth).
 
     ``err_ned_m`` is the error of the navigator's reference point (the IMU, at the CG) and
-    ``err_ant_ned_m`` that of the GBAS antenna (estimated ``p̂ + Ĉ l_b`` against the true one).
+    ``err_ant_ned_m`` that of the GBAS antenna (the estimate ``state + antenna_lever_arm_n_m`` of
+    the navigator, ``p̂ + Ĉ l_b``, against the true one).
     ``err_vert_m`` and ``err_xtrack_m`` are those of the *protected point* (``protected_point``,
     ``[integrity]``), the ones the protection levels bound and MI is scored on: DO-253's vertical
     ``e_up + e_along·tan(GPA)`` and the error right of the FAS course.
@@ -105,6 +107,9 @@ class Series:
     err_ant_ned_m: Array = field(metadata=PER_RUN)  # (R, E, 3) the GBAS antenna
     protected_point: str  # "cg" or "antenna"
     sigma_ned_m: Array = field(metadata=PER_RUN)  # (R, E, 3) the CG (Navigator.sigma_ned_m)
+    cov_ned_m2: Array = field(
+        metadata=PER_RUN
+    )  # (R, E, 3, 3) the CG (Navigator.position_mse_ned_m2)
     cov_ant_ned_m2: Array = field(metadata=PER_RUN)  # (R, E, 3, 3) the antenna (H P Hᵀ)
     sigma_heading_rad: Array = field(metadata=PER_RUN)  # (R, E) the navigator's heading σ (√P_ψD)
     gbas_available: NDArray[np.bool_]  # (E,) a fix was available at the last GBAS epoch
@@ -200,7 +205,7 @@ class Recorder:
             np.empty((n_runs, E, 3)),
         )
         self.sigma_heading = np.empty((n_runs, E))
-        self.cov_ant = np.empty((n_runs, E, 3, 3))
+        self.cov, self.cov_ant = np.empty((n_runs, E, 3, 3)), np.empty((n_runs, E, 3, 3))
         self.vpl, self.lpl = np.empty((n_runs, E)), np.empty((n_runs, E))
         self.levels = np.empty((n_runs, E, len(PL_METHODS), 2))
         self.vpl_alert, self.lpl_alert = np.empty((n_runs, E), bool), np.empty((n_runs, E), bool)
@@ -225,6 +230,7 @@ class Recorder:
         self.lat[:, e], self.lon[:, e], self.h[:, e] = st.lat_rad, st.lon_rad, st.h_m
         self.v[:, e], self.q[:, e] = st.v_n_mps, st.q_nb
         self.sigma[:, e] = stages.sigma_ned_m
+        self.cov[:, e] = stages.cov_ned_m2
         self.sigma_heading[:, e] = stages.nav.sigma_heading_rad
         self.cov_ant[:, e] = stages.nav.antenna_covariance_ned_m2
         self.vpl[:, e], self.lpl[:, e] = integ.vpl_m, integ.lpl_m
@@ -255,11 +261,16 @@ def form_series(
     u_right = np.array([-np.sin(course), np.cos(course), 0.0])
     u_along = np.array([np.cos(course), np.sin(course), 0.0])
     w_vert = np.array([0.0, 0.0, -1.0]) + np.tan(fas.gpa_rad) * u_along  # DO-253 s_vert
-    # the antenna's lever arm at each epoch (the CG moves as fuel burns), and (Ĉ − C) l_b
+    # the antenna's lever arm at each epoch (the CG moves as fuel burns); the navigator's antenna
+    # is its CG plus the lever arm's conditional mean l̄ = Ĉ l_b − (1 − c̄) (Ĉ l_b)_h
+    # (ekf.lever_arm_mean), so the antenna error is the CG error plus l̄ − C l_b
     lever = antenna_lever_b_m(
         Installed.from_scenario(sc).antenna_structural_m, truth.cg_structural_m[idx]
     )
-    dl = ((geo.quat_to_dcm(rec.q) - geo.quat_to_dcm(truth.q_nb[idx])) @ lever[..., None])[..., 0]
+    l_hat = (geo.quat_to_dcm(rec.q) @ lever[..., None])[..., 0]
+    c_bar = heading_lever_moments(rec.sigma_heading**2)[0]
+    l_hat[..., :2] *= c_bar[..., None]
+    dl = l_hat - (geo.quat_to_dcm(truth.q_nb[idx]) @ lever[..., None])[..., 0]
     err_ant = err_ned + dl
     point = sc.integrity.protected_point
     err_p = err_ned if point == "cg" else err_ant
@@ -281,6 +292,7 @@ def form_series(
         err_ant_ned_m=err_ant,
         protected_point=point,
         sigma_ned_m=rec.sigma,
+        cov_ned_m2=rec.cov,
         cov_ant_ned_m2=rec.cov_ant,
         sigma_heading_rad=rec.sigma_heading,
         gbas_available=gbas_avail,

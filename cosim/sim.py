@@ -75,7 +75,13 @@ class Stages:
     fix_monitor: FixMonitor | None = None  # the INS monitor of the GBAS fix
     fix_state: MonitorEpoch | None = None  # its latest output
     fdi_state: FdiState | None = None  # the FDI's latest output
-    sigma_ned_m: Array | None = None  # (R, 3) the CG position σ of this epoch, formed once
+    cov_ned_m2: Array | None = None  # (R, 3, 3) the CG position's MSE this epoch, formed once
+
+    @property
+    def sigma_ned_m(self) -> Array:
+        """(R, 3) the CG position σ of this epoch (``Navigator.sigma_ned_m``)."""
+        assert self.cov_ned_m2 is not None, "read after the epoch's update"
+        return np.sqrt(np.diagonal(self.cov_ned_m2, axis1=1, axis2=2))
 
 
 def sense_and_propagate(
@@ -198,8 +204,8 @@ class AlertLimits:
         sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
         r_e = geo.A_M / np.sqrt(1.0 - geo.E2 * sl * sl)
         x, y, z = (r_e + h) * cl * co, (r_e + h) * cl * so, (r_e * (1.0 - geo.E2) + h) * sl
-        if self.antenna:  # the navigator's estimate of the antenna: p̂ + Ĉ l_b, l_n to ECEF
-            l_n = nav.lever_arm_n_m
+        if self.antenna:  # the navigator's estimate of the antenna: p̂ + l̄, l̄ to ECEF
+            l_n = nav.antenna_lever_arm_n_m
             ln, le, ld = l_n[:, 0], l_n[:, 1], l_n[:, 2]
             x = x - sl * co * ln - so * le - cl * co * ld
             y = y - sl * so * ln + co * le - cl * so * ld
@@ -302,7 +308,7 @@ def simulate(
             val,
             lal,
         )
-        stages.sigma_ned_m = stages.nav.sigma_ned_m  # the recorder and telemetry read it
+        stages.cov_ned_m2 = stages.nav.position_mse_ned_m2  # the recorder and telemetry read it
         rec.put(e, stages, integ, val, lal)
         if on_epoch is not None:
             on_epoch(e, t, stages, samples, integ, fixes, j if e % clock.gbas_every == 0 else -1)

@@ -242,52 +242,61 @@ def jacobian_specific_force(
     return f
 
 
-def heading_moments(sigma_rad: ArrayLike) -> tuple[Array, Array, Array]:
-    """``(E[(1 − cos ψ)²], E[sin² ψ], E[ψ sin ψ])`` of ``ψ ~ N(0, σ²)`` (closed forms:
-    ``E cos ψ = e^{−σ²/2}``, ``E cos² ψ = (1 + e^{−2σ²})/2``, ``E ψ sin ψ = σ² e^{−σ²/2}``)."""
-    v = np.asarray(sigma_rad, dtype=np.float64) ** 2
-    c1, c2 = np.exp(-0.5 * v), np.exp(-2.0 * v)
-    return 1.0 - 2.0 * c1 + 0.5 * (1.0 + c2), 0.5 * (1.0 - c2), v * c1
+def heading_lever_moments(var_psi_rad2: ArrayLike) -> tuple[Array, Array, Array]:
+    """``(c̄, r_l, r_m)``: the lever arm under a heading error ``ψ ~ N(0, σ²)``, linearised
+    statistically (Gelb, *Applied Optimal Estimation* §6.2; Särkkä, *Bayesian Filtering and
+    Smoothing* §5.5).
+
+    Given the estimated lever arm ``l̂`` (horizontal part ``l_h``, ``m = e_D × l_h``) the true
+    one is ``l = l̂ − (1 − cos ψ) l_h − sin ψ m``: its conditional mean is ``l̄ = l̂ − (1 − c̄)
+    l_h`` with ``c̄ = E cos ψ = e^{−σ²/2}``, its expected Jacobian in ψ is ``c̄ m`` (Stein's lemma:
+    ``cov(x, sin ψ) = c̄ cov(x, ψ)`` for every ``x`` jointly Gaussian with ψ), and the residual
+    ``(c̄ − cos ψ) l_h + (sin ψ − c̄ ψ) m`` has zero mean, is uncorrelated with every state and has
+    the covariance ``r_l l_h l_hᵀ + r_m m mᵀ``, ``r_l = E(c̄ − cos ψ)² = (1 − e^{−σ²})²/2`` and
+    ``r_m = E(sin ψ − c̄ ψ)² = (1 − e^{−2σ²})/2 − σ² e^{−σ²}`` (≈ σ⁴/2 and σ⁶/6 for small σ).
+    """
+    v = np.maximum(np.asarray(var_psi_rad2, dtype=np.float64), 0.0)
+    r_m = np.maximum(-0.5 * np.expm1(-2.0 * v) - v * np.exp(-v), 0.0)
+    return np.exp(-0.5 * v), 0.5 * np.expm1(-v) ** 2, r_m
+
+
+def lever_arm_mean(lever_n_m: ArrayLike, var_psi_rad2: ArrayLike) -> Array:
+    """``(R, 3)`` the conditional mean ``l̄ = l̂ − (1 − e^{−σ²/2}) l_h`` of the lever arm from the
+    CG to the antenna, NED m (:func:`heading_lever_moments`), from the estimate ``l̂ (R, 3)`` and
+    the heading variance ``(R,)``: the CG estimate is the antenna estimate minus it."""
+    out = np.array(lever_n_m, dtype=np.float64)
+    out[:, :2] *= heading_lever_moments(var_psi_rad2)[0][:, None]
+    return out
 
 
 def position_mse_cg(P: ArrayLike, lever_n_m: ArrayLike) -> Array:
-    """``E[e eᵀ] (R, 3, 3)`` of the CG position error, the heading error taken at its true
-    (nonlinear) effect on the lever arm instead of the small-angle ``ψ × l``.
+    """``(R, 3, 3)`` covariance of the CG position error about the navigator's CG estimate, NED m².
 
-    The fixes measure the antenna; the CG is the antenna minus the lever arm ``C l_b``. With a
-    heading error ψ (about the down axis) the lever arm's error is ``Δl = (1 − cos ψ) l_h +
-    sin ψ m`` (``l_h`` the horizontal part of ``l̂ = Ĉ l_b``, ``m = e_D × l_h``), of which the
-    filter's linear model keeps ``ψ m``. From its covariance, ``y = δp + ψ_D m`` (the CG error
-    plus the linear heading term: the antenna error without its tilt part) and ψ_D are jointly
-    Gaussian; with ``β = cov(y, ψ_D) / σ²`` and the moments of :func:`heading_moments`::
+    The fixes pin the antenna, whose error is ``y = δp + ψ_D m`` in the filter's linear model (the
+    heading part; ``l_n`` the estimated lever arm ``l̂``, ``m = e_D × l_h``). The CG estimate is
+    the antenna's minus the lever arm's conditional mean ``l̄`` (:func:`lever_arm_mean`), so its
+    error is ``y`` minus the statistically linearised lever-arm error ``c̄ ψ_D m`` minus the
+    residual of :func:`heading_lever_moments`, uncorrelated with ``y``::
 
-        E[e eᵀ] = Σ_y + E(1 − cos ψ)² l_h l_hᵀ + E sin²ψ m mᵀ − E ψ sin ψ (β mᵀ + m βᵀ)
+        E[e eᵀ] = cov(δp + (1 − c̄) ψ_D m) + r_l l_h l_hᵀ + r_m m mᵀ
 
-    (second moments, so the heading's non-zero mean effect ``−(1 − e^{−σ²/2}) l_h`` is
-    included). For σ → 0 it is the filter's ``P_pp``. ``P (R, n, n)``, ``lever_n_m (R, 3)``.
+    with zero mean: no small-angle assumption on ψ_D, exact for a Gaussian ``(δp, ψ_D)``. For
+    σ_ψ → 0 it is ``P_pp``. ``P (R, n, n)`` (n ≥ 9), ``lever_n_m (R, 3)``.
     """
     P = np.asarray(P, dtype=np.float64)
     lh = np.array(lever_n_m, dtype=np.float64)
-    lh[..., 2] = 0.0
-    m = np.stack([-lh[..., 1], lh[..., 0], np.zeros_like(lh[..., 0])], -1)  # e_D × l_h
+    lh[:, 2] = 0.0
+    m = np.stack([-lh[:, 1], lh[:, 0], np.zeros_like(lh[:, 0])], -1)  # e_D × l_h
     var = P[:, 8, 8]
-    p8 = P[:, 0:3, 8]
-    cov_y = p8 + var[:, None] * m  # cov(y, ψ_D)
-    Sy = (
-        P[:, 0:3, 0:3]
-        + p8[:, :, None] * m[:, None, :]
-        + m[:, :, None] * p8[:, None, :]
-        + var[:, None, None] * m[:, :, None] * m[:, None, :]
-    )
-    a_u, a_s, a_ps = heading_moments(np.sqrt(np.maximum(var, 0.0)))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        beta = np.where(var[:, None] > 0.0, cov_y / var[:, None], 0.0)
-    bm = beta[:, :, None] * m[:, None, :]
+    c, r_l, r_m = heading_lever_moments(var)
+    k = (1.0 - c)[:, None]
+    pm = P[:, 0:3, 8][:, :, None] * (k * m)[:, None, :]  # cov(δp, (1 − c̄) ψ_D m)
     out: Array = (
-        Sy
-        + a_u[:, None, None] * lh[:, :, None] * lh[:, None, :]
-        + a_s[:, None, None] * m[:, :, None] * m[:, None, :]
-        - a_ps[:, None, None] * (bm + np.swapaxes(bm, 1, 2))
+        P[:, 0:3, 0:3]
+        + pm
+        + np.swapaxes(pm, 1, 2)
+        + ((1.0 - c) ** 2 * var + r_m)[:, None, None] * m[:, :, None] * m[:, None, :]
+        + r_l[:, None, None] * lh[:, :, None] * lh[:, None, :]
     )
     return out
 

@@ -48,8 +48,9 @@ Heading is all but unobservable on a straight approach (σ_ψ reaches tens of de
 gyro), so the heading part is bounded without the small-angle assumption: with ``|ψ| ≤ ψ_max =
 K_ffmd σ_ψ`` (σ_ψ the navigator's, at most π), ``|wᵀ Δl| ≤ max_{|ψ|≤ψ_max} |wᵀ (I − R_D(−ψ))
 l̂|`` (a rotation about the down axis of the estimated lever arm ``l̂ = Ĉ l_b``), plus ``K_ffmd``
-times the (small, linear) tilt part. By the triangle inequality and a union bound,
-``PL_cg = PL_ant + B`` bounds the CG error with at most the integrity risk of both terms. While
+times the (small, linear) tilt part, plus ``(1 − e^{−σ_ψ²/2}) |w_hᵀ l̂_h|`` because the CG
+estimate takes the lever arm's conditional mean (``ekf.lever_arm_mean``). By the triangle
+inequality and a union bound, ``PL_cg = PL_ant + B`` bounds the CG error with at most the integrity risk of both terms. While
 coasting ``B`` also covers the lever arm's rotation since the fix (``2 sin(ψ_max/2) |l̂ − l̂_fix|``,
 attitude changes in turbulence or turns), for either protected point, and ``B`` is a running
 maximum, so the PL stays monotone.

@@ -7,18 +7,15 @@ run (with its broadcast covariance mapped to NED), corrects for the GNSS antenna
 gates the innovation with a χ² test, applies the Joseph-form correction and feeds the error
 estimate back into the strapdown and the bias estimates (closed loop), resetting the error state.
 
-Heading consistency: on a straight approach the heading is all but unobservable, and an EKF that
-evaluates its Jacobians at its own moving, noisy estimate gains heading information that does not
-exist (Huang, Mourikis & Roumeliotis 2008). Two places did so: the lever-arm column of the
-update, rotated by the filter's own heading corrections (fixed by ``ekf.antenna_reset`` at each
-feedback), and ``F_vψ`` evaluated at the noisy estimated specific force (fixed by
-``ekf.jacobian_specific_force``). ``set_imu_model`` changes the process noise per run (FDI).
+Heading consistency: on a straight approach the heading is all but unobservable, and an EKF with
+Jacobians at its own moving, noisy estimate gains heading information that does not exist
+(Huang, Mourikis & Roumeliotis 2008): the lever-arm column rotated by its own heading corrections
+(``ekf.antenna_reset`` at each feedback) and ``F_vψ`` at the noisy estimated specific force
+(``ekf.jacobian_specific_force``). ``set_imu_model`` changes the process noise per run (FDI).
 The GBAS fix errors, correlated over the 100 s smoothing, are three Gauss–Markov states of the
 filter (``[navigator] fix_error_tau_s``; 0 treats fixes as white). Without fixes the navigator
-coasts on the INS.
-
-Its parameters and its initial state (a documented alignment from the truth) are built in
-``cosim.nav.params``.
+coasts on the INS. Its parameters and its initial state (a documented alignment from the truth)
+are built in ``cosim.nav.params``.
 
 Covariance epochs fall on whole IMU steps (``round(imu_rate / covariance_rate_hz)`` steps), so
 any block split of the increments gives bit-identical results; the covariance is also brought
@@ -28,10 +25,9 @@ equations: the strapdown of ``cosim.nav.strapdown`` (``_kernels.strapdown.mechan
 the covariance epoch (``_kernels.ekf.propagate_covariance_kernel``: ``ekf.error_dynamics``,
 ``ekf.discretize``, ``ekf.predict``), the update (``_kernels.navigator.innovation`` and
 ``_kernels.ekf.correct_position_kernel``: ``ekf.correct``) and the feedback
-(``_kernels.navigator.feedback``: ``ekf.antenna_reset``).
-
-References: Groves 2nd ed. (2013) ch. 14 (loosely coupled INS/GNSS: closed-loop correction,
-position measurement with the antenna lever arm); the paper, section II.C.
+(``_kernels.navigator.feedback``: ``ekf.antenna_reset``). References: Groves 2nd ed. (2013)
+ch. 14 (loosely coupled INS/GNSS: closed-loop correction, position measurement with the antenna
+lever arm); the paper, section II.C.
 """
 
 from __future__ import annotations
@@ -170,10 +166,11 @@ class Navigator:
 
     @property
     def state(self) -> NavState:
-        """The current navigation estimate (a copy)."""
-        return NavState(
-            self._lat.copy(), self._lon.copy(), self._h.copy(), self._v.copy(), self._q.copy()
-        )
+        """The current navigation estimate (a copy), its position the CG's conditional mean ``p̂ +
+        (1 − e^{−σ_ψ²/2}) l_h`` (:attr:`antenna_lever_arm_n_m`); ``p̂`` while σ_ψ is small."""
+        d = self.lever_arm_n_m - self.antenna_lever_arm_n_m
+        lat, lon, h = geo.ned_to_lla(d, self._lat, self._lon, self._h)
+        return NavState(lat, lon, h, self._v.copy(), self._q.copy())
 
     @property
     def P(self) -> Array:
@@ -187,15 +184,13 @@ class Navigator:
 
     @property
     def sigma_ned_m(self) -> Array:
-        """(R, 3) one-sigma position uncertainty N, E, D of the IMU (CG), m: the square root of
-        the diagonal of :attr:`position_mse_ned_m2`."""
+        """(R, 3) CG position σ N, E, D, m: the √ of the diagonal of :attr:`position_mse_ned_m2`."""
         return np.sqrt(np.diagonal(self.position_mse_ned_m2, axis1=1, axis2=2))
 
     @property
     def position_mse_ned_m2(self) -> Array:
-        """(R, 3, 3) mean square CG position error the filter implies, with the heading error's
-        true (not small-angle) effect on the lever arm to the antenna the fixes measure
-        (:func:`cosim.nav.ekf.position_mse_cg`); ``P_pp`` while the heading is well known."""
+        """(R, 3, 3) mean square error of the CG position of :attr:`state`, the heading error at
+        its true (not small-angle) effect on the lever arm (:func:`.ekf.position_mse_cg`)."""
         out = np.empty((self._P.shape[0], 3, 3))  # the kernel of ekf.position_mse_cg
         update_kernels.position_mse_cg_kernel(self._P, self.lever_arm_n_m, out)
         return out
@@ -208,8 +203,7 @@ class Navigator:
         H = np.zeros((self._P.shape[0], 3, 9))
         H[:, :, 0:3] = np.eye(3)
         H[:, :, 6:9] = -geo.skew(self.lever_arm_n_m)
-        P9 = self._P[:, :9, :9]
-        out: Array = H @ P9 @ np.swapaxes(H, 1, 2)
+        out: Array = H @ self._P[:, :9, :9] @ np.swapaxes(H, 1, 2)
         return out
 
     @property
@@ -222,6 +216,12 @@ class Navigator:
         """(R, 3) the estimated lever arm ``Ĉ_nb l_b`` from the IMU to the GNSS antenna, NED, m."""
         out: Array = geo.quat_to_dcm(self._q) @ self._params.lever_arm_b_m
         return out
+
+    @property
+    def antenna_lever_arm_n_m(self) -> Array:
+        """(R, 3) from the CG of :attr:`state` to the antenna ``p̂ + Ĉ l_b``, NED, m: the lever
+        arm's conditional mean under the heading error (:func:`cosim.nav.ekf.lever_arm_mean`)."""
+        return ekf.lever_arm_mean(self.lever_arm_n_m, self._P[:, 8, 8])
 
     @property
     def bias_gyro_radps(self) -> Array:

@@ -5,8 +5,11 @@ purpose), the default approach without its outage, 100 runs of 300 s, K = 1 and 
 measure the GBAS antenna, and that is where the filter's linear error model is checked: the
 antenna error against ``H P Hᵀ`` (``Navigator.antenna_covariance_ned_m2``).
 
-The CG is not checked per axis here: its error adds the lever arm turned by the heading error,
-which is not Gaussian once σ_ψ reaches tens of degrees (docs/integrity.md, "Consistency").
+At the CG (the navigation output, ``err_ned_m`` against ``Navigator.position_mse_ned_m2``) the
+error adds the lever arm turned by the heading error, tens of degrees with one IMU; the CG
+estimate is the conditional mean and its covariance the closed form of ``ekf.position_mse_cg``.
+Along the track and vertically it is consistent; across the track it is not, because the heading
+σ itself is optimistic (docs/integrity.md, "Consistency").
 """
 
 from __future__ import annotations
@@ -57,6 +60,48 @@ def test_antenna_position_nees_inside_its_band_at_nine_epochs_in_ten(series):
     s = series
     e = s.err_ant_ned_m
     nees = np.einsum("rei,reij,rej->re", e, np.linalg.inv(s.cov_ant_ned_m2), e).mean(axis=0)
+    lo, hi = chi2.ppf([0.025, 0.975], 3 * RUNS) / RUNS
+    inside = (nees >= lo) & (nees <= hi)
+    assert inside.mean() >= 0.90, inside.mean()
+
+
+def _rms_z(err_m: np.ndarray, cov_m2: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+    """RMS of err/σ per N, E, D axis over the whole approach and each third, (4, 3)."""
+    z = err_m / np.sqrt(np.diagonal(cov_m2, axis1=-2, axis2=-1))
+    windows = [(0.0, 300.1), *THIRDS_S]
+    return np.array(
+        [np.sqrt(np.mean(z[:, (t_s >= lo) & (t_s < hi)] ** 2, axis=(0, 1))) for lo, hi in windows]
+    )
+
+
+@pytest.mark.slow
+def test_cg_rms_error_over_sigma_along_the_track_and_vertical(series):
+    # The CG (the navigation output), E (along the course of 263°) and D. Measured at seed 2010,
+    # whole / thirds: K = 3 E 1.005 / 1.101 0.989 0.917, K = 1 E 0.970 / 1.091 0.901 0.907, D
+    # 0.945-1.026 (seeds 7 and 11: E 0.79-0.98 and D 0.87-1.01, where the antenna's own E and D
+    # are 0.87-1.01). The bootstrap sd over the 100 runs is 0.03-0.04 for the whole approach and
+    # 0.03-0.07 for a third, so the whole approach is held to ±0.10 (≥ 2.5 sd) and a third to
+    # ±0.15 (≥ 2 sd). The EKF's point p̂_a − l̂ with its MSE gave E 0.61-0.71 over the last third
+    # (its σ 1.8x too large along the track at σ_ψ = 12°, tests/nav/test_ekf.py).
+    s = series
+    rms = _rms_z(s.err_ned_m, s.cov_ned_m2, s.t_s)[:, 1:]
+    assert np.all(np.abs(rms[0] - 1.0) <= 0.10), rms
+    assert np.all(np.abs(rms[1:] - 1.0) <= 0.15), rms
+
+
+@pytest.mark.slow
+def test_cg_position_nees_inside_its_band_at_nine_epochs_in_ten_with_three_imus(series, request):
+    # The 3-D NEES is rotation invariant, so the per-axis question of a turned lever arm does not
+    # enter it; what does is the heading σ. Measured with K = 3: 97.4 % of the epochs inside at
+    # seed 2010 (94.2 % at 11; 81.8 % at 7, all below the band, where the antenna's is 40 %).
+    if request.node.callspec.params["series"] == 1:
+        pytest.skip(
+            "K = 1: the heading σ is optimistic over the last third (RMS ψ/σ_ψ 1.11-1.30), the CG "
+            "NEES is inside at 85 % (seed 2010), 55-58 % (7, 11): docs/integrity.md, Consistency"
+        )
+    s = series
+    e = s.err_ned_m
+    nees = np.einsum("rei,reij,rej->re", e, np.linalg.inv(s.cov_ned_m2), e).mean(axis=0)
     lo, hi = chi2.ppf([0.025, 0.975], 3 * RUNS) / RUNS
     inside = (nees >= lo) & (nees <= hi)
     assert inside.mean() >= 0.90, inside.mean()

@@ -101,7 +101,7 @@ def test_alert_limits_at_the_estimate_are_those_of_the_deviations(point):
     lat, lon, h = geo.ned_to_lla(rng.normal(0.0, 50.0, (d.size, 3)), lat, lon, h)  # off the path
     lever = rng.normal(0.0, 20.0, (d.size, 3))
     nav = SimpleNamespace(
-        state=SimpleNamespace(lat_rad=lat, lon_rad=lon, h_m=h), lever_arm_n_m=lever
+        state=SimpleNamespace(lat_rad=lat, lon_rad=lon, h_m=h), antenna_lever_arm_n_m=lever
     )
     if point == "antenna":
         lat, lon, h = geo.ned_to_lla(lever, lat, lon, h)

@@ -379,12 +379,14 @@ def test_jacobian_specific_force_drops_its_own_error_and_keeps_manoeuvres():
     np.testing.assert_allclose(got, turn, rtol=2e-4)
 
 
-def test_cg_position_mse_is_the_second_moment_of_the_turned_lever_arm():
-    # Given the estimate (l̂ and P), draw [δp, ψ_D] from P and form the true CG error
-    # e = y − Δl, y = δp + ψ m (the antenna error the fixes see), Δl = (I − R_D(−ψ)) l̂ =
-    # (1 − cos ψ) l̂ + sin ψ m, m = e_D × l̂. 4·10⁵ draws: an element of the MSE has an sd
-    # ≤ 0.3 % of its trace (at σ_ψ = 60°), the tolerance is 1 % (dropping the E ψ sin ψ term
-    # alone moves it by 9 % of the trace at 2°, by 170-320 % at 15-60°).
+def test_cg_position_mse_is_the_second_moment_about_the_conditional_mean():
+    # Given the estimate (l̂ and P), draw [δp, ψ_D] from P: the antenna error the fixes see is
+    # y = δp + ψ m (m = e_D × l̂), the true lever arm l = l̂ − (1 − cos ψ) l̂ − sin ψ m, and the CG
+    # estimate is the antenna's minus the lever arm's conditional mean l̄ (lever_arm_mean), so
+    # the CG error is e = y − (l̄ − l). 4·10⁵ draws: an element of the MC mean has an sd ≤ 0.2 %
+    # of √trace and of E[eeᵀ] ≤ 0.3 % of its trace (at σ_ψ = 60°); the tolerances are 1 %. The
+    # analytic l̄ is the MC mean of l; from 15° on, the second moment about l̂ itself (the EKF's
+    # point) is outside the tolerance.
     rng = np.random.default_rng(5)
     lever = np.array([-0.68, -5.56, 0.0])  # 5.6 m ahead of the CG, heading 263° (RWY 26)
     m = np.array([-lever[1], lever[0], 0.0])
@@ -399,38 +401,54 @@ def test_cg_position_mse_is_the_second_moment_of_the_turned_lever_arm():
         x = rng.multivariate_normal(np.zeros(4), C, size=400_000)
         psi = x[:, 3]
         y = x[:, :3] + psi[:, None] * m
-        e = y - (1 - np.cos(psi))[:, None] * lever - np.sin(psi)[:, None] * m
+        l_true = lever - (1 - np.cos(psi))[:, None] * lever - np.sin(psi)[:, None] * m
+        l_bar = ekf.lever_arm_mean(lever[None], P[:, 8, 8])[0]
+        np.testing.assert_allclose(l_bar, l_true.mean(axis=0), atol=1e-2 * np.linalg.norm(lever))
+        e = y - (l_bar - l_true)
         mc = e.T @ e / len(e)
         got = ekf.position_mse_cg(P, lever[None])[0]
+        np.testing.assert_allclose(e.mean(axis=0), 0.0, atol=1e-2 * np.sqrt(np.trace(mc)))
         np.testing.assert_allclose(got, mc, atol=1e-2 * np.trace(mc))
-    # σ → 0: the filter's P_pp
+        e_hat = y - (lever - l_true)
+        off = np.abs(e_hat.T @ e_hat / len(e) - got).max() / np.trace(mc)
+        assert off > 1e-2 or sigma_psi < np.radians(15.0), (np.degrees(sigma_psi), off)
+    # σ → 0: the filter's P_pp, and the conditional mean is l̂
     P[0, 8, :] = P[0, :, 8] = 0.0
     P[0, 8, 8] = 1e-14
     np.testing.assert_allclose(ekf.position_mse_cg(P, lever[None])[0], P[0, :3, :3], atol=1e-12)
+    np.testing.assert_allclose(ekf.lever_arm_mean(lever[None], P[:, 8, 8])[0], lever, atol=1e-12)
 
 
-def test_cg_mse_at_a_fixed_true_heading_keeps_its_trace_but_not_its_axis_split():
-    # Why the CG σ per axis is not a frequentist check (docs/integrity.md, "Consistency"): the
-    # MSE is conditional on the estimated lever arm l̂ = R_D(ψ) l, which the heading error turns.
-    # Over runs with one true heading the trace is right (the problem is rotation invariant),
-    # while the along/cross split is off by O(σ_ψ⁴ |l|²): at σ_ψ = 12° the predicted along-track
-    # MSE of Δl is 1.8x the true one and the cross-track 4 % short (measured in the default
-    # approach: CG RMS err/σ along 0.65-0.77, cross 1.04-1.19 over the last third).
+def test_cg_mse_at_a_fixed_true_heading_holds_per_axis_to_order_sigma_squared():
+    # The per-axis check of docs/integrity.md, "Consistency": the MSE is conditional on the
+    # estimated lever arm l̂ = R_D(ψ) l, which each run's heading error turns; the runs share one
+    # true heading. GBAS pins the antenna (y = δp + ψ m̂ known, δp = −ψ m̂). Averaged over the
+    # runs, the predicted MSE of the conditional-mean CG is, along the track (u = l/|l|),
+    # r_l E cos²ψ + E sin²ψ · E sin²ψ = 1.5σ⁴ − 3σ⁶ (× |l|²) and the true one
+    # E(c̄ cos ψ − 1)² = 1 − 1.5 e^{−σ²} + 0.5 e^{−3σ²} = 1.5σ⁴ − 2σ⁶: they agree to
+    # 1 − 2σ²/3 (0.97 at 12°); across, c̄² E sin²ψ against the same to O(σ⁴). The EKF's point
+    # p̂_a − l̂ with its MSE predicted 1.8x the true along-track MSE and 4 % short across.
+    # 2·10⁵ draws: the ratios have an sd < 0.5 %.
     rng = np.random.default_rng(6)
     sigma_psi = np.radians(12.0)
+    v = sigma_psi**2
     lever = np.array([-0.68, -5.56, 0.0])
+    L2 = lever @ lever
     psi = rng.normal(0.0, sigma_psi, 200_000)
     c, s = np.cos(psi), np.sin(psi)
     lhat = np.stack([c * lever[0] - s * lever[1], s * lever[0] + c * lever[1], 0 * c], -1)
-    dl = lhat - lever  # (Ĉ − C) l_b at the true heading
     mhat = np.stack([-lhat[:, 1], lhat[:, 0], 0 * c], -1)
-    P = np.zeros((psi.size, 9, 9))  # GBAS pins the antenna: y = δp + ψ m̂ known, δp = −ψ m̂
-    P[:, 8, 8] = sigma_psi**2
-    P[:, :3, :3] = sigma_psi**2 * mhat[:, :, None] * mhat[:, None, :]
-    P[:, :3, 8] = P[:, 8, :3] = -(sigma_psi**2) * mhat
-    pred = np.diagonal(ekf.position_mse_cg(P, lhat), axis1=1, axis2=2).mean(axis=0)
-    true = np.mean(dl**2, axis=0)
-    assert pred.sum() == pytest.approx(true.sum(), rel=0.01)
-    along, cross = 1, 0  # the course is ≈ west: E is along, N across
-    assert 1.6 < pred[along] / true[along] < 2.0
-    assert 0.94 < pred[cross] / true[cross] < 0.98
+    P = np.zeros((psi.size, 9, 9))
+    P[:, 8, 8] = v
+    P[:, :3, :3] = v * mhat[:, :, None] * mhat[:, None, :]
+    P[:, :3, 8] = P[:, 8, :3] = -v * mhat
+    err = ekf.lever_arm_mean(lhat, P[:, 8, 8]) - lever  # the CG error: l̄ − l (antenna pinned)
+    u = lever / np.sqrt(L2)
+    w = np.array([-u[1], u[0], 0.0])
+    mse = ekf.position_mse_cg(P, lhat)
+    pred_along, pred_cross = np.einsum("i,rij,j->", u, mse, u), np.einsum("i,rij,j->", w, mse, w)
+    true_along, true_cross = np.mean((err @ u) ** 2), np.mean((err @ w) ** 2)
+    pred_along, pred_cross = pred_along / psi.size, pred_cross / psi.size
+    assert true_along == pytest.approx(L2 * (1 - 1.5 * np.exp(-v) + 0.5 * np.exp(-3 * v)), rel=0.01)
+    assert pred_along / true_along == pytest.approx(1 - 2 * v / 3, abs=0.01)
+    assert pred_cross / true_cross == pytest.approx(1.0, abs=0.01)

@@ -198,8 +198,12 @@ def monitor_step(
         psi_max = k_ffmd * math.sqrt(max(P[i, 8, 8], 0.0))
         b_now[0], b_now[1] = 0.0, 0.0
         if protect_cg:
+            # the CG estimate is the antenna's minus the lever arm's conditional mean
+            # l̄ = l̂ − (1 − c̄) l_h (ekf.lever_arm_mean): |wᵀ(l̄ − l)| ≤ |wᵀ(l̂ − l)| + (1 − c̄)|wᵀ l_h|
+            shrink = -math.expm1(-0.5 * max(P[i, 8, 8], 0.0))  # 1 − c̄
             for a in range(AXES):
                 b_now[a] = heading_lever_bound(dirs[a, 0], dirs[a, 1], l0, l1, psi_max)
+                b_now[a] += shrink * abs(dirs[a, 0] * l0 + dirs[a, 1] * l1)
                 # tilt part, linear: wᵀ (ψ_t × l) = ψ_tᵀ (l × w)
                 c0 = l1 * dirs[a, 2] - l2 * dirs[a, 1]
                 c1 = l2 * dirs[a, 0] - l0 * dirs[a, 2]

@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 
 import numba
-import numpy as np
 
 from cosim.nav._kernels.ekf import antenna_reset_run
 from cosim.nav._kernels.scalar import (
@@ -82,31 +81,26 @@ def feedback(x, accepted, lat, lon, h, v, q, b_a, b_g, e, P, lever_b):  # noqa: 
 
 @numba.njit(cache=True)
 def position_mse_cg_kernel(P, lever, out):  # noqa: ANN001, ANN201
-    """``ekf.position_mse_cg`` into ``out (R, 3, 3)``: the CG position's mean square error with
-    the heading error's true effect on the lever arm, from ``P (R, n, n)`` (n ≥ 9) and the
-    estimated lever arm ``lever (R, 3)`` (NED). The same operations in the same order as the
-    numpy function, run by run (batch invariance)."""
-    m = np.zeros(3)
-    lh = np.zeros(3)
-    p8 = np.zeros(3)
-    beta = np.zeros(3)
+    """``ekf.position_mse_cg`` into ``out (R, 3, 3)``: the covariance of the CG position error
+    about its conditional mean, from ``P (R, n, n)`` (n ≥ 9) and the estimated lever arm
+    ``lever (R, 3)`` (NED): ``cov(δp + (1 − c̄) ψ_D m) + r_l l_h l_hᵀ + r_m m mᵀ``, run by run
+    (batch invariance)."""
     for r in range(P.shape[0]):
-        lh[0], lh[1] = lever[r, 0], lever[r, 1]  # the horizontal lever arm, m = e_D × l_h
-        m[0], m[1] = -lever[r, 1], lever[r, 0]
-        var = P[r, 8, 8]
-        sd = math.sqrt(max(var, 0.0))
-        v = sd * sd
-        c1, c2 = math.exp(-0.5 * v), math.exp(-2.0 * v)
-        a_u, a_s, a_ps = 1.0 - 2.0 * c1 + 0.5 * (1.0 + c2), 0.5 * (1.0 - c2), v * c1
-        for i in range(3):
-            p8[i] = P[r, i, 8]
-            beta[i] = (p8[i] + var * m[i]) / var if var > 0.0 else 0.0
+        var = max(P[r, 8, 8], 0.0)
+        c = math.exp(-0.5 * var)  # ekf.heading_lever_moments
+        e = math.expm1(-var)
+        r_l = 0.5 * e * e
+        r_m = max(-0.5 * math.expm1(-2.0 * var) - var * math.exp(-var), 0.0)
+        k = 1.0 - c
+        w = k * k * var + r_m
+        lh = (lever[r, 0], lever[r, 1], 0.0)  # l_h and m = e_D × l_h
+        m = (-lever[r, 1], lever[r, 0], 0.0)
         for i in range(3):
             for j in range(3):
-                sy = P[r, i, j] + p8[i] * m[j] + m[i] * p8[j] + var * m[i] * m[j]
                 out[r, i, j] = (
-                    sy
-                    + a_u * lh[i] * lh[j]
-                    + a_s * m[i] * m[j]
-                    - a_ps * (beta[i] * m[j] + beta[j] * m[i])
+                    P[r, i, j]
+                    + P[r, i, 8] * (k * m[j])
+                    + P[r, j, 8] * (k * m[i])
+                    + w * m[i] * m[j]
+                    + r_l * lh[i] * lh[j]
                 )
