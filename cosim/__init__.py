@@ -47,7 +47,9 @@ Inertial increments
     strapdown applies coning and sculling corrections.
 Error state of the navigator (15 states, this order)
     ``[δp_n (N, E, D m), δv_n (m/s), ψ (attitude error, rad), δb_a (m/s²), δb_g (rad/s)]``,
-    errors defined as estimate − truth.
+    errors defined as estimate − truth (the navigator's ``P``; its filter adds the GBAS
+    fix-error states and, for an IMU with a turn-on bias, turn-on bias states whose sum with
+    ``δb_a``, ``δb_g`` these bias rows are: ``cosim.nav.ekf.StateLayout``).
 Randomness
     ``cosim.rng.generator(seed, run, source, index)``: one stream per source instance and run.
 Errors

@@ -93,6 +93,10 @@ class GyroErrors(_Section):
     quantum_rad: float = Field(0.0, ge=0.0)
     saturation_dps: float | None = Field(None, gt=0.0)
 
+    @model_validator(mode="after")
+    def _has_a_bias(self) -> GyroErrors:
+        return _need_a_bias(self, "gm_sigma_dph", "bias_sigma_dph")
+
 
 class AccelErrors(_Section):
     """``[imu.accel]``: eq. (1)–(2) per axis; defaults the paper's Table I, the GM sigma its
@@ -106,6 +110,17 @@ class AccelErrors(_Section):
     misalignment_sigma_mrad: float = Field(0.0, ge=0.0)
     quantum_mps: float = Field(0.0, ge=0.0)
     saturation_g: float | None = Field(None, gt=0.0)
+
+    @model_validator(mode="after")
+    def _has_a_bias(self) -> AccelErrors:
+        return _need_a_bias(self, "gm_sigma_mg", "bias_sigma_mg")
+
+
+def _need_a_bias(section: Any, gm: str, b0: str) -> Any:
+    """The navigator's bias prior is σ of both (``cosim.nav.error_state.bias_priors``): not 0."""
+    if getattr(section, gm) == 0.0 == getattr(section, b0):
+        raise ValueError(f"{gm} = 0 and {b0} = 0: the navigator estimates it, one must be > 0")
+    return section
 
 
 class ImuFault(_Section):

@@ -6,9 +6,18 @@ discretization, the covariance prediction, the Joseph-form correction with the n
 innovation squared, the χ² gate and the divergence guard.
 
 Error state (``cosim`` convention, estimate − truth): the 15 navigation states in this order,
-then 3 states of the GBAS fix error::
+then 3 states of the GBAS fix error, then the turn-on bias states of an IMU that has a turn-on
+bias (:class:`StateLayout`)::
 
     δp_n (N, E, D; m) | δv_n (m/s) | ψ (rad) | δb_a (body, m/s²) | δb_g (body, rad/s) | δe_n (m)
+    [ | δb0_a (body, m/s²) ] [ | δb0_g (body, rad/s) ]
+
+An IMU's bias is a turn-on constant ``b0`` plus a first-order Gauss–Markov part (paper eq.
+(1)–(2)). With both present ``b0`` has states of its own: a random constant (no process noise,
+no decay: Groves 2nd ed. ch. 14.2), prior σ the turn-on sigma, driving ``δv`` and ``ψ`` as the
+GM part does; the navigator removes their sum (one state per axis would lose 26 % of a constant
+accelerometer bias in a 30 s outage at τ = 100 s). Without a turn-on bias: 18 states; without
+a GM part (σ = 0) the ``δb`` state holds the turn-on bias, τ = ∞.
 
 The GBAS fix error ``e_n`` (fix − true antenna, NED) is correlated over the 100 s carrier
 smoothing (Annex 10 App. B 3.6.5.1), so fixes at 2 Hz are not independent: it is modelled as a first-order
@@ -23,8 +32,8 @@ straight flight unobservable, as it is, instead of manufacturing heading informa
 
 The attitude error ψ is defined by ``Ĉ_nb = (I + [ψ×]) C_nb``; ``δb = b̂ − b`` is the error of
 the bias estimate the navigator subtracts from the raw increments, so the corrected specific force
-and rate carry ``−δb_a`` and ``−δb_g``. The biases are first-order Gauss–Markov processes with the
-IMU's correlation times τ (paper eq. (2)).
+and rate carry ``−δb_a − δb0_a`` and ``−δb_g − δb0_g``. The ``δb`` are first-order Gauss–Markov
+processes with the IMU's correlation times τ (paper eq. (2)).
 
 Kernels (``cosim.nav._kernels.ekf``, tested equal to these functions): the navigator's covariance
 epoch ``propagate_covariance_kernel`` is :func:`error_dynamics` + :func:`discretize` +
@@ -40,6 +49,7 @@ Y. Bar-Shalom et al., *Estimation with Applications to Tracking and Navigation* 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -53,14 +63,15 @@ from cosim.nav._kernels.ekf import N_STATES as N_STATES
 from cosim.nav._kernels.ekf import SPECIFIC_FORCE_SHRINK as SPECIFIC_FORCE_SHRINK
 from cosim.nav._kernels.ekf import SPECIFIC_FORCE_TAU_S as SPECIFIC_FORCE_TAU_S
 from cosim.nav._kernels.ekf import first_not_positive_definite
+from cosim.nav.error_state import ATT, BA, BG, FIX, POS, STATE_NAMES, VEL  # noqa: F401
+from cosim.nav.error_state import TURN_ON_NAMES as TURN_ON_NAMES
+from cosim.nav.error_state import StateLayout as StateLayout
 
 if TYPE_CHECKING:
     from cosim.sensors.imu_model import ImuErrorModel
 
 Array = NDArray[np.float64]
 
-POS, VEL, ATT, BA, BG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
-FIX = slice(15, 18)
 # White share of the fix covariance in the update: it only keeps S regular. The emulator's
 # smoothed fix errors have no white part, and over 0.5 s the Gauss–Markov increment is already
 # 1 − e^(−2·0.5/100) ≈ 1 % of the variance, so a 1 % white share doubled the innovation variance
@@ -69,14 +80,6 @@ FIX = slice(15, 18)
 # which the airborne fix monitor's false-alarm probability needs. The navigation errors and
 # their σ do not change (RMS err/σ N, E, D 1.13, 0.98, 0.98 either way, 100 runs).
 FIX_WHITE_FRACTION = 1e-4
-STATE_NAMES = (
-    "dp_N_m", "dp_E_m", "dp_D_m",
-    "dv_N_mps", "dv_E_mps", "dv_D_mps",
-    "psi_N_rad", "psi_E_rad", "psi_D_rad",
-    "dba_x_mps2", "dba_y_mps2", "dba_z_mps2",
-    "dbg_x_radps", "dbg_y_radps", "dbg_z_radps",
-    "de_N_m", "de_E_m", "de_D_m",
-)  # fmt: skip
 
 
 def error_dynamics(
@@ -220,7 +223,8 @@ def jacobian_specific_force(
     Parameters
     ----------
     f_lp_n_mps2 : (R, 3) low-passed estimated specific force (``SPECIFIC_FORCE_TAU_S``), NED.
-    P : (R, n, n) covariance (n ≥ 15) of the error state.
+    P : (R, n, n) (n ≥ 15) covariance of the navigation errors with the biases summed
+        (:meth:`StateLayout.summing`; the 18 states' own without turn-on states).
     gravity_mps2 : (R,) normal gravity γ.
     accel_noise_psd_m2ps3 : (R,) accelerometer white-noise PSD (mean over the axes).
 
@@ -406,6 +410,34 @@ def innovation_covariance(P: Array, l_n: Array, Rm: Array) -> Array:
     )
 
 
+@dataclass(frozen=True)
+class UpdateResult:
+    """Outcome of one GBAS update for ``R`` runs.
+
+    ``innovation_ned_m (R, 3)``: fix − predicted fix (antenna position plus the fix-error
+    estimate), NED, m (NaN where no fix);
+    ``nis (R,)``: normalized innovation squared (NaN where no fix); ``accepted (R,)``: the fix
+    was valid and passed the χ² gate, and was applied.
+    """
+
+    innovation_ned_m: Array
+    nis: Array
+    accepted: NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class FixPrediction:
+    """A GBAS fix against the INS prediction, before any update, for ``R`` runs.
+
+    ``innovation_ned_m (R, 3)``: fix − predicted fix (antenna position plus the fix-error
+    estimate), NED, m; ``S_ned_m2 (R, 3, 3)``: its covariance ``H P Hᵀ + R`` under the filter's
+    model, m². NaN where no fix.
+    """
+
+    innovation_ned_m: Array
+    S_ned_m2: Array
+
+
 def chi2_gate(probability: float, dof: int) -> float:
     """Innovation gate: the ``probability`` quantile of χ²(dof); reject when ``nis`` exceeds it.
 
@@ -428,19 +460,26 @@ def axis_test_ratios(nu: Array, S: Array, probability: float, valid: ArrayLike) 
 # --- divergence guard ------------------------------------------------------------------------
 
 
-def divergence_error(runs: ArrayLike, r: int, t_s: float, state: int, P: Array) -> CosimError:
-    """The error that stops a diverged run: which run, when, which state (−1: navigation state)."""
+def divergence_error(
+    runs: ArrayLike, r: int, t_s: float, state: int, P: Array, names: tuple[str, ...] = STATE_NAMES
+) -> CosimError:
+    """The error that stops a diverged run: which run, when, which state (−1: navigation state;
+    ``names`` of the states, :attr:`StateLayout.names`)."""
     what = (
         "the navigation state (position, velocity or attitude) is not finite"
         if state < 0
-        else f"covariance is not positive definite at state {STATE_NAMES[state]} "
+        else f"covariance is not positive definite at state {names[state]} "
         f"(variance {P[r, state, state]:.3g})"
     )
     return CosimError(f"navigator diverged: run {np.asarray(runs)[r]} at t = {t_s:.3f} s: {what}")
 
 
 def check_divergence(
-    P: Array, t_s: float, runs: ArrayLike, states: dict[str, Array] | None = None
+    P: Array,
+    t_s: float,
+    runs: ArrayLike,
+    states: dict[str, Array] | None = None,
+    names: tuple[str, ...] = STATE_NAMES,
 ) -> None:
     """Raise :class:`CosimError` if a state is NaN/Inf or a covariance is not positive definite.
 
@@ -450,11 +489,12 @@ def check_divergence(
     t_s : simulation time, s.
     runs : (R,) global run indices (for the message).
     states : navigation arrays ``name -> (R, ...)`` checked for NaN/Inf.
+    names : the state names (:attr:`StateLayout.names`).
     """
     for a in (states or {}).values():
         bad = ~np.isfinite(a.reshape(a.shape[0], -1)).all(axis=1)
         if bad.any():
-            raise divergence_error(runs, int(np.argmax(bad)), t_s, -1, P)
+            raise divergence_error(runs, int(np.argmax(bad)), t_s, -1, P, names)
     r, i = first_not_positive_definite(np.ascontiguousarray(P, dtype=np.float64))
     if r >= 0:
-        raise divergence_error(runs, r, t_s, i, P)
+        raise divergence_error(runs, r, t_s, i, P, names)

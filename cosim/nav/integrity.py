@@ -331,7 +331,7 @@ class IntegrityMonitor:
             1.0 / scenario.navigator.output_rate_hz,
             integ.protected_point,
             integ.sigma_b1_reading,
-            sigma,
+            float(np.max(np.hypot(fa.gm_sigma_u, fa.bias_sigma_u))),  # P_ba's prior: both parts
         )
 
     def step(

@@ -33,7 +33,7 @@ lever arm); the paper, section II.C.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -43,6 +43,8 @@ from cosim.nav import ekf
 from cosim.nav._kernels import ekf as ekf_kernels
 from cosim.nav._kernels import navigator as update_kernels
 from cosim.nav._kernels.strapdown import mechanize_in_place
+from cosim.nav.ekf import FixPrediction, UpdateResult
+from cosim.nav.error_state import BiasEstimates, StateLayout
 from cosim.nav.params import NavigatorParams
 from cosim.nav.strapdown import NavState
 from cosim.sensors.imu_model import ImuErrorModel
@@ -50,46 +52,20 @@ from cosim.sensors.imu_model import ImuErrorModel
 Array = NDArray[np.float64]
 
 
-@dataclass(frozen=True)
-class UpdateResult:
-    """Outcome of one GBAS update for ``R`` runs.
-
-    ``innovation_ned_m (R, 3)``: fix − predicted fix (antenna position plus the fix-error
-    estimate), NED, m (NaN where no fix);
-    ``nis (R,)``: normalized innovation squared (NaN where no fix); ``accepted (R,)``: the fix
-    was valid and passed the χ² gate, and was applied.
-    """
-
-    innovation_ned_m: Array
-    nis: Array
-    accepted: NDArray[np.bool_]
-
-
-@dataclass(frozen=True)
-class FixPrediction:
-    """A GBAS fix against the INS prediction, before any update, for ``R`` runs.
-
-    ``innovation_ned_m (R, 3)``: fix − predicted fix (antenna position plus the fix-error
-    estimate), NED, m; ``S_ned_m2 (R, 3, 3)``: its covariance ``H P Hᵀ + R`` under the filter's
-    model, m². NaN where no fix.
-    """
-
-    innovation_ned_m: Array
-    S_ned_m2: Array
-
-
 class Navigator:
     """Strapdown + error-state EKF for ``R`` runs (closed loop, GBAS position aiding).
 
-    The filter carries the 15 navigation error states and 3 GBAS fix-error states
-    (``cosim.nav.ekf``); ``P`` shows the 15 navigation states. The fix-error block starts at the
-    first fix of each run, with the fix covariance as its stationary covariance.
+    The filter carries the 15 navigation error states, 3 GBAS fix-error states and any turn-on
+    bias states (``cosim.nav.error_state``); ``P`` shows the 15 navigation states with the
+    biases summed. The fix-error block starts at the first fix of each run, with the fix
+    covariance as its stationary covariance.
 
     Parameters
     ----------
     params : the navigator's parameters.
     initial : initial navigation state, ``R`` runs.
-    P0 : (R, 15, 15) or (15, 15) initial error covariance.
+    P0 : (R, 15, 15) or (15, 15) initial error covariance of the navigation states (bias
+        rows: the bias states'; ``StateLayout.initial_covariance`` adds the others).
     t0_s : simulation time of ``initial``, s.
     runs : (R,) global run indices, used in error messages (default ``0 … R−1``).
     """
@@ -111,11 +87,9 @@ class Navigator:
         self._gate_heading = ekf.chi2_gate(params.gate_probability, 1)
         self._lat, self._lon = initial.lat_rad.copy(), initial.lon_rad.copy()
         self._h, self._v, self._q = initial.h_m.copy(), initial.v_n_mps.copy(), initial.q_nb.copy()
-        self._b_a, self._b_g = np.zeros((n_runs, 3)), np.zeros((n_runs, 3))
-        n, k = ekf.N_STATES, ekf.N_NAV_STATES
-        self._P = np.zeros((n_runs, n, n))
-        self._P[:, :k, :k] = np.broadcast_to(np.asarray(P0, dtype=np.float64), (n_runs, k, k))
-        self._P[:, ekf.FIX, ekf.FIX] = np.eye(3)  # placeholder until the first fix (decoupled)
+        self._layout = StateLayout.of_initial(params.initial)
+        self._bias = BiasEstimates(n_runs, self._layout)
+        self._P = self._layout.initial_covariance(P0, params.initial, n_runs)
         self._e = np.zeros((n_runs, 3))  # fix-error estimate, NED m
         self._C_fix = np.tile(np.eye(3), (n_runs, 1, 1))  # its stationary covariance (GM part)
         self._has_fix = np.zeros(n_runs, dtype=bool)
@@ -130,7 +104,7 @@ class Navigator:
         self._nis_ratio = np.full(n_runs, np.nan)
         self.keep_axis_ratios, self._axis_ratios = False, np.full((n_runs, 2), np.nan)
         self._mark_start()
-        ekf.check_divergence(self._P, self._t_s, self._runs, self._nav_arrays())
+        ekf.check_divergence(self._P, self._t_s, self._runs, self._nav_arrays(), self._layout.names)
 
     def set_antenna_lever_arm(self, lever_arm_b_m: ArrayLike) -> None:
         """The GNSS antenna's lever arm (3,) from the CG [m, body axes] from the next update on
@@ -148,7 +122,8 @@ class Navigator:
         white-noise densities, Gauss–Markov sigmas and correlation times per body axis, ``(3,)``
         for all runs or ``(R, 3)`` per run (``include (R, K)``). It sets the process-noise PSD
         ``Qc`` and the bias correlation times of each run; the covariance already accumulated is
-        kept.
+        kept. An axis without a Gauss–Markov part (σ = 0) has τ = ∞: its bias state then holds
+        a turn-on bias as the random constant it is (``cosim.nav.params``).
         """
         n_runs = self._qc.shape[0]
         a, g = fused_model.accel, fused_model.gyro
@@ -160,7 +135,8 @@ class Navigator:
                 f"set_imu_model: parameters {sorted(shapes)}; need (3,) or (R={n_runs}, 3)"
             )
         self._qc[:] = np.broadcast_to(ekf.process_noise_psd(fused_model), (n_runs, 12))
-        self._tau_a[:], self._tau_g[:] = a.gm_tau_s, g.gm_tau_s
+        self._tau_a[:] = np.where(a.gm_sigma_u > 0.0, a.gm_tau_s, np.inf)
+        self._tau_g[:] = np.where(g.gm_sigma_u > 0.0, g.gm_tau_s, np.inf)
 
     # --- read-only views ----------------------------------------------------------------------
 
@@ -174,8 +150,14 @@ class Navigator:
 
     @property
     def P(self) -> Array:
-        """(R, 15, 15) navigation error covariance as of the last covariance epoch or update."""
-        return self._P[:, : ekf.N_NAV_STATES, : ekf.N_NAV_STATES].copy()
+        """(R, 15, 15) navigation error covariance as of the last covariance epoch or update,
+        the bias rows those of the whole bias removed (``StateLayout.navigation_covariance``)."""
+        return self._layout.navigation_covariance(self._P)
+
+    @property
+    def layout(self) -> StateLayout:
+        """The error state's layout (18 states, or with turn-on bias states)."""
+        return self._layout
 
     @property
     def fix_error_ned_m(self) -> Array:
@@ -225,8 +207,13 @@ class Navigator:
 
     @property
     def bias_gyro_radps(self) -> Array:
-        """(R, 3) gyro bias estimate, body axes, rad/s."""
-        return self._b_g.copy()
+        """(R, 3) gyro bias estimate (Gauss–Markov + turn-on parts), body axes, rad/s."""
+        return self._bias.removed()[0].copy()
+
+    @property
+    def bias_accel_mps2(self) -> Array:
+        """(R, 3) accelerometer bias estimate (Gauss–Markov + turn-on parts), body axes, m/s²."""
+        return self._bias.removed()[1].copy()
 
     @property
     def last_innovation_ratio(self) -> Array:
@@ -290,8 +277,9 @@ class Navigator:
             if aids and aids[0] < k + n:  # stop right after the next aid sample
                 n = aids[0] - k + 1
             # the bias estimates, held over the segment, are removed from the raw increments
-            th = np.ascontiguousarray(dth[:, k : k + n] - self._b_g[:, None, :] * dt_s)
-            u = np.ascontiguousarray(dv[:, k : k + n] - self._b_a[:, None, :] * dt_s)
+            b_g, b_a = self._bias.removed()
+            th = np.ascontiguousarray(dth[:, k : k + n] - b_g[:, None, :] * dt_s)
+            u = np.ascontiguousarray(dv[:, k : k + n] - b_a[:, None, :] * dt_s)
             mechanize_in_place(
                 self._lat,
                 self._lon,
@@ -345,16 +333,19 @@ class Navigator:
             self._qc,
             phi_f,
             self._C_fix,
+            self._layout.accel_turn_on,
+            self._layout.gyro_turn_on,
         )
         if r >= 0:
-            raise ekf.divergence_error(self._runs, r, self._t_s, i, self._P)
-        # the estimates follow the Gauss–Markov mean, b̂' = exp(−Δt/τ) b̂ (eq. (2), F_aa, F_gg)
-        self._b_a *= np.exp(-dt / self._tau_a)
-        self._b_g *= np.exp(-dt / self._tau_g)
+            raise self._divergence(r, i)
+        self._bias.decay(dt, self._tau_a, self._tau_g)
         self._e *= phi_f
         self._f_n_sum[:] = 0.0
         self._steps, self._elapsed_s = 0, 0.0
         self._mark_start()
+
+    def _divergence(self, r: int, i: int) -> Exception:
+        return ekf.divergence_error(self._runs, r, self._t_s, i, self._P, self._layout.names)
 
     def _mark_start(self) -> None:
         """Remember the state at the start of a covariance interval (for the mid-interval F)."""
@@ -387,7 +378,7 @@ class Navigator:
         n_runs = valid.shape[0]
         Rm = np.ascontiguousarray(cov * ekf.FIX_WHITE_FRACTION)  # the white part of the fix error
         x, nis, accepted = (
-            np.empty((n_runs, ekf.N_STATES)),
+            np.empty((n_runs, self._layout.n)),
             np.empty(n_runs),
             np.empty(n_runs, dtype=bool),
         )
@@ -398,7 +389,7 @@ class Navigator:
             self._P, nu, l_n, Rm, valid, self._gate, x, nis, accepted
         )
         if r >= 0:
-            raise ekf.divergence_error(self._runs, r, self._t_s, i, self._P)
+            raise self._divergence(r, i)
         self._feedback(x, accepted)
         nu[~valid] = np.nan
         self._nis_ratio = nis / self._gate
@@ -444,14 +435,14 @@ class Navigator:
         self._propagate_covariance()  # bring P to the measurement time
         n_runs = self._lat.shape[0]
         hdg = np.ascontiguousarray(np.broadcast_to(np.asarray(heading_rad, np.float64), (n_runs,)))
-        x, nis = np.empty((n_runs, ekf.N_STATES)), np.empty(n_runs)
+        x, nis = np.empty((n_runs, self._layout.n)), np.empty(n_runs)
         accepted, nu = np.empty(n_runs, dtype=bool), np.empty(n_runs)
         r_var, gate = self._params.heading_aid_sigma_rad**2, self._gate_heading
         r, i = ekf_kernels.correct_heading_kernel(
             self._P, self._q, hdg, r_var, gate, x, nu, nis, accepted
         )
         if r >= 0:
-            raise ekf.divergence_error(self._runs, r, self._t_s, i, self._P)
+            raise self._divergence(r, i)
         self._feedback(x, accepted)
         out = np.full((n_runs, 3), np.nan)
         out[:, 0] = nu
@@ -459,8 +450,10 @@ class Navigator:
 
     def _feedback(self, x: Array, accepted: NDArray[np.bool_]) -> None:
         """Closed-loop correction of the accepted runs (``_kernels.navigator.feedback``)."""
-        state = (self._lat, self._lon, self._h, self._v, self._q, self._b_a, self._b_g, self._e)
+        b = self._bias
+        state = (self._lat, self._lon, self._h, self._v, self._q, b.gm_a, b.gm_g, self._e)
         update_kernels.feedback(x, accepted, *state, self._P, self._params.lever_arm_b_m)
+        b.correct_turn_on(x, accepted)
         self._mark_start()
 
     def _innovation(

@@ -7,8 +7,10 @@ lever arm, the initial sigmas and the fix-error correlation time.
 Initialisation: the approach starts with an aligned, GBAS-initialised navigator;
 :func:`initial_state_from_truth` takes the truth at ``t0`` and adds seeded Gaussian position,
 velocity and attitude errors with the configured sigmas (``[navigator] init_*``); the bias
-estimates start at zero with the IMU's stationary Gauss–Markov and turn-on sigmas in quadrature
-as uncertainty.
+estimates start at zero with the IMU's stationary Gauss–Markov sigma as uncertainty, and, for a
+triad with a turn-on bias, its turn-on states with the turn-on sigma (``cosim.nav.ekf``: a
+random constant beside the Gauss–Markov state; a triad without a Gauss–Markov part carries the
+turn-on bias in its bias state, with τ = ∞).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cosim import geo
+from cosim.nav.error_state import bias_priors
 from cosim.nav.strapdown import NavState
 from cosim.rng import Source, generator
 from cosim.sensors.imu_model import ImuErrorModel
@@ -41,7 +44,9 @@ class InitialSigmas:
     """One-sigma initial errors of the navigator (all (3,)).
 
     ``pos_ned_m`` (m), ``vel_ned_mps`` (m/s), ``att_rad`` (ψ about N, E, D), ``accel_bias_mps2``
-    and ``gyro_bias_radps`` (body axes; the bias estimates start at zero).
+    and ``gyro_bias_radps`` (body axes, the bias states; the bias estimates start at zero);
+    ``accel_turn_on_mps2`` / ``gyro_turn_on_radps`` the turn-on bias states' σ, None: the filter
+    has none for that triad (``cosim.nav.ekf.StateLayout``).
     """
 
     pos_ned_m: Array
@@ -49,9 +54,12 @@ class InitialSigmas:
     att_rad: Array
     accel_bias_mps2: Array
     gyro_bias_radps: Array
+    accel_turn_on_mps2: Array | None = None
+    gyro_turn_on_radps: Array | None = None
 
     def covariance(self) -> Array:
-        """The diagonal initial covariance ``P0 (15, 15)``."""
+        """The diagonal initial covariance ``P0 (15, 15)`` of the navigation states (without the
+        turn-on states, which the navigator adds)."""
         d = np.concatenate(
             [
                 self.pos_ned_m,
@@ -98,11 +106,13 @@ class NavigatorParams:
         the flight's CG: ``cosim.installation.structural_to_body_m``).
 
         ``fused_model`` is ``cosim.nav.fusion.fused_error_model(...)`` of all K IMUs (parameters
-        ``(3,)``). The initial bias uncertainty is the stationary Gauss–Markov sigma and the
-        turn-on bias sigma in quadrature.
+        ``(3,)``). The bias states start with the stationary Gauss–Markov sigma and, where the
+        triad has a turn-on bias, turn-on states with its sigma
+        (:func:`cosim.nav.error_state.bias_priors`).
         """
         nav = scenario.navigator
-        a, g = fused_model.accel, fused_model.gyro
+        ba, ba0 = bias_priors(fused_model.accel)
+        bg, bg0 = bias_priors(fused_model.gyro)
         return cls(
             imu=fused_model,
             covariance_rate_hz=float(nav.covariance_rate_hz),
@@ -112,8 +122,10 @@ class NavigatorParams:
                 pos_ned_m=np.full(3, nav.init_pos_sigma_m),
                 vel_ned_mps=np.full(3, nav.init_vel_sigma_mps),
                 att_rad=np.radians(np.asarray(nav.init_att_sigma_deg, dtype=np.float64)),
-                accel_bias_mps2=_axes(np.hypot(a.gm_sigma_u, a.bias_sigma_u)),
-                gyro_bias_radps=_axes(np.hypot(g.gm_sigma_u, g.bias_sigma_u)),
+                accel_bias_mps2=ba,
+                gyro_bias_radps=bg,
+                accel_turn_on_mps2=ba0,
+                gyro_turn_on_radps=bg0,
             ),
             fix_error_tau_s=float(nav.fix_error_tau_s),
             heading_aid_sigma_rad=math.radians(nav.heading_aid_sigma_deg),

@@ -276,6 +276,13 @@ class ImuArray:
         """K."""
         return int(self.C_sb.shape[0])
 
+    @property
+    def bias_s(self) -> Array:
+        """(R, K, 6) each IMU's bias now, turn-on + Gauss–Markov (``b0 + b1``), gyro xyz [rad/s]
+        then accelerometer xyz [m/s²], sensor axes: the truth of a navigator's bias estimates."""
+        out: Array = self._b0 + self._gm
+        return out
+
     def _turn_on(self) -> None:
         """Draw b1(0) (stationary), b0, s_f, M for every run and IMU; keep the streams."""
         n_runs, K, m = self.runs.size, self.count, self.model

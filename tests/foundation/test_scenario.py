@@ -135,6 +135,19 @@ def _write(tmp_path: Path, text: str) -> Path:
         ("[imu.gyro]\ngm_tau_s = -3\n", ["imu.gyro.gm_tau_s = -3", "greater than 0"]),
         ("[imu.accel]\ngm_sigma_mg = -1\n", ["imu.accel.gm_sigma_mg = -1"]),
         (
+            "[imu.accel]\nbias_sigma_mg = -2\n",
+            ["imu.accel.bias_sigma_mg = -2", "greater than or equal to 0"],
+        ),
+        (
+            "[imu.gyro]\nbias_sigma_dph = -10\n",
+            ["imu.gyro.bias_sigma_dph = -10", "greater than or equal to 0"],
+        ),
+        ("[imu.gyro]\nbias_sigma_dph = inf\n", ["imu.gyro.bias_sigma_dph = inf", "finite number"]),
+        (
+            "[imu.accel]\ngm_sigma_mg = 0\n",
+            ["imu.accel", "gm_sigma_mg = 0 and bias_sigma_mg = 0", "one must be > 0"],
+        ),
+        (
             "[[imu.faults]]\nimu = 5\nsensor = 'accel'\naxis = 'z'\nkind = 'step'\nstart_s = 3\nmagnitude_mg = 12\n",
             ["faults[0].imu = 5 does not exist", "0..2"],
         ),

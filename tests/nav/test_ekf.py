@@ -109,29 +109,54 @@ def _block_diag(A, B):
     return out
 
 
+LAYOUTS = {
+    "18": ekf.StateLayout(),
+    "24": ekf.StateLayout.of(accel=True, gyro=True),
+    "21-gyro": ekf.StateLayout.of(accel=False, gyro=True),
+}
+
+
+@pytest.mark.parametrize("layout", LAYOUTS.values(), ids=LAYOUTS.keys())
 @pytest.mark.parametrize("tau_f", [100.0, 0.0])
-def test_fused_kernel_equals_the_numpy_equations(tau_f):
-    # 18 states: the 15 navigation states of error_dynamics/discretize and the decoupled GBAS
-    # fix-error block of fix_error_discrete (GM, or white for τ_f = 0), predicted together.
+def test_fused_kernel_equals_the_numpy_equations(tau_f, layout):
+    # The 15 navigation states of error_dynamics/discretize, the decoupled GBAS fix-error block
+    # of fix_error_discrete (GM, or white for τ_f = 0) and any turn-on bias states
+    # (StateLayout.with_turn_on: random constants driving δv, ψ), predicted together.
     rng = np.random.default_rng(3)
-    R, dt = 50, 0.1
+    R, dt, n = 50, 0.1, layout.n
     lat, h, v, q, f_n = _random_nav(rng, R)
-    P = _random_spd(rng, R, 18) * 1e-3
+    P = _random_spd(rng, R, n) * 1e-3
     C_fix = _random_spd(rng, R, 3) * 0.2
     f_n[::2, :2] *= 1e-3  # half the runs straight (f_h shrunk), half turning (kept)
+    T = layout.summing()  # F_vψ's specific-force error carries the summed accelerometer bias
     f_jac = ekf.jacobian_specific_force(
-        f_n, P, geo.normal_gravity(lat, h), np.diagonal(QC)[:3].mean() * np.ones(R)
+        f_n, T @ P @ T.T, geo.normal_gravity(lat, h), np.diagonal(QC)[:3].mean() * np.ones(R)
     )
     assert np.all(f_jac[::2, :2] == 0.0) and np.any(f_jac[1::2, :2] != 0.0)
-    F, G = ekf.error_dynamics(lat, h, v, geo.quat_to_dcm(q), f_jac, TAU_A, TAU_G)
+    F, G = layout.with_turn_on(
+        *ekf.error_dynamics(lat, h, v, geo.quat_to_dcm(q), f_jac, TAU_A, TAU_G)
+    )
     Phi, Q = ekf.discretize(F, G, QC, dt)
     phi_f, Q_f = ekf.fix_error_discrete(C_fix, tau_f, dt)
-    expected = ekf.predict(
-        P, _block_diag(Phi, np.broadcast_to(phi_f * np.eye(3), (R, 3, 3))), _block_diag(Q, Q_f)
-    )
+    Phi[:, ekf.FIX, ekf.FIX], Q[:, ekf.FIX, ekf.FIX] = phi_f * np.eye(3), Q_f
+    expected = ekf.predict(P, Phi, Q)
     got, f_lp = P.copy(), np.zeros((R, 3))
     bad = ekf_kernels.propagate_covariance_kernel(
-        got, lat, np.zeros(R), h, v, q, f_n * dt, f_lp, 1.0, dt, *_per_run(R), phi_f, C_fix
+        got,
+        lat,
+        np.zeros(R),
+        h,
+        v,
+        q,
+        f_n * dt,
+        f_lp,
+        1.0,
+        dt,
+        *_per_run(R),
+        phi_f,
+        C_fix,
+        layout.accel_turn_on,
+        layout.gyro_turn_on,
     )
     assert bad == (-1, -1)
     np.testing.assert_allclose(f_lp, f_n, rtol=1e-15)  # alpha = 1: the low-pass starts at f_n
@@ -139,8 +164,10 @@ def test_fused_kernel_equals_the_numpy_equations(tau_f):
     # gravity formulas (numpy and scalar); elsewhere they agree to 1e-13
     np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-15)
     if tau_f == 0.0:  # white fixes: the fix-error block forgets everything each epoch
-        np.testing.assert_allclose(got[:, 15:, 15:], C_fix, rtol=1e-14)
-        assert not got[:, :15, 15:].any()
+        np.testing.assert_allclose(got[:, 15:18, 15:18], C_fix, rtol=1e-14)
+        assert not got[:, :15, 15:18].any() and not got[:, 18:, 15:18].any()
+    if n > 18:  # the turn-on states: no process noise, so their own block only gains from Φ
+        assert not Q[:, 18:, 18:].any()
 
 
 def _van_loan(F, G, Qc, dt):
@@ -289,6 +316,8 @@ def test_kernel_flags_a_non_finite_state():
         *_per_run(3),
         0.99,
         np.tile(np.eye(3), (3, 1, 1)),
+        -1,
+        -1,
     )
     assert bad[0] == 1
 

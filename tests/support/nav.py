@@ -188,7 +188,11 @@ class NavRecord:
     """Per-epoch records of one navigator batch: ``t_s (E,)``, ``err (R, E, 6)`` position and
     velocity estimate − truth (NED), ``sigma (R, E, 6)``, ``nees (R, E)`` of those 6 states,
     ``P (E, 15, 15)`` the full covariance of the first run, ``att_err (R, E, 3)`` the attitude
-    error ψ (rad) and ``att_sigma (R, E, 3)`` its filter sigma."""
+    error ψ (rad) and ``att_sigma (R, E, 3)`` its filter sigma, ``bias_est (R, E, 6)`` the
+    accelerometer then gyro bias estimate, ``bias_true (R, E, 6)`` the fused truth (body; the
+    mean of aligned IMUs) and ``bias_sigma (R, E, 6)`` the estimate's filter sigma, ``ant_err (R, E, 3)`` the antenna's position
+    error (NED, exact lever-arm rotation) and ``ant_cov (R, E, 3, 3)``
+    ``Navigator.antenna_covariance_ned_m2``."""
 
     t_s: np.ndarray
     err: np.ndarray
@@ -198,6 +202,12 @@ class NavRecord:
     nav: object
     att_err: np.ndarray
     att_sigma: np.ndarray
+    bias_est: np.ndarray
+    bias_true: np.ndarray
+    bias_sigma: np.ndarray
+    ant_err: np.ndarray
+    ant_cov: np.ndarray
+    imu: object = None
 
 
 def fly_navigator(
@@ -216,6 +226,8 @@ def fly_navigator(
     fix_tau_s=100.0,
     filter_fix_tau_s=None,
     scenario=None,
+    antenna_b_m=None,
+    params_hook=None,
 ):
     """Navigator of ``runs`` on ``truth``: K aligned IMUs (``cosim.sensors.imu.ImuArray``, the
     paper's Table I), averaged by ``cosim.nav.fusion``, fixes of the antenna every ``fix_every``
@@ -223,7 +235,9 @@ def fly_navigator(
     The fix errors are Gauss–Markov with correlation time ``fix_tau_s`` (0: white) and stationary
     covariance ``cov_ned_m2``, like the GBAS emulator's; the filter assumes ``filter_fix_tau_s``
     (the scenario's ``[navigator] fix_error_tau_s`` if None). ``scenario`` (default: the
-    default scenario) gives the IMU errors, the lever arm and the navigator settings.
+    default scenario) gives the IMU errors, the lever arm and the navigator settings;
+    ``antenna_b_m`` overrides the lever arm, ``params_hook(params) -> params`` the navigator's
+    parameters.
     """
     from cosim.installation import structural_to_body_m
     from cosim.nav.fusion import fuse, fused_error_model
@@ -239,16 +253,19 @@ def fly_navigator(
     model = ImuErrorModel.from_config(sc.imu)
     imu = ImuArray(model, C_sb, sc.imu.rate_hz, seed, runs)
     cg = getattr(truth, "cg_structural_m", None)  # a JSBSim truth has the CG; a synthetic not
-    antenna_b_m = (
-        np.array([5.0, 0.0, -2.5])  # 5 m ahead of and 2.5 m above the CG
-        if cg is None
-        else structural_to_body_m(sc.aircraft.resolved.gnss_antenna.structural_m, cg[k0])
-    )
+    if antenna_b_m is None:
+        antenna_b_m = (
+            np.array([5.0, 0.0, -2.5])  # 5 m ahead of and 2.5 m above the CG
+            if cg is None
+            else structural_to_body_m(sc.aircraft.resolved.gnss_antenna.structural_m, cg[k0])
+        )
     params = NavigatorParams.from_scenario(
         sc, fused_error_model(model, C_sb), antenna_b_m=antenna_b_m
     )
     if filter_fix_tau_s is not None:
         params = replace(params, fix_error_tau_s=float(filter_fix_tau_s))
+    if params_hook is not None:
+        params = params_hook(params)
     args = (truth.lat_rad[k0], truth.lon_rad[k0], truth.h_m[k0], truth.v_n_mps[k0], truth.q_nb[k0])
     state, P0 = initial_state_from_truth(*args, runs, seed, params.initial)
     if not init_errors:
@@ -267,6 +284,12 @@ def fly_navigator(
         nav,
         np.empty((runs.size, E, 3)),
         np.empty((runs.size, E, 3)),
+        np.empty((runs.size, E, 6)),
+        np.empty((runs.size, E, 6)),
+        np.empty((runs.size, E, 6)),
+        np.empty((runs.size, E, 3)),
+        np.empty((runs.size, E, 3, 3)),
+        imu,
     )
     _record(rec, 0, nav, truth, k0)
     for b in range(n_blocks):
@@ -319,6 +342,14 @@ def _record(rec, e, nav, truth, k):
     rec.nees[:, e] = np.einsum("ri,ri->r", x, np.linalg.solve(P, x[..., None])[..., 0])
     rec.att_err[:, e] = attitude_error(s.q_nb, truth.q_nb[k])
     rec.att_sigma[:, e] = np.sqrt(np.diagonal(nav.P, axis1=1, axis2=2)[:, 6:9])
+    b = rec.imu.bias_s.mean(axis=1)  # aligned IMUs: the fused bias is their mean
+    rec.bias_est[:, e, :3], rec.bias_est[:, e, 3:] = nav.bias_accel_mps2, nav.bias_gyro_radps
+    rec.bias_true[:, e, :3], rec.bias_true[:, e, 3:] = b[:, 3:], b[:, :3]
+    rec.bias_sigma[:, e] = np.sqrt(np.diagonal(nav.P, axis1=1, axis2=2)[:, 9:15])
+    l_n = nav.lever_arm_n_m  # Ĉ l_b; the true one is C l_b = C Ĉᵀ l̂_n
+    C_true_est = geo.quat_to_dcm(truth.q_nb[k]) @ np.swapaxes(geo.quat_to_dcm(s.q_nb), 1, 2)
+    rec.ant_err[:, e] = dp + l_n - (C_true_est @ l_n[..., None])[..., 0]
+    rec.ant_cov[:, e] = nav.antenna_covariance_ned_m2
 
 
 def error_transition(truth, k0, k1, per=10, tau_a_s=100.0, tau_g_s=300.0):

@@ -5,7 +5,8 @@
 ``correct_position_kernel`` is ``ekf.correct`` with the lever-arm position measurement (Joseph
 form, χ² gate), ``correct_heading_kernel`` the same with a heading (yaw) measurement; ``antenna_reset_run`` is ``ekf.antenna_reset`` for one run;
 ``first_not_positive_definite`` is the Cholesky test of the divergence guard. They are scalar
-loops that skip the structural zeros, because the 18 × 18 products dominate a campaign's cost,
+loops that skip the structural zeros, because the 18 × 18 products (24 × 24 with turn-on bias
+states) dominate a campaign's cost,
 and each run is computed alone and in the same order whatever ``R`` (batch invariance); the
 tests check that they agree with the readable numpy functions of ``cosim.nav.ekf``.
 """
@@ -29,22 +30,25 @@ from cosim.nav._kernels.scalar import (
 NUMBA_DEPENDS = {"cosim.nav._kernels.scalar": "dc8bea94ca4fe140"}
 
 # the error state the kernels are written for (cosim.nav.ekf): 15 navigation states, then the
-# 3 GBAS fix-error states; the low-pass time and shrink factor of ekf.jacobian_specific_force
+# 3 GBAS fix-error states, then any turn-on bias states (ekf.StateLayout: the size from P, the
+# first turn-on index of each triad or −1); the low-pass time and shrink factor of
+# ekf.jacobian_specific_force
 N_NAV_STATES = 15  # the navigation error states (the navigator's public P)
-N_STATES = 18
+N_STATES = 18  # without turn-on bias states
 SPECIFIC_FORCE_TAU_S = 1.0  # low-pass of the specific force in F: white noise 0.018 → 0.004 m/s²
 SPECIFIC_FORCE_SHRINK = 6.0  # k of jacobian_specific_force: P(χ²(2) > 6) = 5 %
 
 
 @numba.njit(cache=True)
 def propagate_covariance_kernel(
-    P, lat, lon, h, v, q, f_n_sum, f_lp, alpha, dt, tau_a, tau_g, qc, phi_f, C_fix
+    P, lat, lon, h, v, q, f_n_sum, f_lp, alpha, dt, tau_a, tau_g, qc, phi_f, C_fix, ia, ig
 ):
     """``error_dynamics`` + ``discretize`` + ``fix_error_discrete`` + ``predict``, in place.
 
     The same equations as the three numpy functions (the tests check that they agree), as
     scalar loops that skip the structural zeros, because 15×15 products dominate the campaign
-    cost. ``P (R, 18, 18)`` is overwritten; ``lat, h (R,)``, ``v (R, 3)``, ``q (R, 4)`` are the
+    cost. ``P (R, n, n)`` is overwritten (``ia``, ``ig``: the first accelerometer and gyro
+    turn-on state, −1 for none, ``ekf.StateLayout``); ``lat, h (R,)``, ``v (R, 3)``, ``q (R, 4)`` are the
     state at which ``F`` is evaluated (the navigator passes the mid-interval state, which keeps
     the time-varying ``F`` second-order accurate); ``lon`` is only checked; ``f_n_sum (R, 3)`` is
     ``∫ f̂_n dt`` over ``dt``, which updates the low-pass ``f_lp (R, 3)`` in place with gain
@@ -56,7 +60,7 @@ def propagate_covariance_kernel(
     first non-finite navigation state (state −1) or non-finite / non-positive variance, else
     (−1, −1).
     """
-    n = N_STATES
+    n = P.shape[1]
     F, Phi, Qg = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
     FQ, PhiP = np.zeros((n, n)), np.zeros((n, n))
     C = np.zeros((3, 3))
@@ -71,8 +75,9 @@ def propagate_covariance_kernel(
             normal_gravity(math.sin(lat[r]), h[r]),
             (qc[r, 0] + qc[r, 1] + qc[r, 2]) / 3.0,
             f_jac,
+            ia,
         )
-        _fill_error_dynamics(F, C, lat[r], h[r], v[r], q[r], f_jac, tau_a[r], tau_g[r])
+        _fill_error_dynamics(F, C, lat[r], h[r], v[r], q[r], f_jac, tau_a[r], tau_g[r], ia, ig)
         _fill_discrete(F, C, qc[r], dt, Phi, Qg, FQ)
         for i in range(3):
             Phi[15 + i, 15 + i] = phi_f  # exact fix-error transition (F, Qg are zero there)
@@ -88,12 +93,15 @@ def propagate_covariance_kernel(
 
 
 @numba.njit(cache=True)
-def _jacobian_force_run(f_lp, P, gamma, q_a, out):
-    """:func:`jacobian_specific_force` for one run into ``out (3,)``."""
+def _jacobian_force_run(f_lp, P, gamma, q_a, out, ia):
+    """:func:`jacobian_specific_force` for one run into ``out (3,)``; the accelerometer-bias
+    error is ``δb_a + δb0_a`` (turn-on states from ``ia``, −1: none)."""
+    var_b = P[9, 9] + P[10, 10] + P[11, 11]
+    if ia >= 0:
+        for i in range(3):
+            var_b += P[ia + i, ia + i] + 2.0 * P[9 + i, ia + i]
     var = (
-        gamma * gamma * 0.5 * (P[6, 6] + P[7, 7])
-        + (P[9, 9] + P[10, 10] + P[11, 11]) / 3.0
-        + q_a / (2.0 * SPECIFIC_FORCE_TAU_S)
+        gamma * gamma * 0.5 * (P[6, 6] + P[7, 7]) + var_b / 3.0 + q_a / (2.0 * SPECIFIC_FORCE_TAU_S)
     )
     fh2 = f_lp[0] * f_lp[0] + f_lp[1] * f_lp[1]
     s = max(0.0, 1.0 - SPECIFIC_FORCE_SHRINK * var / fh2) if fh2 > 0.0 else 0.0
@@ -101,8 +109,9 @@ def _jacobian_force_run(f_lp, P, gamma, q_a, out):
 
 
 @numba.njit(cache=True)
-def _fill_error_dynamics(F, C, lat, h, v, q, f_n, tau_a, tau_g):
-    """``F`` of :func:`error_dynamics` and ``C = C_nb(q)`` for one run, into preallocated arrays."""
+def _fill_error_dynamics(F, C, lat, h, v, q, f_n, tau_a, tau_g, ia, ig):
+    """``F`` of :func:`error_dynamics` (with ``StateLayout.with_turn_on``'s turn-on columns from
+    ``ia``, ``ig``) and ``C = C_nb(q)`` for one run, into preallocated arrays."""
     sL, cL = math.sin(lat), math.cos(lat)
     RN, RE = radii(sL)
     wie0, wie2 = earth_rate_n(sL, cL)
@@ -123,6 +132,11 @@ def _fill_error_dynamics(F, C, lat, h, v, q, f_n, tau_a, tau_g):
         for j in range(3):
             F[3 + i, 9 + j] = -C[i, j]  # F_va
             F[6 + i, 12 + j] = -C[i, j]  # F_ψg
+    for first, row in ((ia, 3), (ig, 6)):  # the turn-on biases drive δv, ψ alike
+        if first >= 0:
+            for i in range(3):
+                for j in range(3):
+                    F[row + i, first + j] = -C[i, j]
 
 
 @numba.njit(cache=True)
@@ -149,9 +163,9 @@ def _fill_discrete(F, C, qc, dt, Phi, Qg, FQ):
                 sa += C[i, k] * qc[k] * C[j, k]
                 sg += C[i, k] * qc[3 + k] * C[j, k]
             Qg[3 + i, 3 + j], Qg[6 + i, 6 + j] = sa, sg
-    FQ[:] = 0.0  # Qg is 3×3 block diagonal
+    FQ[:] = 0.0  # Qg is 3×3 block diagonal, nonzero on the 15 navigation states only
     for i in range(n):
-        for j in range(3, n):
+        for j in range(3, N_NAV_STATES):
             fij = F[i, j] * dt
             if fij != 0.0:
                 b = j - j % 3
@@ -163,8 +177,9 @@ def _fill_discrete(F, C, qc, dt, Phi, Qg, FQ):
 def _predict_run(P, Phi, Qg, FQ, dt, PhiP):
     """``P = Φ P Φᵀ + Qg Δt + (F Qg + Qg Fᵀ) Δt²/2`` in place for one run.
 
-    The bias and fix-error rows of Φ are diagonal (F_aa, F_gg, φ_f); the 9 others are dense
-    over the 15 navigation columns (the fix error does not drive the INS errors).
+    The bias, fix-error and turn-on rows of Φ are diagonal (F_aa, F_gg, φ_f, 1); the 9 others
+    are dense over the 15 navigation and the turn-on columns (the fix error does not drive the
+    INS errors).
     """
     n, m = P.shape[0], N_NAV_STATES
     for i in range(n):
@@ -176,6 +191,13 @@ def _predict_run(P, Phi, Qg, FQ, dt, PhiP):
             else:
                 s = Phi[i, i] * P[i, k]
             PhiP[i, k] = s
+    if n > N_STATES:  # the turn-on columns of the 9 dense rows (a pass of its own: the 18-state
+        for i in range(9):  # loop above stays as lean as without them)
+            for k in range(n):
+                s = PhiP[i, k]
+                for j in range(N_STATES, n):
+                    s += Phi[i, j] * P[j, k]
+                PhiP[i, k] = s
     for i in range(n):
         for k in range(i, n):
             s = Qg[i, k] * dt + 0.5 * dt * (FQ[i, k] + FQ[k, i])
@@ -186,6 +208,14 @@ def _predict_run(P, Phi, Qg, FQ, dt, PhiP):
                 s += PhiP[i, k] * Phi[k, k]
             P[i, k] = s
             P[k, i] = s
+    if n > N_STATES:
+        for i in range(9):
+            for k in range(i, 9):
+                s = P[i, k]
+                for j in range(N_STATES, n):
+                    s += PhiP[i, j] * Phi[k, j]
+                P[i, k] = s
+                P[k, i] = s
 
 
 @numba.njit(cache=True)

@@ -24,7 +24,7 @@ from cosim.nav._kernels.scalar import (
 
 NUMBA_DEPENDS = {
     "cosim.nav._kernels.scalar": "dc8bea94ca4fe140",
-    "cosim.nav._kernels.ekf": "d0e6e17ed6ad20c2",
+    "cosim.nav._kernels.ekf": "95b536b792ac8177",
 }
 
 
