@@ -2,9 +2,10 @@
 
 The co-simulation loop fills one `TelemetryEpoch` per navigator output epoch; `MavlinkEncoder`
 turns it into the MAVLink 2 packets an aircraft would send at that instant, each message at its
-own configured rate. Packets are built with pymavlink's generated ``common`` dialect (the
-``ardupilotmega`` dialect includes it, so ground tools decode them either way); this module
-knows no sockets or files (`cosim.telemetry.sinks` does).
+own configured rate. The messages are those of pymavlink's generated ``common`` dialect (the
+``ardupilotmega`` dialect includes it, so ground tools decode them either way), each formed as its
+fields and framed into pymavlink's bytes by `cosim.telemetry.framing`; this module knows no
+sockets or files (`cosim.telemetry.sinks` does).
 
 Message mapping (MAVLink common.xml, snapshot 2026-07)
 ------------------------------------------------------
@@ -54,12 +55,14 @@ import math
 from dataclasses import dataclass, field
 from datetime import datetime
 from enum import IntEnum
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink2
 
 from cosim.scenario import TelemetryConfig
+from cosim.telemetry.framing import Fields, frame
 from cosim.timebase import unix_time_s
 
 UINT16_UNKNOWN = 65535
@@ -206,10 +209,15 @@ def _boot_ms(t_s: float) -> int:
     return _int(t_s, 1e3, 0, 2**32 - 1)
 
 
-def heartbeat(ep: TelemetryEpoch) -> mavlink2.MAVLink_message:
+def _fields(cls: type[mavlink2.MAVLink_message], *values: Any) -> Fields:
+    return Fields(cls, values)
+
+
+def heartbeat(ep: TelemetryEpoch) -> Fields:
     """HEARTBEAT of a fixed-wing aircraft flying an automatic approach."""
     critical = ep.vpl_alert or ep.lpl_alert
-    return mavlink2.MAVLink_heartbeat_message(
+    return _fields(
+        mavlink2.MAVLink_heartbeat_message,
         mavlink2.MAV_TYPE_FIXED_WING,
         mavlink2.MAV_AUTOPILOT_GENERIC,
         mavlink2.MAV_MODE_FLAG_SAFETY_ARMED | mavlink2.MAV_MODE_FLAG_AUTO_ENABLED,
@@ -219,16 +227,19 @@ def heartbeat(ep: TelemetryEpoch) -> mavlink2.MAVLink_message:
     )
 
 
-def system_time(ep: TelemetryEpoch, epoch_utc: datetime) -> mavlink2.MAVLink_message:
+def system_time(ep: TelemetryEpoch, epoch_utc: datetime) -> Fields:
     """SYSTEM_TIME: UNIX µs of the simulated instant and ms since scenario start."""
-    return mavlink2.MAVLink_system_time_message(unix_usec(epoch_utc, ep.t_s), _boot_ms(ep.t_s))
+    return _fields(
+        mavlink2.MAVLink_system_time_message, unix_usec(epoch_utc, ep.t_s), _boot_ms(ep.t_s)
+    )
 
 
-def global_position_int(ep: TelemetryEpoch) -> mavlink2.MAVLink_message:
+def global_position_int(ep: TelemetryEpoch) -> Fields:
     """GLOBAL_POSITION_INT of the navigator: degE7, mm MSL, mm above LTP, cm/s NED, cdeg."""
     vn, ve, vd = (float(v) for v in ep.v_n_mps)
     hdg_cdeg = _int(math.degrees(ep.yaw_rad) % 360.0, 1e2, 0, 36000, UINT16_UNKNOWN) % 36000
-    return mavlink2.MAVLink_global_position_int_message(
+    return _fields(
+        mavlink2.MAVLink_global_position_int_message,
         _boot_ms(ep.t_s),
         _deg_e7(ep.lat_rad),
         _deg_e7(ep.lon_rad),
@@ -241,28 +252,27 @@ def global_position_int(ep: TelemetryEpoch) -> mavlink2.MAVLink_message:
     )
 
 
-def attitude(ep: TelemetryEpoch) -> mavlink2.MAVLink_message:
+def attitude(ep: TelemetryEpoch) -> Fields:
     """ATTITUDE: Euler angles (rad) and body rates (rad/s)."""
     p, q, r = (float(w) for w in ep.w_b_radps)
-    return mavlink2.MAVLink_attitude_message(
-        _boot_ms(ep.t_s), ep.roll_rad, ep.pitch_rad, ep.yaw_rad, p, q, r
-    )
+    values = (_boot_ms(ep.t_s), ep.roll_rad, ep.pitch_rad, ep.yaw_rad, p, q, r)
+    return _fields(mavlink2.MAVLink_attitude_message, *values)
 
 
-def attitude_quaternion(ep: TelemetryEpoch) -> mavlink2.MAVLink_message:
+def attitude_quaternion(ep: TelemetryEpoch) -> Fields:
     """ATTITUDE_QUATERNION: q_nb (q1 = w) and body rates (rad/s)."""
     w, x, y, z = (float(c) for c in ep.q_nb)
     p, q, r = (float(c) for c in ep.w_b_radps)
-    return mavlink2.MAVLink_attitude_quaternion_message(
-        _boot_ms(ep.t_s), w, x, y, z, p, q, r, [0.0, 0.0, 0.0, 0.0]
-    )
+    values = (_boot_ms(ep.t_s), w, x, y, z, p, q, r, [0.0, 0.0, 0.0, 0.0])
+    return _fields(mavlink2.MAVLink_attitude_quaternion_message, *values)
 
 
-def gps_raw_int(ep: TelemetryEpoch, fix_unix_usec: int) -> mavlink2.MAVLink_message:
+def gps_raw_int(ep: TelemetryEpoch, fix_unix_usec: int) -> Fields:
     """GPS_RAW_INT of the latest GBAS fix; h_acc = σ_lat, v_acc = σ_vert (1-σ, mm)."""
     sats = min(max(int(ep.n_sats), 0), SAT_UNKNOWN)
     if not ep.gbas_available:
-        return mavlink2.MAVLink_gps_raw_int_message(
+        return _fields(
+            mavlink2.MAVLink_gps_raw_int_message,
             fix_unix_usec,
             mavlink2.GPS_FIX_TYPE_NO_FIX,
             0,
@@ -275,7 +285,8 @@ def gps_raw_int(ep: TelemetryEpoch, fix_unix_usec: int) -> mavlink2.MAVLink_mess
             sats,
         )
     acc_max = 2**32 - 1
-    return mavlink2.MAVLink_gps_raw_int_message(
+    return _fields(
+        mavlink2.MAVLink_gps_raw_int_message,
         fix_unix_usec,
         mavlink2.GPS_FIX_TYPE_DGPS,
         _deg_e7(ep.gbas_lat_rad),
@@ -286,13 +297,13 @@ def gps_raw_int(ep: TelemetryEpoch, fix_unix_usec: int) -> mavlink2.MAVLink_mess
         UINT16_UNKNOWN,
         UINT16_UNKNOWN,
         sats,
-        alt_ellipsoid=_mm(ep.gbas_h_m),
-        h_acc=_int(ep.gbas_sigma_lat_m, 1e3, 0, acc_max),
-        v_acc=_int(ep.gbas_sigma_vert_m, 1e3, 0, acc_max),
+        _mm(ep.gbas_h_m),  # alt_ellipsoid
+        _int(ep.gbas_sigma_lat_m, 1e3, 0, acc_max),
+        _int(ep.gbas_sigma_vert_m, 1e3, 0, acc_max),
     )
 
 
-def highres_imu(ep: TelemetryEpoch, epoch_utc: datetime) -> list[mavlink2.MAVLink_message]:
+def highres_imu(ep: TelemetryEpoch, epoch_utc: datetime) -> list[Fields]:
     """One HIGHRES_IMU per IMU k (``id`` = k): m/s² and rad/s, mag/pressure/temperature unset;
     none before the IMUs' first reading (NaN)."""
     usec = unix_usec(epoch_utc, ep.t_s)
@@ -301,7 +312,8 @@ def highres_imu(ep: TelemetryEpoch, epoch_utc: datetime) -> list[mavlink2.MAVLin
     if not (np.isfinite(acc).all() and np.isfinite(gyro).all()):
         return []
     return [
-        mavlink2.MAVLink_highres_imu_message(
+        _fields(
+            mavlink2.MAVLink_highres_imu_message,
             usec,
             *(float(a) for a in acc[k]),
             *(float(g) for g in gyro[k]),
@@ -313,13 +325,13 @@ def highres_imu(ep: TelemetryEpoch, epoch_utc: datetime) -> list[mavlink2.MAVLin
             0.0,
             0.0,
             HIGHRES_ACC_GYRO_FIELDS,
-            id=k,
+            k,  # id
         )
         for k in range(acc.shape[0])
     ]
 
 
-def estimator_status(ep: TelemetryEpoch, epoch_utc: datetime) -> mavlink2.MAVLink_message:
+def estimator_status(ep: TelemetryEpoch, epoch_utc: datetime) -> Fields:
     """ESTIMATOR_STATUS: solution flags, innovation test ratio, 1-σ accuracies (m)."""
     flags = (
         mavlink2.ESTIMATOR_ATTITUDE
@@ -341,7 +353,8 @@ def estimator_status(ep: TelemetryEpoch, epoch_utc: datetime) -> mavlink2.MAVLin
     if ep.fix_excluded:  # the INS monitor keeps the GBAS fix out: a GNSS glitch
         flags |= mavlink2.ESTIMATOR_GPS_GLITCH
     s_n, s_e, s_d = (float(s) for s in ep.sigma_ned_m)
-    return mavlink2.MAVLink_estimator_status_message(
+    return _fields(
+        mavlink2.MAVLink_estimator_status_message,
         unix_usec(epoch_utc, ep.t_s),
         flags,
         0.0,
@@ -355,11 +368,13 @@ def estimator_status(ep: TelemetryEpoch, epoch_utc: datetime) -> mavlink2.MAVLin
     )
 
 
-def named_values(ep: TelemetryEpoch) -> list[mavlink2.MAVLink_message]:
+def named_values(ep: TelemetryEpoch) -> list[Fields]:
     """NAMED_VALUE_FLOAT "VPL", "LPL", "VAL", "LAL" (m): protection and alert limits."""
     values = (ep.vpl_m, ep.lpl_m, ep.val_m, ep.lal_m)
     return [
-        mavlink2.MAVLink_named_value_float_message(_boot_ms(ep.t_s), name.encode(), float(v))
+        _fields(
+            mavlink2.MAVLink_named_value_float_message, _boot_ms(ep.t_s), name.encode(), float(v)
+        )
         for name, v in zip(PL_NAMES, values, strict=True)
     ]
 
@@ -395,10 +410,12 @@ def events(prev: TelemetryEpoch | None, ep: TelemetryEpoch) -> list[tuple[Severi
     return out
 
 
-def statustext(severity: Severity, text: str) -> mavlink2.MAVLink_message:
+def statustext(severity: Severity, text: str) -> Fields:
     """STATUSTEXT of one event (text cut to the 50-character field)."""
-    return mavlink2.MAVLink_statustext_message(
-        int(severity), text.encode("ascii", errors="replace")[:50]
+    return _fields(
+        mavlink2.MAVLink_statustext_message,
+        int(severity),
+        text.encode("ascii", errors="replace")[:50],
     )
 
 
@@ -439,7 +456,7 @@ class MavlinkEncoder:
         self._prev: TelemetryEpoch | None = None
         self._fix_usec: int | None = None
 
-    def messages(self, ep: TelemetryEpoch) -> list[mavlink2.MAVLink_message]:
+    def fields(self, ep: TelemetryEpoch) -> list[Fields]:
         """The messages of one epoch, in send order (events first, then periodic ones)."""
         now_usec = unix_usec(self.epoch_utc, ep.t_s)
         if ep.gbas_fresh or self._fix_usec is None:
@@ -464,10 +481,15 @@ class MavlinkEncoder:
                 msgs.extend(build())
         return msgs
 
+    def messages(self, ep: TelemetryEpoch) -> list[mavlink2.MAVLink_message]:
+        """:meth:`fields` as pymavlink message objects (what :meth:`encode` frames)."""
+        return [f.message() for f in self.fields(ep)]
+
     def encode(self, ep: TelemetryEpoch) -> list[bytes]:
-        """The MAVLink 2 packets of one epoch (signed if a key was given), sequence numbered."""
+        """The MAVLink 2 packets of one epoch (signed if a key was given), sequence numbered:
+        pymavlink's bytes, framed without its message objects (cosim.telemetry.framing)."""
         packets = []
-        for msg in self.messages(ep):
-            packets.append(msg.pack(self.mav))
+        for f in self.fields(ep):
+            packets.append(frame(self.mav, f))
             self.mav.seq = (self.mav.seq + 1) % 256
         return packets

@@ -13,6 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from cosim.errors import InputError
 from cosim.scenario import TelemetryConfig, validate_scenario
 from cosim.telemetry.mavlink import (
+    RATE_KEYS,
     MavlinkEncoder,
     RateScheduler,
     Severity,
@@ -248,3 +249,25 @@ def test_gbas_fix_excluded_by_the_ins_monitor_is_a_glitch_and_one_statustext(epo
         bool(m.flags & mavlink2.ESTIMATOR_GPS_GLITCH) == ep.fix_excluded for m, ep in status
     )
     assert any(ep.fix_excluded for _, ep in status) and not all(ep.fix_excluded for _, ep in status)
+
+
+@pytest.mark.parametrize("key", [None, bytes(range(32))], ids=["unsigned", "signed"])
+def test_encode_gives_pymavlinks_bytes_for_every_message(epochs, key) -> None:
+    # encode frames each message from its fields (cosim.telemetry.framing), without pymavlink's
+    # message objects; pymavlink packing the same messages gives the same bytes, signed or not,
+    # over an approach with every message, event and the outage (a GPS_RAW_INT without a fix)
+    kw = {} if key is None else {"signing_key": key, "signing_timestamp": 10**12}
+    ours, pymavlink = (
+        MavlinkEncoder(message_rates(TelemetryConfig()), EPOCH_UTC, **kw) for _ in "ab"
+    )
+    names = Counter()
+    for ep in epochs:
+        framed = ours.encode(ep)
+        packed = []
+        for msg in pymavlink.messages(ep):
+            packed.append(msg.pack(pymavlink.mav))
+            pymavlink.mav.seq = (pymavlink.mav.seq + 1) % 256
+            names[msg.get_type()] += 1
+        assert framed == packed, ep.t_s
+    assert set(names) >= set(RATE_KEYS) | {"STATUSTEXT"}, names
+    assert ours.mav.signing.timestamp == pymavlink.mav.signing.timestamp
