@@ -126,6 +126,23 @@ def ned_to_lla(
     return ecef_to_lla(ned_to_ecef(r_n_m, lat0_rad, lon0_rad, h0_m))
 
 
+def ned_offset_to_lla(
+    d_n_m: ArrayLike, lat_rad: ArrayLike, lon_rad: ArrayLike, h_m: ArrayLike
+) -> tuple[Array, Array, Array]:
+    """The point ``d_n_m (..., 3)`` NED from ``(lat, lon, h)`` as ``(lat_rad, lon_rad, h_m)``, to
+    first order in ``|d|/R`` (the curvilinear position increment, Groves eq. 2.111 with ``δr``
+    for ``v δt``): within ``|d|² (1 + |tan lat|) / R`` of :func:`ned_to_lla` (the meridians
+    converge), 36 µm at 10 m at 52° N, for the offsets between two points of one aircraft,
+    without ``ecef_to_lla``'s iteration."""
+    d, lat, h = _f(d_n_m), _f(lat_rad), _f(h_m)
+    r_n, r_e = radii_of_curvature(lat)
+    return (
+        lat + d[..., 0] / (r_n + h),
+        _f(lon_rad) + d[..., 1] / ((r_e + h) * np.cos(lat)),
+        h - d[..., 2],
+    )
+
+
 # --- earth model ------------------------------------------------------------------------------
 
 

@@ -145,7 +145,7 @@ class Navigator:
         """The current navigation estimate (a copy), its position the CG's conditional mean ``p̂ +
         (1 − e^{−σ_ψ²/2}) l_h`` (:attr:`antenna_lever_arm_n_m`); ``p̂`` while σ_ψ is small."""
         d = self.lever_arm_n_m - self.antenna_lever_arm_n_m
-        lat, lon, h = geo.ned_to_lla(d, self._lat, self._lon, self._h)
+        lat, lon, h = geo.ned_offset_to_lla(d, self._lat, self._lon, self._h)
         return NavState(lat, lon, h, self._v.copy(), self._q.copy())
 
     @property

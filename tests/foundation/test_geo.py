@@ -120,3 +120,19 @@ def test_one_quaternion_gives_the_batch_rows_bit_for_bit():
     pure = np.concatenate([np.zeros((2000, 1)), v], axis=1)
     turned = geo.quat_multiply(geo.quat_multiply(q, pure), geo.quat_conjugate(q))[:, 1:]
     np.testing.assert_allclose((C @ v[..., None])[..., 0], turned, atol=1e-14)
+
+
+def test_a_small_ned_offset_to_lla_agrees_with_the_exact_transform():
+    # first order in |d|/R: the neglected terms are below |d|² (1 + |tan lat|) / R
+    rng = np.random.default_rng(5)
+    n = 500
+    lat = np.radians(rng.uniform(-80, 80, n))
+    lon, h = np.radians(rng.uniform(-180, 180, n)), rng.uniform(-100, 9000, n)
+    for size_m in (1.0, 10.0, 100.0):
+        d = rng.normal(size=(n, 3))
+        d *= size_m / np.linalg.norm(d, axis=1, keepdims=True)
+        approx = geo.lla_to_ecef(*geo.ned_offset_to_lla(d, lat, lon, h))
+        gap = np.linalg.norm(approx - geo.ned_to_ecef(d, lat, lon, h), axis=1)
+        bound = size_m**2 * (1 + np.abs(np.tan(lat))) / geo.radii_of_curvature(lat)[0]
+        assert np.all(gap < bound), size_m
+        assert gap.max() > bound.max() / 100  # and it is the first-order formula, not the exact
