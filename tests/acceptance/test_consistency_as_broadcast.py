@@ -94,10 +94,15 @@ def test_cg_position_nees_inside_its_band_at_nine_epochs_in_ten_with_three_imus(
     # The 3-D NEES is rotation invariant, so the per-axis question of a turned lever arm does not
     # enter it; what does is the heading σ. Measured with K = 3: 97.4 % of the epochs inside at
     # seed 2010 (94.2 % at 11; 81.8 % at 7, all below the band, where the antenna's is 40 %).
-    if request.node.callspec.params["series"] == 1:
-        pytest.skip(
-            "K = 1: the heading σ is optimistic over the last third (RMS ψ/σ_ψ 1.11-1.30), the CG "
-            "NEES is inside at 85 % (seed 2010), 55-58 % (7, 11): docs/integrity.md, Consistency"
+    if request.node.callspec.params["series"] == 1:  # known, measured; fails loudly once fixed
+        request.applymarker(
+            pytest.mark.xfail(
+                strict=True,
+                raises=AssertionError,
+                reason="K = 1: the heading σ is optimistic over the last third (RMS ψ/σ_ψ "
+                "1.11-1.30), the CG NEES is inside at 85 % (seed 2010), 55-58 % (7, 11): "
+                "docs/integrity.md, Consistency",
+            )
         )
     s = series
     e = s.err_ned_m
@@ -105,3 +110,20 @@ def test_cg_position_nees_inside_its_band_at_nine_epochs_in_ten_with_three_imus(
     lo, hi = chi2.ppf([0.025, 0.975], 3 * RUNS) / RUNS
     inside = (nees >= lo) & (nees <= hi)
     assert inside.mean() >= 0.90, inside.mean()
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    raises=AssertionError,
+    reason="across the track the CG σ is optimistic: the filter takes heading information "
+    "through the lever arm that it does not have (RMS ψ/σ_ψ 1.11-1.30 with K = 1, 1.03-1.07 "
+    "with K = 3 over the last third): docs/integrity.md, Consistency",
+)
+def test_cg_rms_error_over_sigma_across_the_track(series):
+    # N is across the course of 263°. The same bands as along the track (±0.10 whole, ±0.15 a
+    # third, ≥ 2 bootstrap sd). Measured at seed 2010, last third: K = 3 1.17, K = 1 1.24 (2.4-3.4
+    # sd above 1): this is the one per-axis item not met, kept as a strict xfail so that a fix
+    # of the heading's consistency shows here.
+    rms = _rms_z(series.err_ned_m, series.cov_ned_m2, series.t_s)[:, 0]
+    assert abs(rms[0] - 1.0) <= 0.10 and np.all(np.abs(rms[1:] - 1.0) <= 0.15), rms
