@@ -381,14 +381,14 @@ def correct(
 def innovation_covariance(P: Array, l_n: Array, Rm: Array) -> Array:
     """``S = H P Hᵀ + R`` of the antenna position fix, ``(R, 3, 3)`` m².
 
-    ``H = [I₃, 0, −[l_n×], 0, 0, I₃]`` over the 18 error states (position, attitude through the
-    lever arm ``l_n (R, 3)`` NED, fix error), ``P (R, 18, 18)``, ``Rm (R, 3, 3)`` the white fix
+    ``H = [I₃, 0, −[l_n×], 0, 0, I₃, 0]`` over the error states (position, attitude through the
+    lever arm ``l_n (R, 3)`` NED, fix error), ``P (R, n, n)``, ``Rm (R, 3, 3)`` the white fix
     covariance. Element-wise over runs (the same sums as the update kernel), so a run's value does
     not depend on its batch.
     """
     l0, l1, l2 = (l_n[:, i, None] for i in range(3))
-    a, b, c = P[:, :, 6], P[:, :, 7], P[:, :, 8]  # P's attitude columns, (R, 18)
-    PHt = np.stack(  # P Hᵀ, (R, 18, 3): P_p + P_ψ [l×] + P_e
+    a, b, c = P[:, :, 6], P[:, :, 7], P[:, :, 8]  # P's attitude columns, (R, n)
+    PHt = np.stack(  # P Hᵀ, (R, n, 3): P_p + P_ψ [l×] + P_e
         [
             P[:, :, 0] + b * l2 - c * l1 + P[:, :, 15],
             P[:, :, 1] - a * l2 + c * l0 + P[:, :, 16],

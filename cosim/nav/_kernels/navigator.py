@@ -55,8 +55,9 @@ def feedback(x, accepted, lat, lon, h, v, q, b_a, b_g, e, P, lever_b):  # noqa: 
     """Closed-loop correction of the accepted runs with ``x = estimate − truth``, then δx = 0.
 
     ``p −= δp`` (curvilinear), ``v −= δv``, ``Ĉ ← exp(−[ψ×]) Ĉ`` (``q ← q(−ψ) ⊗ q``),
-    ``b̂ −= δb``, ``ê −= δe``; the covariance ``P (R, 18, 18)`` is re-referenced to the rotated
-    lever arm. ``x (R, 18)`` in the state order of ``cosim.nav.ekf``.
+    ``b̂ −= δb`` (the Gauss–Markov bias states), ``ê −= δe``; the covariance ``P (R, n, n)`` is
+    re-referenced to the rotated lever arm. ``x (R, n)`` in the state order of
+    ``cosim.nav.ekf`` (n ≥ 18; the turn-on states are fed back by ``error_state.BiasEstimates``).
     """
     b0, b1, b2 = lever_b[0], lever_b[1], lever_b[2]
     for r in range(lat.shape[0]):
