@@ -53,8 +53,12 @@ def test_warmup_fills_the_kernel_cache_that_a_first_run_then_only_loads(tmp_path
     # for the one with the heading aid's update (numba's NUMBA_DEBUG_CACHE prints one "data saved"
     # per compiled signature, "data loaded" per cached one)
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
-    first = json.loads(_cosim("warmup", "--json", env=env).stdout)
+    truths = tmp_path / "truths"  # the warm-up flies its own short approach and caches no truth
+    first = json.loads(
+        _cosim("warmup", "--json", env={**env, "COSIM_CACHE_DIR": str(truths)}).stdout
+    )
     assert first["compiled"] > 10 and first["loaded"] == 0
+    assert not truths.exists() or not any(truths.iterdir())
     debug = {**env, "NUMBA_DEBUG_CACHE": "1"}
     for scenario in ("edve-rwy26", "edve-rwy26-heading-aid"):
         out = _cosim("run", scenario, "--no-progress", "--out", str(tmp_path / scenario), env=debug)
