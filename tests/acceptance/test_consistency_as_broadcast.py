@@ -57,12 +57,16 @@ def test_antenna_position_nees_inside_its_band_at_nine_epochs_in_ten(series):
     # NEES of the 3-D antenna error, averaged over the runs at each epoch: R·NEES ~ χ²(3R) for a
     # consistent Gaussian filter, so its two-sided 95 % band holds 95 % of the epochs.
     # Measured: 93.7 % (K = 3), 93.3 % (K = 1) inside.
-    s = series
-    e = s.err_ant_ned_m
-    nees = np.einsum("rei,reij,rej->re", e, np.linalg.inv(s.cov_ant_ned_m2), e).mean(axis=0)
+    inside = _nees_inside_band(series.err_ant_ned_m, series.cov_ant_ned_m2)
+    assert inside >= 0.90, inside
+
+
+def _nees_inside_band(err_m: np.ndarray, cov_m2: np.ndarray) -> float:
+    """The fraction of epochs whose 3-D NEES, averaged over the runs, is inside its two-sided
+    95 % band (R·NEES ~ χ²(3R) for a consistent Gaussian filter)."""
+    nees = np.einsum("rei,reij,rej->re", err_m, np.linalg.inv(cov_m2), err_m).mean(axis=0)
     lo, hi = chi2.ppf([0.025, 0.975], 3 * RUNS) / RUNS
-    inside = (nees >= lo) & (nees <= hi)
-    assert inside.mean() >= 0.90, inside.mean()
+    return float(((nees >= lo) & (nees <= hi)).mean())
 
 
 def _rms_z(err_m: np.ndarray, cov_m2: np.ndarray, t_s: np.ndarray) -> np.ndarray:
@@ -104,12 +108,8 @@ def test_cg_position_nees_inside_its_band_at_nine_epochs_in_ten_with_three_imus(
                 "docs/integrity.md, Consistency",
             )
         )
-    s = series
-    e = s.err_ned_m
-    nees = np.einsum("rei,reij,rej->re", e, np.linalg.inv(s.cov_ned_m2), e).mean(axis=0)
-    lo, hi = chi2.ppf([0.025, 0.975], 3 * RUNS) / RUNS
-    inside = (nees >= lo) & (nees <= hi)
-    assert inside.mean() >= 0.90, inside.mean()
+    inside = _nees_inside_band(series.err_ned_m, series.cov_ned_m2)
+    assert inside >= 0.90, inside
 
 
 @pytest.mark.slow
