@@ -205,9 +205,9 @@ _STAGES = {
     "covariance": [("nav/navigator.py", "_propagate_covariance")],
     "update": [("nav/navigator.py", "update")],
     "fix_monitor": [("cosim/sim.py", "_monitor_fixes")],
-    "alert_limits": [("cosim/sim.py", "at")],
-    "integrity": [("nav/integrity.py", "step")],
-    "record": [("cosim/series.py", "put"), ("nav/navigator.py", "position_mse_ned_m2")],
+    "alert_limits": [("cosim/sim.py", "at_point")],
+    "integrity": [("nav/integrity.py", "steps")],
+    "record": [("cosim/epochs.py", "take"), ("cosim/epochs.py", "flush")],  # less the two above
     "errors": [("cosim/series.py", "form_series")],
     # once per run, not per step: amortized over the profiled duration
     "setup": [("cosim/sim.py", "_make_stages"), ("cosim/sim.py", "gbas_fixes")],
@@ -240,6 +240,7 @@ def stage_costs(
         if name == "simulate" and path.endswith("cosim/sim.py"):
             total = ct
     cum["strapdown"] = cum["propagate"] - cum["covariance"]
+    cum["record"] -= cum["alert_limits"] + cum["integrity"]  # formed within the chunk's flush
     del cum["propagate"]
     cum["other"] = total - sum(cum.values())
     cum["total"] = total

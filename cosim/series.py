@@ -20,13 +20,12 @@ from cosim.flight import TruthBlock
 from cosim.installed import Installed, antenna_lever_b_m
 from cosim.nav.ekf import heading_lever_moments
 from cosim.nav.fdi import FdiState
-from cosim.nav.integrity import PL_METHODS, IntegrityEpoch, pl_method
+from cosim.nav.integrity import PL_METHODS, pl_method
 from cosim.scenario import Scenario
 from cosim.sensors.gbas import GbasGeometry
 
 if TYPE_CHECKING:
     from cosim.nav.fix_monitor import FixMonitor
-    from cosim.sim import Stages
 
 Array = NDArray[np.float64]
 
@@ -225,18 +224,29 @@ class Recorder:
         new = np.isnan(self.fdi_alarm_s) & fdi.alarm
         self.fdi_alarm_s[new] = t_s
 
-    def put(self, e: int, stages: Stages, integ: IntegrityEpoch, val: Array, lal: Array) -> None:
-        st = stages.nav.state
-        self.lat[:, e], self.lon[:, e], self.h[:, e] = st.lat_rad, st.lon_rad, st.h_m
-        self.v[:, e], self.q[:, e] = st.v_n_mps, st.q_nb
-        self.sigma[:, e] = stages.sigma_ned_m
-        self.cov[:, e] = stages.cov_ned_m2
-        self.sigma_heading[:, e] = stages.nav.sigma_heading_rad
-        self.cov_ant[:, e] = stages.nav.antenna_covariance_ned_m2
-        self.vpl[:, e], self.lpl[:, e] = integ.vpl_m, integ.lpl_m
-        self.levels[:, e] = integ.levels
-        self.vpl_alert[:, e], self.lpl_alert[:, e] = integ.vpl_alert, integ.lpl_alert
-        self.val[:, e], self.lal[:, e] = val, lal
+    def put_epochs(
+        self,
+        e: slice,
+        state: tuple[Array, Array, Array, Array, Array],
+        covariances: tuple[Array, Array, Array],
+        levels: tuple[Array, NDArray[np.bool_], str],
+        alert_limits: tuple[Array, Array],
+    ) -> None:
+        """Epochs ``e`` (``N`` of them), each input with a leading epoch axis: the CG estimate
+        ``(lat, lon, h (N, R), v (N, R, 3), q (N, R, 4))``; ``(its MSE (N, R, 3, 3), σ_ψ (N, R),
+        the antenna covariance (N, R, 3, 3))``; the monitor's ``(pl (N, R, 3, 2), alerts (N, R,
+        2), the chosen method)``; ``(VAL, LAL)`` (N, R)."""
+        lat, lon, h, v, q = (np.swapaxes(x, 0, 1) for x in state)
+        self.lat[:, e], self.lon[:, e], self.h[:, e], self.v[:, e], self.q[:, e] = lat, lon, h, v, q
+        cov, sigma_heading, cov_ant = (np.swapaxes(x, 0, 1) for x in covariances)
+        self.cov[:, e], self.sigma_heading[:, e], self.cov_ant[:, e] = cov, sigma_heading, cov_ant
+        self.sigma[:, e] = np.sqrt(np.diagonal(cov, axis1=-2, axis2=-1))
+        pl, alert = np.swapaxes(levels[0], 0, 1), np.swapaxes(levels[1], 0, 1)
+        m = PL_METHODS.index(levels[2])
+        self.vpl[:, e], self.lpl[:, e] = pl[:, :, m, 0], pl[:, :, m, 1]
+        self.levels[:, e] = pl
+        self.vpl_alert[:, e], self.lpl_alert[:, e] = alert[..., 0], alert[..., 1]
+        self.val[:, e], self.lal[:, e] = alert_limits[0].T, alert_limits[1].T
 
 
 def form_series(

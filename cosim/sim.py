@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cosim import approach, geo
+from cosim.epochs import EpochChunk, chunk_epochs
 from cosim.errors import InputError
 from cosim.flight import Flight, Truth, TruthBlock, cached_truth, concat_blocks
 from cosim.installed import Installed, antenna_positions
@@ -197,16 +198,22 @@ class AlertLimits:
     def at(self, nav: Navigator) -> tuple[Array, Array]:
         """``(val_m, lal_m)`` (R,) at the navigator's estimate of the protected point."""
         st = nav.state
+        return self.at_point(st.lat_rad, st.lon_rad, st.h_m, nav.antenna_lever_arm_n_m)
+
+    def at_point(
+        self, lat_rad: Array, lon_rad: Array, h_m: Array, antenna_lever_arm_n_m: Array
+    ) -> tuple[Array, Array]:
+        """``(val_m, lal_m)`` at the CG estimates ``lat_rad, lon_rad, h_m (...)`` (or the antenna
+        estimates, the CG's plus ``antenna_lever_arm_n_m (..., 3)`` NED): any leading axes."""
         if self.fixed_m is not None:
-            n_runs = st.lat_rad.shape[0]
-            return np.full(n_runs, self.fixed_m[0]), np.full(n_runs, self.fixed_m[1])
-        lat, lon, h = st.lat_rad, st.lon_rad, st.h_m
+            return np.full(lat_rad.shape, self.fixed_m[0]), np.full(lat_rad.shape, self.fixed_m[1])
+        lat, lon, h = lat_rad, lon_rad, h_m
         sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
         r_e = geo.A_M / np.sqrt(1.0 - geo.E2 * sl * sl)
         x, y, z = (r_e + h) * cl * co, (r_e + h) * cl * so, (r_e * (1.0 - geo.E2) + h) * sl
         if self.antenna:  # the navigator's estimate of the antenna: p̂ + l̄, l̄ to ECEF
-            l_n = nav.antenna_lever_arm_n_m
-            ln, le, ld = l_n[:, 0], l_n[:, 1], l_n[:, 2]
+            l_n = antenna_lever_arm_n_m
+            ln, le, ld = l_n[..., 0], l_n[..., 1], l_n[..., 2]
             x = x - sl * co * ln - so * le - cl * co * ld
             y = y - sl * so * ln + co * le - cl * so * ld
             z = z + cl * ln - sl * ld
@@ -269,6 +276,8 @@ def simulate(
         guidance.nav = stages.nav
     epochs, epoch_t = clock.epoch_samples, clock.epoch_t_s
     rec = Recorder(runs.size, epochs.size)
+    size = 1 if on_epoch is not None else chunk_epochs(runs.size, epochs.size)
+    chunk = EpochChunk(runs.size, size)
     heading_aid = HeadingAid.from_scenario(sc, runs, clock)
     bar = _progress(progress, sc.scenario.duration_s)
     samples = None
@@ -295,28 +304,18 @@ def simulate(
             res = stages.nav.update(lat, lon, h, g.cov_ned_m2[j], use)
             accepted = res.accepted
         rec.accepted[:, e] = accepted
-        val, lal = stages.alert_limits.at(stages.nav)
-        integ = stages.monitor.step(
-            t,
-            accepted,  # the monitor re-seeds only on a fix the EKF applied (after its χ² gate)
-            g.vpl_m[j],
-            g.lpl_m[j],
-            g.sigma_vert_m[j],
-            g.sigma_lat_m[j],
-            stages.nav.P,
-            stages.nav.lever_arm_n_m,
-            val,
-            lal,
-        )
-        stages.cov_ned_m2 = stages.nav.position_mse_ned_m2  # the recorder and telemetry read it
-        rec.put(e, stages, integ, val, lal)
-        if on_epoch is not None:
-            on_epoch(e, t, stages, samples, integ, fixes, j if e % clock.gbas_every == 0 else -1)
+        if chunk.take(e, t, j, stages.nav, accepted) or e == epochs.size - 1:
+            integ = chunk.flush(rec, stages, g)  # the records of the chunk's epochs
+            if on_epoch is not None:  # a chunk of one epoch: the hook reads this epoch's
+                on_epoch(
+                    e, t, stages, samples, integ, fixes, j if e % clock.gbas_every == 0 else -1
+                )
         if bar is not None and e % 50 == 0:
             bar.update(t - bar.n)
     if bar is not None:
         bar.update(sc.scenario.duration_s - bar.n)
         bar.close()
+    del chunk  # its buffers, before the series' arrays are formed
     flown = source.flown()
     return form_series(sc, flown, clock, runs, rec, fixes, stages.fix_monitor), flown
 

@@ -364,17 +364,48 @@ class IntegrityMonitor:
         """
         P = np.ascontiguousarray(P, dtype=np.float64)
         r = P.shape[0]
-        if self._state.shape[0] != r:
-            self._state = _k.initial_state(r)
-        lever = np.ascontiguousarray(np.broadcast_to(np.asarray(lever_n_m, np.float64), (r, 3)))
-        pl, alert, coast_s = _k.monitor_step(
-            float(t_s),
-            _per_run(fix_accepted, r, np.bool_),
-            _pair(gbas_vpl_m, gbas_lpl_m, r),
-            _pair(gbas_sigma_vert_m, gbas_sigma_lat_m, r),
+        lever = np.broadcast_to(np.asarray(lever_n_m, np.float64), (r, 3))
+        pl, alert, coast_s = self.steps(
+            np.array([float(t_s)]),
+            _per_run(fix_accepted, r, np.bool_)[None],
+            _pair(gbas_vpl_m, gbas_lpl_m, r)[None],
+            _pair(gbas_sigma_vert_m, gbas_sigma_lat_m, r)[None],
+            P[None],
+            lever[None],
+            _pair(val_m, lal_m, r)[None],
+        )
+        return self.epoch(pl[0], alert[0], coast_s[0])
+
+    def steps(
+        self,
+        t_s: Array,
+        fix_accepted: NDArray[np.bool_],
+        gbas_pl_m: Array,
+        gbas_sigma_m: Array,
+        P: Array,
+        lever_n_m: Array,
+        al_m: Array,
+    ) -> tuple[Array, NDArray[np.bool_], Array]:
+        """``N`` epochs in turn, each as :meth:`step` (one kernel call).
+
+        ``t_s (N,)``; ``fix_accepted (N, R')``; ``gbas_pl_m``, ``gbas_sigma_m`` ``(N, R', 2)``
+        (vertical, lateral) [m]; ``P (N, R, 15, 15)``; ``lever_n_m (N, R, 3)`` [m, NED];
+        ``al_m (N, R', 2)`` (VAL, LAL) [m]; ``R'`` is 1 (the same for every run) or ``R``.
+        Returns every method's protection levels ``(N, R, 3, 2)`` [m], the chosen method's
+        alerts ``(N, R, 2)`` and the coast times ``(N, R)`` [s] (:meth:`epoch` reads one).
+        """
+        P = np.ascontiguousarray(P, dtype=np.float64)
+        if self._state.shape[0] != P.shape[1]:
+            self._state = _k.initial_state(P.shape[1])
+        c = np.ascontiguousarray
+        pl, alert, coast_s = _k.monitor_steps(
+            c(t_s, np.float64),
+            c(fix_accepted, np.bool_),
+            c(gbas_pl_m, np.float64),
+            c(gbas_sigma_m, np.float64),
             P,
-            lever,
-            _pair(val_m, lal_m, r),
+            c(lever_n_m, np.float64),
+            c(al_m, np.float64),
             self._state,
             self.directions,
             self.k_ffmd,
@@ -387,6 +418,11 @@ class IntegrityMonitor:
             self.tan_gpa,
             PL_METHODS.index(self.method),
         )
+        return pl, alert, coast_s
+
+    def epoch(self, pl: Array, alert: NDArray[np.bool_], coast_s: Array) -> IntegrityEpoch:
+        """One epoch's :class:`IntegrityEpoch` from :meth:`steps`' ``pl (R, 3, 2)``, ``alert (R,
+        2)`` and ``coast_s (R,)`` at that epoch."""
         m = PL_METHODS.index(self.method)
         return IntegrityEpoch(
             pl[:, m, 0].copy(),
@@ -394,8 +430,8 @@ class IntegrityMonitor:
             alert[:, 0].copy(),
             alert[:, 1].copy(),
             coast_s != 0.0,
-            coast_s,
-            pl,
+            coast_s.copy(),
+            pl.copy(),
         )
 
 

@@ -38,8 +38,7 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cosim import geo
-from cosim.nav import ekf
+from cosim.nav import ekf, estimate
 from cosim.nav._kernels import ekf as ekf_kernels
 from cosim.nav._kernels import navigator as update_kernels
 from cosim.nav._kernels.strapdown import mechanize_in_place
@@ -144,9 +143,15 @@ class Navigator:
     def state(self) -> NavState:
         """The current navigation estimate (a copy), its position the CG's conditional mean ``p̂ +
         (1 − e^{−σ_ψ²/2}) l_h`` (:attr:`antenna_lever_arm_n_m`); ``p̂`` while σ_ψ is small."""
-        d = self.lever_arm_n_m - self.antenna_lever_arm_n_m
-        lat, lon, h = geo.ned_offset_to_lla(d, self._lat, self._lon, self._h)
+        l_n, var_psi = self.lever_arm_n_m, self._P[:, 8, 8]
+        lat, lon, h, _ = estimate.cg_position(self._lat, self._lon, self._h, l_n, var_psi)
         return NavState(lat, lon, h, self._v.copy(), self._q.copy())
+
+    @property
+    def raw_state(self) -> tuple[NavState, Array]:
+        """The IMU point's estimate ``p̂`` (views, not copies: read before the next step) and the
+        antenna lever arm ``l_b`` (3,) [m, body]: what :mod:`cosim.nav.estimate` forms from."""
+        return NavState(self._lat, self._lon, self._h, self._v, self._q), self._params.lever_arm_b_m
 
     @property
     def P(self) -> Array:
@@ -173,20 +178,14 @@ class Navigator:
     def position_mse_ned_m2(self) -> Array:
         """(R, 3, 3) mean square error of the CG position of :attr:`state`, the heading error at
         its true (not small-angle) effect on the lever arm (:func:`.ekf.position_mse_cg`)."""
-        out = np.empty((self._P.shape[0], 3, 3))  # the kernel of ekf.position_mse_cg
-        update_kernels.position_mse_cg_kernel(self._P, self.lever_arm_n_m, out)
-        return out
+        return estimate.position_mse_ned_m2(self._P, self.lever_arm_n_m)
 
     @property
     def antenna_covariance_ned_m2(self) -> Array:
         """(R, 3, 3) covariance of the GBAS antenna's position error, NED, m²: ``H P Hᵀ`` with
         the fix's measurement row ``H = [I₃, 0, −[l_n×]]`` (the lever-arm position measurement of
         Groves 2nd ed. ch. 14), linear in the attitude error. The fixes measure this point."""
-        H = np.zeros((self._P.shape[0], 3, 9))
-        H[:, :, 0:3] = np.eye(3)
-        H[:, :, 6:9] = -geo.skew(self.lever_arm_n_m)
-        out: Array = H @ self._P[:, :9, :9] @ np.swapaxes(H, 1, 2)
-        return out
+        return estimate.antenna_covariance_ned_m2(self._P, self.lever_arm_n_m)
 
     @property
     def sigma_heading_rad(self) -> Array:
@@ -196,8 +195,7 @@ class Navigator:
     @property
     def lever_arm_n_m(self) -> Array:
         """(R, 3) the estimated lever arm ``Ĉ_nb l_b`` from the IMU to the GNSS antenna, NED, m."""
-        out: Array = geo.quat_to_dcm(self._q) @ self._params.lever_arm_b_m
-        return out
+        return estimate.lever_arm_n_m(self._q, self._params.lever_arm_b_m)
 
     @property
     def antenna_lever_arm_n_m(self) -> Array:

@@ -112,3 +112,17 @@ def test_alert_limits_at_the_estimate_are_those_of_the_deviations(point):
     np.testing.assert_allclose(got_val, val, rtol=0, atol=1e-7)
     np.testing.assert_allclose(got_lal, lal, rtol=0, atol=1e-7)
     assert np.ptp(val) > 10.0 and np.ptp(lal) > 10.0  # the points span the scaled parts
+
+
+@pytest.mark.parametrize("run_epochs", [1, 14, 10**6])
+def test_the_epoch_records_are_those_of_any_chunk_length(short, monkeypatch, run_epochs):
+    # the outputs formed per chunk of epochs (cosim.epochs) are those formed epoch by epoch (a
+    # chunk of one, what a telemetry hook sees), for chunks that split the GBAS epochs anywhere
+    import cosim.epochs
+
+    sc, truth = short
+    sc = sc.with_updates({"integrity": {"protected_point": "antenna"}})
+    whole, _ = simulate(sc, truth, np.arange(2))
+    monkeypatch.setattr(cosim.epochs, "CHUNK_RUN_EPOCHS", run_epochs)
+    assert cosim.epochs.chunk_epochs(2, 41) == min(41, max(1, run_epochs // 2))
+    _equal(simulate(sc, truth, np.arange(2))[0], whole)

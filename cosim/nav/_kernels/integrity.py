@@ -296,3 +296,62 @@ def _seed_chains(st, P, dirs, l0, l1, l2, b1_0_var, lam_ba):  # noqa: ANN001, AN
         st[c + 6] = max(e0 * e0 * P[6, 6] + 2.0 * e0 * e1 * P[6, 7] + e1 * e1 * P[7, 7], 0.0)
         st[c + 12] = lam_ba
         st[c + 18] = max(w0 * w0 * P[3, 3] + 2.0 * w0 * w1 * P[3, 4] + w1 * w1 * P[4, 4], 0.0)
+
+
+@numba.njit(cache=True)
+def monitor_steps(
+    t_s,
+    fix,
+    g_pl,
+    g_sig,
+    P,
+    lever,
+    al,
+    state,
+    dirs,
+    k_ffmd,
+    k_md,
+    ba_prior_var,
+    protect_cg,
+    b1_0_var,
+    dt_epoch,
+    phi3,
+    qd3,
+    phi5,
+    qd5,
+    tan_gpa,
+    chosen,
+):  # noqa: ANN001, ANN201
+    """:func:`monitor_step` over ``N`` epochs in turn: ``t_s (N,)``, every other per-epoch input
+    with a leading epoch axis (``fix (N, R')``, ``g_pl, g_sig, al (N, R', 2)``, ``P (N, R, 15,
+    15)``, ``lever (N, R, 3)``); returns ``pl (N, R, 3, 2)``, ``alert (N, R, 2)``, ``coast (N,
+    R)``, each epoch's output as :func:`monitor_step` returns it."""
+    n_epochs, n_runs = P.shape[0], P.shape[1]
+    pl = np.empty((n_epochs, n_runs, N_METHODS, AXES))
+    alert = np.empty((n_epochs, n_runs, AXES), np.bool_)
+    coast = np.empty((n_epochs, n_runs))
+    for k in range(n_epochs):
+        pl[k], alert[k], coast[k] = monitor_step(
+            t_s[k],
+            fix[k],
+            g_pl[k],
+            g_sig[k],
+            P[k],
+            lever[k],
+            al[k],
+            state,
+            dirs,
+            k_ffmd,
+            k_md,
+            ba_prior_var,
+            protect_cg,
+            b1_0_var,
+            dt_epoch,
+            phi3,
+            qd3,
+            phi5,
+            qd5,
+            tan_gpa,
+            chosen,
+        )
+    return pl, alert, coast
