@@ -134,7 +134,11 @@ class TruthBlock:
 
     def slice(self, i0: int, i1: int) -> TruthBlock:
         """Samples ``i0 … i1 - 1`` as a block of the same type (views, no copies)."""
-        return type(self)(**{f.name: getattr(self, f.name)[i0:i1] for f in fields(self)})
+        # every field (the instance's __dict__) sliced into a new instance: the frozen
+        # dataclass's __init__ would set the fields one by one again (the loop slices per epoch)
+        out = object.__new__(type(self))
+        out.__dict__.update({name: v[i0:i1] for name, v in self.__dict__.items()})
+        return out
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ from numpy.typing import ArrayLike, NDArray
 from cosim.nav import ekf, estimate
 from cosim.nav._kernels import ekf as ekf_kernels
 from cosim.nav._kernels import navigator as update_kernels
-from cosim.nav._kernels.strapdown import mechanize_in_place
+from cosim.nav._kernels import propagate as propagate_kernels
 from cosim.nav.ekf import FixPrediction, UpdateResult
 from cosim.nav.error_state import BiasEstimates, StateLayout
 from cosim.nav.params import NavigatorParams
@@ -102,7 +102,7 @@ class Navigator:
         self._elapsed_s = 0.0  # their duration
         self._nis_ratio = np.full(n_runs, np.nan)
         self.keep_axis_ratios, self._axis_ratios = False, np.full((n_runs, 2), np.nan)
-        self._mark_start()
+        self._start = (self._lat.copy(), self._h.copy(), self._v.copy(), self._q.copy())
         ekf.check_divergence(self._P, self._t_s, self._runs, self._nav_arrays(), self._layout.names)
 
     def set_antenna_lever_arm(self, lever_arm_b_m: ArrayLike) -> None:
@@ -257,8 +257,8 @@ class Navigator:
             each interval, NaN where there is none (the same samples in every run); each is
             applied by :meth:`update_heading` right after its sample.
         """
-        dth = np.asarray(dtheta_b_rad, dtype=np.float64)
-        dv = np.asarray(dv_b_mps, dtype=np.float64)
+        dth = np.ascontiguousarray(dtheta_b_rad, dtype=np.float64)
+        dv = np.ascontiguousarray(dv_b_mps, dtype=np.float64)
         n_runs = self._lat.shape[0]
         if dth.shape != dv.shape or dth.ndim != 3 or dth.shape[0] != n_runs or dth.shape[2] != 3:
             raise ValueError(f"increments must both be (R={n_runs}, T, 3): {dth.shape}, {dv.shape}")
@@ -276,21 +276,9 @@ class Navigator:
                 n = aids[0] - k + 1
             # the bias estimates, held over the segment, are removed from the raw increments
             b_g, b_a = self._bias.removed()
-            th = np.ascontiguousarray(dth[:, k : k + n] - b_g[:, None, :] * dt_s)
-            u = np.ascontiguousarray(dv[:, k : k + n] - b_a[:, None, :] * dt_s)
-            mechanize_in_place(
-                self._lat,
-                self._lon,
-                self._h,
-                self._v,
-                self._q,
-                th,
-                u,
-                self._dth_prev,
-                self._dv_prev,
-                float(dt_s),
-                self._f_n_sum,
-            )
+            nav = (self._lat, self._lon, self._h, self._v, self._q)
+            prev = (self._dth_prev, self._dv_prev, self._f_n_sum)
+            propagate_kernels.strapdown_segment(*nav, dth, dv, k, n, b_g, b_a, float(dt_s), *prev)
             self._steps += n
             self._elapsed_s += n * dt_s
             self._t_s += n * dt_s
@@ -308,20 +296,15 @@ class Navigator:
             return
         # F at the mid-interval estimate, with ekf.jacobian_specific_force of the low-passed
         # specific force (numba kernel of ekf.error_dynamics + ekf.discretize +
-        # ekf.fix_error_discrete + ekf.predict)
-        lat0, h0, v0, q0 = self._start
-        q_mid = self._q + q0
-        q_mid /= np.linalg.norm(q_mid, axis=1, keepdims=True)
+        # ekf.fix_error_discrete + ekf.predict; _kernels.propagate forms the mid-interval state)
         alpha = 1.0 - math.exp(-dt / ekf.SPECIFIC_FORCE_TAU_S) if self._f_lp_started else 1.0
         self._f_lp_started = True
         phi_f, _ = ekf.fix_error_discrete(0.0, self._params.fix_error_tau_s, dt)
-        r, i = ekf_kernels.propagate_covariance_kernel(
+        nav = (self._lat, self._lon, self._h, self._v, self._q)
+        r, i = propagate_kernels.covariance_epoch(
             self._P,
-            0.5 * (lat0 + self._lat),
-            self._lon,
-            0.5 * (h0 + self._h),
-            0.5 * (v0 + self._v),
-            q_mid,
+            *nav,
+            *self._start,
             self._f_n_sum,
             self._f_lp,
             alpha,
@@ -333,21 +316,20 @@ class Navigator:
             self._C_fix,
             self._layout.accel_turn_on,
             self._layout.gyro_turn_on,
-        )
+            self._e,
+        )  # also decays the fix-error estimate, zeroes the force sum and marks the start
         if r >= 0:
             raise self._divergence(r, i)
         self._bias.decay(dt, self._tau_a, self._tau_g)
-        self._e *= phi_f
-        self._f_n_sum[:] = 0.0
         self._steps, self._elapsed_s = 0, 0.0
-        self._mark_start()
 
     def _divergence(self, r: int, i: int) -> Exception:
         return ekf.divergence_error(self._runs, r, self._t_s, i, self._P, self._layout.names)
 
     def _mark_start(self) -> None:
         """Remember the state at the start of a covariance interval (for the mid-interval F)."""
-        self._start = (self._lat.copy(), self._h.copy(), self._v.copy(), self._q.copy())
+        for kept, now in zip(self._start, (self._lat, self._h, self._v, self._q), strict=True):
+            kept[...] = now
 
     # --- measurement update -------------------------------------------------------------------
 

@@ -4,6 +4,7 @@ horizontal / 0.5 m vertical over 300 s free inertial)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numba
@@ -251,3 +252,8 @@ def test_slice_keeps_the_type_and_the_rows(calm_truth):
     assert type(s) is type(calm_truth) and len(s) == 100
     np.testing.assert_array_equal(s.t_s, calm_truth.t_s[100:200])
     np.testing.assert_array_equal(s.dv_b_mps, calm_truth.dv_b_mps[100:200])
+    for f in dataclasses.fields(s):  # every field, views of the rows, and still frozen
+        assert np.shares_memory(getattr(s, f.name), getattr(calm_truth, f.name)), f.name
+        np.testing.assert_array_equal(getattr(s, f.name), getattr(calm_truth, f.name)[100:200])
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.t_s = calm_truth.t_s  # type: ignore[misc]

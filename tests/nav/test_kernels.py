@@ -89,3 +89,54 @@ def test_position_mse_kernel_is_ekf_position_mse_cg():
     one = np.empty((1, 3, 3))
     position_mse_cg_kernel(P[7:8], lever[7:8], one)
     assert np.array_equal(one[0], out[7])  # run by run: the same alone as in the batch
+
+
+def test_propagate_kernels_are_the_numpy_glue_they_replace():
+    # _kernels.propagate: the bias removal + strapdown and the mid-interval state + covariance
+    # epoch, bit for bit the numpy code the navigator ran before (3 runs, 18 states)
+    from cosim.nav._kernels import ekf as ekf_k
+    from cosim.nav._kernels import propagate as prop
+    from cosim.nav._kernels.strapdown import mechanize_in_place
+
+    rng = np.random.default_rng(11)
+    R, T, n, dt = 3, 12, 10, 0.01
+    lat, lon = np.radians(49.0) + 1e-4 * rng.standard_normal(R), 0.15 + 1e-4 * rng.random(R)
+    h, v = 400.0 + rng.random(R), np.array([60.0, -5.0, 3.0]) + rng.standard_normal((R, 3))
+    q = geo.quat_normalize(rng.standard_normal((R, 4)))
+    dth, dv = 1e-3 * rng.standard_normal((R, T, 3)), 0.1 * rng.standard_normal((R, T, 3))
+    dv[..., 2] -= 9.81 * dt
+    b_g, b_a = 1e-5 * rng.standard_normal((R, 3)), 1e-3 * rng.standard_normal((R, 3))
+    prev = [1e-3 * rng.standard_normal((R, 3)), 0.1 * rng.standard_normal((R, 3)), np.zeros((R, 3))]
+    A = rng.standard_normal((R, 18, 18))
+    P = A @ np.swapaxes(A, 1, 2) * 1e-3 + np.eye(18)
+    covariance = (rng.random((R, 3)), np.full((R, 3), 300.0), rng.random((R, 12)) * 1e-6)
+    C_fix = np.tile(np.eye(3), (R, 1, 1))
+    e = rng.standard_normal((R, 3))
+    want = [a.copy() for a in (lat, lon, h, v, q, *prev, P, e)]
+    got = [a.copy() for a in want]
+    start = (lat.copy(), h.copy(), v.copy(), q.copy())
+    f_lp = [np.zeros((R, 3)), np.zeros((R, 3))]
+    # the numpy path
+    w_lat, w_lon, w_h, w_v, w_q, w_dp, w_vp, w_f, w_P, w_e = want
+    th = np.ascontiguousarray(dth[:, 1 : 1 + n] - b_g[:, None, :] * dt)
+    u = np.ascontiguousarray(dv[:, 1 : 1 + n] - b_a[:, None, :] * dt)
+    mechanize_in_place(w_lat, w_lon, w_h, w_v, w_q, th, u, w_dp, w_vp, dt, w_f)
+    lat0, h0, v0, q0 = start
+    q_mid = w_q + q0
+    q_mid /= np.linalg.norm(q_mid, axis=1, keepdims=True)
+    mid = (0.5 * (lat0 + w_lat), w_lon, 0.5 * (h0 + w_h), 0.5 * (v0 + w_v), q_mid)
+    args = (0.3, n * dt, *covariance, 0.999, C_fix, -1, -1)
+    assert ekf_k.propagate_covariance_kernel(w_P, *mid, w_f, f_lp[0], *args) == (-1, -1)
+    w_e *= 0.999
+    w_f[:] = 0.0
+    # the kernels
+    g_lat, g_lon, g_h, g_v, g_q, g_dp, g_vp, g_f, g_P, g_e = got
+    nav = (g_lat, g_lon, g_h, g_v, g_q)
+    prop.strapdown_segment(*nav, dth, dv, 1, n, b_g, b_a, dt, g_dp, g_vp, g_f)
+    kept = [a.copy() for a in start]
+    assert prop.covariance_epoch(g_P, *nav, *kept, g_f, f_lp[1], *args, g_e) == (-1, -1)
+    for w, g in zip(want, got, strict=True):
+        assert np.array_equal(w, g)
+    assert np.array_equal(f_lp[0], f_lp[1])
+    for k, now in zip(kept, (g_lat, g_h, g_v, g_q), strict=True):  # the next interval's start
+        assert np.array_equal(k, now)
