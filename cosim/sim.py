@@ -86,15 +86,23 @@ class Stages:
 
 
 def sense_and_propagate(
-    stages: Stages, block: TruthBlock, sc: Scenario, heading: Array | None = None
+    stages: Stages,
+    block: TruthBlock,
+    sc: Scenario,
+    heading: Array | None = None,
+    sampled: ImuSamples | None = None,
 ) -> ImuSamples:
     """One block of truth through the inertial chain: the IMU array samples it (each IMU at its
-    installed place), the velocity increments are referred to the CG (IMUs away from it), the
+    installed place; or ``sampled``, the block's samples drawn ahead), the velocity increments are referred to the CG (IMUs away from it), the
     FDI tests the referred outputs (an exclusion switches the navigator to the fused model of the
     IMUs left), fusion combines the trusted IMUs and the navigator propagates (with the heading
     aid's measurements of the block, if any). Returns the IMU samples as sampled."""
     imu, method = stages.imu, sc.fusion.method
-    samples = imu.sample(block.dtheta_b_rad, stages.installed.imu_increments(block), block.t_s)
+    samples = (
+        imu.sample(block.dtheta_b_rad, stages.installed.imu_increments(block), block.t_s)
+        if sampled is None
+        else sampled
+    )
     dth = fuse_sensor(samples.dtheta_s_rad, imu.C_sb, stages.include, method=method)
     referred = samples
     r_b = stages.installed.imu_lever_arms_b_m(block.cg_structural_m[-1])
@@ -279,31 +287,34 @@ def simulate(
     size = 1 if on_epoch is not None else chunk_epochs(runs.size, epochs.size)
     chunk = EpochChunk(runs.size, size)
     heading_aid = HeadingAid.from_scenario(sc, runs, clock)
+    imu_ahead = None if flight is not None else _ImuAhead(truth, epochs, runs.size)
     bar = _progress(progress, sc.scenario.duration_s)
     samples = None
     blk = source.first
+    available = g.available.tolist()
+    no_fix = np.zeros(runs.size, dtype=bool)  # read, never written
     for e, k1 in enumerate(epochs):
         t = float(epoch_t[e])
         if e > 0:
             blk = source.block(int(epochs[e - 1]) + 1, int(k1) + 1)
             hdg = None if heading_aid is None else heading_aid.block(blk, int(epochs[e - 1]) + 1)
-            samples = sense_and_propagate(stages, blk, sc, hdg)
+            ahead = None if imu_ahead is None else imu_ahead.take(stages, e)
+            samples = sense_and_propagate(stages, blk, sc, hdg, ahead)
             if stages.fdi_state is not None:
                 rec.put_fdi(e, stages.fdi_state, t)
         j = e // clock.gbas_every  # the latest GBAS epoch
-        fix_now = e % clock.gbas_every == 0 and bool(g.available[j])
-        use = np.full(runs.size, fix_now)
-        accepted = np.zeros(runs.size, dtype=bool)
+        fix_now = e % clock.gbas_every == 0 and available[j]
+        accepted = no_fix
         if fix_now:
+            use = np.ones(runs.size, dtype=bool)
             lat, lon, h = source.fix(fixes, j)
             # the weight-and-balance CG at the fix (the CG moves as fuel burns)
             cg = blk.cg_structural_m[0 if e == 0 else -1]
             stages.nav.set_antenna_lever_arm(stages.installed.antenna_b_m(cg))
             if stages.fix_monitor is not None:
                 use = _monitor_fixes(stages, rec, e, t, (lat, lon, h, g.cov_ned_m2[j]))
-            res = stages.nav.update(lat, lon, h, g.cov_ned_m2[j], use)
-            accepted = res.accepted
-        rec.accepted[:, e] = accepted
+            accepted = stages.nav.update(lat, lon, h, g.cov_ned_m2[j], use).accepted
+            rec.accepted[:, e] = accepted
         if chunk.take(e, t, j, stages.nav, accepted) or e == epochs.size - 1:
             integ = chunk.flush(rec, stages, g)  # the records of the chunk's epochs
             if on_epoch is not None:  # a chunk of one epoch: the hook reads this epoch's
@@ -387,6 +398,34 @@ def simulate_closed_loop(
     guidance = NavPositionSource()
     flight = Flight(sc, position_source=guidance)
     return simulate(sc, nominal, np.array([run]), flight=flight, guidance=guidance, **kwargs)
+
+
+class _ImuAhead:
+    """Open loop: the IMU array sampled over several output epochs in one call (its state carries
+    over, so any block split gives the same samples), handed out epoch by epoch."""
+
+    RUN_EPOCHS = 16  # run·epochs sampled at once (23 kB of samples with K = 3 at 100 Hz)
+
+    def __init__(self, truth: Truth, epochs: NDArray[np.int64], n_runs: int) -> None:
+        self._truth, self._epochs = truth, epochs
+        self._m = max(1, self.RUN_EPOCHS // n_runs)
+        self._k0, self._k1 = 0, 0
+        self._samples: ImuSamples | None = None
+
+    def take(self, stages: Stages, e: int) -> ImuSamples:
+        """The samples of epoch ``e`` (truth samples after epoch ``e − 1``'s up to its own)."""
+        k0, k1 = int(self._epochs[e - 1]) + 1, int(self._epochs[e]) + 1
+        if k1 > self._k1 or self._samples is None:
+            last = min(e + self._m, self._epochs.size) - 1
+            self._k0, self._k1 = k0, int(self._epochs[last]) + 1
+            blk = self._truth.slice(self._k0, self._k1)
+            increments = stages.installed.imu_increments(blk)
+            self._samples = stages.imu.sample(blk.dtheta_b_rad, increments, blk.t_s)
+        s, a, b = self._samples, k0 - self._k0, k1 - self._k0
+        c = np.ascontiguousarray  # each epoch's samples as the sampler returns them (C order)
+        return ImuSamples(
+            s.t_s[a:b], s.dt_s, c(s.dtheta_s_rad[:, :, a:b]), c(s.dv_s_mps[:, :, a:b])
+        )
 
 
 class _TruthSource:

@@ -12,6 +12,7 @@ for excluded IMUs), which handles any exclusion pattern per run without a new V.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -71,9 +72,11 @@ def parity_projector_full(H: Array, Sigma: Array, include: NDArray[np.bool_]) ->
     return Q
 
 
+@functools.lru_cache(maxsize=4096)
 def gm_window_variance(phi: float, n_short: int, n_base: int) -> float:
     """Var(mean of the next ``n_short`` samples - mean of the ``n_base`` before) / σ² for an
-    AR(1) of coefficient φ and unit stationary variance (exact, discrete)."""
+    AR(1) of coefficient φ and unit stationary variance (exact, discrete). Kept per argument
+    set for the process: the growing baseline asks for each of its lengths in every run."""
 
     def v(n: int) -> float:  # Σ_ij φ^|i-j| / n²
         m = np.arange(1, n)
@@ -271,10 +274,10 @@ class ParityFdi:
             self._referral_cache[key] = coef * B @ P_w @ B.T
         return self._referral_cache[key]
 
-    def _push(self) -> None:
-        """The completed chunk sum ``_part`` joins the short window / baseline running sums."""
+    def _pushed(self) -> None:
+        """The completed chunk sum joined the short window / baseline running sums (kernel
+        ``accumulate_push``): count it, and the baseline's chunks."""
         j = self._chunks
-        fdi_kernels.push_chunk(self._ring, self._short, self._base, self._part, j, self.n_short)
         self._nb += int(j >= self.n_short) - int(j >= self._ring.shape[0])
         self._chunks += 1
 
@@ -383,11 +386,13 @@ class ParityFdi:
         stat = np.full(self.n_runs, np.nan)
         i, T = 0, dth.shape[2]
         while i < T:  # complete the chunks, each sum sample by sample (any block split agrees)
-            i, self._n_part = fdi_kernels.accumulate(dth, dv, self._part, i, self._n_part, self.n_c)
-            if self._n_part < self.n_c:
+            sums = (self._ring, self._short, self._base, self._chunks, self.n_short)
+            i, self._n_part, pushed = fdi_kernels.accumulate_push(
+                dth, dv, self._part, i, self._n_part, self.n_c, *sums
+            )
+            if not pushed:
                 break
-            self._push()
-            self._n_part = 0
+            self._pushed()
             if self._chunks >= self.n_short and self._nb >= self.n_short:
                 ratio = self._test(float(t[i - 1]))
                 alarm |= ratio > 1.0

@@ -115,14 +115,19 @@ def test_alert_limits_at_the_estimate_are_those_of_the_deviations(point):
 
 
 @pytest.mark.parametrize("run_epochs", [1, 14, 10**6])
-def test_the_epoch_records_are_those_of_any_chunk_length(short, monkeypatch, run_epochs):
+def test_the_epoch_records_and_imu_samples_are_those_of_any_chunk_length(
+    short, monkeypatch, run_epochs
+):
     # the outputs formed per chunk of epochs (cosim.epochs) are those formed epoch by epoch (a
-    # chunk of one, what a telemetry hook sees), for chunks that split the GBAS epochs anywhere
+    # chunk of one, what a telemetry hook sees), for chunks that split the GBAS epochs anywhere;
+    # the IMU samples drawn ahead over as many epochs, as those drawn epoch by epoch
     import cosim.epochs
+    import cosim.sim
 
     sc, truth = short
     sc = sc.with_updates({"integrity": {"protected_point": "antenna"}})
     whole, _ = simulate(sc, truth, np.arange(2))
     monkeypatch.setattr(cosim.epochs, "CHUNK_RUN_EPOCHS", run_epochs)
+    monkeypatch.setattr(cosim.sim._ImuAhead, "RUN_EPOCHS", run_epochs)
     assert cosim.epochs.chunk_epochs(2, 41) == min(41, max(1, run_epochs // 2))
     _equal(simulate(sc, truth, np.arange(2))[0], whole)

@@ -140,3 +140,27 @@ def test_propagate_kernels_are_the_numpy_glue_they_replace():
     assert np.array_equal(f_lp[0], f_lp[1])
     for k, now in zip(kept, (g_lat, g_h, g_v, g_q), strict=True):  # the next interval's start
         assert np.array_equal(k, now)
+
+
+def test_fdi_accumulate_push_is_accumulate_then_push_chunk():
+    from cosim.nav._kernels import fdi as k
+
+    rng = np.random.default_rng(5)
+    R, K, T, n_c, n_short, n_ring = 2, 3, 25, 10, 2, 4
+    dth, dv = rng.standard_normal((R, K, T, 3)), rng.standard_normal((R, K, T, 3))
+    sums = [np.zeros((n_ring, R, 2, 3 * K)), np.zeros((R, 2, 3 * K)), np.zeros((R, 2, 3 * K))]
+    want, got = [a.copy() for a in sums], [a.copy() for a in sums]
+    part_w, part_g = np.zeros((R, 2, 3 * K)), np.zeros((R, 2, 3 * K))
+    i_w = i_g = n_w = n_g = j = 0
+    for _ in range(8):  # several chunks through the window, the ring wrapping around
+        i_w, n_w = k.accumulate(dth, dv, part_w, i_w % T, n_w, n_c)
+        pushed = n_w == n_c
+        if pushed:
+            k.push_chunk(*want, part_w, j, n_short)
+            n_w = 0
+        i_g, n_g, p = k.accumulate_push(dth, dv, part_g, i_g % T, n_g, n_c, *got, j, n_short)
+        assert (i_g, n_g, p) == (i_w, n_w, pushed)
+        j += int(pushed)
+        for w, g in zip([*want, part_w], [*got, part_g], strict=True):
+            assert np.array_equal(w, g)
+    assert j >= n_ring

@@ -1,8 +1,8 @@
 """The parity-space FDI kernels of ``cosim.nav.fdi``, batched over runs.
 
 ``projectors`` forms ``Q = W − W H (HᵀWH)⁻¹ HᵀW`` per weight pattern (``fdi.parity_projector``);
-``accumulate`` and ``push_chunk`` keep the chunk sums and the short window / baseline running
-sums sample by sample, so any block split gives the same test; ``parity_test`` is the GLT
+``accumulate`` and ``push_chunk`` (in one call: ``accumulate_push``) keep the chunk sums and the
+short window / baseline running sums sample by sample, so any block split gives the same test; ``parity_test`` is the GLT
 detection ``D = dᵀ Q d`` against its χ² threshold; ``signal_variance`` the scale-factor and
 misalignment variance of the signal change. Each run is computed alone (batch invariance).
 """
@@ -87,6 +87,17 @@ def push_chunk(ring, short, base, chunk, j, n_short):  # noqa: ANN001, ANN202
         slot[i] = chunk1[i]
         short1[i] += chunk1[i]
         chunk1[i] = 0.0
+
+
+@numba.njit(cache=True)
+def accumulate_push(dtheta, dv, part, t0, n_part, n_c, ring, short, base, j, n_short):  # noqa: ANN001, ANN202
+    """:func:`accumulate`, then :func:`push_chunk` (as chunk ``j``) once the chunk sum holds
+    ``n_c`` samples; returns (next t, samples in the chunk sum, whether it was pushed)."""
+    t1, n = accumulate(dtheta, dv, part, t0, n_part, n_c)
+    if n < n_c:
+        return t1, n, False
+    push_chunk(ring, short, base, part, j, n_short)
+    return t1, 0, True
 
 
 @numba.njit(cache=True)
