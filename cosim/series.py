@@ -211,18 +211,21 @@ class Recorder:
         self.val, self.lal = np.empty((n_runs, E)), np.empty((n_runs, E))
         self.accepted = np.zeros((n_runs, E), bool)
         self.excluded = np.full((n_runs, E), -1, np.int64)
-        self.fdi_alarm_s = np.full(n_runs, np.nan)
+        self.fdi_alarm = np.zeros((n_runs, E), bool)
         self.fix_excluded = np.zeros((n_runs, E), bool)
         self.fix_ratio, self.window_ratio = (
             np.full((n_runs, E), np.nan),
             np.full((n_runs, E), np.nan),
         )
 
-    def put_fdi(self, e: int, fdi: FdiState, t_s: float) -> None:
-        """The IMU the FDI isolated by epoch ``e`` and the first alarm times (at ``t_s``)."""
-        self.excluded[:, e] = fdi.isolated_imu
-        new = np.isnan(self.fdi_alarm_s) & fdi.alarm
-        self.fdi_alarm_s[new] = t_s
+    def put_fdi(self, e: int, fdi: FdiState) -> None:
+        """The IMU the FDI isolated by epoch ``e`` and whether it alarmed in the epoch's block."""
+        self.excluded[:, e], self.fdi_alarm[:, e] = fdi.isolated_imu, fdi.alarm
+
+    def fdi_alarm_s(self, t_s: Array) -> Array:
+        """(R,) the time of each run's first FDI alarm (``t_s (E,)`` the epochs'), NaN: none."""
+        first = np.argmax(self.fdi_alarm, axis=1)
+        return np.where(self.fdi_alarm.any(axis=1), t_s[first], np.nan)
 
     def put_epochs(
         self,
@@ -314,7 +317,7 @@ def form_series(
         vpl_alert=rec.vpl_alert,
         lpl_alert=rec.lpl_alert,
         excluded_imu=rec.excluded,
-        fdi_alarm_s=rec.fdi_alarm_s,
+        fdi_alarm_s=rec.fdi_alarm_s(clock.epoch_t_s),
         tse_vert_m=np.broadcast_to(dev_true.vert_dev_m, rec.lat.shape).copy(),
         tse_xtrack_m=np.broadcast_to(dev_true.xtrack_dev_m, rec.lat.shape).copy(),
         est_dev_vert_m=dev_est.vert_dev_m,

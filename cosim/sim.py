@@ -85,38 +85,38 @@ class Stages:
         return np.sqrt(np.diagonal(self.cov_ned_m2, axis1=1, axis2=2))
 
 
+def sample_block(stages: Stages, block: TruthBlock) -> ImuSamples:
+    """The IMU array's samples of a block of truth (each IMU at its installed place)."""
+    increments = stages.installed.imu_increments(block)
+    return stages.imu.sample(block.dtheta_b_rad, increments, block.t_s)
+
+
 def sense_and_propagate(
     stages: Stages,
-    block: TruthBlock,
+    samples: ImuSamples,
+    cg_structural_m: Array,
     sc: Scenario,
     heading: Array | None = None,
-    sampled: ImuSamples | None = None,
-) -> ImuSamples:
-    """One block of truth through the inertial chain: the IMU array samples it (each IMU at its
-    installed place; or ``sampled``, the block's samples drawn ahead), the velocity increments are referred to the CG (IMUs away from it), the
-    FDI tests the referred outputs (an exclusion switches the navigator to the fused model of the
-    IMUs left), fusion combines the trusted IMUs and the navigator propagates (with the heading
-    aid's measurements of the block, if any). Returns the IMU samples as sampled."""
+) -> None:
+    """One block of IMU samples (:func:`sample_block`) through the inertial chain: the velocity
+    increments are referred to the CG (IMUs away from it; ``cg_structural_m`` (3,) the CG at the
+    block's last sample), the FDI tests the referred outputs (an exclusion switches the
+    navigator to the fused model of the IMUs left), fusion combines the trusted IMUs and the
+    navigator propagates (with the heading aid's measurements of the block, if any)."""
     imu, method = stages.imu, sc.fusion.method
-    samples = (
-        imu.sample(block.dtheta_b_rad, stages.installed.imu_increments(block), block.t_s)
-        if sampled is None
-        else sampled
-    )
     dth = fuse_sensor(samples.dtheta_s_rad, imu.C_sb, stages.include, method=method)
     referred = samples
-    r_b = stages.installed.imu_lever_arms_b_m(block.cg_structural_m[-1])
+    r_b = stages.installed.imu_lever_arms_b_m(cg_structural_m)
     if stages.referral is not None and r_b is not None:
         referred = replace(samples, dv_s_mps=stages.referral.refer(dth, samples.dv_s_mps, r_b))
     if stages.fdi is not None:
-        fdi = stages.fdi_state = stages.fdi.step(referred, block.t_s)
+        fdi = stages.fdi_state = stages.fdi.step(referred, samples.t_s)
         if not np.array_equal(fdi.include, stages.include):  # an IMU excluded: K-1 noise
             stages.nav.set_imu_model(fused_error_model(imu.model, imu.C_sb, fdi.include))
             stages.include = fdi.include
             dth = fuse_sensor(samples.dtheta_s_rad, imu.C_sb, stages.include, method=method)
     dv = fuse_sensor(referred.dv_s_mps, imu.C_sb, stages.include, method=method)
     stages.nav.propagate(dth, dv, imu.dt_s, heading)
-    return samples
 
 
 def _make_stages(sc: Scenario, truth: TruthBlock, runs: NDArray[np.int64]) -> Stages:
@@ -290,18 +290,25 @@ def simulate(
     imu_ahead = None if flight is not None else _ImuAhead(truth, epochs, runs.size)
     bar = _progress(progress, sc.scenario.duration_s)
     samples = None
-    blk = source.first
+    cg = source.first.cg_structural_m[0]  # the CG at the epoch (the fuel burns)
     available = g.available.tolist()
     no_fix = np.zeros(runs.size, dtype=bool)  # read, never written
-    for e, k1 in enumerate(epochs):
+    for e, k1 in enumerate(epochs.tolist()):
         t = float(epoch_t[e])
         if e > 0:
-            blk = source.block(int(epochs[e - 1]) + 1, int(k1) + 1)
-            hdg = None if heading_aid is None else heading_aid.block(blk, int(epochs[e - 1]) + 1)
-            ahead = None if imu_ahead is None else imu_ahead.take(stages, e)
-            samples = sense_and_propagate(stages, blk, sc, hdg, ahead)
+            k0, hdg = int(epochs[e - 1]) + 1, None
+            if imu_ahead is None or heading_aid is not None:  # a block of truth (or flown now)
+                blk = source.block(k0, k1 + 1)
+                samples = (
+                    sample_block(stages, blk) if imu_ahead is None else imu_ahead.take(stages, e)
+                )
+                hdg = None if heading_aid is None else heading_aid.block(blk, k0)
+                cg = blk.cg_structural_m[-1]
+            else:  # open loop: the samples drawn ahead, and the CG
+                samples, cg = imu_ahead.take(stages, e), truth.cg_structural_m[k1]
+            sense_and_propagate(stages, samples, cg, sc, hdg)
             if stages.fdi_state is not None:
-                rec.put_fdi(e, stages.fdi_state, t)
+                rec.put_fdi(e, stages.fdi_state)
         j = e // clock.gbas_every  # the latest GBAS epoch
         fix_now = e % clock.gbas_every == 0 and available[j]
         accepted = no_fix
@@ -309,7 +316,6 @@ def simulate(
             use = np.ones(runs.size, dtype=bool)
             lat, lon, h = source.fix(fixes, j)
             # the weight-and-balance CG at the fix (the CG moves as fuel burns)
-            cg = blk.cg_structural_m[0 if e == 0 else -1]
             stages.nav.set_antenna_lever_arm(stages.installed.antenna_b_m(cg))
             if stages.fix_monitor is not None:
                 use = _monitor_fixes(stages, rec, e, t, (lat, lon, h, g.cov_ned_m2[j]))
@@ -418,9 +424,7 @@ class _ImuAhead:
         if k1 > self._k1 or self._samples is None:
             last = min(e + self._m, self._epochs.size) - 1
             self._k0, self._k1 = k0, int(self._epochs[last]) + 1
-            blk = self._truth.slice(self._k0, self._k1)
-            increments = stages.installed.imu_increments(blk)
-            self._samples = stages.imu.sample(blk.dtheta_b_rad, increments, blk.t_s)
+            self._samples = sample_block(stages, self._truth.slice(self._k0, self._k1))
         s, a, b = self._samples, k0 - self._k0, k1 - self._k0
         c = np.ascontiguousarray  # each epoch's samples as the sampler returns them (C order)
         return ImuSamples(

@@ -131,3 +131,15 @@ def test_the_epoch_records_and_imu_samples_are_those_of_any_chunk_length(
     monkeypatch.setattr(cosim.sim._ImuAhead, "RUN_EPOCHS", run_epochs)
     assert cosim.epochs.chunk_epochs(2, 41) == min(41, max(1, run_epochs // 2))
     _equal(simulate(sc, truth, np.arange(2))[0], whole)
+
+
+def test_the_first_fdi_alarm_is_the_first_epoch_that_alarmed():
+    from types import SimpleNamespace
+
+    from cosim.series import Recorder
+
+    rec = Recorder(3, 5)
+    for e, alarm in enumerate([[0, 0, 0], [0, 1, 0], [1, 1, 0], [0, 0, 0], [1, 0, 0]]):
+        rec.put_fdi(e, SimpleNamespace(isolated_imu=np.full(3, -1), alarm=np.array(alarm, bool)))
+    t = 0.1 * np.arange(5)
+    np.testing.assert_array_equal(rec.fdi_alarm_s(t), [t[2], t[1], np.nan])
