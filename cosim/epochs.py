@@ -2,7 +2,7 @@
 what is formed from it alone is formed for a whole chunk of epochs at once.
 
 At each output epoch the loop keeps the IMU point's estimate, the attitude, the navigation
-covariance, the antenna lever arm and whether a fix was applied (:meth:`EpochChunk.take`, a few
+covariance, the antenna lever arm and the fix row's and whether a fix was applied (:meth:`EpochChunk.take`, a few
 copies). :meth:`EpochChunk.flush` then forms, for every epoch of the chunk in one go, the CG
 estimate and its MSE, the antenna covariance (:mod:`cosim.nav.estimate`), the alert limits at
 the estimate (``cosim.sim.AlertLimits``) and the integrity monitor's epochs in turn
@@ -47,7 +47,7 @@ class EpochChunk:
         self.lat, self.lon, self.h = (np.empty((size, n_runs)) for _ in range(3))
         self.v, self.q = np.empty((size, n_runs, 3)), np.empty((size, n_runs, 4))
         self.P = np.empty((size, n_runs, N_NAV_STATES, N_NAV_STATES))
-        self.lever_b_m = np.empty((size, 3))
+        self.lever_b_m, self.lever_jac = np.empty((size, 3)), np.empty((size, n_runs, 3))
         self.accepted = np.empty((size, n_runs), bool)
 
     def take(self, e: int, t_s: float, j: int, nav: Navigator, accepted: NDArray[np.bool_]) -> bool:
@@ -61,7 +61,7 @@ class EpochChunk:
         self.lat[k], self.lon[k], self.h[k] = st.lat_rad, st.lon_rad, st.h_m
         self.v[k], self.q[k] = st.v_n_mps, st.q_nb
         self.P[k] = nav.P
-        self.lever_b_m[k] = lever_b
+        self.lever_b_m[k], self.lever_jac[k] = lever_b, nav.jacobian_lever_arm_n_m
         self.accepted[k] = accepted
         self.n = k + 1
         return self.n == self.size
@@ -70,7 +70,7 @@ class EpochChunk:
         """Form and record the chunk's epochs; returns the monitor's output at the last one
         (and leaves its CG position MSE in ``stages.cov_ned_m2``)."""
         n, e0 = self.n, self.e0
-        P, j = self.P[:n], self.gbas_j[:n]
+        P, j, l_j = self.P[:n], self.gbas_j[:n], self.lever_jac[:n]
         l_n = estimate.lever_arm_n_m(self.q[:n], self.lever_b_m[:n, None, :])
         var_psi = P[:, :, 8, 8]
         lat, lon, h, l_bar = estimate.cg_position(
@@ -84,13 +84,14 @@ class EpochChunk:
             np.stack([g.sigma_vert_m[j], g.sigma_lat_m[j]], axis=-1)[:, None, :],
             P,
             l_n,
+            l_j,
             np.stack([val, lal], axis=-1),
         )
-        cov = estimate.position_mse_ned_m2(P, l_n)
+        cov = estimate.position_mse_ned_m2(P, l_n, l_j)
         rec.put_epochs(
             slice(e0, e0 + n),
             (lat, lon, h, self.v[:n], self.q[:n]),
-            (cov, np.sqrt(var_psi), estimate.antenna_covariance_ned_m2(P, l_n)),
+            (cov, np.sqrt(var_psi), estimate.antenna_covariance_ned_m2(P, l_j)),
             (pl, alert, stages.monitor.method),
             (val, lal),
         )

@@ -53,7 +53,9 @@ def stored_nav(df: pd.DataFrame) -> pd.DataFrame:
         elif name == "excluded_imu":
             x = x.astype(np.int8)
         elif x.dtype == np.float64 and name not in EXACT:
-            x = on_grid(x, REAL_STEP).astype(np.float32)
+            # onto the grid below 16 only: above, float32's own rounding is the one step (the
+            # grid first, then float32, erred by up to 1.5 half-ulps, e.g. 1.57e-5 deg at 260°)
+            x = np.where(np.abs(x) < 16.0, on_grid(x, REAL_STEP), x).astype(np.float32)
         out[name] = x
     return pd.DataFrame(out)
 

@@ -26,9 +26,18 @@ covariance, decoupled from the INS errors and discretized exactly (``τ_f = 0``:
 classic 15-state filter); a small white part (``FIX_WHITE_FRACTION``) keeps the update regular.
 
 ``F_vψ`` is evaluated at :func:`jacobian_specific_force` (low-passed, with its horizontal part
-shrunk where it is indistinguishable from its own error) and the covariance is re-referenced to
-the rotated lever arm after each correction (:func:`antenna_reset`): both keep the heading of a
-straight flight unobservable, as it is, instead of manufacturing heading information.
+shrunk where it is indistinguishable from its own error) and the fix's row at the smoothed lever
+arm ``l_j``: both keep the heading of a straight flight unobservable, as it is.
+
+The lever arm of the Jacobian: the fixes measure the antenna, error ``δp + ψ × l``. At the
+estimate ``l̂ = Ĉ l_b`` the row moves with every heading correction and with the heading error's
+own random walk: it is correlated with the error it measures, and with fixes whose increments
+are centimetres (:data:`FIX_WHITE_FRACTION`) the filter reads that as heading information (the
+EKF inconsistency of moving linearisation points: Huang, Mourikis & Roumeliotis, IJRR 2010). The
+row is taken at ``l_j``, the estimate low-passed (:data:`LEVER_JACOBIAN_TAU_S`) in the frame of the
+low-passed ground track (:data:`TRACK_TAU_S`): it turns with the aircraft, not with the filter's
+corrections; the feedback moves the antenna estimate by exactly the ``δp + ψ × l_j`` the update
+computed (``_kernels.navigator.feedback``). Measured in docs/integrity.md, "Consistency".
 
 The attitude error ψ is defined by ``Ĉ_nb = (I + [ψ×]) C_nb``; ``δb = b̂ − b`` is the error of
 the bias estimate the navigator subtracts from the raw increments, so the corrected specific force
@@ -38,8 +47,8 @@ processes with the IMU's correlation times τ (paper eq. (2)).
 Kernels (``cosim.nav._kernels.ekf``, tested equal to these functions): the navigator's covariance
 epoch ``propagate_covariance_kernel`` is :func:`error_dynamics` + :func:`discretize` +
 :func:`fix_error_discrete` + :func:`predict` with ``F_vψ`` at :func:`jacobian_specific_force`;
-its position update ``correct_position_kernel`` is :func:`correct` with ``H = [I₃, 0, −[l_n×], 0,
-0, I₃]`` and the χ² gate of :func:`chi2_gate`; ``antenna_reset_run`` is :func:`antenna_reset`.
+its position update ``correct_position_kernel`` is :func:`correct` with ``H = [I₃, 0, −[l_j×], 0,
+0, I₃]`` and the χ² gate of :func:`chi2_gate`.
 
 References: Groves 2nd ed. (2013) ch. 3 (Kalman filter, Joseph form eq. 3.58), ch. 14.2 (INS
 error model); D. Gebre-Egziabher, ``gnss_ins`` toolbox (``gnss_ins_EKF_loose_integration.m``);
@@ -80,6 +89,13 @@ Array = NDArray[np.float64]
 # which the airborne fix monitor's false-alarm probability needs. The navigation errors and
 # their σ do not change (RMS err/σ N, E, D 1.13, 0.98, 0.98 either way, 100 runs).
 FIX_WHITE_FRACTION = 1e-4
+
+# The fix Jacobian's lever arm (module docstring): 20 s is 40 fixes, the row all but independent
+# of the last corrections (2 s: heading σ 3x optimistic; 50 s as 20 s); the 5 s track follows a
+# rate-one turn (3°/s) within 15°, and is held below MIN_TRACK_SPEED_MPS.
+LEVER_JACOBIAN_TAU_S = 20.0
+TRACK_TAU_S = 5.0
+MIN_TRACK_SPEED_MPS = 5.0
 
 
 def error_dynamics(
@@ -273,33 +289,36 @@ def lever_arm_mean(lever_n_m: ArrayLike, var_psi_rad2: ArrayLike) -> Array:
     return out
 
 
-def position_mse_cg(P: ArrayLike, lever_n_m: ArrayLike) -> Array:
+def position_mse_cg(P: ArrayLike, lever_n_m: ArrayLike, lever_jac_n_m: ArrayLike) -> Array:
     """``(R, 3, 3)`` covariance of the CG position error about the navigator's CG estimate, NED m².
 
-    The fixes pin the antenna, whose error is ``y = δp + ψ_D m`` in the filter's linear model (the
-    heading part; ``l_n`` the estimated lever arm ``l̂``, ``m = e_D × l_h``). The CG estimate is
-    the antenna's minus the lever arm's conditional mean ``l̄`` (:func:`lever_arm_mean`), so its
-    error is ``y`` minus the statistically linearised lever-arm error ``c̄ ψ_D m`` minus the
-    residual of :func:`heading_lever_moments`, uncorrelated with ``y``::
+    The fixes pin the antenna, whose error is ``y = δp + ψ_D m_j`` in the filter's linear model (the
+    heading part; ``m_j = e_D × l_j``, ``l_j`` the lever arm of the Jacobian). The CG estimate is
+    the antenna's minus the lever arm's conditional mean ``l̄`` (:func:`lever_arm_mean`, from the
+    estimate ``l̂``, ``m = e_D × l_h``), so its error is ``y`` minus the statistically linearised
+    lever-arm error ``c̄ ψ_D m`` minus the residual of :func:`heading_lever_moments`, uncorrelated
+    with ``y``::
 
-        E[e eᵀ] = cov(δp + (1 − c̄) ψ_D m) + r_l l_h l_hᵀ + r_m m mᵀ
+        E[e eᵀ] = cov(δp + ψ_D (m_j − c̄ m)) + r_l l_h l_hᵀ + r_m m mᵀ
 
     with zero mean: no small-angle assumption on ψ_D, exact for a Gaussian ``(δp, ψ_D)``. For
-    σ_ψ → 0 it is ``P_pp``. ``P (R, n, n)`` (n ≥ 9), ``lever_n_m (R, 3)``.
+    σ_ψ → 0 it is ``P_pp``. ``P (R, n, n)`` (n ≥ 9), ``lever_n_m, lever_jac_n_m (R, 3)``.
     """
     P = np.asarray(P, dtype=np.float64)
     lh = np.array(lever_n_m, dtype=np.float64)
     lh[:, 2] = 0.0
+    lj = np.asarray(lever_jac_n_m, dtype=np.float64)
     m = np.stack([-lh[:, 1], lh[:, 0], np.zeros_like(lh[:, 0])], -1)  # e_D × l_h
     var = P[:, 8, 8]
     c, r_l, r_m = heading_lever_moments(var)
-    k = (1.0 - c)[:, None]
-    pm = P[:, 0:3, 8][:, :, None] * (k * m)[:, None, :]  # cov(δp, (1 − c̄) ψ_D m)
+    a = np.stack([-lj[:, 1], lj[:, 0], np.zeros_like(lh[:, 0])], -1) - c[:, None] * m
+    pm = P[:, 0:3, 8][:, :, None] * a[:, None, :]  # cov(δp, ψ_D (m_j − c̄ m))
     out: Array = (
         P[:, 0:3, 0:3]
         + pm
         + np.swapaxes(pm, 1, 2)
-        + ((1.0 - c) ** 2 * var + r_m)[:, None, None] * m[:, :, None] * m[:, None, :]
+        + var[:, None, None] * a[:, :, None] * a[:, None, :]
+        + r_m[:, None, None] * m[:, :, None] * m[:, None, :]
         + r_l[:, None, None] * lh[:, :, None] * lh[:, None, :]
     )
     return out
@@ -313,25 +332,6 @@ def heading_row(C_nb: ArrayLike) -> Array:
     return np.stack(
         [-C[..., 2, 0] * C[..., 0, 0] / d, -C[..., 2, 0] * C[..., 1, 0] / d, np.ones_like(d)], -1
     )
-
-
-def antenna_reset(P: ArrayLike, dl_n_m: ArrayLike) -> Array:
-    """Covariance after a closed-loop correction that rotated the lever arm by ``δl = l⁺ − l⁻``.
-
-    The fixes measure the antenna error ``δp + ψ × l_n`` (H = [I₃, 0, −[l_n×], …]); the
-    attitude correction rotates the estimated lever arm ``l_n = Ĉ_nb l_b`` while the true one
-    does not move. The error state is re-referenced so that the antenna error is carried over
-    unchanged: ``δp⁺ − [l⁺×] ψ⁺ = δp − [l⁻×] ψ``, i.e. ``P⁺ = G P Gᵀ`` with ``G = I`` except
-    ``G_pψ = [δl×]``. Without it the filter reads its own heading corrections as rotations of
-    the lever arm and gains heading information it does not have (the EKF inconsistency of
-    linearising at moving estimates: Huang, Mourikis & Roumeliotis, ISER 2008 / IJRR 2010).
-    ``P (R, n, n)``, ``dl_n_m (R, 3)`` NED m; returns the new ``(R, n, n)``.
-    """
-    P0 = np.asarray(P, dtype=np.float64)
-    G = np.broadcast_to(np.eye(P0.shape[-1]), P0.shape).copy()
-    G[:, POS, ATT] = geo.skew(np.asarray(dl_n_m, dtype=np.float64))
-    out: Array = G @ P0 @ np.swapaxes(G, -1, -2)
-    return out
 
 
 def predict(P: ArrayLike, Phi: ArrayLike, Q: ArrayLike) -> Array:

@@ -8,7 +8,8 @@ record is bit-identical to the navigator's property read at its epoch.
 The estimate is the IMU point's ``p̂`` (the strapdown's position), its attitude ``q̂_nb`` and the
 GNSS antenna's lever arm ``l_b`` (body axes); the CG estimate is the antenna estimate minus the
 lever arm's conditional mean under the heading error (:func:`cosim.nav.ekf.lever_arm_mean`), the
-antenna covariance ``H P Hᵀ`` with the fix's measurement row (Groves 2nd ed. ch. 14).
+antenna covariance ``H P Hᵀ`` with the fix's measurement row (Groves 2nd ed. ch. 14) at its lever
+arm ``l_j`` (``cosim.nav.ekf``, "The lever arm of the Jacobian").
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ def cg_position(
 
 def antenna_covariance_ned_m2(P: Array, lever_n_m: Array) -> Array:
     """``(..., 3, 3)`` covariance of the antenna position error ``H P Hᵀ``, NED m², with the fix's
-    row ``H = [I₃, 0, −[l_n×]]`` (linear in the attitude error), ``P (..., n, n)`` (n ≥ 9)."""
+    row ``H = [I₃, 0, −[l×]]`` at ``lever_n_m = l_j``, ``P (..., n, n)`` (n ≥ 9)."""
     H = np.zeros((*lever_n_m.shape[:-1], 3, 9))
     H[..., :, 0:3] = np.eye(3)
     H[..., :, 6:9] = -geo.skew(lever_n_m)
@@ -52,15 +53,16 @@ def antenna_covariance_ned_m2(P: Array, lever_n_m: Array) -> Array:
     return out
 
 
-def position_mse_ned_m2(P: Array, lever_n_m: Array) -> Array:
+def position_mse_ned_m2(P: Array, lever_n_m: Array, lever_jac_n_m: Array) -> Array:
     """``(..., 3, 3)`` mean square error of the CG position estimate, NED m², the heading error at
     its true (not small-angle) effect on the lever arm (:func:`cosim.nav.ekf.position_mse_cg`,
-    its kernel), from ``P (..., n, n)`` (n ≥ 9) and ``Ĉ l_b (..., 3)``."""
+    its kernel), from ``P (..., n, n)`` (n ≥ 9), ``Ĉ l_b`` and the fix row's ``l_j`` ``(..., 3)``."""
     n = P.shape[-1]
     out = np.empty((*lever_n_m.shape[:-1], 3, 3))
     position_mse_cg_kernel(
         np.ascontiguousarray(P).reshape(-1, n, n),
         np.ascontiguousarray(lever_n_m).reshape(-1, 3),
+        np.ascontiguousarray(lever_jac_n_m).reshape(-1, 3),
         out.reshape(-1, 3, 3),
     )
     return out

@@ -346,6 +346,7 @@ class IntegrityMonitor:
         lever_n_m: ArrayLike,
         val_m: ArrayLike,
         lal_m: ArrayLike,
+        lever_jac_n_m: ArrayLike | None = None,
     ) -> IntegrityEpoch:
         """One epoch.
 
@@ -361,10 +362,13 @@ class IntegrityMonitor:
         lever_n_m : (3,) or (R, 3) estimated lever arm ``Ĉ_nb l_b`` from the IMU to the GBAS
             antenna, NED [m].
         val_m, lal_m : scalar or (R,) alert limits at the protected point's estimated position.
+        lever_jac_n_m : (3,) or (R, 3) the lever arm of the fix's measurement row, NED [m]
+            (``Navigator.jacobian_lever_arm_n_m``: the antenna's ``H P Hᵀ``); None: ``lever_n_m``.
         """
         P = np.ascontiguousarray(P, dtype=np.float64)
         r = P.shape[0]
         lever = np.broadcast_to(np.asarray(lever_n_m, np.float64), (r, 3))
+        jac = lever if lever_jac_n_m is None else np.asarray(lever_jac_n_m, np.float64)
         pl, alert, coast_s = self.steps(
             np.array([float(t_s)]),
             _per_run(fix_accepted, r, np.bool_)[None],
@@ -372,6 +376,7 @@ class IntegrityMonitor:
             _pair(gbas_sigma_vert_m, gbas_sigma_lat_m, r)[None],
             P[None],
             lever[None],
+            np.broadcast_to(jac, (r, 3))[None],
             _pair(val_m, lal_m, r)[None],
         )
         return self.epoch(pl[0], alert[0], coast_s[0])
@@ -384,13 +389,14 @@ class IntegrityMonitor:
         gbas_sigma_m: Array,
         P: Array,
         lever_n_m: Array,
+        lever_jac_n_m: Array,
         al_m: Array,
     ) -> tuple[Array, NDArray[np.bool_], Array]:
         """``N`` epochs in turn, each as :meth:`step` (one kernel call).
 
         ``t_s (N,)``; ``fix_accepted (N, R')``; ``gbas_pl_m``, ``gbas_sigma_m`` ``(N, R', 2)``
-        (vertical, lateral) [m]; ``P (N, R, 15, 15)``; ``lever_n_m (N, R, 3)`` [m, NED];
-        ``al_m (N, R', 2)`` (VAL, LAL) [m]; ``R'`` is 1 (the same for every run) or ``R``.
+        (vertical, lateral) [m]; ``P (N, R, 15, 15)``; ``lever_n_m``, ``lever_jac_n_m (N, R, 3)``
+        [m, NED]; ``al_m (N, R', 2)`` (VAL, LAL) [m]; ``R'`` is 1 (the same for every run) or ``R``.
         Returns every method's protection levels ``(N, R, 3, 2)`` [m], the chosen method's
         alerts ``(N, R, 2)`` and the coast times ``(N, R)`` [s] (:meth:`epoch` reads one).
         """
@@ -405,6 +411,7 @@ class IntegrityMonitor:
             c(gbas_sigma_m, np.float64),
             P,
             c(lever_n_m, np.float64),
+            c(lever_jac_n_m, np.float64),
             c(al_m, np.float64),
             self._state,
             self.directions,

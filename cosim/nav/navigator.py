@@ -9,9 +9,9 @@ estimate back into the strapdown and the bias estimates (closed loop), resetting
 
 Heading consistency: on a straight approach the heading is all but unobservable, and an EKF with
 Jacobians at its own moving, noisy estimate gains heading information that does not exist
-(Huang, Mourikis & Roumeliotis 2008): the lever-arm column rotated by its own heading corrections
-(``ekf.antenna_reset`` at each feedback) and ``F_vψ`` at the noisy estimated specific force
-(``ekf.jacobian_specific_force``). ``set_imu_model`` changes the process noise per run (FDI).
+(Huang, Mourikis & Roumeliotis 2008): the fix's row is taken at the smoothed lever arm
+(``_kernels.navigator.jacobian_lever_arm``, ``ekf``'s "The lever arm of the Jacobian") and
+``F_vψ`` at the low-passed estimated specific force (``ekf.jacobian_specific_force``). ``set_imu_model`` changes the process noise per run (FDI).
 The GBAS fix errors, correlated over the 100 s smoothing, are three Gauss–Markov states of the
 filter (``[navigator] fix_error_tau_s``; 0 treats fixes as white). Without fixes the navigator
 coasts on the INS. Its parameters and its initial state (a documented alignment from the truth)
@@ -25,7 +25,7 @@ equations: the strapdown of ``cosim.nav.strapdown`` (``_kernels.strapdown.mechan
 the covariance epoch (``_kernels.ekf.propagate_covariance_kernel``: ``ekf.error_dynamics``,
 ``ekf.discretize``, ``ekf.predict``), the update (``_kernels.navigator.innovation`` and
 ``_kernels.ekf.correct_position_kernel``: ``ekf.correct``) and the feedback
-(``_kernels.navigator.feedback``: ``ekf.antenna_reset``). References: Groves 2nd ed. (2013)
+(``_kernels.navigator.feedback``). References: Groves 2nd ed. (2013)
 ch. 14 (loosely coupled INS/GNSS: closed-loop correction, position measurement with the antenna
 lever arm); the paper, section II.C.
 """
@@ -92,6 +92,8 @@ class Navigator:
         self._e = np.zeros((n_runs, 3))  # fix-error estimate, NED m
         self._C_fix = np.tile(np.eye(3), (n_runs, 1, 1))  # its stationary covariance (GM part)
         self._has_fix = np.zeros(n_runs, dtype=bool)
+        self._l_jac = self.lever_arm_n_m  # the fix row's lever arm (ekf.LEVER_JACOBIAN_TAU_S)
+        self._track, self._jac_t_s = np.full((n_runs, 4), np.nan), -math.inf  # and its track
         self._runs = np.arange(n_runs) if runs is None else np.asarray(runs)
         self._t_s = float(t0_s)
         self._dth_prev, self._dv_prev = np.zeros((n_runs, 3)), np.zeros((n_runs, 3))
@@ -154,6 +156,11 @@ class Navigator:
         return NavState(self._lat, self._lon, self._h, self._v, self._q), self._params.lever_arm_b_m
 
     @property
+    def jacobian_lever_arm_n_m(self) -> Array:
+        """(R, 3) the lever arm of the fix's row ``l_j``, NED m (a view, as :attr:`raw_state`)."""
+        return self._l_jac
+
+    @property
     def P(self) -> Array:
         """(R, 15, 15) navigation error covariance as of the last covariance epoch or update,
         the bias rows those of the whole bias removed (``StateLayout.navigation_covariance``)."""
@@ -178,14 +185,14 @@ class Navigator:
     def position_mse_ned_m2(self) -> Array:
         """(R, 3, 3) mean square error of the CG position of :attr:`state`, the heading error at
         its true (not small-angle) effect on the lever arm (:func:`.ekf.position_mse_cg`)."""
-        return estimate.position_mse_ned_m2(self._P, self.lever_arm_n_m)
+        return estimate.position_mse_ned_m2(self._P, self.lever_arm_n_m, self._l_jac)
 
     @property
     def antenna_covariance_ned_m2(self) -> Array:
         """(R, 3, 3) covariance of the GBAS antenna's position error, NED, m²: ``H P Hᵀ`` with
-        the fix's measurement row ``H = [I₃, 0, −[l_n×]]`` (the lever-arm position measurement of
-        Groves 2nd ed. ch. 14), linear in the attitude error. The fixes measure this point."""
-        return estimate.antenna_covariance_ned_m2(self._P, self.lever_arm_n_m)
+        the fix's measurement row ``H = [I₃, 0, −[l_j×]]`` (the lever-arm position measurement of
+        Groves 2nd ed. ch. 14, at :attr:`jacobian_lever_arm_n_m`). The fixes measure this point."""
+        return estimate.antenna_covariance_ned_m2(self._P, self._l_jac)
 
     @property
     def sigma_heading_rad(self) -> Array:
@@ -354,7 +361,7 @@ class Navigator:
         -------
         UpdateResult
         """
-        valid, cov, nu, l_n = self._innovation(fix_lat_rad, fix_lon_rad, fix_h_m, cov_ned_m2, valid)
+        valid, cov, nu, l_j = self._innovation(fix_lat_rad, fix_lon_rad, fix_h_m, cov_ned_m2, valid)
         n_runs = valid.shape[0]
         Rm = np.ascontiguousarray(cov * ekf.FIX_WHITE_FRACTION)  # the white part of the fix error
         x, nis, accepted = (
@@ -363,10 +370,10 @@ class Navigator:
             np.empty(n_runs, dtype=bool),
         )
         if self.keep_axis_ratios:
-            S = ekf.innovation_covariance(self._P, l_n, Rm)
+            S = ekf.innovation_covariance(self._P, l_j, Rm)
             self._axis_ratios = ekf.axis_test_ratios(nu, S, self._params.gate_probability, valid)
         r, i = ekf_kernels.correct_position_kernel(
-            self._P, nu, l_n, Rm, valid, self._gate, x, nis, accepted
+            self._P, nu, l_j, Rm, valid, self._gate, x, nis, accepted
         )
         if r >= 0:
             raise self._divergence(r, i)
@@ -390,8 +397,8 @@ class Navigator:
         to the fix time, the fix-error states started at a run's first fix), so a following
         :meth:`update` gives what it gives alone. Arguments as :meth:`update`.
         """
-        ok, cov, nu, l_n = self._innovation(fix_lat_rad, fix_lon_rad, fix_h_m, cov_ned_m2, valid)
-        S = ekf.innovation_covariance(self._P, l_n, cov * ekf.FIX_WHITE_FRACTION)
+        ok, cov, nu, l_j = self._innovation(fix_lat_rad, fix_lon_rad, fix_h_m, cov_ned_m2, valid)
+        S = ekf.innovation_covariance(self._P, l_j, cov * ekf.FIX_WHITE_FRACTION)
         nu[~ok], S[~ok] = np.nan, np.nan
         return FixPrediction(nu, S)
 
@@ -432,32 +439,34 @@ class Navigator:
         """Closed-loop correction of the accepted runs (``_kernels.navigator.feedback``)."""
         b = self._bias
         state = (self._lat, self._lon, self._h, self._v, self._q, b.gm_a, b.gm_g, self._e)
-        update_kernels.feedback(x, accepted, *state, self._P, self._params.lever_arm_b_m)
+        update_kernels.feedback(x, accepted, *state, self._params.lever_arm_b_m, self._l_jac)
         b.correct_turn_on(x, accepted)
         self._mark_start()
 
     def _innovation(
         self, lat: ArrayLike, lon: ArrayLike, h: ArrayLike, cov_ned_m2: ArrayLike, valid: ArrayLike
     ) -> tuple[NDArray[np.bool_], Array, Array, Array]:
-        """Bring P to the fix time, start the fix-error states at a run's first fix, and form
-        the innovation ``ν (R, 3)`` and the NED lever arm ``l_n (R, 3)``
-        (``_kernels.navigator.innovation``); returns ``(valid, cov (R, 3, 3), ν, l_n)``."""
+        """Bring P and the fix row's lever arm ``l_j`` to the fix time, start the fix-error states
+        at a run's first fix, form the innovation ``ν (R, 3)`` (``_kernels.navigator``); returns
+        ``(valid, cov (R, 3, 3), ν, l_j (R, 3))``."""
         self._propagate_covariance()
         n_runs = self._lat.shape[0]
         ok = np.ascontiguousarray(np.broadcast_to(np.asarray(valid, dtype=bool), (n_runs,)))
-        fix = [
+        lat_f, lon_f, h_f = (
             np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), (n_runs,)))
             for a in (lat, lon, h)
-        ]
+        )
         cov = np.broadcast_to(np.asarray(cov_ned_m2, dtype=np.float64), (n_runs, 3, 3))
         self._start_fix_errors(ok, cov)
-        nu, l_n = np.empty((n_runs, 3)), np.empty((n_runs, 3))
-        lat_f, lon_f, h_f = fix
+        nu, l_n, l_b = np.empty((n_runs, 3)), np.empty((n_runs, 3)), self._params.lever_arm_b_m
         state = (self._lat, self._lon, self._h, self._q, self._e)
-        update_kernels.innovation(
-            *state, lat_f, lon_f, h_f, ok, self._params.lever_arm_b_m, nu, l_n
-        )
-        return ok, cov, nu, l_n
+        update_kernels.innovation(*state, lat_f, lon_f, h_f, ok, l_b, nu, l_n)
+        if self._t_s != self._jac_t_s:
+            e, dt = ekf, self._t_s - self._jac_t_s
+            update_kernels.jacobian_lever_arm(l_n, self._v, dt, e.LEVER_JACOBIAN_TAU_S, e.TRACK_TAU_S,
+                                              e.MIN_TRACK_SPEED_MPS, self._track, self._l_jac)  # fmt: skip
+            self._jac_t_s = self._t_s
+        return ok, cov, nu, self._l_jac.copy()
 
     def _start_fix_errors(self, valid: NDArray[np.bool_], cov: Array) -> None:
         """The fix-error model follows the latest fix covariance; at a run's first fix its

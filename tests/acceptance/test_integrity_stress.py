@@ -54,8 +54,8 @@ def test_no_misleading_information_in_any_cell(name: str, imu_count: int, headin
     assert s.err_vert_m.shape == (RUNS, 3001)
     score = scoring.score_epochs(s.err_vert_m, s.err_xtrack_m, s.vpl_m, s.lpl_m, s.val_m, s.lal_m)
     assert score.counts.mi_epochs == 0, (name, imu_count, heading_aid, score.counts)
-    # Measured smallest PL/|error| (docs/integrity.md): vertical 2.26 … 2.45 in every cell,
-    # lateral 1.25 (c310, K = 1, no aid) … 2.68. Above 1 means a bound at every usable epoch.
+    # Measured smallest PL/|error| (docs/integrity.md): vertical 2.26 … 2.46 in every cell,
+    # lateral 1.12 (c310, K = 1, no aid) … 2.48. Above 1 means a bound at every usable epoch.
     assert _min_ratio(s.err_vert_m, s.vpl_m, s.val_m) > 1.0
     assert _min_ratio(s.err_xtrack_m, s.lpl_m, s.lal_m) > 1.0
     # the approach was usable: the PLs are within the limits with GBAS (not a vacuous zero)
@@ -63,7 +63,7 @@ def test_no_misleading_information_in_any_cell(name: str, imu_count: int, headin
     sigma_psi_deg = np.degrees(np.max(s.sigma_heading_rad[:, s.t_s >= 100.0]))
     if heading_aid:  # the aid holds the heading σ near 0.6–0.8° (2° at 1 Hz)
         assert sigma_psi_deg < 1.0
-    elif name != "turbulence":  # straight and calm: heading all but unobservable (14–25° max)
+    elif name != "turbulence":  # straight and calm: heading all but unobservable (15–26° max)
         assert sigma_psi_deg > 10.0
     if name == "default" and imu_count == 3 and not heading_aid:
         _check_the_scheduled_outage_is_bridged_monotonically(s)
@@ -94,13 +94,13 @@ def test_the_audits_lateral_mi_is_bounded_through_the_heading_lever_arm_term():
     w = (cg.t_s >= 284.0) & (cg.t_s <= 298.0)
     assert cg.gbas_available[w].all()
     err_cg = np.abs(cg.err_xtrack_m[0, w])
-    # reproduced: the CG is 4.2-4.6 m off track while the antenna, which GBAS fixes, is not
-    # (< 0.2 m): the error is the lever arm (5.6 m) turned by a heading error of 30-40°
-    # (σ_ψ 13.4°, unobservable on the straight approach)
+    # reproduced: the CG is 4.6-4.9 m off track while the antenna, which GBAS fixes, is not
+    # (< 0.2 m): the error is the lever arm (5.6 m) turned by a heading error of 66-73°
+    # (σ_ψ 15.5°, unobservable on the straight approach)
     assert err_cg.min() > 4.2 and np.abs(ant.err_xtrack_m[0, w]).max() < 0.3
     assert np.degrees(cg.sigma_heading_rad[0, w]).min() > 12.0
     # a PL of the antenna alone (GBAS's LPL, 2.1 m) is MI at the CG in every one of these epochs
     assert np.all(err_cg > ant.lpl_m[0, w])
-    # the CG's LPL adds the heading lever-arm bound and holds (measured 8.6-9.1 m ≥ 1.8 |err|)
+    # the CG's LPL adds the heading lever-arm bound and holds (measured 9.2-9.7 m ≥ 1.88 |err|)
     assert np.all(cg.lpl_m[0, w] > 1.5 * err_cg)
     assert np.all(cg.lpl_m[0, w] <= cg.lal_m[0, w])  # and the approach stayed usable

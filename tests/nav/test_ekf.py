@@ -357,30 +357,53 @@ def test_position_update_kernel_equals_correct_with_the_lever_arm_h(n):
     assert np.array_equal(Pk[~want], P[~want]) and not x[~want].any()
 
 
-def test_antenna_reset_keeps_the_antenna_error_covariance_and_the_kernel_agrees():
-    # The re-referencing after a correction that rotates the lever arm from l⁻ to l⁺: the
-    # covariance of the antenna error δp − [l×] ψ (what the fixes measure) is the same before
-    # (with l⁻) and after (with l⁺), the other blocks are untouched, and the numba kernel equals
-    # the readable function.
+def test_feedback_moves_the_antenna_estimate_by_the_correction_the_update_computed():
+    # The update computes the antenna error's correction δp + ψ × l_j with its row at l_j; the
+    # feedback rotates Ĉ by −ψ, which turns the estimated lever arm l̂ = Ĉ l_b, and moves p̂ so
+    # that p̂ + Ĉ l_b moves by exactly −(δp + ψ × l_j) (curvilinear to 1e-9 m over metres). With
+    # l_j = l̂ and l_b = 0 it is the plain p̂ −= δp. A run not accepted is untouched.
+    from cosim.nav._kernels.navigator import feedback
+
     rng = np.random.default_rng(11)
-    R = 6
-    P = _random_spd(rng, R, 18) * 1e-2
-    l_before = rng.normal(0, 4.0, (R, 3))
-    l_after = l_before + np.cross(rng.normal(0, 0.05, (R, 3)), l_before)  # rotated by ~3°
-    P_after = ekf.antenna_reset(P, l_after - l_before)
+    R, lever_b = 4, np.array([5.6, 0.2, -1.1])
+    lat, lon, h = np.radians(52.3 + np.arange(R)), np.full(R, np.radians(10.5)), np.full(R, 1e3)
+    yaw = np.radians(263.0 + 20.0 * np.arange(R))
+    q = geo.euler_to_quat(np.full(R, np.radians(1.0)), np.full(R, np.radians(2.0)), yaw)
+    v, b_a, b_g, e = (np.zeros((R, 3)) for _ in range(4))
+    x = np.zeros((R, 18))
+    x[:, 0:3] = rng.normal(0.0, 1.0, (R, 3))
+    x[:, 6:9] = rng.normal(0.0, np.radians(2.0), (R, 3))
+    l_hat = (geo.quat_to_dcm(q) @ lever_b[:, None])[..., 0]
+    turn = np.radians(10.0)  # l_j: the estimate turned by 10° about the down axis
+    c, s_ = np.cos(turn), np.sin(turn)
+    l_j = l_hat @ np.array([[c, s_, 0.0], [-s_, c, 0.0], [0.0, 0.0, 1.0]])
+    accepted = np.array([True, True, True, False])
+    ant0 = _antenna_ned(lat, lon, h, l_hat, lat, lon, h)
+    args = [lat.copy(), lon.copy(), h.copy(), v, q.copy(), b_a, b_g, e]
+    feedback(x, accepted, *args, lever_b, l_j)
+    l_after = (geo.quat_to_dcm(args[4]) @ lever_b[:, None])[..., 0]
+    ant1 = _antenna_ned(*args[:3], l_after, lat, lon, h)
+    want = -(x[:, 0:3] + np.cross(x[:, 6:9], l_j))
+    np.testing.assert_allclose((ant1 - ant0)[accepted], want[accepted], atol=1e-6)
+    np.testing.assert_array_equal(ant1[~accepted], ant0[~accepted])
+    assert np.abs(l_after - l_hat)[accepted].max() > 0.05  # the attitude did turn the lever arm
 
-    def antenna_cov(P_, l):
-        T = np.zeros((R, 3, 18))
-        T[:, :, 0:3], T[:, :, 6:9] = np.eye(3), -geo.skew(l)
-        return T @ P_ @ np.swapaxes(T, 1, 2)
 
-    np.testing.assert_allclose(antenna_cov(P_after, l_after), antenna_cov(P, l_before), rtol=1e-12)
-    np.testing.assert_array_equal(P_after[:, 3:, 3:], P[:, 3:, 3:])
-    got = P.copy()
-    for r in range(R):
-        d = l_after[r] - l_before[r]
-        ekf_kernels.antenna_reset_run(got[r], d[0], d[1], d[2])
-    np.testing.assert_allclose(got, P_after, rtol=1e-13, atol=1e-16)
+def _antenna_ned(lat, lon, h, l_n, lat_ref, lon_ref, h_ref):
+    """The antenna p̂ + l_n in each run's local NED frame at its reference (metres; the feedback's
+    curvilinear step, to 1e-7 of the metre-sized steps)."""
+    RN, RE = geo.radii_of_curvature(lat_ref)
+    return (
+        np.stack(
+            [
+                (lat - lat_ref) * (RN + h_ref),
+                (lon - lon_ref) * (RE + h_ref) * np.cos(lat_ref),
+                h_ref - h,
+            ],
+            -1,
+        )
+        + l_n
+    )
 
 
 def test_jacobian_specific_force_drops_its_own_error_and_keeps_manoeuvres():
@@ -408,17 +431,22 @@ def test_jacobian_specific_force_drops_its_own_error_and_keeps_manoeuvres():
     np.testing.assert_allclose(got, turn, rtol=2e-4)
 
 
-def test_cg_position_mse_is_the_second_moment_about_the_conditional_mean():
-    # Given the estimate (l̂ and P), draw [δp, ψ_D] from P: the antenna error the fixes see is
-    # y = δp + ψ m (m = e_D × l̂), the true lever arm l = l̂ − (1 − cos ψ) l̂ − sin ψ m, and the CG
-    # estimate is the antenna's minus the lever arm's conditional mean l̄ (lever_arm_mean), so
-    # the CG error is e = y − (l̄ − l). 4·10⁵ draws: an element of the MC mean has an sd ≤ 0.2 %
-    # of √trace and of E[eeᵀ] ≤ 0.3 % of its trace (at σ_ψ = 60°); the tolerances are 1 %. The
-    # analytic l̄ is the MC mean of l; from 15° on, the second moment about l̂ itself (the EKF's
-    # point) is outside the tolerance.
+@pytest.mark.parametrize("jac_turn_deg", [0.0, 12.0])
+def test_cg_position_mse_is_the_second_moment_about_the_conditional_mean(jac_turn_deg):
+    # Given the estimate (l̂, the fix row's l_j and P), draw [δp, ψ_D] from P: the antenna error
+    # the fixes see is y = δp + ψ m_j (m_j = e_D × l_j, the filter's row), the true lever arm
+    # l = l̂ − (1 − cos ψ) l̂ − sin ψ m (m = e_D × l̂), and the CG estimate is the antenna's minus
+    # the lever arm's conditional mean l̄ (lever_arm_mean), so the CG error is e = y − (l̄ − l).
+    # l_j is l̂ or l̂ turned by 12° (the smoothed row lags the estimate by a few degrees).
+    # 4·10⁵ draws: an element of the MC mean has an sd ≤ 0.2 % of √trace and of E[eeᵀ] ≤ 0.3 %
+    # of its trace (at σ_ψ = 60°); the tolerances are 1 %. The analytic l̄ is the MC mean of l;
+    # from 15° on, the second moment about l̂ itself (the EKF's point) is outside the tolerance.
     rng = np.random.default_rng(5)
     lever = np.array([-0.68, -5.56, 0.0])  # 5.6 m ahead of the CG, heading 263° (RWY 26)
     m = np.array([-lever[1], lever[0], 0.0])
+    c, s = np.cos(np.radians(jac_turn_deg)), np.sin(np.radians(jac_turn_deg))
+    l_j = np.array([c * lever[0] - s * lever[1], s * lever[0] + c * lever[1], 0.0])
+    m_j = np.array([-l_j[1], l_j[0], 0.0])
     for sigma_psi in (np.radians(2.0), np.radians(15.0), np.radians(60.0)):
         A = rng.normal(size=(4, 4)) * [0.3, 0.3, 0.3, 0.1]
         C = A @ A.T
@@ -429,22 +457,27 @@ def test_cg_position_mse_is_the_second_moment_about_the_conditional_mean():
         P[0][np.ix_(idx, idx)] = C
         x = rng.multivariate_normal(np.zeros(4), C, size=400_000)
         psi = x[:, 3]
-        y = x[:, :3] + psi[:, None] * m
+        y = x[:, :3] + psi[:, None] * m_j
         l_true = lever - (1 - np.cos(psi))[:, None] * lever - np.sin(psi)[:, None] * m
         l_bar = ekf.lever_arm_mean(lever[None], P[:, 8, 8])[0]
         np.testing.assert_allclose(l_bar, l_true.mean(axis=0), atol=1e-2 * np.linalg.norm(lever))
         e = y - (l_bar - l_true)
         mc = e.T @ e / len(e)
-        got = ekf.position_mse_cg(P, lever[None])[0]
+        got = ekf.position_mse_cg(P, lever[None], l_j[None])[0]
         np.testing.assert_allclose(e.mean(axis=0), 0.0, atol=1e-2 * np.sqrt(np.trace(mc)))
         np.testing.assert_allclose(got, mc, atol=1e-2 * np.trace(mc))
         e_hat = y - (lever - l_true)
         off = np.abs(e_hat.T @ e_hat / len(e) - got).max() / np.trace(mc)
         assert off > 1e-2 or sigma_psi < np.radians(15.0), (np.degrees(sigma_psi), off)
+        if jac_turn_deg:  # the row's lever arm matters: the formula at l_j = l̂ misses it
+            at_hat = ekf.position_mse_cg(P, lever[None], lever[None])[0]
+            assert np.abs(at_hat - mc).max() > 2e-2 * np.trace(mc) or sigma_psi < 0.1
     # σ → 0: the filter's P_pp, and the conditional mean is l̂
     P[0, 8, :] = P[0, :, 8] = 0.0
     P[0, 8, 8] = 1e-14
-    np.testing.assert_allclose(ekf.position_mse_cg(P, lever[None])[0], P[0, :3, :3], atol=1e-12)
+    np.testing.assert_allclose(
+        ekf.position_mse_cg(P, lever[None], lever[None])[0], P[0, :3, :3], atol=1e-12
+    )
     np.testing.assert_allclose(ekf.lever_arm_mean(lever[None], P[:, 8, 8])[0], lever, atol=1e-12)
 
 
@@ -474,7 +507,7 @@ def test_cg_mse_at_a_fixed_true_heading_holds_per_axis_to_order_sigma_squared():
     err = ekf.lever_arm_mean(lhat, P[:, 8, 8]) - lever  # the CG error: l̄ − l (antenna pinned)
     u = lever / np.sqrt(L2)
     w = np.array([-u[1], u[0], 0.0])
-    mse = ekf.position_mse_cg(P, lhat)
+    mse = ekf.position_mse_cg(P, lhat, lhat)
     pred_along, pred_cross = np.einsum("i,rij,j->", u, mse, u), np.einsum("i,rij,j->", w, mse, w)
     true_along, true_cross = np.mean((err @ u) ** 2), np.mean((err @ w) ** 2)
     pred_along, pred_cross = pred_along / psi.size, pred_cross / psi.size

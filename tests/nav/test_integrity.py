@@ -303,6 +303,7 @@ def test_steps_over_epochs_are_the_steps_one_by_one() -> None:
     n, r = 7, 2
     P = np.stack([_P(r, pos_var=0.25 + 0.01 * e) for e in range(n)])
     lever = rng.normal(0.0, 3.0, (n, r, 3))
+    lever_jac = lever + rng.normal(0.0, 0.3, (n, r, 3))
     fix = np.zeros((n, r), bool)
     fix[0], fix[5, 1] = True, True
     g_pl = np.tile([4.0, 6.0], (n, r, 1))
@@ -310,9 +311,11 @@ def test_steps_over_epochs_are_the_steps_one_by_one() -> None:
     al = np.tile([10.0, 40.0], (n, r, 1))
     t = DT * np.arange(n)
     one, many = _monitor("analytic_ekf"), _monitor("analytic_ekf")
-    pl, alert, coast = many.steps(t, fix, g_pl, g_sig, P, lever, al)
+    pl, alert, coast = many.steps(t, fix, g_pl, g_sig, P, lever, lever_jac, al)
     for e in range(n):
-        want = one.step(t[e], fix[e], *g_pl[e].T, *g_sig[e].T, P[e], lever[e], *al[e].T)
+        want = one.step(
+            t[e], fix[e], *g_pl[e].T, *g_sig[e].T, P[e], lever[e], *al[e].T, lever_jac[e]
+        )
         got = many.epoch(pl[e], alert[e], coast[e])
         for f in ("vpl_m", "lpl_m", "vpl_alert", "lpl_alert", "coasting", "coast_s", "levels"):
             assert np.array_equal(getattr(got, f), getattr(want, f)), (e, f)

@@ -81,13 +81,14 @@ def test_position_mse_kernel_is_ekf_position_mse_cg():
     P[:, 8, 8] *= np.logspace(-16, 0, n_runs)  # heading σ from 1e-8 to ~1 rad (both regimes)
     P[0, 8, :] = P[0, :, 8] = 0.0  # and one with no heading variance at all
     lever = rng.normal(0.0, 20.0, (n_runs, 3))
+    lever_jac = lever + rng.normal(0.0, 2.0, (n_runs, 3))
     out = np.empty((n_runs, 3, 3))
-    position_mse_cg_kernel(P, lever, out)
-    want = ekf.position_mse_cg(P, lever)
+    position_mse_cg_kernel(P, lever, lever_jac, out)
+    want = ekf.position_mse_cg(P, lever, lever_jac)
     # the same operations in the same order; numpy's exp may differ from libm's by an ulp
     np.testing.assert_allclose(out, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
     one = np.empty((1, 3, 3))
-    position_mse_cg_kernel(P[7:8], lever[7:8], one)
+    position_mse_cg_kernel(P[7:8], lever[7:8], lever_jac[7:8], one)
     assert np.array_equal(one[0], out[7])  # run by run: the same alone as in the batch
 
 
@@ -164,3 +165,51 @@ def test_fdi_accumulate_push_is_accumulate_then_push_chunk():
         for w, g in zip([*want, part_w], [*got, part_g], strict=True):
             assert np.array_equal(w, g)
     assert j >= n_ring
+
+
+def _turn(v: np.ndarray, angle_rad: float) -> np.ndarray:
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1], v[..., 2]], -1)
+
+
+def test_jacobian_lever_arm_smooths_corrections_and_turns_with_the_track():
+    # The fix row's lever arm l_j (cosim.nav.ekf, "The lever arm of the Jacobian"), fixes at 2 Hz.
+    # (a) It starts at the estimate. (b) Straight flight, the estimate turned by a 2° heading
+    # correction: l_j takes it as a first-order lag, e^{−t/τ} of the step left after t = τ.
+    # (c) A rate-one turn (ω = 3°/s) of the aircraft and its track together: l_j lags the
+    # estimate only by what the track's own lag (ω τ_t = 15° when steady) leaves in the track's
+    # frame, ω τ_t (τ e^{−t/τ} − τ_t e^{−t/τ_t})/(τ − τ_t): below 15° throughout and 1.0° after
+    # 60 s (0.88° measured, the 0.5 s steps), where a plain low-pass would lag by ω τ = 60°.
+    # (d) Below the minimum speed the track is held.
+    from cosim.nav import ekf
+    from cosim.nav._kernels.navigator import jacobian_lever_arm
+
+    taus = (ekf.LEVER_JACOBIAN_TAU_S, ekf.TRACK_TAU_S, ekf.MIN_TRACK_SPEED_MPS)
+    l0 = np.array([[-0.68, -5.56, -1.1]])  # 5.6 m ahead, heading 263°
+    v0 = 70.0 * np.array([[np.cos(np.radians(263.0)), np.sin(np.radians(263.0)), 3.7 / 70.0]])
+    track, l_j = np.full((1, 4), np.nan), np.zeros((1, 3))
+    jacobian_lever_arm(l0, v0, np.inf, *taus, track, l_j)
+    np.testing.assert_array_equal(l_j, l0)  # (a)
+    step = _turn(l0, np.radians(2.0))
+    n = int(round(ekf.LEVER_JACOBIAN_TAU_S / 0.5))
+    for _ in range(n):
+        jacobian_lever_arm(step, v0, 0.5, *taus, track, l_j)
+    left = np.linalg.norm(l_j - step) / np.linalg.norm(l0 - step)
+    assert left == pytest.approx(np.exp(-1.0), rel=1e-9)  # (b)
+    track, l_j = np.full((1, 4), np.nan), np.zeros((1, 3))
+    jacobian_lever_arm(l0, v0, np.inf, *taus, track, l_j)
+    rate = np.radians(3.0)
+    lags = []
+    for k in range(1, 121):
+        a = rate * 0.5 * k
+        jacobian_lever_arm(_turn(l0, a), _turn(v0, a), 0.5, *taus, track, l_j)
+        lags.append(np.degrees(np.arctan2(*_turn(l_j, -a)[0, 1::-1]) - np.arctan2(*l0[0, 1::-1])))
+    lags = np.abs(np.array(lags))
+    assert lags.max() < 15.0 and lags[-1] < 1.0  # (c)
+    chi = np.nan
+    for slow in ([[1.0, 0.5, 0.0]], [[-0.5, 1.0, 0.0]]):  # (d): 1.1 m/s, its direction is noise
+        for _ in range(60):  # 30 s each: the low-passed speed is below the minimum by the second
+            jacobian_lever_arm(l_j.copy(), np.array(slow), 0.5, *taus, track, l_j)
+        if np.isnan(chi):
+            chi = track[0, 3]
+    assert track[0, 3] == chi

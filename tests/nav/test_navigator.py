@@ -330,7 +330,9 @@ def test_measurement_jacobian_with_the_lever_arm_equals_finite_differences(truth
     # update, [I₃, 0, −[l_n×], 0, 0, I₃], to 1e-6 (the curvature terms of ±5 mm / ±1e-4 rad
     # steps are O(ε²) and cancel in central differences). A wrong sign or frame of the lever-arm
     # column (e.g. +[l_n×], or l_b for l_n) is off by up to 2 |l| per rad. Then feeding the
-    # perturbation back returns the truth to 1e-9, so H, the kernel and the feedback share one ψ.
+    # perturbation back with the row at l_n returns the truth to 1e-9 (the position to 1e-7: the
+    # feedback moves the antenna by δp + ψ × l_n, the CG by that minus the rotated lever arm,
+    # O(ε_ψ² |l|) = 6e-8 m), so H, the kernel and the feedback share one ψ.
     k = 4500  # mid-turn
     eps = np.array([5e-3] * 3 + [1e-2] * 3 + [1e-4] * 3 + [1e-3] * 6 + [5e-3] * 3)
     dx = np.concatenate([np.diag(eps), -np.diag(eps)])  # (36, 18): +ε then −ε per state
@@ -368,8 +370,8 @@ def test_measurement_jacobian_with_the_lever_arm_equals_finite_differences(truth
         b_a,
         b_g,
         e,
-        np.zeros((R, 18, 18)),
         lever,
+        l_n,
     )
     back = np.concatenate(
         [
@@ -382,7 +384,8 @@ def test_measurement_jacobian_with_the_lever_arm_equals_finite_differences(truth
         ],
         axis=1,
     )
-    np.testing.assert_allclose(back, 0.0, atol=1e-9)
+    np.testing.assert_allclose(back[:, :3], 0.0, atol=1e-7)
+    np.testing.assert_allclose(back[:, 3:], 0.0, atol=1e-9)
 
 
 @pytest.fixture(scope="module")
@@ -402,9 +405,10 @@ def test_heading_stays_consistent_on_a_straight_flight_with_a_lever_arm(straight
     # of 1/√(2·100) = 7 % per epoch, and the heading errors are correlated over the whole run,
     # so ±21 % is 3σ; [0.7, 1.4] adds the second-order terms of a 15° heading error (~ψ²/2 = 3 %).
     # N/E/D position errors, correlated over ~100 s (3 independent samples a run, ~300 in all),
-    # must be within [0.8, 1.25]. Measured: heading 1.048 over t > 150 s (1.041 at 300 s), σ
-    # 14.8° at 300 s; N/E/D 1.014, 1.039, 1.043. Before the antenna reset and the Jacobian
-    # specific force: heading 2.7 at 300 s with σ 7.5°, north (cross track) 1.34.
+    # must be within [0.8, 1.25]. Measured: heading 1.045 over t > 150 s (1.043 at 300 s), σ
+    # 14.8° at 300 s; N/E/D 0.998, 1.055, 1.041 (the fix row at the smoothed lever arm l_j; at
+    # the estimate with the covariance re-referenced after each correction 1.048, 14.8°). With
+    # neither, nor the Jacobian specific force: heading 2.7 at 300 s with σ 7.5°, north 1.34.
     rec = sup.fly_navigator(straight, np.arange(100), 3, duration_s=300.0)
     late = rec.t_s > 150.0
     yaw = np.sqrt(np.mean((rec.att_err[:, late, 2] / rec.att_sigma[:, late, 2]) ** 2))

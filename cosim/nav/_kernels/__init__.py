@@ -9,7 +9,7 @@ every kernel against its readable numpy counterpart:
 ``strapdown``
     ``mechanize_in_place``: the strapdown of ``cosim.nav.strapdown`` (paper eq. (3)).
 ``ekf``
-    the covariance epoch, the Joseph-form position update and the antenna reset of
+    the covariance epoch and the Joseph-form position and heading updates of
     ``cosim.nav.ekf``, and the Cholesky test of its divergence guard.
 ``navigator``
     the innovation and the closed-loop feedback of ``cosim.nav.navigator``.

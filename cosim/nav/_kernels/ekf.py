@@ -3,7 +3,7 @@
 ``propagate_covariance_kernel`` is ``ekf.error_dynamics`` + ``ekf.discretize`` +
 ``ekf.fix_error_discrete`` + ``ekf.predict`` with ``F_vψ`` at ``ekf.jacobian_specific_force``;
 ``correct_position_kernel`` is ``ekf.correct`` with the lever-arm position measurement (Joseph
-form, χ² gate), ``correct_heading_kernel`` the same with a heading (yaw) measurement; ``antenna_reset_run`` is ``ekf.antenna_reset`` for one run;
+form, χ² gate), ``correct_heading_kernel`` the same with a heading (yaw) measurement;
 ``first_not_positive_definite`` is the Cholesky test of the divergence guard. They are scalar
 loops that skip the structural zeros, because the 18 × 18 products (24 × 24 with turn-on bias
 states) dominate a campaign's cost,
@@ -411,19 +411,3 @@ def first_not_positive_definite(P):  # noqa: ANN001, ANN201
         if j >= 0:
             return r, j
     return -1, -1
-
-
-@numba.njit(cache=True)
-def antenna_reset_run(P, d0, d1, d2):
-    """``cosim.nav.ekf.antenna_reset`` in place for one run, ``δl = (d0, d1, d2)``: rows then columns."""
-    n = P.shape[0]
-    for k in range(n):  # rows p += [δl×] P_ψ
-        a0, a1, a2 = P[6, k], P[7, k], P[8, k]
-        P[0, k] += -d2 * a1 + d1 * a2
-        P[1, k] += d2 * a0 - d0 * a2
-        P[2, k] += -d1 * a0 + d0 * a1
-    for k in range(n):  # columns p += P_ψ [δl×]ᵀ
-        a0, a1, a2 = P[k, 6], P[k, 7], P[k, 8]
-        P[k, 0] += -d2 * a1 + d1 * a2
-        P[k, 1] += d2 * a0 - d0 * a2
-        P[k, 2] += -d1 * a0 + d0 * a1

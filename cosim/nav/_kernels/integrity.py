@@ -154,6 +154,7 @@ def monitor_step(
     g_sig,
     P,
     lever,
+    lever_jac,
     al,
     state,
     dirs,
@@ -177,6 +178,7 @@ def monitor_step(
     ``fix (R',)`` an accepted fix now; ``g_pl, g_sig (R', 2)`` GBAS PL and σ (vertical,
     lateral); ``P (R, 15, 15)``; ``lever (R, 3)`` NED vector from the protected point to the
     antenna (0 when the antenna is protected: then only the coast rotation term applies);
+    ``lever_jac (R, 3)`` the lever arm of the fix's row (the antenna's ``H P Hᵀ``);
     ``al (R', 2)`` VAL, LAL; ``dirs (3, 3)`` rows: vertical DO-253 direction on the NED error,
     the lateral unit vector, the along-track unit vector; R' is 1 (broadcast) or R.
     """
@@ -192,8 +194,9 @@ def monitor_step(
         st = state[i]
         f = fix[min(i, fix.size - 1)]
         l0, l1, l2 = lever[i, 0], lever[i, 1], lever[i, 2]
+        j0, j1, j2 = lever_jac[i, 0], lever_jac[i, 1], lever_jac[i, 2]
         for a in range(AXES):
-            sant[a] = max(antenna_var(P[i], dirs[a, 0], dirs[a, 1], dirs[a, 2], l0, l1, l2), 0.0)
+            sant[a] = max(antenna_var(P[i], dirs[a, 0], dirs[a, 1], dirs[a, 2], j0, j1, j2), 0.0)
         # the lever-arm term: heading error bounded by K σ_ψ, no small-angle assumption
         psi_max = k_ffmd * math.sqrt(max(P[i, 8, 8], 0.0))
         b_now[0], b_now[1] = 0.0, 0.0
@@ -223,7 +226,7 @@ def monitor_step(
                 st[MAX_BIAS + a], st[MAX_B + a] = 0.0, 0.0
                 for m in range(N_METHODS):
                     st[MAX_SIG + 2 * m + a] = st[SIG_FIX + a]
-            _seed_chains(st, P[i], dirs, l0, l1, l2, b1_0_var, lam)
+            _seed_chains(st, P[i], dirs, j0, j1, j2, b1_0_var, lam)
         dt = 0.0 if f else t_s - st[T_FIX]
         seeded = math.isfinite(dt)
         coast[i] = dt
@@ -306,6 +309,7 @@ def monitor_steps(
     g_sig,
     P,
     lever,
+    lever_jac,
     al,
     state,
     dirs,
@@ -324,7 +328,7 @@ def monitor_steps(
 ):  # noqa: ANN001, ANN201
     """:func:`monitor_step` over ``N`` epochs in turn: ``t_s (N,)``, every other per-epoch input
     with a leading epoch axis (``fix (N, R')``, ``g_pl, g_sig, al (N, R', 2)``, ``P (N, R, 15,
-    15)``, ``lever (N, R, 3)``); returns ``pl (N, R, 3, 2)``, ``alert (N, R, 2)``, ``coast (N,
+    15)``, ``lever, lever_jac (N, R, 3)``); returns ``pl (N, R, 3, 2)``, ``alert (N, R, 2)``, ``coast (N,
     R)``, each epoch's output as :func:`monitor_step` returns it."""
     n_epochs, n_runs = P.shape[0], P.shape[1]
     pl = np.empty((n_epochs, n_runs, N_METHODS, AXES))
@@ -338,6 +342,7 @@ def monitor_steps(
             g_sig[k],
             P[k],
             lever[k],
+            lever_jac[k],
             al[k],
             state,
             dirs,

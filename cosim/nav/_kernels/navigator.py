@@ -1,10 +1,13 @@
-"""The measurement-update kernels of ``cosim.nav.navigator``: innovation and closed-loop feedback,
-and the CG position's mean square error its σ is reported from.
+"""The measurement-update kernels of ``cosim.nav.navigator``: innovation, the lever arm of the
+fix's Jacobian, closed-loop feedback, and the CG position's mean square error its σ is reported
+from.
 
-``innovation`` forms the GBAS position innovation of the antenna, ``feedback`` applies the
-accepted corrections to the strapdown and the bias and fix-error estimates (Groves 2nd ed.
-ch. 14.1.1, closed-loop integration) and re-references the covariance to the rotated lever arm
-(``cosim.nav.ekf.antenna_reset``). Each run is computed alone (batch invariance).
+``innovation`` forms the GBAS position innovation of the antenna, ``jacobian_lever_arm`` the
+smoothed lever arm the fix's measurement row is evaluated at (``cosim.nav.ekf``, "The lever arm
+of the Jacobian"), ``feedback`` applies the accepted corrections to the strapdown and the bias
+and fix-error estimates (Groves 2nd ed. ch. 14.1.1, closed-loop integration) so that the antenna
+estimate moves by the correction the update computed. Each run is computed alone (batch
+invariance).
 """
 
 from __future__ import annotations
@@ -13,7 +16,6 @@ import math
 
 import numba
 
-from cosim.nav._kernels.ekf import antenna_reset_run
 from cosim.nav._kernels.scalar import (
     quat_multiply,
     quat_normalize,
@@ -22,10 +24,7 @@ from cosim.nav._kernels.scalar import (
     rotvec_to_quat,
 )
 
-NUMBA_DEPENDS = {
-    "cosim.nav._kernels.scalar": "dc8bea94ca4fe140",
-    "cosim.nav._kernels.ekf": "95b536b792ac8177",
-}
+NUMBA_DEPENDS = {"cosim.nav._kernels.scalar": "dc8bea94ca4fe140"}
 
 
 @numba.njit(cache=True)
@@ -51,22 +50,49 @@ def innovation(lat, lon, h, q, e, fix_lat, fix_lon, fix_h, valid, lever_b, nu, l
 
 
 @numba.njit(cache=True)
-def feedback(x, accepted, lat, lon, h, v, q, b_a, b_g, e, P, lever_b):  # noqa: ANN001, ANN201
+def jacobian_lever_arm(l_n, v, dt_s, tau_lever_s, tau_track_s, min_speed_mps, track, l_j):  # noqa: ANN001, ANN201
+    """Advance the lever arm of the fix's Jacobian ``l_j (R, 3)`` by ``dt_s`` to the estimate
+    ``l_n = Ĉ l_b (R, 3)`` NED m, in place (``cosim.nav.ekf``, "The lever arm of the Jacobian").
+
+    ``track (R, 4)``: the low-passed NED velocity (τ ``tau_track_s``) and its ground-track angle,
+    held below ``min_speed_mps``. ``l_j`` is turned with that track angle and low-passed towards
+    ``l_n`` with τ ``tau_lever_s`` in the track-aligned frame; ``dt_s = inf`` starts both at the
+    estimate. ``v (R, 3)`` the velocity estimate, NED m/s.
+    """
+    a_t = -math.expm1(-dt_s / tau_track_s)
+    a_l = -math.expm1(-dt_s / tau_lever_s)
+    for r in range(l_n.shape[0]):
+        for i in range(3):
+            track[r, i] = v[r, i] if a_t >= 1.0 else track[r, i] + a_t * (v[r, i] - track[r, i])
+        chi0 = track[r, 3]
+        if math.hypot(track[r, 0], track[r, 1]) >= min_speed_mps or not math.isfinite(chi0):
+            track[r, 3] = math.atan2(track[r, 1], track[r, 0])
+        if a_l >= 1.0 or not math.isfinite(chi0):
+            l_j[r, 0], l_j[r, 1], l_j[r, 2] = l_n[r, 0], l_n[r, 1], l_n[r, 2]
+            continue
+        d = track[r, 3] - chi0  # the turn since the last fix: l_j turns with the track
+        c, s = math.cos(d), math.sin(d)
+        j0, j1 = c * l_j[r, 0] - s * l_j[r, 1], s * l_j[r, 0] + c * l_j[r, 1]
+        l_j[r, 0] = j0 + a_l * (l_n[r, 0] - j0)
+        l_j[r, 1] = j1 + a_l * (l_n[r, 1] - j1)
+        l_j[r, 2] += a_l * (l_n[r, 2] - l_j[r, 2])
+
+
+@numba.njit(cache=True)
+def feedback(x, accepted, lat, lon, h, v, q, b_a, b_g, e, lever_b, l_j):  # noqa: ANN001, ANN201
     """Closed-loop correction of the accepted runs with ``x = estimate − truth``, then δx = 0.
 
-    ``p −= δp`` (curvilinear), ``v −= δv``, ``Ĉ ← exp(−[ψ×]) Ĉ`` (``q ← q(−ψ) ⊗ q``),
-    ``b̂ −= δb`` (the Gauss–Markov bias states), ``ê −= δe``; the covariance ``P (R, n, n)`` is
-    re-referenced to the rotated lever arm. ``x (R, n)`` in the state order of
-    ``cosim.nav.ekf`` (n ≥ 18; the turn-on states are fed back by ``error_state.BiasEstimates``).
+    ``v −= δv``, ``Ĉ ← exp(−[ψ×]) Ĉ`` (``q ← q(−ψ) ⊗ q``), ``b̂ −= δb`` (the Gauss–Markov bias
+    states), ``ê −= δe``; the position so that the antenna estimate ``p̂ + Ĉ l_b`` moves by
+    ``−(δp + ψ × l_j)``, the correction of the antenna error the update computed with its
+    measurement row at ``l_j (R, 3)`` (``p̂ −= δp + ψ × l_j + Ĉ⁺ l_b − Ĉ⁻ l_b``, curvilinear).
+    ``x (R, n)`` in the state order of ``cosim.nav.ekf`` (n ≥ 18; the turn-on states are fed
+    back by ``error_state.BiasEstimates``); ``lever_b (3,)`` body m.
     """
     b0, b1, b2 = lever_b[0], lever_b[1], lever_b[2]
     for r in range(lat.shape[0]):
         if not accepted[r]:
             continue
-        RN, RE = radii(math.sin(lat[r]))
-        lat[r] -= x[r, 0] / (RN + h[r])
-        lon[r] -= x[r, 1] / ((RE + h[r]) * math.cos(lat[r]))
-        h[r] += x[r, 2]
         for i in range(3):
             v[r, i] -= x[r, 3 + i]
             b_a[r, i] -= x[r, 9 + i]
@@ -77,31 +103,38 @@ def feedback(x, accepted, lat, lon, h, v, q, b_a, b_g, e, P, lever_b):  # noqa: 
         q0, q1, q2, q3 = quat_multiply(p0, p1, p2, p3, q[r, 0], q[r, 1], q[r, 2], q[r, 3])
         q[r, 0], q[r, 1], q[r, 2], q[r, 3] = quat_normalize(q0, q1, q2, q3)
         m0, m1, m2 = quat_rotate(q[r, 0], q[r, 1], q[r, 2], q[r, 3], b0, b1, b2)
-        antenna_reset_run(P[r], m0 - l0, m1 - l1, m2 - l2)
+        j0, j1, j2 = l_j[r, 0], l_j[r, 1], l_j[r, 2]
+        dn = x[r, 0] + x[r, 7] * j2 - x[r, 8] * j1 + m0 - l0  # δp + ψ × l_j + δl, NED
+        de = x[r, 1] + x[r, 8] * j0 - x[r, 6] * j2 + m1 - l1
+        dd = x[r, 2] + x[r, 6] * j1 - x[r, 7] * j0 + m2 - l2
+        RN, RE = radii(math.sin(lat[r]))
+        lat[r] -= dn / (RN + h[r])
+        lon[r] -= de / ((RE + h[r]) * math.cos(lat[r]))
+        h[r] += dd
 
 
 @numba.njit(cache=True)
-def position_mse_cg_kernel(P, lever, out):  # noqa: ANN001, ANN201
+def position_mse_cg_kernel(P, lever, lever_jac, out):  # noqa: ANN001, ANN201
     """``ekf.position_mse_cg`` into ``out (R, 3, 3)``: the covariance of the CG position error
-    about its conditional mean, from ``P (R, n, n)`` (n ≥ 9) and the estimated lever arm
-    ``lever (R, 3)`` (NED): ``cov(δp + (1 − c̄) ψ_D m) + r_l l_h l_hᵀ + r_m m mᵀ``, run by run
-    (batch invariance)."""
+    about its conditional mean, from ``P (R, n, n)`` (n ≥ 9), the estimated lever arm ``lever``
+    and the Jacobian's ``lever_jac (R, 3)`` (NED): ``cov(δp + ψ_D (m_j − c̄ m)) + r_l l_h l_hᵀ +
+    r_m m mᵀ``, run by run (batch invariance)."""
     for r in range(P.shape[0]):
         var = max(P[r, 8, 8], 0.0)
         c = math.exp(-0.5 * var)  # ekf.heading_lever_moments
         e = math.expm1(-var)
         r_l = 0.5 * e * e
         r_m = max(-0.5 * math.expm1(-2.0 * var) - var * math.exp(-var), 0.0)
-        k = 1.0 - c
-        w = k * k * var + r_m
         lh = (lever[r, 0], lever[r, 1], 0.0)  # l_h and m = e_D × l_h
         m = (-lever[r, 1], lever[r, 0], 0.0)
+        a = (-lever_jac[r, 1] - c * m[0], lever_jac[r, 0] - c * m[1], 0.0)  # m_j − c̄ m
         for i in range(3):
             for j in range(3):
                 out[r, i, j] = (
                     P[r, i, j]
-                    + P[r, i, 8] * (k * m[j])
-                    + P[r, j, 8] * (k * m[i])
-                    + w * m[i] * m[j]
+                    + P[r, i, 8] * a[j]
+                    + P[r, j, 8] * a[i]
+                    + var * a[i] * a[j]
+                    + r_m * m[i] * m[j]
                     + r_l * lh[i] * lh[j]
                 )

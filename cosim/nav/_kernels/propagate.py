@@ -21,7 +21,7 @@ from cosim.nav._kernels.ekf import propagate_covariance_kernel
 from cosim.nav._kernels.strapdown import mechanize_in_place
 
 NUMBA_DEPENDS = {
-    "cosim.nav._kernels.ekf": "95b536b792ac8177",
+    "cosim.nav._kernels.ekf": "ba1bed42a92cea47",
     "cosim.nav._kernels.strapdown": "9ac8357edfb9edf3",
 }
 
