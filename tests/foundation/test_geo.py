@@ -13,8 +13,10 @@ def test_lla_ecef_round_trip_1e9_m(lat_deg, h_m):
     lat, lon = np.radians(lat_deg), np.radians(10.57)
     r = geo.lla_to_ecef(lat, lon, h_m)
     lat2, lon2, h2 = geo.ecef_to_lla(r)
-    # back to ECEF: the round trip closes to 1e-9 m (one ulp of a 6.4e6 m coordinate is 9.3e-10 m)
-    assert np.abs(geo.lla_to_ecef(lat2, lon2, h2) - r).max() <= 1e-9
+    # back to ECEF: the round trip closes to a few ulp of the coordinate (9.3e-10 m at 6.4e6 m):
+    # the forward transform rounds its sines and products too (numpy 2.4: 3 ulp of a 3.9e6 m
+    # x, 1.4e-9 m, at 52.32°, 10 km; the inverse itself is within 1e-9 m in h and latitude)
+    assert np.abs(geo.lla_to_ecef(lat2, lon2, h2) - r).max() <= 4.0 * np.spacing(geo.A_M)
     assert abs(h2 - h_m) <= 1e-9
     assert abs(lat2 - lat) * geo.A_M <= 1e-9
 

@@ -321,7 +321,10 @@ def test_mavproxy_logs_what_replay_sent(tmp_path, tlog, free_udp_port) -> None:
     )
     try:
         _wait_for_line(proc, "Waiting for heartbeat", 60.0)
-        stats = replay_log(tlog, f"udpout:127.0.0.1:{free_udp_port}", speed=30.0, progress=False)
+        # 10x: MAVProxy 1.8.75 writes each packet through (flushlogs 1) and, at 30x, its UDP
+        # socket overflowed in bursts on this machine (27, 56 and 156 of the 1069 packets lost
+        # in three tries); at 10x none in three
+        stats = replay_log(tlog, f"udpout:127.0.0.1:{free_udp_port}", speed=10.0, progress=False)
         _wait_for_line(proc, "GBAS fix restored", 30.0)  # MAVProxy shows our STATUSTEXT
         _wait_for_log(mp_log, stats.packets, 30.0)
     finally:
