@@ -30,7 +30,8 @@ if TYPE_CHECKING:
 
 Array = NDArray[np.float64]
 
-CHUNK_RUN_EPOCHS = 64  # run·epochs a chunk holds: 115 kB of covariances, small beside the records
+CHUNK_RUN_EPOCHS = 4096  # run·epochs a chunk holds: 10.6 MB of 18-state covariances, small beside
+# the records (R = 250: 300 MB); a campaign chunk of 250 runs flushes every 16 epochs, not each
 
 
 def chunk_epochs(n_runs: int, n_epochs: int) -> int:

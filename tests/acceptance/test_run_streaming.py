@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 
 import cosim
+import cosim.epochs
 from cosim import runner
 from cosim.runner import run_scenario
 
@@ -62,8 +63,13 @@ def _peak_mib(sc, runs, per_chunk, out):
         tracemalloc.stop()
 
 
-def test_memory_of_a_run_is_one_chunks_whatever_the_runs(short, tmp_path):
+def test_memory_of_a_run_is_one_chunks_whatever_the_runs(short, tmp_path, monkeypatch):
     sc = short.with_updates({"scenario": {"duration_s": 10.0}, "gbas": {"outages": []}})
+    # the loop's epoch chunk (cosim.epochs, at most CHUNK_RUN_EPOCHS run·epochs: independent of
+    # the runs by construction) is as large as these 10 s tables at the default (1.1 MB for 4
+    # runs); the telemetry run's chunk holds one epoch, the others a whole run, so it would be
+    # charged to `streamed` alone: at 64 run·epochs the peaks see the tables
+    monkeypatch.setattr(cosim.epochs, "CHUNK_RUN_EPOCHS", 64)
     # a first run outside the measurement: the first run of a process allocates once what every
     # later run reuses (caches, compiled kernels' buffers; 9 MiB measured when this test ran first
     # in its worker), which would be charged to `small` alone
