@@ -334,11 +334,23 @@ class ParityFdi:
         y, ratio, top, alarm = fdi_kernels.parity_test(
             Q, which, d, self._thresholds_r, t_s, self.detect_time_s
         )
+        self._exclude(Q, which, y, ratio, alarm)
+        return top
+
+    def _exclude(
+        self, Q: Array, which: NDArray[np.intp], y: Array, ratio: Array, alarm: NDArray[np.bool_]
+    ) -> None:
+        """Isolate and exclude in the runs where a test alarmed (if ``exclude``)."""
         if self.exclude and alarm.any():
             for r in np.flatnonzero(alarm & (self._n_inc >= 2)):
                 self._isolate(int(r), Q[which[r]], y[r], ratio[r])
             self._include_changed()
-        return top
+
+    def _steady(self) -> bool:
+        """The baseline is full and Σ is the same for every test: ``Q`` changes only with an
+        exclusion, so the chunks and their tests can run in one kernel call."""
+        full = self._chunks >= self._ring.shape[0] and self._nb >= self.n_short
+        return full and not self._signal_terms
 
     def _include_changed(self) -> None:
         """Refresh what depends on the include mask (patterns, dof, thresholds)."""
@@ -386,6 +398,17 @@ class ParityFdi:
         stat = np.full(self.n_runs, np.nan)
         i, T = 0, dth.shape[2]
         while i < T:  # complete the chunks, each sum sample by sample (any block split agrees)
+            if self._steady():  # the same chunks and tests in one call, up to an alarm
+                Q, which = self._projectors(self._short)
+                i, self._n_part, n, hit, y, ratio = fdi_kernels.steady_tests(
+                    dth, dv, self._part, i, self._n_part, self.n_c, self._ring, self._short,
+                    self._base, self._chunks, self.n_short, self._nb, self.n_c * self.dt_s, Q,
+                    which, self._thresholds_r, t, self.detect_time_s, alarm, stat,
+                )  # fmt: skip
+                self._chunks += n
+                if hit:
+                    self._exclude(Q, which, y, ratio, (ratio > 1.0).any(axis=1))
+                continue
             sums = (self._ring, self._short, self._base, self._chunks, self.n_short)
             i, self._n_part, pushed = fdi_kernels.accumulate_push(
                 dth, dv, self._part, i, self._n_part, self.n_c, *sums

@@ -296,3 +296,20 @@ def test_fdi_statistic_is_bit_identical_for_any_batch_and_block_split() -> None:
     for i in range(5):
         assert np.array_equal(ratios(np.array([i]), 10)[:, 0], batch[:, i], equal_nan=True)
     assert np.array_equal(ratios(np.arange(5), 5), batch[:, :5], equal_nan=True)
+
+
+def test_steady_kernel_path_equals_the_test_by_test_path(monkeypatch) -> None:
+    # once the baseline is full, ParityFdi.step runs the chunks and tests of a block in one kernel
+    # call (fdi_kernels.steady_tests); the path of one test at a time must give the same states
+    # bit for bit, through alarms, an isolation and the exclusion (a 20σ gyro step in IMU 1 at
+    # 14.2 s, after the 11 s the baseline and window fill), in blocks of 37 samples (not a
+    # multiple of the 10-sample chunks)
+    C, runs = mounting_dcms("aligned", 3), np.arange(4)
+    fault = ImuFault(1, Sensor.GYRO, 2, FaultKind.STEP, 14.2, math.inf, 20 * MODEL.gyro.gm_sigma_u)
+    steady, a = run_fdi(MODEL, C, runs, [fault], 18.5, block=37)
+    monkeypatch.setattr(ParityFdi, "_steady", lambda self: False)
+    stepwise, b = run_fdi(MODEL, C, runs, [fault], 18.5, block=37)
+    assert (steady.isolated_imu == 1).all() and not steady.include[:, 1].any()
+    for x, y in zip(a, b, strict=True):
+        for f in ("alarm", "isolated_imu", "include", "statistic", "detect_time_s"):
+            np.testing.assert_array_equal(getattr(x, f), getattr(y, f))

@@ -4,7 +4,8 @@
 ``accumulate`` and ``push_chunk`` (in one call: ``accumulate_push``) keep the chunk sums and the
 short window / baseline running sums sample by sample, so any block split gives the same test; ``parity_test`` is the GLT
 detection ``D = dᵀ Q d`` against its χ² threshold; ``signal_variance`` the scale-factor and
-misalignment variance of the signal change. Each run is computed alone (batch invariance).
+misalignment variance of the signal change; ``steady_tests`` runs the chunks and tests of a
+block in one call once the baseline is full. Each run is computed alone (batch invariance).
 """
 
 from __future__ import annotations
@@ -164,3 +165,60 @@ def signal_variance(include, C_sb, d_rate, sf2, mis2):  # noqa: ANN001, ANN202
                         total - ds[i] * ds[i]
                     )
     return out
+
+
+@numba.njit(cache=True)
+def steady_tests(
+    dtheta,
+    dv,
+    part,
+    t0,
+    n_part,
+    n_c,
+    ring,
+    short,
+    base,
+    j,
+    n_short,
+    n_base,
+    dur_s,
+    Q,
+    which,
+    thresholds,
+    t_s,
+    detect_time_s,
+    alarm,
+    stat,
+):  # noqa: ANN001, ANN202
+    """:func:`accumulate_push` and the test of each completed chunk over samples ``t0 …`` of a
+    block, once the baseline is full (``n_base`` chunks: ``Q`` no longer changes): ``d`` the
+    short-window mean rate less the baseline's, :func:`parity_test` against ``thresholds``,
+    ``alarm |= top > 1`` and ``stat = fmax(stat, top)`` (R,) in place, as ``ParityFdi.step``.
+    Stops after the first test that alarms in any run (its isolation is Python's).
+
+    Returns (next t, samples in the chunk sum, chunks pushed, whether a test alarmed, and that
+    test's ``y (R, 2, n)`` and ``ratio (R, 2)`` of :func:`parity_test`; without an alarm the
+    last ``d`` and an empty array in their place).
+    """
+    T = dtheta.shape[2]
+    d = np.empty_like(short)
+    i, pushed_n = t0, 0
+    while i < T:
+        i, n_part, pushed = accumulate_push(
+            dtheta, dv, part, i, n_part, n_c, ring, short, base, j + pushed_n, n_short
+        )
+        if not pushed:
+            break
+        pushed_n += 1
+        ws, wb = n_short * dur_s, n_base * dur_s
+        d1, s1, b1 = d.reshape(-1), short.reshape(-1), base.reshape(-1)
+        for m in range(d1.size):
+            d1[m] = s1[m] / ws - b1[m] / wb
+        y, ratio, top, hit = parity_test(Q, which, d, thresholds, t_s[i - 1], detect_time_s)
+        for r in range(top.size):
+            alarm[r] |= top[r] > 1.0
+            if not np.isnan(top[r]) and (np.isnan(stat[r]) or top[r] > stat[r]):
+                stat[r] = top[r]
+        if hit.any():
+            return i, n_part, pushed_n, True, y, ratio
+    return i, n_part, pushed_n, False, d, np.empty((0, 0))
