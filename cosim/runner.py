@@ -9,8 +9,10 @@ written atomically and ``summary.json`` last, so a run killed half-way never loo
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import shutil
+import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -91,6 +93,8 @@ class _TelemetryHook:
         else:
             acc = samples.dv_s_mps[r, :, -1] / self._dt_s
             gyr = samples.dtheta_s_rad[r, :, -1] / self._dt_s
+        # the IMUs' mean rate, NaN as 0 (numpy's mean and nan_to_num, on three numbers)
+        w_b_radps = np.array([_nan_to_num(w) for w in (gyr.sum(axis=0) / len(gyr)).tolist()])
         ep = self._epoch_cls(
             t_s=t,
             lat_rad=float(st.lat_rad[r]),
@@ -103,7 +107,7 @@ class _TelemetryHook:
             roll_rad=roll,
             pitch_rad=pitch,
             yaw_rad=yaw,
-            w_b_radps=np.nan_to_num(gyr.mean(axis=0)),
+            w_b_radps=w_b_radps,
             sigma_ned_m=sigma[r],
             gbas_available=available,
             gbas_lat_rad=float(self._fix[0]),
@@ -130,6 +134,13 @@ class _TelemetryHook:
             fix_test_ratio=self._fix_ratio,
         )
         self._stream.emit(ep)
+
+
+def _nan_to_num(x: float) -> float:
+    """``numpy.nan_to_num`` of one float: NaN as 0, ±inf as ± the largest float."""
+    if math.isfinite(x):
+        return x
+    return 0.0 if math.isnan(x) else math.copysign(sys.float_info.max, x)
 
 
 @dataclass(frozen=True)

@@ -7,8 +7,9 @@ extensions last) with its trailing zero bytes cut, the CRC-16/MCRF4XX of header 
 seeded with the message's CRC_EXTRA, and, when signing, the 13-byte signature (link id, 48-bit
 timestamp, the first 6 bytes of SHA-256(key + packet)). The field layout comes from pymavlink's
 generated class, so the dialect stays the one source; a test compares every packet of an approach
-with pymavlink's, signed and unsigned. Without the message objects the encoder of a default run
-(3001 epochs, 22,214 packets) takes 0.13 s of CPU instead of 0.18 s.
+with pymavlink's, signed and unsigned. Per message type the constant parts are formed once (the
+wire order, the zeros of the extensions left out, the 3-byte id, the CRC_EXTRA byte); a packet
+is then one ``struct`` pack of its payload, one of its header and one CRC.
 """
 
 from __future__ import annotations
@@ -22,8 +23,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 MAGIC_V2 = 0xFD
 IFLAG_SIGNED = mavlink2.MAVLINK_IFLAG_SIGNED
-# magic, length, incompatibility and compatibility flags, seq, system, component, id (16 + 8 bits)
-_HEADER = struct.Struct("<BBBBBBBHB")
+_MAGIC = bytes((MAGIC_V2,))
+_x25crc = mavlink2.x25crc  # CRC-16/MCRF4XX (pymavlink's, C when fastcrc is installed)
 _CRC = struct.Struct("<H")
 _LINK_TIME = struct.Struct("<BQ")  # link id, then the timestamp's low 6 bytes (the first 7 bytes)
 
@@ -42,10 +43,11 @@ class Fields(NamedTuple):
 
 class _Layout:
     """How a class's constructor fields go on the wire: the wire order, number arrays
-    flattened, the extensions left out filled with zeros."""
+    flattened, the extensions left out filled with zeros; its id and CRC_EXTRA as bytes."""
 
     def __init__(self, cls: type[mavlink2.MAVLink_message]) -> None:
         self.msg_id, self.crc_extra, self.struct = cls.id, bytes((cls.crc_extra,)), cls.unpacker
+        self.id_bytes = bytes((cls.id & 0xFF, (cls.id >> 8) & 0xFF, cls.id >> 16))  # 24-bit LE
         names = list(cls.fieldnames)
         length = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))  # wire order
         ctype = dict(zip(names, cls.fieldtypes, strict=True))  # constructor order
@@ -54,9 +56,12 @@ class _Layout:
         self.zeros = tuple(
             b"" if ctype[f] == "char" else (0,) * length[f] if length[f] else 0 for f in names
         )
+        self.n_fields = len(names)
 
     def payload(self, values: tuple[Any, ...]) -> bytes:
-        fields = self.wire((*values, *self.zeros[len(values) :]))
+        if len(values) < self.n_fields:
+            values = (*values, *self.zeros[len(values) :])
+        fields = self.wire(values)
         if self.arrays:  # a number array goes on the wire as its elements
             fields = [x for v in fields for x in (v if isinstance(v, list | tuple) else (v,))]
         return self.struct.pack(*fields)
@@ -75,24 +80,28 @@ def frame(mav: mavlink2.MAVLink, fields: Fields) -> bytes:
     """The packet ``fields.message().pack(mav)`` gives, with ``mav``'s sequence number, ids and
     signing state (a signed packet advances ``mav.signing.timestamp`` by one, as pymavlink does);
     the caller advances ``mav.seq``."""
-    lay = _layout(fields.cls)
+    lay = _LAYOUTS.get(fields.cls) or _layout(fields.cls)
     full = lay.payload(fields.values)
     payload = full.rstrip(b"\x00") or full[:1]  # MAVLink 2 cuts trailing zeros, keeps one byte
     signing = mav.signing
-    header = _HEADER.pack(
-        MAGIC_V2,
-        len(payload),
-        IFLAG_SIGNED if signing.sign_outgoing else 0,
-        0,
-        mav.seq,
-        mav.srcSystem,
-        mav.srcComponent,
-        lay.msg_id & 0xFFFF,
-        lay.msg_id >> 16,
+    signed = signing.sign_outgoing
+    # the header after the magic: length, flags, seq, system, component, 24-bit id
+    body = (
+        bytes(
+            (
+                len(payload),
+                IFLAG_SIGNED if signed else 0,
+                0,
+                mav.seq,
+                mav.srcSystem,
+                mav.srcComponent,
+            )
+        )
+        + lay.id_bytes
+        + payload
     )
-    packet = header + payload
-    packet += _CRC.pack(mavlink2.x25crc(packet[1:] + lay.crc_extra).crc)
-    if signing.sign_outgoing:
+    packet = _MAGIC + body + _CRC.pack(_x25crc(body + lay.crc_extra).crc)
+    if signed:
         packet += _LINK_TIME.pack(signing.link_id, signing.timestamp)[:7]
         packet += hashlib.sha256(signing.secret_key + packet).digest()[:6]
         signing.timestamp += 1

@@ -172,12 +172,14 @@ class RateScheduler:
     def due(self, t_s: float) -> set[str]:
         """Names of the messages due at simulated time ``t_s`` (s); advances their schedule."""
         out = set()
+        t_late_s = t_s + _TIME_EPS_S
+        next_due_s = self.next_due_s
         for name, rate_hz in self.rates_hz.items():
-            if rate_hz <= 0.0 or t_s + _TIME_EPS_S < self.next_due_s.get(name, -math.inf):
+            if rate_hz <= 0.0 or t_late_s < next_due_s.get(name, -math.inf):
                 continue
             out.add(name)
             # next multiple of 1/f strictly after t_s
-            self.next_due_s[name] = (math.floor((t_s + _TIME_EPS_S) * rate_hz) + 1) / rate_hz
+            next_due_s[name] = (math.floor(t_late_s * rate_hz) + 1) / rate_hz
         return out
 
 
@@ -190,7 +192,8 @@ def _int(value: float, scale: float, lo: int, hi: int, missing: int = 0) -> int:
     """``round(value·scale)`` clipped to the field's integer range; ``missing`` for NaN."""
     if not math.isfinite(value):
         return missing
-    return int(min(max(round(value * scale), lo), hi))
+    v = round(value * scale)
+    return lo if v < lo else hi if v > hi else int(v)
 
 
 def _deg_e7(angle_rad: float) -> int:
@@ -227,16 +230,15 @@ def heartbeat(ep: TelemetryEpoch) -> Fields:
     )
 
 
-def system_time(ep: TelemetryEpoch, epoch_utc: datetime) -> Fields:
-    """SYSTEM_TIME: UNIX µs of the simulated instant and ms since scenario start."""
-    return _fields(
-        mavlink2.MAVLink_system_time_message, unix_usec(epoch_utc, ep.t_s), _boot_ms(ep.t_s)
-    )
+def system_time(ep: TelemetryEpoch, usec: int) -> Fields:
+    """SYSTEM_TIME: UNIX µs of the simulated instant (``usec``, :func:`unix_usec`) and ms since
+    scenario start."""
+    return _fields(mavlink2.MAVLink_system_time_message, usec, _boot_ms(ep.t_s))
 
 
 def global_position_int(ep: TelemetryEpoch) -> Fields:
     """GLOBAL_POSITION_INT of the navigator: degE7, mm MSL, mm above LTP, cm/s NED, cdeg."""
-    vn, ve, vd = (float(v) for v in ep.v_n_mps)
+    vn, ve, vd = ep.v_n_mps.tolist()
     hdg_cdeg = _int(math.degrees(ep.yaw_rad) % 360.0, 1e2, 0, 36000, UINT16_UNKNOWN) % 36000
     return _fields(
         mavlink2.MAVLink_global_position_int_message,
@@ -254,15 +256,15 @@ def global_position_int(ep: TelemetryEpoch) -> Fields:
 
 def attitude(ep: TelemetryEpoch) -> Fields:
     """ATTITUDE: Euler angles (rad) and body rates (rad/s)."""
-    p, q, r = (float(w) for w in ep.w_b_radps)
+    p, q, r = ep.w_b_radps.tolist()
     values = (_boot_ms(ep.t_s), ep.roll_rad, ep.pitch_rad, ep.yaw_rad, p, q, r)
     return _fields(mavlink2.MAVLink_attitude_message, *values)
 
 
 def attitude_quaternion(ep: TelemetryEpoch) -> Fields:
     """ATTITUDE_QUATERNION: q_nb (q1 = w) and body rates (rad/s)."""
-    w, x, y, z = (float(c) for c in ep.q_nb)
-    p, q, r = (float(c) for c in ep.w_b_radps)
+    w, x, y, z = ep.q_nb.tolist()
+    p, q, r = ep.w_b_radps.tolist()
     values = (_boot_ms(ep.t_s), w, x, y, z, p, q, r, [0.0, 0.0, 0.0, 0.0])
     return _fields(mavlink2.MAVLink_attitude_quaternion_message, *values)
 
@@ -303,36 +305,26 @@ def gps_raw_int(ep: TelemetryEpoch, fix_unix_usec: int) -> Fields:
     )
 
 
-def highres_imu(ep: TelemetryEpoch, epoch_utc: datetime) -> list[Fields]:
-    """One HIGHRES_IMU per IMU k (``id`` = k): m/s² and rad/s, mag/pressure/temperature unset;
-    none before the IMUs' first reading (NaN)."""
-    usec = unix_usec(epoch_utc, ep.t_s)
-    acc = np.asarray(ep.imu_accel_mps2, dtype=np.float64).reshape(-1, 3)
-    gyro = np.asarray(ep.imu_gyro_radps, dtype=np.float64).reshape(-1, 3)
-    if not (np.isfinite(acc).all() and np.isfinite(gyro).all()):
+def highres_imu(ep: TelemetryEpoch, usec: int) -> list[Fields]:
+    """One HIGHRES_IMU per IMU k (``id`` = k) at UNIX µs ``usec`` (:func:`unix_usec`): m/s² and
+    rad/s, mag/pressure/temperature unset; none before the IMUs' first reading (NaN)."""
+    acc = np.asarray(ep.imu_accel_mps2, dtype=np.float64).reshape(-1, 3).tolist()
+    gyro = np.asarray(ep.imu_gyro_radps, dtype=np.float64).reshape(-1, 3).tolist()
+    if not all(math.isfinite(x) for row in (*acc, *gyro) for x in row):
         return []
+    unset = (0.0,) * 7  # xmag ... temperature
     return [
-        _fields(
+        Fields(
             mavlink2.MAVLink_highres_imu_message,
-            usec,
-            *(float(a) for a in acc[k]),
-            *(float(g) for g in gyro[k]),
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            HIGHRES_ACC_GYRO_FIELDS,
-            k,  # id
+            (usec, *a, *g, *unset, HIGHRES_ACC_GYRO_FIELDS, k),  # k: the extension ``id``
         )
-        for k in range(acc.shape[0])
+        for k, (a, g) in enumerate(zip(acc, gyro, strict=True))
     ]
 
 
-def estimator_status(ep: TelemetryEpoch, epoch_utc: datetime) -> Fields:
-    """ESTIMATOR_STATUS: solution flags, innovation test ratio, 1-σ accuracies (m)."""
+def estimator_status(ep: TelemetryEpoch, usec: int) -> Fields:
+    """ESTIMATOR_STATUS at UNIX µs ``usec`` (:func:`unix_usec`): solution flags, innovation test
+    ratio, 1-σ accuracies (m)."""
     flags = (
         mavlink2.ESTIMATOR_ATTITUDE
         | mavlink2.ESTIMATOR_VELOCITY_HORIZ
@@ -352,10 +344,10 @@ def estimator_status(ep: TelemetryEpoch, epoch_utc: datetime) -> Fields:
         flags |= mavlink2.ESTIMATOR_ACCEL_ERROR
     if ep.fix_excluded:  # the INS monitor keeps the GBAS fix out: a GNSS glitch
         flags |= mavlink2.ESTIMATOR_GPS_GLITCH
-    s_n, s_e, s_d = (float(s) for s in ep.sigma_ned_m)
+    s_n, s_e, s_d = ep.sigma_ned_m.tolist()
     return _fields(
         mavlink2.MAVLink_estimator_status_message,
-        unix_usec(epoch_utc, ep.t_s),
+        usec,
         flags,
         0.0,
         float(ep.pos_horiz_ratio),
@@ -371,12 +363,14 @@ def estimator_status(ep: TelemetryEpoch, epoch_utc: datetime) -> Fields:
 def named_values(ep: TelemetryEpoch) -> list[Fields]:
     """NAMED_VALUE_FLOAT "VPL", "LPL", "VAL", "LAL" (m): protection and alert limits."""
     values = (ep.vpl_m, ep.lpl_m, ep.val_m, ep.lal_m)
+    boot_ms = _boot_ms(ep.t_s)
     return [
-        _fields(
-            mavlink2.MAVLink_named_value_float_message, _boot_ms(ep.t_s), name.encode(), float(v)
-        )
-        for name, v in zip(PL_NAMES, values, strict=True)
+        Fields(mavlink2.MAVLink_named_value_float_message, (boot_ms, name, float(v)))
+        for name, v in zip(_PL_NAMES_ASCII, values, strict=True)
     ]
+
+
+_PL_NAMES_ASCII = tuple(name.encode() for name in PL_NAMES)
 
 
 def events(prev: TelemetryEpoch | None, ep: TelemetryEpoch) -> list[tuple[Severity, str]]:
@@ -465,20 +459,25 @@ class MavlinkEncoder:
         msgs = [statustext(sev, text) for sev, text in events(self._prev, ep)]
         self._prev = ep
         due = self.scheduler.due(ep.t_s)
-        builders = {
-            "HEARTBEAT": lambda: [heartbeat(ep)],
-            "SYSTEM_TIME": lambda: [system_time(ep, self.epoch_utc)],
-            "GLOBAL_POSITION_INT": lambda: [global_position_int(ep)],
-            "ATTITUDE": lambda: [attitude(ep)],
-            "ATTITUDE_QUATERNION": lambda: [attitude_quaternion(ep)],
-            "GPS_RAW_INT": lambda: [gps_raw_int(ep, fix_usec)],
-            "HIGHRES_IMU": lambda: highres_imu(ep, self.epoch_utc),
-            "ESTIMATOR_STATUS": lambda: [estimator_status(ep, self.epoch_utc)],
-            "NAMED_VALUE_FLOAT": lambda: named_values(ep),
-        }
-        for name, build in builders.items():
-            if name in due:
-                msgs.extend(build())
+        # in send order (the periodic messages' order of RATE_KEYS)
+        if "HEARTBEAT" in due:
+            msgs.append(heartbeat(ep))
+        if "SYSTEM_TIME" in due:
+            msgs.append(system_time(ep, now_usec))
+        if "GLOBAL_POSITION_INT" in due:
+            msgs.append(global_position_int(ep))
+        if "ATTITUDE" in due:
+            msgs.append(attitude(ep))
+        if "ATTITUDE_QUATERNION" in due:
+            msgs.append(attitude_quaternion(ep))
+        if "GPS_RAW_INT" in due:
+            msgs.append(gps_raw_int(ep, fix_usec))
+        if "HIGHRES_IMU" in due:
+            msgs.extend(highres_imu(ep, now_usec))
+        if "ESTIMATOR_STATUS" in due:
+            msgs.append(estimator_status(ep, now_usec))
+        if "NAMED_VALUE_FLOAT" in due:
+            msgs.extend(named_values(ep))
         return msgs
 
     def messages(self, ep: TelemetryEpoch) -> list[mavlink2.MAVLink_message]:

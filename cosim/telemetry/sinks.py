@@ -168,8 +168,9 @@ class TelemetryStream:
     def emit(self, epoch: TelemetryEpoch) -> None:
         """Send and log the packets of one navigator epoch (pacing the live link if asked)."""
         packets = self.encoder.encode(epoch)
-        t_usec = unix_usec(self.epoch_utc, epoch.t_s)
-        self._tlog.write(b"".join(tlog_record(t_usec, p) for p in packets))
+        if packets:  # one record per packet (tlog_record), all stamped with this epoch's time
+            stamp = tlog_record(unix_usec(self.epoch_utc, epoch.t_s), b"")
+            self._tlog.write(stamp + stamp.join(packets))
         if self._link is not None:
             self._pacer.wait(epoch.t_s)
             for p in packets:
