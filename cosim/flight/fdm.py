@@ -34,6 +34,7 @@ import contextlib
 import ctypes
 import io
 import math
+import operator
 import os
 import sys
 from collections.abc import Iterator
@@ -283,19 +284,21 @@ class Probe:
     def imu(self) -> tuple[float, ...]:
         """``(fx, fy, fz, p, q, r, ṗ, q̇, ṙ)``: specific force at the CG [m/s²], ω_ib^b [rad/s]
         and ω̇_ib^b [rad/s²], body axes."""
-        fx, fy, fz, m, p, q, r, pd, qd, rd = (g() for g in self._imu)
+        fx, fy, fz, m, p, q, r, pd, qd, rd = map(operator.call, self._imu)
         k = FT_M / m  # lbf / slug = ft/s²
         return fx * k, fy * k, fz * k, p, q, r, pd, qd, rd
 
     def cg_m(self) -> tuple[float, float, float]:
         """The CG in the structural frame (x aft, y right, z up) [m]."""
-        x, y, z = (g() * IN_M for g in self._cg)
-        return x, y, z
+        x, y, z = map(operator.call, self._cg)
+        return x * IN_M, y * IN_M, z * IN_M
 
     def state(self) -> tuple[float, ...]:
         """``(lat, lon, h, vn, ve, vd, roll, pitch, yaw, kcas, alpha, throttle, wow)`` in SI
         (radians, metres, m/s; CAS in kt; wow 0/1)."""
-        lat, lon, h, vn, ve, vd, phi, th, psi, kcas, alpha, thr, wow = (g() for g in self._state)
+        lat, lon, h, vn, ve, vd, phi, th, psi, kcas, alpha, thr, wow = map(
+            operator.call, self._state
+        )
         return (
             lat,
             lon,
@@ -311,6 +314,27 @@ class Probe:
             thr,
             wow,
         )
+
+
+class Controls:
+    """Fast writers of the autopilot's JSBSim commands (property nodes): what
+    ``fdm[name] = value`` sets, without looking the name up at every step."""
+
+    def __init__(self, fdm: Any) -> None:
+        pm = fdm.get_property_manager()
+        self._elevator = pm.get_node("fcs/elevator-cmd-norm").set_double_value
+        self._aileron = pm.get_node("fcs/aileron-cmd-norm").set_double_value
+        n = fdm.get_propulsion().get_num_engines()
+        self._throttles = [
+            pm.get_node(f"fcs/throttle-cmd-norm[{i}]").set_double_value for i in range(n)
+        ]
+
+    def command(self, elevator: float, aileron: float, throttle: float) -> None:
+        """Elevator and aileron commands and every engine's throttle (normalised)."""
+        self._elevator(elevator)
+        self._aileron(aileron)
+        for set_throttle in self._throttles:
+            set_throttle(throttle)
 
 
 def gravity_difference_n(lat_rad: NDArray, lon_rad: NDArray, h_m: NDArray) -> NDArray:

@@ -33,7 +33,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from tqdm import tqdm
 
 from cosim import approach, geo
 from cosim.errors import InputError
@@ -149,6 +148,7 @@ class Flight:
         with jsb.jsbsim_output():
             airframe = self._start(ac, inst, env)
         self._probe = jsb.Probe(self._fdm)
+        self._controls = jsb.Controls(self._fdm)
         self._guide_every = max(1, int(round(scenario.imu.rate_hz / ac.guidance_rate_hz)))
         self._ap = Autopilot(
             airframe,
@@ -286,11 +286,7 @@ class Flight:
 
     def _control(self, s: tuple[float, ...]) -> None:
         fdm, w = self._fdm, self._imu_prev
-        elevator, aileron, throttle = self._ap.control(s[7], w[4], s[6], w[3], s[9])
-        fdm["fcs/elevator-cmd-norm"] = elevator
-        fdm["fcs/aileron-cmd-norm"] = aileron
-        for i in range(fdm.get_propulsion().get_num_engines()):
-            fdm[f"fcs/throttle-cmd-norm[{i}]"] = throttle
+        self._controls.command(*self._ap.control(s[7], w[4], s[6], w[3], s[9]))
         if self._ap.flaring and s[12] and not self._braking:  # touched down: brakes on
             self._braking = True
             fdm["fcs/left-brake-cmd-norm"] = fdm["fcs/right-brake-cmd-norm"] = 1.0
@@ -355,7 +351,7 @@ def check_envelope(
     ``s`` is :meth:`cosim.flight.fdm.Probe.state` at ``t_s``; the message names ``what`` flies
     (aircraft, speed, configuration), the time and the state.
     """
-    if not all(math.isfinite(x) for x in s):
+    if not all(map(math.isfinite, s)):
         raise FlightEnvelopeError(f"flight: {what}: non-finite JSBSim state {_where(t_s, s)}")
     if s[10] > stall_alpha_rad and not s[12]:
         raise FlightEnvelopeError(
@@ -434,6 +430,8 @@ def _block(
 
 def fly(scenario: Scenario, progress: bool = False) -> Truth:
     """Fly the whole approach (``[scenario] duration_s``) on the truth and return its record."""
+    from tqdm import tqdm  # on use: a run whose truth is cached does not import it
+
     flight = Flight(scenario)
     block = max(1, int(round(scenario.imu.rate_hz)))  # one simulated second per block
     blocks = []
