@@ -68,6 +68,7 @@ def run_bench(runs: int = 1000, duration_s: float | None = None) -> tuple[dict[s
     from cosim.flight import fly
     from cosim.scenario import default_scenario
     from cosim.sim import simulate
+    from cosim.warmup import warm_kernels
 
     with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
         start = bench_start(Path(tmp))  # first, while this process has no child yet
@@ -79,8 +80,9 @@ def run_bench(runs: int = 1000, duration_s: float | None = None) -> tuple[dict[s
     truth = fly(sc)
     truth_s = time.perf_counter() - t0
 
-    warm = sc.with_updates({"scenario": {"duration_s": 10.0}, "gbas": {"outages": []}})
-    _ = simulate(warm, truth, np.array([0]))  # compile (or load) the numba kernels first
+    warm_kernels()  # every kernel compiled (or loaded) first, as `cosim warmup` does: a shorter
+    # run misses the FDI's steady-state kernel (its baseline is full after 11 s), whose compile
+    # then fell in the measured run (98x instead of 300x on a 2 GHz AVX2 machine)
     t0 = time.perf_counter()
     simulate(sc, truth, np.array([0]))
     single_s = time.perf_counter() - t0
