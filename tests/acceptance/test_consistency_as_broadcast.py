@@ -9,9 +9,13 @@ smoothed lever arm ``l_j``, ``cosim.nav.ekf``).
 At the CG (the navigation output, ``err_ned_m`` against ``Navigator.position_mse_ned_m2``) the
 error adds the lever arm turned by the heading error, tens of degrees with one IMU; the CG
 estimate is the conditional mean and its covariance the closed form of ``ekf.position_mse_cg``.
-Along the track and vertically it is consistent. Across the track it follows the heading's own
-consistency, which a run's persistent heading error makes a statistic of few samples: it is
-checked over 300 runs (docs/integrity.md, "Consistency").
+That covariance turns with each run's estimated heading, and the lever arm's error is not
+Gaussian, so two statistics of a consistent filter are not those of a linear one
+(``tests/support/consistency.py``): err/σ in fixed axes (1.15 across the track at σ_ψ = 21°)
+and the NEES's spread. They are checked against the values of the navigator's own error model
+in this experiment, and err/σ in the estimate's own track axes against 1. A run's heading error
+persists over a third of the approach, so the per-axis checks pool 300 runs
+(docs/integrity.md, "Consistency").
 """
 
 from __future__ import annotations
@@ -21,8 +25,11 @@ import functools
 import numpy as np
 import pytest
 from scipy.stats import chi2
+from support.consistency import cg_model_statistics, nees_band
 
 import cosim
+from cosim import geo
+from cosim.installed import Installed
 from cosim.sim import prepare_truth, simulate
 
 RUNS = 100
@@ -30,14 +37,24 @@ THIRDS_S = ((0.0, 100.0), (100.0, 200.0), (200.0, 300.1))
 
 
 @functools.cache
-def _series(imu_count: int, seed: int | None = None):
+def _simulated(imu_count: int, seed: int | None = None):
     """100 runs of the default approach without its outage, GBAS errors as broadcast (the
-    scenario's own seed, 2010, unless ``seed``)."""
+    scenario's own seed, 2010, unless ``seed``): the series and the true lever arm from the CG
+    to the antenna at its epochs, NED (E, 3) m."""
     kw = {"imu.count": imu_count, "gbas.outages": [], "gbas.error_fraction": 1.0}
     sc = cosim.load_scenario(
         "edve-rwy26", **kw, **({} if seed is None else {"scenario.seed": seed})
     )
-    return simulate(sc, prepare_truth(sc), np.arange(RUNS))[0]
+    series, flown = simulate(sc, prepare_truth(sc), np.arange(RUNS))
+    idx = np.searchsorted(flown.t_s, series.t_s - 1e-9)
+    np.testing.assert_allclose(flown.t_s[idx], series.t_s, atol=1e-9)
+    lever_b_m = Installed.from_scenario(sc).antenna_b_m(flown.cg_structural_m[idx])
+    lever_n_m = np.einsum("eij,ej->ei", geo.quat_to_dcm(flown.q_nb[idx]), lever_b_m)
+    return series, lever_n_m
+
+
+def _series(imu_count: int, seed: int | None = None):
+    return _simulated(imu_count, seed)[0]
 
 
 @pytest.fixture(scope="module", params=[1, 3], ids=["K1", "K3"])
@@ -89,77 +106,140 @@ def _rms_z(err_m: np.ndarray, cov_m2: np.ndarray, t_s: np.ndarray) -> np.ndarray
 
 
 @pytest.mark.slow
-def test_cg_rms_error_over_sigma_along_the_track_and_vertical(series):
-    # The CG (the navigation output), E (along the course of 263°) and D. Measured at seed 2010,
-    # whole / thirds: K = 3 E 1.007 / 1.101 0.989 0.923, K = 1 E 0.952 / 1.091 0.889 0.860, D
-    # 0.945-1.026 (over nine seeds the last third's E is 0.77-0.95: along the track the CG is a
-    # little pessimistic, its r_l σ⁴ term at the now honest σ_ψ). The bootstrap sd over the 100
-    # runs is 0.03-0.04 for the whole approach and 0.03-0.07 for a third, so the whole approach
-    # is held to ±0.10 (≥ 2.5 sd) and a third to ±0.15 (≥ 2 sd). The EKF's point p̂_a − l̂ with
-    # its MSE gave E 0.61-0.71 over the last third (its σ 1.8x too large along the track at
-    # σ_ψ = 12°, tests/nav/test_ekf.py).
-    s = series
-    rms = _rms_z(s.err_ned_m, s.cov_ned_m2, s.t_s)[:, 1:]
-    assert np.all(np.abs(rms[0] - 1.0) <= 0.10), rms
+def test_cg_rms_error_over_sigma_vertical(series):
+    # The CG (the navigation output), D: the heading does not turn it. Measured at seed 2010,
+    # whole / thirds, K = 1 and K = 3: 0.945-1.026. The bootstrap sd over the 100 runs is
+    # 0.03-0.04 for the whole approach and 0.03-0.07 for a third, so the whole approach is held
+    # to ±0.10 (≥ 2.5 sd) and a third to ±0.15 (≥ 2 sd).
+    rms = _rms_z(series.err_ned_m, series.cov_ned_m2, series.t_s)[:, 2]
+    assert np.abs(rms[0] - 1.0) <= 0.10, rms
     assert np.all(np.abs(rms[1:] - 1.0) <= 0.15), rms
 
 
-@pytest.mark.slow
-def test_cg_position_nees_inside_its_band_at_nine_epochs_in_ten_with_three_imus(series, request):
-    # The 3-D NEES is rotation invariant, so the per-axis question of a turned lever arm does not
-    # enter it; what does is the heading σ. Measured with K = 3: 97.3 % of the epochs inside at
-    # seed 2010 (91.9 % at 11; 55.8 % at 7, where the antenna's is 40 %: its GBAS draws are small).
-    if request.node.callspec.params["series"] == 1:  # known, measured; fails loudly once fixed
-        request.applymarker(
-            pytest.mark.xfail(
-                strict=True,
-                raises=AssertionError,
-                reason="K = 1: the CG NEES is inside at 84 % (seed 2010; 32-100 % over nine "
-                "seeds): the heading errors of one IMU (σ_ψ 21°) are heavy-tailed, a few runs "
-                "at 3σ for the whole last third: docs/integrity.md, Consistency",
-            )
+MODEL_EVERY = 10  # the model at every 10th epoch (1 s): its inputs change over tens of seconds
+MODEL_DRAWS = 20_000  # per epoch: its mean z² has an sd ≤ 0.03, a third's 33 epochs ≤ 0.006
+
+
+@functools.cache
+def _model(imu_count: int, seed: int | None = None):
+    """The navigator's own CG error model (tests/support/consistency.py) at every MODEL_EVERY-th
+    epoch, from the runs' RMS heading σ, their mean antenna covariance and the true lever arm."""
+    s, lever_n_m = _simulated(imu_count, seed)
+    rng = np.random.default_rng(14)
+    sigma_psi = np.sqrt(np.mean(s.sigma_heading_rad**2, axis=0))
+    cov_ant = s.cov_ant_ned_m2.mean(axis=0)
+    at = np.arange(0, s.t_s.size, MODEL_EVERY)
+    stats = [
+        cg_model_statistics(
+            float(sigma_psi[e]),
+            cov_ant[e],
+            float(np.hypot(*lever_n_m[e, :2])),
+            float(np.arctan2(lever_n_m[e, 1], lever_n_m[e, 0])),
+            MODEL_DRAWS,
+            rng,
         )
-    inside = _nees_inside_band(series.err_ned_m, series.cov_ned_m2)
-    assert inside >= 0.90, inside
+        for e in at
+    ]
+    return s.t_s[at], stats
 
 
+WINDOWS = [(0.0, 300.1), *THIRDS_S]
 POOLED_SEEDS = (None, 7, 11)  # 2010 (the fixture's) and two more: 300 runs
+FIELDS = {
+    "true": ("z2_fixed_along", "z2_fixed_across"),
+    "estimate": ("z2_est_along", "z2_est_across"),
+}
+
+
+def _track_axes(heading_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The along- and across-track unit vectors (…, 3) of a heading, NED."""
+    c, s = np.cos(heading_rad), np.sin(heading_rad)
+    return np.stack([c, s, 0 * c], -1), np.stack([-s, c, 0 * c], -1)
+
+
+def _pooled_rms(imu_count: int, frame: str) -> np.ndarray:
+    """(2, 4) RMS of err/σ along / across the track, whole approach and thirds, over the 300 runs
+    of POOLED_SEEDS, in the axes of the true heading (the lever arm's, ``frame = "true"``) or of
+    each run's estimated one (``"estimate"``)."""
+    sums, counts = np.zeros((2, len(WINDOWS))), np.zeros(len(WINDOWS))
+    for seed in POOLED_SEEDS:
+        s, lever_n_m = _simulated(imu_count, seed)
+        heading = (
+            np.arctan2(lever_n_m[:, 1], lever_n_m[:, 0])[None]
+            if frame == "true"
+            else s.euler_rad[..., 2]
+        )
+        for j, a in enumerate(_track_axes(heading)):
+            a = np.broadcast_to(a, s.err_ned_m.shape)
+            z2 = (s.err_ned_m * a).sum(-1) ** 2 / np.einsum("rei,reij,rej->re", a, s.cov_ned_m2, a)
+            for i, (lo, hi) in enumerate(WINDOWS):
+                w = (s.t_s >= lo) & (s.t_s < hi)
+                sums[j, i] += z2[:, w].sum()
+                counts[i] += z2[:, w].size / 2
+    return np.sqrt(sums / counts)
+
+
+def _model_rms(imu_count: int, frame: str) -> np.ndarray:
+    """(2, 4) what a consistent filter gives for :func:`_pooled_rms`: the model's mean z² over
+    each window's epochs, averaged over the seeds."""
+    out = np.zeros((2, len(WINDOWS)))
+    for seed in POOLED_SEEDS:
+        t_s, stats = _model(imu_count, seed)
+        z2 = np.array([[getattr(st, name) for st in stats] for name in FIELDS[frame]])
+        for i, (lo, hi) in enumerate(WINDOWS):
+            out[:, i] += z2[:, (t_s >= lo) & (t_s < hi)].mean(axis=1)
+    return np.sqrt(out / len(POOLED_SEEDS))
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "imu_count",
-    [
-        pytest.param(
-            1,
-            marks=pytest.mark.xfail(
-                strict=True,
-                raises=AssertionError,
-                reason="K = 1, across the track over the last third: 1.21 over 300 runs (1.04-1.30 "
-                "per seed; the heading itself 0.91-1.04): a few runs at 3σ of σ_ψ = 21° for the "
-                "whole third, where the small-angle row is off: docs/integrity.md, Consistency",
-            ),
-        ),
-        3,
-    ],
-    ids=["K1", "K3"],
-)
-def test_cg_rms_error_over_sigma_across_the_track_over_300_runs(imu_count):
-    # N is across the course of 263°. A run's heading error persists over a third, so a third
-    # of 100 runs is ~100 samples of a heavy-tailed ratio: the RMS of one seed's third has an sd
-    # of 0.07-0.09 across seeds (nine seeds, docs/integrity.md), and its [0.9, 1.1] is ±1.2 sd.
-    # Pooled over 300 runs the sd is ≤ 0.05, and the band is ±0.10 for the whole approach and
-    # each third (≥ 2 sd). Measured, whole / thirds: K = 3 1.065 / 1.04 1.08 1.08 (seed 2010
-    # alone 1.136 / 1.02 1.19 1.19, its high draw); K = 1 1.12 / 1.06 1.09 1.21. The filter's
-    # row at its own estimate gave K = 1 last third 1.10-1.55 (the heading 1.04-1.30; nine seeds).
-    windows = [(0.0, 300.1), *THIRDS_S]
-    sums, counts = np.zeros(len(windows)), np.zeros(len(windows))
-    for seed in POOLED_SEEDS:
-        s = _series(imu_count, seed)
-        z2 = s.err_ned_m[:, :, 0] ** 2 / s.cov_ned_m2[:, :, 0, 0]
-        for i, (lo, hi) in enumerate(windows):
-            w = (s.t_s >= lo) & (s.t_s < hi)
-            sums[i] += z2[:, w].sum()
-            counts[i] += z2[:, w].size
-    rms = np.sqrt(sums / counts)
+@pytest.mark.parametrize("imu_count", [1, 3], ids=["K1", "K3"])
+def test_cg_rms_error_over_sigma_in_the_estimates_track_axes_over_300_runs(imu_count):
+    # Along and across each run's estimated heading, the axes the posterior turns with: there a
+    # consistent filter gives 1 (the model: 1.00 across, 0.96-0.99 along, where the antenna's
+    # covariance does not turn with the estimate). A run's heading error persists over a third,
+    # so a third of 100 runs is ~100 samples of a heavy-tailed ratio: the RMS of one seed's third
+    # has an sd of 0.07-0.09 across seeds, pooled over 300 runs ≤ 0.05, and the band is ±0.10
+    # (≥ 2 sd). Measured, along / across, whole and thirds: K = 1 1.03 1.03 1.02 1.03 / 1.01
+    # 1.05 1.00 0.99; K = 3 0.96 1.02 0.95 0.91 / 1.05 1.04 1.06 1.05.
+    rms = _pooled_rms(imu_count, "estimate")
     assert np.all(np.abs(rms - 1.0) <= 0.10), rms
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("imu_count", [1, 3], ids=["K1", "K3"])
+def test_cg_rms_error_over_sigma_in_fixed_axes_is_the_consistent_filters_over_300_runs(
+    imu_count,
+):
+    # Along and across the true heading, fixed over the runs of one flight. There a consistent
+    # filter's err/σ is not 1: each run's covariance is turned by its heading error, away from
+    # its error when that is large (the model at σ_ψ = 21°: 1.15 across, 0.90 along). The runs
+    # are held to the model's values, ±0.10 as above. Measured, along / across, whole and
+    # thirds: K = 1 0.94 1.02 0.89 0.89 / 1.12 1.05 1.08 1.21; K = 3 0.95 1.02 0.92 0.91 / 1.06
+    # 1.04 1.07 1.08. The filter's row at its own estimate (before l_j) gave K = 1 across, last
+    # third, 1.10-1.55 per seed (mean 1.33) against the model's 1.15.
+    rms = _pooled_rms(imu_count, "true")
+    model = _model_rms(imu_count, "true")
+    assert np.all(np.abs(rms - model) <= 0.10), (rms, model)
+    if imu_count == 1:  # a plain [0.9, 1.1] would fail a consistent filter here
+        assert model[1, 3] > 1.1, model
+
+
+@pytest.mark.slow
+def test_cg_position_nees_inside_the_consistent_filters_band_at_nine_epochs_in_ten(series, request):
+    # The 3-D NEES of the CG averaged over the 100 runs at each epoch, against the two-sided 95 %
+    # band of the navigator's own error model (tests/support/consistency.py): a mean of about 3
+    # and a variance up to 2.4x χ²(3)'s at σ_ψ = 21° (the lever arm's error is not Gaussian), so
+    # R·NEES̄ as a gamma of that mean and variance. The χ²(3R)/R band takes K = 1's spread for
+    # inconsistency: measured at seed 2010 inside it 83.7 % (K = 1) and 97.3 % (K = 3); inside
+    # the model's 97.3 % and 96.7 % (seed 11: 91.7 % and 93.7 %; seed 7, K = 3: 72 %, where the
+    # antenna's own NEES is inside at 40 %: its GBAS draws are small).
+    t_model, stats = _model(request.node.callspec.params["series"])
+    s = series
+    mean = np.interp(s.t_s, t_model, [st.nees_mean for st in stats])
+    var = np.interp(s.t_s, t_model, [st.nees_var for st in stats])
+    lo, hi = nees_band(mean, var, RUNS)
+    nees = np.einsum(
+        "rei,reij,rej->re", s.err_ned_m, np.linalg.inv(s.cov_ned_m2), s.err_ned_m
+    ).mean(axis=0)
+    inside = float(((nees >= lo) & (nees <= hi)).mean())
+    assert inside >= 0.90, inside

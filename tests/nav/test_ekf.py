@@ -7,6 +7,7 @@ import pytest
 from filterpy.kalman import KalmanFilter
 from scipy.linalg import expm
 from support import nav as sup
+from support.consistency import cg_model_statistics
 
 from cosim import geo
 from cosim.errors import CosimError
@@ -514,3 +515,28 @@ def test_cg_mse_at_a_fixed_true_heading_holds_per_axis_to_order_sigma_squared():
     assert true_along == pytest.approx(L2 * (1 - 1.5 * np.exp(-v) + 0.5 * np.exp(-3 * v)), rel=0.01)
     assert pred_along / true_along == pytest.approx(1 - 2 * v / 3, abs=0.01)
     assert pred_cross / true_cross == pytest.approx(1.0, abs=0.01)
+
+
+def test_a_consistent_cg_covariance_is_one_in_the_estimates_axes_and_not_in_fixed_ones():
+    # The statistics tests/acceptance/test_consistency_as_broadcast.py holds the runs to, from the
+    # model of tests/support/consistency.py (one true heading, each run's l̂ turned by its heading
+    # error, the CG at lever_arm_mean with position_mse_cg). With an antenna covariance isotropic
+    # in the horizontal everything turns with the estimate, so averaging over one true heading is
+    # averaging over all, and the posterior's promises hold exactly: E[e_x²/P_xx] = 1 in the
+    # estimate's axes and E[NEES] = 3. In fixed axes the per-run covariance is turned away from a
+    # large error: at σ_ψ = 21.5° RMS err/σ across the track is 1.15, along 0.90, and the NEES's
+    # variance is 2.2x χ²(3)'s 6. 4·10⁵ draws: the means have an sd < 0.5 % (the fixed-axis z²
+    # across, heavy-tailed, 1 %); the tolerances are 1-2 %.
+    rng = np.random.default_rng(21)
+    cov_ant = np.diag([0.1, 0.1, 0.25])
+    at_2 = cg_model_statistics(np.radians(2.0), cov_ant, 5.6, np.radians(263.0), 400_000, rng)
+    at_21 = cg_model_statistics(np.radians(21.5), cov_ant, 5.6, np.radians(263.0), 400_000, rng)
+    for st in (at_2, at_21):
+        assert st.z2_est_along == pytest.approx(1.0, abs=0.01)
+        assert st.z2_est_across == pytest.approx(1.0, abs=0.01)
+        assert st.nees_mean == pytest.approx(3.0, abs=0.02)
+    assert at_2.nees_var == pytest.approx(6.0, rel=0.03)  # small σ_ψ: a linear Gaussian filter
+    assert at_2.z2_fixed_across == pytest.approx(1.0, abs=0.01)
+    assert np.sqrt(at_21.z2_fixed_across) == pytest.approx(1.15, abs=0.02)
+    assert np.sqrt(at_21.z2_fixed_along) == pytest.approx(0.90, abs=0.02)
+    assert at_21.nees_var > 2.0 * 6.0
