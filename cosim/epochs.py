@@ -8,7 +8,7 @@ estimate and its MSE, the antenna covariance (:mod:`cosim.nav.estimate`), the al
 the estimate (``cosim.sim.AlertLimits``) and the integrity monitor's epochs in turn
 (``IntegrityMonitor.steps``), and records them. None of these feeds back into the navigator, and
 each is the same element-wise operation it is at a single epoch, so a chunk of any length gives
-bit-identical records; the loop flushes after every epoch when a hook reads them (telemetry).
+bit-identical records; a hook (telemetry) reads them once a chunk is recorded.
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ from numpy.typing import NDArray
 
 from cosim.nav import estimate
 from cosim.nav.ekf import N_NAV_STATES
-from cosim.nav.integrity import IntegrityEpoch
 from cosim.nav.navigator import Navigator
 from cosim.sensors.gbas import GbasGeometry
 from cosim.series import Recorder
@@ -67,9 +66,8 @@ class EpochChunk:
         self.n = k + 1
         return self.n == self.size
 
-    def flush(self, rec: Recorder, stages: Stages, g: GbasGeometry) -> IntegrityEpoch:
-        """Form and record the chunk's epochs; returns the monitor's output at the last one
-        (and leaves its CG position MSE in ``stages.cov_ned_m2``)."""
+    def flush(self, rec: Recorder, stages: Stages, g: GbasGeometry) -> None:
+        """Form and record the chunk's epochs."""
         n, e0 = self.n, self.e0
         P, j, l_j = self.P[:n], self.gbas_j[:n], self.lever_jac[:n]
         l_n = estimate.lever_arm_n_m(self.q[:n], self.lever_b_m[:n, None, :])
@@ -78,7 +76,7 @@ class EpochChunk:
             self.lat[:n], self.lon[:n], self.h[:n], l_n, var_psi
         )
         val, lal = stages.alert_limits.at_point(lat, lon, h, l_bar)
-        pl, alert, coast_s = stages.monitor.steps(
+        pl, alert, _ = stages.monitor.steps(
             self.t_s[:n],
             self.accepted[:n],
             np.stack([g.vpl_m[j], g.lpl_m[j]], axis=-1)[:, None, :],
@@ -96,6 +94,4 @@ class EpochChunk:
             (pl, alert, stages.monitor.method),
             (val, lal),
         )
-        stages.cov_ned_m2 = cov[n - 1]
         self.n = 0
-        return stages.monitor.epoch(pl[n - 1], alert[n - 1], coast_s[n - 1])

@@ -28,11 +28,12 @@ from cosim.errors import InputError
 from cosim.flight import Truth, TruthBlock
 from cosim.io import stored_nav
 from cosim.metrics import Verdict, nav_table, run_statistics, summarize_runs, verdict
-from cosim.nav.integrity import IntegrityEpoch
 from cosim.scenario import Scenario
 from cosim.sensors.gbas import gbas_to_table
 from cosim.sensors.imu import ImuSamples
+from cosim.series import Recorder
 from cosim.sim import (
+    Clock,
     GbasFixes,
     Series,
     Stages,
@@ -46,7 +47,9 @@ Array = NDArray[np.float64]
 
 
 class _TelemetryHook:
-    """Builds the :class:`TelemetryEpoch` of one run of the batch at each output epoch."""
+    """The :class:`TelemetryEpoch` s of one run of the batch (a ``cosim.sim.EpochHook``): what
+    only the live stages hold is kept at each epoch, and the epochs are formed and emitted from
+    the records once a chunk of them is recorded."""
 
     def __init__(self, sc: Scenario, stream: Any, position: int) -> None:
         from cosim.telemetry.mavlink import TelemetryEpoch
@@ -56,84 +59,91 @@ class _TelemetryHook:
         self._geoid_m = sc.approach.geoid_undulation_m
         self._ltp_h_m = sc.approach.ltp_h_m
         self._dt_s = 1.0 / sc.imu.rate_hz
-        self._fix = (np.nan, np.nan, np.nan)
-        self._fix_ratio = np.nan
+        self._fix = (np.nan, np.nan, np.nan)  # the latest fix, held between GBAS epochs
 
-    def __call__(
-        self,
-        e: int,
-        t: float,
-        stages: Stages,
-        samples: ImuSamples | None,
-        integ: IntegrityEpoch,
-        fixes: GbasFixes,
-        j: int,
-    ) -> None:
-        r, g, nav, fdi = self._r, fixes.geometry, stages.nav, stages.fdi_state
-        st = nav.state
-        jl = j if j >= 0 else int(np.searchsorted(g.t_s, t, side="right")) - 1
-        available = bool(g.available[jl])
-        if j >= 0:
-            self._fix = (
-                (fixes.lat_rad[r, j], fixes.lon_rad[r, j], fixes.h_m[r, j])
-                if available
-                else (np.nan, np.nan, np.nan)
+    def start(self, stages: Stages, clock: Clock) -> None:
+        stages.nav.keep_axis_ratios = True  # from the first epoch, before any fix
+        n, k = clock.epoch_samples.size, stages.imu.count
+        self._t_s, self._gbas_every = clock.epoch_t_s.tolist(), clock.gbas_every
+        # before the first IMU interval there is no reading (NaN: no HIGHRES_IMU)
+        self._acc, self._gyr = np.full((n, k, 3), np.nan), np.full((n, k, 3), np.nan)
+        self._ratios = np.full((n, 2), np.nan)
+        self._fdi_alarm, self._isolated = np.zeros(n, bool), np.full(n, -1, np.int64)
+        self._latched = np.zeros(n, bool)
+        self._fix_ratio = np.full(n, np.nan)  # the INS monitor's latest ratio, held
+        self._fix_ratio_now = np.nan
+
+    def epoch(self, e: int, stages: Stages, samples: ImuSamples | None) -> None:
+        r = self._r
+        if samples is not None:
+            self._acc[e] = samples.dv_s_mps[r, :, -1] / self._dt_s
+            self._gyr[e] = samples.dtheta_s_rad[r, :, -1] / self._dt_s
+        self._ratios[e] = stages.nav.last_axis_ratios[r]
+        if (fdi := stages.fdi_state) is not None:
+            self._fdi_alarm[e], self._isolated[e] = fdi.alarm[r], fdi.isolated_imu[r]
+        if (mon := stages.fix_monitor) is not None:
+            self._latched[e] = mon.latched[r]
+            if e % self._gbas_every == 0 and stages.fix_state is not None:
+                self._fix_ratio_now = float(stages.fix_state.ratio[r])
+        self._fix_ratio[e] = self._fix_ratio_now
+
+    def chunk(self, e0: int, e1: int, rec: Recorder, fixes: GbasFixes) -> None:
+        r, g = self._r, fixes.geometry
+        euler = geo.quat_to_euler(rec.q[r, e0:e1])
+        for i, e in enumerate(range(e0, e1)):
+            j = e // self._gbas_every  # the latest GBAS epoch
+            fresh = e % self._gbas_every == 0
+            available = bool(g.available[j])
+            if fresh:
+                self._fix = (
+                    (fixes.lat_rad[r, j], fixes.lon_rad[r, j], fixes.h_m[r, j])
+                    if available
+                    else (np.nan, np.nan, np.nan)
+                )
+            gyr = self._gyr[e]
+            # the IMUs' mean rate, NaN as 0 (numpy's mean and nan_to_num, on three numbers)
+            w_b_radps = np.array([_nan_to_num(w) for w in (gyr.sum(axis=0) / len(gyr)).tolist()])
+            h_m = float(rec.h[r, e])
+            self._stream.emit(
+                self._epoch_cls(
+                    t_s=self._t_s[e],
+                    lat_rad=float(rec.lat[r, e]),
+                    lon_rad=float(rec.lon[r, e]),
+                    h_m=h_m,
+                    alt_msl_m=h_m - self._geoid_m,
+                    h_above_ltp_m=h_m - self._ltp_h_m,
+                    v_n_mps=rec.v[r, e],
+                    q_nb=rec.q[r, e],
+                    roll_rad=float(euler[0][i]),
+                    pitch_rad=float(euler[1][i]),
+                    yaw_rad=float(euler[2][i]),
+                    w_b_radps=w_b_radps,
+                    sigma_ned_m=rec.sigma[r, e],
+                    gbas_available=available,
+                    gbas_lat_rad=float(self._fix[0]),
+                    gbas_lon_rad=float(self._fix[1]),
+                    gbas_h_m=float(self._fix[2]),
+                    gbas_alt_msl_m=float(self._fix[2]) - self._geoid_m,
+                    gbas_sigma_vert_m=float(g.sigma_vert_m[j]),
+                    gbas_sigma_lat_m=float(g.sigma_lat_m[j]),
+                    n_sats=int(g.n_sats[j]),
+                    gbas_fresh=fresh and available,
+                    vpl_m=float(rec.vpl[r, e]),
+                    lpl_m=float(rec.lpl[r, e]),
+                    val_m=float(g.val_m[j]),
+                    lal_m=float(g.lal_m[j]),
+                    vpl_alert=bool(rec.vpl_alert[r, e]),
+                    lpl_alert=bool(rec.lpl_alert[r, e]),
+                    imu_accel_mps2=self._acc[e],
+                    imu_gyro_radps=gyr,
+                    pos_horiz_ratio=float(self._ratios[e, 0]),
+                    pos_vert_ratio=float(self._ratios[e, 1]),
+                    fdi_alarm=bool(self._fdi_alarm[e]),
+                    excluded_imu=int(self._isolated[e]),
+                    fix_excluded=available and bool(self._latched[e]),
+                    fix_test_ratio=self._fix_ratio[e],
+                )
             )
-        mon = stages.fix_monitor
-        if mon is not None and j >= 0 and stages.fix_state is not None:
-            self._fix_ratio = float(stages.fix_state.ratio[r])
-        roll, pitch, yaw = (float(a[r]) for a in geo.quat_to_euler(st.q_nb))
-        sigma = stages.sigma_ned_m
-        assert sigma is not None  # formed before the hook is called
-        nav.keep_axis_ratios = True  # from the first epoch, before any fix
-        ratios = nav.last_axis_ratios
-        if samples is None:  # before the first IMU interval: no reading yet (no HIGHRES_IMU)
-            k = stages.imu.count
-            acc, gyr = np.full((k, 3), np.nan), np.full((k, 3), np.nan)
-        else:
-            acc = samples.dv_s_mps[r, :, -1] / self._dt_s
-            gyr = samples.dtheta_s_rad[r, :, -1] / self._dt_s
-        # the IMUs' mean rate, NaN as 0 (numpy's mean and nan_to_num, on three numbers)
-        w_b_radps = np.array([_nan_to_num(w) for w in (gyr.sum(axis=0) / len(gyr)).tolist()])
-        ep = self._epoch_cls(
-            t_s=t,
-            lat_rad=float(st.lat_rad[r]),
-            lon_rad=float(st.lon_rad[r]),
-            h_m=float(st.h_m[r]),
-            alt_msl_m=float(st.h_m[r]) - self._geoid_m,
-            h_above_ltp_m=float(st.h_m[r]) - self._ltp_h_m,
-            v_n_mps=st.v_n_mps[r],
-            q_nb=st.q_nb[r],
-            roll_rad=roll,
-            pitch_rad=pitch,
-            yaw_rad=yaw,
-            w_b_radps=w_b_radps,
-            sigma_ned_m=sigma[r],
-            gbas_available=available,
-            gbas_lat_rad=float(self._fix[0]),
-            gbas_lon_rad=float(self._fix[1]),
-            gbas_h_m=float(self._fix[2]),
-            gbas_alt_msl_m=float(self._fix[2]) - self._geoid_m,
-            gbas_sigma_vert_m=float(g.sigma_vert_m[jl]),
-            gbas_sigma_lat_m=float(g.sigma_lat_m[jl]),
-            n_sats=int(g.n_sats[jl]),
-            gbas_fresh=j >= 0 and available,
-            vpl_m=float(integ.vpl_m[r]),
-            lpl_m=float(integ.lpl_m[r]),
-            val_m=float(g.val_m[jl]),
-            lal_m=float(g.lal_m[jl]),
-            vpl_alert=bool(integ.vpl_alert[r]),
-            lpl_alert=bool(integ.lpl_alert[r]),
-            imu_accel_mps2=acc,
-            imu_gyro_radps=gyr,
-            pos_horiz_ratio=float(ratios[r, 0]),
-            pos_vert_ratio=float(ratios[r, 1]),
-            fdi_alarm=fdi is not None and bool(fdi.alarm[r]),
-            excluded_imu=-1 if fdi is None else int(fdi.isolated_imu[r]),
-            fix_excluded=mon is not None and available and bool(mon.latched[r]),
-            fix_test_ratio=self._fix_ratio,
-        )
-        self._stream.emit(ep)
 
 
 def _nan_to_num(x: float) -> float:

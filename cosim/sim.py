@@ -13,10 +13,9 @@ navigator's estimate of run 0, one JSBSim per run, flown epoch by epoch inside t
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -29,7 +28,7 @@ from cosim.installed import Installed, antenna_positions
 from cosim.nav.fdi import FdiState, ParityFdi
 from cosim.nav.fix_monitor import FixMonitor, FixMonitorParams, MonitorEpoch, fix_statistics
 from cosim.nav.fusion import LeverArmReferral, fuse_sensor, fused_error_model
-from cosim.nav.integrity import IntegrityEpoch, IntegrityMonitor
+from cosim.nav.integrity import IntegrityMonitor
 from cosim.nav.navigator import Navigator
 from cosim.nav.params import NavigatorParams, initial_state_from_truth
 from cosim.rng import Source, generator
@@ -76,13 +75,6 @@ class Stages:
     fix_monitor: FixMonitor | None = None  # the INS monitor of the GBAS fix
     fix_state: MonitorEpoch | None = None  # its latest output
     fdi_state: FdiState | None = None  # the FDI's latest output
-    cov_ned_m2: Array | None = None  # (R, 3, 3) the CG position's MSE this epoch, formed once
-
-    @property
-    def sigma_ned_m(self) -> Array:
-        """(R, 3) the CG position σ of this epoch (``Navigator.sigma_ned_m``)."""
-        assert self.cov_ned_m2 is not None, "read after the epoch's update"
-        return np.sqrt(np.diagonal(self.cov_ned_m2, axis1=1, axis2=2))
 
 
 def sample_block(stages: Stages, block: TruthBlock) -> ImuSamples:
@@ -232,9 +224,17 @@ class AlertLimits:
         return approach.cat1_alert_limits(self.fas, dist, up)
 
 
-EpochHook = Callable[
-    [int, float, "Stages", ImuSamples | None, IntegrityEpoch, GbasFixes, int], None
-]
+class EpochHook(Protocol):
+    """An observer of the loop (telemetry, ``cosim.runner``). ``start`` once the stages exist;
+    ``epoch`` after each output epoch's update, to read what only the live stages hold (the last
+    IMU sample, the fix tests, the FDI); ``chunk`` once epochs ``e0 … e1 − 1`` are recorded in
+    ``rec`` (the estimate, its σ and the protection levels, formed a chunk of epochs at a time)."""
+
+    def start(self, stages: Stages, clock: Clock) -> None: ...
+
+    def epoch(self, e: int, stages: Stages, samples: ImuSamples | None) -> None: ...
+
+    def chunk(self, e0: int, e1: int, rec: Recorder, fixes: GbasFixes) -> None: ...
 
 
 def simulate(
@@ -260,8 +260,7 @@ def simulate(
         GBAS geometry and fix errors stay those of the nominal flight, applied at the flown
         antenna position (metres of path difference change the geometry negligibly).
     guidance : closed loop: the flight's position source, pointed at this batch's navigator.
-    on_epoch : called after each output epoch (telemetry): ``(e, t_s, stages, imu_samples,
-        integrity, fixes, gbas_index)``.
+    on_epoch : an :class:`EpochHook` (telemetry), told of each epoch and each recorded chunk.
     progress : show a progress bar over simulated time.
 
     Returns
@@ -284,8 +283,7 @@ def simulate(
         guidance.nav = stages.nav
     epochs, epoch_t = clock.epoch_samples, clock.epoch_t_s
     rec = Recorder(runs.size, epochs.size)
-    size = 1 if on_epoch is not None else chunk_epochs(runs.size, epochs.size)
-    chunk = EpochChunk(runs.size, size)
+    chunk = EpochChunk(runs.size, chunk_epochs(runs.size, epochs.size))
     heading_aid = HeadingAid.from_scenario(sc, runs, clock)
     imu_ahead = None if flight is not None else _ImuAhead(truth, epochs, runs.size)
     bar = _progress(progress, sc.scenario.duration_s)
@@ -293,6 +291,8 @@ def simulate(
     cg = source.first.cg_structural_m[0]  # the CG at the epoch (the fuel burns)
     available = g.available.tolist()
     no_fix = np.zeros(runs.size, dtype=bool)  # read, never written
+    if on_epoch is not None:
+        on_epoch.start(stages, clock)
     for e, k1 in enumerate(epochs.tolist()):
         t = float(epoch_t[e])
         if e > 0:
@@ -321,12 +321,13 @@ def simulate(
                 use = _monitor_fixes(stages, rec, e, t, (lat, lon, h, g.cov_ned_m2[j]))
             accepted = stages.nav.update(lat, lon, h, g.cov_ned_m2[j], use).accepted
             rec.accepted[:, e] = accepted
+        if on_epoch is not None:
+            on_epoch.epoch(e, stages, samples)
         if chunk.take(e, t, j, stages.nav, accepted) or e == epochs.size - 1:
-            integ = chunk.flush(rec, stages, g)  # the records of the chunk's epochs
-            if on_epoch is not None:  # a chunk of one epoch: the hook reads this epoch's
-                on_epoch(
-                    e, t, stages, samples, integ, fixes, j if e % clock.gbas_every == 0 else -1
-                )
+            e0 = chunk.e0
+            chunk.flush(rec, stages, g)  # the records of the chunk's epochs
+            if on_epoch is not None:
+                on_epoch.chunk(e0, e + 1, rec, fixes)
         if bar is not None and e % 50 == 0:
             bar.update(t - bar.n)
     if bar is not None:
