@@ -34,6 +34,7 @@ from cosim.sim import prepare_truth, simulate
 
 RUNS = 100
 THIRDS_S = ((0.0, 100.0), (100.0, 200.0), (200.0, 300.1))
+WINDOWS = [(0.0, 300.1), *THIRDS_S]  # the whole approach and its thirds
 
 
 @functools.cache
@@ -72,8 +73,7 @@ def test_antenna_rms_error_over_sigma_per_axis_within_ten_percent(series):
     s = series
     sigma = np.sqrt(np.diagonal(s.cov_ant_ned_m2, axis1=-2, axis2=-1))
     z = s.err_ant_ned_m / sigma
-    windows = [(0.0, 300.1), *THIRDS_S]
-    for lo, hi in windows:
+    for lo, hi in WINDOWS:
         w = (s.t_s >= lo) & (s.t_s < hi)
         rms = np.sqrt(np.mean(z[:, w] ** 2, axis=(0, 1)))
         assert np.all((rms >= 0.9) & (rms <= 1.1)), (lo, hi, rms)
@@ -99,9 +99,8 @@ def _nees_inside_band(err_m: np.ndarray, cov_m2: np.ndarray) -> float:
 def _rms_z(err_m: np.ndarray, cov_m2: np.ndarray, t_s: np.ndarray) -> np.ndarray:
     """RMS of err/σ per N, E, D axis over the whole approach and each third, (4, 3)."""
     z = err_m / np.sqrt(np.diagonal(cov_m2, axis1=-2, axis2=-1))
-    windows = [(0.0, 300.1), *THIRDS_S]
     return np.array(
-        [np.sqrt(np.mean(z[:, (t_s >= lo) & (t_s < hi)] ** 2, axis=(0, 1))) for lo, hi in windows]
+        [np.sqrt(np.mean(z[:, (t_s >= lo) & (t_s < hi)] ** 2, axis=(0, 1))) for lo, hi in WINDOWS]
     )
 
 
@@ -143,7 +142,6 @@ def _model(imu_count: int, seed: int | None = None):
     return s.t_s[at], stats
 
 
-WINDOWS = [(0.0, 300.1), *THIRDS_S]
 POOLED_SEEDS = (None, 7, 11)  # 2010 (the fixture's) and two more: 300 runs
 FIELDS = {
     "true": ("z2_fixed_along", "z2_fixed_across"),
