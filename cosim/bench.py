@@ -31,6 +31,7 @@ if TYPE_CHECKING:
 
 MEMORY_RUNS = (1000, 10_000)  # `cosim run --runs N` whose peak memory is measured
 STAGE_RUNS, STAGE_DURATION_S = 1000, 30.0  # the profiled batch of the stage costs
+SINGLE_REPEATS = 3  # the single run's steady state: the best of this many after the first
 
 
 def _peak_rss_mib() -> float:
@@ -83,9 +84,11 @@ def run_bench(runs: int = 1000, duration_s: float | None = None) -> tuple[dict[s
     warm_kernels()  # every kernel compiled (or loaded) first, as `cosim warmup` does: a shorter
     # run misses the FDI's steady-state kernel (its baseline is full after 11 s), whose compile
     # then fell in the measured run (98x instead of 300x on a 2 GHz AVX2 machine)
-    t0 = time.perf_counter()
-    simulate(sc, truth, np.array([0]))
-    single_s = time.perf_counter() - t0
+    single_s = []  # the first run of the process, then the steady state (its best of three):
+    for _ in range(1 + SINGLE_REPEATS):  # the first pays each memoised window variance, each
+        t0 = time.perf_counter()  # kernel's first dispatch and numpy's first allocations
+        simulate(sc, truth, np.array([0]))
+        single_s.append(time.perf_counter() - t0)
 
     workers = os.cpu_count() or 1
     cpu0, t0 = _children_cpu_s(), time.perf_counter()
@@ -96,7 +99,8 @@ def run_bench(runs: int = 1000, duration_s: float | None = None) -> tuple[dict[s
         "cpu_count": os.cpu_count(),
         **start,
         "truth_s": truth_s,
-        "single_run_rtf": sc.scenario.duration_s / single_s,
+        "single_run_rtf": sc.scenario.duration_s / min(single_s[1:]),
+        "single_run_first_rtf": sc.scenario.duration_s / single_s[0],
         "campaign_runs": runs,
         "campaign_run_sim_s_per_s": throughput,
         "campaign_wall_s": campaign_s,
@@ -119,7 +123,8 @@ def run_bench(runs: int = 1000, duration_s: float | None = None) -> tuple[dict[s
             f"  cosim run, warm               {out['warm_run_s']:8.2f} s wall",
             f"  cosim run, no warmup          {out['uncached_run_s']:8.2f} s wall",
             f"  truth (JSBSim, uncached)      {truth_s:8.2f} s",
-            f"  single run                    {out['single_run_rtf']:8.0f} x real time",
+            f"  single run                    {out['single_run_rtf']:8.0f} x real time "
+            f"(the process's first: {out['single_run_first_rtf']:.0f} x)",
             f"  campaign, {runs} runs       {throughput:8.0f} run·sim-s per wall s ({campaign_s:.1f} s, "
             f"{out['campaign_cpu_ns_per_run_step']:.0f} ns CPU per run·step)",
             f"  peak memory                   {out['peak_rss_mib']:8.0f} MiB",
