@@ -19,6 +19,7 @@ References: IS-GPS-200, Table 20-IV (user algorithm for ephemeris/almanac, with
 
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -198,11 +199,17 @@ def _almanac_from_columns(cols: dict[str, Any], source: str) -> Almanac:
     return Almanac(**arrays, source=source)
 
 
+@functools.cache
 def mops_24() -> Almanac:
-    """The RTCA DO-229 24-satellite almanac shipped with cosim (the default constellation)."""
+    """The RTCA DO-229 24-satellite almanac shipped with cosim (the default constellation), read
+    once per process (every run's GBAS geometry starts from it: 5 ms of a 0.2 s single run); its
+    arrays are read-only, as the one instance is shared."""
     ref = resources.files("cosim") / "data" / "almanac-mops-24sat.yuma.txt"
     with resources.as_file(ref) as path:
         alm = load_yuma(path)
+    for value in alm.__dict__.values():
+        if isinstance(value, np.ndarray):
+            value.setflags(write=False)
     return Almanac(**{**alm.__dict__, "source": "mops-24"})
 
 

@@ -96,9 +96,14 @@ def unit_gauss_markov(w: ArrayLike, phi: ArrayLike, restart: ArrayLike) -> Array
     w, phi, restart = np.asarray(w, np.float64), np.asarray(phi, np.float64), np.asarray(restart)
     z = np.empty_like(w)
     z[:, 0] = w[:, 0]
-    q = np.sqrt(1.0 - phi**2)
-    for k in range(1, w.shape[1]):
-        z[:, k] = np.where(restart[k], w[:, k], phi[k - 1] * z[:, k - 1] + q[k - 1] * w[:, k])
+    qw = np.sqrt(1.0 - phi**2)[None, :, None] * w[:, 1:]  # q_k·w_k, all k at once
+    rising = restart[1:].any(axis=1).tolist()
+    for k in range(1, w.shape[1]):  # z_k = φ_k·z_{k−1} + q_k·w_k in place, then the restarts
+        zk = z[:, k]
+        np.multiply(z[:, k - 1], phi[k - 1], out=zk)
+        zk += qw[:, k - 1]
+        if rising[k - 1]:
+            zk[:, restart[k]] = w[:, k, restart[k]]
     return z
 
 

@@ -195,6 +195,21 @@ def test_unit_gauss_markov_is_stationary_with_the_right_correlation():
     np.testing.assert_array_equal(z2[:, 200], w[:, 200])
 
 
+def test_unit_gauss_markov_is_its_recursion_bit_for_bit():
+    # the in-place loop against the recursion as the docstring writes it, restarts included
+    rng = np.random.default_rng(3)
+    w = rng.standard_normal((3, 50, 4))
+    phi = np.exp(-rng.uniform(0.1, 2.0, 49) / 20.0)
+    restart = rng.random((50, 4)) < 0.05
+    ref = np.empty_like(w)
+    ref[:, 0] = w[:, 0]
+    for k in range(1, 50):
+        step = phi[k - 1] * ref[:, k - 1] + np.sqrt(1.0 - phi[k - 1] ** 2) * w[:, k]
+        ref[:, k] = np.where(restart[k], w[:, k], step)
+    assert restart[1:].any()
+    np.testing.assert_array_equal(gbas.unit_gauss_markov(w, phi, restart), ref)
+
+
 # --- bad choices raise ValueError (the scenario refuses them before; this is API misuse) ------
 
 
