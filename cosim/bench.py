@@ -31,6 +31,7 @@ if TYPE_CHECKING:
 
 MEMORY_RUNS = (1000, 10_000)  # `cosim run --runs N` whose peak memory is measured
 STAGE_RUNS, STAGE_DURATION_S = 1000, 30.0  # the profiled batch of the stage costs
+WARM_REPEATS = 3  # warm `cosim run`s, their median reported (one varies by 30 % on a shared VM)
 SINGLE_REPEATS = 3  # the single run's steady state: the best of this many after the first
 
 
@@ -179,12 +180,14 @@ def bench_start(tmp: Path) -> dict[str, float]:
     figures = {
         "warmup": whole_command(["warmup"], installed, tmp),
         "cold_run": whole_run(["--out", str(tmp / "cold")], installed, tmp),
-        "warm_run": whole_run(["--out", str(tmp / "warm")], installed, tmp),
-        "uncached_run": whole_run(["--out", str(tmp / "uncached")], bare, tmp),
     }
+    warm = [whole_run(["--out", str(tmp / "warm")], installed, tmp) for _ in range(WARM_REPEATS)]
+    figures["uncached_run"] = whole_run(["--out", str(tmp / "uncached")], bare, tmp)
     out = {}
     for name, f in figures.items():
         out[f"{name}_s"], out[f"{name}_cpu_s"] = f["wall_s"], f["cpu_s"]
+    out["warm_run_s"] = float(np.median([f["wall_s"] for f in warm]))
+    out["warm_run_cpu_s"] = float(np.median([f["cpu_s"] for f in warm]))
     return out
 
 

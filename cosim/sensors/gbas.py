@@ -97,7 +97,7 @@ def unit_gauss_markov(w: ArrayLike, phi: ArrayLike, restart: ArrayLike) -> Array
     z = np.empty_like(w)
     z[:, 0] = w[:, 0]
     qw = np.sqrt(1.0 - phi**2)[None, :, None] * w[:, 1:]  # q_k·w_k, all k at once
-    rising = restart[1:].any(axis=1).tolist()
+    rising = np.any(restart[1:], axis=1).tolist()
     for k in range(1, w.shape[1]):  # z_k = φ_k·z_{k−1} + q_k·w_k in place, then the restarts
         zk = z[:, k]
         np.multiply(z[:, k - 1], phi[k - 1], out=zk)
