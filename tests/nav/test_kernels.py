@@ -92,6 +92,26 @@ def test_position_mse_kernel_is_ekf_position_mse_cg():
     assert np.array_equal(one[0], out[7])  # run by run: the same alone as in the batch
 
 
+def test_antenna_covariance_is_h_p_ht():
+    from cosim import geo
+    from cosim.nav import estimate
+
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(4, 6, 18, 18))
+    P = A @ np.swapaxes(A, -1, -2) * 0.1  # (epochs, runs, n, n) as a chunk holds them
+    lever = rng.normal(0.0, 10.0, (4, 6, 3))
+    H = np.zeros((4, 6, 3, 18))  # the fix's row [I, 0, -[l×], 0], written out
+    H[..., 0:3] = np.eye(3)
+    H[..., 6:9] = -geo.skew(lever)
+    want = H @ P @ np.swapaxes(H, -1, -2)
+    got = estimate.antenna_covariance_ned_m2(P, lever)
+    # the same products; the kernel sums them in its own order (and skips H's zeros)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+    assert np.array_equal(got, np.swapaxes(got, -1, -2))  # symmetric by construction
+    one = estimate.antenna_covariance_ned_m2(P[2, 3], lever[2, 3])
+    assert np.array_equal(one, got[2, 3])  # matrix by matrix: the same alone as in a chunk
+
+
 def test_propagate_kernels_are_the_numpy_glue_they_replace():
     # _kernels.propagate: the bias removal + strapdown and the mid-interval state + covariance
     # epoch, bit for bit the numpy code the navigator ran before (3 runs, 18 states)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 
 import numba
+import numpy as np
 
 from cosim.nav._kernels.scalar import (
     quat_multiply,
@@ -111,6 +112,33 @@ def feedback(x, accepted, lat, lon, h, v, q, b_a, b_g, e, lever_b, l_j):  # noqa
         lat[r] -= dn / (RN + h[r])
         lon[r] -= de / ((RE + h[r]) * math.cos(lat[r]))
         h[r] += dd
+
+
+@numba.njit(cache=True)
+def antenna_covariance_kernel(P, lever, out):  # noqa: ANN001, ANN201
+    """``H P Hᵀ`` into ``out (M, 3, 3)`` with the fix's row ``H = [I₃, 0, S]``, ``S = −[l×]``, from
+    ``P (M, n, n)`` (n ≥ 9) and ``lever (M, 3)`` (NED): ``P_pp + P_pψ Sᵀ + S P_ψp + S P_ψψ Sᵀ``,
+    the zero blocks of ``H`` skipped; matrix by matrix (batch invariance)."""
+    S = np.empty((3, 3))
+    SB = np.empty((3, 3))
+    for r in range(P.shape[0]):
+        l0, l1, l2 = lever[r, 0], lever[r, 1], lever[r, 2]
+        S[0, 0], S[0, 1], S[0, 2] = 0.0, l2, -l1
+        S[1, 0], S[1, 1], S[1, 2] = -l2, 0.0, l0
+        S[2, 0], S[2, 1], S[2, 2] = l1, -l0, 0.0
+        for i in range(3):
+            for j in range(3):
+                s = 0.0
+                for k in range(3):
+                    s += S[i, k] * P[r, 6 + k, 6 + j]
+                SB[i, j] = s  # S P_ψψ
+        for i in range(3):
+            for j in range(i, 3):
+                s = P[r, i, j]
+                for k in range(3):
+                    s += P[r, i, 6 + k] * S[j, k] + S[i, k] * P[r, 6 + k, j] + SB[i, k] * S[j, k]
+                out[r, i, j] = s
+                out[r, j, i] = s
 
 
 @numba.njit(cache=True)
