@@ -280,7 +280,8 @@ def form_series(
     lever = antenna_lever_b_m(
         Installed.from_scenario(sc).antenna_structural_m, truth.cg_structural_m[idx]
     )
-    l_hat = (geo.quat_to_dcm(rec.q) @ lever[..., None])[..., 0]
+    C_nb = geo.quat_to_dcm(rec.q)  # the estimate's attitude, for l̂ and the Euler angles
+    l_hat = (C_nb @ lever[..., None])[..., 0]
     c_bar = heading_lever_moments(rec.sigma_heading**2)[0]
     l_hat[..., :2] *= c_bar[..., None]
     dl = l_hat - (geo.quat_to_dcm(truth.q_nb[idx]) @ lever[..., None])[..., 0]
@@ -297,7 +298,7 @@ def form_series(
         lon_rad=rec.lon,
         h_m=rec.h,
         v_n_mps=rec.v,
-        euler_rad=np.stack(geo.quat_to_euler(rec.q), axis=-1),
+        euler_rad=np.stack(geo.dcm_to_euler(C_nb), axis=-1),  # geo.quat_to_euler of rec.q
         err_ned_m=err_ned,
         err_v_n_mps=rec.v - truth.v_n_mps[idx],
         err_xtrack_m=err_p @ u_right,
