@@ -103,7 +103,7 @@ def sense_and_propagate(
         referred = replace(samples, dv_s_mps=stages.referral.refer(dth, samples.dv_s_mps, r_b))
     if stages.fdi is not None:
         fdi = stages.fdi_state = stages.fdi.step(referred, samples.t_s)
-        if not np.array_equal(fdi.include, stages.include):  # an IMU excluded: K-1 noise
+        if fdi.include.tobytes() != stages.include.tobytes():  # an IMU excluded: K-1 noise
             stages.nav.set_imu_model(fused_error_model(imu.model, imu.C_sb, fdi.include))
             stages.include = fdi.include
             dth = fuse_sensor(samples.dtheta_s_rad, imu.C_sb, stages.include, method=method)

@@ -170,11 +170,12 @@ class BiasEstimates:
             self.gm_a if ia < 0 else self.gm_a + b0_a
         )
 
-    def decay(self, dt_s: float, tau_a_s: Array, tau_g_s: Array) -> None:
-        """Over ``dt_s`` the Gauss–Markov estimates follow the mean, ``b̂' = exp(−Δt/τ) b̂``
-        (eq. (2), ``F_aa``, ``F_gg``); the turn-on estimates are held."""
-        self.gm_a *= np.exp(-dt_s / tau_a_s)
-        self.gm_g *= np.exp(-dt_s / tau_g_s)
+    def decay(self, phi_a: Array, phi_g: Array) -> None:
+        """Over an interval Δt the Gauss–Markov estimates follow the mean, ``b̂' = φ b̂`` with
+        ``φ = exp(−Δt/τ)`` (eq. (2), ``F_aa``, ``F_gg``; ``phi_a``, ``phi_g`` (R, 3)); the
+        turn-on estimates are held."""
+        self.gm_a *= phi_a
+        self.gm_g *= phi_g
 
     def correct_turn_on(self, x: Array, accepted: NDArray[np.bool_]) -> None:
         """Closed loop: ``b̂0 −= δb0`` of the accepted runs from the error estimate ``x (R, n)``."""
