@@ -69,6 +69,14 @@ References: Groves, *Principles of GNSS, Inertial and Multisensor Integrated Nav
 2nd ed. (2013); RTCA DO-253 / ICAO Annex 10 Vol. I App. B; the paper above.
 """
 
+import os as _os
+
+# numpy's OpenBLAS keeps a thread per core that spins between calls. cosim's matrices are 3 × 3 to
+# 24 × 24 and its parallelism is over processes (campaign workers), so those threads only burn
+# CPU: a single run at R = 1 took 269 ms wall and 372 ms CPU with them, against 172 ms of each
+# with one (docs/performance.md). A user's own setting, or numpy imported before cosim, wins.
+_os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 __version__ = "0.1.0"
 
 from cosim.api import (  # noqa: E402  (after the version: cosim.cli reads it first)
