@@ -85,8 +85,8 @@ def run_bench(runs: int = 1000, duration_s: float | None = None) -> tuple[dict[s
     warm_kernels()  # every kernel compiled (or loaded) first, as `cosim warmup` does: a shorter
     # run misses the FDI's steady-state kernel (its baseline is full after 11 s), whose compile
     # then fell in the measured run (98x instead of 300x on a 2 GHz AVX2 machine)
-    single_s = []  # the first run of the process, then the steady state (its best of three):
-    for _ in range(1 + SINGLE_REPEATS):  # the first pays each memoised window variance, each
+    single_s = []  # the process's first run, then SINGLE_REPEATS more (the steady state): the
+    for _ in range(1 + SINGLE_REPEATS):  # first pays each memoised window variance, each
         t0 = time.perf_counter()  # kernel's first dispatch and numpy's first allocations
         simulate(sc, truth, np.array([0]))
         single_s.append(time.perf_counter() - t0)

@@ -138,9 +138,9 @@ class Navigator:
         self._qc[:] = np.broadcast_to(ekf.process_noise_psd(fused_model), (n_runs, 12))
         self._tau_a[:] = np.where(a.gm_sigma_u > 0.0, a.gm_tau_s, np.inf)
         self._tau_g[:] = np.where(g.gm_sigma_u > 0.0, g.gm_tau_s, np.inf)
-        # the transitions of the last covariance interval: Δt, e^(−Δt/τ) of the bias estimates
-        # (accelerometer, gyro) and of the fix error
-        self._decay: tuple[float, Array, Array, float] | None = None
+        # the transitions over the last covariance interval: (Δt, e^(−Δt/τ) of the accelerometer
+        # and the gyro bias estimates, φ of the fix error), formed again when Δt changes
+        self._transitions: tuple[float, Array, Array, float] | None = None
 
     # --- read-only views ----------------------------------------------------------------------
 
@@ -309,10 +309,10 @@ class Navigator:
         # ekf.fix_error_discrete + ekf.predict; _kernels.propagate forms the mid-interval state)
         alpha = 1.0 - math.exp(-dt / ekf.SPECIFIC_FORCE_TAU_S) if self._f_lp_started else 1.0
         self._f_lp_started = True
-        if self._decay is None or self._decay[0] != dt:  # the same Δt epoch after epoch
+        if self._transitions is None or self._transitions[0] != dt:  # the same Δt each epoch
             phi_f, _ = ekf.fix_error_discrete(0.0, self._params.fix_error_tau_s, dt)
-            self._decay = (dt, np.exp(-dt / self._tau_a), np.exp(-dt / self._tau_g), phi_f)
-        phi_f = self._decay[3]
+            self._transitions = (dt, np.exp(-dt / self._tau_a), np.exp(-dt / self._tau_g), phi_f)
+        _, phi_a, phi_g, phi_f = self._transitions
         nav = (self._lat, self._lon, self._h, self._v, self._q)
         r, i = propagate_kernels.covariance_epoch(
             self._P,
@@ -333,7 +333,7 @@ class Navigator:
         )  # also decays the fix-error estimate, zeroes the force sum and marks the start
         if r >= 0:
             raise self._divergence(r, i)
-        self._bias.decay(self._decay[1], self._decay[2])
+        self._bias.decay(phi_a, phi_g)
         self._steps, self._elapsed_s = 0, 0.0
 
     def _divergence(self, r: int, i: int) -> Exception:
