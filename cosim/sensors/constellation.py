@@ -262,12 +262,24 @@ def constellation(name_or_path: str, base_dir: Path | None = None) -> Almanac:
 
 
 def _solve_kepler(m_rad: Array, e: Array) -> Array:
-    """Eccentric anomaly E from ``M = E − e sin E`` (Newton, converged to 1e-15 rad for e < 0.1)."""
-    ecc = np.broadcast_to(e, m_rad.shape)
-    E = m_rad + ecc * np.sin(m_rad)
+    """Eccentric anomaly E from ``M = E − e sin E`` (8 Newton steps, converged to 1e-15 rad for
+    e < 0.1).
+
+    An element whose step left it unchanged is at the iteration's fixed point and keeps it, so
+    each step is taken only where the last one moved E (after three or four steps a few elements
+    that alternate between neighbouring doubles): the 8 full steps bit for bit, at a third of
+    the sines and cosines.
+    """
+    ecc = np.broadcast_to(e, m_rad.shape).ravel()
+    m = m_rad.ravel()
+    E = m + ecc * np.sin(m)
+    moving = np.arange(E.size)
     for _ in range(8):
-        E = E - (E - ecc * np.sin(E) - m_rad) / (1.0 - ecc * np.cos(E))
-    return E
+        Em, em = E[moving], ecc[moving]
+        step = Em - (Em - em * np.sin(Em) - m[moving]) / (1.0 - em * np.cos(Em))
+        E[moving] = step
+        moving = moving[step != Em]
+    return E.reshape(m_rad.shape)
 
 
 def satellite_positions_ecef(alm: Almanac, t_gps_s: ArrayLike) -> Array:
@@ -291,9 +303,10 @@ def satellite_positions_ecef(alm: Almanac, t_gps_s: ArrayLike) -> Array:
     a = alm.sqrt_a_m05**2
     n0 = np.sqrt(GM_GPS_M3PS2 / a**3)  # mean motion
     E = _solve_kepler(alm.m0_rad + n0 * tk, alm.e)  # Kepler's equation M = E − e sin E
-    nu = np.arctan2(np.sqrt(1.0 - alm.e**2) * np.sin(E), np.cos(E) - alm.e)  # true anomaly
+    sin_E, cos_E = np.sin(E), np.cos(E)
+    nu = np.arctan2(np.sqrt(1.0 - alm.e**2) * sin_E, cos_E - alm.e)  # true anomaly
     phi = nu + alm.w_rad  # argument of latitude
-    r = a * (1.0 - alm.e * np.cos(E))
+    r = a * (1.0 - alm.e * cos_E)
     omega = (
         alm.omega0_rad
         + (alm.omega_dot_radps - OMEGA_E_GPS_RADPS) * tk

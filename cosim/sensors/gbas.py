@@ -70,6 +70,7 @@ from cosim.sensors.do253 import (
     vertical_lateral_rows,
     weighted_projection,
 )
+from cosim.sensors.gauss_markov import unit_gauss_markov
 from cosim.sensors.threats import Receiver, ThreatErrors, start_time_s, threat_errors
 
 if TYPE_CHECKING:
@@ -78,33 +79,7 @@ if TYPE_CHECKING:
 Array = NDArray[np.float64]
 
 
-# --- time-correlated errors, outages, alert limits --------------------------------------------
-
-
-def unit_gauss_markov(w: ArrayLike, phi: ArrayLike, restart: ArrayLike) -> Array:
-    """Unit-variance first-order Gauss–Markov sequences from white draws.
-
-    ``z_0 = w_0``; ``z_k = φ_k·z_{k−1} + sqrt(1 − φ_k²)·w_k``, restarted at ``z_k = w_k`` where
-    ``restart[k]`` (a satellite rising). Stationary N(0, 1) at every step.
-
-    Parameters
-    ----------
-    w : ``(R, T, N)`` standard normal draws.
-    phi : ``(T − 1,)`` ``e^(−Δt_k/τ)`` between epochs k−1 and k.
-    restart : ``(T, N)`` bool.
-    """
-    w, phi, restart = np.asarray(w, np.float64), np.asarray(phi, np.float64), np.asarray(restart)
-    z = np.empty_like(w)
-    z[:, 0] = w[:, 0]
-    qw = np.sqrt(1.0 - phi**2)[None, :, None] * w[:, 1:]  # q_k·w_k, all k at once
-    rising = np.any(restart[1:], axis=1).tolist()
-    for k in range(1, w.shape[1]):  # z_k = φ_k·z_{k−1} + q_k·w_k in place, then the restarts
-        zk = z[:, k]
-        np.multiply(z[:, k - 1], phi[k - 1], out=zk)
-        zk += qw[:, k - 1]
-        if rising[k - 1]:
-            zk[:, restart[k]] = w[:, k, restart[k]]
-    return z
+# --- outages, alert limits ---------------------------------------------------------------------
 
 
 def outage_mask(
