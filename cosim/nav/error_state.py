@@ -170,13 +170,6 @@ class BiasEstimates:
             self.gm_a if ia < 0 else self.gm_a + b0_a
         )
 
-    def decay(self, phi_a: Array, phi_g: Array) -> None:
-        """Over an interval Δt the Gauss–Markov estimates follow the mean, ``b̂' = φ b̂`` with
-        ``φ = exp(−Δt/τ)`` (eq. (2), ``F_aa``, ``F_gg``; ``phi_a``, ``phi_g`` (R, 3)); the
-        turn-on estimates are held."""
-        self.gm_a *= phi_a
-        self.gm_g *= phi_g
-
     def correct_turn_on(self, x: Array, accepted: NDArray[np.bool_]) -> None:
         """Closed loop: ``b̂0 −= δb0`` of the accepted runs from the error estimate ``x (R, n)``."""
         for first, b0 in self._b0:

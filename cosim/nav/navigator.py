@@ -33,7 +33,7 @@ lever arm); the paper, section II.C.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -79,6 +79,7 @@ class Navigator:
     ) -> None:
         n_runs = initial.runs
         self._params = params
+        self._lever_b_m = params.lever_arm_b_m  # the antenna's, as the CG moves
         self._tau_a, self._tau_g = np.empty((n_runs, 3)), np.empty((n_runs, 3))
         self._qc = np.empty((n_runs, 12))
         self.set_imu_model(params.imu)
@@ -113,7 +114,7 @@ class Navigator:
         arm = np.asarray(lever_arm_b_m, dtype=np.float64).reshape(3)
         if not np.all(np.isfinite(arm)):
             raise ValueError(f"set_antenna_lever_arm: {arm} must be finite")
-        self._params = replace(self._params, lever_arm_b_m=arm)
+        self._lever_b_m = arm
 
     def set_imu_model(self, fused_model: ImuErrorModel) -> None:
         """Use another fused IMU error model from the next covariance step on (e.g. after the
@@ -156,7 +157,7 @@ class Navigator:
     def raw_state(self) -> tuple[NavState, Array]:
         """The IMU point's estimate ``p̂`` (views, not copies: read before the next step) and the
         antenna lever arm ``l_b`` (3,) [m, body]: what :mod:`cosim.nav.estimate` forms from."""
-        return NavState(self._lat, self._lon, self._h, self._v, self._q), self._params.lever_arm_b_m
+        return NavState(self._lat, self._lon, self._h, self._v, self._q), self._lever_b_m
 
     @property
     def jacobian_lever_arm_n_m(self) -> Array:
@@ -205,7 +206,7 @@ class Navigator:
     @property
     def lever_arm_n_m(self) -> Array:
         """(R, 3) the estimated lever arm ``Ĉ_nb l_b`` from the IMU to the GNSS antenna, NED, m."""
-        return estimate.lever_arm_n_m(self._q, self._params.lever_arm_b_m)
+        return estimate.lever_arm_n_m(self._q, self._lever_b_m)
 
     @property
     def antenna_lever_arm_n_m(self) -> Array:
@@ -286,21 +287,23 @@ class Navigator:
                 n = aids[0] - k + 1
             # the bias estimates, held over the segment, are removed from the raw increments
             b_g, b_a = self._bias.removed()
-            nav = (self._lat, self._lon, self._h, self._v, self._q)
-            prev = (self._dth_prev, self._dv_prev, self._f_n_sum)
-            propagate_kernels.strapdown_segment(*nav, dth, dv, k, n, b_g, b_a, float(dt_s), *prev)
+            segment = (dth, dv, k, n, b_g, b_a, float(dt_s), self._dth_prev, self._dv_prev)
             self._steps += n
             self._elapsed_s += n * dt_s
             self._t_s += n * dt_s
             k += n
-            if self._steps >= per_epoch:
-                self._propagate_covariance()
+            if self._steps >= per_epoch:  # the segment's strapdown and the epoch in one call
+                self._propagate_covariance(segment)
+            else:
+                nav = (self._lat, self._lon, self._h, self._v, self._q)
+                propagate_kernels.strapdown_segment(*nav, *segment, self._f_n_sum)
             if aids and aids[0] == k - 1:
                 self.update_heading(hdg[:, aids.pop(0)])
 
-    def _propagate_covariance(self) -> None:
+    def _propagate_covariance(self, segment: tuple[Any, ...] = ()) -> None:
         """``P = Φ P Φᵀ + Q`` over the steps since the last epoch; decay the bias and fix-error
-        estimates."""
+        estimates. ``segment``: the strapdown arguments of the segment that ends the interval,
+        integrated first in the same kernel call (:meth:`propagate`)."""
         dt = self._elapsed_s
         if self._steps == 0:
             return
@@ -313,27 +316,20 @@ class Navigator:
             phi_f, _ = ekf.fix_error_discrete(0.0, self._params.fix_error_tau_s, dt)
             self._transitions = (dt, np.exp(-dt / self._tau_a), np.exp(-dt / self._tau_g), phi_f)
         _, phi_a, phi_g, phi_f = self._transitions
-        nav = (self._lat, self._lon, self._h, self._v, self._q)
-        r, i = propagate_kernels.covariance_epoch(
-            self._P,
-            *nav,
-            *self._start,
-            self._f_n_sum,
-            self._f_lp,
-            alpha,
-            dt,
-            self._tau_a,
-            self._tau_g,
-            self._qc,
-            phi_f,
-            self._C_fix,
-            self._layout.accel_turn_on,
-            self._layout.gyro_turn_on,
-            self._e,
-        )  # also decays the fix-error estimate, zeroes the force sum and marks the start
+        b, layout = self._bias, self._layout
+        epoch = (
+            self._P, self._lat, self._lon, self._h, self._v, self._q, *self._start,
+            self._f_n_sum, self._f_lp, alpha, dt, self._tau_a, self._tau_g, self._qc, phi_f,
+            self._C_fix, layout.accel_turn_on, layout.gyro_turn_on, self._e,
+            b.gm_a, b.gm_g, phi_a, phi_g,
+        )  # fmt: skip
+        # also decays the bias and fix-error estimates, zeroes the force sum, marks the start
+        if segment:
+            r, i = propagate_kernels.segment_and_epoch(*segment, *epoch)
+        else:
+            r, i = propagate_kernels.covariance_epoch(*epoch)
         if r >= 0:
             raise self._divergence(r, i)
-        self._bias.decay(phi_a, phi_g)
         self._steps, self._elapsed_s = 0, 0.0
 
     def _divergence(self, r: int, i: int) -> Exception:
@@ -427,7 +423,7 @@ class Navigator:
         """
         self._propagate_covariance()  # bring P to the measurement time
         n_runs = self._lat.shape[0]
-        hdg = np.ascontiguousarray(np.broadcast_to(np.asarray(heading_rad, np.float64), (n_runs,)))
+        hdg = _per_run(heading_rad, (n_runs,), np.float64)
         x, nis = np.empty((n_runs, self._layout.n)), np.empty(n_runs)
         accepted, nu = np.empty(n_runs, dtype=bool), np.empty(n_runs)
         r_var, gate = self._params.heading_aid_sigma_rad**2, self._gate_heading
@@ -445,7 +441,7 @@ class Navigator:
         """Closed-loop correction of the accepted runs (``_kernels.navigator.feedback``)."""
         b = self._bias
         state = (self._lat, self._lon, self._h, self._v, self._q, b.gm_a, b.gm_g, self._e)
-        update_kernels.feedback(x, accepted, *state, self._params.lever_arm_b_m, self._l_jac)
+        update_kernels.feedback(x, accepted, *state, self._lever_b_m, self._l_jac)
         b.correct_turn_on(x, accepted)
         self._mark_start()
 
@@ -457,14 +453,11 @@ class Navigator:
         ``(valid, cov (R, 3, 3), ν, l_j (R, 3))``."""
         self._propagate_covariance()
         n_runs = self._lat.shape[0]
-        ok = np.ascontiguousarray(np.broadcast_to(np.asarray(valid, dtype=bool), (n_runs,)))
-        lat_f, lon_f, h_f = (
-            np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), (n_runs,)))
-            for a in (lat, lon, h)
-        )
+        ok = _per_run(valid, (n_runs,), np.bool_)
+        lat_f, lon_f, h_f = (_per_run(a, (n_runs,), np.float64) for a in (lat, lon, h))
         cov = np.broadcast_to(np.asarray(cov_ned_m2, dtype=np.float64), (n_runs, 3, 3))
         self._start_fix_errors(ok, cov)
-        nu, l_n, l_b = np.empty((n_runs, 3)), np.empty((n_runs, 3)), self._params.lever_arm_b_m
+        nu, l_n, l_b = np.empty((n_runs, 3)), np.empty((n_runs, 3)), self._lever_b_m
         state = (self._lat, self._lon, self._h, self._q, self._e)
         update_kernels.innovation(*state, lat_f, lon_f, h_f, ok, l_b, nu, l_n)
         if self._t_s != self._jac_t_s:
@@ -486,3 +479,12 @@ class Navigator:
             self._P[first, ekf.FIX, ekf.FIX] = gm[first]
             self._e[first] = 0.0
             self._has_fix |= first
+
+
+def _per_run(a: ArrayLike, shape: tuple[int, ...], dtype: type) -> NDArray[Any]:
+    """``a`` as a C-contiguous array of ``shape`` for the kernels, which only read it: itself
+    when it is one already (the simulation loop's per-run arrays), else broadcast and copied."""
+    x: NDArray[Any] = np.asarray(a, dtype=dtype)
+    if x.shape != shape or not x.flags.c_contiguous:
+        x = np.ascontiguousarray(np.broadcast_to(x, shape))
+    return x

@@ -114,7 +114,8 @@ def test_antenna_covariance_is_h_p_ht():
 
 def test_propagate_kernels_are_the_numpy_glue_they_replace():
     # _kernels.propagate: the bias removal + strapdown and the mid-interval state + covariance
-    # epoch, bit for bit the numpy code the navigator ran before (3 runs, 18 states)
+    # epoch (the bias estimates decayed), bit for bit the numpy code the navigator ran before
+    # (3 runs, 18 states), in two calls and in segment_and_epoch's one
     from cosim.nav._kernels import ekf as ekf_k
     from cosim.nav._kernels import propagate as prop
     from cosim.nav._kernels.strapdown import mechanize_in_place
@@ -133,12 +134,13 @@ def test_propagate_kernels_are_the_numpy_glue_they_replace():
     covariance = (rng.random((R, 3)), np.full((R, 3), 300.0), rng.random((R, 12)) * 1e-6)
     C_fix = np.tile(np.eye(3), (R, 1, 1))
     e = rng.standard_normal((R, 3))
-    want = [a.copy() for a in (lat, lon, h, v, q, *prev, P, e)]
-    got = [a.copy() for a in want]
+    gm = [1e-3 * rng.standard_normal((R, 3)), 1e-5 * rng.standard_normal((R, 3))]  # b̂_a, b̂_g
+    phi_gm = (np.exp(-n * dt / rng.uniform(100, 300, (R, 3))), np.exp(-n * dt / covariance[1]))
+    want = [a.copy() for a in (lat, lon, h, v, q, *prev, P, e, *gm)]
     start = (lat.copy(), h.copy(), v.copy(), q.copy())
     f_lp = [np.zeros((R, 3)), np.zeros((R, 3))]
     # the numpy path
-    w_lat, w_lon, w_h, w_v, w_q, w_dp, w_vp, w_f, w_P, w_e = want
+    w_lat, w_lon, w_h, w_v, w_q, w_dp, w_vp, w_f, w_P, w_e, w_ba, w_bg = want
     th = np.ascontiguousarray(dth[:, 1 : 1 + n] - b_g[:, None, :] * dt)
     u = np.ascontiguousarray(dv[:, 1 : 1 + n] - b_a[:, None, :] * dt)
     mechanize_in_place(w_lat, w_lon, w_h, w_v, w_q, th, u, w_dp, w_vp, dt, w_f)
@@ -149,18 +151,26 @@ def test_propagate_kernels_are_the_numpy_glue_they_replace():
     args = (0.3, n * dt, *covariance, 0.999, C_fix, -1, -1)
     assert ekf_k.propagate_covariance_kernel(w_P, *mid, w_f, f_lp[0], *args) == (-1, -1)
     w_e *= 0.999
+    w_ba *= phi_gm[0]
+    w_bg *= phi_gm[1]
     w_f[:] = 0.0
-    # the kernels
-    g_lat, g_lon, g_h, g_v, g_q, g_dp, g_vp, g_f, g_P, g_e = got
-    nav = (g_lat, g_lon, g_h, g_v, g_q)
-    prop.strapdown_segment(*nav, dth, dv, 1, n, b_g, b_a, dt, g_dp, g_vp, g_f)
-    kept = [a.copy() for a in start]
-    assert prop.covariance_epoch(g_P, *nav, *kept, g_f, f_lp[1], *args, g_e) == (-1, -1)
-    for w, g in zip(want, got, strict=True):
-        assert np.array_equal(w, g)
-    assert np.array_equal(f_lp[0], f_lp[1])
-    for k, now in zip(kept, (g_lat, g_h, g_v, g_q), strict=True):  # the next interval's start
-        assert np.array_equal(k, now)
+    # the kernels: the segment and the epoch in two calls, and in one
+    for one_call in (False, True):
+        got = [a.copy() for a in (lat, lon, h, v, q, *prev, P, e, *gm)]
+        g_lat, g_lon, g_h, g_v, g_q, g_dp, g_vp, g_f, g_P, g_e, g_ba, g_bg = got
+        nav, segment = (g_lat, g_lon, g_h, g_v, g_q), (dth, dv, 1, n, b_g, b_a, dt, g_dp, g_vp)
+        kept, f_lp_k = [a.copy() for a in start], np.zeros((R, 3))
+        epoch = (g_P, *nav, *kept, g_f, f_lp_k, *args, g_e, g_ba, g_bg, *phi_gm)
+        if one_call:
+            assert prop.segment_and_epoch(*segment, *epoch) == (-1, -1)
+        else:
+            prop.strapdown_segment(*nav, *segment, g_f)
+            assert prop.covariance_epoch(*epoch) == (-1, -1)
+        for w, g in zip(want, got, strict=True):
+            assert np.array_equal(w, g)
+        assert np.array_equal(f_lp[0], f_lp_k)
+        for k, now in zip(kept, (g_lat, g_h, g_v, g_q), strict=True):  # the next interval's start
+            assert np.array_equal(k, now)
 
 
 def test_fdi_accumulate_push_is_accumulate_then_push_chunk():

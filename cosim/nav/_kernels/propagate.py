@@ -1,10 +1,11 @@
-"""The navigator's time update in two calls per covariance epoch (numba), behind
+"""The navigator's time update in one call per covariance epoch (numba), behind
 ``Navigator.propagate``: the numpy glue around the strapdown and the covariance kernels moved in.
 
 ``strapdown_segment`` removes the held bias estimates from ``n`` raw increments and integrates
 them (``strapdown.mechanize_in_place``); ``covariance_epoch`` forms the mid-interval state, runs
-``ekf.propagate_covariance_kernel`` and starts the next interval (the fix-error estimate's
-decay, the specific-force sum reset, the start state kept). The arithmetic is the numpy code's,
+``ekf.propagate_covariance_kernel`` and starts the next interval (the bias and fix-error
+estimates' decay, the specific-force sum reset, the start state kept); ``segment_and_epoch`` is
+the two in one call, the segment that ends an interval. The arithmetic is the numpy code's,
 element by element in the same order (the quaternion norm's sum of squares left to right, as
 ``np.linalg.norm`` adds four terms), so the navigator's output is bit-identical; the readable
 equations are ``cosim.nav.strapdown`` and ``cosim.nav.ekf`` (Groves 2nd ed. ch. 5, 14).
@@ -65,12 +66,17 @@ def covariance_epoch(
     ia,
     ig,
     e,
+    gm_a,
+    gm_g,
+    phi_a,
+    phi_g,
 ):  # noqa: ANN001, ANN201
     """One covariance epoch over ``dt`` [s]: ``propagate_covariance_kernel`` at the mid-interval
     state (the mean of the start state ``start_* `` and the current one, the quaternion mean
     normalised), then, unless it reports a divergence, ``e *= phi_f`` (the fix-error estimate),
-    ``f_n_sum = 0`` and the start state set to the current one. Returns the kernel's
-    ``(run, state)``."""
+    ``gm_a *= phi_a``, ``gm_g *= phi_g`` (the Gauss–Markov bias estimates follow their mean,
+    ``b̂' = e^(−Δt/τ) b̂``, paper eq. (2); ``(R, 3)``), ``f_n_sum = 0`` and the start state set to
+    the current one. Returns the kernel's ``(run, state)``."""
     n_runs = lat.shape[0]
     lat_mid, h_mid = np.empty(n_runs), np.empty(n_runs)
     v_mid, q_mid = np.empty((n_runs, 3)), np.empty((n_runs, 4))
@@ -96,8 +102,24 @@ def covariance_epoch(
         start_lat[r], start_h[r] = lat[r], h[r]
         for c in range(3):
             e[r, c] *= phi_f
+            gm_a[r, c] *= phi_a[r, c]
+            gm_g[r, c] *= phi_g[r, c]
             f_n_sum[r, c] = 0.0
             start_v[r, c] = v[r, c]
         for c in range(4):
             start_q[r, c] = q[r, c]
     return bad
+
+
+@numba.njit(cache=True)
+def segment_and_epoch(
+    dth, dv, k0, n, b_g, b_a, dt_imu, dth_prev, dv_prev, P, lat, lon, h, v, q, *epoch
+):  # noqa: ANN001, ANN201
+    """``strapdown_segment`` of the segment that completes a covariance interval, then its
+    ``covariance_epoch``, in one call (the navigator's common step); arguments as theirs, the
+    segment's first, ``epoch`` the rest of ``covariance_epoch``'s after ``q``."""
+    f_n_sum = epoch[4]
+    strapdown_segment(
+        lat, lon, h, v, q, dth, dv, k0, n, b_g, b_a, dt_imu, dth_prev, dv_prev, f_n_sum
+    )
+    return covariance_epoch(P, lat, lon, h, v, q, *epoch)
