@@ -60,7 +60,7 @@ class EpochChunk:
         self.t_s[k], self.gbas_j[k] = t_s, j
         self.lat[k], self.lon[k], self.h[k] = st.lat_rad, st.lon_rad, st.h_m
         self.v[k], self.q[k] = st.v_n_mps, st.q_nb
-        self.P[k] = nav.P
+        nav.put_P(self.P[k])
         self.lever_b_m[k], self.lever_jac[k] = lever_b, nav.jacobian_lever_arm_n_m
         self.accepted[k] = accepted
         self.n = k + 1

@@ -27,7 +27,7 @@ from cosim.flight import Flight, Truth, TruthBlock, cached_truth, concat_blocks
 from cosim.installed import Installed, antenna_positions
 from cosim.nav.fdi import FdiState, ParityFdi
 from cosim.nav.fix_monitor import FixMonitor, FixMonitorParams, MonitorEpoch, fix_statistics
-from cosim.nav.fusion import LeverArmReferral, fuse_sensor, fused_error_model
+from cosim.nav.fusion import LeverArmReferral, fuse, fuse_sensor, fused_error_model
 from cosim.nav.integrity import IntegrityMonitor
 from cosim.nav.navigator import Navigator
 from cosim.nav.params import NavigatorParams, initial_state_from_truth
@@ -96,18 +96,26 @@ def sense_and_propagate(
     navigator to the fused model of the IMUs left), fusion combines the trusted IMUs and the
     navigator propagates (with the heading aid's measurements of the block, if any)."""
     imu, method = stages.imu, sc.fusion.method
-    dth = fuse_sensor(samples.dtheta_s_rad, imu.C_sb, stages.include, method=method)
-    referred = samples
     r_b = stages.installed.imu_lever_arms_b_m(cg_structural_m)
-    if stages.referral is not None and r_b is not None:
+    dv: Array | None = None
+    if stages.referral is not None and r_b is not None:  # dv referred with the fused rates
+        dth = fuse_sensor(samples.dtheta_s_rad, imu.C_sb, stages.include, method=method)
         referred = replace(samples, dv_s_mps=stages.referral.refer(dth, samples.dv_s_mps, r_b))
+    else:
+        referred = samples
+        dth, dv = fuse(
+            samples.dtheta_s_rad, samples.dv_s_mps, imu.C_sb, stages.include, method=method
+        )
     if stages.fdi is not None:
         fdi = stages.fdi_state = stages.fdi.step(referred, samples.t_s)
         if fdi.include.tobytes() != stages.include.tobytes():  # an IMU excluded: K-1 noise
             stages.nav.set_imu_model(fused_error_model(imu.model, imu.C_sb, fdi.include))
             stages.include = fdi.include
-            dth = fuse_sensor(samples.dtheta_s_rad, imu.C_sb, stages.include, method=method)
-    dv = fuse_sensor(referred.dv_s_mps, imu.C_sb, stages.include, method=method)
+            dth, dv = fuse(
+                samples.dtheta_s_rad, referred.dv_s_mps, imu.C_sb, stages.include, method=method
+            )
+    if dv is None:
+        dv = fuse_sensor(referred.dv_s_mps, imu.C_sb, stages.include, method=method)
     stages.nav.propagate(dth, dv, imu.dt_s, heading)
 
 

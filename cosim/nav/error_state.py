@@ -94,13 +94,18 @@ class StateLayout:
                 P[:, first : first + 3, first : first + 3] = np.diag(np.square(sigma))
         return P
 
-    def navigation_covariance(self, P: Array) -> Array:
+    def navigation_covariance(self, P: Array, out: Array | None = None) -> Array:
         """``(R, 15, 15)`` of the navigation errors with the biases summed, ``T P Tᵀ``
-        (:meth:`summing`); the 15 × 15 block itself without turn-on states."""
+        (:meth:`summing`); the 15 × 15 block itself without turn-on states. Written into
+        ``out`` when given (the simulation loop's per-epoch record), else a new array."""
         if self.n == N_STATES:
-            return P[:, :N_NAV_STATES, :N_NAV_STATES].copy()
-        T = self.summing()
-        out: Array = T @ P @ T.T
+            block = P[:, :N_NAV_STATES, :N_NAV_STATES]
+        else:
+            T = self.summing()
+            block = T @ P @ T.T
+        if out is None:
+            return block.copy() if self.n == N_STATES else block
+        out[...] = block
         return out
 
     def summing(self) -> Array:

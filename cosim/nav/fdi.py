@@ -178,6 +178,7 @@ class ParityFdi:
         self._part, self._n_part = np.zeros((n_runs, 2, n)), 0
         self._ring = np.zeros((self.n_short + self.n_base, n_runs, 2, n))
         self._short, self._base = np.zeros((n_runs, 2, n)), np.zeros((n_runs, 2, n))
+        self._hit = (np.empty((n_runs, 2, n)), np.empty((n_runs, 2)))  # an alarming y, ratio
         self._chunks, self._nb = 0, 0
         self._var_cache: dict[int, Array] = {}
         self._q_cache: dict[tuple[int, int], Array] = {}
@@ -400,14 +401,15 @@ class ParityFdi:
         while i < T:  # complete the chunks, each sum sample by sample (any block split agrees)
             if self._steady():  # the same chunks and tests in one call, up to an alarm
                 Q, which = self._projectors(self._short)
-                i, self._n_part, n, hit, y, ratio = fdi_kernels.steady_tests(
+                i, self._n_part, n, hit = fdi_kernels.steady_tests(
                     dth, dv, self._part, i, self._n_part, self.n_c, self._ring, self._short,
                     self._base, self._chunks, self.n_short, self._nb, self.n_c * self.dt_s, Q,
-                    which, self._thresholds_r, t, self.detect_time_s, alarm, stat,
+                    which, self._thresholds_r, t, self.detect_time_s, alarm, stat, *self._hit,
                 )  # fmt: skip
                 self._chunks += n
                 if hit:
-                    self._exclude(Q, which, y, ratio, (ratio > 1.0).any(axis=1))
+                    y, ratio = self._hit
+                    self._exclude(Q, which, y, ratio, np.any(ratio > 1.0, axis=1))
                 continue
             sums = (self._ring, self._short, self._base, self._chunks, self.n_short)
             i, self._n_part, pushed = fdi_kernels.accumulate_push(

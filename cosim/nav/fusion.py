@@ -102,6 +102,13 @@ def fuse(
     dtheta_b_rad, dv_b_mps : (R, T, 3) fused increments in the body frame.
     """
     w_gyro, w_accel = (None, None) if weights is None else weights
+    if lever_arm_b_m is None and _method(method, weights) == "average":  # one kernel call
+        inc = _include(include, dtheta_s_rad.shape[0], dtheta_s_rad.shape[1])
+        C, shape = np.asarray(C_sb, dtype=float), (dv_s_mps.shape[0], dv_s_mps.shape[2], 3)
+        dtheta_b, dv_b = np.empty(shape), np.empty(shape)
+        if not fusion_kernels.average_pair(dtheta_s_rad, dv_s_mps, inc, C, dtheta_b, dv_b):
+            raise CosimError("fusion: a run has every IMU excluded; nothing left to fuse")
+        return dtheta_b, dv_b
     dtheta_b = fuse_sensor(dtheta_s_rad, C_sb, include, w_gyro, method)
     if lever_arm_b_m is not None:
         if dt_s is None:
@@ -123,8 +130,7 @@ def fuse_sensor(
     n_runs, K = m_s.shape[:2]
     C = np.asarray(C_sb, dtype=float)
     inc = _include(include, n_runs, K)
-    if method == "auto":
-        method = "average" if weights is None else "least_squares"
+    method = _method(method, weights)
     if method == "average":  # the paper: the mean of the K outputs rotated to body
         out, ok = fusion_kernels.average(m_s, inc, C)
         if not ok:
@@ -133,6 +139,13 @@ def fuse_sensor(
     if method == "least_squares":
         return fusion_kernels.gain_sum(m_s, fusion_gains(C, inc, weights))  # WLS: Σ_k G_k m_k
     raise ValueError(f"fusion.method = {method!r}: allowed auto, average, least_squares")
+
+
+def _method(method: Method, weights: object) -> Method:
+    """``auto``: ``average`` without weights, else ``least_squares``."""
+    if method == "auto":
+        return "average" if weights is None else "least_squares"
+    return method
 
 
 class LeverArmReferral:

@@ -170,6 +170,10 @@ class Navigator:
         the bias rows those of the whole bias removed (``StateLayout.navigation_covariance``)."""
         return self._layout.navigation_covariance(self._P)
 
+    def put_P(self, out: Array) -> None:
+        """:attr:`P` written into ``out (R, 15, 15)``, without the copy :attr:`P` returns."""
+        self._layout.navigation_covariance(self._P, out)
+
     @property
     def layout(self) -> StateLayout:
         """The error state's layout (18 states, or with turn-on bias states)."""

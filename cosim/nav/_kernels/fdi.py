@@ -189,6 +189,8 @@ def steady_tests(
     detect_time_s,
     alarm,
     stat,
+    y_out,
+    ratio_out,
 ):  # noqa: ANN001, ANN202
     """:func:`accumulate_push` and the test of each completed chunk over samples ``t0 …`` of a
     block, once the baseline is full (``n_base`` chunks: ``Q`` no longer changes): ``d`` the
@@ -196,9 +198,9 @@ def steady_tests(
     ``alarm |= top > 1`` and ``stat = fmax(stat, top)`` (R,) in place, as ``ParityFdi.step``.
     Stops after the first test that alarms in any run (its isolation is Python's).
 
-    Returns (next t, samples in the chunk sum, chunks pushed, whether a test alarmed, and that
-    test's ``y (R, 2, n)`` and ``ratio (R, 2)`` of :func:`parity_test`; without an alarm the
-    last ``d`` and an empty array in their place).
+    Returns (next t, samples in the chunk sum, chunks pushed, whether a test alarmed); the
+    alarming test's ``y (R, 2, n)`` and ``ratio (R, 2)`` of :func:`parity_test` go to ``y_out``,
+    ``ratio_out`` (no arrays returned: numba boxes each, about 0.8 µs a call).
     """
     T = dtheta.shape[2]
     d = np.empty_like(short)
@@ -220,5 +222,7 @@ def steady_tests(
             if not np.isnan(top[r]) and (np.isnan(stat[r]) or top[r] > stat[r]):
                 stat[r] = top[r]
         if hit.any():
-            return i, n_part, pushed_n, True, y, ratio
-    return i, n_part, pushed_n, False, d, np.empty((0, 0))
+            y_out[...] = y
+            ratio_out[...] = ratio
+            return i, n_part, pushed_n, True
+    return i, n_part, pushed_n, False

@@ -1,8 +1,9 @@
 """The fusion kernels of ``cosim.nav.fusion``: sums over the K IMUs in IMU order.
 
-``average`` is the paper's mean of the K outputs rotated to the body frame, ``gain_sum`` the
-weighted least-squares ``Σ_k G_k m_k``; both loop over runs and IMUs in a fixed order (no
-einsum, whose summation order depends on the batch), so run i is the same whatever the batch.
+``average`` is the paper's mean of the K outputs rotated to the body frame (``average_pair``
+both sensor types in one call), ``gain_sum`` the weighted least-squares ``Σ_k G_k m_k``; both
+loop over runs and IMUs in a fixed order (no einsum, whose summation order depends on the
+batch), so run i is the same whatever the batch.
 """
 
 from __future__ import annotations
@@ -18,8 +19,14 @@ def average(m, include, C_sb):  # noqa: ANN001, ANN202
 
     Identical identity mountings (the paper) skip the rotation: Σ_k (1/n) m_k, in IMU order.
     """
+    out = np.empty((m.shape[0], m.shape[2], 3))
+    return out, average_into(m, include, C_sb, out)
+
+
+@numba.njit(cache=True)
+def average_into(m, include, C_sb, out):  # noqa: ANN001, ANN202
+    """:func:`average` into ``out (R, T, 3)``; returns False if a run has no IMU included."""
     n_runs, K, T = m.shape[0], m.shape[1], m.shape[2]
-    out = np.empty((n_runs, T, 3))
     plain = True
     for k in range(K):
         for i in range(3):
@@ -31,7 +38,7 @@ def average(m, include, C_sb):  # noqa: ANN001, ANN202
         for k in range(K):
             n += include[r, k]
         if n == 0:
-            return out, False
+            return False
         for k in range(K):
             w[k] = include[r, k] / n
         for t in range(T):
@@ -49,7 +56,16 @@ def average(m, include, C_sb):  # noqa: ANN001, ANN202
                     )
                     acc = x * w[k] if k == 0 else acc + x * w[k]
                 out[r, t, i] = acc
-    return out, True
+    return True
+
+
+@numba.njit(cache=True)
+def average_pair(m_gyro, m_accel, include, C_sb, gyro_out, accel_out):  # noqa: ANN001, ANN202
+    """:func:`average_into` of both sensor types in one call (the outputs passed in: numba boxes
+    each array it returns, about 0.8 µs a call); False if a run has no IMU included."""
+    return average_into(m_gyro, include, C_sb, gyro_out) and average_into(
+        m_accel, include, C_sb, accel_out
+    )
 
 
 @numba.njit(cache=True)
