@@ -260,11 +260,10 @@ def quat_to_dcm(q_nb: ArrayLike) -> Array:
     q = _f(q_nb)
     if q.size == 4:  # one quaternion (a single run): Python floats, ~5× faster than 1-element
         return np.array(_dcm_rows(*q.ravel().tolist())).reshape(*q.shape[:-1], 3, 3)
-    rows = _dcm_rows(q[..., 0], q[..., 1], q[..., 2], q[..., 3])
-    C = np.empty((*q.shape[:-1], 3, 3))  # filled element by element: no stacked temporaries
-    for i in range(3):
-        for j in range(3):
-            C[..., i, j] = rows[i][j]
+    from cosim._geo_kernels import quat_to_dcm_into  # _dcm_rows element by element
+
+    C = np.empty((*q.shape[:-1], 3, 3))
+    quat_to_dcm_into(np.ascontiguousarray(q).reshape(-1, 4), C.reshape(-1, 3, 3))
     return C
 
 

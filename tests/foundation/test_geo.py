@@ -114,6 +114,12 @@ def test_one_quaternion_gives_the_batch_rows_bit_for_bit():
         assert np.array_equal(geo.quat_to_dcm(q[i : i + 1])[0], C[i])
         assert np.array_equal(geo.quat_to_dcm(q[i]), C[i])
     assert geo.quat_to_dcm(q[0]).shape == (3, 3) and geo.quat_to_dcm(q[:1]).shape == (1, 3, 3)
+    # the batch kernel (cosim._geo_kernels) is _dcm_rows' numpy expressions on whole arrays, and
+    # takes any layout: a strided 3-D batch gives its elements' DCMs
+    rows = geo._dcm_rows(*(q[:, i] for i in range(4)))
+    assert np.array_equal(C, np.stack([np.stack(row, axis=-1) for row in rows], axis=-2))
+    strided = q.reshape(50, 40, 4)[:, ::3]
+    assert np.array_equal(geo.quat_to_dcm(strided), C.reshape(50, 40, 3, 3)[:, ::3])
     np.testing.assert_allclose(
         C @ np.swapaxes(C, -1, -2), np.broadcast_to(np.eye(3), C.shape), atol=1e-15
     )
