@@ -76,6 +76,12 @@ import os as _os
 # CPU: a single run at R = 1 took 269 ms wall and 372 ms CPU with them, against 172 ms of each
 # with one (docs/performance.md). A user's own setting, or numpy imported before cosim, wins.
 _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# numpy asks Linux for transparent huge pages on each large array (madvise); where the kernel
+# defragments such regions on demand (defrag = madvise, this machine's), a first touch can stall
+# in memory compaction, and a campaign allocates its (R, E, …) records afresh each chunk: a
+# 250-run chunk spent 167–184 ns system and 990–1110 ns user CPU per run·step with the huge
+# pages, 53–86 and 840–1020 without (docs/performance.md). The same precedence as above.
+_os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
 
 __version__ = "0.1.0"
 

@@ -210,7 +210,11 @@ def bench_run_memory(tmp: Path, runs: tuple[int, ...] = MEMORY_RUNS) -> dict[str
 _STAGES = {
     "imu": [("sensors/imu.py", "sample")],
     "fdi": [("nav/fdi.py", "step")],
-    "fusion": [("nav/fusion.py", "fuse_sensor"), ("nav/fusion.py", "refer")],  # + lever arms
+    "fusion": [  # + lever arms
+        ("nav/fusion.py", "fuse"),
+        ("nav/fusion.py", "fuse_sensor"),
+        ("nav/fusion.py", "refer"),
+    ],
     "propagate": [("nav/navigator.py", "propagate")],  # strapdown + covariance
     "covariance": [("nav/navigator.py", "_propagate_covariance")],
     "update": [("nav/navigator.py", "update")],
@@ -230,23 +234,39 @@ def stage_costs(
     """CPU time per run·IMU step [ns] of each stage of the loop for ``runs`` runs of ``sc``
     shortened to ``duration_s`` (a stage's cost per run·step does not depend on the duration):
     the cumulative CPU time of the stage's function under a profiler (whose overhead is per
-    call, negligible at R = 1000). ``strapdown`` is ``propagate`` less ``covariance``; ``other``
+    call, negligible at R = 1000); a stage's function called by another of the same stage counts
+    once. ``strapdown`` is ``propagate`` less ``covariance``; the strapdown of the segment that
+    ends a covariance interval, which the navigator runs in the covariance epoch's kernel call
+    (``segment_and_epoch``), is profiled as its two kernels and counted as strapdown. ``other``
     the rest of the loop (the truth blocks, the heading aid, the per-epoch glue); ``setup`` (the
     stages and the GBAS fixes of each run) is per run, amortized over ``duration_s``."""
+    from cosim.nav._kernels import propagate as kernels
     from cosim.sim import simulate
 
     short = sc.with_updates({"scenario": {"duration_s": duration_s}, "gbas": {"outages": []}})
     simulate(short.with_updates({"scenario": {"duration_s": 1.0}}), truth, np.arange(runs))
     prof = cProfile.Profile(time.process_time)
-    prof.runcall(simulate, short, truth, np.arange(runs))
+    one_call = kernels.segment_and_epoch  # profiled as its two kernels (the same arithmetic)
+    kernels.segment_and_epoch = _segment_then_epoch  # type: ignore[assignment]  # two calls
+    try:
+        prof.runcall(simulate, short, truth, np.arange(runs))
+    finally:
+        kernels.segment_and_epoch = one_call
     stats = pstats.Stats(prof).stats  # type: ignore[attr-defined]
     steps = runs * round(duration_s * sc.imu.rate_hz)
     cum: dict[str, float] = dict.fromkeys(_STAGES, 0.0)
     total = 0.0
-    for (path, _, name), (_, _, _, ct, _) in stats.items():
+    for (path, _, name), (_, _, _, ct, callers) in stats.items():
         for stage, functions in _STAGES.items():
-            if any(name == fn and path.endswith(suffix) for suffix, fn in functions):
-                cum[stage] += ct
+            if _listed(functions, path, name):
+                nested = sum(
+                    c[3] for (cp, _, cn), c in callers.items() if _listed(functions, cp, cn)
+                )
+                cum[stage] += ct - nested
+        if name == "strapdown_segment":  # within the covariance epoch's call: strapdown
+            cum["covariance"] -= sum(
+                c[3] for (_, _, cn), c in callers.items() if cn == "_segment_then_epoch"
+            )
         if name == "simulate" and path.endswith("cosim/sim.py"):
             total = ct
     cum["strapdown"] = cum["propagate"] - cum["covariance"]
@@ -255,6 +275,21 @@ def stage_costs(
     cum["other"] = total - sum(cum.values())
     cum["total"] = total
     return {k: v / steps * 1e9 for k, v in cum.items()}
+
+
+def _listed(functions: list[tuple[str, str]], path: str, name: str) -> bool:
+    return any(name == fn and path.endswith(suffix) for suffix, fn in functions)
+
+
+def _segment_then_epoch(*args: Any) -> tuple[int, int]:
+    """``propagate.segment_and_epoch`` as its two kernels, for :func:`stage_costs`."""
+    from cosim.nav._kernels import propagate as kernels
+
+    segment, epoch = args[:9], args[9:]
+    nav, f_n_sum = epoch[1:6], epoch[10]  # lat … q, the specific-force sum
+    kernels.strapdown_segment(*nav, *segment, f_n_sum)  # type: ignore[call-arg]
+    r, i = kernels.covariance_epoch(*epoch)
+    return int(r), int(i)
 
 
 def _stage_benches() -> dict[str, Any]:
