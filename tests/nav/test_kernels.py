@@ -243,3 +243,39 @@ def test_jacobian_lever_arm_smooths_corrections_and_turns_with_the_track():
         if np.isnan(chi):
             chi = track[0, 3]
     assert track[0, 3] == chi
+
+
+@pytest.mark.parametrize("turn_on", [(-1, -1), (18, 21)])
+def test_discretisation_over_the_structural_nonzeros_is_the_full_product_bit_for_bit(turn_on):
+    # _fill_discrete forms Φ = I + FΔt + (FΔt)²/2 and F Δt Qg over the entries of F that can be
+    # nonzero (_row_span); the full products over every entry, as the kernel formed them before,
+    # must give the same bits (18 states, and 24 with turn-on columns), zeros in F's blocks too
+    from cosim.nav._kernels import ekf as k
+
+    ia, ig = turn_on
+    n = 24 if ia >= 0 else 18
+    rng = np.random.default_rng(8)
+    for trial in range(20):
+        F, C = np.zeros((n, n)), np.zeros((3, 3))
+        q = geo.quat_normalize(rng.standard_normal(4))
+        f_n = rng.standard_normal(3) * np.array([1.0, 1.0, 10.0])
+        if trial % 4 == 0:
+            f_n[:2] = 0.0  # the shrunk specific force: zeros inside F_vψ
+        v = rng.standard_normal(3) * 60.0
+        tau = np.full(3, np.inf) if trial % 5 == 0 else rng.uniform(100.0, 600.0, 3)  # F_aa −0
+        k._fill_error_dynamics(F, C, 0.9 + 0.1 * rng.random(), 400.0, v, q, f_n, tau, tau, ia, ig)
+        qc, dt = rng.random(12) * 1e-5, 0.1
+        Phi, Qg, FQ = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+        k._fill_discrete(F, C, qc, dt, Phi, Qg, FQ, ia, ig)
+        want_phi, want_fq = np.eye(n), np.zeros((n, n))
+        for i in range(n):
+            for j in range(n):
+                fij = F[i, j] * dt
+                if fij != 0.0:
+                    want_phi[i, j] += fij
+                    want_phi[i] += 0.5 * fij * F[j] * dt  # every k, as before
+                    if 3 <= j < 15:
+                        b = j - j % 3
+                        want_fq[i, b : b + 3] += fij * Qg[j, b : b + 3]
+        assert np.array_equal(Phi, want_phi)
+        assert np.array_equal(FQ, want_fq)

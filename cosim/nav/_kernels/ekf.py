@@ -78,7 +78,7 @@ def propagate_covariance_kernel(
             ia,
         )
         _fill_error_dynamics(F, C, lat[r], h[r], v[r], q[r], f_jac, tau_a[r], tau_g[r], ia, ig)
-        _fill_discrete(F, C, qc[r], dt, Phi, Qg, FQ)
+        _fill_discrete(F, C, qc[r], dt, Phi, Qg, FQ, ia, ig)
         for i in range(3):
             Phi[15 + i, 15 + i] = phi_f  # exact fix-error transition (F, Qg are zero there)
         _predict_run(P[r], Phi, Qg, FQ, dt, PhiP)
@@ -111,14 +111,14 @@ def _jacobian_force_run(f_lp, P, gamma, q_a, out, ia):
 @numba.njit(cache=True)
 def _fill_error_dynamics(F, C, lat, h, v, q, f_n, tau_a, tau_g, ia, ig):
     """``F`` of :func:`error_dynamics` (with ``StateLayout.with_turn_on``'s turn-on columns from
-    ``ia``, ``ig``) and ``C = C_nb(q)`` for one run, into preallocated arrays."""
+    ``ia``, ``ig``) and ``C = C_nb(q)`` for one run, into preallocated arrays: the entries that
+    can be nonzero (:func:`_row_span`), all of them each time, so ``F`` starts zero once."""
     sL, cL = math.sin(lat), math.cos(lat)
     RN, RE = radii(sL)
     wie0, wie2 = earth_rate_n(sL, cL)
     wen0, wen1, wen2 = transport_rate_n(v[0], v[1], sL, cL, RN, RE, h)
     g = normal_gravity(sL, h)
     quat_to_dcm(q[0], q[1], q[2], q[3], C)
-    F[:] = 0.0
     _put_neg_skew(F, 0, 0, wen0, wen1, wen2)  # F_pp = −[ω_en×]
     _put_neg_skew(F, 3, 3, 2 * wie0 + wen0, wen1, 2 * wie2 + wen2)  # F_vv
     _put_neg_skew(F, 3, 6, f_n[0], f_n[1], f_n[2])  # F_vψ = −[f_n×]
@@ -140,18 +140,30 @@ def _fill_error_dynamics(F, C, lat, h, v, q, f_n, tau_a, tau_g, ia, ig):
 
 
 @numba.njit(cache=True)
-def _fill_discrete(F, C, qc, dt, Phi, Qg, FQ):
-    """``Φ = I + F Δt + (F Δt)²/2``, ``Qg = G Qc Gᵀ`` and ``FQ = F Δt Qg`` (as :func:`discretize`)."""
+def _fill_discrete(F, C, qc, dt, Phi, Qg, FQ, ia, ig):
+    """``Φ = I + F Δt + (F Δt)²/2``, ``Qg = G Qc Gᵀ`` and ``FQ = F Δt Qg`` (as :func:`discretize`).
+
+    The products run over the columns :func:`_row_span` says can be nonzero: every other
+    entry of ``F`` is exactly +0, and adding its (±0) product to an entry of ``Φ`` (never −0: it
+    starts at +0 or 1) leaves the entry as it was, so ``Φ`` is bit for bit the full product's.
+    """
     n = F.shape[0]
     Phi[:] = 0.0
     for i in range(n):
         Phi[i, i] = 1.0
-        for j in range(n):
-            fij = F[i, j] * dt
-            if fij != 0.0:
-                Phi[i, j] += fij
-                for k in range(n):
-                    Phi[i, k] += 0.5 * fij * F[j, k] * dt
+        lo, hi, t = _row_span(i, ia, ig)
+        for part in range(2):
+            a, b = (lo, hi) if part == 0 else ((t, t + 3) if t >= 0 else (0, 0))
+            for j in range(a, b):
+                fij = F[i, j] * dt
+                if fij != 0.0:
+                    Phi[i, j] += fij
+                    lo_j, hi_j, t_j = _row_span(j, ia, ig)
+                    for k in range(lo_j, hi_j):
+                        Phi[i, k] += 0.5 * fij * F[j, k] * dt
+                    if t_j >= 0:
+                        for k in range(t_j, t_j + 3):
+                            Phi[i, k] += 0.5 * fij * F[j, k] * dt
     # Qg: C diag(q_a) Cᵀ, C diag(q_g) Cᵀ, diag(q_ba), diag(q_bg)
     Qg[:] = 0.0
     for i in range(3):
@@ -165,12 +177,29 @@ def _fill_discrete(F, C, qc, dt, Phi, Qg, FQ):
             Qg[3 + i, 3 + j], Qg[6 + i, 6 + j] = sa, sg
     FQ[:] = 0.0  # Qg is 3×3 block diagonal, nonzero on the 15 navigation states only
     for i in range(n):
-        for j in range(3, N_NAV_STATES):
+        lo, hi, _ = _row_span(i, ia, ig)
+        for j in range(max(lo, 3), min(hi, N_NAV_STATES)):
             fij = F[i, j] * dt
             if fij != 0.0:
                 b = j - j % 3
                 for k in range(b, b + 3):
                     FQ[i, k] += fij * Qg[j, k]
+
+
+@numba.njit(cache=True, inline="always")
+def _row_span(j, ia, ig):
+    """The columns ``[lo, hi)`` of row ``j`` of ``F`` (:func:`_fill_error_dynamics`) that can be
+    nonzero, and the first of its three turn-on columns (−1: none): ``F_pp, F_pv``; ``F_vp …
+    F_va``; ``F_ψv … F_ψg``; the bias diagonals; none for the fix-error and turn-on rows."""
+    if j < 3:
+        return 0, 6, -1
+    if j < 6:
+        return 2, 12, ia
+    if j < 9:
+        return 3, 15, ig
+    if j < N_NAV_STATES:
+        return j, j + 1, -1
+    return 0, 0, -1
 
 
 @numba.njit(cache=True)
