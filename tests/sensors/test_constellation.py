@@ -189,3 +189,16 @@ def test_unknown_line_and_empty_file(tmp_path):
         cst.load_yuma(p)
     with pytest.raises(InputError, match="no almanac block"):
         cst.load_yuma(_write(tmp_path, [""]))
+
+
+def test_kepler_steps_only_where_e_moved_are_the_eight_full_steps_bit_for_bit():
+    # _solve_kepler takes each Newton step only where the previous one moved E: an element the
+    # step left unchanged is at the iteration's fixed point, so the result is the full 8 steps'
+    rng = np.random.default_rng(12)
+    for e_max in (0.0, 0.03, 0.3):
+        m = rng.uniform(-20.0, 20.0, (601, 31))
+        e = rng.uniform(0.0, e_max, 31)
+        E = m + e * np.sin(m)
+        for _ in range(8):
+            E = E - (E - e * np.sin(E) - m) / (1.0 - e * np.cos(E))
+        assert np.array_equal(cst._solve_kepler(m, e), E)

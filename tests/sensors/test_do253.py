@@ -208,6 +208,10 @@ def test_unit_gauss_markov_is_its_recursion_bit_for_bit():
         ref[:, k] = np.where(restart[k], w[:, k], step)
     assert restart[1:].any()
     np.testing.assert_array_equal(gbas.unit_gauss_markov(w, phi, restart), ref)
+    with pytest.raises(ValueError, match="phi"):  # one φ per step between epochs, no fewer
+        gbas.unit_gauss_markov(w, phi[1:], restart)
+    with pytest.raises(ValueError, match="restart"):
+        gbas.unit_gauss_markov(w, phi, restart[:, :2])
 
 
 # --- bad choices raise ValueError (the scenario refuses them before; this is API misuse) ------
