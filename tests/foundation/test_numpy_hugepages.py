@@ -11,7 +11,8 @@ import sys
 PROBE = """
 import cosim
 import numpy
-print(numpy._core.multiarray._set_madvise_hugepage(False))
+core = numpy._core if hasattr(numpy, "_core") else numpy.core  # numpy 2, or 1.26
+print(core.multiarray._set_madvise_hugepage(False))
 """
 
 
