@@ -97,10 +97,10 @@ def sense_and_propagate(
     navigator propagates (with the heading aid's measurements of the block, if any)."""
     imu, method = stages.imu, sc.fusion.method
     r_b = stages.installed.imu_lever_arms_b_m(cg_structural_m)
-    dv: Array | None = None
     if stages.referral is not None and r_b is not None:  # dv referred with the fused rates
         dth = fuse_sensor(samples.dtheta_s_rad, imu.C_sb, stages.include, method=method)
         referred = replace(samples, dv_s_mps=stages.referral.refer(dth, samples.dv_s_mps, r_b))
+        dv = fuse_sensor(referred.dv_s_mps, imu.C_sb, stages.include, method=method)
     else:
         referred = samples
         dth, dv = fuse(
@@ -110,12 +110,10 @@ def sense_and_propagate(
         fdi = stages.fdi_state = stages.fdi.step(referred, samples.t_s)
         if fdi.include.tobytes() != stages.include.tobytes():  # an IMU excluded: K-1 noise
             stages.nav.set_imu_model(fused_error_model(imu.model, imu.C_sb, fdi.include))
-            stages.include = fdi.include
+            stages.include = fdi.include  # both fused again from the IMUs left
             dth, dv = fuse(
                 samples.dtheta_s_rad, referred.dv_s_mps, imu.C_sb, stages.include, method=method
             )
-    if dv is None:
-        dv = fuse_sensor(referred.dv_s_mps, imu.C_sb, stages.include, method=method)
     stages.nav.propagate(dth, dv, imu.dt_s, heading)
 
 
