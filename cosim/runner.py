@@ -9,6 +9,7 @@ written atomically and ``summary.json`` last, so a run killed half-way never loo
 from __future__ import annotations
 
 import contextlib
+import gc
 import math
 import os
 import shutil
@@ -194,7 +195,10 @@ def run_scenario(
     The runs are flown in chunks of ``per_chunk`` runs (default ``[campaign] chunk_runs``), as a
     campaign's are, and each chunk is reduced before the next: its ``nav`` and ``gbas`` rows
     are appended to the run directory's files (or kept, without one) and its per-run statistics
-    kept, so with a run directory the memory is one chunk's whatever ``runs``. Run ``i`` is
+    kept, so with a run directory the memory is one chunk's whatever ``runs``. The cyclic
+    garbage a chunk leaves (pyarrow's table metadata, tens of kB) is collected before the next
+    chunk (a full collection, about 0.1 s): left to Python's collector, its lifetime depends on
+    how many objects the loop allocates, and the memory with it. Run ``i`` is
     bit-identical in any chunk, so the files are those of one batch of all the runs.
     """
     t0 = time.perf_counter()
@@ -208,7 +212,9 @@ def run_scenario(
     flown: TruthBlock = truth
     try:
         with tables:
-            for chunk in chunks:
+            for k, chunk in enumerate(chunks):
+                if k:  # the last chunk's cycles freed now, not when the collector next runs
+                    gc.collect()
                 series, flown_c = _fly_runs(
                     sc, truth, chunk, t_run, stream, progress and len(chunks) == 1
                 )

@@ -77,10 +77,11 @@ def test_memory_of_a_run_is_one_chunks_whatever_the_runs(short, tmp_path, monkey
     small = _peak_mib(sc, 4, 4, tmp_path / "a")
     streamed = _peak_mib(sc, 16, 4, tmp_path / "b")  # four chunks of the same size
     one_batch = _peak_mib(sc, 16, 16, tmp_path / "c")
-    # measured 1.06, 1.10 and 1.82 MiB: one batch of 16 holds four times the tables of 4, so the
+    # measured 1.09, 1.18 and 2.31 MiB: one batch of 16 holds four times the tables of 4, so the
     # peak sees the tables (the rest is the flight, the GBAS geometry and per-epoch temporaries);
     # four chunks of 4 peak as one chunk, only the per-run statistics rows grow (~5 % of what one
-    # batch adds). Deterministic allocations, so the bound is not statistical.
+    # batch adds). Deterministic allocations, the cyclic garbage of each chunk collected before
+    # the next (cosim.runner), so the bound is not statistical.
     assert one_batch > 1.5 * small
     assert streamed - small < 0.1 * (one_batch - small)
 
