@@ -140,8 +140,9 @@ def run_bench(runs: int = 1000, duration_s: float | None = None) -> tuple[dict[s
 
 
 def whole_run(args: list[str], env: dict[str, str], workdir: Path) -> dict[str, float]:
-    """``python -m cosim run ARGS`` as a whole process: :func:`whole_command`."""
-    return whole_command(["run", "--no-progress", *args], env, workdir)
+    """``python -m cosim run ARGS`` as a whole process (with its progress bar, as the README's
+    command runs): :func:`whole_command`."""
+    return whole_command(["run", *args], env, workdir)
 
 
 def whole_command(args: list[str], env: dict[str, str], workdir: Path) -> dict[str, float]:

@@ -392,10 +392,12 @@ def console() -> NoReturn:
     there. The interpreter's own teardown (freeing every module, numba's compiled code, pandas
     and pyarrow) costs about 0.5 s of CPU after a run (a warm ``cosim run``: 3.5 → 3.0 s,
     measured) and does nothing a finished command needs, so it is skipped: the exit handlers
-    run and the output is flushed first, and a process with another thread still alive ends
-    the ordinary way."""
+    run and the output is flushed first, and a process with another thread still alive that is
+    not a daemon ends the ordinary way. A daemon thread (tqdm's monitor, started with a progress
+    bar) does not keep the interpreter either: it is stopped at exit whichever way."""
     status = main()
-    if threading.active_count() > 1:
+    others = (t for t in threading.enumerate() if t is not threading.main_thread())
+    if any(t.is_alive() and not t.daemon for t in others):
         raise SystemExit(status)
     atexit._run_exitfuncs()
     try:

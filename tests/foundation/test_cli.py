@@ -95,3 +95,24 @@ def test_the_console_lets_a_live_thread_finish(tmp_path):
     )
     out = _console(tmp_path, late, "scenarios")
     assert out.returncode == 0 and (tmp_path / "thread-done").is_file(), out.stderr
+
+
+def test_the_console_skips_the_teardown_with_a_daemon_thread_alive(tmp_path):
+    # a daemon thread alive when the command returns (tqdm's monitor, started by `cosim run`'s
+    # progress bar, is one): the interpreter would not wait for it either, so the teardown is
+    # still skipped (an object of __main__ is not finalized) and the exit handlers run
+    body = "\n".join(
+        [
+            "import os",
+            "fd = os.open('torn-down', os.O_CREAT | os.O_WRONLY)",
+            "class Kept:",  # finalized in the teardown; its defaults outlive the module's names
+            "    def __del__(self, write=os.write, fd=fd):",
+            "        write(fd, b'torn down')",
+            "kept = Kept()",
+            "threading.Thread(target=time.sleep, args=(60,), daemon=True).start()",
+            "atexit.register(lambda: open('handler-ran', 'w').close())",
+        ]
+    )
+    out = _console(tmp_path, body, "scenarios")
+    assert out.returncode == 0 and (tmp_path / "handler-ran").is_file(), out.stderr
+    assert (tmp_path / "torn-down").read_bytes() == b""
