@@ -19,6 +19,7 @@ from typing import Any, NoReturn
 
 from cosim import __version__
 from cosim.errors import CosimError, InputError
+from cosim.heap import keep_freed_memory
 
 
 def _emit(summary: dict[str, Any], text: str, as_json: bool) -> None:
@@ -394,7 +395,9 @@ def console() -> NoReturn:
     measured) and does nothing a finished command needs, so it is skipped: the exit handlers
     run and the output is flushed first, and a process with another thread still alive that is
     not a daemon ends the ordinary way. A daemon thread (tqdm's monitor, started with a progress
-    bar) does not keep the interpreter either: it is stopped at exit whichever way."""
+    bar) does not keep the interpreter either: it is stopped at exit whichever way. The process is
+    cosim's, so it keeps freed memory for its later arrays (:func:`cosim.heap.keep_freed_memory`)."""
+    keep_freed_memory()
     status = main()
     others = (t for t in threading.enumerate() if t is not threading.main_thread())
     if any(t.is_alive() and not t.daemon for t in others):

@@ -23,6 +23,7 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from cosim.errors import CosimError, InputError
+from cosim.heap import keep_freed_memory
 from cosim.study.cells import ChunkTask
 from cosim.study.chunk import ChunkFailure, ChunkFn, ChunkResult, compute_chunk, execute_chunk
 
@@ -74,6 +75,7 @@ def _init_local(truth: Any, chunk_fn: ChunkFn, parent_pid: int) -> None:
     # "interrupted" once), so a worker ignores it rather than print its own traceback
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent(parent_pid)
+    keep_freed_memory()  # each chunk's records reuse the last one's memory (cosim/heap.py)
     _worker["truth"] = truth
     _worker["chunk_fn"] = chunk_fn
 
