@@ -58,7 +58,7 @@ if TYPE_CHECKING:
 
 Array = NDArray[np.float64]
 
-NUMBA_DEPENDS = {"cosim.sensors.pcg": "f40e10d23c9c54aa"}  # next_normal compiles into _error_kernel
+NUMBA_DEPENDS = {"cosim.sensors.pcg": "d1792ffc686f4a40"}  # next_normal compiles into _error_kernel
 
 FAULT_STREAM_BASE = 1000  # rng index of noise-burst fault i: FAULT_STREAM_BASE + i
 TURN_ON_NORMALS = 30  # b1(0) 6, b0 6, s_f 6, M 12

@@ -247,35 +247,67 @@ def test_jacobian_lever_arm_smooths_corrections_and_turns_with_the_track():
 
 @pytest.mark.parametrize("turn_on", [(-1, -1), (18, 21)])
 def test_discretisation_over_the_structural_nonzeros_is_the_full_product_bit_for_bit(turn_on):
-    # _fill_discrete forms Φ = I + FΔt + (FΔt)²/2 and F Δt Qg over the entries of F that can be
-    # nonzero (_row_span); the full products over every entry, as the kernel formed them before,
-    # must give the same bits (18 states, and 24 with turn-on columns), zeros in F's blocks too
+    # _discrete_lanes forms Φ = I + FΔt + (FΔt)²/2 and F Δt Qg of 8 runs at once over the entries
+    # of F that can be nonzero (_structure); each lane must be the full products over every
+    # entry, as the kernel formed them one run at a time before, bit for bit (18 states, and 24
+    # with turn-on columns), with zeros in F's blocks in some lanes and not in others
     from cosim.nav._kernels import ekf as k
+    from cosim.nav._kernels.lanes import LANES
 
     ia, ig = turn_on
     n = 24 if ia >= 0 else 18
     rng = np.random.default_rng(8)
-    for trial in range(20):
-        F, C = np.zeros((n, n)), np.zeros((3, 3))
-        q = geo.quat_normalize(rng.standard_normal(4))
-        f_n = rng.standard_normal(3) * np.array([1.0, 1.0, 10.0])
-        if trial % 4 == 0:
-            f_n[:2] = 0.0  # the shrunk specific force: zeros inside F_vψ
-        v = rng.standard_normal(3) * 60.0
-        tau = np.full(3, np.inf) if trial % 5 == 0 else rng.uniform(100.0, 600.0, 3)  # F_aa −0
-        k._fill_error_dynamics(F, C, 0.9 + 0.1 * rng.random(), 400.0, v, q, f_n, tau, tau, ia, ig)
-        qc, dt = rng.random(12) * 1e-5, 0.1
-        Phi, Qg, FQ = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
-        k._fill_discrete(F, C, qc, dt, Phi, Qg, FQ, ia, ig)
-        want_phi, want_fq = np.eye(n), np.zeros((n, n))
-        for i in range(n):
-            for j in range(n):
-                fij = F[i, j] * dt
-                if fij != 0.0:
-                    want_phi[i, j] += fij
-                    want_phi[i] += 0.5 * fij * F[j] * dt  # every k, as before
-                    if 3 <= j < 15:
-                        b = j - j % 3
-                        want_fq[i, b : b + 3] += fij * Qg[j, b : b + 3]
-        assert np.array_equal(Phi, want_phi)
-        assert np.array_equal(FQ, want_fq)
+    cols, n_cols = k._structure(n, ia, ig)
+    for trial in range(3):
+        F, Qg = np.zeros(n * n * LANES), np.zeros(n * n * LANES)
+        F_r, Qg_r = F.reshape(n, n, LANES), Qg.reshape(n, n, LANES)
+        for lane in range(LANES):
+            C = np.zeros((3, 3))
+            q = geo.quat_normalize(rng.standard_normal(4))
+            f_n = rng.standard_normal(3) * np.array([1.0, 1.0, 10.0])
+            if lane % 4 == trial:
+                f_n[:2] = 0.0  # the shrunk specific force: zeros inside F_vψ
+            v = rng.standard_normal(3) * 60.0
+            tau = np.full(3, np.inf) if lane % 5 == trial else rng.uniform(100.0, 600.0, 3)  # −0
+            lat = 0.9 + 0.1 * rng.random()
+            k._fill_error_dynamics(F_r[:, :, lane], C, lat, 400.0, v, q, f_n, tau, tau, ia, ig)
+            k._fill_noise(C, rng.random(12) * 1e-5, Qg_r[:, :, lane])
+        dt, phi_f = 0.1, 0.99
+        Phi, FQ = np.empty(n * n * LANES), np.empty(n * n * LANES)
+        k._discrete_lanes(F, Qg, dt, phi_f, cols, n_cols, Phi, FQ)
+        for lane in range(LANES):
+            F1, Qg1 = F_r[:, :, lane], Qg_r[:, :, lane]
+            want_phi, want_fq = np.eye(n), np.zeros((n, n))
+            for i in range(n):
+                for j in range(n):
+                    fij = F1[i, j] * dt
+                    if fij != 0.0:
+                        want_phi[i, j] += fij
+                        want_phi[i] += 0.5 * fij * F1[j] * dt  # every k, as before
+                        if 3 <= j < 15:
+                            b = j - j % 3
+                            want_fq[i, b : b + 3] += fij * Qg1[j, b : b + 3]
+            want_phi[range(15, 18), range(15, 18)] = phi_f
+            assert np.array_equal(Phi.reshape(n, n, LANES)[:, :, lane], want_phi)
+            assert np.array_equal(FQ.reshape(n, n, LANES)[:, :, lane], want_fq)
+
+
+def test_lane_operations_are_ieee_operations_lane_by_lane():
+    # cosim.nav._kernels.lanes: load, store, add, mul and splat of 8 doubles are numpy's
+    # element-wise float64 operations bit for bit (no fused multiply-add), at any offset
+    import numba
+
+    from cosim.nav._kernels import lanes
+
+    @numba.njit
+    def ops(a, b, x, out):
+        for o in (0, 3):  # an unaligned offset too
+            s = lanes.add(lanes.mul(lanes.load(a, o), lanes.load(b, o)), lanes.splat(x))
+            lanes.store(out, 16 * (o > 0), s)
+
+    rng = np.random.default_rng(2)
+    a, b = rng.standard_normal(11) * 1e3, rng.standard_normal(11) * 1e-3
+    out = np.zeros(24)
+    ops(a, b, 0.1, out)
+    assert np.array_equal(out[:8], a[:8] * b[:8] + 0.1)
+    assert np.array_equal(out[16:], a[3:] * b[3:] + 0.1) and not out[8:16].any()

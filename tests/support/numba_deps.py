@@ -15,6 +15,7 @@ import importlib.util
 import inspect
 from pathlib import Path
 
+from numba.core.extending import _Intrinsic
 from numba.core.registry import CPUDispatcher
 
 ROOT = Path(__file__).resolve().parents[2] / "cosim"
@@ -72,9 +73,12 @@ def _pkg(name: str | None) -> bool:
 
 def kernel_digest(module: str) -> str:
     """What the kernels of ``module`` compile from it: the source of each kernel, the numeric
-    module constants and its own ``NUMBA_DEPENDS`` (so the digest is transitive); 16 hex."""
+    module constants and its own ``NUMBA_DEPENDS`` (so the digest is transitive); the whole
+    file where it defines intrinsics (their code generation is Python of any kind); 16 hex."""
     mod = importlib.import_module(module)
     h = hashlib.sha256()
+    if any(isinstance(v, _Intrinsic) and v._defn.__module__ == module for v in vars(mod).values()):
+        h.update(Path(mod.__file__ or "").read_bytes())
     for name, value in sorted(vars(mod).items()):
         if isinstance(value, CPUDispatcher) and value.py_func.__module__ == module:
             h.update(f"def {name}:{inspect.getsource(value.py_func)}".encode())

@@ -4,11 +4,12 @@
 ``ekf.fix_error_discrete`` + ``ekf.predict`` with ``F_vψ`` at ``ekf.jacobian_specific_force``;
 ``correct_position_kernel`` is ``ekf.correct`` with the lever-arm position measurement (Joseph
 form, χ² gate), ``correct_heading_kernel`` the same with a heading (yaw) measurement;
-``first_not_positive_definite`` is the Cholesky test of the divergence guard. They are scalar
-loops that skip the structural zeros, because the 18 × 18 products (24 × 24 with turn-on bias
-states) dominate a campaign's cost,
-and each run is computed alone and in the same order whatever ``R`` (batch invariance); the
-tests check that they agree with the readable numpy functions of ``cosim.nav.ekf``.
+``first_not_positive_definite`` is the Cholesky test of the divergence guard. They are loops
+that skip the structural zeros, because the 18 × 18 products (24 × 24 with turn-on bias states)
+dominate a campaign's cost; the covariance propagation runs eight runs at a time in vector lanes
+(``cosim.nav._kernels.lanes``). Each run is computed alone and in the same order whatever ``R``
+(batch invariance); the tests check that they agree with the readable numpy functions of
+``cosim.nav.ekf``.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ import math
 import numba
 import numpy as np
 
+from cosim.nav._kernels import lanes
+from cosim.nav._kernels.lanes import LANES
 from cosim.nav._kernels.scalar import (
     earth_rate_n,
     inverse3,
@@ -27,7 +30,10 @@ from cosim.nav._kernels.scalar import (
     transport_rate_n,
 )
 
-NUMBA_DEPENDS = {"cosim.nav._kernels.scalar": "dc8bea94ca4fe140"}
+NUMBA_DEPENDS = {
+    "cosim.nav._kernels.lanes": "2852b9681377dda7",
+    "cosim.nav._kernels.scalar": "dc8bea94ca4fe140",
+}
 
 # the error state the kernels are written for (cosim.nav.ekf): 15 navigation states, then the
 # 3 GBAS fix-error states, then any turn-on bias states (ekf.StateLayout: the size from P, the
@@ -45,9 +51,12 @@ def propagate_covariance_kernel(
 ):
     """``error_dynamics`` + ``discretize`` + ``fix_error_discrete`` + ``predict``, in place.
 
-    The same equations as the three numpy functions (the tests check that they agree), as
-    scalar loops that skip the structural zeros, because 15×15 products dominate the campaign
-    cost. ``P (R, n, n)`` is overwritten (``ia``, ``ig``: the first accelerometer and gyro
+    The same equations as the three numpy functions (the tests check that they agree), as loops
+    that skip the structural zeros, because 15×15 products dominate the campaign cost: ``F``,
+    ``Qg`` and the Jacobian one run at a time, ``Φ``, ``F Δt Qg`` and ``Φ P Φᵀ + Q`` for
+    ``LANES`` runs at once in vector lanes (:func:`_discrete_lanes`, :func:`_predict_lanes`),
+    each lane's sums in one run's order, so every run is bit for bit what it is alone (a lane
+    past the last run repeats it, unused). ``P (R, n, n)`` is overwritten (``ia``, ``ig``: the first accelerometer and gyro
     turn-on state, −1 for none, ``ekf.StateLayout``); ``lat, h (R,)``, ``v (R, 3)``, ``q (R, 4)`` are the
     state at which ``F`` is evaluated (the navigator passes the mid-interval state, which keeps
     the time-varying ``F`` second-order accurate); ``lon`` is only checked; ``f_n_sum (R, 3)`` is
@@ -60,35 +69,51 @@ def propagate_covariance_kernel(
     first non-finite navigation state (state −1) or non-finite / non-positive variance, else
     (−1, −1).
     """
-    n = P.shape[1]
-    F, Phi, Qg = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
-    FQ, PhiP = np.zeros((n, n)), np.zeros((n, n))
+    n_runs, n = P.shape[0], P.shape[1]
+    cols, n_cols = _structure(n, ia, ig)
+    # F, Φ, Qg, F Δt Qg, P and Φ P of LANES runs in the lane layout (cosim.nav._kernels.lanes)
+    size = n * n * LANES
+    F, Phi, Qg = np.zeros(size), np.zeros(size), np.zeros(size)
+    FQ, P_l, PhiP = np.zeros(size), np.zeros(size), np.zeros(size)
+    F_r, Qg_r = F.reshape((n, n, LANES)), Qg.reshape((n, n, LANES))  # [:, :, lane]: a run's
     C = np.zeros((3, 3))
     f_jac = np.zeros(3)
     bad_run, bad_state = -1, -1
-    for r in range(P.shape[0]):
-        for i in range(3):
-            f_lp[r, i] += alpha * (f_n_sum[r, i] / dt - f_lp[r, i])
-        _jacobian_force_run(
-            f_lp[r],
-            P[r],
-            normal_gravity(math.sin(lat[r]), h[r]),
-            (qc[r, 0] + qc[r, 1] + qc[r, 2]) / 3.0,
-            f_jac,
-            ia,
-        )
-        _fill_error_dynamics(F, C, lat[r], h[r], v[r], q[r], f_jac, tau_a[r], tau_g[r], ia, ig)
-        _fill_discrete(F, C, qc[r], dt, Phi, Qg, FQ, ia, ig)
-        for i in range(3):
-            Phi[15 + i, 15 + i] = phi_f  # exact fix-error transition (F, Qg are zero there)
-        _predict_run(P[r], Phi, Qg, FQ, dt, PhiP)
-        for i in range(3):
-            for j in range(3):
-                P[r, 15 + i, 15 + j] += C_fix[r, i, j] * (1.0 - phi_f * phi_f)
-        if bad_run < 0:
-            bad_state = _first_bad(lat[r], lon[r], h[r], v[r], q[r], P[r])
-            if bad_state != -2:
-                bad_run = r
+    for r0 in range(0, n_runs, LANES):
+        for lane in range(LANES):
+            r = min(r0 + lane, n_runs - 1)  # a lane past the last run repeats it, unused
+            if r == r0 + lane:
+                for i in range(3):
+                    f_lp[r, i] += alpha * (f_n_sum[r, i] / dt - f_lp[r, i])
+            _jacobian_force_run(
+                f_lp[r],
+                P[r],
+                normal_gravity(math.sin(lat[r]), h[r]),
+                (qc[r, 0] + qc[r, 1] + qc[r, 2]) / 3.0,
+                f_jac,
+                ia,
+            )
+            _fill_error_dynamics(
+                F_r[:, :, lane], C, lat[r], h[r], v[r], q[r], f_jac, tau_a[r], tau_g[r], ia, ig
+            )
+            _fill_noise(C, qc[r], Qg_r[:, :, lane])
+            for i in range(n):  # loops: a strided slice assignment copies at half the speed
+                for j in range(n):
+                    P_l[(i * n + j) * LANES + lane] = P[r, i, j]
+        _discrete_lanes(F, Qg, dt, phi_f, cols, n_cols, Phi, FQ)
+        _predict_lanes(P_l, Phi, Qg, FQ, dt, PhiP, n)
+        for lane in range(min(LANES, n_runs - r0)):
+            r = r0 + lane
+            for i in range(n):
+                for j in range(n):
+                    P[r, i, j] = P_l[(i * n + j) * LANES + lane]
+            for i in range(3):
+                for j in range(3):
+                    P[r, 15 + i, 15 + j] += C_fix[r, i, j] * (1.0 - phi_f * phi_f)
+            if bad_run < 0:
+                bad_state = _first_bad(lat[r], lon[r], h[r], v[r], q[r], P[r])
+                if bad_state != -2:
+                    bad_run = r
     return bad_run, (bad_state if bad_run >= 0 else -1)
 
 
@@ -140,32 +165,27 @@ def _fill_error_dynamics(F, C, lat, h, v, q, f_n, tau_a, tau_g, ia, ig):
 
 
 @numba.njit(cache=True)
-def _fill_discrete(F, C, qc, dt, Phi, Qg, FQ, ia, ig):
-    """``Φ = I + F Δt + (F Δt)²/2``, ``Qg = G Qc Gᵀ`` and ``FQ = F Δt Qg`` (as :func:`discretize`).
-
-    The products run over the columns :func:`_row_span` says can be nonzero: every other
-    entry of ``F`` is exactly +0, and adding its (±0) product to an entry of ``Φ`` (never −0: it
-    starts at +0 or 1) leaves the entry as it was, so ``Φ`` is bit for bit the full product's.
-    """
-    n = F.shape[0]
-    Phi[:] = 0.0
+def _structure(n, ia, ig):
+    """The columns of ``F`` (:func:`_fill_error_dynamics`) each row can have nonzero, ascending:
+    ``cols[i, :n_cols[i]]``; where a generic state (no zero velocity, rate, force or attitude
+    entry) gives a nonzero, every other entry being exactly +0 in any state."""
+    F, C = np.zeros((n, n)), np.zeros((3, 3))
+    v, f = np.array([10.0, 20.0, 30.0]), np.array([1.0, 2.0, 3.0])
+    q, tau = np.array([0.9, 0.3, 0.2, 0.1]), np.array([100.0, 200.0, 300.0])
+    _fill_error_dynamics(F, C, 0.5, 100.0, v, q / math.sqrt(0.95), f, tau, tau, ia, ig)
+    cols, n_cols = np.zeros((n, n), np.int64), np.zeros(n, np.int64)
     for i in range(n):
-        Phi[i, i] = 1.0
-        lo, hi, t = _row_span(i, ia, ig)
-        for part in range(2):
-            a, b = (lo, hi) if part == 0 else ((t, t + 3) if t >= 0 else (0, 0))
-            for j in range(a, b):
-                fij = F[i, j] * dt
-                if fij != 0.0:
-                    Phi[i, j] += fij
-                    lo_j, hi_j, t_j = _row_span(j, ia, ig)
-                    for k in range(lo_j, hi_j):
-                        Phi[i, k] += 0.5 * fij * F[j, k] * dt
-                    if t_j >= 0:
-                        for k in range(t_j, t_j + 3):
-                            Phi[i, k] += 0.5 * fij * F[j, k] * dt
-    # Qg: C diag(q_a) Cᵀ, C diag(q_g) Cᵀ, diag(q_ba), diag(q_bg)
-    Qg[:] = 0.0
+        for j in range(n):
+            if F[i, j] != 0.0:
+                cols[i, n_cols[i]] = j
+                n_cols[i] += 1
+    return cols, n_cols
+
+
+@numba.njit(cache=True)
+def _fill_noise(C, qc, Qg):
+    """``Qg = G Qc Gᵀ`` (as :func:`discretize`): ``C diag(q_a) Cᵀ``, ``C diag(q_g) Cᵀ``,
+    ``diag(q_ba)``, ``diag(q_bg)``; its other entries are left as they are (zero)."""
     for i in range(3):
         Qg[9 + i, 9 + i] = qc[6 + i]
         Qg[12 + i, 12 + i] = qc[9 + i]
@@ -175,76 +195,110 @@ def _fill_discrete(F, C, qc, dt, Phi, Qg, FQ, ia, ig):
                 sa += C[i, k] * qc[k] * C[j, k]
                 sg += C[i, k] * qc[3 + k] * C[j, k]
             Qg[3 + i, 3 + j], Qg[6 + i, 6 + j] = sa, sg
-    FQ[:] = 0.0  # Qg is 3×3 block diagonal, nonzero on the 15 navigation states only
-    for i in range(n):
-        lo, hi, _ = _row_span(i, ia, ig)
-        for j in range(max(lo, 3), min(hi, N_NAV_STATES)):
-            fij = F[i, j] * dt
-            if fij != 0.0:
-                b = j - j % 3
-                for k in range(b, b + 3):
-                    FQ[i, k] += fij * Qg[j, k]
-
-
-@numba.njit(cache=True, inline="always")
-def _row_span(j, ia, ig):
-    """The columns ``[lo, hi)`` of row ``j`` of ``F`` (:func:`_fill_error_dynamics`) that can be
-    nonzero, and the first of its three turn-on columns (−1: none): ``F_pp, F_pv``; ``F_vp …
-    F_va``; ``F_ψv … F_ψg``; the bias diagonals; none for the fix-error and turn-on rows."""
-    if j < 3:
-        return 0, 6, -1
-    if j < 6:
-        return 2, 12, ia
-    if j < 9:
-        return 3, 15, ig
-    if j < N_NAV_STATES:
-        return j, j + 1, -1
-    return 0, 0, -1
 
 
 @numba.njit(cache=True)
-def _predict_run(P, Phi, Qg, FQ, dt, PhiP):
-    """``P = Φ P Φᵀ + Qg Δt + (F Qg + Qg Fᵀ) Δt²/2`` in place for one run.
+def _discrete_lanes(F, Qg, dt, phi_f, cols, n_cols, Phi, FQ):
+    """``Φ = I + F Δt + (F Δt)²/2`` with the exact fix-error transition ``φ_f``, and ``FQ = F Δt
+    Qg`` (as :func:`discretize`), for the lanes' runs at once (flat lane layout, ``n`` states).
+
+    The products run over ``F``'s structural nonzeros (:func:`_structure`), in each lane in the
+    order the full products take them, row by row and ascending. The entries left out are +0:
+    adding their ±0 products to an entry of ``Φ`` (never −0: it starts at +0 or 1) or of ``FQ``
+    (starting at +0) would change no bit, so each lane is the full product's bit for bit, with
+    no test of which entries are zero (they differ between the lanes).
+    """
+    n, w = n_cols.size, LANES
+    dt_v, half = lanes.splat(dt), lanes.splat(0.5)
+    Phi[:] = 0.0
+    FQ[:] = 0.0
+    for i in range(n):
+        lanes.store(Phi, (i * n + i) * w, lanes.splat(1.0))
+        for c in range(n_cols[i]):
+            j = cols[i, c]
+            fij = lanes.mul(lanes.load(F, (i * n + j) * w), dt_v)
+            ij = (i * n + j) * w
+            lanes.store(Phi, ij, lanes.add(lanes.load(Phi, ij), fij))
+            half_fij = lanes.mul(half, fij)
+            for d in range(n_cols[j]):
+                k = cols[j, d]
+                ik = (i * n + k) * w
+                term = lanes.mul(lanes.mul(half_fij, lanes.load(F, (j * n + k) * w)), dt_v)
+                lanes.store(Phi, ik, lanes.add(lanes.load(Phi, ik), term))
+            if 3 <= j < N_NAV_STATES:  # Qg is 3×3 block diagonal on the navigation states
+                for k in range(j - j % 3, j - j % 3 + 3):
+                    ik = (i * n + k) * w
+                    term = lanes.mul(fij, lanes.load(Qg, (j * n + k) * w))
+                    lanes.store(FQ, ik, lanes.add(lanes.load(FQ, ik), term))
+    for i in range(15, 18):  # exact fix-error transition (F, Qg are zero there)
+        lanes.store(Phi, (i * n + i) * w, lanes.splat(phi_f))
+
+
+@numba.njit(cache=True)
+def _predict_lanes(P, Phi, Qg, FQ, dt, PhiP, n):
+    """``P = Φ P Φᵀ + Qg Δt + (F Qg + Qg Fᵀ) Δt²/2`` in place for the lanes' runs (flat lane
+    layout), each lane's sums in the order of one run's loops.
 
     The bias, fix-error and turn-on rows of Φ are diagonal (F_aa, F_gg, φ_f, 1); the 9 others
     are dense over the 15 navigation and the turn-on columns (the fix error does not drive the
     INS errors).
     """
-    n, m = P.shape[0], N_NAV_STATES
+    m, w = N_NAV_STATES, LANES
     for i in range(n):
         for k in range(n):
-            s = 0.0
             if i < 9:
+                s = lanes.splat(0.0)
                 for j in range(m):
-                    s += Phi[i, j] * P[j, k]
+                    s = lanes.add(
+                        s,
+                        lanes.mul(lanes.load(Phi, (i * n + j) * w), lanes.load(P, (j * n + k) * w)),
+                    )
             else:
-                s = Phi[i, i] * P[i, k]
-            PhiP[i, k] = s
+                s = lanes.mul(lanes.load(Phi, (i * n + i) * w), lanes.load(P, (i * n + k) * w))
+            lanes.store(PhiP, (i * n + k) * w, s)
     if n > N_STATES:  # the turn-on columns of the 9 dense rows (a pass of its own: the 18-state
         for i in range(9):  # loop above stays as lean as without them)
             for k in range(n):
-                s = PhiP[i, k]
+                s = lanes.load(PhiP, (i * n + k) * w)
                 for j in range(N_STATES, n):
-                    s += Phi[i, j] * P[j, k]
-                PhiP[i, k] = s
+                    s = lanes.add(
+                        s,
+                        lanes.mul(lanes.load(Phi, (i * n + j) * w), lanes.load(P, (j * n + k) * w)),
+                    )
+                lanes.store(PhiP, (i * n + k) * w, s)
+    dt_v, half_dt = lanes.splat(dt), lanes.splat(0.5 * dt)
     for i in range(n):
         for k in range(i, n):
-            s = Qg[i, k] * dt + 0.5 * dt * (FQ[i, k] + FQ[k, i])
+            fq = lanes.add(lanes.load(FQ, (i * n + k) * w), lanes.load(FQ, (k * n + i) * w))
+            s = lanes.add(lanes.mul(lanes.load(Qg, (i * n + k) * w), dt_v), lanes.mul(half_dt, fq))
             if k < 9:
                 for j in range(m):
-                    s += PhiP[i, j] * Phi[k, j]
+                    s = lanes.add(
+                        s,
+                        lanes.mul(
+                            lanes.load(PhiP, (i * n + j) * w), lanes.load(Phi, (k * n + j) * w)
+                        ),
+                    )
             else:
-                s += PhiP[i, k] * Phi[k, k]
-            P[i, k] = s
-            P[k, i] = s
+                s = lanes.add(
+                    s,
+                    lanes.mul(lanes.load(PhiP, (i * n + k) * w), lanes.load(Phi, (k * n + k) * w)),
+                )
+            lanes.store(P, (i * n + k) * w, s)
+            lanes.store(P, (k * n + i) * w, s)
     if n > N_STATES:
         for i in range(9):
             for k in range(i, 9):
-                s = P[i, k]
+                s = lanes.load(P, (i * n + k) * w)
                 for j in range(N_STATES, n):
-                    s += PhiP[i, j] * Phi[k, j]
-                P[i, k] = s
-                P[k, i] = s
+                    s = lanes.add(
+                        s,
+                        lanes.mul(
+                            lanes.load(PhiP, (i * n + j) * w), lanes.load(Phi, (k * n + j) * w)
+                        ),
+                    )
+                lanes.store(P, (i * n + k) * w, s)
+                lanes.store(P, (k * n + i) * w, s)
 
 
 @numba.njit(cache=True)
