@@ -71,7 +71,7 @@ from cosim.nav._kernels.ekf import N_NAV_STATES as N_NAV_STATES  # the layout of
 from cosim.nav._kernels.ekf import N_STATES as N_STATES
 from cosim.nav._kernels.ekf import SPECIFIC_FORCE_SHRINK as SPECIFIC_FORCE_SHRINK
 from cosim.nav._kernels.ekf import SPECIFIC_FORCE_TAU_S as SPECIFIC_FORCE_TAU_S
-from cosim.nav._kernels.ekf import first_not_positive_definite
+from cosim.nav._kernels.update import first_not_positive_definite
 from cosim.nav.error_state import ATT, BA, BG, FIX, POS, STATE_NAMES, VEL  # noqa: F401
 from cosim.nav.error_state import TURN_ON_NAMES as TURN_ON_NAMES
 from cosim.nav.error_state import StateLayout as StateLayout

@@ -24,7 +24,7 @@ by one, so run i is bit-identical whatever the batch, each tested equal to the r
 equations: the strapdown of ``cosim.nav.strapdown`` (``_kernels.strapdown.mechanize_in_place``),
 the covariance epoch (``_kernels.ekf.propagate_covariance_kernel``: ``ekf.error_dynamics``,
 ``ekf.discretize``, ``ekf.predict``), the update (``_kernels.navigator.innovation`` and
-``_kernels.ekf.correct_position_kernel``: ``ekf.correct``) and the feedback
+``_kernels.update.correct_position_kernel``: ``ekf.correct``) and the feedback
 (``_kernels.navigator.feedback``). References: Groves 2nd ed. (2013)
 ch. 14 (loosely coupled INS/GNSS: closed-loop correction, position measurement with the antenna
 lever arm); the paper, section II.C.
@@ -39,9 +39,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cosim.nav import ekf, estimate
-from cosim.nav._kernels import ekf as ekf_kernels
 from cosim.nav._kernels import navigator as update_kernels
 from cosim.nav._kernels import propagate as propagate_kernels
+from cosim.nav._kernels import update as correct_kernels
 from cosim.nav.ekf import FixPrediction, UpdateResult
 from cosim.nav.error_state import BiasEstimates, StateLayout
 from cosim.nav.params import NavigatorParams
@@ -378,7 +378,7 @@ class Navigator:
         if self.keep_axis_ratios:
             S = ekf.innovation_covariance(self._P, l_j, Rm)
             self._axis_ratios = ekf.axis_test_ratios(nu, S, self._params.gate_probability, valid)
-        r, i = ekf_kernels.correct_position_kernel(
+        r, i = correct_kernels.correct_position_kernel(
             self._P, nu, l_j, Rm, valid, self._gate, x, nis, accepted
         )
         if r >= 0:
@@ -413,7 +413,7 @@ class Navigator:
 
         The measurement is the yaw angle of ``C_nb``: with ``Ĉ = (I + [ψ×]) C`` its error is
         ``δψ_yaw = ψ_D − C20 (ψ_N C00 + ψ_E C10) / (C00² + C10²)`` (first order,
-        :func:`cosim.nav.ekf.heading_row`; kernel ``_kernels.ekf.correct_heading_kernel``), so
+        :func:`cosim.nav.ekf.heading_row`; kernel ``_kernels.update.correct_heading_kernel``), so
         ``H`` has that row on ψ; the errors are white with ``σ = heading_aid_sigma_rad``.
 
         Parameters
@@ -431,7 +431,7 @@ class Navigator:
         x, nis = np.empty((n_runs, self._layout.n)), np.empty(n_runs)
         accepted, nu = np.empty(n_runs, dtype=bool), np.empty(n_runs)
         r_var, gate = self._params.heading_aid_sigma_rad**2, self._gate_heading
-        r, i = ekf_kernels.correct_heading_kernel(
+        r, i = correct_kernels.correct_heading_kernel(
             self._P, self._q, hdg, r_var, gate, x, nu, nis, accepted
         )
         if r >= 0:

@@ -13,6 +13,7 @@ from cosim import geo
 from cosim.errors import CosimError
 from cosim.nav import ekf
 from cosim.nav._kernels import ekf as ekf_kernels
+from cosim.nav._kernels import update as update_kernels
 from cosim.nav._kernels.strapdown import mechanize_in_place
 from cosim.sensors.imu_model import ImuErrorModel, Sensor, SensorErrorModel
 
@@ -344,7 +345,7 @@ def test_position_update_kernel_equals_correct_with_the_lever_arm_h(n):
     x_ref, P_ref, nis_ref = ekf.correct(np.zeros((R, n)), P, -nu, H, Rm)
     gate = ekf.chi2_gate(0.9999, 3)
     Pk, x, nis, acc = P.copy(), np.empty((R, n)), np.empty(R), np.empty(R, dtype=bool)
-    assert ekf_kernels.correct_position_kernel(Pk, nu, l_n, Rm, valid, gate, x, nis, acc) == (
+    assert update_kernels.correct_position_kernel(Pk, nu, l_n, Rm, valid, gate, x, nis, acc) == (
         -1,
         -1,
     )
@@ -540,3 +541,34 @@ def test_a_consistent_cg_covariance_is_one_in_the_estimates_axes_and_not_in_fixe
     assert np.sqrt(at_21.z2_fixed_across) == pytest.approx(1.15, abs=0.02)
     assert np.sqrt(at_21.z2_fixed_along) == pytest.approx(0.90, abs=0.02)
     assert at_21.nees_var > 2.0 * 6.0
+
+
+def test_position_update_kernel_reports_the_first_failed_factorization_whatever_the_lanes():
+    # the Joseph form and its Cholesky test run 8 runs to a vector (cosim.nav._kernels.lanes): a
+    # run updated in a batch of 21 (lanes 0-7, 8-15, 16-20) is bit for bit the run updated alone,
+    # and the divergence guard reports the first run whose updated P is not positive definite,
+    # at the pivot the scalar factorization of that run stops at
+    rng = np.random.default_rng(11)
+    R, n = 21, 18
+    P = _random_spd(rng, R, n) * 0.05
+    P[[9, 17], 4, 4] = -1e-3  # a velocity variance below zero, which the fix does not reach
+    nu, l_n = rng.normal(0, 1.0, (R, 3)), rng.normal(0, 4.0, (R, 3))
+    Rm, valid = _random_spd(rng, R, 3) * 0.3, np.ones(R, dtype=bool)
+    gate = ekf.chi2_gate(0.9999, 3)
+
+    def update(P, *inputs):
+        P, m = P.copy(), P.shape[0]
+        out = np.empty((m, n)), np.empty(m), np.empty(m, dtype=bool)
+        bad = update_kernels.correct_position_kernel(P, *inputs, gate, *out)
+        return bad, P, out
+
+    bad, Pk, (x, nis, acc) = update(P, nu, l_n, Rm, valid)
+    assert acc.all()
+    pivot = update_kernels.first_not_positive_definite(Pk[9:10])
+    assert pivot[0] == 0 and bad == (9, pivot[1]) and pivot[1] >= 0
+    for r in range(R):
+        bad_r, P_r, (x_r, nis_r, _) = update(
+            P[r : r + 1], nu[r : r + 1], l_n[r : r + 1], Rm[r : r + 1], valid[r : r + 1]
+        )
+        assert np.array_equal(P_r[0], Pk[r]) and np.array_equal(x_r[0], x[r]) and nis_r[0] == nis[r]
+        assert (bad_r[0] == 0) == (r in (9, 17))

@@ -1,15 +1,12 @@
-"""The error-state Kalman filter kernels of ``cosim.nav.ekf``, batched over runs.
+"""The error-state Kalman filter's time update of ``cosim.nav.ekf``, batched over runs.
 
 ``propagate_covariance_kernel`` is ``ekf.error_dynamics`` + ``ekf.discretize`` +
-``ekf.fix_error_discrete`` + ``ekf.predict`` with ``F_vψ`` at ``ekf.jacobian_specific_force``;
-``correct_position_kernel`` is ``ekf.correct`` with the lever-arm position measurement (Joseph
-form, χ² gate), ``correct_heading_kernel`` the same with a heading (yaw) measurement;
-``first_not_positive_definite`` is the Cholesky test of the divergence guard. They are loops
-that skip the structural zeros, because the 18 × 18 products (24 × 24 with turn-on bias states)
-dominate a campaign's cost; the covariance propagation runs eight runs at a time in vector lanes
-(``cosim.nav._kernels.lanes``). Each run is computed alone and in the same order whatever ``R``
-(batch invariance); the tests check that they agree with the readable numpy functions of
-``cosim.nav.ekf``.
+``ekf.fix_error_discrete`` + ``ekf.predict`` with ``F_vψ`` at ``ekf.jacobian_specific_force``
+(the measurement updates are ``cosim.nav._kernels.update``). Its loops skip the structural zeros,
+because the 18 × 18 products (24 × 24 with turn-on bias states) dominate a campaign's cost, and
+run eight runs at a time in vector lanes (``cosim.nav._kernels.lanes``). Each run is computed
+alone and in the same order whatever ``R`` (batch invariance); the tests check the kernel against
+the readable numpy functions of ``cosim.nav.ekf``.
 """
 
 from __future__ import annotations
@@ -23,7 +20,6 @@ from cosim.nav._kernels import lanes
 from cosim.nav._kernels.lanes import LANES
 from cosim.nav._kernels.scalar import (
     earth_rate_n,
-    inverse3,
     normal_gravity,
     quat_to_dcm,
     radii,
@@ -31,7 +27,7 @@ from cosim.nav._kernels.scalar import (
 )
 
 NUMBA_DEPENDS = {
-    "cosim.nav._kernels.lanes": "2852b9681377dda7",
+    "cosim.nav._kernels.lanes": "59501acd9f27920e",
     "cosim.nav._kernels.scalar": "dc8bea94ca4fe140",
 }
 
@@ -323,174 +319,3 @@ def _put_neg_skew(M, i, j, x, y, z):
     M[i, j + 1], M[i, j + 2] = z, -y
     M[i + 1, j], M[i + 1, j + 2] = -z, x
     M[i + 2, j], M[i + 2, j + 1] = y, -x
-
-
-@numba.njit(cache=True)
-def correct_position_kernel(P, nu, l_n, Rm, valid, gate, x, nis, accepted):
-    """χ²-gated Joseph-form update with a lever-arm position fix, in place, for ``R`` runs.
-
-    The measurement of :func:`correct` with ``z = −nu`` (estimate − fix) and
-    ``H = [I₃, 0, −[l_n×], 0, 0, I₃]``, written out because the products dominate:
-    ``S = H P Hᵀ + R``, ``K = P Hᵀ S⁻¹``, ``x = K z``,
-    ``P = (I − K H) P (I − K H)ᵀ + K R Kᵀ`` (the tests check that both agree with ``cosim.nav.ekf.correct``).
-
-    Parameters (R runs): ``P (R, n, n)`` (the 18 states and any turn-on bias states after them,
-    which ``H`` does not touch) updated where accepted; ``nu (R, 3)`` innovation fix −
-    predicted fix, NED m; ``l_n (R, 3)`` lever arm in NED, m; ``Rm (R, 3, 3)`` white fix covariance;
-    ``valid (R,)``; ``gate`` χ² threshold. Outputs: ``x (R, n)`` (zero where not accepted),
-    ``nis (R,)`` (NaN without a fix), ``accepted (R,)``. Returns ``(run, state)`` of the first
-    updated covariance whose Cholesky factorization fails, else ``(−1, −1)``.
-    """
-    n = P.shape[1]
-    PHt, K, MHt = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
-    S, Si = np.zeros((3, 3)), np.zeros((3, 3))
-    M, L = np.zeros((n, n)), np.zeros((n, n))
-    bad_run, bad_state = -1, -1
-    for r in range(P.shape[0]):
-        x[r, :] = 0.0
-        accepted[r] = False
-        nis[r] = np.nan
-        if not valid[r]:
-            continue
-        _times_ht(P[r], l_n[r], PHt)  # P Hᵀ
-        for j in range(3):  # S = H (P Hᵀ) + R: rows p, −[l×] ψ, e of P Hᵀ
-            b0, b1, b2 = PHt[6, j], PHt[7, j], PHt[8, j]
-            S[0, j] = PHt[0, j] - (l_n[r, 1] * b2 - l_n[r, 2] * b1) + PHt[15, j] + Rm[r, 0, j]
-            S[1, j] = PHt[1, j] - (l_n[r, 2] * b0 - l_n[r, 0] * b2) + PHt[16, j] + Rm[r, 1, j]
-            S[2, j] = PHt[2, j] - (l_n[r, 0] * b1 - l_n[r, 1] * b0) + PHt[17, j] + Rm[r, 2, j]
-        if not inverse3(S, Si):
-            continue
-        z0, z1, z2 = -nu[r, 0], -nu[r, 1], -nu[r, 2]  # z = estimate − fix
-        q = 0.0
-        for i in range(3):
-            q += (z0 * Si[0, i] + z1 * Si[1, i] + z2 * Si[2, i]) * (z0, z1, z2)[i]
-        nis[r] = q  # νᵀ S⁻¹ ν
-        if not q <= gate:
-            continue
-        accepted[r] = True
-        for i in range(n):  # K = P Hᵀ S⁻¹, x = K z
-            for j in range(3):
-                K[i, j] = PHt[i, 0] * Si[0, j] + PHt[i, 1] * Si[1, j] + PHt[i, 2] * Si[2, j]
-            x[r, i] = K[i, 0] * z0 + K[i, 1] * z1 + K[i, 2] * z2
-        _joseph_run(P[r], PHt, K, l_n[r], Rm[r], M, MHt)
-        if bad_run < 0:
-            bad_state = _cholesky_fails(P[r], L)
-            if bad_state >= 0:
-                bad_run = r
-    return bad_run, (bad_state if bad_run >= 0 else -1)
-
-
-@numba.njit(cache=True)
-def correct_heading_kernel(P, q, hdg, r_var, gate, x, nu, nis, accepted):
-    """χ²-gated Joseph-form update with a heading (yaw) measurement, in place, for ``R`` runs.
-
-    ``z = yaw(q̂) − hdg`` (wrapped to ±π) ``= H x + v``, ``H`` nonzero on ψ only
-    (``cosim.nav.ekf.heading_row``), ``var v = r_var``; ``S = H P Hᵀ + r``, ``K = P Hᵀ / S``,
-    ``P = P − (P Hᵀ)(P Hᵀ)ᵀ / S`` (the Joseph form ``(I − K H) P (I − K H)ᵀ + K r Kᵀ`` at the
-    optimal gain, written symmetric).
-    ``hdg`` NaN: no measurement for that run. Outputs ``x (R, n)`` (zero where not accepted),
-    ``nu (R,)`` the innovation ``hdg − yaw(q̂)`` (NaN without a measurement), ``nis (R,)``,
-    ``accepted (R,)``. Returns ``(run, state)`` of the first updated covariance whose Cholesky
-    factorization fails, else ``(−1, −1)``.
-    """
-    n = P.shape[1]
-    PHt = np.zeros(n)
-    L = np.zeros((n, n))
-    bad_run, bad_state = -1, -1
-    for r in range(P.shape[0]):
-        x[r, :] = 0.0
-        accepted[r] = False
-        nis[r] = np.nan
-        nu[r] = np.nan
-        if not math.isfinite(hdg[r]):
-            continue
-        q0, q1, q2, q3 = q[r, 0], q[r, 1], q[r, 2], q[r, 3]
-        c00 = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
-        c10 = 2.0 * (q1 * q2 + q0 * q3)
-        c20 = 2.0 * (q1 * q3 - q0 * q2)
-        d = c00 * c00 + c10 * c10
-        h0, h1, h2 = -c20 * c00 / d, -c20 * c10 / d, 1.0
-        yaw = math.atan2(c10, c00)
-        z = yaw - hdg[r]
-        z = math.atan2(math.sin(z), math.cos(z))  # wrapped to ±π
-        nu[r] = -z
-        for i in range(n):
-            PHt[i] = P[r, i, 6] * h0 + P[r, i, 7] * h1 + P[r, i, 8] * h2
-        S = PHt[6] * h0 + PHt[7] * h1 + PHt[8] * h2 + r_var
-        if not S > 0.0:
-            continue
-        nis[r] = z * z / S
-        if not nis[r] <= gate:
-            continue
-        accepted[r] = True
-        for i in range(n):
-            x[r, i] = PHt[i] / S * z
-        for i in range(n):
-            for k in range(i, n):
-                v = P[r, i, k] - PHt[i] * PHt[k] / S
-                P[r, i, k] = v
-                P[r, k, i] = v
-        if bad_run < 0:
-            bad_state = _cholesky_fails(P[r], L)
-            if bad_state >= 0:
-                bad_run = r
-    return bad_run, (bad_state if bad_run >= 0 else -1)
-
-
-@numba.njit(cache=True)
-def _joseph_run(P, PHt, K, l, Rm, M, MHt):
-    """``P = (I − K H) P (I − K H)ᵀ + K R Kᵀ`` in place for one run, as
-    ``M = P − K (P Hᵀ)ᵀ`` and ``P = M − (M Hᵀ) Kᵀ + K R Kᵀ`` (symmetric by construction)."""
-    n = P.shape[0]
-    for i in range(n):
-        for k in range(n):
-            M[i, k] = P[i, k] - (K[i, 0] * PHt[k, 0] + K[i, 1] * PHt[k, 1] + K[i, 2] * PHt[k, 2])
-    _times_ht(M, l, MHt)
-    for i in range(n):
-        for k in range(i, n):
-            s = M[i, k]
-            for j in range(3):
-                KR = K[i, 0] * Rm[0, j] + K[i, 1] * Rm[1, j] + K[i, 2] * Rm[2, j]
-                s += (KR - MHt[i, j]) * K[k, j]
-            P[i, k] = s
-            P[k, i] = s
-
-
-@numba.njit(cache=True)
-def _times_ht(A, l, out):
-    """``out (n, 3) = A Hᵀ`` for ``H = [I₃, 0, −[l×], 0, 0, I₃]``: ``A[:, p] + A[:, ψ] [l×] + A[:, e]``."""
-    for i in range(A.shape[0]):
-        a0, a1, a2 = A[i, 6], A[i, 7], A[i, 8]
-        out[i, 0] = A[i, 0] + a1 * l[2] - a2 * l[1] + A[i, 15]
-        out[i, 1] = A[i, 1] - a0 * l[2] + a2 * l[0] + A[i, 16]
-        out[i, 2] = A[i, 2] + a0 * l[1] - a1 * l[0] + A[i, 17]
-
-
-@numba.njit(cache=True)
-def _cholesky_fails(P, L):
-    """The pivot at which the Cholesky factorization of ``P (n, n)`` fails (NaN too), else −1."""
-    n = P.shape[0]
-    for j in range(n):
-        d = P[j, j]
-        for k in range(j):
-            d -= L[j, k] * L[j, k]
-        if not d > 0.0:
-            return j
-        L[j, j] = np.sqrt(d)
-        for i in range(j + 1, n):
-            t = P[i, j]
-            for k in range(j):
-                t -= L[i, k] * L[j, k]
-            L[i, j] = t / L[j, j]
-    return -1
-
-
-@numba.njit(cache=True)
-def first_not_positive_definite(P):  # noqa: ANN001, ANN201
-    """``(run, pivot)`` of the first covariance whose Cholesky factorization fails, else (−1, −1)."""
-    L = np.zeros((P.shape[1], P.shape[1]))
-    for r in range(P.shape[0]):
-        j = _cholesky_fails(P[r], L)
-        if j >= 0:
-            return r, j
-    return -1, -1

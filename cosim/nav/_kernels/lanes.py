@@ -3,8 +3,8 @@
 numba's LLVM leaves a loop over a fixed 8 lanes scalar, and vectorises a run-time length only
 behind alias checks with its accumulators in memory (docs/performance.md, "Runs in SIMD
 lanes"). These intrinsics write the vector type out: ``load`` / ``store`` eight consecutive
-doubles of a flat array, ``add``, ``mul`` and ``splat`` lane by lane. Each is one IEEE
-operation per lane, with no fused multiply-add (LLVM contracts only under fast-math flags,
+doubles of a flat array, ``add``, ``sub``, ``mul``, ``div``, ``sqrt`` and ``splat`` lane by
+lane. Each is one IEEE operation per lane (the square root correctly rounded, as the scalar one), with no fused multiply-add (LLVM contracts only under fast-math flags,
 which are not set), so a lane computes bit for bit what the scalar code computes in the same
 order; on a CPU with narrower vectors LLVM splits each operation, with the same results.
 
@@ -17,7 +17,7 @@ from __future__ import annotations
 from typing import Any
 
 from llvmlite import ir
-from numba.core import types
+from numba.core import cgutils, types
 from numba.extending import intrinsic, models, register_model
 
 LANES = 8
@@ -74,6 +74,38 @@ def add(typingctx: Any, a: Any, b: Any) -> Any:
         return builder.fadd(args[0], args[1])
 
     return lanes(a, b), codegen
+
+
+@intrinsic
+def sub(typingctx: Any, a: Any, b: Any) -> Any:
+    """``a − b`` lane by lane."""
+
+    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        return builder.fsub(args[0], args[1])
+
+    return lanes(a, b), codegen
+
+
+@intrinsic
+def div(typingctx: Any, a: Any, b: Any) -> Any:
+    """``a / b`` lane by lane."""
+
+    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        return builder.fdiv(args[0], args[1])
+
+    return lanes(a, b), codegen
+
+
+@intrinsic
+def sqrt(typingctx: Any, a: Any) -> Any:
+    """``√a`` lane by lane (LLVM's ``llvm.sqrt``, as numba's scalar ``math.sqrt``)."""
+
+    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        fnty = ir.FunctionType(_VECTOR, [_VECTOR])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, f"llvm.sqrt.v{LANES}f64")
+        return builder.call(fn, [args[0]])
+
+    return lanes(a), codegen
 
 
 @intrinsic
