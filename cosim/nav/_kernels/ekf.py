@@ -17,7 +17,7 @@ import numba
 import numpy as np
 
 from cosim.nav._kernels import lanes
-from cosim.nav._kernels.lanes import LANES
+from cosim.nav._kernels.lanes import LANES, MIN_RUNS
 from cosim.nav._kernels.scalar import (
     earth_rate_n,
     normal_gravity,
@@ -27,7 +27,7 @@ from cosim.nav._kernels.scalar import (
 )
 
 NUMBA_DEPENDS = {
-    "cosim.nav._kernels.lanes": "59501acd9f27920e",
+    "cosim.nav._kernels.lanes": "e44d081d371f1734",
     "cosim.nav._kernels.scalar": "dc8bea94ca4fe140",
 }
 
@@ -66,17 +66,24 @@ def propagate_covariance_kernel(
     (−1, −1).
     """
     n_runs, n = P.shape[0], P.shape[1]
-    cols, n_cols = _structure(n, ia, ig)
+    lanes_used = n_runs >= MIN_RUNS
     # F, Φ, Qg, F Δt Qg, P and Φ P of LANES runs in the lane layout (cosim.nav._kernels.lanes)
-    size = n * n * LANES
+    size = n * n * LANES if lanes_used else 0
     F, Phi, Qg = np.zeros(size), np.zeros(size), np.zeros(size)
     FQ, P_l, PhiP = np.zeros(size), np.zeros(size), np.zeros(size)
-    F_r, Qg_r = F.reshape((n, n, LANES)), Qg.reshape((n, n, LANES))  # [:, :, lane]: a run's
+    F_l, Qg_l = F.reshape((-1, n, LANES)), Qg.reshape((-1, n, LANES))  # [:, :, lane]: a run's
+    no_cols = np.zeros((0, 0), np.int64), np.zeros(0, np.int64)
+    cols, n_cols = _structure(n, ia, ig) if lanes_used else no_cols
+    # and of one run, for a block of fewer than MIN_RUNS runs (R = 1, a batch's last block)
+    F_1, Phi_1, Qg_1 = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
+    FQ_1, PhiP_1 = np.zeros((n, n)), np.zeros((n, n))
     C = np.zeros((3, 3))
     f_jac = np.zeros(3)
     bad_run, bad_state = -1, -1
     for r0 in range(0, n_runs, LANES):
-        for lane in range(LANES):
+        block = min(LANES, n_runs - r0)
+        in_lanes = block >= MIN_RUNS
+        for lane in range(LANES if in_lanes else block):
             r = min(r0 + lane, n_runs - 1)  # a lane past the last run repeats it, unused
             if r == r0 + lane:
                 for i in range(3):
@@ -89,20 +96,28 @@ def propagate_covariance_kernel(
                 f_jac,
                 ia,
             )
+            F_r = F_l[:, :, lane] if in_lanes else F_1
+            Qg_r = Qg_l[:, :, lane] if in_lanes else Qg_1
             _fill_error_dynamics(
-                F_r[:, :, lane], C, lat[r], h[r], v[r], q[r], f_jac, tau_a[r], tau_g[r], ia, ig
+                F_r, C, lat[r], h[r], v[r], q[r], f_jac, tau_a[r], tau_g[r], ia, ig
             )
-            _fill_noise(C, qc[r], Qg_r[:, :, lane])
+            _fill_noise(C, qc[r], Qg_r)
+            if not in_lanes:
+                _discrete_run(F_1, Qg_1, dt, phi_f, Phi_1, FQ_1, ia, ig)
+                _predict_run(P[r], Phi_1, Qg_1, FQ_1, dt, PhiP_1)
+                continue
             for i in range(n):  # loops: a strided slice assignment copies at half the speed
                 for j in range(n):
                     P_l[(i * n + j) * LANES + lane] = P[r, i, j]
-        _discrete_lanes(F, Qg, dt, phi_f, cols, n_cols, Phi, FQ)
-        _predict_lanes(P_l, Phi, Qg, FQ, dt, PhiP, n)
-        for lane in range(min(LANES, n_runs - r0)):
+        if in_lanes:
+            _discrete_lanes(F, Qg, dt, phi_f, cols, n_cols, Phi, FQ)
+            _predict_lanes(P_l, Phi, Qg, FQ, dt, PhiP, n)
+        for lane in range(block):
             r = r0 + lane
-            for i in range(n):
-                for j in range(n):
-                    P[r, i, j] = P_l[(i * n + j) * LANES + lane]
+            if in_lanes:
+                for i in range(n):
+                    for j in range(n):
+                        P[r, i, j] = P_l[(i * n + j) * LANES + lane]
             for i in range(3):
                 for j in range(3):
                     P[r, 15 + i, 15 + j] += C_fix[r, i, j] * (1.0 - phi_f * phi_f)
@@ -295,6 +310,106 @@ def _predict_lanes(P, Phi, Qg, FQ, dt, PhiP, n):
                     )
                 lanes.store(P, (i * n + k) * w, s)
                 lanes.store(P, (k * n + i) * w, s)
+
+
+@numba.njit(cache=True)
+def _discrete_run(F, Qg, dt, phi_f, Phi, FQ, ia, ig):
+    """:func:`_discrete_lanes` for one run: ``Φ = I + F Δt + (F Δt)²/2`` with ``φ_f`` and ``FQ = F
+    Δt Qg`` (as :func:`discretize`).
+
+    The products run over the columns :func:`_row_span` says can be nonzero: every other
+    entry of ``F`` is exactly +0, and adding its (±0) product to an entry of ``Φ`` (never −0: it
+    starts at +0 or 1) leaves the entry as it was, so ``Φ`` is bit for bit the full product's.
+    """
+    n = F.shape[0]
+    Phi[:] = 0.0
+    for i in range(n):
+        Phi[i, i] = 1.0
+        lo, hi, t = _row_span(i, ia, ig)
+        for part in range(2):
+            a, b = (lo, hi) if part == 0 else ((t, t + 3) if t >= 0 else (0, 0))
+            for j in range(a, b):
+                fij = F[i, j] * dt
+                if fij != 0.0:
+                    Phi[i, j] += fij
+                    lo_j, hi_j, t_j = _row_span(j, ia, ig)
+                    for k in range(lo_j, hi_j):
+                        Phi[i, k] += 0.5 * fij * F[j, k] * dt
+                    if t_j >= 0:
+                        for k in range(t_j, t_j + 3):
+                            Phi[i, k] += 0.5 * fij * F[j, k] * dt
+    FQ[:] = 0.0  # Qg is 3×3 block diagonal, nonzero on the 15 navigation states only
+    for i in range(n):
+        lo, hi, _ = _row_span(i, ia, ig)
+        for j in range(max(lo, 3), min(hi, N_NAV_STATES)):
+            fij = F[i, j] * dt
+            if fij != 0.0:
+                b = j - j % 3
+                for k in range(b, b + 3):
+                    FQ[i, k] += fij * Qg[j, k]
+    for i in range(15, 18):
+        Phi[i, i] = phi_f  # exact fix-error transition (F, Qg are zero there)
+
+
+@numba.njit(cache=True, inline="always")
+def _row_span(j, ia, ig):
+    """The columns ``[lo, hi)`` of row ``j`` of ``F`` (:func:`_fill_error_dynamics`) that can be
+    nonzero, and the first of its three turn-on columns (−1: none): ``F_pp, F_pv``; ``F_vp …
+    F_va``; ``F_ψv … F_ψg``; the bias diagonals; none for the fix-error and turn-on rows."""
+    if j < 3:
+        return 0, 6, -1
+    if j < 6:
+        return 2, 12, ia
+    if j < 9:
+        return 3, 15, ig
+    if j < N_NAV_STATES:
+        return j, j + 1, -1
+    return 0, 0, -1
+
+
+@numba.njit(cache=True)
+def _predict_run(P, Phi, Qg, FQ, dt, PhiP):
+    """``P = Φ P Φᵀ + Qg Δt + (F Qg + Qg Fᵀ) Δt²/2`` in place for one run.
+
+    The bias, fix-error and turn-on rows of Φ are diagonal (F_aa, F_gg, φ_f, 1); the 9 others
+    are dense over the 15 navigation and the turn-on columns (the fix error does not drive the
+    INS errors).
+    """
+    n, m = P.shape[0], N_NAV_STATES
+    for i in range(n):
+        for k in range(n):
+            s = 0.0
+            if i < 9:
+                for j in range(m):
+                    s += Phi[i, j] * P[j, k]
+            else:
+                s = Phi[i, i] * P[i, k]
+            PhiP[i, k] = s
+    if n > N_STATES:  # the turn-on columns of the 9 dense rows (a pass of its own: the 18-state
+        for i in range(9):  # loop above stays as lean as without them)
+            for k in range(n):
+                s = PhiP[i, k]
+                for j in range(N_STATES, n):
+                    s += Phi[i, j] * P[j, k]
+                PhiP[i, k] = s
+    for i in range(n):
+        for k in range(i, n):
+            s = Qg[i, k] * dt + 0.5 * dt * (FQ[i, k] + FQ[k, i])
+            if k < 9:
+                for j in range(m):
+                    s += PhiP[i, j] * Phi[k, j]
+            else:
+                s += PhiP[i, k] * Phi[k, k]
+            P[i, k] = s
+            P[k, i] = s
+    if n > N_STATES:
+        for i in range(9):
+            for k in range(i, 9):
+                s = P[i, k]
+                for j in range(N_STATES, n):
+                    s += PhiP[i, j] * Phi[k, j]
+                P[i, k] = s
+                P[k, i] = s
 
 
 @numba.njit(cache=True)

@@ -21,6 +21,9 @@ from numba.core import cgutils, types
 from numba.extending import intrinsic, models, register_model
 
 LANES = 8
+MIN_RUNS = (
+    4  # a block of fewer runs goes one run at a time: 8 lanes cost about 3-4 runs' scalar loops
+)
 _VECTOR = ir.VectorType(ir.DoubleType(), LANES)
 
 

@@ -17,11 +17,11 @@ import numba
 import numpy as np
 
 from cosim.nav._kernels import lanes
-from cosim.nav._kernels.lanes import LANES
+from cosim.nav._kernels.lanes import LANES, MIN_RUNS
 from cosim.nav._kernels.scalar import inverse3
 
 NUMBA_DEPENDS = {
-    "cosim.nav._kernels.lanes": "59501acd9f27920e",
+    "cosim.nav._kernels.lanes": "e44d081d371f1734",
     "cosim.nav._kernels.scalar": "dc8bea94ca4fe140",
 }
 
@@ -36,7 +36,8 @@ def correct_position_kernel(P, nu, l_n, Rm, valid, gate, x, nis, accepted):
     ``P = (I − K H) P (I − K H)ᵀ + K R Kᵀ`` (the tests check that both agree with ``cosim.nav.ekf.correct``).
     ``S``, the gate, ``K`` and ``x`` one run at a time; the Joseph form and the Cholesky test of
     the accepted runs for ``LANES`` runs at once (:func:`_joseph_lanes`, :func:`_cholesky_lanes`),
-    each lane's sums in one run's order.
+    each lane's sums in one run's order, or one run at a time in a block of fewer than
+    ``MIN_RUNS`` runs (:func:`_joseph_run`, :func:`_cholesky_fails`), with the same results.
 
     Parameters (R runs): ``P (R, n, n)`` (the 18 states and any turn-on bias states after them,
     which ``H`` does not touch) updated where accepted; ``nu (R, 3)`` innovation fix −
@@ -46,11 +47,21 @@ def correct_position_kernel(P, nu, l_n, Rm, valid, gate, x, nis, accepted):
     updated covariance whose Cholesky factorization fails, else ``(−1, −1)``.
     """
     n_runs, n, w = P.shape[0], P.shape[1], LANES
-    PHt, K = np.zeros((n, 3)), np.zeros((n, 3))
+    PHt, K, MHt = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
     S, Si = np.zeros((3, 3)), np.zeros((3, 3))
+    M, L = np.zeros((n, n)), np.zeros((n, n))  # one run's Joseph form and Cholesky scratch
     # the lanes' P, P Hᵀ, K, lever arm, R and the Joseph form's and Cholesky's scratch
-    P_l, M_l, L_l = np.zeros(n * n * w), np.zeros(n * n * w), np.zeros(n * n * w)
-    PHt_l, K_l, MHt_l = np.zeros(n * 3 * w), np.zeros(n * 3 * w), np.zeros(n * 3 * w)
+    lanes_n = n if n_runs >= MIN_RUNS else 0
+    P_l, M_l, L_l = (
+        np.zeros(lanes_n * n * w),
+        np.zeros(lanes_n * n * w),
+        np.zeros(lanes_n * n * w),
+    )
+    PHt_l, K_l, MHt_l = (
+        np.zeros(lanes_n * 3 * w),
+        np.zeros(lanes_n * 3 * w),
+        np.zeros(lanes_n * 3 * w),
+    )
     l_l, R_l, pivot = np.zeros(3 * w), np.zeros(9 * w), np.zeros(w)
     fails = np.zeros(w, np.int64)
     bad_run, bad_state = -1, -1
@@ -79,19 +90,28 @@ def correct_position_kernel(P, nu, l_n, Rm, valid, gate, x, nis, accepted):
             if not q <= gate:
                 continue
             accepted[r] = True
-            for i in range(n):  # K = P Hᵀ S⁻¹, x = K z; P, P Hᵀ and K into the lanes
+            for i in range(n):  # K = P Hᵀ S⁻¹, x = K z
                 for j in range(3):
                     K[i, j] = PHt[i, 0] * Si[0, j] + PHt[i, 1] * Si[1, j] + PHt[i, 2] * Si[2, j]
+                x[r, i] = K[i, 0] * z0 + K[i, 1] * z1 + K[i, 2] * z2
+            if block < MIN_RUNS:  # too few runs for the lanes to pay (R = 1, a last block)
+                _joseph_run(P[r], PHt, K, l_n[r], Rm[r], M, MHt)
+                if bad_run < 0:
+                    bad_state = _cholesky_fails(P[r], L)
+                    if bad_state >= 0:
+                        bad_run = r
+                continue
+            for i in range(n):  # P, P Hᵀ and K into the lanes
+                for j in range(3):
                     K_l[(i * 3 + j) * w + lane] = K[i, j]
                     PHt_l[(i * 3 + j) * w + lane] = PHt[i, j]
-                x[r, i] = K[i, 0] * z0 + K[i, 1] * z1 + K[i, 2] * z2
                 for k in range(n):
                     P_l[(i * n + k) * w + lane] = P[r, i, k]
             for j in range(3):
                 l_l[j * w + lane] = l_n[r, j]
                 for a in range(3):
                     R_l[(a * 3 + j) * w + lane] = Rm[r, a, j]
-        if not accepted[r0 : r0 + block].any():
+        if block < MIN_RUNS or not accepted[r0 : r0 + block].any():
             continue
         _joseph_lanes(P_l, PHt_l, K_l, l_l, R_l, M_l, MHt_l, n)
         if bad_run < 0:
@@ -233,6 +253,25 @@ def correct_heading_kernel(P, q, hdg, r_var, gate, x, nu, nis, accepted):
             if bad_state >= 0:
                 bad_run = r
     return bad_run, (bad_state if bad_run >= 0 else -1)
+
+
+@numba.njit(cache=True)
+def _joseph_run(P, PHt, K, l, Rm, M, MHt):
+    """``P = (I − K H) P (I − K H)ᵀ + K R Kᵀ`` in place for one run, as
+    ``M = P − K (P Hᵀ)ᵀ`` and ``P = M − (M Hᵀ) Kᵀ + K R Kᵀ`` (symmetric by construction)."""
+    n = P.shape[0]
+    for i in range(n):
+        for k in range(n):
+            M[i, k] = P[i, k] - (K[i, 0] * PHt[k, 0] + K[i, 1] * PHt[k, 1] + K[i, 2] * PHt[k, 2])
+    _times_ht(M, l, MHt)
+    for i in range(n):
+        for k in range(i, n):
+            s = M[i, k]
+            for j in range(3):
+                KR = K[i, 0] * Rm[0, j] + K[i, 1] * Rm[1, j] + K[i, 2] * Rm[2, j]
+                s += (KR - MHt[i, j]) * K[k, j]
+            P[i, k] = s
+            P[k, i] = s
 
 
 @numba.njit(cache=True)
