@@ -27,7 +27,7 @@ from cosim.nav._kernels.scalar import (
 )
 
 NUMBA_DEPENDS = {
-    "cosim.nav._kernels.lanes": "e44d081d371f1734",
+    "cosim.nav._kernels.lanes": "70eec223e3609be2",
     "cosim.nav._kernels.scalar": "dc8bea94ca4fe140",
 }
 

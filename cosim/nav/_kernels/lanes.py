@@ -69,34 +69,23 @@ def store(typingctx: Any, array: Any, index: Any, value: Any) -> Any:
     return types.none(array, index, value), codegen
 
 
-@intrinsic
-def add(typingctx: Any, a: Any, b: Any) -> Any:
-    """``a + b`` lane by lane."""
+def _arithmetic(instruction: str, doc: str) -> Any:
+    """The intrinsic applying the IR instruction ``instruction`` (``fadd`` …) lane by lane."""
 
-    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
-        return builder.fadd(args[0], args[1])
+    def typer(typingctx: Any, a: Any, b: Any) -> Any:
+        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+            return getattr(builder, instruction)(args[0], args[1])
 
-    return lanes(a, b), codegen
+        return lanes(a, b), codegen
 
-
-@intrinsic
-def sub(typingctx: Any, a: Any, b: Any) -> Any:
-    """``a − b`` lane by lane."""
-
-    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
-        return builder.fsub(args[0], args[1])
-
-    return lanes(a, b), codegen
+    typer.__name__, typer.__doc__ = f"lanes_{instruction}", doc  # numba names its code after it
+    return intrinsic(typer)
 
 
-@intrinsic
-def div(typingctx: Any, a: Any, b: Any) -> Any:
-    """``a / b`` lane by lane."""
-
-    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
-        return builder.fdiv(args[0], args[1])
-
-    return lanes(a, b), codegen
+add = _arithmetic("fadd", "``a + b`` lane by lane.")
+sub = _arithmetic("fsub", "``a − b`` lane by lane.")
+mul = _arithmetic("fmul", "``a · b`` lane by lane.")
+div = _arithmetic("fdiv", "``a / b`` lane by lane.")
 
 
 @intrinsic
@@ -109,16 +98,6 @@ def sqrt(typingctx: Any, a: Any) -> Any:
         return builder.call(fn, [args[0]])
 
     return lanes(a), codegen
-
-
-@intrinsic
-def mul(typingctx: Any, a: Any, b: Any) -> Any:
-    """``a · b`` lane by lane."""
-
-    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
-        return builder.fmul(args[0], args[1])
-
-    return lanes(a, b), codegen
 
 
 @intrinsic
