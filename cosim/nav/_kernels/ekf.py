@@ -52,7 +52,8 @@ def propagate_covariance_kernel(
     ``Qg`` and the Jacobian one run at a time, ``Φ``, ``F Δt Qg`` and ``Φ P Φᵀ + Q`` for
     ``LANES`` runs at once in vector lanes (:func:`_discrete_lanes`, :func:`_predict_lanes`),
     each lane's sums in one run's order, so every run is bit for bit what it is alone (a lane
-    past the last run repeats it, unused). ``P (R, n, n)`` is overwritten (``ia``, ``ig``: the first accelerometer and gyro
+    past the last run repeats it, unused; a block of fewer than ``MIN_RUNS`` runs goes one run
+    at a time, :func:`_discrete_run`, :func:`_predict_run`). ``P (R, n, n)`` is overwritten (``ia``, ``ig``: the first accelerometer and gyro
     turn-on state, −1 for none, ``ekf.StateLayout``); ``lat, h (R,)``, ``v (R, 3)``, ``q (R, 4)`` are the
     state at which ``F`` is evaluated (the navigator passes the mid-interval state, which keeps
     the time-varying ``F`` second-order accurate); ``lon`` is only checked; ``f_n_sum (R, 3)`` is
