@@ -17,6 +17,7 @@ import json
 import os
 import secrets
 import shutil
+import signal
 import socket
 import struct
 import subprocess
@@ -266,13 +267,19 @@ def inspect_page(page: Path, timeout_s: float = 60.0) -> PageReport:
     """Open ``page`` in headless Chromium at 1366 × 900 and report what a reader meets."""
     exe = chromium_or_skip()
     lines: list[str] = []
-    with tempfile.TemporaryDirectory(prefix="cosim-chromium-") as profile:
+    # Chromium's helper processes can still write into the profile after the browser exits (CI
+    # once failed removing it: "Directory not empty: 'Default'"): the browser runs in its own
+    # process group, which is ended whole, and a file a straggler leaves does not fail the test
+    with tempfile.TemporaryDirectory(
+        prefix="cosim-chromium-", ignore_cleanup_errors=True
+    ) as profile:
         proc = subprocess.Popen(
             [exe, *_FLAGS, f"--user-data-dir={profile}", "about:blank"],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
             text=True,
+            start_new_session=True,
         )
         try:
             ws = _WebSocket(_devtools_url(proc, timeout_s, lines), timeout_s)
@@ -305,9 +312,18 @@ def inspect_page(page: Path, timeout_s: float = 60.0) -> PageReport:
             finally:
                 ws.close()
         finally:
-            proc.terminate()
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            _end_group(proc)
+
+
+def _end_group(proc: subprocess.Popen[str]) -> None:
+    """End the browser and every process of its group: SIGTERM, then SIGKILL after 10 s."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:  # the whole group has gone
+            pass
+        try:
+            proc.wait(timeout=10)
+            return
+        except subprocess.TimeoutExpired:
+            continue
