@@ -311,3 +311,27 @@ def test_lane_operations_are_ieee_operations_lane_by_lane():
     ops(a, b, 0.1, out)
     assert np.array_equal(out[:8], a[:8] * b[:8] + 0.1)
     assert np.array_equal(out[16:], a[3:] * b[3:] + 0.1) and not out[8:16].any()
+
+
+def test_pack_and_unpack_move_runs_into_the_lane_layout_and_back_exactly():
+    # lanes.pack / unpack (an 8 × 8 transpose in registers for a full block of runs, element by
+    # element for a partial block or the elements past the last multiple of 8): element k of run
+    # first + l is at k · LANES + l of the lane layout, and unpacking restores every run bit for bit
+    from cosim.nav._kernels import lanes
+    from cosim.nav._kernels.lanes import LANES
+
+    rng = np.random.default_rng(3)
+    for m in (324, 576, 5):  # 18 and 24 states, and fewer elements than one vector
+        runs = rng.standard_normal((13, m))
+        for first, block in ((0, LANES), (8, 5)):
+            layout = np.full(m * LANES, np.nan)
+            lanes.pack(runs.reshape(-1), first, block, m, layout)
+            packed = layout.reshape(m, LANES)
+            assert np.array_equal(packed[:, :block], runs[first : first + block].T)
+            assert np.isnan(
+                packed[:, block:]
+            ).all()  # the lanes past the block are left as they are
+            back = np.zeros_like(runs)
+            lanes.unpack(layout, back.reshape(-1), first, block, m)
+            assert np.array_equal(back[first : first + block], runs[first : first + block])
+            assert not np.delete(back, np.s_[first : first + block], axis=0).any()

@@ -27,7 +27,7 @@ from cosim.nav._kernels.scalar import (
 )
 
 NUMBA_DEPENDS = {
-    "cosim.nav._kernels.lanes": "70eec223e3609be2",
+    "cosim.nav._kernels.lanes": "5f64f10a4a2de44f",
     "cosim.nav._kernels.scalar": "dc8bea94ca4fe140",
 }
 
@@ -67,6 +67,7 @@ def propagate_covariance_kernel(
     (−1, −1).
     """
     n_runs, n = P.shape[0], P.shape[1]
+    P_flat = P.reshape(-1)  # run r's P at r·n² (P is contiguous)
     lanes_used = n_runs >= MIN_RUNS
     # F, Φ, Qg, F Δt Qg, P and Φ P of LANES runs in the lane layout (cosim.nav._kernels.lanes)
     size = n * n * LANES if lanes_used else 0
@@ -106,19 +107,13 @@ def propagate_covariance_kernel(
             if not in_lanes:
                 _discrete_run(F_1, Qg_1, dt, phi_f, Phi_1, FQ_1, ia, ig)
                 _predict_run(P[r], Phi_1, Qg_1, FQ_1, dt, PhiP_1)
-                continue
-            for i in range(n):  # loops: a strided slice assignment copies at half the speed
-                for j in range(n):
-                    P_l[(i * n + j) * LANES + lane] = P[r, i, j]
         if in_lanes:
+            lanes.pack(P_flat, r0, block, n * n, P_l)
             _discrete_lanes(F, Qg, dt, phi_f, cols, n_cols, Phi, FQ)
             _predict_lanes(P_l, Phi, Qg, FQ, dt, PhiP, n)
+            lanes.unpack(P_l, P_flat, r0, block, n * n)
         for lane in range(block):
             r = r0 + lane
-            if in_lanes:
-                for i in range(n):
-                    for j in range(n):
-                        P[r, i, j] = P_l[(i * n + j) * LANES + lane]
             for i in range(3):
                 for j in range(3):
                     P[r, 15 + i, 15 + j] += C_fix[r, i, j] * (1.0 - phi_f * phi_f)
@@ -129,7 +124,7 @@ def propagate_covariance_kernel(
     return bad_run, (bad_state if bad_run >= 0 else -1)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _jacobian_force_run(f_lp, P, gamma, q_a, out, ia):
     """:func:`jacobian_specific_force` for one run into ``out (3,)``; the accelerometer-bias
     error is ``δb_a + δb0_a`` (turn-on states from ``ia``, −1: none)."""
@@ -145,7 +140,7 @@ def _jacobian_force_run(f_lp, P, gamma, q_a, out, ia):
     out[0], out[1], out[2] = s * f_lp[0], s * f_lp[1], f_lp[2]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _fill_error_dynamics(F, C, lat, h, v, q, f_n, tau_a, tau_g, ia, ig):
     """``F`` of :func:`error_dynamics` (with ``StateLayout.with_turn_on``'s turn-on columns from
     ``ia``, ``ig``) and ``C = C_nb(q)`` for one run, into preallocated arrays: the entries that
@@ -194,7 +189,7 @@ def _structure(n, ia, ig):
     return cols, n_cols
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _fill_noise(C, qc, Qg):
     """``Qg = G Qc Gᵀ`` (as :func:`discretize`): ``C diag(q_a) Cᵀ``, ``C diag(q_g) Cᵀ``,
     ``diag(q_ba)``, ``diag(q_bg)``; its other entries are left as they are (zero)."""
@@ -249,68 +244,122 @@ def _discrete_lanes(F, Qg, dt, phi_f, cols, n_cols, Phi, FQ):
 @numba.njit(cache=True)
 def _predict_lanes(P, Phi, Qg, FQ, dt, PhiP, n):
     """``P = Φ P Φᵀ + Qg Δt + (F Qg + Qg Fᵀ) Δt²/2`` in place for the lanes' runs (flat lane
-    layout), each lane's sums in the order of one run's loops.
+    layout), each lane's sums in the order of one run's loops (:func:`_predict_run`).
 
     The bias, fix-error and turn-on rows of Φ are diagonal (F_aa, F_gg, φ_f, 1); the 9 others
     are dense over the 15 navigation and the turn-on columns (the fix error does not drive the
-    INS errors).
+    INS errors). Their products go in 3 × 3 blocks of entries (:func:`_products_3x3`).
     """
     m, w = N_NAV_STATES, LANES
-    for i in range(n):
+    z = lanes.splat(0.0)
+    zeros = (z, z, z), (z, z, z), (z, z, z)
+    for i in range(0, 9, 3):  # Φ P, the dense rows
+        for k in range(0, n, 3):
+            s = _products_3x3(Phi, P, i, k, n, n, 1, m, zeros)
+            for a in range(3):
+                for b in range(3):
+                    lanes.store(PhiP, ((i + a) * n + k + b) * w, s[a][b])
+    for i in range(9, n):  # Φ P, the diagonal rows
         for k in range(n):
-            if i < 9:
-                s = lanes.splat(0.0)
-                for j in range(m):
-                    s = lanes.add(
-                        s,
-                        lanes.mul(lanes.load(Phi, (i * n + j) * w), lanes.load(P, (j * n + k) * w)),
-                    )
-            else:
-                s = lanes.mul(lanes.load(Phi, (i * n + i) * w), lanes.load(P, (i * n + k) * w))
-            lanes.store(PhiP, (i * n + k) * w, s)
+            p_ik = lanes.load(P, (i * n + k) * w)
+            lanes.store(PhiP, (i * n + k) * w, lanes.mul(lanes.load(Phi, (i * n + i) * w), p_ik))
     if n > N_STATES:  # the turn-on columns of the 9 dense rows (a pass of its own: the 18-state
         for i in range(9):  # loop above stays as lean as without them)
             for k in range(n):
-                s = lanes.load(PhiP, (i * n + k) * w)
+                s1 = lanes.load(PhiP, (i * n + k) * w)
                 for j in range(N_STATES, n):
-                    s = lanes.add(
-                        s,
+                    s1 = lanes.add(
+                        s1,
                         lanes.mul(lanes.load(Phi, (i * n + j) * w), lanes.load(P, (j * n + k) * w)),
                     )
-                lanes.store(PhiP, (i * n + k) * w, s)
+                lanes.store(PhiP, (i * n + k) * w, s1)
     dt_v, half_dt = lanes.splat(dt), lanes.splat(0.5 * dt)
-    for i in range(n):
-        for k in range(i, n):
-            fq = lanes.add(lanes.load(FQ, (i * n + k) * w), lanes.load(FQ, (k * n + i) * w))
-            s = lanes.add(lanes.mul(lanes.load(Qg, (i * n + k) * w), dt_v), lanes.mul(half_dt, fq))
-            if k < 9:
-                for j in range(m):
-                    s = lanes.add(
-                        s,
-                        lanes.mul(
-                            lanes.load(PhiP, (i * n + j) * w), lanes.load(Phi, (k * n + j) * w)
-                        ),
-                    )
-            else:
-                s = lanes.add(
-                    s,
-                    lanes.mul(lanes.load(PhiP, (i * n + k) * w), lanes.load(Phi, (k * n + k) * w)),
-                )
-            lanes.store(P, (i * n + k) * w, s)
-            lanes.store(P, (k * n + i) * w, s)
+    for i in range(0, 9, 3):  # (Φ P) Φᵀ + Q, the 3 × 3 blocks on and above the diagonal of the
+        for k in range(i, 9, 3):  # dense rows; in the diagonal blocks, the upper triangle kept
+            s = _products_3x3(
+                PhiP, Phi, i, k, n, 1, n, m, _noise_3x3(Qg, FQ, i, k, n, dt_v, half_dt)
+            )
+            for a in range(3):
+                for b in range(3):
+                    if k + b >= i + a:
+                        lanes.store(P, ((i + a) * n + k + b) * w, s[a][b])
+                        lanes.store(P, ((k + b) * n + i + a) * w, s[a][b])
+    for i in range(n):  # … and where Φ's row k is diagonal
+        for k in range(max(i, 9), n):
+            s1 = _noise_at(Qg, FQ, i, k, n, dt_v, half_dt)
+            s1 = lanes.add(
+                s1,
+                lanes.mul(lanes.load(PhiP, (i * n + k) * w), lanes.load(Phi, (k * n + k) * w)),
+            )
+            lanes.store(P, (i * n + k) * w, s1)
+            lanes.store(P, (k * n + i) * w, s1)
     if n > N_STATES:
         for i in range(9):
             for k in range(i, 9):
-                s = lanes.load(P, (i * n + k) * w)
+                s1 = lanes.load(P, (i * n + k) * w)
                 for j in range(N_STATES, n):
-                    s = lanes.add(
-                        s,
+                    s1 = lanes.add(
+                        s1,
                         lanes.mul(
                             lanes.load(PhiP, (i * n + j) * w), lanes.load(Phi, (k * n + j) * w)
                         ),
                     )
-                lanes.store(P, (i * n + k) * w, s)
-                lanes.store(P, (k * n + i) * w, s)
+                lanes.store(P, (i * n + k) * w, s1)
+                lanes.store(P, (k * n + i) * w, s1)
+
+
+@numba.njit(cache=True, inline="always")
+def _noise_at(Qg, FQ, i, k, n, dt_v, half_dt):
+    """``Qg Δt + (FQ + FQᵀ) Δt/2`` at ``(i, k)`` (``FQ = F Δt Qg``), in lanes."""
+    w = LANES
+    fq = lanes.add(lanes.load(FQ, (i * n + k) * w), lanes.load(FQ, (k * n + i) * w))
+    return lanes.add(lanes.mul(lanes.load(Qg, (i * n + k) * w), dt_v), lanes.mul(half_dt, fq))
+
+
+@numba.njit(cache=True, inline="always")
+def _noise_3x3(Qg, FQ, i, k, n, dt_v, half_dt):
+    """:func:`_noise_at` on the 3 × 3 block at ``(i, k)``."""
+    return (
+        (
+            _noise_at(Qg, FQ, i, k, n, dt_v, half_dt),
+            _noise_at(Qg, FQ, i, k + 1, n, dt_v, half_dt),
+            _noise_at(Qg, FQ, i, k + 2, n, dt_v, half_dt),
+        ),
+        (
+            _noise_at(Qg, FQ, i + 1, k, n, dt_v, half_dt),
+            _noise_at(Qg, FQ, i + 1, k + 1, n, dt_v, half_dt),
+            _noise_at(Qg, FQ, i + 1, k + 2, n, dt_v, half_dt),
+        ),
+        (
+            _noise_at(Qg, FQ, i + 2, k, n, dt_v, half_dt),
+            _noise_at(Qg, FQ, i + 2, k + 1, n, dt_v, half_dt),
+            _noise_at(Qg, FQ, i + 2, k + 2, n, dt_v, half_dt),
+        ),
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def _products_3x3(A, B, i, k, n, bj, bk, m, s):
+    """``s[a][b] + Σ_{j < m} A[i + a, j] · B[j·bj + (k + b)·bk]`` for ``a, b < 3``, in lanes,
+    each sum over ascending ``j`` (flat lane layout, ``n`` columns). Nine accumulators in
+    registers load each ``A`` and ``B`` entry once for three products, where one sum at a time
+    loads two entries a product: the loads, not the arithmetic, bound that loop."""
+    w = LANES
+    ld, add, mul = lanes.load, lanes.add, lanes.mul
+    (s00, s01, s02), (s10, s11, s12), (s20, s21, s22) = s
+    for j in range(m):
+        b0 = ld(B, (j * bj + k * bk) * w)
+        b1 = ld(B, (j * bj + (k + 1) * bk) * w)
+        b2 = ld(B, (j * bj + (k + 2) * bk) * w)
+        a0, a1, a2 = (
+            ld(A, (i * n + j) * w),
+            ld(A, ((i + 1) * n + j) * w),
+            ld(A, ((i + 2) * n + j) * w),
+        )
+        s00, s01, s02 = add(s00, mul(a0, b0)), add(s01, mul(a0, b1)), add(s02, mul(a0, b2))
+        s10, s11, s12 = add(s10, mul(a1, b0)), add(s11, mul(a1, b1)), add(s12, mul(a1, b2))
+        s20, s21, s22 = add(s20, mul(a2, b0)), add(s21, mul(a2, b1)), add(s22, mul(a2, b2))
+    return (s00, s01, s02), (s10, s11, s12), (s20, s21, s22)
 
 
 @numba.njit(cache=True)
@@ -413,7 +462,7 @@ def _predict_run(P, Phi, Qg, FQ, dt, PhiP):
                 P[k, i] = s
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _first_bad(lat, lon, h, v, q, P):
     """−1: the navigation state is not finite; i: variance i is not finite and > 0; else −2."""
     ok = math.isfinite(lat) and math.isfinite(lon) and math.isfinite(h)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numba
 from llvmlite import ir
 from numba.core import cgutils, types
 from numba.extending import intrinsic, models, register_model
@@ -111,3 +112,93 @@ def splat(typingctx: Any, x: Any) -> Any:
         )
 
     return lanes(types.float64), codegen
+
+
+def _transpose(builder: Any, rows: list[Any]) -> list[Any]:
+    """The 8 × 8 transpose of eight vectors: element ``l`` of result ``k`` is element ``k`` of
+    ``rows[l]``. Each round swaps bit ``h`` of the row and the column index: rows ``a`` and
+    ``b = a + h`` trade the elements whose column has that bit clear in ``b``, set in ``a``."""
+    for h in (1, 2, 4):
+        upper = [i % (2 * h) >= h for i in range(LANES)]  # the column index has bit h set
+        mask_a = [LANES + i - h if up else i for i, up in enumerate(upper)]
+        mask_b = [LANES + i if up else i + h for i, up in enumerate(upper)]
+        out = list(rows)
+        for a in (a for a in range(LANES) if a % (2 * h) < h):
+            out[a] = _shuffle(builder, rows[a], rows[a + h], mask_a)
+            out[a + h] = _shuffle(builder, rows[a], rows[a + h], mask_b)
+        rows = out
+    return rows
+
+
+def _shuffle(builder: Any, a: Any, b: Any, mask: list[int]) -> Any:
+    """Elements ``mask`` of ``a`` (0 … 7) and ``b`` (8 … 15)."""
+    return builder.shuffle_vector(a, b, ir.Constant(ir.VectorType(ir.IntType(32), LANES), mask))
+
+
+def _transposing_copy(to_lanes: bool) -> Any:
+    def typer(typingctx: Any, runs: Any, start: Any, stride: Any, layout: Any, index: Any) -> Any:
+        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+            flat, first, step, packed, at = args
+            run_at = [
+                _pointer(
+                    context,
+                    builder,
+                    sig.args[0],
+                    flat,
+                    builder.add(first, builder.mul(step, ir.Constant(step.type, lane))),
+                )
+                for lane in range(LANES)
+            ]
+            lane_at = [
+                _pointer(
+                    context, builder, sig.args[3], packed, builder.add(at, ir.Constant(at.type, k))
+                )
+                for k in range(0, LANES * LANES, LANES)
+            ]
+            src, dst = (run_at, lane_at) if to_lanes else (lane_at, run_at)
+            values = _transpose(builder, [builder.load(p, align=8) for p in src])
+            for value, p in zip(values, dst, strict=True):
+                builder.store(value, p, align=8)
+            return context.get_dummy_value()
+
+        return types.none(runs, start, stride, layout, index), codegen
+
+    typer.__name__ = (
+        "lanes_gather" if to_lanes else "lanes_scatter"
+    )  # numba names its code after it
+    typer.__doc__ = (
+        "``layout[index + LANES·k + l] = runs[start + l·stride + k]`` for ``k, l < LANES``: "
+        "eight consecutive doubles of eight runs ``stride`` apart into the lane layout."
+        if to_lanes
+        else "``runs[start + l·stride + k] = layout[index + LANES·k + l]`` for ``k, l < LANES``: "
+        "the inverse of :func:`gather`."
+    )
+    return intrinsic(typer)
+
+
+gather = _transposing_copy(to_lanes=True)
+scatter = _transposing_copy(to_lanes=False)
+
+
+@numba.njit(cache=True)
+def pack(runs, first, block, m, layout):  # noqa: ANN001, ANN201
+    """``m`` consecutive doubles of runs ``first … first + block − 1`` of ``runs`` (flat,
+    ``m`` a run) into lanes ``0 … block − 1`` of the flat lane layout ``layout``: a full block
+    by :func:`gather`."""
+    full = m - m % LANES if block == LANES else 0
+    for k in range(0, full, LANES):
+        gather(runs, first * m + k, m, layout, k * LANES)
+    for lane in range(block):
+        for k in range(full, m):
+            layout[k * LANES + lane] = runs[(first + lane) * m + k]
+
+
+@numba.njit(cache=True)
+def unpack(layout, runs, first, block, m):  # noqa: ANN001, ANN201
+    """The inverse of :func:`pack`: lanes ``0 … block − 1`` back into their runs."""
+    full = m - m % LANES if block == LANES else 0
+    for k in range(0, full, LANES):
+        scatter(runs, first * m + k, m, layout, k * LANES)
+    for lane in range(block):
+        for k in range(full, m):
+            runs[(first + lane) * m + k] = layout[k * LANES + lane]

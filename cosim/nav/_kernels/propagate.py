@@ -22,7 +22,7 @@ from cosim.nav._kernels.ekf import propagate_covariance_kernel
 from cosim.nav._kernels.strapdown import mechanize_in_place
 
 NUMBA_DEPENDS = {
-    "cosim.nav._kernels.ekf": "5f920609735aba13",
+    "cosim.nav._kernels.ekf": "b14b585c801dbf2f",
     "cosim.nav._kernels.strapdown": "9ac8357edfb9edf3",
 }
 

@@ -21,7 +21,7 @@ from cosim.nav._kernels.lanes import LANES, MIN_RUNS
 from cosim.nav._kernels.scalar import inverse3
 
 NUMBA_DEPENDS = {
-    "cosim.nav._kernels.lanes": "70eec223e3609be2",
+    "cosim.nav._kernels.lanes": "5f64f10a4a2de44f",
     "cosim.nav._kernels.scalar": "dc8bea94ca4fe140",
 }
 
@@ -47,6 +47,7 @@ def correct_position_kernel(P, nu, l_n, Rm, valid, gate, x, nis, accepted):
     updated covariance whose Cholesky factorization fails, else ``(−1, −1)``.
     """
     n_runs, n, w = P.shape[0], P.shape[1], LANES
+    P_flat = P.reshape(-1)  # run r's P at r·n² (P is contiguous)
     PHt, K, MHt = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
     S, Si = np.zeros((3, 3)), np.zeros((3, 3))
     M, L = np.zeros((n, n)), np.zeros((n, n))  # one run's Joseph form and Cholesky scratch
@@ -101,28 +102,31 @@ def correct_position_kernel(P, nu, l_n, Rm, valid, gate, x, nis, accepted):
                     if bad_state >= 0:
                         bad_run = r
                 continue
-            for i in range(n):  # P, P Hᵀ and K into the lanes
+            for i in range(n):  # P Hᵀ and K into the lanes (P after the block's loop)
                 for j in range(3):
                     K_l[(i * 3 + j) * w + lane] = K[i, j]
                     PHt_l[(i * 3 + j) * w + lane] = PHt[i, j]
-                for k in range(n):
-                    P_l[(i * n + k) * w + lane] = P[r, i, k]
             for j in range(3):
                 l_l[j * w + lane] = l_n[r, j]
                 for a in range(3):
                     R_l[(a * 3 + j) * w + lane] = Rm[r, a, j]
-        if block < MIN_RUNS or not accepted[r0 : r0 + block].any():
+        n_accepted = accepted[r0 : r0 + block].sum()
+        if block < MIN_RUNS or n_accepted == 0:
             continue
+        lanes.pack(P_flat, r0, block, n * n, P_l)  # a rejected lane's result is not used
         _joseph_lanes(P_l, PHt_l, K_l, l_l, R_l, M_l, MHt_l, n)
         if bad_run < 0:
             _cholesky_lanes(P_l, L_l, pivot, n, fails)
+        if n_accepted == block:
+            lanes.unpack(P_l, P_flat, r0, block, n * n)
         for lane in range(block):
             r = r0 + lane
             if not accepted[r]:
                 continue
-            for i in range(n):
-                for k in range(n):
-                    P[r, i, k] = P_l[(i * n + k) * w + lane]
+            if n_accepted < block:
+                for i in range(n):
+                    for k in range(n):
+                        P[r, i, k] = P_l[(i * n + k) * w + lane]
             if bad_run < 0 and fails[lane] >= 0:
                 bad_run, bad_state = r, fails[lane]
     return bad_run, (bad_state if bad_run >= 0 else -1)
