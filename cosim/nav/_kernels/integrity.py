@@ -49,7 +49,7 @@ def _max(a: float, b: float) -> float:
     return a if (a >= b or a != a) else b
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def lambda_max_sym3(P, o):  # noqa: ANN001, ANN201
     """λmax of the symmetric part of the 3 × 3 block ``P[o:o+3, o:o+3]`` (Smith 1961, closed
     form: the trigonometric solution of the characteristic cubic)."""
@@ -84,7 +84,7 @@ def _quad3(P, i, j, a0, a1, a2, b0, b1, b2):  # noqa: ANN001, ANN202
     return s
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def antenna_var(P, w0, w1, w2, l0, l1, l2):  # noqa: ANN001, ANN201
     """Variance of ``wᵀ δp_ant`` with ``δp_ant = δp + ψ × l`` (the position the fixes measure):
     ``aᵀ P a`` over (δp, ψ) with ``a_p = w``, ``a_ψ = l × w`` (linear in ψ)."""
@@ -96,14 +96,14 @@ def antenna_var(P, w0, w1, w2, l0, l1, l2):  # noqa: ANN001, ANN201
     )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def antenna_cov_pv(P, w0, w1, w2, l0, l1, l2):  # noqa: ANN001, ANN201
     """``cov(wᵀ δp_ant, wᵀ δv)``."""
     c0, c1, c2 = l1 * w2 - l2 * w1, l2 * w0 - l0 * w2, l0 * w1 - l1 * w0
     return _quad3(P, 0, 3, w0, w1, w2, w0, w1, w2) + _quad3(P, 6, 3, c0, c1, c2, w0, w1, w2)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def heading_lever_bound(w0, w1, l0, l1, psi_max):  # noqa: ANN001, ANN201
     """``max |w_hᵀ (I − R(−ψ)) l_h|`` over ``|ψ| ≤ psi_max`` (rotation about the down axis;
     no small-angle assumption): the error the heading error puts on a point ``l`` away.
@@ -129,7 +129,7 @@ def heading_lever_bound(w0, w1, l0, l1, psi_max):  # noqa: ANN001, ANN201
     return wn * ln * max(ca - cmin, cmax - ca)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _chain_step(C, o, n, phi, qd, tmp):  # noqa: ANN001, ANN202
     """``C ← Φ C Φᵀ + Q_d`` for the ``n × n`` chain stored row-major at ``C[o:o+n²]``."""
     for i in range(n):
@@ -146,7 +146,7 @@ def _chain_step(C, o, n, phi, qd, tmp):  # noqa: ANN001, ANN202
             C[o + i * n + j] = s
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def monitor_step(
     t_s,
     fix,
@@ -279,7 +279,7 @@ def monitor_step(
     return pl, alert, coast
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _seed_chains(st, P, dirs, l0, l1, l2, b1_0_var, lam_ba):  # noqa: ANN001, ANN202
     """The analytic chains at a fix: the paper's seed, and the navigator's covariance seed."""
     for k in range(CH_PAPER, STEP):
