@@ -134,20 +134,28 @@ def deviations(fas: Fas, lat_rad: ArrayLike, lon_rad: ArrayLike, h_m: ArrayLike)
     r_a = lla_to_approach(fas, lat_rad, lon_rad, h_m)
     dist = -r_a[..., 0]
     up = r_a[..., 2]
-    right = -r_a[..., 1]
     to_gpip = dist + fas.gpip_beyond_ltp_m
     to_garp = dist + fas.ltp_to_fpap_m + GARP_BEYOND_FPAP_M
     garp_at_ltp = fas.ltp_to_fpap_m + GARP_BEYOND_FPAP_M
+    vert_dev, right = linear_deviations_m(fas, r_a)
     return Deviations(
         dist_to_ltp_m=dist,
         h_above_ltp_m=up,
-        vert_dev_m=up - to_gpip * np.tan(fas.gpa_rad),
+        vert_dev_m=vert_dev,
         xtrack_dev_m=right,
         vert_dev_deg=np.degrees(np.arctan2(up, to_gpip) - fas.gpa_rad),
         xtrack_dev_deg=np.degrees(np.arctan2(right, to_garp)),
         vert_dot_m=np.abs(to_gpip) * np.tan(np.radians(VERTICAL_DOT_DEG)),
         xtrack_dot_m=fas.course_width_m / 4.0 * to_garp / garp_at_ltp,
     )
+
+
+def linear_deviations_m(fas: Fas, r_a_m: Array) -> tuple[Array, Array]:
+    """``(vert_dev_m, xtrack_dev_m)`` of :func:`deviations` at the approach-frame position
+    ``r_a_m (..., 3)`` (:func:`lla_to_approach`): the height above the glide path, the distance
+    right of the course."""
+    to_gpip = -r_a_m[..., 0] + fas.gpip_beyond_ltp_m
+    return r_a_m[..., 2] - to_gpip * np.tan(fas.gpa_rad), -r_a_m[..., 1]
 
 
 def path_point(

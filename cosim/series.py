@@ -264,12 +264,13 @@ def form_series(
     """Errors against the truth, formed once for the whole batch."""
     g = fixes.geometry
     idx = clock.epoch_samples
-    err_ned = geo.lla_to_ned(
-        rec.lat, rec.lon, rec.h, truth.lat_rad[idx], truth.lon_rad[idx], truth.h_m[idx]
-    )
+    ecef = geo.lla_to_ecef(rec.lat, rec.lon, rec.h)  # the estimate, once for both frames
+    err_ned = geo.ecef_to_ned(ecef, truth.lat_rad[idx], truth.lon_rad[idx], truth.h_m[idx])
     fas = approach.Fas.from_config(sc.approach)
     dev_true = approach.deviations(fas, truth.lat_rad[idx], truth.lon_rad[idx], truth.h_m[idx])
-    dev_est = approach.deviations(fas, rec.lat, rec.lon, rec.h)
+    r_ltp_n = geo.ecef_to_ned(ecef, fas.ltp_lat_rad, fas.ltp_lon_rad, fas.ltp_h_m)
+    r_a = r_ltp_n @ approach.approach_to_ned_matrix(fas)  # approach.lla_to_approach
+    est_dev_vert, est_dev_xtrack = approach.linear_deviations_m(fas, r_a)
     course = fas.course_rad
     u_right = np.array([-np.sin(course), np.cos(course), 0.0])
     u_along = np.array([np.cos(course), np.sin(course), 0.0])
@@ -321,8 +322,8 @@ def form_series(
         fdi_alarm_s=rec.fdi_alarm_s(clock.epoch_t_s),
         tse_vert_m=np.broadcast_to(dev_true.vert_dev_m, rec.lat.shape).copy(),
         tse_xtrack_m=np.broadcast_to(dev_true.xtrack_dev_m, rec.lat.shape).copy(),
-        est_dev_vert_m=dev_est.vert_dev_m,
-        est_dev_xtrack_m=dev_est.xtrack_dev_m,
+        est_dev_vert_m=est_dev_vert,
+        est_dev_xtrack_m=est_dev_xtrack,
         method=chosen,
         levels_m=levels,
         fix_excluded=rec.fix_excluded,
