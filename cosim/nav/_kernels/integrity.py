@@ -108,25 +108,21 @@ def heading_lever_bound(w0, w1, l0, l1, psi_max):  # noqa: ANN001, ANN201
     """``max |w_hᵀ (I − R(−ψ)) l_h|`` over ``|ψ| ≤ psi_max`` (rotation about the down axis;
     no small-angle assumption): the error the heading error puts on a point ``l`` away.
 
-    With ``w_h·l_h = |w||l| cos α`` the term is ``|w||l| |cos α − cos(α + ψ)|``; its maximum
-    over the interval is reached where ``cos(α + ψ)`` is extreme (an end, or 0 / π inside).
+    With ``d = w_h·l_h = A cos α``, ``x = w_h × l_h = A sin α`` (``A = |w||l|``) the term is
+    ``|d − A cos(α + ψ)|``; its maximum over the interval is where ``cos(α + ψ)`` is extreme:
+    an end, ``A cos(α ± ψ_m) = d cos ψ_m ∓ x sin ψ_m``, or 1 where the interval holds
+    ``α + ψ = 0`` (``|α| ≤ ψ_m``: ``d ≥ A cos ψ_m``), −1 where it holds ±π (``d ≤ −A cos ψ_m``).
+    One sine and cosine of ``ψ_m``, no angle ``α``.
     """
-    wn, ln = math.hypot(w0, w1), math.hypot(l0, l1)
-    if wn == 0.0 or ln == 0.0 or psi_max <= 0.0:
+    a = math.hypot(w0, w1) * math.hypot(l0, l1)
+    if a == 0.0 or psi_max <= 0.0:
         return 0.0
     pm = min(psi_max, math.pi)
-    alpha = math.atan2(w0 * l1 - w1 * l0, w0 * l0 + w1 * l1)
-    ca = math.cos(alpha)
-    lo, hi = alpha - pm, alpha + pm
-    cmax = max(math.cos(lo), math.cos(hi))
-    cmin = min(math.cos(lo), math.cos(hi))
-    k0 = math.ceil(lo / (2.0 * math.pi))  # a multiple of 2π inside [lo, hi]: cos = 1
-    if k0 * 2.0 * math.pi <= hi:
-        cmax = 1.0
-    k1 = math.ceil((lo - math.pi) / (2.0 * math.pi))  # π + 2kπ inside: cos = −1
-    if math.pi + k1 * 2.0 * math.pi <= hi:
-        cmin = -1.0
-    return wn * ln * max(ca - cmin, cmax - ca)
+    cp, sp = math.cos(pm), math.sin(pm)
+    d, x = w0 * l0 + w1 * l1, abs(w0 * l1 - w1 * l0)
+    top = a if d >= a * cp else d * cp + x * sp  # A · max cos(α + ψ)
+    bottom = -a if d <= -a * cp else d * cp - x * sp  # A · min cos(α + ψ)
+    return max(d - bottom, top - d)
 
 
 @numba.njit(cache=True, inline="always")
