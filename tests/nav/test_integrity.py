@@ -260,21 +260,26 @@ def test_coasting_pl_never_decreases_through_an_outage(method: str) -> None:
     assert np.all(e.levels[:, :, 0] > 4.0)
 
 
-def test_run_i_is_bit_identical_whatever_the_batch() -> None:
+@pytest.mark.parametrize("alone", [4, 11])
+def test_run_i_is_bit_identical_whatever_the_batch(alone: int) -> None:
+    # 13 runs: the chains of runs 0-7 advance in 8 vector lanes, of runs 8-12 in 5, a run alone
+    # one at a time; each run's fixes its own (a lane that does not step is left as it was)
     rng = np.random.default_rng(5)
-    R = 7
+    R = 13
     A = rng.standard_normal((R, 15, 15)) * 0.1
     P = A @ np.swapaxes(A, 1, 2) + _P(R)
     lever = rng.standard_normal((R, 3))
+    first_fix = np.arange(R) % 4  # no fix before it: PL +inf
     out_all, out_one = [], []
-    for runs, out in ((np.arange(R), out_all), (np.array([4]), out_one)):
+    for runs, out in ((np.arange(R), out_all), (np.array([alone]), out_one)):
         m = _monitor("analytic_ekf")
         for i in range(30):
-            fix = (i % 5 == 0) & (i < 12)
+            fix = ((i + runs) % 5 == 0) & (i < 12 + runs) & (i >= first_fix[runs])
             g = (np.full(runs.size, 3.0), np.full(runs.size, 5.0), 0.5, 0.8)
             out.append(_step(m, i * DT, fix, P[runs] * (1 + 0.01 * i), lever[runs], g).levels)
+    assert any(np.isinf(a[alone]).all() for a in out_all)  # before the run's first fix
     for a, b in zip(out_all, out_one, strict=True):
-        assert np.array_equal(a[4], b[0], equal_nan=True)
+        assert np.array_equal(a[alone], b[0], equal_nan=True)
 
 
 def test_from_scenario_and_bad_arguments() -> None:

@@ -1,7 +1,9 @@
 """The integrity monitor's per-epoch kernel (numba), behind ``cosim.nav.integrity``.
 
-Scalar arithmetic run by run, in the same order whatever the batch: run ``i`` is bit-identical
-for any ``R`` (the batch-invariance tests). The readable equations, and the numpy reference
+Scalar arithmetic run by run, in the same order whatever the batch, except the coasting chains'
+covariance steps, which go eight runs at a time in vector lanes (``cosim.nav._kernels.lanes``),
+each lane's sums in one run's order: run ``i`` is bit-identical for any ``R`` (the
+batch-invariance tests). The readable equations, and the numpy reference
 functions the tests compare with, are in ``cosim.nav.integrity``.
 """
 
@@ -11,6 +13,11 @@ import math
 
 import numba
 import numpy as np
+
+from cosim.nav._kernels import lanes
+from cosim.nav._kernels.lanes import LANES, MIN_RUNS
+
+NUMBA_DEPENDS = {"cosim.nav._kernels.lanes": "5f64f10a4a2de44f"}
 
 # protection-level methods (columns of the outputs)
 M_EKF, M_PAPER, M_AEKF = 0, 1, 2
@@ -183,31 +190,35 @@ def monitor_step(
     alert = np.empty((n_runs, AXES), np.bool_)
     coast = np.empty(n_runs)
     tmp = np.empty((5, 5))
-    sant, b_now, sig = np.empty(AXES), np.empty(AXES), np.empty(N_METHODS)
+    # what the first pass leaves the last: σ² of the antenna and the lever-arm term per axis
+    sant, b_now = np.empty((n_runs, AXES)), np.empty((n_runs, AXES))
+    psi, steps = np.empty(n_runs), np.zeros(n_runs, np.int64)  # K σ_ψ; chain steps due
+    sig = np.empty(N_METHODS)
     wv0, wv1, wv2 = dirs[0, 0], dirs[0, 1], dirs[0, 2]
     wnorm_v = math.sqrt(wv0 * wv0 + wv1 * wv1 + wv2 * wv2)
-    for i in range(n_runs):
+    for i in range(n_runs):  # the fix, the terms at this epoch, the chain steps due
         st = state[i]
         f = fix[min(i, fix.size - 1)]
         l0, l1, l2 = lever[i, 0], lever[i, 1], lever[i, 2]
         j0, j1, j2 = lever_jac[i, 0], lever_jac[i, 1], lever_jac[i, 2]
         for a in range(AXES):
-            sant[a] = max(antenna_var(P[i], dirs[a, 0], dirs[a, 1], dirs[a, 2], j0, j1, j2), 0.0)
+            sant[i, a] = max(antenna_var(P[i], dirs[a, 0], dirs[a, 1], dirs[a, 2], j0, j1, j2), 0.0)
         # the lever-arm term: heading error bounded by K σ_ψ, no small-angle assumption
         psi_max = k_ffmd * math.sqrt(max(P[i, 8, 8], 0.0))
-        b_now[0], b_now[1] = 0.0, 0.0
+        psi[i] = psi_max
+        b_now[i, 0], b_now[i, 1] = 0.0, 0.0
         if protect_cg:
             # the CG estimate is the antenna's minus the lever arm's conditional mean
             # l̄ = l̂ − (1 − c̄) l_h (ekf.lever_arm_mean): |wᵀ(l̄ − l)| ≤ |wᵀ(l̂ − l)| + (1 − c̄)|wᵀ l_h|
             shrink = -math.expm1(-0.5 * max(P[i, 8, 8], 0.0))  # 1 − c̄
             for a in range(AXES):
-                b_now[a] = heading_lever_bound(dirs[a, 0], dirs[a, 1], l0, l1, psi_max)
-                b_now[a] += shrink * abs(dirs[a, 0] * l0 + dirs[a, 1] * l1)
+                b = heading_lever_bound(dirs[a, 0], dirs[a, 1], l0, l1, psi_max)
+                b += shrink * abs(dirs[a, 0] * l0 + dirs[a, 1] * l1)
                 # tilt part, linear: wᵀ (ψ_t × l) = ψ_tᵀ (l × w)
                 c0 = l1 * dirs[a, 2] - l2 * dirs[a, 1]
                 c1 = l2 * dirs[a, 0] - l0 * dirs[a, 2]
                 tv = c0 * c0 * P[i, 6, 6] + 2.0 * c0 * c1 * P[i, 6, 7] + c1 * c1 * P[i, 7, 7]
-                b_now[a] += k_ffmd * math.sqrt(max(tv, 0.0))
+                b_now[i, a] = b + k_ffmd * math.sqrt(max(tv, 0.0))
         if f:  # store the fix; restart the coast maxima (eq. 5's max over [0, T] includes it)
             gp = g_pl[min(i, g_pl.shape[0] - 1)]
             gs = g_sig[min(i, g_sig.shape[0] - 1)]
@@ -216,17 +227,21 @@ def monitor_step(
             st[T_FIX], st[BU], st[STEP] = t_s, rho * math.sqrt(lam), 0.0
             st[L_FIX], st[L_FIX + 1], st[L_FIX + 2] = l0, l1, l2
             for a in range(AXES):
-                st[PL_FIX + a] = _max(gp[a], k_ffmd * math.sqrt(sant[a]))
-                st[SIG_FIX + a] = _max(gs[a], math.sqrt(sant[a]))
-                st[SANT_FIX + a] = sant[a]
+                st[PL_FIX + a] = _max(gp[a], k_ffmd * math.sqrt(sant[i, a]))
+                st[SIG_FIX + a] = _max(gs[a], math.sqrt(sant[i, a]))
+                st[SANT_FIX + a] = sant[i, a]
                 st[MAX_BIAS + a], st[MAX_B + a] = 0.0, 0.0
                 for m in range(N_METHODS):
                     st[MAX_SIG + 2 * m + a] = st[SIG_FIX + a]
             _seed_chains(st, P[i], dirs, j0, j1, j2, b1_0_var, lam)
         dt = 0.0 if f else t_s - st[T_FIX]
-        seeded = math.isfinite(dt)
         coast[i] = dt
-        if not seeded:
+        if not f and math.isfinite(dt):  # chains advance one epoch at a time
+            steps[i] = int(round(dt / dt_epoch)) - int(st[STEP])
+    _advance_chains(state, steps, phi3, qd3, phi5, qd5, tmp)
+    for i in range(n_runs):  # the protection levels
+        st, f, dt = state[i], fix[min(i, fix.size - 1)], coast[i]
+        if not math.isfinite(dt):  # no fix yet
             for m in range(N_METHODS):
                 for a in range(AXES):
                     pl[i, m, a] = math.inf
@@ -236,23 +251,18 @@ def monitor_step(
         if f:
             for m in range(N_METHODS):
                 for a in range(AXES):
-                    pl[i, m, a] = st[PL_FIX + a] + b_now[a]
+                    pl[i, m, a] = st[PL_FIX + a] + b_now[i, a]
         else:
-            n_target = int(round(dt / dt_epoch))  # chains advance one epoch at a time
-            while st[STEP] < n_target:
-                _chain_step(st, CH_PAPER, 3, phi3, qd3, tmp)
-                _chain_step(st, CH_V, 3, phi3, qd3, tmp)
-                _chain_step(st, CH_X, 5, phi5, qd5, tmp)
-                _chain_step(st, CH_Y, 5, phi5, qd5, tmp)
-                st[STEP] += 1.0
             # the lever arm rotated since the fix (attitude changes) under the heading error
-            dlx, dly = l0 - st[L_FIX], l1 - st[L_FIX + 1]
-            b_rot = 2.0 * math.sin(0.5 * min(psi_max, math.pi)) * math.hypot(dlx, dly)
+            dlx, dly = lever[i, 0] - st[L_FIX], lever[i, 1] - st[L_FIX + 1]
+            b_rot = 2.0 * math.sin(0.5 * min(psi[i], math.pi)) * math.hypot(dlx, dly)
             bias = 0.5 * dt * dt * st[BU]
             for a in range(AXES):
-                st[MAX_B + a] = _max(st[MAX_B + a], b_now[a] + b_rot)
+                st[MAX_B + a] = _max(st[MAX_B + a], b_now[i, a] + b_rot)
                 st[MAX_BIAS + a] = _max(st[MAX_BIAS + a], bias * (wnorm_v if a == 0 else 1.0))
-                sig[M_EKF] = math.sqrt(sant[a] + max(0.0, st[SIG_FIX + a] ** 2 - st[SANT_FIX + a]))
+                sig[M_EKF] = math.sqrt(
+                    sant[i, a] + max(0.0, st[SIG_FIX + a] ** 2 - st[SANT_FIX + a])
+                )
                 sig[M_PAPER] = math.sqrt(st[SIG_FIX + a] ** 2 + max(st[CH_PAPER + 8], 0.0))
                 if a == 0:
                     var = st[CH_V + 8] + tan_gpa * tan_gpa * st[CH_X + 24]
@@ -273,6 +283,66 @@ def monitor_step(
         for a in range(AXES):
             alert[i, a] = not pl[i, chosen, a] <= al[min(i, al.shape[0] - 1), a]
     return pl, alert, coast
+
+
+@numba.njit(cache=True)
+def _advance_chains(state, steps, phi3, qd3, phi5, qd5, tmp):  # noqa: ANN001, ANN202
+    """Each run's four chains (``state (R, N_STATE)``) ``steps (R,)`` epochs on, ``STEP``
+    counted: one run at a time in a block of fewer than ``MIN_RUNS`` runs, else ``LANES`` runs
+    at once in vector lanes (:func:`_chain_step_lanes`), each lane's sums in one run's order,
+    a lane written back only when its run steps, so every run is what it is alone."""
+    n_runs, w = state.shape[0], LANES
+    flat = state.reshape(-1)  # run r's state at r · N_STATE (state is contiguous)
+    layout, tmp_l = np.zeros(N_STATE * w), np.zeros(25 * w)
+    for r0 in range(0, n_runs, w):
+        block = min(w, n_runs - r0)
+        while steps[r0 : r0 + block].max() > 0:
+            if block < MIN_RUNS:
+                for r in range(r0, r0 + block):
+                    if steps[r] > 0:
+                        st = state[r]
+                        _chain_step(st, CH_PAPER, 3, phi3, qd3, tmp)
+                        _chain_step(st, CH_V, 3, phi3, qd3, tmp)
+                        _chain_step(st, CH_X, 5, phi5, qd5, tmp)
+                        _chain_step(st, CH_Y, 5, phi5, qd5, tmp)
+                        st[STEP] += 1.0
+                        steps[r] -= 1
+                continue
+            lanes.pack(flat, r0, block, N_STATE, layout)
+            _chain_step_lanes(layout, CH_PAPER, 3, phi3, qd3, tmp_l)
+            _chain_step_lanes(layout, CH_V, 3, phi3, qd3, tmp_l)
+            _chain_step_lanes(layout, CH_X, 5, phi5, qd5, tmp_l)
+            _chain_step_lanes(layout, CH_Y, 5, phi5, qd5, tmp_l)
+            for lane in range(block):
+                r = r0 + lane
+                if steps[r] > 0:
+                    for k in range(CH_PAPER, STEP):
+                        state[r, k] = layout[k * w + lane]
+                    state[r, STEP] += 1.0
+                    steps[r] -= 1
+
+
+@numba.njit(cache=True, inline="always")
+def _chain_step_lanes(S, o, n, phi, qd, tmp):  # noqa: ANN001, ANN202
+    """:func:`_chain_step` for ``LANES`` runs at once: ``S`` their states, ``tmp (n², )`` scratch,
+    in the lane layout (``cosim.nav._kernels.lanes``); ``Φ``, ``Q_d`` are every run's."""
+    w = LANES
+    for i in range(n):
+        for j in range(n):
+            s = lanes.splat(0.0)
+            for k in range(n):
+                s = lanes.add(
+                    s, lanes.mul(lanes.splat(phi[i, k]), lanes.load(S, (o + k * n + j) * w))
+                )
+            lanes.store(tmp, (i * n + j) * w, s)
+    for i in range(n):
+        for j in range(n):
+            s = lanes.splat(qd[i, j])
+            for k in range(n):
+                s = lanes.add(
+                    s, lanes.mul(lanes.load(tmp, (i * n + k) * w), lanes.splat(phi[j, k]))
+                )
+            lanes.store(S, (o + i * n + j) * w, s)
 
 
 @numba.njit(cache=True, inline="always")
