@@ -445,6 +445,7 @@ class _TruthSource:
     def __init__(self, truth: Truth, flight: Flight | None, clock: Clock, sc: Scenario) -> None:
         self._truth, self._flight = truth, flight
         self._blocks: list[TruthBlock] = []
+        self._fix_rows: tuple[GbasFixes, Array, Array, Array] | None = None
         self._antenna = Installed.from_scenario(sc).antenna_structural_m
         self._gbas_idx = clock.gbas_samples
         if flight is not None:
@@ -462,7 +463,13 @@ class _TruthSource:
     def fix(self, fixes: GbasFixes, j: int) -> tuple[Array, Array, Array]:
         """The fixes of GBAS epoch j: nominal fix, or the nominal error at the flown antenna."""
         if self._flight is None:
-            return fixes.lat_rad[:, j], fixes.lon_rad[:, j], fixes.h_m[:, j]
+            if self._fix_rows is None or self._fix_rows[0] is not fixes:  # (J, R): an epoch's
+                lat, lon, h = (
+                    np.ascontiguousarray(a.T) for a in (fixes.lat_rad, fixes.lon_rad, fixes.h_m)
+                )
+                self._fix_rows = (fixes, lat, lon, h)  # runs contiguous, not a page apart each
+            _, lat, lon, h = self._fix_rows
+            return lat[j], lon[j], h[j]
         b = self._blocks[-1]
         lat, lon, h = antenna_positions(b, np.array([len(b) - 1]), self._antenna)
         return geo.ned_to_lla(fixes.err_ned_m[:, j], lat[0], lon[0], h[0])

@@ -475,7 +475,7 @@ class Navigator:
         """The fix-error model follows the latest fix covariance; at a run's first fix its
         block starts from that stationary covariance, uncorrelated with the INS errors."""
         gm = cov * (1.0 - ekf.FIX_WHITE_FRACTION)
-        self._C_fix[valid] = gm[valid]
+        np.copyto(self._C_fix, gm, where=valid[:, None, None])  # no gather of the valid runs
         first = valid & ~self._has_fix
         if first.any():
             self._P[first, ekf.FIX, :] = 0.0
