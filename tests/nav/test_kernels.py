@@ -335,3 +335,38 @@ def test_pack_and_unpack_move_runs_into_the_lane_layout_and_back_exactly():
             lanes.unpack(layout, back.reshape(-1), first, block, m)
             assert np.array_equal(back[first : first + block], runs[first : first + block])
             assert not np.delete(back, np.s_[first : first + block], axis=0).any()
+
+
+def test_a_scalar_helper_on_lane_vectors_is_the_scalar_helper_lane_by_lane():
+    # the lane type's operators (+ − · /, unary −, with floats and integers either side) and
+    # math.sqrt / sin / cos run scalar.py's helpers on eight runs' values: each lane bit for bit
+    # the scalar call on that lane's value (the strapdown's step runs this way)
+    import math
+
+    import numba
+
+    from cosim.nav._kernels import lanes
+    from cosim.nav._kernels.scalar import normal_gravity, radii, transport_rate_n
+
+    @numba.njit
+    def helpers(x, out):
+        RN, RE = radii(x)
+        w0, w1, w2 = transport_rate_n(-x * 100.0, 2 * x, math.sin(x), math.cos(x), RN, RE, 300.0)
+        return w0 + w1 / 3 - w2, normal_gravity(math.sqrt(x), 1.0 - x) - 1 / (x + 0.5)
+
+    @numba.njit
+    def in_lanes(a, out):
+        p, g = helpers(lanes.load(a, 0), out)
+        lanes.store(out, 0, p)
+        lanes.store(out, 8, g)
+
+    @numba.njit
+    def one_by_one(a, out):
+        for i in range(8):
+            out[i], out[8 + i] = helpers(a[i], out)
+
+    a = np.random.default_rng(4).random(8)
+    got, want = np.zeros(16), np.zeros(16)
+    in_lanes(a, got)
+    one_by_one(a, want)
+    assert np.array_equal(got, want)

@@ -71,8 +71,11 @@ def test_blocks_with_previous_increments_equal_one_call(truth):
 
 
 def test_batch_of_runs_equals_each_run_alone(truth):
+    # 13 runs: runs 0-7 integrate in 8 vector lanes, 8-12 in 5 (cosim.nav._kernels.lanes), a run
+    # alone one at a time; odd runs turn at 0.3 rad/s, beyond the rotation vector's series
+    # (|dθ| ≥ 1e-3 rad a step), in some steps, so a block mixes both branches lane by lane
     rng = np.random.default_rng(7)
-    R, T = 5, 300
+    R, T = 13, 300
     s0 = NavState.from_arrays(
         truth.lat_rad[0] + rng.normal(0, 1e-6, R),
         truth.lon_rad[0],
@@ -81,13 +84,18 @@ def test_batch_of_runs_equals_each_run_alone(truth):
         truth.q_nb[0],
     )
     dth = truth.dtheta_b_rad[1 : T + 1] + rng.normal(0, 1e-5, (R, T, 3))
+    dth[1::2, ::3, 2] += 0.3 * 0.01
+    assert (np.linalg.norm(dth, axis=-1) >= 1e-3).any(axis=1)[1::2].all()
     dv = truth.dv_b_mps[1 : T + 1] + rng.normal(0, 1e-4, (R, T, 3))
     batch = mechanize(s0, dth, dv, 0.01)
     for i in range(R):
         alone = mechanize(s0.take([i]), dth[i : i + 1], dv[i : i + 1], 0.01)
-        assert np.array_equal(alone.q_nb, batch.q_nb[i : i + 1])
-        assert np.array_equal(alone.h_m, batch.h_m[i : i + 1])
-        assert np.array_equal(alone.lat_rad, batch.lat_rad[i : i + 1])
+        for a, b in zip(
+            (alone.lat_rad, alone.lon_rad, alone.h_m, alone.v_n_mps, alone.q_nb),
+            (batch.lat_rad, batch.lon_rad, batch.h_m, batch.v_n_mps, batch.q_nb),
+            strict=True,
+        ):
+            assert np.array_equal(a, b[i : i + 1])
 
 
 def test_input_state_is_not_changed_and_shapes_are_checked(truth):

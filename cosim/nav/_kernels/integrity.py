@@ -17,7 +17,7 @@ import numpy as np
 from cosim.nav._kernels import lanes
 from cosim.nav._kernels.lanes import LANES, MIN_RUNS
 
-NUMBA_DEPENDS = {"cosim.nav._kernels.lanes": "5f64f10a4a2de44f"}
+NUMBA_DEPENDS = {"cosim.nav._kernels.lanes": "11464e03a62bc80f"}
 
 # protection-level methods (columns of the outputs)
 M_EKF, M_PAPER, M_AEKF = 0, 1, 2

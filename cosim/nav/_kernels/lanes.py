@@ -4,9 +4,17 @@ numba's LLVM leaves a loop over a fixed 8 lanes scalar, and vectorises a run-tim
 behind alias checks with its accumulators in memory (docs/performance.md, "Runs in SIMD
 lanes"). These intrinsics write the vector type out: ``load`` / ``store`` eight consecutive
 doubles of a flat array, ``add``, ``sub``, ``mul``, ``div``, ``sqrt`` and ``splat`` lane by
-lane. Each is one IEEE operation per lane (the square root correctly rounded, as the scalar one), with no fused multiply-add (LLVM contracts only under fast-math flags,
-which are not set), so a lane computes bit for bit what the scalar code computes in the same
-order; on a CPU with narrower vectors LLVM splits each operation, with the same results.
+lane, ``element`` / ``insert`` one lane, and ``gather`` / ``scatter``, which move eight runs'
+consecutive elements into and out of the lane layout as an 8 × 8 transpose in registers. Each
+arithmetic one is one IEEE operation per lane (the square root correctly rounded, as the scalar
+one), with no fused multiply-add (LLVM contracts only under fast-math flags, which are not
+set), so a lane computes bit for bit what the scalar code computes in the same order; on a CPU
+with narrower vectors LLVM splits each operation, with the same results.
+
+The operators ``+ − · /`` and unary ``−`` (with a float or an integer on either side, in every
+lane), ``math.sqrt``, ``math.sin`` and ``math.cos`` (the scalar libm call lane by lane) take the
+type too, so a scalar helper written with them (``scalar.radii`` …) runs on eight runs' values
+as it runs on one run's.
 
 A kernel keeps arrays in the lane layout ``(…, LANES)`` flattened: element ``(i, j)`` of lane
 ``l`` at ``(i · n + j) · LANES + l``.
@@ -14,12 +22,14 @@ A kernel keeps arrays in the lane layout ``(…, LANES)`` flattened: element ``(
 
 from __future__ import annotations
 
+import math
+import operator
 from typing import Any
 
 import numba
 from llvmlite import ir
 from numba.core import cgutils, types
-from numba.extending import intrinsic, models, register_model
+from numba.extending import intrinsic, models, overload, register_model
 
 LANES = 8
 MIN_RUNS = (
@@ -112,6 +122,87 @@ def splat(typingctx: Any, x: Any) -> Any:
         )
 
     return lanes(types.float64), codegen
+
+
+@intrinsic
+def element(typingctx: Any, v: Any, i: Any) -> Any:
+    """Lane ``i`` of ``v``."""
+
+    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        return builder.extract_element(args[0], args[1])
+
+    return types.float64(v, i), codegen
+
+
+@intrinsic
+def insert(typingctx: Any, v: Any, i: Any, x: Any) -> Any:
+    """``v`` with lane ``i`` set to the float ``x``."""
+
+    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        return builder.insert_element(args[0], args[2], args[1])
+
+    return v(v, i, types.float64), codegen
+
+
+_NUMBER = (types.Float, types.Integer)
+
+
+def _operator(op: Any, lane_op: Any) -> None:
+    """``op`` on two lane vectors, or a lane vector and a number (in every lane, as a float)."""
+
+    @overload(op)
+    def typer(a, b):  # noqa: ANN001, ANN202  (numba matches the implementation's signature)
+        if isinstance(a, Lanes) and isinstance(b, Lanes):
+            return lambda a, b: lane_op(a, b)
+        if isinstance(a, Lanes) and isinstance(b, _NUMBER):
+            return lambda a, b: lane_op(a, splat(float(b)))
+        if isinstance(a, _NUMBER) and isinstance(b, Lanes):
+            return lambda a, b: lane_op(splat(float(a)), b)
+        return None
+
+
+for _op, _lane_op in (
+    (operator.add, add),
+    (operator.sub, sub),
+    (operator.mul, mul),
+    (operator.truediv, div),
+):
+    _operator(_op, _lane_op)
+
+
+@overload(operator.neg)
+def _neg(a):  # noqa: ANN001, ANN202
+    if isinstance(a, Lanes):  # −0 − a: the sign flipped, as the scalar negation
+        return lambda a: sub(splat(-0.0), a)
+    return None
+
+
+@overload(math.sqrt)
+def _sqrt(a):  # noqa: ANN001, ANN202
+    if isinstance(a, Lanes):
+        return lambda a: sqrt(a)
+    return None
+
+
+def _each_lane(fn: Any) -> None:
+    """``fn`` (a scalar math function) on lane vectors: the scalar call on each lane."""
+
+    @overload(fn)
+    def typer(x):  # noqa: ANN001, ANN202
+        if not isinstance(x, Lanes):
+            return None
+
+        def impl(x):  # noqa: ANN001, ANN202
+            y = x
+            for i in range(LANES):
+                y = insert(y, i, fn(element(x, i)))
+            return y
+
+        return impl
+
+
+_each_lane(math.sin)
+_each_lane(math.cos)
 
 
 def _transpose(builder: Any, rows: list[Any]) -> list[Any]:

@@ -21,7 +21,7 @@ from cosim.nav._kernels.lanes import LANES, MIN_RUNS
 from cosim.nav._kernels.scalar import inverse3
 
 NUMBA_DEPENDS = {
-    "cosim.nav._kernels.lanes": "5f64f10a4a2de44f",
+    "cosim.nav._kernels.lanes": "11464e03a62bc80f",
     "cosim.nav._kernels.scalar": "dc8bea94ca4fe140",
 }
 
