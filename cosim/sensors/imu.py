@@ -35,13 +35,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cosim.geo import euler_to_dcm
 from cosim.installation import imu_mounts
 from cosim.rng import Source, generator
+from cosim.sensors.imu_kernels import error_kernel, output_kernel
 from cosim.sensors.imu_model import (
     G0_MPS2,
     FaultKind,
@@ -51,18 +51,15 @@ from cosim.sensors.imu_model import (
     check_mounting,
     mounting_dcms,
 )
-from cosim.sensors.pcg import next_normal, pcg64_state
+from cosim.sensors.pcg import pcg64_state
 
 if TYPE_CHECKING:
     from cosim.scenario import Scenario
 
 Array = NDArray[np.float64]
 
-NUMBA_DEPENDS = {"cosim.sensors.pcg": "d1792ffc686f4a40"}  # next_normal compiles into _error_kernel
-
 FAULT_STREAM_BASE = 1000  # rng index of noise-burst fault i: FAULT_STREAM_BASE + i
 TURN_ON_NORMALS = 30  # b1(0) 6, b0 6, s_f 6, M 12
-NORMALS_PER_SAMPLE = 12
 
 
 @dataclass(frozen=True)
@@ -91,70 +88,6 @@ class ImuSamples:
     def f_s_mps2(self) -> Array:
         """(R, K, T, 3) mean specific force over each interval [m/s²]."""
         return self.dv_s_mps / self.dt_s
-
-
-# --- the error kernel --------------------------------------------------------------------------
-
-
-@numba.njit(cache=True)
-def _error_kernel(pcg, gm, A, b0, phi, gm_drive, white_sd, true_s, dt, out):  # noqa: ANN001
-    """eq. (1)–(2) on one block: every run r, IMU k, sample t, channel c (gyro xyz, accel xyz).
-
-    pcg (R,K,4) uint64, gm (R,K,6) GM state [u] (updated), A (R,K,2,3,3) (I+M)(1+s_f),
-    b0 (R,K,6) [u], phi/gm_drive/white_sd (6,), true_s (K,T,6) true increments in sensor frames,
-    out (2,R,K,T,3) increments of gyro and accel.
-    """
-    n_runs, K, T = pcg.shape[0], pcg.shape[1], true_s.shape[1]
-    z = np.empty(NORMALS_PER_SAMPLE)
-    g = np.empty(6)  # GM state of (r, k), kept local so that it stays in cache and registers
-    bias_dt = np.empty(6)
-    a = np.empty((2, 3, 3))
-    for r in range(n_runs):
-        for k in range(K):
-            hi, lo, inc_hi, inc_lo = pcg[r, k, 0], pcg[r, k, 1], pcg[r, k, 2], pcg[r, k, 3]
-            g[:] = gm[r, k]
-            a[:] = A[r, k]
-            for c in range(6):
-                bias_dt[c] = b0[r, k, c] * dt
-            for t in range(T):
-                for c in range(NORMALS_PER_SAMPLE):
-                    z[c], hi, lo = next_normal(hi, lo, inc_hi, inc_lo)
-                for s in range(2):
-                    x0, x1, x2 = (
-                        true_s[k, t, 3 * s],
-                        true_s[k, t, 3 * s + 1],
-                        true_s[k, t, 3 * s + 2],
-                    )
-                    for i in range(3):
-                        c = 3 * s + i
-                        y = a[s, i, 0] * x0 + a[s, i, 1] * x1 + a[s, i, 2] * x2  # eq. (1)
-                        out[s, r, k, t, i] = y + bias_dt[c] + g[c] * dt + white_sd[c] * z[c]
-                        g[c] = phi[c] * g[c] + gm_drive[c] * z[6 + c]  # eq. (2)
-            gm[r, k] = g
-            pcg[r, k, 0], pcg[r, k, 1] = hi, lo
-
-
-@numba.njit(cache=True)
-def _output_kernel(out, sat_u_s, quantum, rem, stuck, last):  # noqa: ANN001
-    """Saturation, quantisation with carried remainder, stuck outputs (in place).
-
-    out (R,K,T,3), sat_u_s/quantum (3,), rem/last (R,K,3) state, stuck (K,T,3) bool.
-    """
-    n_runs, K, T = out.shape[0], out.shape[1], out.shape[2]
-    for r in range(n_runs):
-        for k in range(K):
-            for t in range(T):
-                for i in range(3):
-                    if stuck[k, t, i]:
-                        out[r, k, t, i] = last[r, k, i]
-                        continue
-                    y = min(max(out[r, k, t, i], -sat_u_s[i]), sat_u_s[i])
-                    if quantum[i] > 0.0:
-                        acc = y + rem[r, k, i]
-                        y = quantum[i] * np.floor(acc / quantum[i] + 0.5)
-                        rem[r, k, i] = acc - y
-                    out[r, k, t, i] = y
-                    last[r, k, i] = y
 
 
 # --- the array ---------------------------------------------------------------------------------
@@ -371,7 +304,7 @@ class ImuArray:
         n_runs, K, dt = self.runs.size, self.count, self.dt_s
         true_s = self._true_sensor(dth, dv)
         out = np.empty((2, n_runs, K, T, 3))  # gyro, accel
-        _error_kernel(
+        error_kernel(
             self._pcg,
             self._gm,
             self._A,
@@ -388,7 +321,7 @@ class ImuArray:
             if self._shaped[s] or (stuck is not None and stuck[s].any()):
                 if stuck is None:
                     stuck = np.zeros((2, K, T, 3), dtype=np.bool_)
-                _output_kernel(
+                output_kernel(
                     out[s],
                     self._sat_u_s[s],
                     self._quantum[s],

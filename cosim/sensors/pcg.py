@@ -13,11 +13,13 @@ the kernel's own file, so ``cosim/sensors/imu.py`` declares this module's kernel
 
 from __future__ import annotations
 
+from typing import Any
+
 import numba
 import numpy as np
 from llvmlite import ir
 from numba.core import types
-from numba.extending import intrinsic
+from numba.extending import intrinsic, models, register_model
 from numba.np.random._constants import (
     fi_double,
     ki_double,
@@ -26,6 +28,10 @@ from numba.np.random._constants import (
     ziggurat_nor_r,
 )
 from numpy.typing import NDArray
+
+from cosim.lanes import LANES, lanes
+
+NUMBA_DEPENDS = {"cosim.lanes": "a4298a91e7aa4311"}  # draw_lanes returns the lane type
 
 Array = NDArray[np.float64]
 
@@ -79,8 +85,18 @@ def next_normal(
 
     Returns (normal, new state hi, new state lo).
     """
+    r, hi, lo = _next_uint64(hi, lo, inc_hi, inc_lo)
+    return finish_normal(r, hi, lo, inc_hi, inc_lo)
+
+
+@numba.njit(cache=True, inline="always")
+def finish_normal(
+    r: np.uint64, hi: np.uint64, lo: np.uint64, inc_hi: np.uint64, inc_lo: np.uint64
+) -> tuple[float, np.uint64, np.uint64]:
+    """:func:`next_normal` from its first draw ``r`` (the state already past it): the ziggurat's
+    test of ``r``, its wedge or tail where ``r`` falls outside the layer's box, and fresh draws
+    after a rejection. Returns (normal, new state hi, new state lo)."""
     while True:
-        r, hi, lo = _next_uint64(hi, lo, inc_hi, inc_lo)
         idx = r & np.uint64(0xFF)
         r >>= np.uint64(8)
         rabs = (r >> _ONE) & np.uint64(0x000FFFFFFFFFFFFF)
@@ -104,6 +120,7 @@ def next_normal(
                 -0.5 * x * x
             ):
                 return x, hi, lo
+        r, hi, lo = _next_uint64(hi, lo, inc_hi, inc_lo)
 
 
 @numba.njit(cache=True)
@@ -125,3 +142,132 @@ def pcg64_state(gen: np.random.Generator) -> NDArray[np.uint64]:
     m = (1 << 64) - 1
     st, inc = s["state"]["state"], s["state"]["inc"]
     return np.array([st >> 64, st & m, inc >> 64, inc & m], dtype=np.uint64)
+
+
+# --- eight streams in vector lanes -------------------------------------------------------------
+#
+# The same PCG64 step and the ziggurat's first test for eight streams at once (one stream a lane
+# of an ``<8 x i64>`` state): a lane's draw is its stream's, bit for bit; a lane whose draw the
+# first test rejects (1.2 % of draws) is finished alone by :func:`finish_normal`.
+
+
+class StreamLanes(types.Type):
+    """numba's type of an ``<8 x i64>`` value: one uint64 a lane."""
+
+    def __init__(self) -> None:
+        super().__init__(name="StreamLanes")
+
+
+stream_lanes = StreamLanes()
+_U64 = ir.IntType(64)
+_VU64 = ir.VectorType(_U64, LANES)
+_VF64 = ir.VectorType(ir.DoubleType(), LANES)
+
+
+@register_model(StreamLanes)
+class _StreamLanesModel(models.PrimitiveModel):
+    def __init__(self, dmm: Any, fe_type: Any) -> None:
+        super().__init__(dmm, fe_type, _VU64)
+
+
+def _data(context: Any, builder: Any, array_type: Any, array: Any) -> Any:
+    return context.make_array(array_type)(context, builder, array).data
+
+
+@intrinsic
+def load_streams(typingctx, a, i):  # noqa: ANN001, ANN201
+    """``a[i : i + LANES]`` of a flat uint64 array."""
+
+    def codegen(context, builder, sig, args):  # noqa: ANN001, ANN202
+        p = builder.gep(_data(context, builder, sig.args[0], args[0]), [args[1]])
+        return builder.load(builder.bitcast(p, _VU64.as_pointer()), align=8)
+
+    return stream_lanes(a, i), codegen
+
+
+@intrinsic
+def store_streams(typingctx, a, i, v):  # noqa: ANN001, ANN201
+    """``a[i : i + LANES] = v``."""
+
+    def codegen(context, builder, sig, args):  # noqa: ANN001, ANN202
+        p = builder.gep(_data(context, builder, sig.args[0], args[0]), [args[1]])
+        builder.store(args[2], builder.bitcast(p, _VU64.as_pointer()), align=8)
+        return context.get_dummy_value()
+
+    return types.none(a, i, v), codegen
+
+
+@intrinsic
+def stream_element(typingctx, v, i):  # noqa: ANN001, ANN201
+    """Lane ``i`` of ``v``."""
+
+    def codegen(context, builder, sig, args):  # noqa: ANN001, ANN202
+        return builder.extract_element(args[0], args[1])
+
+    return types.uint64(v, i), codegen
+
+
+@intrinsic
+def stream_insert(typingctx, v, i, x):  # noqa: ANN001, ANN201
+    """``v`` with lane ``i`` set to the uint64 ``x``."""
+
+    def codegen(context, builder, sig, args):  # noqa: ANN001, ANN202
+        return builder.insert_element(args[0], args[2], args[1])
+
+    return v(v, i, types.uint64), codegen
+
+
+@intrinsic
+def draw_lanes(typingctx, hi, lo, inc_hi, inc_lo, ki, wi):  # noqa: ANN001, ANN201
+    """One draw of eight streams: :func:`_next_uint64` lane by lane (the 64 × 64 → 128-bit
+    product's high half from 32-bit halves), then the ziggurat's first test of
+    :func:`finish_normal` (``ki, wi``: its tables). Returns ``(hi, lo, r, x, accepted)``: the
+    new state, the draw, its normal where accepted (a lane vector) and the accepted lanes as
+    bits of an integer (``2^LANES − 1``: all)."""
+    ret = types.Tuple((stream_lanes, stream_lanes, stream_lanes, lanes, types.int64))
+
+    def codegen(context, builder, sig, args):  # noqa: ANN001, ANN202
+        hi, lo, ihi, ilo = args[:4]
+
+        def c(x: int) -> Any:
+            return ir.Constant(_VU64, [x] * LANES)
+
+        mul_lo, mul_hi, m32, s32 = int(_MUL_LO), int(_MUL_HI), c(0xFFFFFFFF), c(32)
+        new_lo = builder.mul(lo, c(mul_lo))
+        a_lo, a_hi = builder.and_(lo, m32), builder.lshr(lo, s32)
+        b_lo, b_hi = c(mul_lo & 0xFFFFFFFF), c(mul_lo >> 32)
+        ll, hl = builder.mul(a_lo, b_lo), builder.mul(a_hi, b_lo)
+        lh, hh = builder.mul(a_lo, b_hi), builder.mul(a_hi, b_hi)
+        mid = builder.add(builder.add(builder.lshr(ll, s32), builder.and_(hl, m32)), lh)
+        mulhi = builder.add(builder.add(hh, builder.lshr(hl, s32)), builder.lshr(mid, s32))
+        new_hi = builder.add(
+            mulhi, builder.add(builder.mul(lo, c(mul_hi)), builder.mul(hi, c(mul_lo)))
+        )
+        lo2 = builder.add(new_lo, ilo)
+        carry = builder.zext(builder.icmp_unsigned("<", lo2, new_lo), _VU64)
+        hi2 = builder.add(builder.add(new_hi, ihi), carry)
+        x = builder.xor(hi2, lo2)
+        rot = builder.lshr(hi2, c(58))
+        back = builder.and_(builder.sub(c(64), rot), c(63))
+        r = builder.or_(builder.lshr(x, rot), builder.shl(x, back))
+        idx = builder.and_(r, c(0xFF))
+        r8 = builder.lshr(r, c(8))
+        rabs = builder.and_(builder.lshr(r8, c(1)), c(0x000FFFFFFFFFFFFF))
+        negative = builder.icmp_unsigned("!=", builder.and_(r8, c(1)), c(0))
+        k_at, w_at = (
+            _data(context, builder, sig.args[4], args[4]),
+            _data(context, builder, sig.args[5], args[5]),
+        )
+        kv, wv = ir.Constant(_VU64, ir.Undefined), ir.Constant(_VF64, ir.Undefined)
+        for lane in range(LANES):
+            at = ir.Constant(ir.IntType(32), lane)
+            i = builder.extract_element(idx, at)
+            kv = builder.insert_element(kv, builder.load(builder.gep(k_at, [i])), at)
+            wv = builder.insert_element(wv, builder.load(builder.gep(w_at, [i])), at)
+        xf = builder.fmul(builder.sitofp(rabs, _VF64), wv)  # rabs < 2^52: exact
+        xf = builder.select(negative, builder.fneg(xf), xf)
+        ok = builder.icmp_unsigned("<", rabs, kv)
+        accepted = builder.zext(builder.bitcast(ok, ir.IntType(LANES)), ir.IntType(64))
+        return context.make_tuple(builder, sig.return_type, [hi2, lo2, r, xf, accepted])
+
+    return ret(hi, lo, inc_hi, inc_lo, ki, wi), codegen

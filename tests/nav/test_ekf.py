@@ -544,7 +544,7 @@ def test_a_consistent_cg_covariance_is_one_in_the_estimates_axes_and_not_in_fixe
 
 
 def test_position_update_kernel_reports_the_first_failed_factorization_whatever_the_lanes():
-    # the Joseph form and its Cholesky test run 8 runs to a vector (cosim.nav._kernels.lanes): a
+    # the Joseph form and its Cholesky test run 8 runs to a vector (cosim.lanes): a
     # run updated in a batch of 21 (lanes 0-7, 8-15, 16-20) is bit for bit the run updated alone,
     # and the divergence guard reports the first run whose updated P is not positive definite,
     # at the pivot the scalar factorization of that run stops at

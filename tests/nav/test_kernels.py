@@ -251,8 +251,8 @@ def test_discretisation_over_the_structural_nonzeros_is_the_full_product_bit_for
     # of F that can be nonzero (_structure); each lane must be the full products over every
     # entry, as the kernel formed them one run at a time before, bit for bit (18 states, and 24
     # with turn-on columns), with zeros in F's blocks in some lanes and not in others
+    from cosim.lanes import LANES
     from cosim.nav._kernels import ekf as k
-    from cosim.nav._kernels.lanes import LANES
 
     ia, ig = turn_on
     n = 24 if ia >= 0 else 18
@@ -293,11 +293,11 @@ def test_discretisation_over_the_structural_nonzeros_is_the_full_product_bit_for
 
 
 def test_lane_operations_are_ieee_operations_lane_by_lane():
-    # cosim.nav._kernels.lanes: load, store, add, mul and splat of 8 doubles are numpy's
+    # cosim.lanes: load, store, add, mul and splat of 8 doubles are numpy's
     # element-wise float64 operations bit for bit (no fused multiply-add), at any offset
     import numba
 
-    from cosim.nav._kernels import lanes
+    from cosim import lanes
 
     @numba.njit
     def ops(a, b, x, out):
@@ -317,8 +317,8 @@ def test_pack_and_unpack_move_runs_into_the_lane_layout_and_back_exactly():
     # lanes.pack / unpack (an 8 × 8 transpose in registers for a full block of runs, element by
     # element for a partial block or the elements past the last multiple of 8): element k of run
     # first + l is at k · LANES + l of the lane layout, and unpacking restores every run bit for bit
-    from cosim.nav._kernels import lanes
-    from cosim.nav._kernels.lanes import LANES
+    from cosim import lanes
+    from cosim.lanes import LANES
 
     rng = np.random.default_rng(3)
     for m in (324, 576, 5):  # 18 and 24 states, and fewer elements than one vector
@@ -345,7 +345,7 @@ def test_a_scalar_helper_on_lane_vectors_is_the_scalar_helper_lane_by_lane():
 
     import numba
 
-    from cosim.nav._kernels import lanes
+    from cosim import lanes
     from cosim.nav._kernels.scalar import normal_gravity, radii, transport_rate_n
 
     @numba.njit

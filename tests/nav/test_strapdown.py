@@ -71,7 +71,7 @@ def test_blocks_with_previous_increments_equal_one_call(truth):
 
 
 def test_batch_of_runs_equals_each_run_alone(truth):
-    # 13 runs: runs 0-7 integrate in 8 vector lanes, 8-12 in 5 (cosim.nav._kernels.lanes), a run
+    # 13 runs: runs 0-7 integrate in 8 vector lanes, 8-12 in 5 (cosim.lanes), a run
     # alone one at a time; odd runs turn at 0.3 rad/s, beyond the rotation vector's series
     # (|dθ| ≥ 1e-3 rad a step), in some steps, so a block mixes both branches lane by lane
     rng = np.random.default_rng(7)

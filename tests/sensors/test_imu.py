@@ -144,7 +144,10 @@ def test_allan_deviation_one_hour_static_matches_analytic() -> None:
         np.testing.assert_allclose(measured / expected, 1.0, atol=0.10)
 
 
-def test_batch_invariance_and_block_split() -> None:
+@pytest.mark.parametrize(("n_runs", "run"), [(50, 37), (50, 49), (53, 50)])
+def test_batch_invariance_and_block_split(n_runs: int, run: int) -> None:
+    # eight runs' streams draw in vector lanes: run 37 in a block of 8, 50 in a block of 5 (its
+    # lanes past the last run repeat it), 49 one of 2 (one run at a time); alone, in three parts
     sc = default_scenario()
     faulty = sc.with_updates(
         {
@@ -172,12 +175,12 @@ def test_batch_invariance_and_block_split() -> None:
         }
     )
     dt = 0.01
-    big = ImuArray.from_scenario(faulty, np.arange(50)).sample(*static_truth(100, dt))
-    one = ImuArray.from_scenario(faulty, np.array([37]))
+    big = ImuArray.from_scenario(faulty, np.arange(n_runs)).sample(*static_truth(100, dt))
+    one = ImuArray.from_scenario(faulty, np.array([run]))
     parts = [one.sample(*static_truth(n, dt, t0)) for n, t0 in ((13, 0), (1, 13), (86, 14))]
     for name in ("dtheta_s_rad", "dv_s_mps"):
         joined = np.concatenate([getattr(p, name) for p in parts], axis=2)
-        assert np.array_equal(joined[0], getattr(big, name)[37])  # bit-identical
+        assert np.array_equal(joined[0], getattr(big, name)[run])  # bit-identical
 
 
 def test_scale_factor_misalignment_bias_and_lever_arm() -> None:

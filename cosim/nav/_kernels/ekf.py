@@ -4,7 +4,7 @@
 ``ekf.fix_error_discrete`` + ``ekf.predict`` with ``F_vψ`` at ``ekf.jacobian_specific_force``
 (the measurement updates are ``cosim.nav._kernels.update``). Its loops skip the structural zeros,
 because the 18 × 18 products (24 × 24 with turn-on bias states) dominate a campaign's cost, and
-run eight runs at a time in vector lanes (``cosim.nav._kernels.lanes``). Each run is computed
+run eight runs at a time in vector lanes (``cosim.lanes``). Each run is computed
 alone and in the same order whatever ``R`` (batch invariance); the tests check the kernel against
 the readable numpy functions of ``cosim.nav.ekf``.
 """
@@ -16,8 +16,8 @@ import math
 import numba
 import numpy as np
 
-from cosim.nav._kernels import lanes
-from cosim.nav._kernels.lanes import LANES, MIN_RUNS
+from cosim import lanes
+from cosim.lanes import LANES, MIN_RUNS
 from cosim.nav._kernels.scalar import (
     earth_rate_n,
     normal_gravity,
@@ -27,7 +27,7 @@ from cosim.nav._kernels.scalar import (
 )
 
 NUMBA_DEPENDS = {
-    "cosim.nav._kernels.lanes": "11464e03a62bc80f",
+    "cosim.lanes": "a4298a91e7aa4311",
     "cosim.nav._kernels.scalar": "dc8bea94ca4fe140",
 }
 
@@ -69,7 +69,7 @@ def propagate_covariance_kernel(
     n_runs, n = P.shape[0], P.shape[1]
     P_flat = P.reshape(-1)  # run r's P at r·n² (P is contiguous)
     lanes_used = n_runs >= MIN_RUNS
-    # F, Φ, Qg, F Δt Qg, P and Φ P of LANES runs in the lane layout (cosim.nav._kernels.lanes)
+    # F, Φ, Qg, F Δt Qg, P and Φ P of LANES runs in the lane layout (cosim.lanes)
     size = n * n * LANES if lanes_used else 0
     F, Phi, Qg = np.zeros(size), np.zeros(size), np.zeros(size)
     FQ, P_l, PhiP = np.zeros(size), np.zeros(size), np.zeros(size)

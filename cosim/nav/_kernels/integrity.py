@@ -1,7 +1,7 @@
 """The integrity monitor's per-epoch kernel (numba), behind ``cosim.nav.integrity``.
 
 Scalar arithmetic run by run, in the same order whatever the batch, except the coasting chains'
-covariance steps, which go eight runs at a time in vector lanes (``cosim.nav._kernels.lanes``),
+covariance steps, which go eight runs at a time in vector lanes (``cosim.lanes``),
 each lane's sums in one run's order: run ``i`` is bit-identical for any ``R`` (the
 batch-invariance tests). The readable equations, and the numpy reference
 functions the tests compare with, are in ``cosim.nav.integrity``.
@@ -14,10 +14,10 @@ import math
 import numba
 import numpy as np
 
-from cosim.nav._kernels import lanes
-from cosim.nav._kernels.lanes import LANES, MIN_RUNS
+from cosim import lanes
+from cosim.lanes import LANES, MIN_RUNS
 
-NUMBA_DEPENDS = {"cosim.nav._kernels.lanes": "11464e03a62bc80f"}
+NUMBA_DEPENDS = {"cosim.lanes": "a4298a91e7aa4311"}
 
 # protection-level methods (columns of the outputs)
 M_EKF, M_PAPER, M_AEKF = 0, 1, 2
@@ -325,7 +325,7 @@ def _advance_chains(state, steps, phi3, qd3, phi5, qd5, tmp):  # noqa: ANN001, A
 @numba.njit(cache=True, inline="always")
 def _chain_step_lanes(S, o, n, phi, qd, tmp):  # noqa: ANN001, ANN202
     """:func:`_chain_step` for ``LANES`` runs at once: ``S`` their states, ``tmp (n², )`` scratch,
-    in the lane layout (``cosim.nav._kernels.lanes``); ``Φ``, ``Q_d`` are every run's."""
+    in the lane layout (``cosim.lanes``); ``Φ``, ``Q_d`` are every run's."""
     w = LANES
     for i in range(n):
         for j in range(n):

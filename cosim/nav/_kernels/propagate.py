@@ -22,8 +22,8 @@ from cosim.nav._kernels.ekf import propagate_covariance_kernel
 from cosim.nav._kernels.strapdown import mechanize_in_place
 
 NUMBA_DEPENDS = {
-    "cosim.nav._kernels.ekf": "e5763051ca643446",
-    "cosim.nav._kernels.strapdown": "9f8a1f744d2f2637",
+    "cosim.nav._kernels.ekf": "6e47e3e7cff7482b",
+    "cosim.nav._kernels.strapdown": "beea81cbaad46398",
 }
 
 

@@ -2,7 +2,7 @@
 
 ``mechanize_in_place`` integrates the IMU increments of ``R`` runs in place with the algorithm of
 the ``cosim.nav.strapdown`` module docstring (one step: :func:`_step`); the earth model is
-``scalar``'s. Eight runs go at once in vector lanes (``cosim.nav._kernels.lanes``, whose
+``scalar``'s. Eight runs go at once in vector lanes (``cosim.lanes``, whose
 arithmetic operators and ``math`` functions run the same step on eight runs' values), a block
 of fewer than ``lanes.MIN_RUNS`` runs one run at a time: every run is computed alone and in the
 same order whatever ``R`` (batch invariance).
@@ -16,8 +16,8 @@ import numba
 import numpy as np
 from numba.extending import overload
 
-from cosim.nav._kernels import lanes
-from cosim.nav._kernels.lanes import LANES, MIN_RUNS, Lanes
+from cosim import lanes
+from cosim.lanes import LANES, MIN_RUNS, Lanes
 from cosim.nav._kernels.scalar import (
     cross,
     earth_rate_n,
@@ -31,7 +31,7 @@ from cosim.nav._kernels.scalar import (
 )
 
 NUMBA_DEPENDS = {
-    "cosim.nav._kernels.lanes": "11464e03a62bc80f",
+    "cosim.lanes": "a4298a91e7aa4311",
     "cosim.nav._kernels.scalar": "dc8bea94ca4fe140",
 }
 
@@ -47,7 +47,7 @@ def mechanize_in_place(lat, lon, h, v, q, dth, dv, dth_prev, dv_prev, dt, f_n_su
     ``f_n_sum (R, 3)`` accumulates the NED specific-force increments ``dv_n`` (for the EKF).
     """
     n_runs, T, w = dth.shape[0], dth.shape[1], LANES
-    # a block's carried state and increments in the lane layout (cosim.nav._kernels.lanes)
+    # a block's carried state and increments in the lane layout (cosim.lanes)
     carried, inc = np.empty(N_CARRIED * w), np.empty(T * 6 * w)
     for r0 in range(0, n_runs, w):
         block = min(w, n_runs - r0)

@@ -4,7 +4,7 @@
 (Joseph form, χ² gate), ``correct_heading_kernel`` the same with a heading (yaw) measurement;
 ``first_not_positive_definite`` is the Cholesky test of the divergence guard. The position
 update's Joseph form and its Cholesky test, the 18 × 18 products that dominate it, run for eight
-runs at a time in vector lanes (``cosim.nav._kernels.lanes``), the gate and the gain one run at a
+runs at a time in vector lanes (``cosim.lanes``), the gate and the gain one run at a
 time; each run is computed alone and in the same order whatever ``R`` (batch invariance), and
 the tests check the kernels against the readable numpy functions of ``cosim.nav.ekf``.
 """
@@ -16,12 +16,12 @@ import math
 import numba
 import numpy as np
 
-from cosim.nav._kernels import lanes
-from cosim.nav._kernels.lanes import LANES, MIN_RUNS
+from cosim import lanes
+from cosim.lanes import LANES, MIN_RUNS
 from cosim.nav._kernels.scalar import inverse3
 
 NUMBA_DEPENDS = {
-    "cosim.nav._kernels.lanes": "11464e03a62bc80f",
+    "cosim.lanes": "a4298a91e7aa4311",
     "cosim.nav._kernels.scalar": "dc8bea94ca4fe140",
 }
 

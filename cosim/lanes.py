@@ -287,9 +287,15 @@ def pack(runs, first, block, m, layout):  # noqa: ANN001, ANN201
 @numba.njit(cache=True)
 def unpack(layout, runs, first, block, m):  # noqa: ANN001, ANN201
     """The inverse of :func:`pack`: lanes ``0 … block − 1`` back into their runs."""
+    unpack_strided(layout, runs, first * m, m, block, m)
+
+
+@numba.njit(cache=True)
+def unpack_strided(layout, runs, first, stride, block, m):  # noqa: ANN001, ANN201
+    """:func:`unpack` into runs ``stride`` apart (``runs[first + l · stride + k]``, ``k < m``)."""
     full = m - m % LANES if block == LANES else 0
     for k in range(0, full, LANES):
-        scatter(runs, first * m + k, m, layout, k * LANES)
+        scatter(runs, first + k, stride, layout, k * LANES)
     for lane in range(block):
         for k in range(full, m):
-            runs[(first + lane) * m + k] = layout[k * LANES + lane]
+            runs[first + lane * stride + k] = layout[k * LANES + lane]
