@@ -69,7 +69,7 @@ def error_kernel(pcg, gm, A, b0, phi, gm_drive, white_sd, true_s, dt, out):  # n
 
 @numba.njit(cache=True)
 def _errors_run(r, k, pcg, gm, A, b0, phi, gm_drive, white_sd, true_s, dt, out):  # noqa: ANN001
-    """:func:`_error_kernel` for run ``r``, IMU ``k``."""
+    """:func:`error_kernel` for run ``r``, IMU ``k``."""
     z = np.empty(NORMALS_PER_SAMPLE)
     g = gm[r, k].copy()  # GM state, kept local so that it stays in cache and registers
     bias_dt = b0[r, k] * dt

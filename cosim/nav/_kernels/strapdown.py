@@ -49,37 +49,20 @@ def mechanize_in_place(lat, lon, h, v, q, dth, dv, dth_prev, dv_prev, dt, f_n_su
     n_runs, T, w = dth.shape[0], dth.shape[1], LANES
     # a block's carried state and increments in the lane layout (cosim.lanes)
     carried, inc = np.empty(N_CARRIED * w), np.empty(T * 6 * w)
+    back = np.empty(N_CARRIED)  # a lane's carried values on their way back to its run
     for r0 in range(0, n_runs, w):
         block = min(w, n_runs - r0)
         if block < MIN_RUNS:  # too few runs for the lanes to pay (R = 1, a last block)
             for r in range(r0, r0 + block):
-                s = _start(
-                    lat[r], lon[r], h[r], v[r, 0], v[r, 1], v[r, 2],
-                    q[r, 0], q[r, 1], q[r, 2], q[r, 3],
-                    dth_prev[r, 0], dth_prev[r, 1], dth_prev[r, 2],
-                    dv_prev[r, 0], dv_prev[r, 1], dv_prev[r, 2],
-                    f_n_sum[r, 0], f_n_sum[r, 1], f_n_sum[r, 2],
-                )  # fmt: skip
+                s = _start(_read(r, lat, lon, h, v, q, dth_prev, dv_prev, f_n_sum))
                 for k in range(T):
                     a0, a1, a2 = dth[r, k, 0], dth[r, k, 1], dth[r, k, 2]
                     s = _step(s, a0, a1, a2, dv[r, k, 0], dv[r, k, 1], dv[r, k, 2], dt)
-                c = _carried(s)
-                lat[r], lon[r], h[r] = c[0], c[1], c[2]
-                v[r, 0], v[r, 1], v[r, 2] = c[3], c[4], c[5]
-                q[r, 0], q[r, 1], q[r, 2], q[r, 3] = c[6], c[7], c[8], c[9]
-                dth_prev[r, 0], dth_prev[r, 1], dth_prev[r, 2] = c[10], c[11], c[12]
-                dv_prev[r, 0], dv_prev[r, 1], dv_prev[r, 2] = c[13], c[14], c[15]
-                f_n_sum[r, 0], f_n_sum[r, 1], f_n_sum[r, 2] = c[16], c[17], c[18]
+                _write(_carried(s), r, lat, lon, h, v, q, dth_prev, dv_prev, f_n_sum)
             continue
         for lane in range(w):  # a lane past the last run repeats it, unused
             r = min(r0 + lane, n_runs - 1)
-            row = (
-                lat[r], lon[r], h[r], v[r, 0], v[r, 1], v[r, 2],
-                q[r, 0], q[r, 1], q[r, 2], q[r, 3],
-                dth_prev[r, 0], dth_prev[r, 1], dth_prev[r, 2],
-                dv_prev[r, 0], dv_prev[r, 1], dv_prev[r, 2],
-                f_n_sum[r, 0], f_n_sum[r, 1], f_n_sum[r, 2],
-            )  # fmt: skip
+            row = _read(r, lat, lon, h, v, q, dth_prev, dv_prev, f_n_sum)
             for i in range(N_CARRIED):
                 carried[i * w + lane] = row[i]
             for k in range(T):
@@ -87,13 +70,13 @@ def mechanize_in_place(lat, lon, h, v, q, dth, dv, dth_prev, dv_prev, dt, f_n_su
                     inc[(k * 6 + c) * w + lane] = dth[r, k, c]
                     inc[(k * 6 + 3 + c) * w + lane] = dv[r, k, c]
         ld, x = lanes.load, carried
-        s = _start(
+        s = _start((
             ld(x, 0), ld(x, w), ld(x, 2 * w), ld(x, 3 * w), ld(x, 4 * w), ld(x, 5 * w),
             ld(x, 6 * w), ld(x, 7 * w), ld(x, 8 * w), ld(x, 9 * w),
             ld(x, 10 * w), ld(x, 11 * w), ld(x, 12 * w),
             ld(x, 13 * w), ld(x, 14 * w), ld(x, 15 * w),
             ld(x, 16 * w), ld(x, 17 * w), ld(x, 18 * w),
-        )  # fmt: skip
+        ))  # fmt: skip
         for k in range(T):
             o = k * 6 * w
             a0, a1, a2 = ld(inc, o), ld(inc, o + w), ld(inc, o + 2 * w)
@@ -102,24 +85,39 @@ def mechanize_in_place(lat, lon, h, v, q, dth, dv, dth_prev, dv_prev, dt, f_n_su
         for i in range(N_CARRIED):
             lanes.store(carried, i * w, c[i])
         for lane in range(block):
-            r, x = r0 + lane, carried
-            lat[r], lon[r], h[r] = x[lane], x[w + lane], x[2 * w + lane]
-            for i in range(3):
-                v[r, i] = x[(3 + i) * w + lane]
-                dth_prev[r, i] = x[(10 + i) * w + lane]
-                dv_prev[r, i] = x[(13 + i) * w + lane]
-                f_n_sum[r, i] = x[(16 + i) * w + lane]
-            for i in range(4):
-                q[r, i] = x[(6 + i) * w + lane]
+            for i in range(N_CARRIED):
+                back[i] = carried[i * w + lane]
+            _write(back, r0 + lane, lat, lon, h, v, q, dth_prev, dv_prev, f_n_sum)
 
 
 @numba.njit(cache=True, inline="always")
-def _start(L, lam, hh, vN, vE, vD, q0, q1, q2, q3, ap0, ap1, ap2, up0, up1, up2, fs0, fs1, fs2):  # noqa: ANN001, ANN202
-    """The state :func:`_step` carries, from the carried values: with sin and cos of the
-    latitude."""
-    sL, cL = math.sin(L), math.cos(L)
-    return (L, lam, hh, sL, cL, vN, vE, vD, q0, q1, q2, q3,
-            ap0, ap1, ap2, up0, up1, up2, fs0, fs1, fs2)  # fmt: skip
+def _read(r, lat, lon, h, v, q, dth_prev, dv_prev, f_n_sum):  # noqa: ANN001, ANN202
+    """Run ``r``'s ``N_CARRIED`` carried values."""
+    return (
+        lat[r], lon[r], h[r], v[r, 0], v[r, 1], v[r, 2],
+        q[r, 0], q[r, 1], q[r, 2], q[r, 3],
+        dth_prev[r, 0], dth_prev[r, 1], dth_prev[r, 2],
+        dv_prev[r, 0], dv_prev[r, 1], dv_prev[r, 2],
+        f_n_sum[r, 0], f_n_sum[r, 1], f_n_sum[r, 2],
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, inline="always")
+def _write(c, r, lat, lon, h, v, q, dth_prev, dv_prev, f_n_sum):  # noqa: ANN001, ANN202
+    """:func:`_read`'s inverse: the carried values ``c`` (a tuple or an array) into run ``r``."""
+    lat[r], lon[r], h[r] = c[0], c[1], c[2]
+    v[r, 0], v[r, 1], v[r, 2] = c[3], c[4], c[5]
+    q[r, 0], q[r, 1], q[r, 2], q[r, 3] = c[6], c[7], c[8], c[9]
+    dth_prev[r, 0], dth_prev[r, 1], dth_prev[r, 2] = c[10], c[11], c[12]
+    dv_prev[r, 0], dv_prev[r, 1], dv_prev[r, 2] = c[13], c[14], c[15]
+    f_n_sum[r, 0], f_n_sum[r, 1], f_n_sum[r, 2] = c[16], c[17], c[18]
+
+
+@numba.njit(cache=True, inline="always")
+def _start(c):  # noqa: ANN001, ANN202
+    """The state :func:`_step` carries, from the ``N_CARRIED`` carried values ``c``: with the
+    sine and cosine of the latitude after the position."""
+    return c[:3] + (math.sin(c[0]), math.cos(c[0])) + c[3:]
 
 
 @numba.njit(cache=True, inline="always")
