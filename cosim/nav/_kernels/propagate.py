@@ -23,7 +23,7 @@ from cosim.nav._kernels.strapdown import mechanize_in_place
 
 NUMBA_DEPENDS = {
     "cosim.nav._kernels.ekf": "6e47e3e7cff7482b",
-    "cosim.nav._kernels.strapdown": "beea81cbaad46398",
+    "cosim.nav._kernels.strapdown": "65e059ee78af1be0",
 }
 
 
