@@ -3,7 +3,7 @@
 numba's LLVM leaves a loop over a fixed 8 lanes scalar, and vectorises a run-time length only
 behind alias checks with its accumulators in memory (docs/performance.md, "Runs in SIMD
 lanes"). These intrinsics write the vector type out: ``load`` / ``store`` eight consecutive
-doubles of a flat array, ``add``, ``sub``, ``mul``, ``div``, ``sqrt`` and ``splat`` lane by
+doubles of a flat array (or uint64s, a ``UintLanes``), ``add``, ``sub``, ``mul``, ``div``, ``sqrt`` and ``splat`` lane by
 lane, ``element`` / ``insert`` one lane, and ``gather`` / ``scatter``, which move eight runs'
 consecutive elements into and out of the lane layout as an 8 × 8 transpose in registers. Each
 arithmetic one is one IEEE operation per lane (the square root correctly rounded, as the scalar
@@ -45,7 +45,16 @@ class Lanes(types.Type):
         super().__init__(name="Lanes")
 
 
-lanes = Lanes()
+class UintLanes(types.Type):
+    """numba's type of an ``<8 x i64>`` value, one uint64 a lane (``cosim.sensors.pcg``'s
+    eight random streams)."""
+
+    def __init__(self) -> None:
+        super().__init__(name="UintLanes")
+
+
+lanes, uint_lanes = Lanes(), UintLanes()
+_UINT_VECTOR = ir.VectorType(ir.IntType(64), LANES)
 
 
 @register_model(Lanes)
@@ -54,19 +63,33 @@ class _LanesModel(models.PrimitiveModel):
         super().__init__(dmm, fe_type, _VECTOR)
 
 
+@register_model(UintLanes)
+class _UintLanesModel(models.PrimitiveModel):
+    def __init__(self, dmm: Any, fe_type: Any) -> None:
+        super().__init__(dmm, fe_type, _UINT_VECTOR)
+
+
+def _vector_of(array_type: Any) -> tuple[Any, Any]:
+    """The lane type of a flat array's elements (float64 or uint64) and its LLVM vector."""
+    if array_type.dtype == types.uint64:
+        return uint_lanes, _UINT_VECTOR
+    return lanes, _VECTOR
+
+
 def _pointer(context: Any, builder: Any, array_type: Any, array: Any, index: Any) -> Any:
     data = context.make_array(array_type)(context, builder, array).data
-    return builder.bitcast(builder.gep(data, [index]), _VECTOR.as_pointer())
+    vector = _vector_of(array_type)[1]
+    return builder.bitcast(builder.gep(data, [index]), vector.as_pointer())
 
 
 @intrinsic
 def load(typingctx: Any, array: Any, index: Any) -> Any:
-    """``array[index : index + LANES]`` of a flat contiguous float64 array."""
+    """``array[index : index + LANES]`` of a flat contiguous float64 (or uint64) array."""
 
     def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
         return builder.load(_pointer(context, builder, sig.args[0], *args), align=8)
 
-    return lanes(array, index), codegen
+    return _vector_of(array)[0](array, index), codegen
 
 
 @intrinsic
@@ -126,22 +149,22 @@ def splat(typingctx: Any, x: Any) -> Any:
 
 @intrinsic
 def element(typingctx: Any, v: Any, i: Any) -> Any:
-    """Lane ``i`` of ``v``."""
+    """Lane ``i`` of ``v`` (a float, or a uint64 of a ``UintLanes``)."""
 
     def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
         return builder.extract_element(args[0], args[1])
 
-    return types.float64(v, i), codegen
+    return (types.uint64 if isinstance(v, UintLanes) else types.float64)(v, i), codegen
 
 
 @intrinsic
 def insert(typingctx: Any, v: Any, i: Any, x: Any) -> Any:
-    """``v`` with lane ``i`` set to the float ``x``."""
+    """``v`` with lane ``i`` set to ``x`` (a float, or a uint64 in a ``UintLanes``)."""
 
     def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
         return builder.insert_element(args[0], args[2], args[1])
 
-    return v(v, i, types.float64), codegen
+    return v(v, i, types.uint64 if isinstance(v, UintLanes) else types.float64), codegen
 
 
 _NUMBER = (types.Float, types.Integer)

@@ -16,18 +16,14 @@ from cosim.sensors.pcg import (
     draw_lanes,
     finish_normal,
     ki_double,
-    load_streams,
     next_normal,
-    store_streams,
-    stream_element,
-    stream_insert,
     wi_double,
 )
 
 # next_normal, draw_lanes and the lane operations compile into the kernels
 NUMBA_DEPENDS = {
-    "cosim.lanes": "a4298a91e7aa4311",
-    "cosim.sensors.pcg": "6e949a2d90408814",
+    "cosim.lanes": "a05bf307539899f6",
+    "cosim.sensors.pcg": "9b3bf2116d09ce4b",
 }
 
 NORMALS_PER_SAMPLE = 12  # white gyro xyz, white accel xyz, GM drive gyro xyz, GM drive accel xyz
@@ -109,8 +105,8 @@ def _errors_lanes(
             own[(24 + c) * w + lane] = gm[r, k, c]
         for j in range(4):
             st[j * w + lane] = pcg[r, k, j]
-    hi, lo = load_streams(st, 0), load_streams(st, w)
-    inc_hi, inc_lo = load_streams(st, 2 * w), load_streams(st, 3 * w)
+    hi, lo = lanes.load(st, 0), lanes.load(st, w)
+    inc_hi, inc_lo = lanes.load(st, 2 * w), lanes.load(st, 3 * w)
     ld = lanes.load
     for t in range(T):
         for c in range(NORMALS_PER_SAMPLE):
@@ -119,14 +115,14 @@ def _errors_lanes(
                 for lane in range(w):
                     if not (accepted >> lane) & 1:
                         xl, hl, ll = finish_normal(
-                            stream_element(r_draw, lane),
-                            stream_element(hi, lane),
-                            stream_element(lo, lane),
-                            stream_element(inc_hi, lane),
-                            stream_element(inc_lo, lane),
+                            lanes.element(r_draw, lane),
+                            lanes.element(hi, lane),
+                            lanes.element(lo, lane),
+                            lanes.element(inc_hi, lane),
+                            lanes.element(inc_lo, lane),
                         )
                         x = lanes.insert(x, lane, xl)
-                        hi, lo = stream_insert(hi, lane, hl), stream_insert(lo, lane, ll)
+                        hi, lo = lanes.insert(hi, lane, hl), lanes.insert(lo, lane, ll)
             lanes.store(z, c * w, x)
         for s in range(2):
             x0, x1, x2 = true_s[k, t, 3 * s], true_s[k, t, 3 * s + 1], true_s[k, t, 3 * s + 2]
@@ -144,8 +140,8 @@ def _errors_lanes(
         lanes.unpack_strided(
             made[s * m * w : (s + 1) * m * w], flat, first, out.shape[2] * m, block, m
         )
-    store_streams(st, 0, hi)
-    store_streams(st, w, lo)
+    lanes.store(st, 0, hi)
+    lanes.store(st, w, lo)
     for lane in range(block):
         r = r0 + lane
         for c in range(6):

@@ -19,7 +19,7 @@ import numba
 import numpy as np
 from llvmlite import ir
 from numba.core import types
-from numba.extending import intrinsic, models, register_model
+from numba.extending import intrinsic
 from numba.np.random._constants import (
     fi_double,
     ki_double,
@@ -29,9 +29,9 @@ from numba.np.random._constants import (
 )
 from numpy.typing import NDArray
 
-from cosim.lanes import LANES, lanes
+from cosim.lanes import LANES, lanes, uint_lanes
 
-NUMBA_DEPENDS = {"cosim.lanes": "a4298a91e7aa4311"}  # draw_lanes returns the lane type
+NUMBA_DEPENDS = {"cosim.lanes": "a05bf307539899f6"}  # draw_lanes returns the lane type
 
 Array = NDArray[np.float64]
 
@@ -147,74 +147,17 @@ def pcg64_state(gen: np.random.Generator) -> NDArray[np.uint64]:
 # --- eight streams in vector lanes -------------------------------------------------------------
 #
 # The same PCG64 step and the ziggurat's first test for eight streams at once (one stream a lane
-# of an ``<8 x i64>`` state): a lane's draw is its stream's, bit for bit; a lane whose draw the
+# of a ``lanes.UintLanes`` state): a lane's draw is its stream's, bit for bit; a lane whose draw the
 # first test rejects (1.2 % of draws) is finished alone by :func:`finish_normal`.
 
 
-class StreamLanes(types.Type):
-    """numba's type of an ``<8 x i64>`` value: one uint64 a lane."""
-
-    def __init__(self) -> None:
-        super().__init__(name="StreamLanes")
-
-
-stream_lanes = StreamLanes()
 _U64 = ir.IntType(64)
 _VU64 = ir.VectorType(_U64, LANES)
 _VF64 = ir.VectorType(ir.DoubleType(), LANES)
 
 
-@register_model(StreamLanes)
-class _StreamLanesModel(models.PrimitiveModel):
-    def __init__(self, dmm: Any, fe_type: Any) -> None:
-        super().__init__(dmm, fe_type, _VU64)
-
-
 def _data(context: Any, builder: Any, array_type: Any, array: Any) -> Any:
     return context.make_array(array_type)(context, builder, array).data
-
-
-@intrinsic
-def load_streams(typingctx, a, i):  # noqa: ANN001, ANN201
-    """``a[i : i + LANES]`` of a flat uint64 array."""
-
-    def codegen(context, builder, sig, args):  # noqa: ANN001, ANN202
-        p = builder.gep(_data(context, builder, sig.args[0], args[0]), [args[1]])
-        return builder.load(builder.bitcast(p, _VU64.as_pointer()), align=8)
-
-    return stream_lanes(a, i), codegen
-
-
-@intrinsic
-def store_streams(typingctx, a, i, v):  # noqa: ANN001, ANN201
-    """``a[i : i + LANES] = v``."""
-
-    def codegen(context, builder, sig, args):  # noqa: ANN001, ANN202
-        p = builder.gep(_data(context, builder, sig.args[0], args[0]), [args[1]])
-        builder.store(args[2], builder.bitcast(p, _VU64.as_pointer()), align=8)
-        return context.get_dummy_value()
-
-    return types.none(a, i, v), codegen
-
-
-@intrinsic
-def stream_element(typingctx, v, i):  # noqa: ANN001, ANN201
-    """Lane ``i`` of ``v``."""
-
-    def codegen(context, builder, sig, args):  # noqa: ANN001, ANN202
-        return builder.extract_element(args[0], args[1])
-
-    return types.uint64(v, i), codegen
-
-
-@intrinsic
-def stream_insert(typingctx, v, i, x):  # noqa: ANN001, ANN201
-    """``v`` with lane ``i`` set to the uint64 ``x``."""
-
-    def codegen(context, builder, sig, args):  # noqa: ANN001, ANN202
-        return builder.insert_element(args[0], args[2], args[1])
-
-    return v(v, i, types.uint64), codegen
 
 
 @intrinsic
@@ -224,7 +167,7 @@ def draw_lanes(typingctx, hi, lo, inc_hi, inc_lo, ki, wi):  # noqa: ANN001, ANN2
     :func:`finish_normal` (``ki, wi``: its tables). Returns ``(hi, lo, r, x, accepted)``: the
     new state, the draw, its normal where accepted (a lane vector) and the accepted lanes as
     bits of an integer (``2^LANES − 1``: all)."""
-    ret = types.Tuple((stream_lanes, stream_lanes, stream_lanes, lanes, types.int64))
+    ret = types.Tuple((uint_lanes, uint_lanes, uint_lanes, lanes, types.int64))
 
     def codegen(context, builder, sig, args):  # noqa: ANN001, ANN202
         hi, lo, ihi, ilo = args[:4]

@@ -17,7 +17,7 @@ import numpy as np
 from cosim import lanes
 from cosim.lanes import LANES, MIN_RUNS
 
-NUMBA_DEPENDS = {"cosim.lanes": "a4298a91e7aa4311"}
+NUMBA_DEPENDS = {"cosim.lanes": "a05bf307539899f6"}
 
 # protection-level methods (columns of the outputs)
 M_EKF, M_PAPER, M_AEKF = 0, 1, 2

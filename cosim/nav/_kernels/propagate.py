@@ -22,8 +22,8 @@ from cosim.nav._kernels.ekf import propagate_covariance_kernel
 from cosim.nav._kernels.strapdown import mechanize_in_place
 
 NUMBA_DEPENDS = {
-    "cosim.nav._kernels.ekf": "6e47e3e7cff7482b",
-    "cosim.nav._kernels.strapdown": "65e059ee78af1be0",
+    "cosim.nav._kernels.ekf": "917ee83a70119e6e",
+    "cosim.nav._kernels.strapdown": "b5072169e3fce007",
 }
 
 

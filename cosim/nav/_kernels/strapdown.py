@@ -31,7 +31,7 @@ from cosim.nav._kernels.scalar import (
 )
 
 NUMBA_DEPENDS = {
-    "cosim.lanes": "a4298a91e7aa4311",
+    "cosim.lanes": "a05bf307539899f6",
     "cosim.nav._kernels.scalar": "dc8bea94ca4fe140",
 }
 

@@ -21,7 +21,7 @@ from cosim.lanes import LANES, MIN_RUNS
 from cosim.nav._kernels.scalar import inverse3
 
 NUMBA_DEPENDS = {
-    "cosim.lanes": "a4298a91e7aa4311",
+    "cosim.lanes": "a05bf307539899f6",
     "cosim.nav._kernels.scalar": "dc8bea94ca4fe140",
 }
 
